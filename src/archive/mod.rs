@@ -1,0 +1,1 @@
+//! archive (being built).

@@ -1,0 +1,93 @@
+//! Command-line interface: the clap types and the single dispatch.
+//!
+//! Each verb's arguments live beside its implementation in `commands/<verb>.rs`; this file
+//! only lists them, so `haulm --help` is the table of contents.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use crate::commands::{self, Context, Outcome, Verbosity};
+
+/// Season-long potato growth monitoring from MultiSense S21 stereo scans.
+#[derive(Debug, Parser)]
+#[command(name = "haulm", version, about, propagate_version = true)]
+pub struct Cli {
+    /// Archive directory [default: $HAULM_ARCHIVE, else ./haulm-archive].
+    #[arg(long, global = true, env = "HAULM_ARCHIVE", value_name = "DIR")]
+    pub archive: Option<PathBuf>,
+    /// Worker threads for parallel stages [default: all cores].
+    #[arg(long, global = true, value_name = "N")]
+    pub threads: Option<usize>,
+    /// Print only errors.
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    pub quiet: bool,
+    /// Print more detail (repeat for more).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub verbose: u8,
+    /// The command to run.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Every command haulm knows.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Show a bag's topics, time span and the frames haulm finds in it.
+    Inspect(commands::inspect::InspectArgs),
+    /// Write a synthetic season of a small potato field (bags, plots, samples, truth).
+    Simulate(commands::simulate::SimulateArgs),
+}
+
+/// Parse, run, and turn the outcome into an exit code.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let ctx = Context {
+        archive_dir: cli.archive.clone().unwrap_or_else(|| PathBuf::from("haulm-archive")),
+        verbosity: if cli.quiet {
+            Verbosity::Quiet
+        } else if cli.verbose > 0 {
+            Verbosity::Verbose(cli.verbose)
+        } else {
+            Verbosity::Normal
+        },
+    };
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            eprintln!("error: --threads must be at least 1");
+            return ExitCode::from(2);
+        }
+        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+            eprintln!("error: cannot start {n} worker threads: {e}");
+            return ExitCode::from(1);
+        }
+    }
+    match dispatch(&ctx, cli.command) {
+        Ok(Outcome::Success) => ExitCode::SUCCESS,
+        Ok(Outcome::SomeFailed) => ExitCode::from(1),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// The single router from a parsed command to its implementation.
+pub fn dispatch(ctx: &Context, command: Command) -> crate::Result<Outcome> {
+    match command {
+        Command::Inspect(a) => commands::inspect::run(ctx, a),
+        Command::Simulate(a) => commands::simulate::run(ctx, a),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_definition_is_consistent() {
+        Cli::command().debug_assert();
+    }
+}

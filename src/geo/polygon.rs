@@ -1,0 +1,1 @@
+//! Plot polygons in the local metric frame.
