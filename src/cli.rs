@@ -44,7 +44,10 @@ pub enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let ctx = Context {
-        archive_dir: cli.archive.clone().unwrap_or_else(|| PathBuf::from("haulm-archive")),
+        archive_dir: cli
+            .archive
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("haulm-archive")),
         verbosity: if cli.quiet {
             Verbosity::Quiet
         } else if cli.verbose > 0 {
@@ -58,7 +61,10 @@ pub fn main() -> ExitCode {
             eprintln!("error: --threads must be at least 1");
             return ExitCode::from(2);
         }
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(n).build_global() {
+        if let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+        {
             eprintln!("error: cannot start {n} worker threads: {e}");
             return ExitCode::from(1);
         }

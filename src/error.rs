@@ -62,14 +62,23 @@ pub enum Error {
 impl Error {
     /// An error about a bag.
     pub fn bag(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        Error::Bag { path: path.into(), reason: reason.into() }
+        Error::Bag {
+            path: path.into(),
+            reason: reason.into(),
+        }
     }
     /// An error about a user input file.
     pub fn input(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        Error::Input { path: path.into(), reason: reason.into() }
+        Error::Input {
+            path: path.into(),
+            reason: reason.into(),
+        }
     }
     /// An I/O error on a named file.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
 }

@@ -100,7 +100,11 @@ impl DepthImage {
         if self.metres.is_empty() {
             return 0.0;
         }
-        let valid = self.metres.iter().filter(|d| d.is_finite() && **d > 0.0).count();
+        let valid = self
+            .metres
+            .iter()
+            .filter(|d| d.is_finite() && **d > 0.0)
+            .count();
         valid as f64 / self.metres.len() as f64
     }
 }

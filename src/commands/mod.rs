@@ -31,7 +31,10 @@ pub struct Context {
 impl Context {
     /// A context for tests and library callers: quiet, archive in `dir`.
     pub fn quiet(dir: impl Into<PathBuf>) -> Self {
-        Context { archive_dir: dir.into(), verbosity: Verbosity::Quiet }
+        Context {
+            archive_dir: dir.into(),
+            verbosity: Verbosity::Quiet,
+        }
     }
 
     /// Print a line of progress or summary to stderr unless quiet.

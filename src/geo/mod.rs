@@ -50,7 +50,11 @@ fn ecef(lat_deg: f64, lon_deg: f64, alt_m: f64) -> [f64; 3] {
 impl LocalFrame {
     /// A frame anchored at this origin.
     pub fn new(lat0_deg: f64, lon0_deg: f64, alt0_m: f64) -> Self {
-        LocalFrame { lat0_deg, lon0_deg, alt0_m }
+        LocalFrame {
+            lat0_deg,
+            lon0_deg,
+            alt0_m,
+        }
     }
 
     /// WGS84 → ENU metres (east, north, up).
@@ -150,7 +154,11 @@ mod tests {
     #[test]
     fn ground_pose_axes_follow_heading() {
         // Heading north: forward is +north, right is +east.
-        let p = GroundPose { east_m: 10.0, north_m: 20.0, yaw_rad: std::f64::consts::FRAC_PI_2 };
+        let p = GroundPose {
+            east_m: 10.0,
+            north_m: 20.0,
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+        };
         let a = p.to_en(1.0, 0.0);
         assert!((a[0] - 11.0).abs() < 1e-12 && (a[1] - 20.0).abs() < 1e-12);
         let b = p.to_en(0.0, 2.0);

@@ -17,13 +17,17 @@ pub fn run(args: &[&str]) -> Output {
 
 /// Whether we run under CI, where missing external tools or data are failures.
 pub fn under_ci() -> bool {
-    std::env::var("CI").map(|v| v == "true" || v == "1").unwrap_or(false)
+    std::env::var("CI")
+        .map(|v| v == "true" || v == "1")
+        .unwrap_or(false)
 }
 
 /// `../shared/testdata` beside the repository, if present. Under CI a missing copy
 /// fails the test; elsewhere the test is skipped with a message.
 pub fn testdata(sub: &str) -> Option<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/testdata").join(sub);
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/testdata")
+        .join(sub);
     if dir.exists() {
         return Some(dir);
     }
