@@ -38,6 +38,36 @@ pub enum Command {
     Inspect(commands::inspect::InspectArgs),
     /// Write a synthetic season of a small potato field (bags, plots, samples, truth).
     Simulate(commands::simulate::SimulateArgs),
+    /// Run the report's pipeline on two bags: change cloud and removed volume.
+    Volume(commands::volume::VolumeArgs),
+    /// Time each pipeline stage on a full-resolution simulated frame pair.
+    Bench(commands::bench::BenchArgs),
+    /// Create an archive.
+    Init(commands::init::InitArgs),
+    /// Import plot polygons (GeoJSON) into the archive.
+    Plots(commands::plots::PlotsArgs),
+    /// Ingest bags (files or directories) into the archive.
+    Ingest(commands::ingest::IngestArgs),
+    /// Show plots, references, bags, frames and recent runs of the archive.
+    Status(commands::status::StatusArgs),
+    /// Import destructive samples (CSV) into the archive.
+    Samples(commands::samples::SamplesArgs),
+    /// Search hyper-parameters and fit volume → dry matter on the samples.
+    Calibrate(commands::calibrate::CalibrateArgs),
+    /// List calibration versions.
+    Calibrations(commands::calibrations::CalibrationsArgs),
+    /// Estimate dry matter for every weekly frame not yet estimated.
+    Estimate(commands::estimate::EstimateArgs),
+    /// Print the weekly series: dry matter, growth rate, delta, flag.
+    Season(commands::season::SeasonArgs),
+    /// The weekly job: ingest new bags, estimate, render reports.
+    RunWeekly(commands::run_weekly::RunWeeklyArgs),
+    /// Render the HTML reports.
+    Report(commands::report::ReportArgs),
+    /// Export the season as CSV or GeoJSON.
+    Export(commands::export::ExportArgs),
+    /// Simulate a season and run it end to end, with a report to open.
+    Demo(commands::demo::DemoArgs),
 }
 
 /// Parse, run, and turn the outcome into an exit code.
@@ -84,6 +114,21 @@ pub fn dispatch(ctx: &Context, command: Command) -> crate::Result<Outcome> {
     match command {
         Command::Inspect(a) => commands::inspect::run(ctx, a),
         Command::Simulate(a) => commands::simulate::run(ctx, a),
+        Command::Volume(a) => commands::volume::run(ctx, a),
+        Command::Bench(a) => commands::bench::run(ctx, a),
+        Command::Init(a) => commands::init::run(ctx, a),
+        Command::Plots(a) => commands::plots::run(ctx, a),
+        Command::Ingest(a) => commands::ingest::run(ctx, a),
+        Command::Status(a) => commands::status::run(ctx, a),
+        Command::Samples(a) => commands::samples::run(ctx, a),
+        Command::Calibrate(a) => commands::calibrate::run(ctx, a),
+        Command::Calibrations(a) => commands::calibrations::run(ctx, a),
+        Command::Estimate(a) => commands::estimate::run(ctx, a),
+        Command::Season(a) => commands::season::run(ctx, a),
+        Command::RunWeekly(a) => commands::run_weekly::run(ctx, a),
+        Command::Report(a) => commands::report::run(ctx, a),
+        Command::Export(a) => commands::export::run(ctx, a),
+        Command::Demo(a) => commands::demo::run(ctx, a),
     }
 }
 

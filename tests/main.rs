@@ -1,4 +1,12 @@
 //! The one integration-test binary (see Cargo.toml): each module is one area.
 
-mod cli;
 mod common;
+
+mod archive;
+mod bag;
+mod calibration;
+mod cli;
+mod pipeline;
+mod report;
+mod season;
+mod sim;

@@ -10,5 +10,5 @@ pub struct InspectArgs {}
 
 /// Run `haulm inspect`.
 pub fn run(_ctx: &Context, _args: InspectArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("inspect: being built".into()))
+    Err(crate::Error::Other("inspect: not built yet".into()))
 }

@@ -1,7 +1,22 @@
 //! One file per CLI verb: `run(ctx, args)` does the I/O around the library.
 
+pub mod bench;
+pub mod calibrate;
+pub mod calibrations;
+pub mod demo;
+pub mod estimate;
+pub mod export;
+pub mod ingest;
+pub mod init;
 pub mod inspect;
+pub mod plots;
+pub mod report;
+pub mod run_weekly;
+pub mod samples;
+pub mod season;
 pub mod simulate;
+pub mod status;
+pub mod volume;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;

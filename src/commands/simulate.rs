@@ -10,5 +10,5 @@ pub struct SimulateArgs {}
 
 /// Run `haulm simulate`.
 pub fn run(_ctx: &Context, _args: SimulateArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("simulate: being built".into()))
+    Err(crate::Error::Other("simulate: not built yet".into()))
 }
