@@ -51,6 +51,9 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A calibration could not be fitted or applied (too few samples, equal volumes, …).
+    #[error("calibration: {0}")]
+    Calibration(String),
     /// SQLite said no.
     #[error("database: {0}")]
     Sqlite(#[from] rusqlite::Error),

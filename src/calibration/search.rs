@@ -1,0 +1,445 @@
+//! The hyper-parameter search of report section 4.1 (figure 9).
+//!
+//! # Method
+//!
+//! A candidate is (ΔExGR_th, C_th, volume method, small clusters in or out). The grid is the
+//! report's: five ΔExGR_th from −0.2 to 0.2, C_th = 10^(k/5) for k = 0…16 (1 … 1585), both
+//! volume methods, with and without small clusters — 340 candidates.
+//!
+//! The search runs in two steps so that nothing expensive is repeated:
+//!
+//! 1. [`measure`] asks a volume source for the removed volume of every sample under every
+//!    segmentation. The source is called once per (sample, ΔExGR_th) with every (C_th, small
+//!    clusters) selection at once, because thresholding and clustering depend on ΔExGR_th
+//!    alone; only the cluster selection changes with C_th. The source works on change clouds
+//!    the caller computed once per sample (clouds, ground, ICP, resample, subtract). Calls run
+//!    in parallel with rayon; results are collected in input order, so the table — and every
+//!    score computed from it — is identical from run to run.
+//! 2. [`score_candidates`] fits the line on the training samples of each candidate and scores
+//!    it by its closed-form leave-one-out RMSE ([`super::loocv`]).
+//!
+//! [`best`] picks the lowest LOOCV RMSE among candidates whose line rises (slope > 0: more
+//! removed volume must mean more dry matter; a falling line is an artefact of a segmentation
+//! that lost the plant). Ties keep the earlier candidate in grid order.
+//!
+//! # Units
+//!
+//! Volumes in litres, dry matter in grams, RMSE in grams.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::loocv::{self, Loocv};
+use super::ols::LinearFit;
+
+/// How a segmented change cloud is turned into a volume (report §3.4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VolumeMethod {
+    /// Σ δ²·Δz over the segmented points.
+    SumOfColumns,
+    /// Convex hull of the segmented points and their zero-height copies.
+    ConvexHull,
+}
+
+impl VolumeMethod {
+    /// The name used in JSON, SQL and on the terminal.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VolumeMethod::SumOfColumns => "sum_of_columns",
+            VolumeMethod::ConvexHull => "convex_hull",
+        }
+    }
+
+    /// Parse [`Self::as_str`].
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "sum_of_columns" => Some(VolumeMethod::SumOfColumns),
+            "convex_hull" => Some(VolumeMethod::ConvexHull),
+            _ => None,
+        }
+    }
+}
+
+/// Which clusters of a thresholded change cloud form the plant (report §3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Selection {
+    /// C_th: clusters with more points than this are "large", points.
+    pub c_th: f64,
+    /// Whether small clusters whose centroid lies inside the hull of the large ones are added.
+    pub small_clusters: bool,
+}
+
+/// One point of the search grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// ΔExGR_th (§3.3): change points with a smaller ΔExGR are dropped.
+    pub exgr_th: f64,
+    /// C_th (§3.3), points.
+    pub c_th: f64,
+    /// Volume method (§3.4).
+    pub volume_method: VolumeMethod,
+    /// Small clusters inside the large clusters' hull included (§3.3).
+    pub small_clusters: bool,
+}
+
+/// The volumes of one sample under one segmentation, litres.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SampleVolumes {
+    /// Sum-of-columns volume, L.
+    pub sum_of_columns_l: f64,
+    /// Convex-hull volume, L.
+    pub convex_hull_l: f64,
+}
+
+impl SampleVolumes {
+    /// The volume by `method`.
+    pub fn get(&self, method: VolumeMethod) -> f64 {
+        match method {
+            VolumeMethod::SumOfColumns => self.sum_of_columns_l,
+            VolumeMethod::ConvexHull => self.convex_hull_l,
+        }
+    }
+}
+
+/// The search grid (report §4.1, figure 9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SearchParams {
+    /// ΔExGR_th values (§4.1: "five different values"; figure 9 spans −0.2 … 0.2, the text
+    /// names −0.1, 0.1 and 0.2). Default: −0.2, −0.1, 0, 0.1, 0.2.
+    pub exgr_th: Vec<f64>,
+    /// C_th values (§4.1: "logarithmic spaced values … ranging from 1 to 1585").
+    /// Default: 10^(k/5), k = 0…16, as issue 5 specifies (the report's optimum 282 lies
+    /// between 10^(12/5) ≈ 251 and 10^(13/5) ≈ 398).
+    pub c_th: Vec<f64>,
+    /// Volume methods compared (§3.4, figure 9a/9b). Default: both.
+    pub volume_methods: Vec<VolumeMethod>,
+    /// Small clusters left out / included (§3.4). Default: both.
+    pub small_clusters: Vec<bool>,
+}
+
+impl Default for SearchParams {
+    fn default() -> Self {
+        SearchParams {
+            exgr_th: vec![-0.2, -0.1, 0.0, 0.1, 0.2],
+            c_th: (0..=16).map(|k| 10f64.powf(k as f64 / 5.0)).collect(),
+            volume_methods: vec![VolumeMethod::SumOfColumns, VolumeMethod::ConvexHull],
+            small_clusters: vec![false, true],
+        }
+    }
+}
+
+impl SearchParams {
+    /// The (C_th, small clusters) selections tried for every ΔExGR_th, in grid order.
+    pub fn selections(&self) -> Vec<Selection> {
+        let mut out = Vec::with_capacity(self.c_th.len() * self.small_clusters.len());
+        for &c_th in &self.c_th {
+            for &small_clusters in &self.small_clusters {
+                out.push(Selection {
+                    c_th,
+                    small_clusters,
+                });
+            }
+        }
+        out
+    }
+
+    /// Every candidate, in grid order: ΔExGR_th, then C_th, then small clusters, then method.
+    pub fn candidates(&self) -> Vec<Candidate> {
+        let mut out = Vec::new();
+        for &exgr_th in &self.exgr_th {
+            for sel in self.selections() {
+                for &volume_method in &self.volume_methods {
+                    out.push(Candidate {
+                        exgr_th,
+                        c_th: sel.c_th,
+                        volume_method,
+                        small_clusters: sel.small_clusters,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Rejects an empty or non-finite grid.
+    ///
+    /// # Errors
+    /// [`crate::Error::Calibration`] naming the field.
+    pub fn validate(&self) -> crate::Result<()> {
+        let bad = |what: &str| Err(crate::Error::Calibration(format!("search grid: {what}")));
+        if self.exgr_th.is_empty() || self.exgr_th.iter().any(|v| !v.is_finite()) {
+            return bad("exgr_th must hold finite values");
+        }
+        if self.c_th.is_empty() || self.c_th.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return bad("c_th must hold finite values ≥ 0");
+        }
+        if self.volume_methods.is_empty() || self.small_clusters.is_empty() {
+            return bad("volume_methods and small_clusters must not be empty");
+        }
+        Ok(())
+    }
+}
+
+/// Volumes of every sample under every segmentation of a grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VolumeTable {
+    /// The ΔExGR_th values, in grid order.
+    pub exgr_th: Vec<f64>,
+    /// The selections, in grid order.
+    pub selections: Vec<Selection>,
+    /// Number of samples.
+    pub n_samples: usize,
+    /// `[exgr index][selection index][sample]`, flattened.
+    pub volumes: Vec<SampleVolumes>,
+}
+
+impl VolumeTable {
+    /// The volumes of `sample` under ΔExGR_th index `e` and selection index `s`.
+    pub fn get(&self, e: usize, s: usize, sample: usize) -> SampleVolumes {
+        self.volumes[(e * self.selections.len() + s) * self.n_samples + sample]
+    }
+
+    /// The volume of every sample under `candidate`, or `None` if it is not on this grid.
+    pub fn column(&self, candidate: &Candidate) -> Option<Vec<f64>> {
+        let e = self.exgr_th.iter().position(|v| *v == candidate.exgr_th)?;
+        let s = self.selections.iter().position(|s| {
+            s.c_th == candidate.c_th && s.small_clusters == candidate.small_clusters
+        })?;
+        Some(
+            (0..self.n_samples)
+                .map(|i| self.get(e, s, i).get(candidate.volume_method))
+                .collect(),
+        )
+    }
+}
+
+/// Fill the volume table by calling `source(sample, exgr_th, selections)` once per sample
+/// and ΔExGR_th, in parallel. `source` must return one [`SampleVolumes`] per selection, in
+/// order.
+///
+/// # Errors
+/// [`crate::Error::Calibration`] if the source returns the wrong number of volumes.
+pub fn measure<F>(params: &SearchParams, n_samples: usize, source: F) -> crate::Result<VolumeTable>
+where
+    F: Fn(usize, f64, &[Selection]) -> Vec<SampleVolumes> + Sync,
+{
+    let selections = params.selections();
+    let ns = selections.len();
+    // One task per (ΔExGR_th, sample); each returns its row of selections.
+    let rows: Vec<Vec<SampleVolumes>> = (0..params.exgr_th.len() * n_samples)
+        .into_par_iter()
+        .map(|k| source(k % n_samples, params.exgr_th[k / n_samples], &selections))
+        .collect();
+    if let Some(bad) = rows.iter().find(|r| r.len() != ns) {
+        return Err(crate::Error::Calibration(format!(
+            "volume source returned {} volumes for {ns} selections",
+            bad.len()
+        )));
+    }
+    let mut volumes = vec![SampleVolumes::default(); params.exgr_th.len() * ns * n_samples];
+    for (k, row) in rows.into_iter().enumerate() {
+        let (e, sample) = (k / n_samples, k % n_samples);
+        for (s, v) in row.into_iter().enumerate() {
+            volumes[(e * ns + s) * n_samples + sample] = v;
+        }
+    }
+    Ok(VolumeTable {
+        exgr_th: params.exgr_th.clone(),
+        selections,
+        n_samples,
+        volumes,
+    })
+}
+
+/// One candidate's outcome on the training samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CandidateScore {
+    /// The hyper-parameters.
+    #[serde(flatten)]
+    pub candidate: Candidate,
+    /// Leave-one-out RMSE, g (`None`: the candidate could not be cross-validated).
+    pub loocv_rmse_g: Option<f64>,
+    /// Leave-one-out mean absolute error, g.
+    pub loocv_mean_abs_g: Option<f64>,
+    /// Slope of the line on all training samples, g/L.
+    pub slope: Option<f64>,
+    /// Whether [`best`] may choose it (cross-validated and slope > 0).
+    pub eligible: bool,
+}
+
+/// Score every candidate of `params` on the training samples `train` (indices into the
+/// table's samples) with dry weights `dry_g` (one per training sample). Parallel over
+/// candidates; output in grid order.
+pub fn score_candidates(
+    params: &SearchParams,
+    table: &VolumeTable,
+    train: &[usize],
+    dry_g: &[f64],
+) -> Vec<CandidateScore> {
+    params
+        .candidates()
+        .into_par_iter()
+        .map(|candidate| {
+            let x: Option<Vec<f64>> = table
+                .column(&candidate)
+                .map(|col| train.iter().map(|&i| col[i]).collect());
+            let (cv, slope) = match &x {
+                Some(x) => (
+                    loocv::score(x, dry_g),
+                    LinearFit::fit(x, dry_g).ok().map(|f| f.slope),
+                ),
+                None => (None, None),
+            };
+            let eligible =
+                cv.is_some_and(|c: Loocv| c.rmse_g.is_finite()) && slope.is_some_and(|b| b > 0.0);
+            CandidateScore {
+                candidate,
+                loocv_rmse_g: cv.map(|c| c.rmse_g),
+                loocv_mean_abs_g: cv.map(|c| c.mean_abs_g),
+                slope,
+                eligible,
+            }
+        })
+        .collect()
+}
+
+/// The eligible candidate with the lowest LOOCV RMSE; the first in grid order on ties.
+pub fn best(scores: &[CandidateScore]) -> Option<&CandidateScore> {
+    let mut best: Option<(&CandidateScore, f64)> = None;
+    for s in scores.iter().filter(|s| s.eligible) {
+        let Some(r) = s.loocv_rmse_g else { continue };
+        if best.is_none_or(|(_, b)| r < b) {
+            best = Some((s, r));
+        }
+    }
+    best.map(|(s, _)| s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_grid_is_the_reports() {
+        let p = SearchParams::default();
+        assert_eq!(p.exgr_th, vec![-0.2, -0.1, 0.0, 0.1, 0.2]);
+        assert_eq!(p.c_th.len(), 17);
+        assert!((p.c_th[0] - 1.0).abs() < 1e-12);
+        // 10^(12/5) ≈ 251 and 10^(13/5) ≈ 398 bracket the report's optimum C_th = 282.
+        assert!((p.c_th[12] - 251.188_643_150_958).abs() < 1e-9);
+        assert!(
+            (p.c_th[16] - 1584.893_192_461_113_5).abs() < 1e-9,
+            "1585 = 10^3.2"
+        );
+        assert_eq!(p.candidates().len(), 5 * 17 * 2 * 2);
+        p.validate().unwrap();
+        let empty = SearchParams {
+            c_th: vec![],
+            ..SearchParams::default()
+        };
+        assert!(empty.validate().is_err());
+    }
+
+    /// A fake segmentation in which the volume is the true one only at ΔExGR_th = 0.1 and
+    /// C_th ≥ 100 with small clusters; elsewhere it is perturbed per sample.
+    fn fake_source(
+        truth_l: &[f64],
+    ) -> impl Fn(usize, f64, &[Selection]) -> Vec<SampleVolumes> + Sync {
+        let truth = truth_l.to_vec();
+        move |i, exgr, sels| {
+            sels.iter()
+                .map(|s| {
+                    let exact = (exgr - 0.1).abs() < 1e-12 && s.c_th >= 100.0 && s.small_clusters;
+                    let wobble = if exact {
+                        0.0
+                    } else {
+                        0.05 * ((i * 7 % 5) as f64 - 2.0)
+                    };
+                    SampleVolumes {
+                        sum_of_columns_l: truth[i] + wobble,
+                        convex_hull_l: 1.5 * truth[i] + 0.3 * wobble.abs() + 0.1 * i as f64,
+                    }
+                })
+                .collect()
+        }
+    }
+
+    #[test]
+    fn search_finds_the_segmentation_that_explains_the_weights() {
+        let truth = [0.4, 0.9, 1.3, 0.7, 2.0, 1.6, 0.5, 1.1];
+        let dry: Vec<f64> = truth.iter().map(|v| 5.0 + 60.0 * v).collect();
+        let p = SearchParams::default();
+        let table = measure(&p, truth.len(), fake_source(&truth)).unwrap();
+        let train: Vec<usize> = (0..truth.len()).collect();
+        let scores = score_candidates(&p, &table, &train, &dry);
+        assert_eq!(scores.len(), p.candidates().len());
+        let b = best(&scores).unwrap();
+        assert_eq!(b.candidate.exgr_th, 0.1);
+        assert_eq!(b.candidate.volume_method, VolumeMethod::SumOfColumns);
+        assert!(b.candidate.small_clusters);
+        // C_th = 10^(10/5) = 100 is the first exact one in grid order.
+        assert!((b.candidate.c_th - 100.0).abs() < 1e-9, "{:?}", b.candidate);
+        assert!(b.loocv_rmse_g.unwrap() < 1e-9);
+        // Perturbed candidates score worse.
+        let worst = scores
+            .iter()
+            .filter_map(|s| s.loocv_rmse_g)
+            .fold(0.0, f64::max);
+        assert!(worst > 1.0, "{worst}");
+    }
+
+    #[test]
+    fn measure_is_deterministic_and_indexes_correctly() {
+        let p = SearchParams {
+            exgr_th: vec![0.0, 0.5],
+            c_th: vec![1.0, 10.0, 100.0],
+            ..SearchParams::default()
+        };
+        let src = |i: usize, e: f64, sels: &[Selection]| {
+            sels.iter()
+                .map(|s| SampleVolumes {
+                    sum_of_columns_l: i as f64 + 10.0 * e + 1000.0 * s.c_th,
+                    convex_hull_l: if s.small_clusters { 1.0 } else { 0.0 },
+                })
+                .collect()
+        };
+        let a = measure(&p, 3, src).unwrap();
+        assert_eq!(a, measure(&p, 3, src).unwrap());
+        // Selection order: (1,false), (1,true), (10,false), …
+        let v = a.get(1, 3, 2);
+        assert_eq!(v.sum_of_columns_l, 2.0 + 5.0 + 10_000.0);
+        assert_eq!(v.convex_hull_l, 1.0);
+        let c = Candidate {
+            exgr_th: 0.5,
+            c_th: 100.0,
+            volume_method: VolumeMethod::SumOfColumns,
+            small_clusters: false,
+        };
+        assert_eq!(a.column(&c).unwrap(), vec![100_005.0, 100_006.0, 100_007.0]);
+        let short = |_: usize, _: f64, _: &[Selection]| vec![SampleVolumes::default()];
+        assert!(measure(&p, 3, short).is_err());
+    }
+
+    #[test]
+    fn falling_lines_are_never_chosen() {
+        let p = SearchParams {
+            exgr_th: vec![0.0],
+            c_th: vec![1.0],
+            small_clusters: vec![false],
+            volume_methods: vec![VolumeMethod::SumOfColumns],
+        };
+        let x = [1.0, 2.0, 3.0, 4.0];
+        let table = measure(&p, 4, |i, _, _| {
+            vec![SampleVolumes {
+                sum_of_columns_l: x[i],
+                convex_hull_l: x[i],
+            }]
+        })
+        .unwrap();
+        let scores = score_candidates(&p, &table, &[0, 1, 2, 3], &[40.0, 31.0, 19.0, 10.0]);
+        assert!(scores[0].slope.unwrap() < 0.0 && !scores[0].eligible);
+        assert!(best(&scores).is_none());
+    }
+}
