@@ -28,10 +28,12 @@ use serde::{Deserialize, Serialize};
 use super::stats::student_t_quantile;
 use crate::{Error, Result};
 
-/// The fitted line with everything a prediction interval needs.
+/// The fitted line with everything a prediction interval needs (and nothing else, so it can be
+/// stored as is; R² and RMSE come from [`LinearFit::evaluate`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LinearFit {
     /// Number of points fitted.
+    #[serde(rename = "n_fit")]
     pub n: usize,
     /// `b`, g/L.
     pub slope: f64,
@@ -42,18 +44,19 @@ pub struct LinearFit {
     /// Standard error of the intercept, g.
     pub se_intercept: f64,
     /// Residual standard error `s = √(SSE/(n−2))`, g.
+    #[serde(rename = "sigma_g")]
     pub sigma: f64,
-    /// Coefficient of determination on the fitted points.
-    pub r2: f64,
-    /// Root mean square residual on the fitted points `√(SSE/n)`, g.
-    pub rmse: f64,
     /// Mean volume x̄, L.
+    #[serde(rename = "volume_mean_l")]
     pub x_mean: f64,
     /// `Sxx = Σ(x−x̄)²`, L².
+    #[serde(rename = "sxx_l2")]
     pub sxx: f64,
-    /// Smallest fitted volume, L.
+    /// Smallest fitted volume, L: below it a prediction is an extrapolation.
+    #[serde(rename = "volume_min_l")]
     pub x_min: f64,
-    /// Largest fitted volume, L.
+    /// Largest fitted volume, L: above it a prediction is an extrapolation.
+    #[serde(rename = "volume_max_l")]
     pub x_max: f64,
 }
 
@@ -62,10 +65,10 @@ pub struct LinearFit {
 pub struct Metrics {
     /// Number of points.
     pub n: usize,
-    /// `1 − SSE/SST` (NaN when fewer than 2 points or all observations equal).
-    pub r2: f64,
-    /// `√(SSE/n)`, g (NaN when empty).
-    pub rmse_g: f64,
+    /// `1 − SSE/SST` (`None` with fewer than 2 points or all observations equal).
+    pub r2: Option<f64>,
+    /// `√(SSE/n)`, g (`None` when empty).
+    pub rmse_g: Option<f64>,
 }
 
 /// A point prediction with its 95 % prediction interval.
@@ -110,12 +113,11 @@ impl LinearFit {
         let nf = n as f64;
         let x_mean = x.iter().sum::<f64>() / nf;
         let y_mean = y.iter().sum::<f64>() / nf;
-        let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+        let (mut sxx, mut sxy) = (0.0, 0.0);
         for (xi, yi) in x.iter().zip(y) {
             let (dx, dy) = (xi - x_mean, yi - y_mean);
             sxx += dx * dx;
             sxy += dx * dy;
-            syy += dy * dy;
         }
         let x_min = x.iter().copied().fold(f64::INFINITY, f64::min);
         let x_max = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -143,8 +145,6 @@ impl LinearFit {
             se_slope: (s2 / sxx).sqrt(),
             se_intercept: (s2 * (1.0 / nf + x_mean * x_mean / sxx)).sqrt(),
             sigma: s2.sqrt(),
-            r2: if syy > 0.0 { 1.0 - sse / syy } else { f64::NAN },
-            rmse: (sse / nf).sqrt(),
             x_mean,
             sxx,
             x_min,
@@ -203,8 +203,8 @@ pub fn metrics(predicted: &[f64], observed: &[f64]) -> Metrics {
     if n == 0 {
         return Metrics {
             n,
-            r2: f64::NAN,
-            rmse_g: f64::NAN,
+            r2: None,
+            rmse_g: None,
         };
     }
     let nf = n as f64;
@@ -216,12 +216,8 @@ pub fn metrics(predicted: &[f64], observed: &[f64]) -> Metrics {
     }
     Metrics {
         n,
-        r2: if n >= 2 && sst > 0.0 {
-            1.0 - sse / sst
-        } else {
-            f64::NAN
-        },
-        rmse_g: (sse / nf).sqrt(),
+        r2: (n >= 2 && sst > 0.0).then(|| 1.0 - sse / sst),
+        rmse_g: Some((sse / nf).sqrt()),
     }
 }
 
@@ -261,8 +257,9 @@ mod tests {
             1e-12,
             "cov(a,b) = −x̄ s²/Sxx",
         );
-        close(f.r2, 0.6, 1e-12, "R² = 1 − 2.4/6");
-        close(f.rmse, (2.4f64 / 5.0).sqrt(), 1e-12, "RMSE");
+        let m = f.evaluate(&X, &Y);
+        close(m.r2.unwrap(), 0.6, 1e-12, "R² = 1 − 2.4/6");
+        close(m.rmse_g.unwrap(), (2.4f64 / 5.0).sqrt(), 1e-12, "RMSE");
         assert_eq!((f.x_min, f.x_max, f.n), (1.0, 5.0, 5));
     }
 
@@ -301,7 +298,7 @@ mod tests {
         let f = LinearFit::fit(&x, &y).unwrap();
         close(f.intercept, 3.0001, 5e-5, "a");
         close(f.slope, 0.5001, 5e-5, "b");
-        close(f.r2, 0.6665, 5e-5, "R²");
+        close(f.evaluate(&x, &y).r2.unwrap(), 0.6665, 5e-5, "R²");
         close(f.se_slope, 0.1179, 5e-5, "se(b)");
     }
 
@@ -312,7 +309,7 @@ mod tests {
         let f = LinearFit::fit(&x, &y).unwrap();
         close(f.slope, 40.0, 1e-12, "slope");
         close(f.intercept, 3.0, 1e-12, "intercept");
-        close(f.r2, 1.0, 1e-15, "R²");
+        close(f.evaluate(&x, &y).r2.unwrap(), 1.0, 1e-15, "R²");
         close(f.sigma, 0.0, 1e-12, "s");
     }
 
@@ -331,9 +328,10 @@ mod tests {
         let f = LinearFit::fit(&X, &Y).unwrap();
         // Predictions 2.8 and 5.2 for observed 3 and 5: SSE = 0.08, SST = 2.
         let m = f.evaluate(&[1.0, 5.0], &[3.0, 5.0]);
-        close(m.r2, 1.0 - 0.08 / 2.0, 1e-12, "test R²");
-        close(m.rmse_g, 0.2, 1e-12, "test RMSE");
+        close(m.r2.unwrap(), 1.0 - 0.08 / 2.0, 1e-12, "test R²");
+        close(m.rmse_g.unwrap(), 0.2, 1e-12, "test RMSE");
         assert_eq!(m.n, 2);
-        assert!(metrics(&[], &[]).rmse_g.is_nan());
+        assert_eq!(metrics(&[], &[]).rmse_g, None);
+        assert_eq!(metrics(&[1.0], &[2.0]).r2, None);
     }
 }

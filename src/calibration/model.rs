@@ -1,0 +1,328 @@
+//! From a volume table and the weighed samples to one calibration (report §4.1–4.2).
+//!
+//! # Method
+//!
+//! 1. Score every candidate of the grid by LOOCV RMSE on the training samples
+//!    ([`super::search`]); pick the best rising line.
+//! 2. Fit `DM = a + b·V` on all training samples with that candidate's volumes.
+//! 3. Predict the test samples (held-out dates) with 95 % prediction intervals.
+//! 4. Do the same fit on the unsegmented sum-of-columns volume (figure 11), for comparison.
+//!
+//! # Failure modes
+//!
+//! Fewer than 3 training samples, all volumes equal under every candidate, or no candidate
+//! with a rising line → [`Error::Calibration`] saying which; nothing is stored then.
+
+use chrono::NaiveDate;
+use serde::{Deserialize, Serialize};
+
+use super::ols::{Interval, LinearFit, Metrics};
+use super::search::{self, Candidate, CandidateScore, SearchParams, VolumeTable};
+use crate::{Error, Result};
+
+/// Whether a sample trains the model or tests it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Used for the search and the fit.
+    Train,
+    /// Held out; only predicted.
+    Test,
+}
+
+impl Role {
+    /// `"train"` / `"test"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Train => "train",
+            Role::Test => "test",
+        }
+    }
+}
+
+/// One weighed sample as the fit sees it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Observation {
+    /// The technician's sample id.
+    pub sample_id: String,
+    /// Sampling date.
+    pub date: NaiveDate,
+    /// Oven-dry weight, g.
+    pub dry_g: f64,
+    /// Train or test.
+    pub role: Role,
+}
+
+/// A sample's volume, weight and prediction under the chosen model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SampleFit {
+    /// The sample id.
+    pub sample_id: String,
+    /// Sampling date.
+    pub date: NaiveDate,
+    /// Train or test.
+    pub role: Role,
+    /// Removed volume under the chosen candidate, L.
+    pub volume_l: f64,
+    /// Weighed dry matter, g.
+    pub dry_g: f64,
+    /// Predicted dry matter, g.
+    pub predicted_g: f64,
+    /// 95 % prediction interval, low, g.
+    pub low_g: f64,
+    /// 95 % prediction interval, high, g.
+    pub high_g: f64,
+    /// Unsegmented sum-of-columns volume (figure 11), L.
+    pub unsegmented_volume_l: f64,
+}
+
+/// The same fit on the unsegmented change cloud (report figure 11).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Unsegmented {
+    /// The line on the unsegmented training volumes (`None`: could not be fitted).
+    pub fit: Option<LinearFit>,
+    /// Why not, when `fit` is `None`.
+    pub reason: Option<String>,
+    /// R², RMSE on the training samples.
+    pub train: Metrics,
+    /// R², RMSE on the test samples.
+    pub test: Metrics,
+}
+
+/// Everything one calibration run decides and measures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// The chosen hyper-parameters.
+    pub params: Candidate,
+    /// The line, its standard errors and its volume range.
+    #[serde(flatten)]
+    pub fit: LinearFit,
+    /// The chosen candidate's LOOCV RMSE, g.
+    pub loocv_rmse_g: f64,
+    /// R², RMSE on the training samples.
+    pub train: Metrics,
+    /// R², RMSE on the test samples.
+    pub test: Metrics,
+    /// The figure-11 comparison.
+    pub unsegmented: Unsegmented,
+    /// Every sample used, in input order.
+    pub samples: Vec<SampleFit>,
+    /// Every candidate's score, in grid order.
+    pub candidates: Vec<CandidateScore>,
+}
+
+/// Search, fit and test. `table` holds the volumes of `obs` (same order) under the grid
+/// `params`; `unsegmented_l` their unsegmented sum-of-columns volumes.
+///
+/// # Errors
+/// [`Error::Calibration`] with the reason: too few training samples, no candidate could be
+/// cross-validated (volumes equal), or every candidate's line falls.
+pub fn calibrate(
+    obs: &[Observation],
+    table: &VolumeTable,
+    unsegmented_l: &[f64],
+    params: &SearchParams,
+) -> Result<Calibration> {
+    if table.n_samples != obs.len() || unsegmented_l.len() != obs.len() {
+        return Err(Error::Calibration(format!(
+            "{} samples but {} measured volumes",
+            obs.len(),
+            table.n_samples
+        )));
+    }
+    let train: Vec<usize> = (0..obs.len())
+        .filter(|&i| obs[i].role == Role::Train)
+        .collect();
+    let test: Vec<usize> = (0..obs.len())
+        .filter(|&i| obs[i].role == Role::Test)
+        .collect();
+    if train.len() < 3 {
+        return Err(Error::Calibration(format!(
+            "{} training samples; the search and the fit need at least 3",
+            train.len()
+        )));
+    }
+    let pick = |idx: &[usize], v: &[f64]| -> Vec<f64> { idx.iter().map(|&i| v[i]).collect() };
+    let dry: Vec<f64> = obs.iter().map(|o| o.dry_g).collect();
+    let dry_train = pick(&train, &dry);
+    let dry_test = pick(&test, &dry);
+
+    let candidates = search::score_candidates(params, table, &train, &dry_train);
+    let Some(best) = search::best(&candidates) else {
+        let any_cv = candidates.iter().any(|c| c.loocv_rmse_g.is_some());
+        return Err(Error::Calibration(if any_cv {
+            "every candidate's line falls (more volume, less dry matter): the segmentation \
+             does not find the removed plants; check the sample bags"
+                .into()
+        } else {
+            "no candidate can be cross-validated: the training volumes are equal (or all but \
+             one are) under every segmentation"
+                .into()
+        }));
+    };
+    let chosen = best.candidate;
+    let loocv_rmse_g = best.loocv_rmse_g.unwrap_or(f64::NAN);
+    let volumes = table.column(&chosen).ok_or_else(|| {
+        Error::Calibration("the chosen candidate is not on the volume table".into())
+    })?;
+    let fit = LinearFit::fit(&pick(&train, &volumes), &dry_train)?;
+    if !(fit.slope > 0.0) {
+        // Eligible candidates have rising lines; this guards the invariant.
+        return Err(Error::Calibration(format!(
+            "the fitted slope is {} g/L; a calibration must rise",
+            fit.slope
+        )));
+    }
+    let train_m = fit.evaluate(&pick(&train, &volumes), &dry_train);
+    let test_m = fit.evaluate(&pick(&test, &volumes), &dry_test);
+
+    let unseg_fit = LinearFit::fit(&pick(&train, unsegmented_l), &dry_train);
+    let unsegmented = match unseg_fit {
+        Ok(f) => Unsegmented {
+            train: f.evaluate(&pick(&train, unsegmented_l), &dry_train),
+            test: f.evaluate(&pick(&test, unsegmented_l), &dry_test),
+            fit: Some(f),
+            reason: None,
+        },
+        Err(e) => Unsegmented {
+            fit: None,
+            reason: Some(e.to_string()),
+            train: super::ols::metrics(&[], &[]),
+            test: super::ols::metrics(&[], &[]),
+        },
+    };
+
+    let samples = obs
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            let Interval { mean, low, high } = fit.prediction_interval(volumes[i]);
+            SampleFit {
+                sample_id: o.sample_id.clone(),
+                date: o.date,
+                role: o.role,
+                volume_l: volumes[i],
+                dry_g: o.dry_g,
+                predicted_g: mean,
+                low_g: low,
+                high_g: high,
+                unsegmented_volume_l: unsegmented_l[i],
+            }
+        })
+        .collect();
+    Ok(Calibration {
+        params: chosen,
+        fit,
+        loocv_rmse_g,
+        train: train_m,
+        test: test_m,
+        unsegmented,
+        samples,
+        candidates,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibration::search::{SampleVolumes, Selection, VolumeMethod, measure};
+
+    fn obs(n: usize, test_from: usize, dry: impl Fn(usize) -> f64) -> Vec<Observation> {
+        (0..n)
+            .map(|i| Observation {
+                sample_id: format!("S{i:02}"),
+                date: NaiveDate::from_ymd_opt(2021, 8, if i < test_from { 11 } else { 16 })
+                    .unwrap(),
+                dry_g: dry(i),
+                role: if i < test_from {
+                    Role::Train
+                } else {
+                    Role::Test
+                },
+            })
+            .collect()
+    }
+
+    fn small_grid() -> SearchParams {
+        SearchParams {
+            exgr_th: vec![0.0, 0.1],
+            c_th: vec![1.0, 100.0],
+            ..SearchParams::default()
+        }
+    }
+
+    #[test]
+    fn fits_the_chosen_candidate_and_tests_on_held_out_samples() {
+        let truth: Vec<f64> = (0..12).map(|i| 0.3 + 0.15 * i as f64).collect();
+        let o = obs(12, 8, |i| 4.0 + 50.0 * truth[i]);
+        let p = small_grid();
+        let t = truth.clone();
+        let table = measure(&p, 12, move |i, e, sels: &[Selection]| {
+            sels.iter()
+                .map(|s| {
+                    let noise = if e == 0.1 && s.c_th == 100.0 {
+                        0.0
+                    } else {
+                        0.02 * (i % 3) as f64
+                    };
+                    SampleVolumes {
+                        sum_of_columns_l: t[i] + noise,
+                        convex_hull_l: 2.0 * t[i] + 0.1 * (i % 2) as f64,
+                    }
+                })
+                .collect()
+        })
+        .unwrap();
+        let unseg: Vec<f64> = truth.iter().map(|v| 1.2 * v + 0.01).collect();
+        let c = calibrate(&o, &table, &unseg, &p).unwrap();
+        assert_eq!(c.params.exgr_th, 0.1);
+        assert_eq!(c.params.c_th, 100.0);
+        assert_eq!(c.params.volume_method, VolumeMethod::SumOfColumns);
+        assert!((c.fit.slope - 50.0).abs() < 1e-9 && (c.fit.intercept - 4.0).abs() < 1e-9);
+        assert_eq!((c.train.n, c.test.n), (8, 4));
+        assert!(c.test.rmse_g.unwrap() < 1e-9);
+        // The fitted volume range is the training range only.
+        assert!((c.fit.x_max - truth[7]).abs() < 1e-12);
+        let u = c.unsegmented.fit.as_ref().unwrap();
+        assert!((u.slope - 50.0 / 1.2).abs() < 1e-9);
+        assert_eq!(c.samples.len(), 12);
+        assert_eq!(c.samples[9].role, Role::Test);
+        assert!(c.samples[9].low_g <= c.samples[9].predicted_g);
+    }
+
+    #[test]
+    fn refuses_too_few_equal_or_falling() {
+        let p = small_grid();
+        let flat = |_: usize, _: f64, sels: &[Selection]| {
+            vec![
+                SampleVolumes {
+                    sum_of_columns_l: 1.0,
+                    convex_hull_l: 1.0
+                };
+                sels.len()
+            ]
+        };
+        let o = obs(5, 2, |i| 10.0 + i as f64);
+        let table = measure(&p, 5, flat).unwrap();
+        let e = calibrate(&o, &table, &[1.0; 5], &p).unwrap_err();
+        assert!(e.to_string().contains("at least 3"), "{e}");
+
+        let o = obs(5, 5, |i| 10.0 + i as f64);
+        let e = calibrate(&o, &table, &[1.0; 5], &p).unwrap_err();
+        assert!(e.to_string().contains("equal"), "{e}");
+
+        let falling = |i: usize, _: f64, sels: &[Selection]| {
+            vec![
+                SampleVolumes {
+                    sum_of_columns_l: i as f64,
+                    convex_hull_l: i as f64
+                };
+                sels.len()
+            ]
+        };
+        let table = measure(&p, 5, falling).unwrap();
+        let o = obs(5, 5, |i| 50.0 - 3.0 * i as f64);
+        let e = calibrate(&o, &table, &[1.0; 5], &p).unwrap_err();
+        assert!(e.to_string().contains("falls"), "{e}");
+    }
+}
