@@ -44,7 +44,7 @@ pub fn residuals(x: &[f64], y: &[f64]) -> Option<Vec<f64>> {
         let h = 1.0 / nf + dx * dx / fit.sxx;
         let one_minus_h = 1.0 - h;
         // h → 1 means the other n−1 volumes are all equal: the refit has no slope.
-        if !(one_minus_h > 1e-9) {
+        if one_minus_h.is_nan() || one_minus_h <= 1e-9 {
             return None;
         }
         out.push((yi - fit.predict(*xi)) / one_minus_h);

@@ -166,7 +166,7 @@ pub fn calibrate(
         Error::Calibration("the chosen candidate is not on the volume table".into())
     })?;
     let fit = LinearFit::fit(&pick(&train, &volumes), &dry_train)?;
-    if !(fit.slope > 0.0) {
+    if fit.slope.is_nan() || fit.slope <= 0.0 {
         // Eligible candidates have rising lines; this guards the invariant.
         return Err(Error::Calibration(format!(
             "the fitted slope is {} g/L; a calibration must rise",

@@ -122,7 +122,7 @@ impl LinearFit {
         let x_min = x.iter().copied().fold(f64::INFINITY, f64::min);
         let x_max = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         // Relative test: volumes equal up to rounding carry no slope information.
-        if !(sxx > 0.0) || (x_max - x_min) <= 1e-12 * x_max.abs().max(x_min.abs()) {
+        if sxx <= 0.0 || (x_max - x_min) <= 1e-12 * x_max.abs().max(x_min.abs()) {
             return Err(Error::Calibration(format!(
                 "all {n} training volumes are equal ({x_min} L); the slope is undetermined"
             )));

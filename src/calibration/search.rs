@@ -330,7 +330,7 @@ mod tests {
         // 10^(12/5) ≈ 251 and 10^(13/5) ≈ 398 bracket the report's optimum C_th = 282.
         assert!((p.c_th[12] - 251.188_643_150_958).abs() < 1e-9);
         assert!(
-            (p.c_th[16] - 1584.893_192_461_113_5).abs() < 1e-9,
+            (p.c_th[16] - 1_584.893_192_461_113_5).abs() < 1e-9,
             "1585 = 10^3.2"
         );
         assert_eq!(p.candidates().len(), 5 * 17 * 2 * 2);
