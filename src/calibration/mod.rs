@@ -30,6 +30,7 @@ pub mod apply;
 pub mod loocv;
 pub mod model;
 pub mod ols;
+pub mod samples;
 pub mod search;
 pub mod stats;
 
