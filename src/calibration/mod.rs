@@ -33,6 +33,7 @@ pub mod ols;
 pub mod samples;
 pub mod search;
 pub mod stats;
+pub mod store;
 
 use serde::{Deserialize, Serialize};
 
