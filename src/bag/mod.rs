@@ -3,6 +3,8 @@
 //! - [`cdr`]: the XCDR1 byte cursor (LE and BE, alignment from byte 4).
 //! - [`ros`]: `Image`, `CameraInfo`, `NavSatFix` with their `ros2msg` schemas.
 //! - [`topics`]: the driver's topic names, overridable.
+//! - [`gnss`]: the GNSS [`Track`]: positions and headings at a stamp.
+//! - [`read`]: [`inspect`], [`for_each_frame`], [`read_frames_at`]: frames out of a bag.
 //! - [`write`]: [`BagWriter`], what the simulator and tests write bags with.
 //!
 //! # Units
@@ -11,10 +13,17 @@
 //! [`crate::frame::DepthImage`] and millimetres (`u16`, 0 = no data) on a 16-bit topic.
 
 pub mod cdr;
+pub mod gnss;
+pub mod read;
 pub mod ros;
 pub mod topics;
 pub mod write;
 
+pub use gnss::{Track, TrackParams};
+pub use read::{
+    BagInfo, FrameInfo, IntrinsicsSource, ReadOptions, TopicInfo, for_each_frame, inspect,
+    read_frames_at,
+};
 pub use topics::Topics;
 pub use write::{BagWriter, ColorEncoding, Fix};
 

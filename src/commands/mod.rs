@@ -1,5 +1,6 @@
 //! One file per CLI verb: `run(ctx, args)` does the I/O around the library.
 
+pub mod bag_opts;
 pub mod bench;
 pub mod calibrate;
 pub mod calibrations;
