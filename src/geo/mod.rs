@@ -17,6 +17,7 @@
 //! right. [`GroundPose`] turns ground-frame xy into ENU given the camera's ENU position and
 //! heading; a mount that differs is a fixed yaw offset (`mount_yaw_rad`).
 
+pub mod geojson;
 pub mod polygon;
 
 use serde::{Deserialize, Serialize};
