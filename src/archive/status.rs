@@ -3,8 +3,8 @@
 
 use serde::Serialize;
 
+use super::Archive;
 use super::runs::RunRecord;
-use super::{Archive, migrate};
 use crate::Result;
 use crate::geo::LocalFrame;
 
@@ -176,10 +176,6 @@ impl Archive {
             unassigned_frames: one("SELECT count(*) FROM frame WHERE plot_id IS NULL")?,
             days,
             runs: self.last_runs(runs)?,
-        })
-        .map(|s: Status| {
-            debug_assert!(s.schema_version <= migrate::current_version());
-            s
         })
     }
 }

@@ -1,14 +1,155 @@
-//! `haulm ingest`.
+//! `haulm ingest [--reference] PATH...`: archive bags, files or directories (recursively,
+//! `*.mcap`). Each bag is one transaction; a failed bag is named on stderr, leaves nothing
+//! behind, and the others go on (exit 1 at the end if any failed).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use clap::Args;
 
+use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
+use crate::archive::{Archive, BagKind, IngestReport};
+use crate::{Error, Result};
 
 /// Arguments of `haulm ingest`.
 #[derive(Debug, Args)]
-pub struct IngestArgs {}
+#[command(after_help = ARCHIVE_NOTE)]
+pub struct IngestArgs {
+    /// Bags, or directories searched recursively for `*.mcap`.
+    #[arg(required = true, value_name = "PATH")]
+    pub paths: Vec<PathBuf>,
+    /// These are bare-soil reference drives: each plot's best frame (most valid depth,
+    /// closest to the plot centre) becomes its current reference (older ones are kept).
+    #[arg(long)]
+    pub reference: bool,
+}
+
+/// Every `*.mcap` under `paths` (files as given, directories recursively, sorted), skipping
+/// the archive's own store. Paths that do not exist come back as errors.
+pub fn collect_bags(paths: &[PathBuf], archive_dir: &Path) -> Vec<Result<PathBuf>> {
+    let store = std::fs::canonicalize(archive_dir.join("bags")).ok();
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut found = Vec::new();
+            walk(p, store.as_deref(), &mut found, &mut out);
+            found.sort();
+            out.extend(found.into_iter().map(Ok));
+        } else if p.exists() {
+            out.push(Ok(p.clone()));
+        } else {
+            out.push(Err(Error::io(
+                p,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or directory"),
+            )));
+        }
+    }
+    out
+}
+
+fn walk(
+    dir: &Path,
+    skip: Option<&Path>,
+    found: &mut Vec<PathBuf>,
+    errs: &mut Vec<Result<PathBuf>>,
+) {
+    if skip.is_some() && std::fs::canonicalize(dir).ok().as_deref() == skip {
+        return;
+    }
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) => return errs.push(Err(Error::io(dir, e))),
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let Ok(ft) = entry.file_type() else { continue };
+        if ft.is_dir() {
+            walk(&path, skip, found, errs);
+        } else if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        {
+            found.push(path);
+        }
+    }
+}
+
+/// Ingest one bag with the default bag reader options.
+pub fn ingest_file(archive: &mut Archive, path: &Path, kind: BagKind) -> Result<IngestReport> {
+    // TEMPORARY until the bag reader lands on main (replaced at merge).
+    archive.ingest_with(path, kind, "{}", |_| {
+        Err(Error::bag(path, "bag reader not merged yet"))
+    })
+}
 
 /// Run `haulm ingest`.
-pub fn run(_ctx: &Context, _args: IngestArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("ingest: not built yet".into()))
+pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
+    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let kind = if args.reference {
+        BagKind::Reference
+    } else {
+        BagKind::Weekly
+    };
+    let params = serde_json::json!({ "paths": args.paths, "kind": kind.as_str() });
+    let run = archive.begin_run("ingest", &params.to_string())?;
+    let bags = collect_bags(&args.paths, archive.dir());
+    let bar = ctx.progress(bags.len() as u64, "ingest");
+    let (mut new, mut already, mut failed) = (0usize, 0usize, 0usize);
+    let (mut frames, mut unassigned) = (0usize, 0usize);
+    let mut per_plot: BTreeMap<String, usize> = BTreeMap::new();
+    for bag in bags {
+        let result = bag.and_then(|p| ingest_file(&mut archive, &p, kind).map(|r| (p, r)));
+        match result {
+            Ok((p, r)) if r.already_archived => {
+                already += 1;
+                bar.suspend(|| ctx.info(format!("{}: already archived", p.display())));
+            }
+            Ok((p, r)) => {
+                new += 1;
+                frames += r.frames;
+                unassigned += r.unassigned;
+                for (k, v) in &r.frames_per_plot {
+                    *per_plot.entry(k.clone()).or_insert(0) += v;
+                }
+                bar.suspend(|| {
+                    ctx.detail(format!(
+                        "{}: {} frames, {} over no plot{}",
+                        p.display(),
+                        r.frames,
+                        r.unassigned,
+                        if r.references_set.is_empty() {
+                            String::new()
+                        } else {
+                            format!("; reference for {}", r.references_set.join(", "))
+                        }
+                    ))
+                });
+            }
+            Err(e) => {
+                failed += 1;
+                bar.suspend(|| eprintln!("error: {e}"));
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let outcome = if failed == 0 {
+        "ok".to_string()
+    } else {
+        format!("{failed} of {} failed", new + already + failed)
+    };
+    archive.finish_run(run, &outcome)?;
+    ctx.info(format!(
+        "ingest: {new} new, {already} already archived, {failed} failed; {frames} frames \
+         ({unassigned} over no plot)"
+    ));
+    for (plot, n) in &per_plot {
+        ctx.info(format!("  {plot}: {n} frames"));
+    }
+    Ok(if failed == 0 {
+        Outcome::Success
+    } else {
+        Outcome::SomeFailed
+    })
 }

@@ -1,14 +1,125 @@
-//! `haulm plots`.
+//! `haulm plots import|list`.
 
-use clap::Args;
+use std::path::PathBuf;
 
+use clap::{Args, Subcommand};
+
+use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
+use crate::archive::Archive;
+use crate::archive::plots::ImportOptions;
+use crate::geo::geojson::DEFAULT_ID_PROPERTY;
 
 /// Arguments of `haulm plots`.
 #[derive(Debug, Args)]
-pub struct PlotsArgs {}
+#[command(after_help = ARCHIVE_NOTE)]
+pub struct PlotsArgs {
+    /// What to do with plots.
+    #[command(subcommand)]
+    pub action: PlotsAction,
+}
+
+/// `haulm plots` actions.
+#[derive(Debug, Subcommand)]
+pub enum PlotsAction {
+    /// Import a GeoJSON FeatureCollection of Polygons in WGS84 (lon, lat). Re-importing the
+    /// same file changes nothing; a changed polygon needs --replace.
+    Import(ImportArgs),
+    /// List the archived plots.
+    List(ListArgs),
+}
+
+/// Arguments of `haulm plots import`.
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// The GeoJSON file.
+    pub file: PathBuf,
+    /// The feature property holding each plot's id.
+    #[arg(long, value_name = "NAME", default_value = DEFAULT_ID_PROPERTY)]
+    pub id_property: String,
+    /// Replace the polygon of plots already archived (their frames are re-assigned).
+    #[arg(long)]
+    pub replace: bool,
+}
+
+/// Arguments of `haulm plots list`.
+#[derive(Debug, Args)]
+pub struct ListArgs {
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// Run `haulm plots`.
-pub fn run(_ctx: &Context, _args: PlotsArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("plots: not built yet".into()))
+pub fn run(ctx: &Context, args: PlotsArgs) -> crate::Result<Outcome> {
+    match args.action {
+        PlotsAction::Import(a) => import(ctx, a),
+        PlotsAction::List(a) => list(ctx, a),
+    }
+}
+
+fn import(ctx: &Context, a: ImportArgs) -> crate::Result<Outcome> {
+    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let params = serde_json::json!({
+        "file": a.file, "id_property": a.id_property, "replace": a.replace
+    });
+    let run = archive.begin_run("plots import", &params.to_string())?;
+    let opts = ImportOptions {
+        id_property: a.id_property,
+        replace: a.replace,
+    };
+    match archive.import_plots(&a.file, &opts) {
+        Ok(r) => {
+            let mut parts = vec![format!("{} added", r.added.len())];
+            if !r.replaced.is_empty() {
+                parts.push(format!(
+                    "{} replaced ({} frames re-assigned)",
+                    r.replaced.len(),
+                    r.frames_reassigned
+                ));
+            }
+            if !r.renamed.is_empty() {
+                parts.push(format!("{} renamed", r.renamed.len()));
+            }
+            parts.push(format!("{} unchanged", r.unchanged.len()));
+            let summary = format!("plots {}: {}", a.file.display(), parts.join(", "));
+            archive.finish_run(run, "ok")?;
+            if r.field_created
+                && let Some(f) = archive.field_frame()?
+            {
+                ctx.info(format!(
+                    "field frame fixed at {:.7}°N {:.7}°E",
+                    f.lat0_deg, f.lon0_deg
+                ));
+            }
+            ctx.info(summary);
+            Ok(Outcome::Success)
+        }
+        Err(e) => {
+            archive.finish_run(run, &format!("error: {e}"))?;
+            Err(e)
+        }
+    }
+}
+
+fn list(ctx: &Context, a: ListArgs) -> crate::Result<Outcome> {
+    let archive = Archive::open(&ctx.archive_dir)?;
+    let plots = archive.plots()?;
+    if a.json {
+        let text = serde_json::to_string_pretty(&plots)
+            .map_err(|e| crate::Error::Other(format!("cannot encode plots: {e}")))?;
+        println!("{text}");
+    } else {
+        println!(
+            "{:<12} {:<24} {:<8} {:>10}",
+            "id", "name", "role", "area_m2"
+        );
+        for p in &plots {
+            println!(
+                "{:<12} {:<24} {:<8} {:>10.2}",
+                p.id, p.name, p.role, p.area_m2
+            );
+        }
+    }
+    Ok(Outcome::Success)
 }
