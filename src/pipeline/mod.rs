@@ -1,1 +1,333 @@
-//! pipeline (being built).
+//! The report's pipeline, sections 3.1–3.4: two frames in, a change cloud and its volume out.
+//!
+//! ```text
+//!  Frame ─cloud (Eq. 1–3, 4–6)─► Cloud ─ground (3.1.1)─► Prepared      (per frame: prepare)
+//!  Prepared before, after ─align (3.2.1)─► resample (3.2.2) ─► subtract (3.2.3) ─► ChangeCloud
+//!  ChangeCloud ─segment (3.3)─► Segmentation ─volume (3.4)─► Volumes
+//! ```
+//!
+//! Pure: frames and parameters in; clouds, numbers and QA out; no I/O. Deterministic: the
+//! same inputs and parameters give bit-identical outputs for any thread count (parallel work
+//! is collected in a fixed order; every float sum runs sequentially in that order).
+//!
+//! Two uses:
+//! - **sample pairs** ([`run_pair`]): before/after a destructive sample, aligned from the
+//!   identity (plus the coarse search for a moving robot), the centre 1.5 m ignored;
+//! - **season pairs**: [`prepare`] once per frame, then [`change_between`] with an initial
+//!   transform from GNSS and [`AlignMask::SoilOnly`]; the caller restricts the change cloud
+//!   to its plot ([`ChangeCloud::retain_xy`]) and calls [`segment`] / [`volumes`].
+
+pub mod align;
+pub mod cloud;
+pub mod colour;
+pub mod ground;
+pub mod hull;
+pub mod keys;
+pub mod ply;
+pub mod resample;
+pub(crate) mod rng;
+pub mod segment;
+pub mod subtract;
+pub mod synthetic;
+pub mod volume;
+
+use std::time::Instant;
+
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+pub use align::{AlignMask, AlignParams, IcpReport};
+pub use cloud::{Cloud, CloudParams, CloudStats};
+pub use ground::{BandMeasure, GroundParams, GroundReport, Plane};
+pub use resample::{ColumnRule, GridCloud, ResampleParams};
+pub use segment::{Clusters, SegmentParams, Segmentation, cluster, segment, segment_clusters};
+pub use subtract::{ChangeCloud, SubtractParams};
+pub use volume::{VolumeParams, Volumes, convex_hull_volume_l, sum_of_columns_l, volumes};
+
+use crate::frame::Frame;
+use crate::{Error, Result};
+
+/// Every stage's parameters; `Default` is the report's pipeline.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PipelineParams {
+    /// Back-projection (3.1).
+    pub cloud: CloudParams,
+    /// Ground plane (3.1.1).
+    pub ground: GroundParams,
+    /// Alignment (3.2.1).
+    pub align: AlignParams,
+    /// Resampling (3.2.2).
+    pub resample: ResampleParams,
+    /// Subtraction (3.2.3).
+    pub subtract: SubtractParams,
+    /// Segmentation (3.3).
+    pub segment: SegmentParams,
+    /// Volume (3.4).
+    pub volume: VolumeParams,
+}
+
+impl PipelineParams {
+    /// Reject parameters no stage can run with (checked once, before any work).
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &str| Err(Error::Pipeline(format!("invalid parameter: {what}")));
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if !(pos(self.cloud.min_depth_m) && self.cloud.max_depth_m > self.cloud.min_depth_m) {
+            return bad("cloud: need 0 < min_depth_m < max_depth_m");
+        }
+        let g = &self.ground;
+        if !(g.band_min_m.is_finite() && g.band_max_m > g.band_min_m) {
+            return bad("ground: need band_min_m < band_max_m");
+        }
+        if !pos(g.inlier_m) || g.iterations == 0 || g.score_points == 0 {
+            return bad("ground: inlier_m, iterations and score_points must be positive");
+        }
+        let a = &self.align;
+        if !pos(a.voxel_m) || !pos(a.max_correspondence_m) || a.coarse_search_m < 0.0 {
+            return bad("align: voxel_m and max_correspondence_m must be positive");
+        }
+        if !pos(self.resample.delta_m) {
+            return bad("resample: delta_m must be positive");
+        }
+        if !pos(self.subtract.link_radius_m) {
+            return bad("subtract: link_radius_m must be positive");
+        }
+        let s = &self.segment;
+        if !s.dexgr_th.is_finite() || !(s.cluster_radius_cells >= 0.0) || s.hull_margin_m < 0.0 {
+            return bad("segment: dexgr_th finite, cluster_radius_cells and hull_margin_m ≥ 0");
+        }
+        Ok(())
+    }
+}
+
+/// A frame made ready for differencing: its cloud in its own ground frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prepared {
+    /// The cloud, ground frame (z up, origin on the ground under the camera).
+    pub cloud: Cloud,
+    /// The ground fit and camera → ground transform.
+    pub ground: GroundReport,
+    /// What back-projection kept.
+    pub stats: CloudStats,
+    /// Wall time of back-projection and ground fit, ms.
+    pub stages_ms: Vec<(String, f64)>,
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Sections 3.1–3.1.1: back-project, colour, fit the ground, move to the ground frame.
+pub fn prepare(frame: &Frame, p: &PipelineParams) -> Result<Prepared> {
+    let t = Instant::now();
+    let (mut cloud, stats) = cloud::back_project(frame, &p.cloud)?;
+    let t_cloud = ms_since(t);
+    let t = Instant::now();
+    let ground = ground::fit_ground(&cloud, &p.ground)?;
+    let t_ground = ms_since(t);
+    let t = Instant::now();
+    cloud.transform(&ground.isometry());
+    let t_level = ms_since(t);
+    Ok(Prepared {
+        cloud,
+        ground,
+        stats,
+        stages_ms: vec![
+            ("cloud".into(), t_cloud),
+            ("ground".into(), t_ground),
+            ("level".into(), t_level),
+        ],
+    })
+}
+
+/// Point counts along a pair's pipeline.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counts {
+    /// Points of the "before" cloud.
+    pub before_points: usize,
+    /// Points of the "after" cloud.
+    pub after_points: usize,
+    /// "Before" pixels without valid depth.
+    pub before_invalid_depth: usize,
+    /// "After" pixels without valid depth.
+    pub after_invalid_depth: usize,
+    /// "Before" points on the δ grid (after the column rule and the other cloud's limits).
+    pub before_resampled: usize,
+    /// "After" points on the δ grid.
+    pub after_resampled: usize,
+    /// Linked points: the change cloud.
+    pub change_points: usize,
+    /// Points above the ΔExGR threshold.
+    pub thresholded_points: usize,
+    /// Segmented points.
+    pub segmented_points: usize,
+}
+
+/// What [`change_between`] gives besides the change cloud.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChangeDetail {
+    /// Resampled point counts (before, after).
+    pub resampled: (usize, usize),
+    /// Wall time per stage, ms.
+    pub stages_ms: Vec<(String, f64)>,
+}
+
+/// Sections 3.2.1–3.2.3: align `before` onto `after` from `init_after_from_before`, resample
+/// both to the δ grid, subtract. The change cloud is in `after`'s ground frame.
+pub fn change_between(
+    before: &Prepared,
+    after: &Prepared,
+    init_after_from_before: &Isometry3<f64>,
+    mask: AlignMask,
+    p: &PipelineParams,
+) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    let t = Instant::now();
+    let icp = align::align(&before.cloud, &after.cloud, init_after_from_before, mask, &p.align)?;
+    let t_align = ms_since(t);
+
+    let t = Instant::now();
+    let mut moved = before.cloud.clone();
+    moved.transform(&icp.isometry());
+    let d = p.resample.delta_m;
+    let (lim_before, lim_after) = (resample::xy_limits(&moved, d), resample::xy_limits(&after.cloud, d));
+    let (gb, ga) = rayon::join(
+        || resample::resample(&moved, lim_after, &p.resample),
+        || resample::resample(&after.cloud, lim_before, &p.resample),
+    );
+    let t_resample = ms_since(t);
+
+    let t = Instant::now();
+    let change = subtract::subtract(&gb, &ga, &p.subtract);
+    let t_subtract = ms_since(t);
+    Ok((
+        change,
+        icp,
+        ChangeDetail {
+            resampled: (gb.len(), ga.len()),
+            stages_ms: vec![
+                ("align".into(), t_align),
+                ("resample".into(), t_resample),
+                ("subtract".into(), t_subtract),
+            ],
+        },
+    ))
+}
+
+/// A sample pair through the whole pipeline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairResult {
+    /// The change cloud (after's ground frame).
+    pub change: ChangeCloud,
+    /// The segmented plant.
+    pub segmentation: Segmentation,
+    /// Its volumes.
+    pub volumes: Volumes,
+    /// Alignment QA.
+    pub icp: IcpReport,
+    /// Ground QA of "before".
+    pub ground_before: GroundReport,
+    /// Ground QA of "after".
+    pub ground_after: GroundReport,
+    /// Point counts.
+    pub counts: Counts,
+    /// Wall time per stage, ms (prepare stages summed over both frames, which run in
+    /// parallel).
+    pub stages_ms: Vec<(String, f64)>,
+}
+
+/// Sample mode: the whole pipeline on a before/after pair, from the identity, the centre
+/// ignored (section 3.2.1).
+pub fn run_pair(before: &Frame, after: &Frame, p: &PipelineParams) -> Result<PairResult> {
+    run_pair_full(before, after, p).map(|r| r.0)
+}
+
+/// [`run_pair`], also returning both prepared frames (for dumps).
+pub fn run_pair_full(
+    before: &Frame,
+    after: &Frame,
+    p: &PipelineParams,
+) -> Result<(PairResult, Prepared, Prepared)> {
+    p.validate()?;
+    let t0 = Instant::now();
+    let (b, a) = rayon::join(|| prepare(before, p), || prepare(after, p));
+    let (b, a) = (b?, a?);
+    let t_prepare = ms_since(t0);
+    let mask = AlignMask::ExcludeCentre {
+        radius_m: p.align.sample_centre_radius_m,
+    };
+    let (change, icp, detail) = change_between(&b, &a, &Isometry3::identity(), mask, p)?;
+    let t = Instant::now();
+    let segmentation = segment(&change, &p.segment);
+    let t_segment = ms_since(t);
+    let t = Instant::now();
+    let volumes = volumes(&change, &segmentation, &p.volume);
+    let t_volume = ms_since(t);
+
+    let mut stages_ms: Vec<(String, f64)> = b
+        .stages_ms
+        .iter()
+        .zip(&a.stages_ms)
+        .map(|(x, y)| (x.0.clone(), x.1 + y.1))
+        .collect();
+    stages_ms.push(("prepare (wall, both frames)".into(), t_prepare));
+    stages_ms.extend(detail.stages_ms.iter().cloned());
+    stages_ms.push(("segment".into(), t_segment));
+    stages_ms.push(("volume".into(), t_volume));
+    stages_ms.push(("total".into(), ms_since(t0)));
+    let counts = Counts {
+        before_points: b.stats.points,
+        after_points: a.stats.points,
+        before_invalid_depth: b.stats.invalid_depth,
+        after_invalid_depth: a.stats.invalid_depth,
+        before_resampled: detail.resampled.0,
+        after_resampled: detail.resampled.1,
+        change_points: change.len(),
+        thresholded_points: segmentation.thresholded,
+        segmented_points: segmentation.selected.len(),
+    };
+    let result = PairResult {
+        change,
+        segmentation,
+        volumes,
+        icp,
+        ground_before: b.ground.clone(),
+        ground_after: a.ground.clone(),
+        counts,
+        stages_ms,
+    };
+    Ok((result, b, a))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_match_report() {
+        let p = PipelineParams::default();
+        assert_eq!((p.ground.band_min_m, p.ground.band_max_m), (1.6, 1.8)); // 3.1.1
+        assert_eq!(p.ground.soil_exgr_below, 0.0); // 3.1.1, Eq. 6
+        assert_eq!(p.align.voxel_m, 0.027); // 3.2.1
+        assert_eq!(2.0 * p.align.sample_centre_radius_m, 1.5); // 3.2.1
+        assert_eq!(p.resample.delta_m, 0.003); // 3.2.2
+        assert_eq!(p.subtract.link_radius_m, 0.003); // 3.2.3
+        assert_eq!(p.segment.dexgr_th, 0.1); // 4.1
+        assert_eq!(p.segment.c_th, 282); // 4.1
+        assert!((p.segment.cluster_radius_cells * 3.0 - 27f64.sqrt()).abs() < 1e-12); // 3.3
+        assert!(p.segment.include_small); // 4.2
+        assert!(p.validate().is_ok());
+    }
+
+    #[test]
+    fn params_round_trip_toml_and_reject_unknown_keys() {
+        let p = PipelineParams::default();
+        let s = toml::to_string(&p).unwrap();
+        let back: PipelineParams = toml::from_str(&s).unwrap();
+        assert_eq!(back, p);
+        let partial: PipelineParams = toml::from_str("[segment]\nc_th = 10\n").unwrap();
+        assert_eq!(partial.segment.c_th, 10);
+        assert_eq!(partial.ground, GroundParams::default());
+        assert!(toml::from_str::<PipelineParams>("[segment]\ncth = 10\n").is_err());
+        assert!(toml::from_str::<PipelineParams>("[segmnt]\n").is_err());
+    }
+}

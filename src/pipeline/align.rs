@@ -1,0 +1,444 @@
+//! Aligning "before" (moving) onto "after" (fixed) (report section 3.2.1).
+//!
+//! # Method
+//!
+//! 1. Mask ([`AlignMask`]): a sample pair ignores the centre 1.5 m of each cloud (the removed
+//!    plant must not pull the fit; section 3.2.1); a season pair, where the plants grow
+//!    everywhere, uses soil points only (ExGR < 0).
+//! 2. Both clouds are averaged on a 27 mm voxel grid (3.2.1): the centroid of each occupied
+//!    voxel, so ICP runs on ~10⁴ points instead of ~5·10⁵.
+//! 3. Coarse alignment (*decision*: not in the report). The report's ICP starts at the
+//!    identity, which only works when the robot stood still (11 August). A moving robot
+//!    (16 August) sees the plant from viewpoints tens of centimetres apart, outside ICP's
+//!    basin. So, from the caller's initial transform (identity for sample pairs, GNSS for the
+//!    season), an exhaustive search over xy shifts (±`coarse_search_m`, one voxel steps)
+//!    matches the two clouds' height rasters under a truncated quadratic cost, and the best
+//!    shift is used only if it beats the initial transform clearly.
+//! 4. ICP (Besl & McKay, 1992), point-to-point: nearest neighbours in the fixed cloud through
+//!    a kiddo k-d tree, pairs farther than `max_correspondence_m` rejected, the rigid update by
+//!    Kabsch/SVD. It stops when an update moves less than `stop_translation_m` and
+//!    `stop_rotation_rad`, or after `max_iterations`.
+//! 5. Keep the best: every transform visited (initial, coarse, each iterate) is scored with
+//!    the same truncated cost; the best one is returned, so ICP never makes a good initial
+//!    alignment worse.
+//!
+//! # Frames and units
+//!
+//! Both clouds in their own ground frames (metres). The transform maps "before" ground
+//! coordinates to "after" ground coordinates.
+//!
+//! # Determinism
+//!
+//! Neighbour queries run in parallel but are collected in point order; every sum runs
+//! sequentially in that order.
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::cloud::{Cloud, apply};
+use super::keys::{KeyMap, cell, key_map};
+use crate::{Error, Result};
+
+/// Which points take part in the alignment.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AlignMask {
+    /// Ignore points within `radius_m` of the camera's nadir in xy (sample pairs: the centre
+    /// 1.5 m of section 3.2.1 is `radius_m = 0.75`).
+    ExcludeCentre {
+        /// Radius of the ignored disc, metres.
+        radius_m: f64,
+    },
+    /// Soil points only (ExGR < 0): season pairs, where the plants are what changes.
+    SoilOnly,
+    /// Every point.
+    All,
+}
+
+impl AlignMask {
+    fn keeps(&self, p: [f64; 3], exgr: f32) -> bool {
+        match *self {
+            AlignMask::ExcludeCentre { radius_m } => p[0] * p[0] + p[1] * p[1] >= radius_m * radius_m,
+            AlignMask::SoilOnly => exgr < 0.0,
+            AlignMask::All => true,
+        }
+    }
+}
+
+/// Alignment parameters (section 3.2.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AlignParams {
+    /// Averaging-grid cell (3.2.1), metres. Default 0.027.
+    pub voxel_m: f64,
+    /// Radius ignored around the nadir for sample pairs (3.2.1, "the centre 1.5 m"), metres.
+    /// Default 0.75.
+    pub sample_centre_radius_m: f64,
+    /// ICP iterations at most (3.2.1 "maximum number of iterations"; none given). Default 50.
+    pub max_iterations: usize,
+    /// Correspondences farther apart are rejected, metres (not in the report). Default 0.05.
+    pub max_correspondence_m: f64,
+    /// Stop when an update translates less than this (3.2.1 "sufficiently small"), metres.
+    /// Default 1e-5.
+    pub stop_translation_m: f64,
+    /// Stop when an update rotates less than this, radians. Default 1e-5.
+    pub stop_rotation_rad: f64,
+    /// Run the coarse xy search before ICP (see the module docs). Default true.
+    pub coarse: bool,
+    /// Half-width of the coarse search, metres. Default 0.5.
+    pub coarse_search_m: f64,
+    /// The coarse shift replaces the initial transform only if its cost is below this
+    /// fraction of the initial cost. Default 0.8.
+    pub coarse_accept_ratio: f64,
+}
+
+impl Default for AlignParams {
+    fn default() -> Self {
+        AlignParams {
+            voxel_m: 0.027,
+            sample_centre_radius_m: 0.75,
+            max_iterations: 50,
+            max_correspondence_m: 0.05,
+            stop_translation_m: 1e-5,
+            stop_rotation_rad: 1e-5,
+            coarse: true,
+            coarse_search_m: 0.5,
+            coarse_accept_ratio: 0.8,
+        }
+    }
+}
+
+/// The alignment's result and QA.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IcpReport {
+    /// Before-ground → after-ground, row-major homogeneous.
+    pub transform: [[f64; 4]; 4],
+    /// ICP iterations run.
+    pub iterations: usize,
+    /// Fraction of moving voxels with a fixed voxel within `max_correspondence_m`.
+    pub fitness: f64,
+    /// RMS distance of those pairs, metres.
+    pub inlier_rmse_m: f64,
+    /// Whether ICP stopped on a small update (not on the iteration limit).
+    pub converged: bool,
+    /// Moving voxels used.
+    pub points_used: usize,
+    /// Whether the returned transform scores better than the initial one.
+    pub improved_over_init: bool,
+    /// The coarse search's xy shift on top of the initial transform (zero if not used).
+    pub coarse_shift_m: [f64; 2],
+    /// Fitness of the initial transform.
+    pub initial_fitness: f64,
+    /// Inlier RMSE of the initial transform, metres.
+    pub initial_rmse_m: f64,
+}
+
+impl IcpReport {
+    /// The transform as an isometry.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        to_isometry(&self.transform)
+    }
+}
+
+pub(crate) fn to_isometry(t: &[[f64; 4]; 4]) -> Isometry3<f64> {
+    let r = Matrix3::new(
+        t[0][0], t[0][1], t[0][2], t[1][0], t[1][1], t[1][2], t[2][0], t[2][1], t[2][2],
+    );
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    Isometry3::from_parts(Translation3::new(t[0][3], t[1][3], t[2][3]), rot)
+}
+
+pub(crate) fn to_rows(iso: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let m = iso.to_homogeneous();
+    let mut t = [[0.0; 4]; 4];
+    for (i, row) in t.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = m[(i, j)];
+        }
+    }
+    t
+}
+
+/// Centroids of the occupied `voxel`-sized cells of the masked points, in key order.
+pub fn voxel_average(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]> {
+    let mut acc: KeyMap<[i64; 3], ([f64; 3], u32)> = key_map(cloud.len() / 16 + 16);
+    for (p, &e) in cloud.xyz.iter().zip(&cloud.exgr) {
+        if !mask.keeps(*p, e) {
+            continue;
+        }
+        let k = [cell(p[0], 0.0, voxel), cell(p[1], 0.0, voxel), cell(p[2], 0.0, voxel)];
+        let a = acc.entry(k).or_insert(([0.0; 3], 0));
+        a.0[0] += p[0];
+        a.0[1] += p[1];
+        a.0[2] += p[2];
+        a.1 += 1;
+    }
+    let mut cells: Vec<([i64; 3], [f64; 3])> = acc
+        .into_iter()
+        .map(|(k, (s, n))| (k, s.map(|v| v / f64::from(n))))
+        .collect();
+    cells.sort_unstable_by_key(|c| c.0);
+    cells.into_iter().map(|c| c.1).collect()
+}
+
+/// Correspondence statistics of `moving` under `m` against the tree.
+struct Matches {
+    pairs: Vec<(usize, usize)>,
+    /// Σ min(d², c²) / n: the score that decides "best".
+    cost: f64,
+    fitness: f64,
+    rmse: f64,
+}
+
+fn correspond(
+    tree: &ImmutableKdTree<f64, 3>,
+    moving: &[[f64; 3]],
+    m: &nalgebra::Matrix4<f64>,
+    max_d: f64,
+) -> Matches {
+    let c2 = max_d * max_d;
+    let nn: Vec<(u64, f64)> = moving
+        .par_iter()
+        .with_min_len(1024)
+        .map(|&p| {
+            let q = apply(m, p);
+            let r = tree.query(&q).nearest_one::<SquaredEuclidean<f64>>().execute();
+            (u64::from(r.item), r.distance)
+        })
+        .collect();
+    let mut pairs = Vec::with_capacity(nn.len());
+    let (mut cost, mut sq) = (0.0, 0.0);
+    for (i, &(j, d2)) in nn.iter().enumerate() {
+        cost += d2.min(c2);
+        if d2 <= c2 {
+            pairs.push((i, j as usize));
+            sq += d2;
+        }
+    }
+    let n = moving.len().max(1) as f64;
+    Matches {
+        fitness: pairs.len() as f64 / n,
+        rmse: if pairs.is_empty() { f64::NAN } else { (sq / pairs.len() as f64).sqrt() },
+        cost: cost / n,
+        pairs,
+    }
+}
+
+/// Kabsch: the rigid transform minimising Σ‖R a + t − b‖² over the pairs.
+fn kabsch(a: &[[f64; 3]], b: &[[f64; 3]]) -> Option<Isometry3<f64>> {
+    let n = a.len();
+    if n < 3 {
+        return None;
+    }
+    let (mut ca, mut cb) = (Vector3::zeros(), Vector3::zeros());
+    for (p, q) in a.iter().zip(b) {
+        ca += Vector3::from(*p);
+        cb += Vector3::from(*q);
+    }
+    ca /= n as f64;
+    cb /= n as f64;
+    let mut h = Matrix3::zeros();
+    for (p, q) in a.iter().zip(b) {
+        h += (Vector3::from(*p) - ca) * (Vector3::from(*q) - cb).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, vt) = (svd.u?, svd.v_t?);
+    let v = vt.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let t = cb - rot * ca;
+    Some(Isometry3::from_parts(Translation3::from(t), rot))
+}
+
+/// Max-z height raster of points on `cell` cells; key → height.
+fn raster(pts: &[[f64; 3]], m: &nalgebra::Matrix4<f64>, cell_m: f64) -> KeyMap<[i64; 2], f64> {
+    let mut r: KeyMap<[i64; 2], f64> = key_map(pts.len());
+    for &p in pts {
+        let q = apply(m, p);
+        let k = [cell(q[0], 0.0, cell_m), cell(q[1], 0.0, cell_m)];
+        let h = r.entry(k).or_insert(f64::NEG_INFINITY);
+        *h = h.max(q[2]);
+    }
+    r
+}
+
+/// The coarse xy search: the shift (in whole cells) minimising the mean truncated squared
+/// height difference over overlapping raster cells, with at least a third of the moving
+/// raster overlapping. Returns (shift, cost) and the cost at zero shift.
+fn coarse_shift(
+    moving: &[[f64; 3]],
+    fixed: &[[f64; 3]],
+    init: &nalgebra::Matrix4<f64>,
+    p: &AlignParams,
+) -> Option<([f64; 2], f64, f64)> {
+    let cell_m = p.voxel_m;
+    let mv = raster(moving, init, cell_m);
+    let fx = raster(fixed, &nalgebra::Matrix4::identity(), cell_m);
+    if mv.is_empty() || fx.is_empty() {
+        return None;
+    }
+    let mut mv: Vec<([i64; 2], f64)> = mv.into_iter().collect();
+    mv.sort_unstable_by_key(|c| c.0);
+    let r = (p.coarse_search_m / cell_m).ceil() as i64;
+    let trunc2 = (4.0 * p.max_correspondence_m).powi(2);
+    let min_overlap = mv.len() / 3;
+    let shifts: Vec<(i64, i64)> = (-r..=r).flat_map(|dx| (-r..=r).map(move |dy| (dx, dy))).collect();
+    let costs: Vec<Option<f64>> = shifts
+        .par_iter()
+        .map(|&(dx, dy)| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for (k, h) in &mv {
+                if let Some(g) = fx.get(&[k[0] + dx, k[1] + dy]) {
+                    sum += ((h - g) * (h - g)).min(trunc2);
+                    n += 1;
+                }
+            }
+            (n > min_overlap.max(8)).then(|| sum / n as f64)
+        })
+        .collect();
+    let zero = costs[shifts.iter().position(|&s| s == (0, 0))?]?;
+    let (mut best, mut best_cost) = ((0, 0), zero);
+    for (s, c) in shifts.iter().zip(&costs) {
+        // Strictly better, and ties resolved by scan order: deterministic.
+        if let Some(c) = c
+            && *c < best_cost
+        {
+            best = *s;
+            best_cost = *c;
+        }
+    }
+    Some((
+        [best.0 as f64 * cell_m, best.1 as f64 * cell_m],
+        best_cost,
+        zero,
+    ))
+}
+
+/// Align `moving` ("before") onto `fixed` ("after"), starting at `init`.
+pub fn align(
+    moving: &Cloud,
+    fixed: &Cloud,
+    init: &Isometry3<f64>,
+    mask: AlignMask,
+    p: &AlignParams,
+) -> Result<IcpReport> {
+    let mv = voxel_average(moving, mask, p.voxel_m);
+    let fx = voxel_average(fixed, mask, p.voxel_m);
+    if mv.len() < 3 || fx.len() < 3 {
+        return Err(Error::Pipeline(format!(
+            "align: too few points after masking ({} before, {} after voxels)",
+            mv.len(),
+            fx.len()
+        )));
+    }
+    icp(&mv, &fx, init, p)
+}
+
+/// ICP of voxel centroids `mv` onto `fx` from `init` (coarse search first if enabled).
+pub fn icp(mv: &[[f64; 3]], fx: &[[f64; 3]], init: &Isometry3<f64>, p: &AlignParams) -> Result<IcpReport> {
+    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(fx)
+        .map_err(|e| Error::Pipeline(format!("align: k-d tree of {} points: {e}", fx.len())))?;
+    let max_d = p.max_correspondence_m;
+    let init_m = init.to_homogeneous();
+    let first = correspond(&tree, mv, &init_m, max_d);
+    let (initial_fitness, initial_rmse_m) = (first.fitness, first.rmse);
+
+    let mut start = *init;
+    let mut coarse_shift_m = [0.0, 0.0];
+    if p.coarse
+        && let Some((s, c, zero)) = coarse_shift(mv, fx, &init_m, p)
+        && c < p.coarse_accept_ratio * zero
+    {
+        let shifted = Translation3::new(s[0], s[1], 0.0) * *init;
+        let m = correspond(&tree, mv, &shifted.to_homogeneous(), max_d);
+        // The raster said so; the point score must agree before the initial guess is dropped.
+        if m.cost < first.cost {
+            start = shifted;
+            coarse_shift_m = s;
+        }
+    }
+
+    let mut best = (first.cost, *init, first.fitness, first.rmse);
+    let mut cur = start;
+    let mut converged = false;
+    let mut iterations = 0;
+    let mut m = correspond(&tree, mv, &cur.to_homogeneous(), max_d);
+    for _ in 0..p.max_iterations {
+        if m.cost < best.0 {
+            best = (m.cost, cur, m.fitness, m.rmse);
+        }
+        let cm = cur.to_homogeneous();
+        let a: Vec<[f64; 3]> = m.pairs.iter().map(|&(i, _)| apply(&cm, mv[i])).collect();
+        let b: Vec<[f64; 3]> = m.pairs.iter().map(|&(_, j)| fx[j]).collect();
+        let Some(step) = kabsch(&a, &b) else { break };
+        cur = step * cur;
+        iterations += 1;
+        m = correspond(&tree, mv, &cur.to_homogeneous(), max_d);
+        if step.translation.vector.norm() < p.stop_translation_m
+            && step.rotation.angle() < p.stop_rotation_rad
+        {
+            converged = true;
+            break;
+        }
+    }
+    if m.cost < best.0 {
+        best = (m.cost, cur, m.fitness, m.rmse);
+    }
+    let improved_over_init = best.0 < first.cost;
+    Ok(IcpReport {
+        transform: to_rows(&best.1),
+        iterations,
+        fitness: best.2,
+        inlier_rmse_m: best.3,
+        converged,
+        points_used: mv.len(),
+        improved_over_init,
+        coarse_shift_m,
+        initial_fitness,
+        initial_rmse_m,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kabsch_recovers_an_exact_transform() {
+        let a: Vec<[f64; 3]> = (0..50)
+            .map(|i| {
+                let t = i as f64;
+                [t.sin(), (1.3 * t).cos(), 0.1 * t]
+            })
+            .collect();
+        let truth = Isometry3::new(Vector3::new(0.03, -0.02, 0.01), Vector3::new(0.01, -0.02, 0.026));
+        let b: Vec<[f64; 3]> = a
+            .iter()
+            .map(|p| {
+                let q = truth * nalgebra::Point3::from(*p);
+                [q.x, q.y, q.z]
+            })
+            .collect();
+        let got = kabsch(&a, &b).unwrap();
+        assert!((got.translation.vector - truth.translation.vector).norm() < 1e-12);
+        assert!(got.rotation.angle_to(&truth.rotation) < 1e-12);
+    }
+
+    #[test]
+    fn voxel_average_takes_centroids_per_cell() {
+        let c = Cloud {
+            xyz: vec![[0.001, 0.001, 0.001], [0.003, 0.005, 0.001], [0.1, 0.1, 0.1]],
+            rgb: vec![[0; 3]; 3],
+            exgr: vec![0.5, -0.5, -0.5],
+        };
+        let v = voxel_average(&c, AlignMask::All, 0.027);
+        assert_eq!(v.len(), 2);
+        assert!((v[0][0] - 0.002).abs() < 1e-15 && (v[0][1] - 0.003).abs() < 1e-15);
+        assert_eq!(voxel_average(&c, AlignMask::SoilOnly, 0.027).len(), 2);
+        let centre = AlignMask::ExcludeCentre { radius_m: 0.05 };
+        assert_eq!(voxel_average(&c, centre, 0.027), vec![[0.1, 0.1, 0.1]]);
+    }
+}

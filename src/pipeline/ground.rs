@@ -1,0 +1,471 @@
+//! Ground plane and the camera → ground transform (report section 3.1.1).
+//!
+//! # Method
+//!
+//! 1. Candidates: soil points (ExGR < 0, Eq. 6) whose distance from the camera lies in
+//!    1.6–1.8 m. *Decision*: "distance" is the depth D (Eq. 3), not the range ‖p‖, because
+//!    the report itself calls the depth image's value "the distance from the camera" (3.1).
+//!    At 1.7 m the depth band takes soil across the whole image, the range band only a disc
+//!    of ≈ 0.6 m radius under the camera. [`BandMeasure::Range`] is the alternative.
+//! 2. MSAC (Torr & Zisserman, 2000): planes through three random candidates, scored by the
+//!    truncated quadratic cost `Σ min(e², t²)` — not by counting inliers as RANSAC does, so
+//!    among planes with similar support the tighter one wins. Hypotheses are scored on a
+//!    fixed, evenly spread subset of the candidates (cost is O(subset), not O(cloud)); the
+//!    generator is seeded, so the fit is deterministic.
+//! 3. Least-squares refinement (total least squares: centroid + smallest principal axis) on
+//!    the inliers `|e| < t` of all candidates, twice.
+//! 4. The rigid transform: the report's fixed 180° rotations about y and z (together, 180°
+//!    about x: camera (x, y, z) → (x, −y, −z)), then a translation putting the plane at z = 0.
+//!    *Decision*: by default the residual tilt is levelled too (the smallest rotation taking
+//!    the plane normal to +z), so z is height above the ground everywhere. Column volumes do
+//!    not depend on it (Cavalieri: columns along any common axis integrate the same volume),
+//!    but the season's GNSS-initialised alignment needs a z-up frame. `level = false` is the
+//!    report's literal reading: the plane's depth at the optical axis is the origin.
+//!
+//! # Frames and units
+//!
+//! Input: camera optical frame, metres. Output (ground frame): x right along image columns,
+//! y up the image (toward the direction of travel), z up, origin on the plane under the
+//! camera's optical centre.
+//!
+//! # Failure modes
+//!
+//! Too few soil points in the band, or no plane with enough support, is an error naming the
+//! counts — the frame cannot be levelled.
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::cloud::Cloud;
+use super::colour;
+use super::rng::SplitMix64;
+use crate::{Error, Result};
+
+/// How the soil band's "distance from the camera" is measured (section 3.1.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BandMeasure {
+    /// Depth along the optical axis, D = p_z (Eq. 3). The default.
+    Depth,
+    /// Euclidean range ‖p‖ from the optical centre.
+    Range,
+}
+
+/// Ground-plane parameters (section 3.1.1).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GroundParams {
+    /// Near edge of the soil band, metres from the camera (3.1.1). Default 1.6.
+    pub band_min_m: f64,
+    /// Far edge of the soil band, metres from the camera (3.1.1). Default 1.8.
+    pub band_max_m: f64,
+    /// How distance is measured for the band. Default [`BandMeasure::Depth`].
+    pub band_measure: BandMeasure,
+    /// Soil ⇔ ExGR below this (Eq. 6, 3.1.1). Default 0.
+    pub soil_exgr_below: f32,
+    /// MSAC inlier distance / cost truncation t, metres. The report gives none; 10 mm covers
+    /// the S21's depth noise at 1.7 m (σ ≈ 3–10 mm). Default 0.01.
+    pub inlier_m: f64,
+    /// MSAC hypotheses (MATLAB `pcfitplane`'s MaxNumTrials, the report's likely tool). Default 1000.
+    pub iterations: u32,
+    /// Candidates each hypothesis is scored on (an evenly spread subset). Default 4096.
+    pub score_points: usize,
+    /// Fewest band soil points for a fit. Default 200.
+    pub min_points: usize,
+    /// Smallest inlier fraction of the band accepted. Default 0.2.
+    pub min_inlier_ratio: f64,
+    /// Level the residual tilt (see the module docs). Default true.
+    pub level: bool,
+    /// Seed of the hypothesis sampling. Default 0.
+    pub seed: u64,
+}
+
+impl Default for GroundParams {
+    fn default() -> Self {
+        GroundParams {
+            band_min_m: 1.6,
+            band_max_m: 1.8,
+            band_measure: BandMeasure::Depth,
+            soil_exgr_below: 0.0,
+            inlier_m: 0.01,
+            iterations: 1000,
+            score_points: 4096,
+            min_points: 200,
+            min_inlier_ratio: 0.2,
+            level: true,
+            seed: 0,
+        }
+    }
+}
+
+/// A plane `n·p + d = 0` with unit `n`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Plane {
+    /// Unit normal.
+    pub normal: [f64; 3],
+    /// Offset d.
+    pub offset: f64,
+}
+
+impl Plane {
+    /// Signed distance of `p` from the plane.
+    #[inline]
+    pub fn distance(&self, p: [f64; 3]) -> f64 {
+        self.normal[0] * p[0] + self.normal[1] * p[1] + self.normal[2] * p[2] + self.offset
+    }
+}
+
+/// The ground fit and the transform it gives (QA for every frame).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroundReport {
+    /// The plane in the camera frame; the normal points toward the camera (offset > 0).
+    pub plane: Plane,
+    /// Soil points in the band (MSAC candidates).
+    pub band_points: usize,
+    /// Fraction of the band's points within `inlier_m` of the refined plane.
+    pub inlier_ratio: f64,
+    /// RMS distance of the inliers from the refined plane, metres.
+    pub residual_rms_m: f64,
+    /// Height of the optical centre above the plane, metres.
+    pub camera_height_m: f64,
+    /// Angle between the optical axis and the plane normal, degrees.
+    pub tilt_deg: f64,
+    /// Whether the tilt was levelled.
+    pub levelled: bool,
+    /// Camera → ground rigid transform, row-major homogeneous.
+    pub transform: [[f64; 4]; 4],
+}
+
+impl GroundReport {
+    /// The camera → ground transform as an isometry.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let t = &self.transform;
+        let r = Matrix3::new(
+            t[0][0], t[0][1], t[0][2], t[1][0], t[1][1], t[1][2], t[2][0], t[2][1], t[2][2],
+        );
+        let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+        Isometry3::from_parts(Translation3::new(t[0][3], t[1][3], t[2][3]), rot)
+    }
+}
+
+/// Plane through three points, `None` if they are (nearly) collinear.
+fn plane_through(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> Option<Plane> {
+    let u = Vector3::new(b[0] - a[0], b[1] - a[1], b[2] - a[2]);
+    let v = Vector3::new(c[0] - a[0], c[1] - a[1], c[2] - a[2]);
+    let n = u.cross(&v);
+    let len = n.norm();
+    if !(len > 1e-12 * u.norm() * v.norm()) || len == 0.0 {
+        return None;
+    }
+    let n = n / len;
+    Some(Plane {
+        normal: [n.x, n.y, n.z],
+        offset: -(n.x * a[0] + n.y * a[1] + n.z * a[2]),
+    })
+}
+
+/// Total-least-squares plane of `pts` (centroid and smallest principal axis), summed in
+/// order so the result is deterministic.
+pub fn fit_least_squares(pts: &[[f64; 3]]) -> Option<Plane> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let mut c = [0.0; 3];
+    for p in pts {
+        for k in 0..3 {
+            c[k] += p[k];
+        }
+    }
+    let c = c.map(|s| s / n);
+    let mut m = Matrix3::zeros();
+    for p in pts {
+        let d = Vector3::new(p[0] - c[0], p[1] - c[1], p[2] - c[2]);
+        m += d * d.transpose();
+    }
+    let eig = m.symmetric_eigen();
+    let (imin, _) = eig
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))?;
+    let v = eig.eigenvectors.column(imin).into_owned();
+    let v = v / v.norm();
+    if !v.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    Some(Plane {
+        normal: [v.x, v.y, v.z],
+        offset: -(v.x * c[0] + v.y * c[1] + v.z * c[2]),
+    })
+}
+
+/// MSAC on `pts` with truncation `t`, then least-squares refinement on the inliers.
+/// Returns the plane and its inlier mask.
+pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let t2 = p.inlier_m * p.inlier_m;
+    let step = (pts.len() / p.score_points.max(1)).max(1);
+    let score: Vec<[f64; 3]> = pts.iter().step_by(step).copied().collect();
+    let mut rng = SplitMix64::new(p.seed);
+    let mut best: Option<(f64, Plane)> = None;
+    for _ in 0..p.iterations {
+        let (i, j, k) = (
+            rng.below(pts.len()),
+            rng.below(pts.len()),
+            rng.below(pts.len()),
+        );
+        if i == j || j == k || i == k {
+            continue;
+        }
+        let Some(h) = plane_through(pts[i], pts[j], pts[k]) else {
+            continue;
+        };
+        // Torr & Zisserman's MSAC cost: inliers pay e², outliers a constant t².
+        let cost: f64 = score
+            .iter()
+            .map(|&q| {
+                let e = h.distance(q);
+                (e * e).min(t2)
+            })
+            .sum();
+        if best.as_ref().is_none_or(|(c, _)| cost < *c) {
+            best = Some((cost, h));
+        }
+    }
+    let (_, mut plane) = best?;
+    for _ in 0..2 {
+        let sel: Vec<[f64; 3]> = pts
+            .iter()
+            .copied()
+            .filter(|&q| plane.distance(q).abs() < p.inlier_m)
+            .collect();
+        match fit_least_squares(&sel) {
+            Some(r) => plane = r,
+            None => break,
+        }
+    }
+    let mask = pts
+        .iter()
+        .map(|&q| plane.distance(q).abs() < p.inlier_m)
+        .collect();
+    Some((plane, mask))
+}
+
+/// Fit the ground of `cloud` (camera frame) and return the camera → ground transform.
+pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
+    let band: Vec<[f64; 3]> = cloud
+        .xyz
+        .iter()
+        .zip(&cloud.exgr)
+        .filter(|&(q, &e)| {
+            let dist = match p.band_measure {
+                BandMeasure::Depth => q[2],
+                BandMeasure::Range => (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt(),
+            };
+            colour::is_soil(e, p.soil_exgr_below) && dist >= p.band_min_m && dist <= p.band_max_m
+        })
+        .map(|(q, _)| *q)
+        .collect();
+    if band.len() < p.min_points.max(3) {
+        return Err(Error::Pipeline(format!(
+            "ground: only {} soil points {}–{} m from the camera (need {})",
+            band.len(),
+            p.band_min_m,
+            p.band_max_m,
+            p.min_points
+        )));
+    }
+    let (mut plane, mask) = msac(&band, p).ok_or_else(|| {
+        Error::Pipeline(format!(
+            "ground: no plane through the {} band soil points",
+            band.len()
+        ))
+    })?;
+    let inl: Vec<f64> = band
+        .iter()
+        .zip(&mask)
+        .filter(|(_, m)| **m)
+        .map(|(q, _)| plane.distance(*q))
+        .collect();
+    let inlier_ratio = inl.len() as f64 / band.len() as f64;
+    if inlier_ratio < p.min_inlier_ratio {
+        return Err(Error::Pipeline(format!(
+            "ground: plane fits only {:.0} % of {} band soil points (need {:.0} %)",
+            100.0 * inlier_ratio,
+            band.len(),
+            100.0 * p.min_inlier_ratio
+        )));
+    }
+    let residual_rms_m = (inl.iter().map(|e| e * e).sum::<f64>() / inl.len() as f64).sqrt();
+    // Orient the normal toward the camera (the origin), so the offset is its height.
+    if plane.offset < 0.0 {
+        plane.normal = plane.normal.map(|x| -x);
+        plane.offset = -plane.offset;
+    }
+    let n = Vector3::from(plane.normal);
+    let tilt_deg = n.dot(&Vector3::new(0.0, 0.0, -1.0)).clamp(-1.0, 1.0).acos().to_degrees();
+    // Section 3.1.1's fixed 180° rotations about y then z: (x, y, z) → (x, −y, −z).
+    let flip = Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0);
+    let (r, t) = if p.level {
+        // Smallest rotation taking the flipped normal to +z; then z = n·p + d.
+        let nf = flip * n;
+        let lev = Rotation3::rotation_between(&nf, &Vector3::z())
+            .unwrap_or_else(Rotation3::identity);
+        (lev.matrix() * flip, Vector3::new(0.0, 0.0, plane.offset))
+    } else {
+        // The plane's depth on the optical axis: n_z·z + d = 0.
+        if n.z.abs() < 1e-6 {
+            return Err(Error::Pipeline(
+                "ground: plane parallel to the optical axis".into(),
+            ));
+        }
+        let d0 = -plane.offset / n.z;
+        (flip, Vector3::new(0.0, 0.0, d0))
+    };
+    let mut transform = [[0.0; 4]; 4];
+    for i in 0..3 {
+        for j in 0..3 {
+            transform[i][j] = r[(i, j)];
+        }
+        transform[i][3] = t[i];
+    }
+    transform[3][3] = 1.0;
+    Ok(GroundReport {
+        plane,
+        band_points: band.len(),
+        inlier_ratio,
+        residual_rms_m,
+        camera_height_m: plane.offset,
+        tilt_deg,
+        levelled: p.level,
+        transform,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A tilted plane with Gaussian noise plus a fraction of uniform outliers.
+    fn noisy_plane(n: usize, outliers: f64, seed: u64) -> (Vec<[f64; 3]>, Plane) {
+        let normal = Vector3::new(0.03, -0.05, -1.0).normalize();
+        let offset = 1.7;
+        let mut rng = SplitMix64::new(seed);
+        let mut pts = Vec::with_capacity(n);
+        for _ in 0..n {
+            let x = rng.unit() * 3.0 - 1.5;
+            let y = rng.unit() * 1.6 - 0.8;
+            // Solve n·p + d = 0 for z.
+            let z = -(offset + normal.x * x + normal.y * y) / normal.z;
+            if rng.unit() < outliers {
+                pts.push([x, y, z - 0.4 + rng.unit() * 0.5]);
+            } else {
+                pts.push([x, y, z + 0.003 * rng.normal()]);
+            }
+        }
+        let p = Plane {
+            normal: [-normal.x, -normal.y, -normal.z],
+            offset: -offset,
+        };
+        (pts, p)
+    }
+
+    #[test]
+    fn msac_survives_forty_percent_outliers() {
+        let (pts, truth) = noisy_plane(20_000, 0.4, 7);
+        let (mut fit, _) = msac(&pts, &GroundParams::default()).unwrap();
+        if fit.offset * truth.offset < 0.0 {
+            fit.normal = fit.normal.map(|x| -x);
+            fit.offset = -fit.offset;
+        }
+        let a = Vector3::from(fit.normal);
+        let b = Vector3::from(truth.normal);
+        let angle = a.dot(&b).clamp(-1.0, 1.0).acos().to_degrees();
+        assert!(angle < 0.2, "normal off by {angle}°");
+        assert!(
+            (fit.offset - truth.offset).abs() < 0.002,
+            "offset {} vs {}",
+            fit.offset,
+            truth.offset
+        );
+    }
+
+    #[test]
+    fn msac_is_deterministic_for_a_seed() {
+        let (pts, _) = noisy_plane(5_000, 0.3, 1);
+        let p = GroundParams::default();
+        assert_eq!(msac(&pts, &p).unwrap().0, msac(&pts, &p).unwrap().0);
+    }
+
+    fn soil_cloud(pts: Vec<[f64; 3]>) -> Cloud {
+        let n = pts.len();
+        Cloud {
+            xyz: pts,
+            rgb: vec![[120, 90, 60]; n],
+            exgr: vec![-0.3; n],
+        }
+    }
+
+    #[test]
+    fn levelled_transform_puts_the_plane_at_z_zero() {
+        let (pts, _) = noisy_plane(20_000, 0.0, 3);
+        let cloud = soil_cloud(pts.clone());
+        let g = fit_ground(&cloud, &GroundParams::default()).unwrap();
+        assert!((g.camera_height_m - 1.7).abs() < 0.002);
+        let tilt: f64 = Vector3::new(0.03f64, -0.05, -1.0)
+            .normalize()
+            .dot(&-Vector3::z())
+            .acos()
+            .to_degrees();
+        assert!((g.tilt_deg - tilt).abs() < 0.05, "{} vs {tilt}", g.tilt_deg);
+        let iso = g.isometry();
+        let mut worst: f64 = 0.0;
+        for q in &pts {
+            let r = iso * nalgebra::Point3::from(*q);
+            worst = worst.max(r.z.abs());
+        }
+        assert!(worst < 0.015, "levelled ground within noise of z = 0, worst {worst}");
+        // The camera sits right above the origin at its height.
+        let cam = iso * nalgebra::Point3::origin();
+        assert!(cam.x.abs() < 1e-12 && cam.y.abs() < 1e-12);
+        assert!((cam.z - g.camera_height_m).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unlevelled_transform_is_the_reports_flip_and_shift() {
+        let (pts, _) = noisy_plane(20_000, 0.0, 3);
+        let p = GroundParams {
+            level: false,
+            ..GroundParams::default()
+        };
+        let g = fit_ground(&soil_cloud(pts), &p).unwrap();
+        let m = g.transform;
+        assert_eq!([m[0][0], m[1][1], m[2][2]], [1.0, -1.0, -1.0]);
+        // Plane depth on the axis: z = 1.7 / 1.0 along the normal's z component.
+        let n = Vector3::new(0.03, -0.05, -1.0).normalize();
+        assert!((m[2][3] - 1.7 / -n.z).abs() < 0.003, "{}", m[2][3]);
+    }
+
+    #[test]
+    fn too_few_band_points_is_an_error_naming_the_count() {
+        let cloud = soil_cloud(vec![[0.0, 0.0, 1.7]; 10]);
+        let e = fit_ground(&cloud, &GroundParams::default()).unwrap_err();
+        assert!(e.to_string().contains("only 10 soil points"), "{e}");
+    }
+
+    #[test]
+    fn range_band_keeps_only_the_disc_under_the_camera() {
+        let pts = vec![[0.0, 0.0, 1.7], [1.0, 0.0, 1.7]];
+        let cloud = soil_cloud(pts);
+        let p = GroundParams {
+            band_measure: BandMeasure::Range,
+            min_points: 2,
+            ..GroundParams::default()
+        };
+        let e = fit_ground(&cloud, &p).unwrap_err().to_string();
+        assert!(e.contains("only 1 soil points"), "{e}");
+    }
+}

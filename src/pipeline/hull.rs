@@ -1,0 +1,363 @@
+//! Convex hulls: 2-D (segmentation, section 3.3) and 3-D volume (section 3.4).
+//!
+//! Both run on integer grid keys with exact integer predicates (`i128` determinants), so
+//! coplanar, collinear, duplicate and tiny inputs are decided exactly: a degenerate 3-D
+//! input (fewer than four points, all collinear or coplanar) has volume zero, never a crash
+//! or a sliver of round-off. The 3-D hull is Quickhull (Barber, Dobkin & Huhdanpaa, 1996 —
+//! the report's reference): a start tetrahedron, outside sets per face, the farthest point
+//! first, horizon by adjacency.
+
+use super::keys::{KeyMap, key_map};
+
+/// Twice the signed area of (o, a, b): > 0 for a left turn.
+#[inline]
+fn cross2(o: [i64; 2], a: [i64; 2], b: [i64; 2]) -> i128 {
+    (a[0] - o[0]) as i128 * (b[1] - o[1]) as i128 - (a[1] - o[1]) as i128 * (b[0] - o[0]) as i128
+}
+
+/// 2-D convex hull (Andrew's monotone chain), counter-clockwise, without collinear vertices.
+/// Fewer than three distinct points come back as they are (deduplicated).
+pub fn hull_2d(points: &[[i64; 2]]) -> Vec<[i64; 2]> {
+    let mut p = points.to_vec();
+    p.sort_unstable();
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let mut h: Vec<[i64; 2]> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = h.len();
+        let it: Box<dyn Iterator<Item = &[i64; 2]>> = if pass == 0 {
+            Box::new(p.iter())
+        } else {
+            Box::new(p.iter().rev())
+        };
+        for &q in it {
+            while h.len() >= start + 2 && cross2(h[h.len() - 2], h[h.len() - 1], q) <= 0 {
+                h.pop();
+            }
+            h.push(q);
+        }
+        h.pop();
+    }
+    h
+}
+
+/// Whether `p` lies inside the convex CCW polygon `poly`, or within `margin` of it.
+/// An empty polygon contains nothing; a point or segment contains points within `margin`.
+pub fn inside_convex(poly: &[[f64; 2]], p: [f64; 2], margin: f64) -> bool {
+    match poly.len() {
+        0 => false,
+        1 => (p[0] - poly[0][0]).hypot(p[1] - poly[0][1]) <= margin,
+        2 => segment_distance(poly[0], poly[1], p) <= margin,
+        n => (0..n).all(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            let c = ex * (p[1] - a[1]) - ey * (p[0] - a[0]);
+            c >= -margin * ex.hypot(ey)
+        }),
+    }
+}
+
+fn segment_distance(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
+    let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+    let l2 = ex * ex + ey * ey;
+    let t = if l2 > 0.0 {
+        (((p[0] - a[0]) * ex + (p[1] - a[1]) * ey) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p[0] - a[0] - t * ex).hypot(p[1] - a[1] - t * ey)
+}
+
+#[inline]
+fn sub(a: [i64; 3], b: [i64; 3]) -> [i128; 3] {
+    [
+        (a[0] - b[0]) as i128,
+        (a[1] - b[1]) as i128,
+        (a[2] - b[2]) as i128,
+    ]
+}
+
+/// det[b − a, c − a, d − a]: six times the signed volume of the tetrahedron (a, b, c, d).
+#[inline]
+fn orient(a: [i64; 3], b: [i64; 3], c: [i64; 3], d: [i64; 3]) -> i128 {
+    let (u, v, w) = (sub(b, a), sub(c, a), sub(d, a));
+    u[0] * (v[1] * w[2] - v[2] * w[1]) - u[1] * (v[0] * w[2] - v[2] * w[0])
+        + u[2] * (v[0] * w[1] - v[1] * w[0])
+}
+
+struct Face {
+    v: [u32; 3],
+    alive: bool,
+    outside: Vec<u32>,
+}
+
+/// Six times the volume of the convex hull of `points` (integer coordinates; keep their
+/// spread below ~10⁹ so determinants fit `i128` with room). Zero for degenerate input.
+pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
+    let mut p = points.to_vec();
+    p.sort_unstable();
+    p.dedup();
+    if p.len() < 4 {
+        return 0;
+    }
+    // Start tetrahedron: extreme in x, farthest from it, farthest from that line, then plane.
+    let i0 = 0usize;
+    let dist2 = |a: [i64; 3], b: [i64; 3]| {
+        let d = sub(a, b);
+        d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    };
+    let i1 = (0..p.len()).max_by_key(|&i| (dist2(p[i], p[i0]), std::cmp::Reverse(i))).unwrap_or(0);
+    let line2 = |q: [i64; 3]| {
+        let (u, w) = (sub(p[i1], p[i0]), sub(q, p[i0]));
+        let c = [u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]];
+        c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+    };
+    let i2 = (0..p.len()).max_by_key(|&i| (line2(p[i]), std::cmp::Reverse(i))).unwrap_or(0);
+    if line2(p[i2]) == 0 {
+        return 0; // collinear
+    }
+    let i3 = (0..p.len())
+        .max_by_key(|&i| (orient(p[i0], p[i1], p[i2], p[i]).abs(), std::cmp::Reverse(i)))
+        .unwrap_or(0);
+    if orient(p[i0], p[i1], p[i2], p[i3]) == 0 {
+        return 0; // coplanar
+    }
+    let simplex = [i0, i1, i2, i3].map(|i| i as u32);
+    let mut faces: Vec<Face> = Vec::new();
+    let mut edges: KeyMap<(u32, u32), u32> = key_map(64);
+    let add_face = |faces: &mut Vec<Face>, edges: &mut KeyMap<(u32, u32), u32>, v: [u32; 3]| {
+        let id = faces.len() as u32;
+        edges.insert((v[0], v[1]), id);
+        edges.insert((v[1], v[2]), id);
+        edges.insert((v[2], v[0]), id);
+        faces.push(Face {
+            v,
+            alive: true,
+            outside: Vec::new(),
+        });
+        id
+    };
+    for skip in 0..4 {
+        let mut v: Vec<u32> = (0..4).filter(|&k| k != skip).map(|k| simplex[k]).collect();
+        let other = p[simplex[skip] as usize];
+        // Outward: the remaining vertex must be on the negative side.
+        if orient(p[v[0] as usize], p[v[1] as usize], p[v[2] as usize], other) > 0 {
+            v.swap(1, 2);
+        }
+        add_face(&mut faces, &mut edges, [v[0], v[1], v[2]]);
+    }
+    let ofs = |f: &Face, q: [i64; 3]| orient(p[f.v[0] as usize], p[f.v[1] as usize], p[f.v[2] as usize], q);
+    for i in 0..p.len() as u32 {
+        if simplex.contains(&i) {
+            continue;
+        }
+        for f in faces.iter_mut() {
+            if ofs(f, p[i as usize]) > 0 {
+                f.outside.push(i);
+                break;
+            }
+        }
+    }
+    let mut stack: Vec<u32> = (0..4).filter(|&f| !faces[f as usize].outside.is_empty()).collect();
+    let mut stamp: Vec<u32> = vec![0; 4];
+    let mut round = 0u32;
+    while let Some(f0) = stack.pop() {
+        if !faces[f0 as usize].alive || faces[f0 as usize].outside.is_empty() {
+            continue;
+        }
+        round += 1;
+        let face0 = &faces[f0 as usize];
+        let eye = *face0
+            .outside
+            .iter()
+            .max_by_key(|&&q| (ofs(face0, p[q as usize]), std::cmp::Reverse(q)))
+            .unwrap_or(&face0.outside[0]);
+        let e = p[eye as usize];
+        // Visible faces by flood fill over edge adjacency.
+        stamp.resize(faces.len(), 0);
+        let mut visible = vec![f0];
+        stamp[f0 as usize] = round;
+        let mut k = 0;
+        while k < visible.len() {
+            let f = visible[k];
+            k += 1;
+            let v = faces[f as usize].v;
+            for (a, b) in [(v[0], v[1]), (v[1], v[2]), (v[2], v[0])] {
+                if let Some(&g) = edges.get(&(b, a))
+                    && stamp[g as usize] != round
+                    && ofs(&faces[g as usize], e) > 0
+                {
+                    stamp[g as usize] = round;
+                    visible.push(g);
+                }
+            }
+        }
+        let mut horizon = Vec::new();
+        let mut orphans = Vec::new();
+        for &f in &visible {
+            let v = faces[f as usize].v;
+            for (a, b) in [(v[0], v[1]), (v[1], v[2]), (v[2], v[0])] {
+                match edges.get(&(b, a)) {
+                    Some(&g) if stamp[g as usize] == round => {}
+                    _ => horizon.push((a, b)),
+                }
+            }
+            orphans.append(&mut faces[f as usize].outside);
+            faces[f as usize].alive = false;
+        }
+        for &f in &visible {
+            let v = faces[f as usize].v;
+            for (a, b) in [(v[0], v[1]), (v[1], v[2]), (v[2], v[0])] {
+                if edges.get(&(a, b)) == Some(&f) {
+                    edges.remove(&(a, b));
+                }
+            }
+        }
+        let first_new = faces.len();
+        for &(a, b) in &horizon {
+            add_face(&mut faces, &mut edges, [a, b, eye]);
+        }
+        for q in orphans {
+            if q == eye {
+                continue;
+            }
+            for f in &mut faces[first_new..] {
+                if ofs(f, p[q as usize]) > 0 {
+                    f.outside.push(q);
+                    break;
+                }
+            }
+        }
+        for f in first_new..faces.len() {
+            if !faces[f].outside.is_empty() {
+                stack.push(f as u32);
+            }
+        }
+    }
+    let r = p[i0];
+    let six: i128 = faces
+        .iter()
+        .filter(|f| f.alive)
+        .map(|f| orient(r, p[f.v[0] as usize], p[f.v[1] as usize], p[f.v[2] as usize]))
+        .sum();
+    six.abs()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::rng::SplitMix64;
+
+    fn cube(a: i64, b: i64, c: i64) -> Vec<[i64; 3]> {
+        let mut v = Vec::new();
+        for x in [0, a] {
+            for y in [0, b] {
+                for z in [0, c] {
+                    v.push([x, y, z]);
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn analytic_solids_are_exact() {
+        let mut box_pts = cube(7, 11, 13);
+        // Interior, face and edge points must not change anything.
+        box_pts.extend([[3, 4, 5], [0, 5, 6], [7, 0, 2], [3, 11, 13], [1, 1, 1]]);
+        assert_eq!(hull_volume6(&box_pts), 6 * 7 * 11 * 13);
+        let tet = [[0, 0, 0], [10, 0, 0], [0, 20, 0], [0, 0, 30], [1, 1, 1]];
+        assert_eq!(hull_volume6(&tet), 10 * 20 * 30);
+        // Octahedron |x| + |y| + |z| ≤ r: volume 4r³/3, six times: 8r³.
+        let r = 9;
+        let oct = [[r, 0, 0], [-r, 0, 0], [0, r, 0], [0, -r, 0], [0, 0, r], [0, 0, -r]];
+        assert_eq!(hull_volume6(&oct), 8 * (r * r * r) as i128);
+    }
+
+    #[test]
+    fn lattice_ball_matches_brute_force_volume_bounds() {
+        // All lattice points of a ball: the hull is between the inscribed and the ball.
+        let r = 12i64;
+        let mut pts = Vec::new();
+        for x in -r..=r {
+            for y in -r..=r {
+                for z in -r..=r {
+                    if x * x + y * y + z * z <= r * r {
+                        pts.push([x, y, z]);
+                    }
+                }
+            }
+        }
+        let v = hull_volume6(&pts) as f64 / 6.0;
+        let ball = 4.0 / 3.0 * std::f64::consts::PI * (r as f64).powi(3);
+        assert!(v < ball && v > 0.9 * ball, "{v} vs {ball}");
+    }
+
+    #[test]
+    fn degenerate_inputs_are_zero() {
+        assert_eq!(hull_volume6(&[]), 0);
+        assert_eq!(hull_volume6(&[[1, 2, 3]; 10]), 0);
+        assert_eq!(hull_volume6(&[[0, 0, 0], [1, 1, 1], [2, 2, 2], [5, 5, 5]]), 0);
+        let flat: Vec<[i64; 3]> = (0..50).map(|i| [i % 7, i / 7, 0]).collect();
+        assert_eq!(hull_volume6(&flat), 0);
+        assert_eq!(hull_volume6(&[[0, 0, 0], [1, 0, 0], [0, 1, 0]]), 0);
+    }
+
+    #[test]
+    fn random_clouds_match_a_brute_force_hull() {
+        // Brute force: a triangle is a hull face iff all points are on one side; the
+        // volume is the sum of tetrahedra from an interior point over those faces.
+        let mut rng = SplitMix64::new(5);
+        for _ in 0..20 {
+            let n = 6 + rng.below(12);
+            let pts: Vec<[i64; 3]> = (0..n)
+                .map(|_| [rng.below(9) as i64, rng.below(9) as i64, rng.below(9) as i64])
+                .collect();
+            let mut u = pts.clone();
+            u.sort_unstable();
+            u.dedup();
+            // Brute-force via decomposition: volume of hull = sum over faces (fan from a
+            // hull vertex), with coplanar faces handled by projecting: use orientation of
+            // all triples and keep each plane once via a canonical minimal triple.
+            let mut six: i128 = 0;
+            let c = u[0];
+            let m = u.len();
+            for a in 0..m {
+                for b in a + 1..m {
+                    for d in b + 1..m {
+                        let (pa, pb, pd) = (u[a], u[b], u[d]);
+                        let s: Vec<i128> = u.iter().map(|&q| orient(pa, pb, pd, q)).collect();
+                        let pos = s.iter().any(|&x| x > 0);
+                        let neg = s.iter().any(|&x| x < 0);
+                        if pos && neg || (!pos && !neg) {
+                            continue;
+                        }
+                        // Coplanar points on this face: triangulate the face polygon once,
+                        // from its lexicographically smallest point, by counting only the
+                        // triangles whose three points are consecutive hull vertices of the
+                        // face's 2-D hull fan — simpler: accept only if no coplanar point lies
+                        // strictly inside the triangle's fan wedge. We avoid that by skipping
+                        // faces with extra coplanar points and checking those cases below.
+                        if s.iter().filter(|&&x| x == 0).count() > 3 {
+                            six = -1;
+                            break;
+                        }
+                        six += orient(c, pa, pb, pd).abs();
+                    }
+                    if six < 0 {
+                        break;
+                    }
+                }
+                if six < 0 {
+                    break;
+                }
+            }
+            if six < 0 {
+                continue; // coplanar quadruples on a face: the simple reference does not apply
+            }
+            assert_eq!(hull_volume6(&pts), six, "{pts:?}");
+        }
+    }
+}

@@ -1,0 +1,174 @@
+//! Subtracting "after" from "before": the change cloud (report section 3.2.3).
+//!
+//! # Method
+//!
+//! Each resampled "before" point is linked to the "after" points whose xy lies less than
+//! `link_radius_m` (3 mm) from its own; the candidate with the highest z wins, and a "before"
+//! point without candidates is dropped. On the 3 mm grid, "less than 3 mm" is exactly "the
+//! same column" (the next column is 3 mm away), and the test is done on integer keys —
+//! `(Δi² + Δj²)·δ² < r²` — so no float tie decides a link. Then `Δz = z_before − z_after`
+//! and `ΔExGR = ExGR_before − ExGR_after`; the change cloud takes the "before" point's xy.
+//!
+//! # Frames and units
+//!
+//! The fixed ("after") ground frame, metres. Δz is a whole number of δ cells, kept as an
+//! integer key too, so the clustering of section 3.3 is exact.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::resample::{ColumnIndex, GridCloud};
+
+/// Subtraction parameters (section 3.2.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SubtractParams {
+    /// Link distance in xy (3.2.3, strictly less than), metres. Default 0.003.
+    pub link_radius_m: f64,
+}
+
+impl Default for SubtractParams {
+    fn default() -> Self {
+        SubtractParams {
+            link_radius_m: 0.003,
+        }
+    }
+}
+
+/// The change cloud of section 3.2.3.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ChangeCloud {
+    /// Grid step δ, metres.
+    pub delta_m: f64,
+    /// xy of the linked "before" points, fixed ("after") ground frame, metres.
+    pub xy: Vec<[f64; 2]>,
+    /// Δz = z_before − z_after, metres.
+    pub dz: Vec<f64>,
+    /// ΔExGR = ExGR_before − ExGR_after.
+    pub dexgr: Vec<f64>,
+    /// Integer keys `(x, y, Δz) / δ`, for exact clustering.
+    pub cell: Vec<[i64; 3]>,
+}
+
+impl ChangeCloud {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.dz.len()
+    }
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.dz.is_empty()
+    }
+    /// The sub-cloud of the points at `indices`, in that order.
+    pub fn select(&self, indices: &[usize]) -> ChangeCloud {
+        ChangeCloud {
+            delta_m: self.delta_m,
+            xy: indices.iter().map(|&i| self.xy[i]).collect(),
+            dz: indices.iter().map(|&i| self.dz[i]).collect(),
+            dexgr: indices.iter().map(|&i| self.dexgr[i]).collect(),
+            cell: indices.iter().map(|&i| self.cell[i]).collect(),
+        }
+    }
+    /// Keep the points whose xy passes `keep` (e.g. inside a plot polygon).
+    pub fn retain_xy(&mut self, keep: impl Fn([f64; 2]) -> bool) {
+        let idx: Vec<usize> = (0..self.len()).filter(|&i| keep(self.xy[i])).collect();
+        *self = self.select(&idx);
+    }
+}
+
+/// Section 3.2.3: link, difference, and build the change cloud.
+pub fn subtract(before: &GridCloud, after: &GridCloud, p: &SubtractParams) -> ChangeCloud {
+    let d = before.delta_m;
+    let mut out = ChangeCloud {
+        delta_m: d,
+        ..ChangeCloud::default()
+    };
+    let Some(b) = after.xy_bounds() else { return out };
+    // Highest "after" point per column: the only candidate a column can offer.
+    let mut top = ColumnIndex::new(b, after.len());
+    for (i, k) in after.keys.iter().enumerate() {
+        match top.get(k[0], k[1]) {
+            Some(j) if after.keys[j as usize][2] >= k[2] => {}
+            _ => top.set(k[0], k[1], i as u32),
+        }
+    }
+    // Column offsets strictly within the link radius.
+    let r_cells = (p.link_radius_m / d).ceil() as i64;
+    let r2 = p.link_radius_m * p.link_radius_m;
+    let mut offsets = Vec::new();
+    for dj in -r_cells..=r_cells {
+        for di in -r_cells..=r_cells {
+            if ((di * di + dj * dj) as f64) * d * d < r2 * (1.0 - 1e-9) {
+                offsets.push((di, dj));
+            }
+        }
+    }
+    let links: Vec<Option<u32>> = before
+        .keys
+        .par_iter()
+        .with_min_len(4096)
+        .map(|k| {
+            let mut best: Option<u32> = None;
+            for &(di, dj) in &offsets {
+                if let Some(j) = top.get(k[0] + di, k[1] + dj)
+                    && best.is_none_or(|bj| after.keys[j as usize][2] > after.keys[bj as usize][2])
+                {
+                    best = Some(j);
+                }
+            }
+            best
+        })
+        .collect();
+    let n = links.iter().flatten().count();
+    out.xy.reserve(n);
+    out.dz.reserve(n);
+    out.dexgr.reserve(n);
+    out.cell.reserve(n);
+    for (i, l) in links.iter().enumerate() {
+        let Some(j) = *l else { continue };
+        let (kb, ka) = (before.keys[i], after.keys[j as usize]);
+        let dk = kb[2] - ka[2];
+        out.xy.push([kb[0] as f64 * d, kb[1] as f64 * d]);
+        out.dz.push(dk as f64 * d);
+        out.dexgr
+            .push(f64::from(before.exgr[i]) - f64::from(after.exgr[j as usize]));
+        out.cell.push([kb[0], kb[1], dk]);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(keys: &[[i64; 3]], exgr: f32) -> GridCloud {
+        GridCloud {
+            delta_m: 0.003,
+            keys: keys.to_vec(),
+            rgb: vec![[0; 3]; keys.len()],
+            exgr: vec![exgr; keys.len()],
+        }
+    }
+
+    #[test]
+    fn links_same_column_only_and_takes_the_highest_candidate() {
+        let before = grid(&[[0, 0, 50], [1, 0, 10], [5, 5, 0]], 0.4);
+        let after = grid(&[[0, 0, 2], [0, 0, 7], [2, 0, 9], [5, 5, 1]], -0.2);
+        let c = subtract(&before, &after, &SubtractParams::default());
+        // (1,0) has no after point in its own column (neighbours are 3 mm away: not < 3 mm).
+        assert_eq!(c.len(), 2);
+        assert_eq!(c.cell[0], [0, 0, 43], "highest after point (z = 7) wins");
+        assert!((c.dz[0] - 0.129).abs() < 1e-12);
+        assert!((c.dexgr[0] - 0.6).abs() < 1e-6);
+        assert_eq!(c.cell[1], [5, 5, -1]);
+    }
+
+    #[test]
+    fn a_wider_radius_reaches_neighbour_columns() {
+        let before = grid(&[[1, 0, 10]], 0.0);
+        let after = grid(&[[0, 0, 2], [2, 0, 4], [1, 2, 9]], 0.0);
+        let p = SubtractParams { link_radius_m: 0.0035 };
+        let c = subtract(&before, &after, &p);
+        assert_eq!(c.cell, vec![[1, 0, 6]]);
+    }
+}
