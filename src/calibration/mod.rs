@@ -28,8 +28,10 @@
 
 pub mod apply;
 pub mod loocv;
+pub mod measure;
 pub mod model;
 pub mod ols;
+pub mod run;
 pub mod samples;
 pub mod search;
 pub mod stats;
@@ -40,6 +42,7 @@ use serde::{Deserialize, Serialize};
 pub use apply::{Prediction, predict_plot};
 pub use model::{Calibration, Observation, Role};
 pub use search::{Candidate, SearchParams, VolumeMethod};
+pub use store::{current, footprints};
 
 /// A sample left out of a calibration, and why (never silently dropped).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

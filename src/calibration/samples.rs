@@ -412,18 +412,19 @@ pub fn read(path: &Path) -> Result<Vec<SampleRow>> {
 
 /// The 1-based columns of before_scan and after_scan in a sheet that parsed.
 fn column_numbers(text: &str) -> (usize, usize) {
-    let header = records(text)
+    (
+        column_of(text, "before_scan"),
+        column_of(text, "after_scan"),
+    )
+}
+
+/// The 1-based column of `name` in the sheet's header (0 if absent).
+pub fn column_of(text: &str, name: &str) -> usize {
+    records(text)
         .ok()
         .and_then(|r| r.into_iter().next())
-        .map(|(_, h)| h)
-        .unwrap_or_default();
-    let find = |n: &str| {
-        header
-            .iter()
-            .position(|h| h.trim() == n)
-            .map_or(0, |i| i + 1)
-    };
-    (find("before_scan"), find("after_scan"))
+        .and_then(|(_, h)| h.iter().position(|c| c.trim() == name))
+        .map_or(0, |i| i + 1)
 }
 
 /// Every error on its own line, after a count.

@@ -366,6 +366,12 @@ pub fn current_in(conn: &Connection) -> Result<Option<CalibrationVersion>> {
     }
 }
 
+/// The current calibration version of `archive`, if any calibration has been made — what
+/// season estimates apply (with [`super::predict_plot`]) and record the number of.
+pub fn current(archive: &crate::archive::Archive) -> Result<Option<CalibrationVersion>> {
+    current_in(archive.conn())
+}
+
 /// The area a sample's removal left bare.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Footprint {

@@ -1,14 +1,139 @@
-//! `haulm calibrate`.
+//! `haulm calibrate`: search the hyper-parameters, fit volume → dry matter, add a version.
 
+use chrono::NaiveDate;
 use clap::Args;
 
 use super::{Context, Outcome};
+use crate::archive::Archive;
+use crate::calibration::run::{self, CalibrateOptions, TestRule, Timing};
+use crate::calibration::{CalibrationVersion, Excluded};
+use crate::{Error, Result};
 
 /// Arguments of `haulm calibrate`.
 #[derive(Debug, Args)]
-pub struct CalibrateArgs {}
+pub struct CalibrateArgs {
+    /// Hold out the samples of this date (YYYY-MM-DD) as the test set.
+    #[arg(long, value_name = "DATE", conflicts_with = "test_from")]
+    pub test_date: Option<NaiveDate>,
+    /// Hold out the samples on or after this date as the test set.
+    #[arg(long, value_name = "DATE")]
+    pub test_from: Option<NaiveDate>,
+    /// Leave a sample out (repeatable; each needs a --reason, in the same order).
+    #[arg(long, value_name = "SAMPLE_ID")]
+    pub exclude: Vec<String>,
+    /// Why the matching --exclude is left out (stored with the version).
+    #[arg(long, value_name = "TEXT")]
+    pub reason: Vec<String>,
+    /// Print the whole calibration as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
 
 /// Run `haulm calibrate`.
-pub fn run(_ctx: &Context, _args: CalibrateArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("calibrate: not built yet".into()))
+pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
+    if args.exclude.len() != args.reason.len() {
+        return Err(Error::Other(format!(
+            "{} --exclude but {} --reason: give every excluded sample its reason",
+            args.exclude.len(),
+            args.reason.len()
+        )));
+    }
+    let opts = CalibrateOptions {
+        test: match (args.test_date, args.test_from) {
+            (Some(d), _) => TestRule::Date(d),
+            (None, Some(d)) => TestRule::From(d),
+            (None, None) => TestRule::Sheet,
+        },
+        exclude: args
+            .exclude
+            .iter()
+            .zip(&args.reason)
+            .map(|(id, why)| Excluded {
+                sample_id: id.clone(),
+                reason: why.clone(),
+            })
+            .collect(),
+        ..CalibrateOptions::default()
+    };
+    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let params = serde_json::json!({
+        "test": opts.test,
+        "exclude": opts.exclude,
+        "search": opts.search,
+    })
+    .to_string();
+    let run_id = archive.begin_run("calibrate", &params)?;
+    let detail = |m: &str| ctx.detail(m);
+    let result = run::calibrate(&mut archive, &opts, &detail);
+    archive.finish_run(run_id, if result.is_ok() { "success" } else { "error" })?;
+    let (v, timing) = result?;
+    if args.json {
+        let mut out = serde_json::to_value(&v)
+            .map_err(|e| Error::Other(format!("cannot write JSON: {e}")))?;
+        out["timing"] = serde_json::to_value(timing).unwrap_or_default();
+        println!("{out}");
+    } else {
+        print_summary(&v, &timing);
+    }
+    Ok(Outcome::Success)
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.digits$}"))
+}
+
+fn print_summary(v: &CalibrationVersion, t: &Timing) {
+    let c = &v.calibration;
+    let f = &c.fit;
+    println!(
+        "calibration version {} (current), {} candidates searched on {} samples in {:.1} s \
+         (pipeline {:.1} s, search {:.1} s)",
+        v.version,
+        c.candidates.len(),
+        t.samples,
+        t.total_s,
+        t.pipeline_s,
+        t.search_s
+    );
+    println!(
+        "chosen: ΔExGR_th = {}, C_th = {:.0}, {}, small clusters {} (LOOCV RMSE {:.2} g)",
+        c.params.exgr_th,
+        c.params.c_th,
+        c.params.volume_method.as_str(),
+        if c.params.small_clusters { "in" } else { "out" },
+        c.loocv_rmse_g
+    );
+    println!(
+        "DM [g] = {:.2} (± {:.2}) + {:.2} (± {:.2}) g/L · V [L], s = {:.2} g, fitted on V in \
+         [{:.3}, {:.3}] L",
+        f.intercept, f.se_intercept, f.slope, f.se_slope, f.sigma, f.x_min, f.x_max
+    );
+    println!(
+        "train: n = {}, R² = {}, RMSE = {} g;  test: n = {}, R² = {}, RMSE = {} g",
+        c.train.n,
+        opt(c.train.r2, 3),
+        opt(c.train.rmse_g, 2),
+        c.test.n,
+        opt(c.test.r2, 3),
+        opt(c.test.rmse_g, 2)
+    );
+    match &c.unsegmented.fit {
+        Some(u) => println!(
+            "unsegmented (fig. 11): DM = {:.2} + {:.2}·V; train R² = {}, RMSE = {} g; test R² \
+             = {}, RMSE = {} g",
+            u.intercept,
+            u.slope,
+            opt(c.unsegmented.train.r2, 3),
+            opt(c.unsegmented.train.rmse_g, 2),
+            opt(c.unsegmented.test.r2, 3),
+            opt(c.unsegmented.test.rmse_g, 2)
+        ),
+        None => println!(
+            "unsegmented (fig. 11): not fitted: {}",
+            c.unsegmented.reason.as_deref().unwrap_or("unknown")
+        ),
+    }
+    for e in &v.excluded {
+        println!("excluded {}: {}", e.sample_id, e.reason);
+    }
 }
