@@ -12,6 +12,7 @@ use rusqlite::{Connection, OptionalExtension, params};
 use serde::{Deserialize, Serialize};
 
 use super::model::{Calibration, Role};
+use super::ols::LinearFit;
 use super::samples::{RowError, SampleRow};
 use super::search::SearchParams;
 use super::{CalibrationVersion, Excluded};
@@ -315,52 +316,73 @@ pub fn insert_version(
     Ok(v)
 }
 
-fn version_from_json(version: i64, json: &str, newest: i64) -> Result<CalibrationVersion> {
-    let mut v: CalibrationVersion = serde_json::from_str(json).map_err(|e| {
+/// The columns that hold the line exactly (JSON text round-trips a float only to the last
+/// unit or so; SQLite REAL is the f64 itself, and predictions must be bit-for-bit the same).
+const FIT_COLUMNS: &str = "version, detail_json, slope_g_per_l, intercept_g, se_slope_g_per_l, \
+     se_intercept_g, sigma_g, n_train, volume_mean_l, sxx_l2, volume_min_l, volume_max_l \
+     FROM calibration_version";
+
+fn version_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<(i64, String, LinearFit)> {
+    let n: i64 = r.get(7)?;
+    Ok((
+        r.get(0)?,
+        r.get(1)?,
+        LinearFit {
+            n: usize::try_from(n).map_err(|e| bad_data("n_train", e))?,
+            slope: r.get(2)?,
+            intercept: r.get(3)?,
+            se_slope: r.get(4)?,
+            se_intercept: r.get(5)?,
+            sigma: r.get(6)?,
+            x_mean: r.get(8)?,
+            sxx: r.get(9)?,
+            x_min: r.get(10)?,
+            x_max: r.get(11)?,
+        },
+    ))
+}
+
+fn assemble(
+    (version, json, fit): (i64, String, LinearFit),
+    newest: i64,
+) -> Result<CalibrationVersion> {
+    let mut v: CalibrationVersion = serde_json::from_str(&json).map_err(|e| {
         Error::Calibration(format!("calibration version {version} is unreadable: {e}"))
     })?;
+    v.calibration.fit = fit;
     v.current = version == newest;
     Ok(v)
 }
 
+fn newest(conn: &Connection) -> Result<Option<i64>> {
+    Ok(
+        conn.query_row("SELECT max(version) FROM calibration_version", [], |r| {
+            r.get(0)
+        })?,
+    )
+}
+
 /// Every version, oldest first; the newest has `current = true`.
 pub fn versions(conn: &Connection) -> Result<Vec<CalibrationVersion>> {
-    let mut st = conn
-        .prepare_cached("SELECT version, detail_json FROM calibration_version ORDER BY version")?;
-    let rows: Vec<(i64, String)> = st
-        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?
+    let mut st = conn.prepare_cached(&format!("SELECT {FIT_COLUMNS} ORDER BY version"))?;
+    let rows: Vec<(i64, String, LinearFit)> = st
+        .query_map([], version_from_row)?
         .collect::<rusqlite::Result<_>>()?;
     let newest = rows.last().map_or(0, |r| r.0);
-    rows.iter()
-        .map(|(v, j)| version_from_json(*v, j, newest))
-        .collect()
+    rows.into_iter().map(|r| assemble(r, newest)).collect()
 }
 
 /// One version by number.
 pub fn version(conn: &Connection, number: i64) -> Result<Option<CalibrationVersion>> {
-    let newest: i64 = conn.query_row(
-        "SELECT coalesce(max(version), 0) FROM calibration_version",
-        [],
-        |r| r.get(0),
-    )?;
-    let json: Option<String> = conn
-        .query_row(
-            "SELECT detail_json FROM calibration_version WHERE version = ?1",
-            [number],
-            |r| r.get(0),
-        )
-        .optional()?;
-    json.map(|j| version_from_json(number, &j, newest))
-        .transpose()
+    let newest = newest(conn)?.unwrap_or(0);
+    let mut st = conn.prepare_cached(&format!("SELECT {FIT_COLUMNS} WHERE version = ?1"))?;
+    let row = st.query_row([number], version_from_row).optional()?;
+    row.map(|r| assemble(r, newest)).transpose()
 }
 
 /// The current (newest) version, if any calibration has been made.
 pub fn current_in(conn: &Connection) -> Result<Option<CalibrationVersion>> {
-    let newest: Option<i64> =
-        conn.query_row("SELECT max(version) FROM calibration_version", [], |r| {
-            r.get(0)
-        })?;
-    match newest {
+    match newest(conn)? {
         Some(n) => version(conn, n),
         None => Ok(None),
     }
@@ -443,4 +465,220 @@ pub fn footprints(conn: &Connection, plot_id: Option<&str>) -> Result<Vec<Footpr
         })?
         .collect::<rusqlite::Result<_>>()?;
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::calibration::model::{Observation, calibrate};
+    use crate::calibration::search::{SampleVolumes, Selection, measure};
+    use std::path::{Path, PathBuf};
+
+    fn db() -> Connection {
+        let mut c = Connection::open_in_memory().unwrap();
+        c.pragma_update(None, "foreign_keys", "ON").unwrap();
+        crate::archive::migrate::migrate(&mut c, Path::new(":memory:")).unwrap();
+        c.execute_batch(
+            "INSERT INTO plot VALUES ('P1', 'one', 'plot', '{}', '[]', 10.0, 0, 0, 'now');
+             INSERT INTO bag (sha256, size_bytes, original_name, original_path, kind, \
+                topics_json, frame_count, ingested_at_utc) VALUES \
+                ('aaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaaa', 1, 'b', 'b', \
+                 'sample', '{}', 1, 'now'), \
+                ('bbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbb', 1, 'a', 'a', \
+                 'sample', '{}', 1, 'now');",
+        )
+        .unwrap();
+        c
+    }
+
+    fn row(id: &str, plot: &str, dry: f64, line: usize) -> SampleRow {
+        SampleRow {
+            line,
+            sample_id: id.into(),
+            plot_id: plot.into(),
+            date: NaiveDate::from_ymd_opt(2021, 8, 11).unwrap(),
+            fresh_weight_g: 500.0,
+            dry_weight_g: dry,
+            before_scan: PathBuf::from("b.mcap"),
+            after_scan: PathBuf::from("a.mcap"),
+            split: None,
+            note: Some("x".into()),
+        }
+    }
+
+    fn new(r: &SampleRow) -> NewSample<'_> {
+        NewSample {
+            row: r,
+            before_sha256: "a".repeat(64),
+            after_sha256: "b".repeat(64),
+        }
+    }
+
+    #[test]
+    fn samples_insert_once_and_conflicts_are_named() {
+        let c = db();
+        let rows = [row("S1", "P1", 50.0, 2), row("S2", "P1", 60.0, 3)];
+        let new_rows: Vec<_> = rows.iter().map(new).collect();
+        assert!(conflicts(&c, &new_rows, 1, 2).unwrap().is_empty());
+        let n = insert_samples(&c, &new_rows, "s.csv", None, "now").unwrap();
+        assert_eq!((n.added, n.unchanged), (2, 0));
+        let again = insert_samples(&c, &new_rows, "s.csv", None, "now").unwrap();
+        assert_eq!((again.added, again.unchanged), (0, 2));
+        assert_eq!(samples(&c).unwrap().len(), 2);
+        assert_eq!(sample(&c, "S2").unwrap().unwrap().dry_weight_g, 60.0);
+
+        let changed = row("S1", "P1", 51.0, 7);
+        let unknown = row("S9", "P404", 5.0, 8);
+        let e = conflicts(&c, &[new(&changed), new(&unknown)], 1, 2).unwrap();
+        let shown: Vec<String> = e.iter().map(|e| e.to_string()).collect();
+        assert_eq!(shown.len(), 2, "{shown:?}");
+        assert!(shown[0].starts_with("line 7, column 1 (sample_id): sample S1 is already"));
+        assert!(shown[1].starts_with("line 8, column 2 (plot_id): unknown plot \"P404\""));
+        assert!(insert_samples(&c, &[new(&changed)], "s.csv", None, "now").is_err());
+    }
+
+    fn a_calibration(c: &Connection, offset: f64) -> Calibration {
+        let rows: Vec<SampleRow> = (0..5)
+            .map(|i| {
+                row(
+                    &format!("S{i}"),
+                    "P1",
+                    10.0 + 20.0 * i as f64 + offset,
+                    i + 2,
+                )
+            })
+            .collect();
+        let new_rows: Vec<_> = rows.iter().map(new).collect();
+        insert_samples(c, &new_rows, "s.csv", None, "now").unwrap();
+        let obs: Vec<Observation> = rows
+            .iter()
+            .map(|r| Observation {
+                sample_id: r.sample_id.clone(),
+                date: r.date,
+                dry_g: r.dry_weight_g,
+                role: if r.line < 6 { Role::Train } else { Role::Test },
+            })
+            .collect();
+        let p = SearchParams {
+            exgr_th: vec![0.1],
+            c_th: vec![100.0],
+            ..SearchParams::default()
+        };
+        let table = measure(&p, 5, |i, _, s: &[Selection]| {
+            let v = 0.2 + 0.35 * i as f64 + 0.01 * (i % 2) as f64;
+            vec![
+                SampleVolumes {
+                    sum_of_columns_l: v,
+                    convex_hull_l: 2.0 * v
+                };
+                s.len()
+            ]
+        })
+        .unwrap();
+        calibrate(&obs, &table, &[0.3, 0.6, 1.0, 1.2, 1.6], &p).unwrap()
+    }
+
+    #[test]
+    fn versions_are_added_never_overwritten_and_the_newest_is_current() {
+        let c = db();
+        assert!(current_in(&c).unwrap().is_none());
+        let cal = a_calibration(&c, 0.0);
+        let excluded = vec![Excluded {
+            sample_id: "S4".into(),
+            reason: "lab spilled it".into(),
+        }];
+        let v1 = insert_version(
+            &c,
+            cal.clone(),
+            vec![],
+            SearchParams::default(),
+            serde_json::json!({"k": 1}),
+            None,
+            "t1",
+        )
+        .unwrap();
+        assert_eq!(v1.version, 1);
+        let mut cal2 = cal.clone();
+        cal2.samples.retain(|s| s.sample_id != "S4");
+        let v2 = insert_version(
+            &c,
+            cal2,
+            excluded.clone(),
+            SearchParams::default(),
+            serde_json::json!({"k": 2}),
+            None,
+            "t2",
+        )
+        .unwrap();
+        assert_eq!(v2.version, 2);
+        let all = versions(&c).unwrap();
+        assert_eq!(all.len(), 2);
+        assert!(!all[0].current && all[1].current);
+        // Round trip: the line is stored to the bit; the rest through JSON to ~1 ulp.
+        assert_eq!(all[0].calibration.fit, cal.fit);
+        assert_eq!(all[0].calibration.params, cal.params);
+        assert_eq!(all[0].calibration.candidates.len(), cal.candidates.len());
+        let (a, b) = (&all[0].calibration.samples[4], &cal.samples[4]);
+        assert!((a.volume_l - b.volume_l).abs() < 1e-12 && a.sample_id == b.sample_id);
+        assert_eq!(all[1].excluded, excluded);
+        let cur = current_in(&c).unwrap().unwrap();
+        assert_eq!(cur.version, 2);
+        assert_eq!(version(&c, 1).unwrap().unwrap().pipeline["k"], 1);
+        assert!(version(&c, 3).unwrap().is_none());
+        let (role, reason): (String, String) = c
+            .query_row(
+                "SELECT role, reason FROM calibration_sample WHERE version = 2 AND sample_id = 'S4'",
+                [],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .unwrap();
+        assert_eq!(
+            (role.as_str(), reason.as_str()),
+            ("excluded", "lab spilled it")
+        );
+        let slope: f64 = c
+            .query_row(
+                "SELECT slope_g_per_l FROM calibration_version WHERE version = 1",
+                [],
+                |r| r.get(0),
+            )
+            .unwrap();
+        assert_eq!(slope, cal.fit.slope);
+    }
+
+    #[test]
+    fn footprints_are_replaced_by_later_versions() {
+        let c = db();
+        let cal = a_calibration(&c, 0.0);
+        for t in ["t1", "t2"] {
+            insert_version(
+                &c,
+                cal.clone(),
+                vec![],
+                SearchParams::default(),
+                serde_json::Value::Null,
+                None,
+                t,
+            )
+            .unwrap();
+        }
+        let mut f = Footprint {
+            sample_id: "S1".into(),
+            plot_id: "P1".into(),
+            date: NaiveDate::from_ymd_opt(2021, 8, 11).unwrap(),
+            area_m2: 0.12,
+            ring_local: None,
+            ring_ground: vec![[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 0.0]],
+            version: 1,
+        };
+        upsert_footprint(&c, &f, "now").unwrap();
+        f.version = 2;
+        f.area_m2 = 0.2;
+        f.ring_local = Some(vec![[5.0, 5.0], [6.0, 5.0], [5.0, 6.0], [5.0, 5.0]]);
+        upsert_footprint(&c, &f, "now").unwrap();
+        let got = footprints(&c, Some("P1")).unwrap();
+        assert_eq!(got, vec![f]);
+        assert!(footprints(&c, Some("P2")).unwrap().is_empty());
+        assert_eq!(footprints(&c, None).unwrap().len(), 1);
+    }
 }
