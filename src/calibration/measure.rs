@@ -71,7 +71,239 @@ pub fn segment_params(base: &SegmentParams, exgr_th: f64, sel: &Selection) -> Se
     }
 }
 
+/// What the search needs of one clustering, computed once per (sample, ΔExGR_th).
+struct ClusterSummary {
+    /// Per point: its cluster, or `u32::MAX` (from [`pipeline::cluster`]).
+    cluster_of: Vec<u32>,
+    /// Points per cluster.
+    sizes: Vec<usize>,
+    /// Σ xy per cluster, accumulated in point order exactly as
+    /// [`pipeline::segment_clusters`] does, so centroids are bit-identical.
+    xy_sum: Vec<[f64; 2]>,
+    /// Each cluster's 2-D hull vertices (integer cell keys).
+    hull_keys: Vec<Vec<[i64; 2]>>,
+    /// Every cluster's possible 3-D hull vertices, on grid lines ([`LineIndex::upper`]).
+    lines: Option<LineIndex>,
+}
+
+impl ClusterSummary {
+    fn new(cloud: &ChangeCloud, c: Clusters, want_hull: bool) -> Self {
+        let nc = c.sizes.len();
+        let mut xy_sum = vec![[0.0f64; 2]; nc];
+        // Keys grouped by cluster (a counting sort: one allocation, not one per cluster).
+        let mut start = vec![0usize; nc + 1];
+        for (l, &n) in c.sizes.iter().enumerate() {
+            start[l + 1] = start[l] + n;
+        }
+        let mut fill = start.clone();
+        let mut keys = vec![[0i64; 2]; start[nc]];
+        for (i, &l) in c.cluster_of.iter().enumerate() {
+            if l == u32::MAX {
+                continue;
+            }
+            let l = l as usize;
+            xy_sum[l][0] += cloud.xy[i][0];
+            xy_sum[l][1] += cloud.xy[i][1];
+            keys[fill[l]] = [cloud.cell[i][0], cloud.cell[i][1]];
+            fill[l] += 1;
+        }
+        let hull_keys = (0..nc)
+            .map(|l| {
+                let k = &keys[start[l]..start[l + 1]];
+                // One or two cells are their own hull (dedup as hull_2d would).
+                if k.len() <= 2 {
+                    let mut v = k.to_vec();
+                    v.sort_unstable();
+                    v.dedup();
+                    v
+                } else {
+                    pipeline::hull::hull_2d(k)
+                }
+            })
+            .collect();
+        // Filtering each cluster on its own lines first is exact (a point below a segment of
+        // its cluster is below it in any union) and leaves few points to walk per selection.
+        let lines = want_hull.then(|| {
+            let pts: Vec<usize> = (0..c.cluster_of.len())
+                .filter(|&i| c.cluster_of[i] != u32::MAX)
+                .collect();
+            let tags: Vec<u32> = pts.iter().map(|&i| c.cluster_of[i]).collect();
+            let own = LineIndex::new(cloud, pts, tags, true).upper(cloud, |_| true);
+            let tags: Vec<u32> = own.iter().map(|&i| c.cluster_of[i]).collect();
+            LineIndex::new(cloud, own, tags, false)
+        });
+        ClusterSummary {
+            cluster_of: c.cluster_of,
+            sizes: c.sizes,
+            xy_sum,
+            hull_keys,
+            lines,
+        }
+    }
+
+    /// Which clusters [`pipeline::segment_clusters`] keeps under `p` (steps 3–4, same rule).
+    fn keep(&self, delta_m: f64, p: &SegmentParams) -> Vec<bool> {
+        let large: Vec<bool> = self.sizes.iter().map(|&s| s > p.c_th).collect();
+        let mut keep = large.clone();
+        if p.include_small {
+            // The hull of the large clusters is the hull of their hulls' vertices.
+            let keys: Vec<[i64; 2]> = (0..self.sizes.len())
+                .filter(|&l| large[l])
+                .flat_map(|l| self.hull_keys[l].iter().copied())
+                .collect();
+            let hull: Vec<[f64; 2]> = pipeline::hull::hull_2d(&keys)
+                .into_iter()
+                .map(|k| [k[0] as f64 * delta_m, k[1] as f64 * delta_m])
+                .collect();
+            if !hull.is_empty() {
+                for l in 0..self.sizes.len() {
+                    if large[l] {
+                        continue;
+                    }
+                    let n = self.sizes[l] as f64;
+                    let c = [self.xy_sum[l][0] / n, self.xy_sum[l][1] / n];
+                    if pipeline::hull::inside_convex(&hull, c, p.hull_margin_m) {
+                        keep[l] = true;
+                    }
+                }
+            }
+        }
+        keep
+    }
+}
+
+/// Points sorted along grid lines (fixed x cell, and fixed y cell), each tagged with its
+/// cluster, so that the hull prefilter of any set of clusters is a walk without sorting.
+struct LineIndex {
+    /// Change-cloud point indices.
+    pts: Vec<usize>,
+    /// Their clusters.
+    cluster: Vec<u32>,
+    /// Per axis: positions into `pts` sorted by (line, position along it, Δz key), and the
+    /// start of each line in that order (with a final end marker).
+    axes: [(Vec<u32>, Vec<u32>); 2],
+}
+
+impl LineIndex {
+    /// With `per_cluster`, a line is cut where the cluster changes: each cluster's points
+    /// are filtered against their own cluster only (valid for any selection of clusters).
+    fn new(cloud: &ChangeCloud, pts: Vec<usize>, cluster: Vec<u32>, per_cluster: bool) -> Self {
+        let axis_index = |axis: usize| {
+            let line = 1 - axis;
+            let seg = |m: u32| {
+                let k = cloud.cell[pts[m as usize]];
+                (k[line], if per_cluster { cluster[m as usize] } else { 0 })
+            };
+            let mut order: Vec<u32> = (0..pts.len() as u32).collect();
+            order.sort_unstable_by_key(|&m| {
+                let k = cloud.cell[pts[m as usize]];
+                (seg(m), k[axis], k[2])
+            });
+            let mut starts = Vec::new();
+            for (n, &m) in order.iter().enumerate() {
+                if n == 0 || seg(order[n - 1]) != seg(m) {
+                    starts.push(n as u32);
+                }
+            }
+            starts.push(order.len() as u32);
+            (order, starts)
+        };
+        let axes = [axis_index(0), axis_index(1)];
+        LineIndex { pts, cluster, axes }
+    }
+
+    /// The points of the clusters `keep` accepts that can be vertices of the convex hull of
+    /// those points together with their zero-height copies
+    /// ([`pipeline::convex_hull_volume_l`]), ascending.
+    ///
+    /// A point with Δz ≥ 0 lying on or below the segment between two other points of its grid
+    /// line (same x cell, or same y cell) is a convex combination of those two and of their
+    /// zero-height copies — all inside the hull — so it is not a vertex and leaves the hull
+    /// unchanged when dropped. Likewise a point with Δz < 0 on or above such a segment (its
+    /// zero-height copy, inside the hull, is above it). What remains is the upper chain of
+    /// every x line and every y line for points at or above zero, and the lower chains for
+    /// points below (a point must survive both of its lines). The ends of every line are on
+    /// both chains, so the footprint's 2-D hull, and with it the virtual zero points, is
+    /// unchanged too: the volume is exactly the same, from a small fraction of the points.
+    fn upper(&self, cloud: &ChangeCloud, keep: impl Fn(u32) -> bool) -> Vec<usize> {
+        let n = self.pts.len();
+        // Bit `axis`: on the line's upper chain; bit `2 + axis`: on its lower chain.
+        let mut hits = vec![0u8; n];
+        let (mut up, mut low): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
+        let key = |m: u32| cloud.cell[self.pts[m as usize]];
+        for (axis, (order, starts)) in self.axes.iter().enumerate() {
+            // (b − a) × (q − a) in the (position, Δz) plane.
+            let cross = |a: [i64; 3], b: [i64; 3], q: [i64; 3]| {
+                (b[axis] - a[axis]) as i128 * (q[2] - a[2]) as i128
+                    - (b[2] - a[2]) as i128 * (q[axis] - a[axis]) as i128
+            };
+            for w in starts.windows(2) {
+                up.clear();
+                low.clear();
+                for &m in &order[w[0] as usize..w[1] as usize] {
+                    if !keep(self.cluster[m as usize]) {
+                        continue;
+                    }
+                    let q = key(m);
+                    // Same position: sorted by Δz, so q is the higher one; it replaces the
+                    // last on the upper chain and is itself dropped from the lower chain.
+                    if up.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
+                        up.pop();
+                    }
+                    // cross ≥ 0: the last is on or below the segment to q (upper chain).
+                    while up.len() >= 2
+                        && cross(key(up[up.len() - 2]), key(up[up.len() - 1]), q) >= 0
+                    {
+                        up.pop();
+                    }
+                    up.push(m);
+                    if low.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
+                        continue;
+                    }
+                    // cross ≤ 0: the last is on or above the segment to q (lower chain).
+                    while low.len() >= 2
+                        && cross(key(low[low.len() - 2]), key(low[low.len() - 1]), q) <= 0
+                    {
+                        low.pop();
+                    }
+                    low.push(m);
+                }
+                for &m in &up {
+                    hits[m as usize] |= 1 << axis;
+                }
+                for &m in &low {
+                    hits[m as usize] |= 4 << axis;
+                }
+            }
+        }
+        let mut out: Vec<usize> = (0..n)
+            .filter(|&m| {
+                keep(self.cluster[m])
+                    && if cloud.cell[self.pts[m]][2] >= 0 {
+                        hits[m] & 3 == 3
+                    } else {
+                        hits[m] & 12 == 12
+                    }
+            })
+            .map(|m| self.pts[m])
+            .collect();
+        out.sort_unstable();
+        out
+    }
+}
+
+/// [`LineIndex::upper`] of one set of points.
+#[cfg(test)]
+fn hull_candidates(cloud: &ChangeCloud, members: &[usize]) -> Vec<usize> {
+    LineIndex::new(cloud, members.to_vec(), vec![0; members.len()], false).upper(cloud, |_| true)
+}
+
 /// The volumes of every selection for one sample and ΔExGR_th: cluster once, select many.
+///
+/// Equal to [`pipeline::segment`] + [`pipeline::volumes`] for each selection (tested), but
+/// the per-selection work is over clusters, not points, except the sum of columns (summed
+/// over the selected points in point order, as the pipeline does) and the convex hull (over
+/// the selected clusters' hull candidates; selections that keep the same clusters share it).
 pub fn volumes_for(
     cloud: &ChangeCloud,
     base: &SegmentParams,
@@ -79,26 +311,40 @@ pub fn volumes_for(
     selections: &[Selection],
     methods: &[VolumeMethod],
 ) -> Vec<SampleVolumes> {
-    let clusters: Clusters = pipeline::cluster(cloud, exgr_th, base.cluster_radius_cells);
-    let hull = methods.contains(&VolumeMethod::ConvexHull);
-    let mut seen: Vec<(Vec<usize>, SampleVolumes)> = Vec::new();
+    let want_hull = methods.contains(&VolumeMethod::ConvexHull);
+    let summary = ClusterSummary::new(
+        cloud,
+        pipeline::cluster(cloud, exgr_th, base.cluster_radius_cells),
+        want_hull,
+    );
+    let mut seen: Vec<(Vec<bool>, SampleVolumes)> = Vec::new();
     selections
         .iter()
         .map(|sel| {
-            let seg: Segmentation =
-                pipeline::segment_clusters(cloud, &clusters, &segment_params(base, exgr_th, sel));
-            if let Some((_, v)) = seen.iter().find(|(s, _)| *s == seg.selected) {
+            let keep = summary.keep(cloud.delta_m, &segment_params(base, exgr_th, sel));
+            if let Some((_, v)) = seen.iter().find(|(k, _)| *k == keep) {
                 return *v;
             }
-            let v = SampleVolumes {
-                sum_of_columns_l: pipeline::sum_of_columns_l(cloud, seg.selected.iter().copied()),
-                convex_hull_l: if hull {
-                    pipeline::convex_hull_volume_l(cloud, &seg.selected)
-                } else {
-                    0.0
-                },
+            let selected = || {
+                summary
+                    .cluster_of
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, l)| **l != u32::MAX && keep[**l as usize])
+                    .map(|(i, _)| i)
             };
-            seen.push((seg.selected, v));
+            let hull_l = match &summary.lines {
+                Some(lines) => {
+                    let pts = lines.upper(cloud, |l| keep[l as usize]);
+                    pipeline::convex_hull_volume_l(cloud, &pts)
+                }
+                None => 0.0,
+            };
+            let v = SampleVolumes {
+                sum_of_columns_l: pipeline::sum_of_columns_l(cloud, selected()),
+                convex_hull_l: hull_l,
+            };
+            seen.push((keep, v));
             v
         })
         .collect()
@@ -239,8 +485,8 @@ mod tests {
             for (s, v) in sels.iter().zip(&got) {
                 let seg = pipeline::segment(&c, &segment_params(&base, exgr, s));
                 let want = pipeline::volumes(&c, &seg, &pipeline::VolumeParams::default());
-                assert!((v.sum_of_columns_l - want.sum_of_columns_l).abs() < 1e-15);
-                assert!((v.convex_hull_l - want.convex_hull_l).abs() < 1e-15);
+                assert_eq!(v.sum_of_columns_l, want.sum_of_columns_l, "{exgr} {s:?}");
+                assert_eq!(v.convex_hull_l, want.convex_hull_l, "{exgr} {s:?}");
             }
         }
         // At ΔExGR 0.2 the 100-point box is gone; C_th 150 keeps the big box only.
@@ -248,6 +494,73 @@ mod tests {
         let d = 0.003f64;
         let big = 600.0 * d * d * 40.0 * d * 1e3;
         assert!(v.sum_of_columns_l >= big - 1e-12, "{v:?}");
+    }
+
+    /// Bumpy mounds with holes, negative Δz, noise in ΔExGR: many clusters of odd shapes.
+    fn rough_scene() -> ChangeCloud {
+        let d = 0.003;
+        let mut c = ChangeCloud {
+            delta_m: d,
+            ..Default::default()
+        };
+        let mut state = 99u64;
+        let mut unit = || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for x in -40i64..40 {
+            for y in -30i64..30 {
+                let r2 = ((x * x + y * y) as f64) / 900.0;
+                let mound = (60.0 * (1.0 - r2)).max(0.0) + 8.0 * ((x as f64) / 5.0).sin();
+                let h = (mound + 6.0 * (unit() - 0.5)).round() as i64 - 3;
+                let dexgr = if r2 < 1.0 { 0.4 } else { 0.0 } + 0.5 * (unit() - 0.5);
+                if unit() < 0.1 {
+                    continue; // missing columns break lines and clusters
+                }
+                c.xy.push([x as f64 * d, y as f64 * d]);
+                c.dz.push(h as f64 * d);
+                c.dexgr.push(dexgr);
+                c.cell.push([x, y, h]);
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn hull_candidates_change_no_volume_on_rough_clouds() {
+        let c = rough_scene();
+        let base = SegmentParams::default();
+        let p = SearchParams::default();
+        let methods = [VolumeMethod::SumOfColumns, VolumeMethod::ConvexHull];
+        let mut distinct = std::collections::BTreeSet::new();
+        for &exgr in &p.exgr_th {
+            let got = volumes_for(&c, &base, exgr, &p.selections(), &methods);
+            for (s, v) in p.selections().iter().zip(&got) {
+                let seg = pipeline::segment(&c, &segment_params(&base, exgr, s));
+                let want = pipeline::volumes(&c, &seg, &pipeline::VolumeParams::default());
+                assert_eq!(v.sum_of_columns_l, want.sum_of_columns_l, "{exgr} {s:?}");
+                assert_eq!(v.convex_hull_l, want.convex_hull_l, "{exgr} {s:?}");
+                distinct.insert(want.convex_hull_l.to_bits());
+            }
+        }
+        // The scene exercises many different segmentations, not one.
+        assert!(distinct.len() > 10, "{}", distinct.len());
+        // And the candidates are a small part of a mound.
+        let all: Vec<usize> = (0..c.len()).collect();
+        let cand = hull_candidates(&c, &all);
+        assert!(
+            cand.len() * 2 < all.len(),
+            "{} of {}",
+            cand.len(),
+            all.len()
+        );
+        assert_eq!(
+            pipeline::convex_hull_volume_l(&c, &cand),
+            pipeline::convex_hull_volume_l(&c, &all)
+        );
     }
 
     #[test]
@@ -282,3 +595,4 @@ mod tests {
         assert!((shoelace(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]) - 2.0).abs() < 1e-15);
     }
 }
+

@@ -6,7 +6,9 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand};
 
 use super::{Context, Outcome};
+use crate::archive::ingest::FrameMeta;
 use crate::archive::{Archive, BagKind};
+use crate::bag::read::{ReadOptions, for_each_frame};
 use crate::calibration::samples::{self, REQUIRED};
 use crate::calibration::store::{self, NewSample};
 use crate::{Error, Result};
@@ -90,7 +92,7 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
             if archive.has_bag(expected)? {
                 continue;
             }
-            let rep = super::ingest::ingest_file(&mut archive, path, BagKind::Sample)?;
+            let rep = ingest_sample_bag(&mut archive, path)?;
             ctx.detail(format!(
                 "ingested {} ({} frames)",
                 path.display(),
@@ -126,6 +128,23 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
         );
     }
     Ok(Outcome::Success)
+}
+
+/// Ingest a sample bag. Sample drives may lack GNSS (the robot often stands still while the
+/// plants are cut), so frames without a fix are kept rather than refused.
+fn ingest_sample_bag(
+    archive: &mut Archive,
+    path: &std::path::Path,
+) -> Result<crate::archive::IngestReport> {
+    let opts = ReadOptions {
+        require_gnss: false,
+        ..ReadOptions::default()
+    };
+    let topics = serde_json::to_string(&opts.topics)
+        .map_err(|e| Error::Other(format!("cannot record the topics: {e}")))?;
+    archive.ingest_with(path, BagKind::Sample, &topics, |sink| {
+        for_each_frame(path, &opts, |f| sink(FrameMeta::of(&f))).map(|_| ())
+    })
 }
 
 fn list(ctx: &Context, json: bool) -> Result<Outcome> {
