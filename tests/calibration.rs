@@ -300,6 +300,17 @@ fn calibrate_fits_the_synthetic_samples_and_refits_add_versions() {
     let intercept = v["intercept"].as_f64().unwrap();
     let train_r2 = v["train"]["r2"].as_f64().unwrap();
     let test_rmse = v["test"]["rmse_g"].as_f64().unwrap();
+    for s in v["samples"].as_array().unwrap() {
+        eprintln!(
+            "{} {}: V {:.3} L (unsegmented {:.3}), dry {:.1} g, predicted {:.1} g",
+            s["sample_id"],
+            s["role"],
+            s["volume_l"].as_f64().unwrap(),
+            s["unsegmented_volume_l"].as_f64().unwrap(),
+            s["dry_g"].as_f64().unwrap(),
+            s["predicted_g"].as_f64().unwrap()
+        );
+    }
     eprintln!(
         "synthetic fit: DM = {intercept:.2} + {slope:.2} V; train R² {train_r2:.4}, RMSE {}; \
          test R² {}, RMSE {test_rmse:.2} g; params {}; timing {}",

@@ -195,6 +195,27 @@ fn records(text: &str) -> std::result::Result<Vec<(usize, Vec<String>)>, RowErro
 /// # Errors
 /// Every problem found, in line order.
 pub fn parse(text: &str, base: &Path) -> std::result::Result<Vec<SampleRow>, Vec<RowError>> {
+    let (rows, errors) = parse_all(text, base);
+    if errors.is_empty() {
+        Ok(rows)
+    } else {
+        Err(errors)
+    }
+}
+
+/// The rows that are valid and every problem found (so the caller can check more, such as
+/// bag files, on the valid rows and report everything at once).
+fn parse_all(text: &str, base: &Path) -> (Vec<SampleRow>, Vec<RowError>) {
+    match parse_records(text, base) {
+        Ok(x) => x,
+        Err(e) => (Vec::new(), e),
+    }
+}
+
+fn parse_records(
+    text: &str,
+    base: &Path,
+) -> std::result::Result<(Vec<SampleRow>, Vec<RowError>), Vec<RowError>> {
     let recs = records(text).map_err(|e| vec![e])?;
     let Some(((_, header), body)) = recs.split_first() else {
         return Err(vec![RowError {
@@ -359,12 +380,8 @@ pub fn parse(text: &str, base: &Path) -> std::result::Result<Vec<SampleRow>, Vec
             reason: "no samples after the header".into(),
         });
     }
-    if errors.is_empty() {
-        Ok(rows)
-    } else {
-        errors.sort_by_key(|e| e.line);
-        Err(errors)
-    }
+    errors.sort_by_key(|e| e.line);
+    Ok((rows, errors))
 }
 
 /// Read, parse and validate the sheet at `path`, and check that every named bag exists.
@@ -380,14 +397,7 @@ pub fn read(path: &Path) -> Result<Vec<SampleRow>> {
         )
     })?;
     let base = path.parent().unwrap_or(Path::new(""));
-    let mut errors = Vec::new();
-    let rows = match parse(&text, base) {
-        Ok(rows) => rows,
-        Err(e) => {
-            errors = e;
-            Vec::new()
-        }
-    };
+    let (rows, mut errors) = parse_all(&text, base);
     let (bcol, acol) = column_numbers(&text);
     for r in &rows {
         for (p, name, c) in [
