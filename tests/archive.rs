@@ -248,3 +248,15 @@ fn every_command_creates_the_archive_on_first_use() {
     let help = stdout(&ok(haulm().args(["ingest", "--help"]).output().unwrap()));
     assert!(help.contains("created on first use"), "{help}");
 }
+
+#[test]
+fn a_file_that_is_not_an_archive_database_is_named() {
+    let d = tempdir();
+    let arch = d.path().join("arch");
+    std::fs::create_dir_all(&arch).unwrap();
+    std::fs::write(arch.join("haulm.sqlite"), vec![0x5a; 8192]).unwrap();
+    let o = on(&arch, &["status"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains("haulm.sqlite") && e.contains("not a"), "{e}");
+}

@@ -28,7 +28,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use rusqlite::{TransactionBehavior, params};
+use rusqlite::{OptionalExtension, TransactionBehavior, params};
 use serde::Serialize;
 
 use super::plots::PlotIndex;
@@ -158,7 +158,8 @@ impl Archive {
             .transaction_with_behavior(TransactionBehavior::Immediate)?;
         let raced = tx
             .query_row("SELECT 1 FROM bag WHERE sha256 = ?1", [&sha], |_| Ok(()))
-            .is_ok();
+            .optional()?
+            .is_some();
         if raced {
             // Another process archived the same bytes while we read them: theirs stands.
             drop(tx);
