@@ -81,6 +81,9 @@ pub struct IngestReport {
     pub unassigned: usize,
     /// Plots whose current reference this bag set (reference drives).
     pub references_set: Vec<String>,
+    /// The kind the bag is archived as (for an already archived bag, the kind it was first
+    /// ingested as, which a later ingest does not change).
+    pub kind: Option<BagKind>,
 }
 
 struct Row {
@@ -114,7 +117,7 @@ impl Archive {
         let (sha, size) = store::sha256_file(path)?;
         if self.has_bag(&sha)? {
             self.restore_copy_if_missing(path, &sha)?;
-            return Ok(already(sha));
+            return self.already(sha);
         }
         let field = self.field_frame()?;
         let plots = self.plots()?;
@@ -127,21 +130,34 @@ impl Archive {
         }
         let index = PlotIndex::new(&plots);
 
+        // Decode the frames and copy the bag into the store at the same time: both stream
+        // the same file (one read from disk, then the page cache), on two cores.
+        let tmp_dir = self.tmp_dir();
         let mut rows: Vec<Row> = Vec::new();
-        read(&mut |meta: FrameMeta| {
-            let en = match (field, meta.position) {
-                (Some(f), Some(p)) if p.lat_deg.is_finite() && p.lon_deg.is_finite() => {
-                    Some(f.to_en(p.lat_deg, p.lon_deg))
-                }
-                _ => None,
-            };
-            let plot = en.and_then(|p| index.locate(p)).map(str::to_string);
-            rows.push(Row { meta, en, plot });
-            Ok(())
-        })?;
+        let (staged, decoded) = std::thread::scope(|s| {
+            let copier = s.spawn(|| store::stage(&tmp_dir, path, &sha));
+            let decoded = read(&mut |meta: FrameMeta| {
+                let en = match (field, meta.position) {
+                    (Some(f), Some(p)) if p.lat_deg.is_finite() && p.lon_deg.is_finite() => {
+                        Some(f.to_en(p.lat_deg, p.lon_deg))
+                    }
+                    _ => None,
+                };
+                let plot = en.and_then(|p| index.locate(p)).map(str::to_string);
+                rows.push(Row { meta, en, plot });
+                Ok(())
+            });
+            let staged = copier
+                .join()
+                .unwrap_or_else(|_| Err(Error::bag(path, "copying into the store panicked")));
+            (staged, decoded)
+        });
+        // A decoding error names the bag's problem; report it before any copy error. Either
+        // way the staged copy (if any) is removed when dropped.
+        decoded?;
+        let staged = staged?;
         check_frames(path, kind, &rows, &index)?;
 
-        let staged = store::stage(&self.tmp_dir(), path, &sha)?;
         let run_id = self.current_run();
         let original_name = path
             .file_name()
@@ -164,7 +180,7 @@ impl Archive {
             // Another process archived the same bytes while we read them: theirs stands.
             drop(tx);
             drop(staged);
-            return Ok(already(sha));
+            return self.already(sha);
         }
         tx.execute(
             "INSERT INTO bag (sha256, size_bytes, original_name, original_path, kind, \
@@ -243,6 +259,7 @@ impl Archive {
             frames_per_plot,
             unassigned,
             references_set,
+            kind: Some(kind),
         })
     }
 
@@ -255,11 +272,19 @@ impl Archive {
     }
 }
 
-fn already(sha256: String) -> IngestReport {
-    IngestReport {
-        sha256,
-        already_archived: true,
-        ..IngestReport::default()
+impl Archive {
+    fn already(&self, sha256: String) -> Result<IngestReport> {
+        let kind: String =
+            self.conn()
+                .query_row("SELECT kind FROM bag WHERE sha256 = ?1", [&sha256], |r| {
+                    r.get(0)
+                })?;
+        Ok(IngestReport {
+            sha256,
+            already_archived: true,
+            kind: Some(kind.parse()?),
+            ..IngestReport::default()
+        })
     }
 }
 

@@ -94,6 +94,9 @@ pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
     let params = serde_json::json!({ "paths": args.paths, "kind": kind.as_str() });
     let run = archive.begin_run("ingest", &params.to_string())?;
     let bags = collect_bags(&args.paths, archive.dir());
+    if bags.is_empty() {
+        ctx.info("ingest: no *.mcap files under the given paths");
+    }
     let bar = ctx.progress(bags.len() as u64, "ingest");
     let (mut new, mut already, mut failed) = (0usize, 0usize, 0usize);
     let (mut frames, mut unassigned) = (0usize, 0usize);
@@ -103,7 +106,11 @@ pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
         match result {
             Ok((p, r)) if r.already_archived => {
                 already += 1;
-                bar.suspend(|| ctx.info(format!("{}: already archived", p.display())));
+                let note = match r.kind {
+                    Some(k) if k != kind => format!(" (as {k}; not re-marked as {kind})"),
+                    _ => String::new(),
+                };
+                bar.suspend(|| ctx.info(format!("{}: already archived{note}", p.display())));
             }
             Ok((p, r)) => {
                 new += 1;
