@@ -577,6 +577,26 @@ mod tests {
             .unwrap();
         assert_eq!(hist, 2);
         assert!(a.current_reference("nope").unwrap().is_none());
+        // Shrinking A so that its reference frame (east 5.1) falls outside drops the
+        // reference; frames are re-assigned.
+        let r = a
+            .import_plot_features(
+                Path::new("p.geojson"),
+                &[rect("A", 0.0, 0.0, 4.0, 4.0)],
+                true,
+            )
+            .unwrap();
+        assert_eq!(r.references_dropped, 1);
+        assert!(r.frames_reassigned >= 3, "{}", r.frames_reassigned);
+        assert!(a.current_reference("A").unwrap().is_none());
+        assert_eq!(a.current_reference("B").unwrap().unwrap().stamp_ns, 4);
+        let in_a = a
+            .frames(&FrameFilter {
+                plot_id: Some("A".into()),
+                kind: None,
+            })
+            .unwrap();
+        assert!(in_a.is_empty(), "{in_a:?}");
     }
 
     #[test]

@@ -9,7 +9,8 @@
 //! it is another field, or the file is in (lat, lon) order.
 //!
 //! Re-importing the same polygons is a no-op. A changed polygon for an existing id is refused
-//! unless `replace`; then the plot is updated and every archived frame is re-assigned. Name and
+//! unless `replace`; then the plot is updated, every archived frame is re-assigned, and a
+//! current reference whose frame left its plot is superseded (the plot then has none). Name and
 //! role changes are applied without `replace` (they move no frame). The whole import is one
 //! transaction: one bad feature imports nothing.
 //!
@@ -69,6 +70,8 @@ pub struct ImportReport {
     pub field_created: bool,
     /// Frames whose plot changed because a polygon was replaced.
     pub frames_reassigned: usize,
+    /// Current references superseded because their frame left their plot.
+    pub references_dropped: usize,
 }
 
 /// Plot rings in the field frame, for assigning positions to plots.
@@ -302,6 +305,12 @@ impl Archive {
         }
         if !report.replaced.is_empty() {
             report.frames_reassigned = reassign_frames(&tx)?;
+            // A reference whose frame no longer lies in its plot cannot stand for it.
+            report.references_dropped = tx.execute(
+                "UPDATE reference SET superseded_at_utc = ?1 WHERE superseded_at_utc IS NULL \
+                 AND plot_id IS NOT (SELECT f.plot_id FROM frame f WHERE f.id = frame_id)",
+                [&now],
+            )?;
         }
         tx.commit()?;
         Ok(report)

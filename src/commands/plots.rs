@@ -73,9 +73,10 @@ fn import(ctx: &Context, a: ImportArgs) -> crate::Result<Outcome> {
             let mut parts = vec![format!("{} added", r.added.len())];
             if !r.replaced.is_empty() {
                 parts.push(format!(
-                    "{} replaced ({} frames re-assigned)",
+                    "{} replaced ({} frames re-assigned, {} references dropped)",
                     r.replaced.len(),
-                    r.frames_reassigned
+                    r.frames_reassigned,
+                    r.references_dropped
                 ));
             }
             if !r.renamed.is_empty() {

@@ -329,6 +329,29 @@ mod tests {
         assert!(validate_ring(&r).is_ok());
     }
 
+    proptest::proptest! {
+        /// A rotated, translated rectangle keeps its area and centroid, contains the images
+        /// of its interior points and not those of points outside.
+        #[test]
+        fn rigid_motions_keep_area_centroid_and_containment(
+            w in 0.5f64..50.0, h in 0.5f64..50.0, theta in -3.2f64..3.2,
+            tx in -5e3f64..5e3, ty in -5e3f64..5e3, u in 0.01f64..0.99, v in 0.01f64..0.99,
+        ) {
+            let (s, c) = theta.sin_cos();
+            let m = |x: f64, y: f64| [tx + c * x - s * y, ty + s * x + c * y];
+            let ring: Vec<Point> = [[0.0, 0.0], [w, 0.0], [w, h], [0.0, h], [0.0, 0.0]]
+                .iter().map(|p| m(p[0], p[1])).collect();
+            proptest::prop_assert!(validate_ring(&ring).is_ok());
+            proptest::prop_assert!((area(&ring) - w * h).abs() < 1e-9 * (1.0 + tx.abs() + ty.abs()) * (w + h));
+            let cen = centroid(&ring);
+            let want = m(w / 2.0, h / 2.0);
+            proptest::prop_assert!((cen[0] - want[0]).abs() < 1e-6 && (cen[1] - want[1]).abs() < 1e-6);
+            proptest::prop_assert!(contains(&ring, m(u * w, v * h)));
+            proptest::prop_assert!(!contains(&ring, m(-u * w, v * h)));
+            proptest::prop_assert!(!contains(&ring, m(u * w, (1.0 + v) * h)));
+        }
+    }
+
     #[test]
     fn lon_lat_order_and_projected_crs_get_hints() {
         // Denmark, right order.
