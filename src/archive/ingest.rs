@@ -7,9 +7,11 @@
 //! 2. Stream its frames (the bag reader decodes one at a time; only a few numbers per frame
 //!    are kept, so memory stays flat whatever the bag's size). Each frame's GNSS position is
 //!    projected into the field frame and assigned to the plot containing it ([`PlotIndex`]).
-//! 3. Refuse a bag with no frames, or (weekly and reference drives) none over a plot.
-//! 4. Copy the bag into the store's temp directory, re-hashing it ([`store::stage`]).
-//! 5. One `IMMEDIATE` transaction: re-check the hash (a concurrent ingest of the same bag may
+//!    Meanwhile a second thread copies the bag into the store's temp directory, re-hashing it
+//!    ([`store::stage`]); the two read the same bytes, so the disk reads them once.
+//! 3. Refuse a bag that failed to decode, has no frames, or (weekly and reference drives)
+//!    has none over a plot; its temporary copy is removed.
+//! 4. One `IMMEDIATE` transaction: re-check the hash (a concurrent ingest of the same bag may
 //!    have won), insert the bag and its frames, and for a reference drive set each plot's
 //!    best frame as its current reference (superseding, not deleting, the previous one).
 //!    Commit, then rename the copy to `bags/<sha256>.mcap`.
