@@ -4,6 +4,7 @@
 //! - [`ros`]: `Image`, `CameraInfo`, `NavSatFix` with their `ros2msg` schemas.
 //! - [`topics`]: the driver's topic names, overridable.
 //! - [`gnss`]: the GNSS [`Track`]: positions and headings at a stamp.
+//! - [`raw`]: every record or message of any MCAP file (foreign bags, tests).
 //! - [`read`]: [`inspect`], [`for_each_frame`], [`read_frames_at`]: frames out of a bag.
 //! - [`write`]: [`BagWriter`], what the simulator and tests write bags with.
 //!
@@ -14,6 +15,7 @@
 
 pub mod cdr;
 pub mod gnss;
+pub mod raw;
 pub mod read;
 pub mod ros;
 pub mod topics;

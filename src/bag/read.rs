@@ -168,7 +168,7 @@ pub fn for_each_frame(
     let pre = bag.prescan(opts)?;
     let mut asm = Assembler::new(path, opts, &pre, None)?;
     bag.scan(|ch, m| asm.message(ch, m, &mut f))?;
-    asm.finish()?;
+    asm.finish(&mut f)?;
     Ok(asm.info(&bag, &pre))
 }
 
@@ -200,7 +200,7 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
         };
         let mut asm = Assembler::new(path, opts, &pre, Some(missing))?;
         bag.scan(|ch, m| asm.message(ch, m, &mut keep))?;
-        asm.finish()?;
+        asm.finish(&mut keep)?;
     }
     stamps_ns
         .iter()
@@ -591,7 +591,7 @@ impl OpenBag {
             asm.message(ch, m, keep)?;
             Ok(true)
         })?;
-        asm.finish()?;
+        asm.finish(keep)?;
         Ok(true)
     }
 }
@@ -770,6 +770,7 @@ impl<'a> Assembler<'a> {
     ) -> Result<()> {
         let t = &self.opts.topics;
         if ch.topic == t.color || ch.topic == self.depth_topic {
+            self.release_held(out)?;
             let v = ImageView::decode(m.data).map_err(|e| {
                 Error::bag(self.path, format!("{} message undecodable: {e}", ch.topic))
             })?;
@@ -817,10 +818,21 @@ impl<'a> Assembler<'a> {
                     self.infos.remove(0);
                 }
             }
-            while let Some((s, c, d, enc)) = self.held.pop_front() {
-                self.late_info |= stamp > s;
-                self.emit(s, c, d, enc, out)?;
+            for h in &self.held {
+                self.late_info |= stamp > h.0;
             }
+        }
+        Ok(())
+    }
+
+    /// Emit the frames that waited for the first camera_info, once it is there. Called on
+    /// the next image after it (so a right camera_info sent with it is in too) and at the end.
+    fn release_held(&mut self, out: &mut impl FnMut(Frame) -> Result<()>) -> Result<()> {
+        if self.infos.is_empty() {
+            return Ok(());
+        }
+        while let Some((s, c, d, enc)) = self.held.pop_front() {
+            self.emit(s, c, d, enc, out)?;
         }
         Ok(())
     }
@@ -910,7 +922,8 @@ impl<'a> Assembler<'a> {
         })
     }
 
-    fn finish(&mut self) -> Result<()> {
+    fn finish(&mut self, out: &mut impl FnMut(Frame) -> Result<()>) -> Result<()> {
+        self.release_held(out)?;
         if let Some((s, ..)) = self.held.front() {
             return Err(self.err(
                 &self.opts.topics.camera_info,

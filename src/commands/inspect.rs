@@ -90,7 +90,7 @@ pub fn render(info: &BagInfo) -> String {
         let _ = writeln!(
             s,
             "  {:>4}  {:<27}  {:>12}  {:>12}  {:>8}  {:<7}  {:<5}  {:>6}",
-            "#", "stamp", "lat", "lon", "heading", "quality", "depth", "valid"
+            "#", "stamp", "lat", "lon", "bearing", "quality", "depth", "valid"
         );
     }
     for f in &info.frames {
@@ -99,7 +99,8 @@ pub fn render(info: &BagInfo) -> String {
         });
         let (hdg, q) = match f.heading {
             Some(h) if h.yaw_rad.is_finite() => {
-                // report as a compass bearing (clockwise from north), what a person expects
+                // a compass bearing (clockwise from north) is what a person reads; the
+                // JSON keeps yaw_rad, CCW from east
                 let bearing = (90.0 - h.yaw_rad.to_degrees()).rem_euclid(360.0);
                 (format!("{bearing:.1}°"), quality(h.quality))
             }
