@@ -1340,3 +1340,143 @@ fn non_ros_bags_are_refused_plainly() {
     let msgs = raw::read_messages(&path).unwrap();
     assert!(msgs.iter().all(|m| m.message_encoding == "wrong_format"));
 }
+
+/// Copy a bag's messages into a new file with `opts` (other chunking, compression, no index).
+fn rewrite(from: &Path, to: &Path, opts: mcap::WriteOptions) {
+    let msgs = raw::read_messages(from).unwrap();
+    let mut w = opts
+        .create(BufWriter::new(File::create(to).unwrap()))
+        .unwrap();
+    let mut chans = BTreeMap::new();
+    for m in &msgs {
+        let id = *chans.entry(m.topic.clone()).or_insert_with(|| {
+            let def = match m.schema_name.as_str() {
+                ros::IMAGE_SCHEMA => ros::IMAGE_MSGDEF,
+                ros::CAMERA_INFO_SCHEMA => ros::CAMERA_INFO_MSGDEF,
+                _ => ros::NAVSATFIX_MSGDEF,
+            };
+            let s = w
+                .add_schema(&m.schema_name, "ros2msg", def.as_bytes())
+                .unwrap();
+            w.add_channel(s, &m.topic, "cdr", &BTreeMap::new()).unwrap()
+        });
+        let h = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        w.write_to_known_channel(&h, &m.data).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn unchunked_lz4_and_unindexed_bags_give_the_same_frames() {
+    let dir = common::tempdir();
+    let src = dir.path().join("src.mcap");
+    let want = write_s21(
+        &src,
+        3,
+        16,
+        8,
+        ColorEncoding::Bgr8,
+        DepthEncoding::U16Millimetres,
+    );
+    let variants = [
+        ("unchunked", mcap::WriteOptions::new().use_chunks(false)),
+        (
+            "lz4",
+            mcap::WriteOptions::new().compression(Some(mcap::Compression::Lz4)),
+        ),
+        (
+            "no-summary",
+            mcap::WriteOptions::new()
+                .emit_summary_records(false)
+                .emit_chunk_indexes(false)
+                .emit_summary_offsets(false)
+                .emit_statistics(false),
+        ),
+    ];
+    for (name, opts) in variants {
+        let path = dir.path().join(format!("{name}.mcap"));
+        rewrite(&src, &path, opts);
+        let (got, info) = read_all(&path, &ReadOptions::default()).unwrap();
+        assert_eq!(got.len(), 3, "{name}");
+        for (g, w) in got.iter().zip(&want) {
+            assert_same_pixels(g, w);
+            assert_eq!(g.heading.unwrap().quality, HeadingQuality::Good, "{name}");
+        }
+        assert_eq!(info.topics.len(), 5, "{name}");
+        // random access falls back to a scan where there is no chunk index
+        let at = read_frames_at(&path, &ReadOptions::default(), &[stamp(1)]).unwrap();
+        assert_same_pixels(&at[0], &want[1]);
+    }
+}
+
+/// Writes a large S21 bag for the throughput measurement of `haulm inspect` (see the
+/// bag report): `HAULM_LARGE_BAG=/tmp/large.mcap cargo test --release --test integration
+/// -- --ignored large_bag`, then `/usr/bin/time -v target/release/haulm inspect /tmp/large.mcap`.
+#[test]
+#[ignore]
+fn large_bag_for_throughput() {
+    let path =
+        PathBuf::from(std::env::var("HAULM_LARGE_BAG").unwrap_or("/tmp/haulm-large.mcap".into()));
+    let n: usize = std::env::var("HAULM_LARGE_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(300);
+    let (w, h) = (1024u32, 544u32);
+    let mut bw = BagWriter::create(&path, &Topics::default()).unwrap();
+    // a smooth field with sensor-like noise: compresses about as badly as real images
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut noise = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 40) as u32
+    };
+    let fx = fixes(n);
+    let mut next = 0;
+    for (t, fix) in fx {
+        while next < n && stamp(next) <= t {
+            let mut f = frame(0, 8, 8, DepthEncoding::Float32Metres);
+            f.stamp_ns = stamp(next);
+            f.color = ColorImage {
+                width: w,
+                height: h,
+                rgb: (0..w * h * 3)
+                    .map(|i| ((i / 97) % 200 + noise() % 40) as u8)
+                    .collect(),
+            };
+            f.depth = DepthImage {
+                width: w,
+                height: h,
+                metres: (0..w * h)
+                    .map(|i| {
+                        if noise() % 10 == 0 {
+                            f32::NAN
+                        } else {
+                            1.7 + (i % w) as f32 * 1e-4 + (noise() % 1000) as f32 * 1e-5
+                        }
+                    })
+                    .collect(),
+            };
+            f.intrinsics = Intrinsics {
+                width: w,
+                height: h,
+                ..Intrinsics::report_s21()
+            };
+            f.intrinsics.baseline_m = Some(0.21);
+            bw.write_frame(&f, ColorEncoding::Bgr8).unwrap();
+            next += 1;
+        }
+        bw.write_fix(t, &fix).unwrap();
+    }
+    bw.finish().unwrap();
+    eprintln!(
+        "{}: {} bytes, {n} frames",
+        path.display(),
+        std::fs::metadata(&path).unwrap().len()
+    );
+}

@@ -6,6 +6,10 @@
 //! (`haulm inspect` reports the rest as missing). Log and publish time are the message's
 //! `header.stamp`, which is what a recorder on the robot's clock writes too.
 //!
+//! GNSS fixes get chunks of their own (the writer closes the chunk whenever it switches
+//! between GNSS and camera messages), so a reader that wants only the track — the first
+//! pass of [`super::read`] — decompresses a few kilobytes instead of every image.
+//!
 //! Compression runs single-threaded on purpose: multi-threaded zstd frames its output
 //! differently, and the archive identifies bags by SHA-256, so a given simulation must
 //! give the same bytes on every machine.
@@ -62,6 +66,8 @@ pub struct BagWriter<W: Write + Seek> {
     schemas: HashMap<String, u16>,
     channels: HashMap<String, u16>,
     sequence: HashMap<u16, u32>,
+    /// Whether the open chunk holds GNSS (`Some(true)`) or camera messages.
+    chunk_is_gnss: Option<bool>,
 }
 
 impl BagWriter<BufWriter<File>> {
@@ -92,6 +98,7 @@ impl<W: Write + Seek> BagWriter<W> {
             schemas: HashMap::new(),
             channels: HashMap::new(),
             sequence: HashMap::new(),
+            chunk_is_gnss: None,
         })
     }
 
@@ -138,6 +145,11 @@ impl<W: Write + Seek> BagWriter<W> {
             )
         })?;
         let channel_id = self.channel(topic, schema_name, msgdef)?;
+        let gnss = topic == self.topics.gnss;
+        if self.chunk_is_gnss.is_some_and(|g| g != gnss) {
+            self.w.flush().map_err(|e| self.err(topic, e))?;
+        }
+        self.chunk_is_gnss = Some(gnss);
         let seq = self.sequence.entry(channel_id).or_insert(0);
         *seq = seq.wrapping_add(1);
         let header = mcap::records::MessageHeader {
@@ -457,6 +469,42 @@ mod tests {
         assert_eq!(depth.step, 10);
         assert_eq!(&depth.data[0..2], &[0, 0], "NaN is 0 mm");
         assert_eq!(u16::from_le_bytes([depth.data[2], depth.data[3]]), 1501);
+    }
+
+    #[test]
+    fn gnss_fixes_get_chunks_of_their_own() {
+        let t = Topics::default();
+        let f = frame(DepthEncoding::Float32Metres);
+        let fix = Fix {
+            lat_deg: 55.3,
+            lon_deg: 11.4,
+            alt_m: 40.0,
+            status: 0,
+            covariance: [0.0; 9],
+            covariance_type: 0,
+        };
+        let mut w = BagWriter::new(Cursor::new(Vec::new()), &t).unwrap();
+        for k in 0..3 {
+            w.write_fix(k, &fix).unwrap();
+            w.write_fix(k, &fix).unwrap();
+            w.write_frame(&f, ColorEncoding::Rgb8).unwrap();
+        }
+        let bytes = w.finish().unwrap().into_inner();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let gnss_id = summary
+            .channels
+            .values()
+            .find(|c| c.topic == t.gnss)
+            .unwrap()
+            .id;
+        assert_eq!(summary.chunk_indexes.len(), 6);
+        for ci in &summary.chunk_indexes {
+            let ids: Vec<u16> = ci.message_index_offsets.keys().copied().collect();
+            assert!(
+                ids == [gnss_id] || !ids.contains(&gnss_id),
+                "mixed chunk: {ids:?}"
+            );
+        }
     }
 
     #[test]
