@@ -628,6 +628,62 @@ mod fuzz {
         }
     }
 
+    /// The messages of a small valid bag, to mutate one at a time.
+    fn small_messages() -> Vec<RawMessage> {
+        let dir = common::tempdir();
+        let path = dir.path().join("s.mcap");
+        write_s21(
+            &path,
+            2,
+            6,
+            4,
+            ColorEncoding::Bgr8,
+            DepthEncoding::Float32Metres,
+        );
+        raw::read_messages(&path).unwrap()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Valid containers around one mutated CDR payload: this reaches the frame
+        /// assembler's decoding and pairing, which corrupt chunks never get to.
+        #[test]
+        fn the_frame_assembler_survives_mutated_messages(
+            which in any::<prop::sample::Index>(),
+            flips in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..6),
+            cut in 0usize..64,
+        ) {
+            let msgs = small_messages();
+            let victim = which.index(msgs.len());
+            let dir = common::tempdir();
+            let path = dir.path().join("m.mcap");
+            let mut bw = BagWriter::create(&path, &Topics::default()).unwrap();
+            for (i, m) in msgs.iter().enumerate() {
+                let mut data = m.data.clone();
+                if i == victim {
+                    for (at, v) in &flips {
+                        let n = data.len();
+                        data[at.index(n)] = *v;
+                    }
+                    data.truncate(data.len().saturating_sub(cut));
+                }
+                let def = match m.schema_name.as_str() {
+                    ros::IMAGE_SCHEMA => ros::IMAGE_MSGDEF,
+                    ros::CAMERA_INFO_SCHEMA => ros::CAMERA_INFO_MSGDEF,
+                    _ => ros::NAVSATFIX_MSGDEF,
+                };
+                bw.write_raw(&m.topic, &m.schema_name, def, m.log_time as i64, &data).unwrap();
+            }
+            bw.finish().unwrap();
+            match read_all(&path, &ReadOptions::default()) {
+                Ok((frames, _)) => prop_assert!(frames.len() <= 2),
+                Err(e) => prop_assert!(e.to_string().contains("m.mcap"), "{}", e),
+            }
+            let _ = read_frames_at(&path, &ReadOptions::default(), &[stamp(0), stamp(1)]);
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
 

@@ -35,20 +35,6 @@ impl Default for Topics {
     }
 }
 
-impl Topics {
-    /// Every topic with what it carries, for messages about missing topics.
-    pub fn all(&self) -> [(&'static str, &str); 6] {
-        [
-            ("colour", &self.color),
-            ("camera_info", &self.camera_info),
-            ("depth (32FC1)", &self.depth),
-            ("depth (16-bit)", &self.depth16),
-            ("right camera_info", &self.right_camera_info),
-            ("GNSS", &self.gnss),
-        ]
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
