@@ -103,6 +103,20 @@ fn quality_str(q: HeadingQuality) -> &'static str {
 }
 
 impl Archive {
+    /// Ingest one bag read by the bag reader (see the module docs).
+    pub fn ingest(
+        &mut self,
+        path: &Path,
+        kind: BagKind,
+        opts: &crate::bag::read::ReadOptions,
+    ) -> Result<IngestReport> {
+        let topics = serde_json::to_string(&opts.topics).unwrap_or_else(|_| "{}".into());
+        self.ingest_with(path, kind, &topics, |sink| {
+            crate::bag::read::for_each_frame(path, opts, |frame| sink(FrameMeta::of(&frame)))
+                .map(|_| ())
+        })
+    }
+
     /// Ingest one bag whose frames `read` feeds to the sink it is given, in bag order.
     /// `topics_json` records the topics they came from. Errors from `read` (naming the
     /// file) abort the bag with nothing stored.

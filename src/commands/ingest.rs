@@ -77,10 +77,7 @@ fn walk(
 
 /// Ingest one bag with the default bag reader options.
 pub fn ingest_file(archive: &mut Archive, path: &Path, kind: BagKind) -> Result<IngestReport> {
-    // TEMPORARY until the bag reader lands on main (replaced at merge).
-    archive.ingest_with(path, kind, "{}", |_| {
-        Err(Error::bag(path, "bag reader not merged yet"))
-    })
+    archive.ingest(path, kind, &crate::bag::read::ReadOptions::default())
 }
 
 /// Run `haulm ingest`.
