@@ -6,10 +6,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use clap::Args;
+use serde::Serialize;
 
+use super::bag_opts::BagOptions;
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
 use crate::archive::{Archive, BagKind, IngestReport};
+use crate::bag::{ReadOptions, Topics};
 use crate::{Error, Result};
 
 /// Arguments of `haulm ingest`.
@@ -23,6 +26,9 @@ pub struct IngestArgs {
     /// closest to the plot centre) becomes its current reference (older ones are kept).
     #[arg(long)]
     pub reference: bool,
+    /// Topics and intrinsics source of the bags.
+    #[command(flatten)]
+    pub bag: BagOptions,
 }
 
 /// Every `*.mcap` under `paths` (files as given, directories recursively, sorted), skipping
@@ -77,32 +83,69 @@ fn walk(
 
 /// Ingest one bag with the default bag reader options.
 pub fn ingest_file(archive: &mut Archive, path: &Path, kind: BagKind) -> Result<IngestReport> {
-    archive.ingest(path, kind, &crate::bag::read::ReadOptions::default())
+    archive.ingest(path, kind, &ReadOptions::default())
 }
 
-/// Run `haulm ingest`.
-pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
-    let mut archive = Archive::open(&ctx.archive_dir)?;
-    let kind = if args.reference {
-        BagKind::Reference
-    } else {
-        BagKind::Weekly
-    };
-    let params = serde_json::json!({ "paths": args.paths, "kind": kind.as_str() });
-    let run = archive.begin_run("ingest", &params.to_string())?;
-    let bags = collect_bags(&args.paths, archive.dir());
+/// What ingesting a set of paths did.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct IngestSummary {
+    /// Bags added.
+    pub new: usize,
+    /// Bags that were archived already.
+    pub already_archived: usize,
+    /// Bags (or paths) that failed, each named on stderr.
+    pub failed: usize,
+    /// Frames added.
+    pub frames: usize,
+    /// Frames added over no plot.
+    pub unassigned: usize,
+    /// Frames added per plot.
+    pub frames_per_plot: BTreeMap<String, usize>,
+}
+
+impl IngestSummary {
+    /// The one-line summary printed at the end.
+    pub fn line(&self) -> String {
+        format!(
+            "ingest: {} new, {} already archived, {} failed; {} frames ({} over no plot)",
+            self.new, self.already_archived, self.failed, self.frames, self.unassigned
+        )
+    }
+
+    /// The run-log outcome: `ok` or `N of M failed`.
+    pub fn outcome(&self) -> String {
+        if self.failed == 0 {
+            "ok".to_string()
+        } else {
+            format!(
+                "{} of {} failed",
+                self.failed,
+                self.new + self.already_archived + self.failed
+            )
+        }
+    }
+}
+
+/// Ingest every bag under `paths` into `archive`, one transaction each, with a progress bar;
+/// name each failure on stderr and go on. For `haulm ingest` and the weekly job.
+pub fn ingest_paths(
+    ctx: &Context,
+    archive: &mut Archive,
+    paths: &[PathBuf],
+    kind: BagKind,
+    opts: &ReadOptions,
+) -> IngestSummary {
+    let bags = collect_bags(paths, archive.dir());
     if bags.is_empty() {
         ctx.info("ingest: no *.mcap files under the given paths");
     }
     let bar = ctx.progress(bags.len() as u64, "ingest");
-    let (mut new, mut already, mut failed) = (0usize, 0usize, 0usize);
-    let (mut frames, mut unassigned) = (0usize, 0usize);
-    let mut per_plot: BTreeMap<String, usize> = BTreeMap::new();
+    let mut sum = IngestSummary::default();
     for bag in bags {
-        let result = bag.and_then(|p| ingest_file(&mut archive, &p, kind).map(|r| (p, r)));
+        let result = bag.and_then(|p| archive.ingest(&p, kind, opts).map(|r| (p, r)));
         match result {
             Ok((p, r)) if r.already_archived => {
-                already += 1;
+                sum.already_archived += 1;
                 let note = match r.kind {
                     Some(k) if k != kind => format!(" (as {k}; not re-marked as {kind})"),
                     _ => String::new(),
@@ -110,11 +153,11 @@ pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
                 bar.suspend(|| ctx.info(format!("{}: already archived{note}", p.display())));
             }
             Ok((p, r)) => {
-                new += 1;
-                frames += r.frames;
-                unassigned += r.unassigned;
+                sum.new += 1;
+                sum.frames += r.frames;
+                sum.unassigned += r.unassigned;
                 for (k, v) in &r.frames_per_plot {
-                    *per_plot.entry(k.clone()).or_insert(0) += v;
+                    *sum.frames_per_plot.entry(k.clone()).or_insert(0) += v;
                 }
                 bar.suspend(|| {
                     ctx.detail(format!(
@@ -131,27 +174,37 @@ pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
                 });
             }
             Err(e) => {
-                failed += 1;
+                sum.failed += 1;
                 bar.suspend(|| eprintln!("error: {e}"));
             }
         }
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let outcome = if failed == 0 {
-        "ok".to_string()
+    sum
+}
+
+/// Run `haulm ingest`.
+pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
+    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let kind = if args.reference {
+        BagKind::Reference
     } else {
-        format!("{failed} of {} failed", new + already + failed)
+        BagKind::Weekly
     };
-    archive.finish_run(run, &outcome)?;
-    ctx.info(format!(
-        "ingest: {new} new, {already} already archived, {failed} failed; {frames} frames \
-         ({unassigned} over no plot)"
-    ));
-    for (plot, n) in &per_plot {
+    let opts = args.bag.read_options(Topics::default());
+    let params = serde_json::json!({
+        "paths": args.paths, "kind": kind.as_str(), "topics": opts.topics,
+        "intrinsics": format!("{:?}", opts.intrinsics),
+    });
+    let run = archive.begin_run("ingest", &params.to_string())?;
+    let sum = ingest_paths(ctx, &mut archive, &args.paths, kind, &opts);
+    archive.finish_run(run, &sum.outcome())?;
+    ctx.info(sum.line());
+    for (plot, n) in &sum.frames_per_plot {
         ctx.info(format!("  {plot}: {n} frames"));
     }
-    Ok(if failed == 0 {
+    Ok(if sum.failed == 0 {
         Outcome::Success
     } else {
         Outcome::SomeFailed
