@@ -284,6 +284,7 @@ struct Drive {
     noise: bool,
     valid: f64,
     t0_ns: i64,
+    topics: Topics,
 }
 
 impl Default for Drive {
@@ -297,6 +298,7 @@ impl Default for Drive {
             noise: false,
             valid: 0.95,
             t0_ns: T0_NS,
+            topics: Topics::default(),
         }
     }
 }
@@ -305,7 +307,7 @@ fn write_drive(path: &Path, d: &Drive) {
     let field = haulm::geo::LocalFrame::new(55.3264, 11.3916, 40.0);
     let speed = 0.5;
     let dur_s = (d.e1 - d.e0) / speed;
-    let mut w = BagWriter::create(path, &Topics::default()).unwrap();
+    let mut w = BagWriter::create(path, &d.topics).unwrap();
     let fix_at = |t_s: f64| {
         let (lat, lon, alt) = field.to_wgs84(d.e0 + speed * t_s, d.north_m, 0.0);
         Fix {
@@ -889,4 +891,45 @@ fn write_figure_bags() {
             ..Drive::default()
         },
     );
+}
+
+#[test]
+fn topic_flags_reach_the_reader_and_are_recorded() {
+    let d = tempdir();
+    let arch = archive_with_plots(d.path());
+    let bag = d.path().join("gps.mcap");
+    let topics = Topics {
+        gnss: "/gps/fix".into(),
+        ..Topics::default()
+    };
+    write_drive(
+        &bag,
+        &Drive {
+            topics,
+            ..Drive::default()
+        },
+    );
+    let o = on(&arch, &["ingest", bag.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains("gps.mcap") && e.contains("/fix"), "{e}");
+    ok(on(
+        &arch,
+        &["ingest", "--gnss-topic", "/gps/fix", bag.to_str().unwrap()],
+    ));
+    let c = db(&arch);
+    let topics: String = c
+        .query_row("SELECT topics_json FROM bag", [], |r| r.get(0))
+        .unwrap();
+    let t: serde_json::Value = serde_json::from_str(&topics).unwrap();
+    assert_eq!(t["gnss"], "/gps/fix");
+    assert_eq!(t["color"], Topics::default().color);
+    let params: String = c
+        .query_row(
+            "SELECT params_json FROM run WHERE command = 'ingest' ORDER BY id DESC",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert!(params.contains("/gps/fix"), "{params}");
 }
