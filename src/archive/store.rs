@@ -7,7 +7,8 @@
 //! its final name only after the database transaction that records it has committed; then the
 //! directory is fsynced. The writer holds an exclusive advisory lock on its `.part` file for
 //! the copy's whole life, so a cleaner can tell a live copy (locked) from one left by a killed
-//! process (lock released by the kernel).
+//! process (lock released by the kernel); where `/proc` exists it also spares copies whose
+//! writer (the pid in the name) still runs, which covers the instant between create and lock.
 //!
 //! # Failure modes
 //!
@@ -140,6 +141,13 @@ pub fn sync_dir(dir: &Path) -> Result<()> {
     }
 }
 
+/// Whether process `pid` runs, where the system says (`/proc`); `None` elsewhere.
+fn pid_alive(pid: u32) -> Option<bool> {
+    Path::new("/proc/self")
+        .exists()
+        .then(|| Path::new(&format!("/proc/{pid}")).exists())
+}
+
 /// What [`clean_stale`] did.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
 pub struct Cleaned {
@@ -176,7 +184,14 @@ pub fn clean_stale(
         if f.try_lock().is_err() {
             continue; // a live ingest holds it
         }
-        let sha = name.split('.').next().unwrap_or("");
+        let mut parts = name.split('.');
+        let sha = parts.next().unwrap_or("");
+        // The writer locks its copy right after creating it; in that instant the lock is
+        // free, so a copy whose writer is still alive is left alone too.
+        let pid = parts.next().and_then(|p| p.parse::<u32>().ok());
+        if pid.is_some_and(|p| p == std::process::id() || pid_alive(p) == Some(true)) {
+            continue;
+        }
         let final_path = dest(sha);
         if is_sha256(sha) && committed(sha)? && !final_path.exists() {
             f.sync_all().map_err(|e| Error::io(&path, e))?;
@@ -241,6 +256,9 @@ mod tests {
         assert_eq!(fs::read_dir(&tmp).unwrap().count(), 0);
     }
 
+    /// Above Linux's pid_max (2^22): no process has it.
+    const DEAD: u32 = 4_194_305;
+
     #[test]
     fn clean_stale_keeps_live_removes_dead_and_recovers_committed() {
         let d = tempfile::tempdir().unwrap();
@@ -248,8 +266,8 @@ mod tests {
         fs::create_dir_all(&tmp).unwrap();
         let (a, b) = ("a".repeat(64), "b".repeat(64));
         // A dead, uncommitted copy and a dead, committed one.
-        fs::write(tmp.join(format!("{a}.1.1.part")), b"partial").unwrap();
-        fs::write(tmp.join(format!("{b}.1.2.part")), b"complete").unwrap();
+        fs::write(tmp.join(format!("{a}.{DEAD}.1.part")), b"partial").unwrap();
+        fs::write(tmp.join(format!("{b}.{DEAD}.2.part")), b"complete").unwrap();
         // A live one (locked by this process through another handle).
         let src = d.path().join("live");
         fs::write(&src, b"live").unwrap();
@@ -273,5 +291,12 @@ mod tests {
         );
         live.commit(&dest(&c)).unwrap();
         assert_eq!(fs::read(dest(&c)).unwrap(), b"live");
+        // An unlocked copy whose writer still runs (here: pid 1, or ourselves) is spared.
+        if pid_alive(1) == Some(true) {
+            fs::write(tmp.join(format!("{a}.1.3.part")), b"just created").unwrap();
+            let got = clean_stale(&tmp, |_| Ok(false), dest).unwrap();
+            assert_eq!(got, Cleaned::default());
+            assert_eq!(fs::read_dir(&tmp).unwrap().count(), 1);
+        }
     }
 }
