@@ -113,9 +113,12 @@ pub fn stage(tmp_dir: &Path, src: &Path, sha256: &str) -> Result<Staged> {
 impl Staged {
     /// Move the copy to `dest` (its final, content-addressed name) and make the rename durable.
     pub fn commit(mut self, dest: &Path) -> Result<()> {
-        fs::rename(&self.tmp, dest).map_err(|e| Error::io(dest, e))?;
+        let renamed = fs::rename(&self.tmp, dest);
         self.file = None;
+        // Called after the database commit: if the rename failed, keep the complete copy
+        // for the next open to move into place (clean_stale) rather than deleting it.
         self.tmp = PathBuf::new();
+        renamed.map_err(|e| Error::io(dest, e))?;
         if let Some(dir) = dest.parent() {
             sync_dir(dir)?;
         }
