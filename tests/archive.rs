@@ -617,6 +617,15 @@ fn bad_bags_are_named_the_rest_is_ingested_and_nothing_of_them_remains() {
     let js: serde_json::Value =
         serde_json::from_str(&stdout(&ok(on(&arch, &["status", "--json"])))).unwrap();
     assert_eq!(js["days"].as_array().unwrap().len(), 2, "{js}");
+    let text = stdout(&ok(on(&arch, &["status"])));
+    for want in [
+        "2026-05-04  1 weekly",
+        "2026-05-11  1 weekly",
+        "2 bags",
+        "4 of 6 failed",
+    ] {
+        assert!(text.contains(want), "{want:?} not in:\n{text}");
+    }
     assert_eq!(js["runs"][0]["outcome"], "4 of 6 failed");
 }
 
