@@ -1098,26 +1098,62 @@ fn foxglove_conformance_files_give_exactly_their_records() {
 
 #[test]
 fn foxglove_conformance_messages_match_the_indexed_expectation() {
-    // The same messages, by channel, through the message reader and the frame reader's
-    // index path (read_frames_at needs S21 topics, so count through raw instead).
-    let Some(dir) = common::testdata("foxglove-mcap-conformance/current/TenMessages") else {
+    // Upstream rule: on variants with ch, chx, rch and rsh and a message, an indexed reader
+    // yields the Message records stably sorted by log_time. Without an index haulm scans,
+    // which must give the same messages in file order.
+    let Some(dir) = common::testdata("foxglove-mcap-conformance") else {
         return;
     };
+    let mut indexed = 0;
     for path in mcap_files(&dir) {
-        let msgs = raw::read_messages(&path).unwrap();
-        let mut times: Vec<u64> = msgs.iter().map(|m| m.log_time).collect();
-        assert_eq!(
-            times,
-            vec![0, 2, 1, 3, 3, 5, 4, 7, 8, 9],
-            "{}",
-            path.display()
-        );
-        times.sort();
-        assert!(
-            msgs.iter()
-                .all(|m| m.data == [1, 2, 3] && m.topic == "example")
-        );
+        let want: Value =
+            serde_json::from_slice(&std::fs::read(path.with_extension("json")).unwrap()).unwrap();
+        let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
+        let features: Vec<&str> = stem.split('-').skip(1).collect();
+        let file_order: Vec<(u64, u64, u64)> = want["records"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["type"] == "Message")
+            .map(|r| {
+                let f: BTreeMap<&str, &Value> = r["fields"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|kv| (kv[0].as_str().unwrap(), &kv[1]))
+                    .collect();
+                let n = |k: &str| f[k].as_str().unwrap().parse::<u64>().unwrap();
+                (n("channel_id"), n("log_time"), n("sequence"))
+            })
+            .collect();
+        let key = |m: &RawMessage| (m.channel_id as u64, m.log_time, m.sequence as u64);
+        let scanned: Vec<_> = raw::read_messages(&path).unwrap().iter().map(key).collect();
+        assert_eq!(scanned, file_order, "{}", path.display());
+        let full_index = ["ch", "chx", "rch", "rsh"]
+            .iter()
+            .all(|f| features.contains(f));
+        match raw::read_messages_indexed(&path).unwrap() {
+            Some(msgs) => {
+                let mut sorted = file_order.clone();
+                sorted.sort_by_key(|m| m.1);
+                let got: Vec<_> = msgs.iter().map(key).collect();
+                assert_eq!(got, sorted, "{}", path.display());
+                assert!(msgs.iter().all(|m| m.data == [1, 2, 3]));
+                if full_index && !file_order.is_empty() {
+                    indexed += 1;
+                }
+            }
+            None => assert!(
+                !features.contains(&"chx"),
+                "{} has a chunk index",
+                path.display()
+            ),
+        }
     }
+    assert!(
+        indexed >= 8,
+        "only {indexed} fully indexed variants with messages"
+    );
 }
 
 #[test]

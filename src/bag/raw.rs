@@ -10,11 +10,14 @@
 //! [`for_each_message`] refuses the bag with an error naming the channel id.
 
 use std::fs::File;
-use std::io::{BufReader, Read};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::Path;
 
-use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use mcap::records::{MessageHeader, Record};
+use mcap::sans_io::{
+    IndexedReadEvent, IndexedReader, IndexedReaderOptions, LinearReadEvent, LinearReader,
+    LinearReaderOptions, SummaryReadEvent, SummaryReader, SummaryReaderOptions,
+};
 
 use crate::{Error, Result};
 
@@ -135,4 +138,116 @@ pub fn read_messages(path: &Path) -> Result<Vec<RawMessage>> {
         Ok(())
     })?;
     Ok(v)
+}
+
+/// The summary section (channels, statistics, chunk index) from the footer, or `None`
+/// for a file written without one.
+pub fn read_summary(file: &mut File, size: u64) -> mcap::McapResult<Option<mcap::Summary>> {
+    let mut reader = SummaryReader::new_with_options(
+        SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(RECORD_LIMIT),
+    );
+    while let Some(ev) = reader.next_event() {
+        match ev? {
+            SummaryReadEvent::ReadRequest(need) => {
+                let n = file.read(reader.insert(need))?;
+                reader.notify_read(n);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                reader.notify_seeked(file.seek(to)?);
+            }
+        }
+    }
+    Ok(reader.finish())
+}
+
+/// Messages through the chunk index of `summary` (order, topics and time bounds from
+/// `options`), reading only the chunks needed; `f` returns false to stop early.
+pub(crate) fn indexed_messages(
+    path: &Path,
+    file: &mut File,
+    size: u64,
+    summary: &mcap::Summary,
+    options: IndexedReaderOptions,
+    mut f: impl FnMut(&MessageHeader, &[u8]) -> Result<bool>,
+) -> Result<()> {
+    let mut reader = IndexedReader::new_with_options(summary, options)
+        .map_err(|e| Error::bag(path, format!("chunk index unusable: {e}")))?;
+    let mut buf = Vec::new();
+    while let Some(ev) = reader.next_event() {
+        let mut request = None;
+        match ev.map_err(|e| Error::bag(path, format!("corrupt chunk: {e}")))? {
+            IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                request = Some((offset, length));
+            }
+            IndexedReadEvent::Message { header, data } => {
+                if !f(&header, data)? {
+                    return Ok(());
+                }
+            }
+        }
+        if let Some((offset, length)) = request {
+            // checked before allocating: a corrupt index must not ask for gigabytes
+            if offset.saturating_add(length as u64) > size {
+                return Err(Error::bag(
+                    path,
+                    format!(
+                        "chunk index points past the end of the file ({length} bytes at {offset}, file is {size} bytes); truncated?"
+                    ),
+                ));
+            }
+            buf.resize(length, 0);
+            file.seek(SeekFrom::Start(offset))
+                .and_then(|_| file.read_exact(&mut buf))
+                .map_err(|e| Error::io(path, e))?;
+            reader
+                .insert_chunk_record_data(offset, &buf)
+                .map_err(|e| Error::bag(path, format!("corrupt chunk: {e}")))?;
+        }
+    }
+    Ok(())
+}
+
+/// Every message in log-time order (ties in file order) through the chunk index, as an
+/// indexed reader sees the file; `None` when the file has no summary or chunk index.
+pub fn read_messages_indexed(path: &Path) -> Result<Option<Vec<RawMessage>>> {
+    let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let summary = read_summary(&mut file, size)
+        .map_err(|e| Error::bag(path, format!("summary unreadable: {e}")))?;
+    let Some(summary) = summary.filter(|s| !s.chunk_indexes.is_empty()) else {
+        return Ok(None);
+    };
+    let mut v = Vec::new();
+    let options = IndexedReaderOptions::new().with_record_length_limit(RECORD_LIMIT);
+    indexed_messages(path, &mut file, size, &summary, options, |h, data| {
+        let Some(ch) = summary.channels.get(&h.channel_id) else {
+            return Err(Error::bag(
+                path,
+                format!(
+                    "message on channel {} which has no Channel record",
+                    h.channel_id
+                ),
+            ));
+        };
+        let (schema_name, schema_encoding) = ch
+            .schema
+            .as_ref()
+            .map(|s| (s.name.clone(), s.encoding.clone()))
+            .unwrap_or_default();
+        v.push(RawMessage {
+            channel_id: ch.id,
+            topic: ch.topic.clone(),
+            schema_name,
+            schema_encoding,
+            message_encoding: ch.message_encoding.clone(),
+            sequence: h.sequence,
+            log_time: h.log_time,
+            publish_time: h.publish_time,
+            data: data.to_vec(),
+        });
+        Ok(true)
+    })?;
+    Ok(Some(v))
 }

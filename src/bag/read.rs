@@ -40,10 +40,7 @@ use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use mcap::sans_io::indexed_reader::ReadOrder;
-use mcap::sans_io::{
-    IndexedReadEvent, IndexedReader, IndexedReaderOptions, LinearReaderOptions, SummaryReadEvent,
-    SummaryReader,
-};
+use mcap::sans_io::{IndexedReaderOptions, LinearReaderOptions};
 use serde::Serialize;
 
 use super::Topics;
@@ -280,7 +277,7 @@ impl OpenBag {
                 format!("not an MCAP file (starts with \"{shown}\", not the MCAP magic)"),
             ));
         }
-        let (summary, summary_warning) = match read_summary(&mut file, size) {
+        let (summary, summary_warning) = match super::raw::read_summary(&mut file, size) {
             Ok(s) => (s, None),
             Err(e) => (
                 None,
@@ -379,55 +376,28 @@ impl OpenBag {
                 )
             })
             .collect();
-        let mut reader = IndexedReader::new_with_options(summary, options)
-            .map_err(|e| mcap_err(&self.path, "chunk index unusable", e))?;
-        let mut buf = Vec::new();
-        while let Some(ev) = reader.next_event() {
-            let mut request = None;
-            match ev.map_err(|e| mcap_err(&self.path, "corrupt chunk", e))? {
-                IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                    request = Some((offset, length));
-                }
-                IndexedReadEvent::Message { header, data } => {
-                    let Some(ch) = chans.get(&header.channel_id) else {
-                        return Err(Error::bag(
-                            &self.path,
-                            format!("message on unknown channel {}", header.channel_id),
-                        ));
-                    };
-                    let go_on = f(
-                        ch,
-                        Msg {
-                            log_time: header.log_time,
-                            data,
-                        },
-                    )?;
-                    if !go_on {
-                        return Ok(());
-                    }
-                }
-            }
-            if let Some((offset, length)) = request {
-                if offset.saturating_add(length as u64) > self.size {
+        super::raw::indexed_messages(
+            &self.path,
+            &mut self.file,
+            self.size,
+            summary,
+            options,
+            |header, data| {
+                let Some(ch) = chans.get(&header.channel_id) else {
                     return Err(Error::bag(
                         &self.path,
-                        format!(
-                            "chunk index points past the end of the file ({} bytes at {offset}, file is {} bytes); truncated?",
-                            length, self.size
-                        ),
+                        format!("message on unknown channel {}", header.channel_id),
                     ));
-                }
-                buf.resize(length, 0);
-                self.file
-                    .seek(SeekFrom::Start(offset))
-                    .and_then(|_| self.file.read_exact(&mut buf))
-                    .map_err(|e| Error::io(&self.path, e))?;
-                reader
-                    .insert_chunk_record_data(offset, &buf)
-                    .map_err(|e| mcap_err(&self.path, "corrupt chunk", e))?;
-            }
-        }
-        Ok(())
+                };
+                f(
+                    ch,
+                    Msg {
+                        log_time: header.log_time,
+                        data,
+                    },
+                )
+            },
+        )
     }
 
     /// The channel list and the GNSS track.
@@ -605,26 +575,6 @@ fn read_up_to(f: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
         }
     }
     Ok(n)
-}
-
-fn read_summary(file: &mut File, size: u64) -> mcap::McapResult<Option<mcap::Summary>> {
-    let mut reader = SummaryReader::new_with_options(
-        mcap::sans_io::SummaryReaderOptions::default()
-            .with_file_size(size)
-            .with_record_length_limit(RECORD_LIMIT),
-    );
-    while let Some(ev) = reader.next_event() {
-        match ev? {
-            SummaryReadEvent::ReadRequest(need) => {
-                let n = file.read(reader.insert(need))?;
-                reader.notify_read(n);
-            }
-            SummaryReadEvent::SeekRequest(to) => {
-                reader.notify_seeked(file.seek(to)?);
-            }
-        }
-    }
-    Ok(reader.finish())
 }
 
 /// A colour image and a depth image waiting for each other.
