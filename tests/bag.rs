@@ -1572,3 +1572,99 @@ fn large_bag_for_throughput() {
         std::fs::metadata(&path).unwrap().len()
     );
 }
+
+/// ENU position at `t` along a polyline of timed waypoints (t s, e m, n m).
+fn at(path: &[(f64, f64, f64)], t: f64) -> (f64, f64) {
+    let i = path.iter().position(|p| p.0 > t).unwrap_or(path.len());
+    if i == 0 {
+        return (path[0].1, path[0].2);
+    }
+    if i == path.len() {
+        let p = path[i - 1];
+        return (p.1, p.2);
+    }
+    let (a, b) = (path[i - 1], path[i]);
+    let w = (t - a.0) / (b.0 - a.0);
+    (a.1 + w * (b.1 - a.1), a.2 + w * (b.2 - a.2))
+}
+
+#[test]
+fn a_serpentine_drive_flips_the_heading_and_flags_the_turn() {
+    // up bed 1 (north) stopping at n = 3 and 6, turn east 1.5 m at the headland, down
+    // bed 2 (south) stopping at n = 3; each stop 6 s, frames in the middle of each stop
+    let path = [
+        (0.0, 0.0, 0.0),
+        (3.0, 0.0, 3.0),
+        (9.0, 0.0, 3.0),
+        (12.0, 0.0, 6.0),
+        (18.0, 0.0, 6.0),
+        (19.5, 1.5, 6.0),
+        (22.5, 1.5, 3.0),
+        (28.5, 1.5, 3.0),
+        (31.5, 1.5, 0.0),
+    ];
+    let frame_t = [6.0, 15.0, 25.5];
+    let dir = common::tempdir();
+    let p = dir.path().join("serpentine.mcap");
+    let o = origin();
+    let mut bw = BagWriter::create(&p, &Topics::default()).unwrap();
+    for (k, &t) in frame_t.iter().enumerate() {
+        let mut f = frame(k, 8, 4, DepthEncoding::Float32Metres);
+        f.stamp_ns = T0 + (t * 1e9) as i64;
+        bw.write_frame(&f, ColorEncoding::Bgr8).unwrap();
+    }
+    for i in 0..=(31.5f64 * 5.0) as i64 {
+        let (e, n) = at(&path, i as f64 / 5.0);
+        let (lat, lon, alt) = o.to_wgs84(e, n, 0.0);
+        let fix = Fix {
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: alt,
+            status: 0,
+            covariance: [4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-3],
+            covariance_type: 2,
+        };
+        bw.write_fix(T0 + i * S / 5, &fix).unwrap();
+    }
+    bw.finish().unwrap();
+    let (frames, _) = read_all(&p, &ReadOptions::default()).unwrap();
+    let h: Vec<_> = frames.iter().map(|f| f.heading.unwrap()).collect();
+    use std::f64::consts::FRAC_PI_2;
+    // mid-bed: straight through
+    assert_eq!(h[0].quality, HeadingQuality::Good, "{:?}", h[0]);
+    assert_close(h[0].yaw_rad, FRAC_PI_2, 1e-6, "bed 1 north");
+    // at the headland: arrived going north, leaves going east → poor, arrival kept
+    assert_eq!(h[1].quality, HeadingQuality::Poor, "{:?}", h[1]);
+    assert_close(h[1].yaw_rad, FRAC_PI_2, 1e-6, "arrival direction");
+    assert!(
+        h[1].sigma_rad > 0.3,
+        "σ covers the turn: {}",
+        h[1].sigma_rad
+    );
+    // bed 2: south, arrived over 2 m of straight track and leaves straight
+    assert_eq!(h[2].quality, HeadingQuality::Good, "{:?}", h[2]);
+    assert_close(h[2].yaw_rad, -FRAC_PI_2, 1e-6, "bed 2 south");
+}
+
+#[test]
+fn with_both_depth_topics_the_float_one_is_used() {
+    let dir = common::tempdir();
+    let p = dir.path().join("both.mcap");
+    let f32f = frame(0, 8, 4, DepthEncoding::Float32Metres);
+    let f16 = frame(0, 8, 4, DepthEncoding::U16Millimetres);
+    let mut bw = BagWriter::create(&p, &Topics::default()).unwrap();
+    with_fixes(&mut bw);
+    bw.write_camera_info(f32f.stamp_ns, &f32f.intrinsics)
+        .unwrap();
+    bw.write_color(f32f.stamp_ns, &f32f.color, ColorEncoding::Bgr8)
+        .unwrap();
+    bw.write_depth(f16.stamp_ns, &f16.depth, f16.depth_encoding)
+        .unwrap();
+    bw.write_depth(f32f.stamp_ns, &f32f.depth, f32f.depth_encoding)
+        .unwrap();
+    bw.finish().unwrap();
+    let (frames, info) = read_all(&p, &ReadOptions::default()).unwrap();
+    assert_eq!(frames.len(), 1);
+    assert_same_pixels(&frames[0], &f32f);
+    assert!(info.warnings.is_empty(), "{:?}", info.warnings);
+}

@@ -11,6 +11,8 @@
 //! 3. **Frame pass.** One streaming pass in file order (memory: one chunk plus the frame
 //!    being assembled). Colour and depth with equal `header.stamp` are paired in a small
 //!    pending map ([`MAX_PENDING`] stamps; older unpaired images are reported and dropped).
+//!    When a bag has both depth topics, the `32FC1` one is used (it keeps sub-millimetre
+//!    depth) and the 16-bit one is ignored.
 //!    The intrinsics in force are those of the latest `camera_info` stamped at or before
 //!    the frame. If the first `camera_info` only comes after a frame, that frame waits for
 //!    it (at most [`MAX_HELD`] frames) and takes it, with a warning: the driver publishes
@@ -199,17 +201,30 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
         bag.scan(|ch, m| asm.message(ch, m, &mut keep))?;
         asm.finish(&mut keep)?;
     }
-    stamps_ns
-        .iter()
-        .map(|s| {
-            found.get(s).cloned().ok_or_else(|| {
-                Error::bag(
-                    path,
-                    format!("no frame with header.stamp {s} ns in the bag"),
-                )
-            })
-        })
-        .collect()
+    // frames are megabytes: move each out at its last request, clone only for repeats
+    let mut left: HashMap<i64, usize> = HashMap::new();
+    for s in stamps_ns {
+        *left.entry(*s).or_insert(0) += 1;
+    }
+    let mut out = Vec::with_capacity(stamps_ns.len());
+    for s in stamps_ns {
+        let n = left.get_mut(s).map_or(0, |n| {
+            *n -= 1;
+            *n
+        });
+        let fr = if n == 0 {
+            found.remove(s)
+        } else {
+            found.get(s).cloned()
+        };
+        out.push(fr.ok_or_else(|| {
+            Error::bag(
+                path,
+                format!("no frame with header.stamp {s} ns in the bag"),
+            )
+        })?);
+    }
+    Ok(out)
 }
 
 /// A channel as the frame assembler needs it.
@@ -735,11 +750,15 @@ impl<'a> Assembler<'a> {
                 let d = depth_from_image(&v).map_err(|e| self.err(&ch.topic, stamp, e))?;
                 self.pending.entry(stamp).or_default().depth = Some(d);
             }
-            if let Some(p) = self.pending.get(&stamp)
-                && p.color.is_some()
-                && p.depth.is_some()
-                && let Some(p) = self.pending.remove(&stamp)
-                && let (Some(c), Some((d, enc))) = (p.color, p.depth)
+            let paired = self
+                .pending
+                .get(&stamp)
+                .is_some_and(|p| p.color.is_some() && p.depth.is_some());
+            if paired
+                && let Some(Pending {
+                    color: Some(c),
+                    depth: Some((d, enc)),
+                }) = self.pending.remove(&stamp)
             {
                 self.complete(stamp, c, d, enc, out)?;
             }
