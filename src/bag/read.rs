@@ -1051,15 +1051,19 @@ pub fn color_from_image(v: &ImageView) -> std::result::Result<ColorImage, String
         }
     };
     let rows = rows(v, 3)?;
-    // sizes are checked against the data by now, so this capacity is bounded by the message
-    let mut rgb = Vec::with_capacity(v.width as usize * v.height as usize * 3);
-    for r in rows {
+    let row_len = v.width as usize * 3;
+    // sizes are checked against the data by now, so this allocation is bounded by the
+    // message; fill-in-place loops vectorise where pushing pixel by pixel does not
+    let mut rgb = vec![0u8; row_len * v.height as usize];
+    for (dst, src) in rgb.chunks_exact_mut(row_len).zip(rows) {
         if swap {
-            for px in r.chunks_exact(3) {
-                rgb.extend_from_slice(&[px[2], px[1], px[0]]);
+            for (d, s) in dst.chunks_exact_mut(3).zip(src.chunks_exact(3)) {
+                d[0] = s[2];
+                d[1] = s[1];
+                d[2] = s[0];
             }
         } else {
-            rgb.extend_from_slice(r);
+            dst.copy_from_slice(src);
         }
     }
     Ok(ColorImage {
@@ -1082,36 +1086,33 @@ pub fn depth_from_image(v: &ImageView) -> std::result::Result<(DepthImage, Depth
         }
     };
     let rows = rows(v, bpp)?;
-    let mut metres = Vec::with_capacity(v.width as usize * v.height as usize);
+    let w = v.width as usize;
+    let mut metres = vec![0f32; w * v.height as usize];
     let enc = if bpp == 4 {
-        {
-            for r in rows {
-                metres.extend(r.chunks_exact(4).map(|b| {
-                    let b = [b[0], b[1], b[2], b[3]];
-                    let d = if be {
-                        f32::from_be_bytes(b)
-                    } else {
-                        f32::from_le_bytes(b)
-                    };
-                    if d.is_finite() { d } else { f32::NAN }
-                }));
+        for (dst, src) in metres.chunks_exact_mut(w).zip(rows) {
+            for (d, b) in dst.iter_mut().zip(src.chunks_exact(4)) {
+                let b = [b[0], b[1], b[2], b[3]];
+                let x = if be {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                };
+                *d = if x.is_finite() { x } else { f32::NAN };
             }
-            DepthEncoding::Float32Metres
         }
+        DepthEncoding::Float32Metres
     } else {
-        {
-            for r in rows {
-                metres.extend(r.chunks_exact(2).map(|b| {
-                    let mm = if be {
-                        u16::from_be_bytes([b[0], b[1]])
-                    } else {
-                        u16::from_le_bytes([b[0], b[1]])
-                    };
-                    mm_to_metres(mm)
-                }));
+        for (dst, src) in metres.chunks_exact_mut(w).zip(rows) {
+            for (d, b) in dst.iter_mut().zip(src.chunks_exact(2)) {
+                let mm = if be {
+                    u16::from_be_bytes([b[0], b[1]])
+                } else {
+                    u16::from_le_bytes([b[0], b[1]])
+                };
+                *d = mm_to_metres(mm);
             }
-            DepthEncoding::U16Millimetres
         }
+        DepthEncoding::U16Millimetres
     };
     Ok((
         DepthImage {
