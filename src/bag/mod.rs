@@ -6,7 +6,7 @@
 //! - [`gnss`]: the GNSS [`Track`]: positions and headings at a stamp.
 //! - [`raw`]: every record or message of any MCAP file (foreign bags, tests).
 //! - [`read`]: [`inspect`], [`for_each_frame`], [`read_frames_at`]: frames out of a bag.
-//! - [`write`]: [`BagWriter`], what the simulator and tests write bags with.
+//! - [`write`](mod@write): [`BagWriter`], what the simulator and tests write bags with.
 //!
 //! # Units
 //!
