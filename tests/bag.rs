@@ -335,6 +335,12 @@ fn topic_flags_reach_the_reader() {
         err.contains("no GNSS fixes on /fix") && err.contains("/gps/fix"),
         "{err}"
     );
+    // the topic table is still shown, so the user sees which topic to pass
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("/gps/fix") && table.contains("sensor_msgs/msg/NavSatFix"),
+        "{table}"
+    );
     let out = common::run(&["inspect", p, "--gnss-topic", "/gps/fix", "--json"]);
     assert!(
         out.status.success(),

@@ -151,6 +151,45 @@ pub struct BagInfo {
     pub warnings: Vec<String>,
 }
 
+/// The topics of any MCAP file with their types and message counts, from its summary
+/// statistics when it has them, else by a scan: what `haulm inspect` still shows of a bag
+/// it cannot read frames from.
+pub fn list_topics(path: &Path) -> Result<Vec<TopicInfo>> {
+    let mut bag = OpenBag::open(path)?;
+    let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
+    if let Some(summary) = &bag.summary
+        && let Some(stats) = &summary.stats
+    {
+        for (id, c) in &summary.channels {
+            let e = topics.entry(c.topic.clone()).or_insert_with(|| TopicInfo {
+                topic: c.topic.clone(),
+                schema: c
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default(),
+                message_encoding: c.message_encoding.clone(),
+                count: 0,
+            });
+            e.count += stats.channel_message_counts.get(id).copied().unwrap_or(0);
+        }
+        return Ok(topics.into_values().collect());
+    }
+    bag.scan(|_, _| Ok(()))?;
+    for ((topic, schema, enc), n) in &bag.counts {
+        topics
+            .entry(topic.clone())
+            .or_insert_with(|| TopicInfo {
+                topic: topic.clone(),
+                schema: schema.clone(),
+                message_encoding: enc.clone(),
+                count: 0,
+            })
+            .count += n;
+    }
+    Ok(topics.into_values().collect())
+}
+
 /// Read every frame and describe the bag (what `haulm inspect` prints).
 pub fn inspect(path: &Path, opts: &ReadOptions) -> Result<BagInfo> {
     for_each_frame(path, opts, |_| Ok(()))

@@ -2,7 +2,9 @@
 //!
 //! The human form reads like `mcap info`; `--json` prints the [`BagInfo`] as one object
 //! (`path`, `size_bytes`, `topics`, `start_ns`, `end_ns`, `frames`, `missing`, `warnings`).
-//! A bag haulm cannot read frames from is an error (exit 1) naming the file and the reason.
+//! A bag haulm cannot read frames from is an error (exit 1) naming the file and the reason;
+//! if the file is readable MCAP its topic table is printed first, so a bag from another
+//! driver shows which topics to pass with `--color-topic` and friends.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -11,7 +13,7 @@ use clap::Args;
 
 use super::bag_opts::BagOptions;
 use super::{Context, Outcome};
-use crate::bag::{self, BagInfo, Topics};
+use crate::bag::{self, BagInfo, TopicInfo, Topics};
 use crate::frame::{DepthEncoding, HeadingQuality};
 
 /// Arguments of `haulm inspect`.
@@ -31,7 +33,19 @@ pub struct InspectArgs {
 /// Run `haulm inspect`.
 pub fn run(ctx: &Context, args: InspectArgs) -> crate::Result<Outcome> {
     let opts = args.bag_options.read_options(Topics::default());
-    let info = bag::inspect(&args.bag, &opts)?;
+    let info = match bag::inspect(&args.bag, &opts) {
+        Ok(info) => info,
+        Err(e) => {
+            // Still show what the file holds when it is readable MCAP (say, a bag from
+            // another driver): that is what the user needs to pick the right topics.
+            if !args.json
+                && let Ok(topics) = bag::read::list_topics(&args.bag)
+            {
+                print!("{}", render_topics(&topics));
+            }
+            return Err(e);
+        }
+    };
     if args.json {
         let s = serde_json::to_string_pretty(&info)
             .map_err(|e| crate::Error::Other(format!("cannot print JSON: {e}")))?;
@@ -43,6 +57,15 @@ pub fn run(ctx: &Context, args: InspectArgs) -> crate::Result<Outcome> {
         ctx.info(format!("warning: {}: {w}", info.path.display()));
     }
     Ok(Outcome::Success)
+}
+
+fn size(bytes: u64) -> String {
+    match bytes {
+        0..1_000 => format!("{bytes} B"),
+        1_000..1_000_000 => format!("{:.1} kB", bytes as f64 / 1e3),
+        1_000_000..1_000_000_000 => format!("{:.1} MB", bytes as f64 / 1e6),
+        _ => format!("{:.2} GB", bytes as f64 / 1e9),
+    }
 }
 
 fn time(ns: i64) -> String {
@@ -58,7 +81,7 @@ fn time(ns: i64) -> String {
 pub fn render(info: &BagInfo) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "bag:      {}", info.path.display());
-    let _ = writeln!(s, "size:     {:.1} MB", info.size_bytes as f64 / 1e6);
+    let _ = writeln!(s, "size:     {}", size(info.size_bytes));
     if let (Some(a), Some(b)) = (info.start_ns, info.end_ns) {
         let _ = writeln!(
             s,
@@ -70,21 +93,7 @@ pub fn render(info: &BagInfo) -> String {
     }
     let total: u64 = info.topics.iter().map(|t| t.count).sum();
     let _ = writeln!(s, "messages: {total}");
-    let _ = writeln!(s, "topics:");
-    let tw = info.topics.iter().map(|t| t.topic.len()).max().unwrap_or(0);
-    let sw = info
-        .topics
-        .iter()
-        .map(|t| t.schema.len())
-        .max()
-        .unwrap_or(0);
-    for t in &info.topics {
-        let _ = writeln!(
-            s,
-            "  {:<tw$}  {:>7} msgs  {:<sw$}  [{}]",
-            t.topic, t.count, t.schema, t.message_encoding
-        );
-    }
+    s.push_str(&render_topics(&info.topics));
     let _ = writeln!(s, "frames:   {}", info.frames.len());
     if !info.frames.is_empty() {
         let _ = writeln!(
@@ -129,6 +138,21 @@ pub fn render(info: &BagInfo) -> String {
         for m in &info.missing {
             let _ = writeln!(s, "  {m}");
         }
+    }
+    s
+}
+
+/// The topic table: name, count, type, encoding.
+pub fn render_topics(topics: &[TopicInfo]) -> String {
+    let mut s = String::from("topics:\n");
+    let tw = topics.iter().map(|t| t.topic.len()).max().unwrap_or(0);
+    let sw = topics.iter().map(|t| t.schema.len()).max().unwrap_or(0);
+    for t in topics {
+        let _ = writeln!(
+            s,
+            "  {:<tw$}  {:>7} msgs  {:<sw$}  [{}]",
+            t.topic, t.count, t.schema, t.message_encoding
+        );
     }
     s
 }
