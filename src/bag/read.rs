@@ -366,8 +366,11 @@ impl OpenBag {
             src,
             LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
         );
-        let mut chans: HashMap<u16, Chan> = HashMap::new();
+        // (channel, count) by id while streaming; names are resolved once at the end
+        let mut chans: HashMap<u16, (Chan, u64)> = HashMap::new();
         self.counts.clear();
+        self.start = None;
+        self.end = None;
         for (seen, m) in reader.enumerate() {
             let m = m.map_err(|e| {
                 mcap_err(
@@ -376,20 +379,20 @@ impl OpenBag {
                     e,
                 )
             })?;
-            let ch = chans.entry(m.channel.id).or_insert_with(|| Chan {
-                topic: m.channel.topic.clone(),
-                schema: m
-                    .channel
-                    .schema
-                    .as_ref()
-                    .map(|s| s.name.clone())
-                    .unwrap_or_default(),
-                encoding: m.channel.message_encoding.clone(),
+            let (ch, n) = chans.entry(m.channel.id).or_insert_with(|| {
+                let ch = Chan {
+                    topic: m.channel.topic.clone(),
+                    schema: m
+                        .channel
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
+                    encoding: m.channel.message_encoding.clone(),
+                };
+                (ch, 0)
             });
-            *self
-                .counts
-                .entry((ch.topic.clone(), ch.schema.clone(), ch.encoding.clone()))
-                .or_insert(0) += 1;
+            *n += 1;
             self.start = Some(self.start.map_or(m.log_time, |s| s.min(m.log_time)));
             self.end = Some(self.end.map_or(m.log_time, |s| s.max(m.log_time)));
             f(
@@ -399,6 +402,12 @@ impl OpenBag {
                     data: &m.data,
                 },
             )?;
+        }
+        for (ch, n) in chans.into_values() {
+            *self
+                .counts
+                .entry((ch.topic, ch.schema, ch.encoding))
+                .or_insert(0) += n;
         }
         Ok(())
     }
