@@ -935,6 +935,18 @@ fn haulm_reads_bags_written_by_python_mcap_ros2() {
 
 // ---------------------------------------------------------------- foreign bags
 
+/// `../shared/testdata/<sub>` (see [`common::testdata`]), or `$HAULM_TESTDATA/<sub>` when
+/// that is set — for running these tests from a worktree that has no `../shared` beside it.
+fn testdata(sub: &str) -> Option<PathBuf> {
+    if let Some(dir) = std::env::var_os("HAULM_TESTDATA") {
+        let p = Path::new(&dir).join(sub);
+        if p.exists() {
+            return Some(p);
+        }
+    }
+    common::testdata(sub)
+}
+
 /// The records of a file in the conformance JSON's form.
 fn record_json(r: &mcap::records::Record) -> Value {
     use mcap::records::Record as R;
@@ -1085,7 +1097,7 @@ fn mcap_files(dir: &Path) -> Vec<PathBuf> {
 
 #[test]
 fn foxglove_conformance_files_give_exactly_their_records() {
-    let Some(dir) = common::testdata("foxglove-mcap-conformance") else {
+    let Some(dir) = testdata("foxglove-mcap-conformance") else {
         return;
     };
     let files = mcap_files(&dir);
@@ -1107,7 +1119,7 @@ fn foxglove_conformance_messages_match_the_indexed_expectation() {
     // Upstream rule: on variants with ch, chx, rch and rsh and a message, an indexed reader
     // yields the Message records stably sorted by log_time. Without an index haulm scans,
     // which must give the same messages in file order.
-    let Some(dir) = common::testdata("foxglove-mcap-conformance") else {
+    let Some(dir) = testdata("foxglove-mcap-conformance") else {
         return;
     };
     let mut indexed = 0;
@@ -1149,11 +1161,8 @@ fn foxglove_conformance_messages_match_the_indexed_expectation() {
                     indexed += 1;
                 }
             }
-            None => assert!(
-                !features.contains(&"chx"),
-                "{} has a chunk index",
-                path.display()
-            ),
+            // no index, or a summary that needs the data section's channels or schemas
+            None => assert!(!full_index, "{} has a usable chunk index", path.display()),
         }
     }
     assert!(
@@ -1164,7 +1173,7 @@ fn foxglove_conformance_messages_match_the_indexed_expectation() {
 
 #[test]
 fn every_prefix_of_a_conformance_file_is_an_error_not_a_panic() {
-    let Some(dir) = common::testdata("foxglove-mcap-conformance/current") else {
+    let Some(dir) = testdata("foxglove-mcap-conformance/current") else {
         return;
     };
     let tmp = common::tempdir();
@@ -1236,7 +1245,7 @@ fn check_summary(path: &Path, want: &Value) {
 
 #[test]
 fn mcap_crate_fixtures_read_with_their_counts() {
-    let Some(dir) = common::testdata("mcap-crate-fixtures") else {
+    let Some(dir) = testdata("mcap-crate-fixtures") else {
         return;
     };
     let summary: Vec<Value> =
@@ -1281,12 +1290,16 @@ fn mcap_crate_fixtures_read_with_their_counts() {
 
 #[test]
 fn rosbag2_bags_read_with_their_counts() {
-    let Some(dir) = common::testdata("rosbag2-test-bags") else {
+    let Some(dir) = testdata("rosbag2-test-bags") else {
         return;
     };
     let summary: Vec<Value> =
         serde_json::from_slice(&std::fs::read(dir.join("expected_summary.json")).unwrap()).unwrap();
-    assert!(summary.len() >= 20);
+    assert_eq!(
+        summary.len(),
+        mcap_files(&dir).len(),
+        "every bag has its summary"
+    );
     for s in &summary {
         check_summary(&dir.join(s["file"].as_str().unwrap()), s);
     }
@@ -1309,7 +1322,7 @@ fn rosbag2_bags_read_with_their_counts() {
 
 #[test]
 fn rerun_bag_decodes_image_camera_info_and_navsatfix() {
-    let Some(dir) = common::testdata("rerun-mcap") else {
+    let Some(dir) = testdata("rerun-mcap") else {
         return;
     };
     let path = dir.join("supported_ros2_messages.mcap");
@@ -1414,7 +1427,7 @@ fn rerun_bag_decodes_image_camera_info_and_navsatfix() {
 
 #[test]
 fn non_ros_bags_are_refused_plainly() {
-    let Some(dir) = common::testdata("rerun-mcap") else {
+    let Some(dir) = testdata("rerun-mcap") else {
         return;
     };
     for name in [
@@ -1430,7 +1443,7 @@ fn non_ros_bags_are_refused_plainly() {
             "{e}"
         );
     }
-    let Some(dir) = common::testdata("rosbag2-test-bags") else {
+    let Some(dir) = testdata("rosbag2-test-bags") else {
         return;
     };
     // CDR payloads on a channel that claims another encoding: found, and not decoded

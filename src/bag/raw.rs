@@ -162,6 +162,31 @@ pub fn read_summary(file: &mut File, size: u64) -> mcap::McapResult<Option<mcap:
     Ok(reader.finish())
 }
 
+/// Whether a summary's chunk index can be used without the data section, judged before
+/// reading any chunk: it has chunks, every channel they index has its Channel record in
+/// the summary, and for chunks without message indexes the statistics count no more
+/// channels than the summary repeats (writers may leave channels out of the summary,
+/// which is legal but leaves the index unresolvable; haulm then scans).
+pub fn index_is_usable(summary: &mcap::Summary) -> bool {
+    // Chunks with message indexes say which channels they hold; without them the
+    // statistics must vouch that the summary repeats every channel of the file.
+    let indexed = summary
+        .chunk_indexes
+        .iter()
+        .all(|c| !c.message_index_offsets.is_empty());
+    let counted = summary
+        .stats
+        .as_ref()
+        .is_some_and(|st| st.channel_count as usize == summary.channels.len());
+    !summary.chunk_indexes.is_empty()
+        && (indexed || counted)
+        && summary.chunk_indexes.iter().all(|c| {
+            c.message_index_offsets
+                .keys()
+                .all(|id| summary.channels.contains_key(id))
+        })
+}
+
 /// Messages through the chunk index of `summary` (order, topics and time bounds from
 /// `options`), reading only the chunks needed; `f` returns false to stop early.
 pub(crate) fn indexed_messages(
@@ -210,26 +235,27 @@ pub(crate) fn indexed_messages(
 }
 
 /// Every message in log-time order (ties in file order) through the chunk index, as an
-/// indexed reader sees the file; `None` when the file has no summary or chunk index.
+/// indexed reader sees the file; `None` when the file has no summary or chunk index, or
+/// a summary that cannot be used on its own (channels or schemas only in the data section).
 pub fn read_messages_indexed(path: &Path) -> Result<Option<Vec<RawMessage>>> {
     let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
     let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    let summary = read_summary(&mut file, size)
-        .map_err(|e| Error::bag(path, format!("summary unreadable: {e}")))?;
-    let Some(summary) = summary.filter(|s| !s.chunk_indexes.is_empty()) else {
+    // A summary may legally lean on the data section (channels repeated without their
+    // schemas); such a file has no index usable on its own, like one without a summary.
+    let Ok(Some(summary)) = read_summary(&mut file, size) else {
         return Ok(None);
     };
+    if summary.chunk_indexes.is_empty() {
+        return Ok(None);
+    }
+    let mut unresolved = false;
     let mut v = Vec::new();
     let options = IndexedReaderOptions::new().with_record_length_limit(RECORD_LIMIT);
     indexed_messages(path, &mut file, size, &summary, options, |h, data| {
         let Some(ch) = summary.channels.get(&h.channel_id) else {
-            return Err(Error::bag(
-                path,
-                format!(
-                    "message on channel {} which has no Channel record",
-                    h.channel_id
-                ),
-            ));
+            // the summary does not repeat this channel: the index cannot stand alone
+            unresolved = true;
+            return Ok(false);
         };
         let (schema_name, schema_encoding) = ch
             .schema
@@ -249,5 +275,5 @@ pub fn read_messages_indexed(path: &Path) -> Result<Option<Vec<RawMessage>>> {
         });
         Ok(true)
     })?;
-    Ok(Some(v))
+    Ok((!unresolved).then_some(v))
 }

@@ -335,7 +335,9 @@ impl OpenBag {
             Ok(s) => (s, None),
             Err(e) => (
                 None,
-                Some(format!("summary unreadable ({e}); scanned instead")),
+                Some(format!(
+                    "summary not usable on its own ({e}); the bag was scanned instead"
+                )),
             ),
         };
         Ok(OpenBag {
@@ -353,7 +355,7 @@ impl OpenBag {
     fn indexable(&self) -> bool {
         self.summary
             .as_ref()
-            .is_some_and(|s| !s.chunk_indexes.is_empty())
+            .is_some_and(super::raw::index_is_usable)
     }
 
     /// Stream every message in file order.
