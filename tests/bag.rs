@@ -1177,7 +1177,6 @@ fn every_prefix_of_a_conformance_file_is_an_error_not_a_panic() {
         return;
     };
     let tmp = common::tempdir();
-    let cut = tmp.path().join("cut.mcap");
     for name in [
         "OneMessage/OneMessage-ch-chx-mx-rch-rsh-st-sum.mcap",
         "TenMessages/TenMessages-ch-chx-mx-st-sum.mcap",
@@ -1185,10 +1184,14 @@ fn every_prefix_of_a_conformance_file_is_an_error_not_a_panic() {
     ] {
         let bytes = std::fs::read(dir.join(name)).unwrap();
         for n in 0..bytes.len() {
+            // a fresh file each time: truncating one in place makes ext4 flush it to disk
+            let cut = tmp.path().join(format!("cut{n}.mcap"));
             std::fs::write(&cut, &bytes[..n]).unwrap();
             assert!(raw::read_records(&cut).is_err(), "{name} cut at {n}");
+            // and the frame reader's open, summary and scan paths
             let e = bag::inspect(&cut, &ReadOptions::default()).unwrap_err();
-            assert!(e.to_string().contains("cut.mcap"), "{e}");
+            assert!(e.to_string().contains(&format!("cut{n}.mcap")), "{e}");
+            std::fs::remove_file(&cut).unwrap();
         }
     }
 }
