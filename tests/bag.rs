@@ -1690,3 +1690,21 @@ fn with_both_depth_topics_the_float_one_is_used() {
     assert_same_pixels(&frames[0], &f32f);
     assert!(info.warnings.is_empty(), "{:?}", info.warnings);
 }
+
+/// Random access into the large bag of [`large_bag_for_throughput`]: prints how long one
+/// frame in the middle takes through the chunk index (no assertion on time).
+#[test]
+#[ignore]
+fn large_bag_random_access() {
+    let path =
+        PathBuf::from(std::env::var("HAULM_LARGE_BAG").unwrap_or("/tmp/haulm-large.mcap".into()));
+    let t = std::time::Instant::now();
+    let f = read_frames_at(&path, &ReadOptions::default(), &[stamp(200)]).unwrap();
+    assert_eq!(f[0].stamp_ns, stamp(200));
+    assert_eq!(f[0].heading.unwrap().quality, HeadingQuality::Good);
+    eprintln!(
+        "frame 200 of {}: {:.3} s",
+        path.display(),
+        t.elapsed().as_secs_f64()
+    );
+}
