@@ -4,7 +4,8 @@
 //!
 //! 1. **Open.** The file must be non-empty and start with the MCAP magic. Its summary
 //!    (channels, statistics, chunk index) is read from the footer when there is one; a
-//!    missing or damaged summary only means the reader scans instead of seeking.
+//!    missing or damaged summary, or one that leans on the data section for its channels
+//!    ([`super::raw::index_is_usable`]), only means the reader scans instead of seeking.
 //! 2. **GNSS pass.** Fixes are few and small, so they are read first: through the chunk
 //!    index, only the chunks holding the GNSS topic, or by a scan when the bag has no
 //!    index. They make the [`Track`] that gives each frame its position and heading.
@@ -17,6 +18,12 @@
 //!    the frame. If the first `camera_info` only comes after a frame, that frame waits for
 //!    it (at most [`MAX_HELD`] frames) and takes it, with a warning: the driver publishes
 //!    constant intrinsics, so the later message describes the same camera.
+//! 4. **Random access** ([`read_frames_at`]): the same assembly over only the chunks whose
+//!    log times lie around the wanted stamps, plus the latest `camera_info` before them
+//!    (read backwards through the index); a scan when that window misses a frame.
+//!
+//! Positions and headings come from the track ([`super::gnss`]); a frame more than
+//! [`TrackParams::max_extrapolation_s`] outside the track has neither (with a warning).
 //!
 //! Intrinsics (fx, fy, cx, cy) come from P's left 3 × 3 — these are rectified images, for
 //! which ROS defines P as the intrinsics — or from K when P is zero; an all-zero K is an
@@ -30,7 +37,8 @@
 //!
 //! # Failure modes
 //!
-//! Every error is [`Error::Bag`] naming the file: empty, not MCAP, truncated or corrupt;
+//! Every error names the file ([`Error::Bag`], or [`Error::Io`] when the OS refuses):
+//! empty, not MCAP, truncated or corrupt;
 //! a bag from another driver (the expected topics and the ones found are listed); no
 //! `camera_info` or an all-zero K; image data shorter than height × step; an unknown
 //! encoding; colour and depth of different sizes; no GNSS or only `NO_FIX` fixes (unless
