@@ -317,7 +317,23 @@ impl<W: Write + Seek> BagWriter<W> {
 
     /// camera_info, colour and depth of `frame`, all at `frame.stamp_ns` (GNSS is the
     /// caller's: fixes come at their own rate, not per frame).
+    /// The three must agree in size, or the bag would not read back.
     pub fn write_frame(&mut self, frame: &Frame, enc: ColorEncoding) -> Result<()> {
+        let k = &frame.intrinsics;
+        let sizes = [
+            (k.width, k.height),
+            (frame.color.width, frame.color.height),
+            (frame.depth.width, frame.depth.height),
+        ];
+        if sizes[1..].iter().any(|s| *s != sizes[0]) {
+            return Err(self.err(
+                "frame",
+                format!(
+                    "intrinsics, colour and depth sizes differ: {}×{}, {}×{}, {}×{}",
+                    sizes[0].0, sizes[0].1, sizes[1].0, sizes[1].1, sizes[2].0, sizes[2].1
+                ),
+            ));
+        }
         self.write_camera_info(frame.stamp_ns, &frame.intrinsics)?;
         self.write_color(frame.stamp_ns, &frame.color, enc)?;
         self.write_depth(frame.stamp_ns, &frame.depth, frame.depth_encoding)
@@ -518,5 +534,12 @@ mod tests {
             .write_depth(0, &bad, DepthEncoding::Float32Metres)
             .unwrap_err();
         assert!(err.to_string().contains("14 depths for 5×3"), "{err}");
+        let mut g = f.clone();
+        g.intrinsics.width = 6;
+        let err = w.write_frame(&g, ColorEncoding::Rgb8).unwrap_err();
+        assert!(
+            err.to_string().contains("sizes differ: 6×3, 5×3, 5×3"),
+            "{err}"
+        );
     }
 }
