@@ -18,9 +18,16 @@
 //!    a kiddo k-d tree, pairs farther than `max_correspondence_m` rejected, the rigid update by
 //!    Kabsch/SVD. It stops when an update moves less than `stop_translation_m` and
 //!    `stop_rotation_rad`, or after `max_iterations`.
+//!    *Decision*: the default metric is point-to-plane (Chen & Medioni, 1992). Both clouds are
+//!    27 mm voxel centroids of different pixel samplings, so point pairs are offset along
+//!    the surface by up to half a voxel; point-to-point ICP then slides slowly and stops in
+//!    the wrong place on smooth soil (measured: 1.5° yaw and 3 cm left at 1.47° and ~2 cm),
+//!    while point-to-plane ignores the tangential offset and recovers it to < 0.1° and
+//!    < 3 mm. [`IcpMethod::PointToPoint`] is the report's Besl & McKay.
 //! 5. Keep the best: every transform visited (initial, coarse, each iterate) is scored with
-//!    the same truncated cost; the best one is returned, so ICP never makes a good initial
-//!    alignment worse.
+//!    the same truncated cost over the moving voxels that fall on the fixed cloud's footprint
+//!    (so a transform is not rewarded for sliding points off the overlap); the best one is
+//!    returned, so ICP never makes a good initial alignment worse.
 //!
 //! # Frames and units
 //!
@@ -60,11 +67,24 @@ pub enum AlignMask {
 impl AlignMask {
     fn keeps(&self, p: [f64; 3], exgr: f32) -> bool {
         match *self {
-            AlignMask::ExcludeCentre { radius_m } => p[0] * p[0] + p[1] * p[1] >= radius_m * radius_m,
+            AlignMask::ExcludeCentre { radius_m } => {
+                p[0] * p[0] + p[1] * p[1] >= radius_m * radius_m
+            }
             AlignMask::SoilOnly => exgr < 0.0,
             AlignMask::All => true,
         }
     }
+}
+
+/// The ICP error metric.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IcpMethod {
+    /// Besl & McKay's point-to-point distance (the report's reference).
+    PointToPoint,
+    /// Chen & Medioni's point-to-plane distance, normals from the fixed cloud's 8 nearest
+    /// voxels. The default: see the module docs.
+    PointToPlane,
 }
 
 /// Alignment parameters (section 3.2.1).
@@ -78,6 +98,8 @@ pub struct AlignParams {
     pub sample_centre_radius_m: f64,
     /// ICP iterations at most (3.2.1 "maximum number of iterations"; none given). Default 50.
     pub max_iterations: usize,
+    /// Error metric. Default [`IcpMethod::PointToPlane`].
+    pub method: IcpMethod,
     /// Correspondences farther apart are rejected, metres (not in the report). Default 0.05.
     pub max_correspondence_m: f64,
     /// Stop when an update translates less than this (3.2.1 "sufficiently small"), metres.
@@ -100,6 +122,7 @@ impl Default for AlignParams {
             voxel_m: 0.027,
             sample_centre_radius_m: 0.75,
             max_iterations: 50,
+            method: IcpMethod::PointToPlane,
             max_correspondence_m: 0.05,
             stop_translation_m: 1e-5,
             stop_rotation_rad: 1e-5,
@@ -119,7 +142,7 @@ pub struct IcpReport {
     pub iterations: usize,
     /// Fraction of moving voxels with a fixed voxel within `max_correspondence_m`.
     pub fitness: f64,
-    /// RMS distance of those pairs, metres.
+    /// RMS distance of those pairs, metres (point-to-plane distance with that method).
     pub inlier_rmse_m: f64,
     /// Whether ICP stopped on a small update (not on the iteration limit).
     pub converged: bool,
@@ -168,7 +191,11 @@ pub fn voxel_average(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]
         if !mask.keeps(*p, e) {
             continue;
         }
-        let k = [cell(p[0], 0.0, voxel), cell(p[1], 0.0, voxel), cell(p[2], 0.0, voxel)];
+        let k = [
+            cell(p[0], 0.0, voxel),
+            cell(p[1], 0.0, voxel),
+            cell(p[2], 0.0, voxel),
+        ];
         let a = acc.entry(k).or_insert(([0.0; 3], 0));
         a.0[0] += p[0];
         a.0[1] += p[1];
@@ -192,38 +219,137 @@ struct Matches {
     rmse: f64,
 }
 
+/// The fixed cloud's xy footprint on the voxel grid, dilated by one cell.
+struct Footprint {
+    cells: KeyMap<[i64; 2], ()>,
+    voxel: f64,
+}
+
+impl Footprint {
+    fn new(fx: &[[f64; 3]], voxel: f64) -> Self {
+        let mut cells = key_map(fx.len() * 2);
+        for p in fx {
+            let (i, j) = (cell(p[0], 0.0, voxel), cell(p[1], 0.0, voxel));
+            for dj in -1..=1 {
+                for di in -1..=1 {
+                    cells.insert([i + di, j + dj], ());
+                }
+            }
+        }
+        Footprint { cells, voxel }
+    }
+    fn contains(&self, q: [f64; 3]) -> bool {
+        self.cells
+            .contains_key(&[cell(q[0], 0.0, self.voxel), cell(q[1], 0.0, self.voxel)])
+    }
+}
+
+/// Nearest fixed voxel of every moving voxel under `m`. Pairs are gated by the point
+/// distance; the score uses the point-to-plane distance when `normals` are given (voxel
+/// sampling offsets along the surface would otherwise dominate it).
 fn correspond(
     tree: &ImmutableKdTree<f64, 3>,
+    foot: &Footprint,
+    normals: &[Vector3<f64>],
+    fx: &[[f64; 3]],
     moving: &[[f64; 3]],
     m: &nalgebra::Matrix4<f64>,
     max_d: f64,
 ) -> Matches {
     let c2 = max_d * max_d;
-    let nn: Vec<(u64, f64)> = moving
+    let nn: Vec<(u64, f64, f64, bool)> = moving
         .par_iter()
         .with_min_len(1024)
         .map(|&p| {
             let q = apply(m, p);
-            let r = tree.query(&q).nearest_one::<SquaredEuclidean<f64>>().execute();
-            (u64::from(r.item), r.distance)
+            let r = tree
+                .query(&q)
+                .nearest_one::<SquaredEuclidean<f64>>()
+                .execute();
+            let e2 = match normals.get(r.item as usize) {
+                Some(n) => {
+                    let f = fx[r.item as usize];
+                    let e = (q[0] - f[0]) * n.x + (q[1] - f[1]) * n.y + (q[2] - f[2]) * n.z;
+                    if r.distance <= c2 { e * e } else { c2 }
+                }
+                None => r.distance,
+            };
+            (u64::from(r.item), r.distance, e2, foot.contains(q))
         })
         .collect();
     let mut pairs = Vec::with_capacity(nn.len());
-    let (mut cost, mut sq) = (0.0, 0.0);
-    for (i, &(j, d2)) in nn.iter().enumerate() {
-        cost += d2.min(c2);
+    let (mut cost, mut sq, mut overlap) = (0.0, 0.0, 0usize);
+    for (i, &(j, d2, e2, inside)) in nn.iter().enumerate() {
+        if inside {
+            cost += e2.min(c2);
+            overlap += 1;
+        }
         if d2 <= c2 {
             pairs.push((i, j as usize));
-            sq += d2;
+            sq += e2;
         }
     }
     let n = moving.len().max(1) as f64;
     Matches {
         fitness: pairs.len() as f64 / n,
-        rmse: if pairs.is_empty() { f64::NAN } else { (sq / pairs.len() as f64).sqrt() },
-        cost: cost / n,
+        rmse: if pairs.is_empty() {
+            f64::NAN
+        } else {
+            (sq / pairs.len() as f64).sqrt()
+        },
+        // Less than a third of the moving cloud on the fixed footprint: not a candidate.
+        cost: if 3 * overlap < moving.len() {
+            f64::INFINITY
+        } else {
+            cost / overlap as f64
+        },
         pairs,
     }
+}
+
+/// Unit normals of `fx` from the PCA of each point's 8 nearest neighbours.
+fn normals(tree: &ImmutableKdTree<f64, 3>, fx: &[[f64; 3]]) -> Vec<Vector3<f64>> {
+    let k = std::num::NonZero::new(8usize).unwrap_or(std::num::NonZero::<usize>::MIN);
+    fx.par_iter()
+        .with_min_len(512)
+        .map(|p| {
+            let nn = tree
+                .query(p)
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .execute();
+            let pts: Vec<[f64; 3]> = nn.iter().map(|r| fx[r.item as usize]).collect();
+            super::ground::fit_least_squares(&pts)
+                .map(|pl| Vector3::from(pl.normal))
+                .unwrap_or_else(Vector3::z)
+        })
+        .collect()
+}
+
+/// One Gauss–Newton step of point-to-plane ICP (small-angle linearisation).
+fn point_to_plane_step(
+    a: &[[f64; 3]],
+    b: &[[f64; 3]],
+    n: &[Vector3<f64>],
+) -> Option<Isometry3<f64>> {
+    if a.len() < 6 {
+        return None;
+    }
+    let mut jtj = nalgebra::Matrix6::<f64>::zeros();
+    let mut jtr = nalgebra::Vector6::<f64>::zeros();
+    for ((p, q), nn) in a.iter().zip(b).zip(n) {
+        let (p, q) = (Vector3::from(*p), Vector3::from(*q));
+        let c = p.cross(nn);
+        let j = nalgebra::Vector6::new(c.x, c.y, c.z, nn.x, nn.y, nn.z);
+        let r = (p - q).dot(nn);
+        jtj += j * j.transpose();
+        jtr += j * r;
+    }
+    let x = jtj.cholesky()?.solve(&(-jtr));
+    let rot = UnitQuaternion::from_scaled_axis(Vector3::new(x[0], x[1], x[2]));
+    Some(Isometry3::from_parts(
+        Translation3::new(x[3], x[4], x[5]),
+        rot,
+    ))
 }
 
 /// Kabsch: the rigid transform minimising Σ‖R a + t − b‖² over the pairs.
@@ -267,7 +393,7 @@ fn raster(pts: &[[f64; 3]], m: &nalgebra::Matrix4<f64>, cell_m: f64) -> KeyMap<[
 
 /// The coarse xy search: the shift (in whole cells) minimising the mean truncated squared
 /// height difference over overlapping raster cells, with at least a third of the moving
-/// raster overlapping. Returns (shift, cost) and the cost at zero shift.
+/// raster overlapping. Returns (shift, cost) and the best cost within one cell of zero.
 fn coarse_shift(
     moving: &[[f64; 3]],
     fixed: &[[f64; 3]],
@@ -285,7 +411,9 @@ fn coarse_shift(
     let r = (p.coarse_search_m / cell_m).ceil() as i64;
     let trunc2 = (4.0 * p.max_correspondence_m).powi(2);
     let min_overlap = mv.len() / 3;
-    let shifts: Vec<(i64, i64)> = (-r..=r).flat_map(|dx| (-r..=r).map(move |dy| (dx, dy))).collect();
+    let shifts: Vec<(i64, i64)> = (-r..=r)
+        .flat_map(|dx| (-r..=r).map(move |dy| (dx, dy)))
+        .collect();
     let costs: Vec<Option<f64>> = shifts
         .par_iter()
         .map(|&(dx, dy)| {
@@ -299,7 +427,16 @@ fn coarse_shift(
             (n > min_overlap.max(8)).then(|| sum / n as f64)
         })
         .collect();
-    let zero = costs[shifts.iter().position(|&s| s == (0, 0))?]?;
+    // The reference: the best shift within one cell of the initial transform.
+    let zero = shifts
+        .iter()
+        .zip(&costs)
+        .filter(|(s, _)| s.0.abs() <= 1 && s.1.abs() <= 1)
+        .filter_map(|(_, c)| *c)
+        .fold(f64::INFINITY, f64::min);
+    if !zero.is_finite() {
+        return None;
+    }
     let (mut best, mut best_cost) = ((0, 0), zero);
     for (s, c) in shifts.iter().zip(&costs) {
         // Strictly better, and ties resolved by scan order: deterministic.
@@ -338,12 +475,22 @@ pub fn align(
 }
 
 /// ICP of voxel centroids `mv` onto `fx` from `init` (coarse search first if enabled).
-pub fn icp(mv: &[[f64; 3]], fx: &[[f64; 3]], init: &Isometry3<f64>, p: &AlignParams) -> Result<IcpReport> {
+pub fn icp(
+    mv: &[[f64; 3]],
+    fx: &[[f64; 3]],
+    init: &Isometry3<f64>,
+    p: &AlignParams,
+) -> Result<IcpReport> {
     let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(fx)
         .map_err(|e| Error::Pipeline(format!("align: k-d tree of {} points: {e}", fx.len())))?;
     let max_d = p.max_correspondence_m;
+    let foot = Footprint::new(fx, p.voxel_m);
+    let nrm = match p.method {
+        IcpMethod::PointToPlane => normals(&tree, fx),
+        IcpMethod::PointToPoint => Vec::new(),
+    };
     let init_m = init.to_homogeneous();
-    let first = correspond(&tree, mv, &init_m, max_d);
+    let first = correspond(&tree, &foot, &nrm, fx, mv, &init_m, max_d);
     let (initial_fitness, initial_rmse_m) = (first.fitness, first.rmse);
 
     let mut start = *init;
@@ -352,20 +499,15 @@ pub fn icp(mv: &[[f64; 3]], fx: &[[f64; 3]], init: &Isometry3<f64>, p: &AlignPar
         && let Some((s, c, zero)) = coarse_shift(mv, fx, &init_m, p)
         && c < p.coarse_accept_ratio * zero
     {
-        let shifted = Translation3::new(s[0], s[1], 0.0) * *init;
-        let m = correspond(&tree, mv, &shifted.to_homogeneous(), max_d);
-        // The raster said so; the point score must agree before the initial guess is dropped.
-        if m.cost < first.cost {
-            start = shifted;
-            coarse_shift_m = s;
-        }
+        start = Translation3::new(s[0], s[1], 0.0) * *init;
+        coarse_shift_m = s;
     }
 
     let mut best = (first.cost, *init, first.fitness, first.rmse);
     let mut cur = start;
     let mut converged = false;
     let mut iterations = 0;
-    let mut m = correspond(&tree, mv, &cur.to_homogeneous(), max_d);
+    let mut m = correspond(&tree, &foot, &nrm, fx, mv, &cur.to_homogeneous(), max_d);
     for _ in 0..p.max_iterations {
         if m.cost < best.0 {
             best = (m.cost, cur, m.fitness, m.rmse);
@@ -373,10 +515,17 @@ pub fn icp(mv: &[[f64; 3]], fx: &[[f64; 3]], init: &Isometry3<f64>, p: &AlignPar
         let cm = cur.to_homogeneous();
         let a: Vec<[f64; 3]> = m.pairs.iter().map(|&(i, _)| apply(&cm, mv[i])).collect();
         let b: Vec<[f64; 3]> = m.pairs.iter().map(|&(_, j)| fx[j]).collect();
-        let Some(step) = kabsch(&a, &b) else { break };
+        let step = match p.method {
+            IcpMethod::PointToPoint => kabsch(&a, &b),
+            IcpMethod::PointToPlane => {
+                let n: Vec<Vector3<f64>> = m.pairs.iter().map(|&(_, j)| nrm[j]).collect();
+                point_to_plane_step(&a, &b, &n)
+            }
+        };
+        let Some(step) = step else { break };
         cur = step * cur;
         iterations += 1;
-        m = correspond(&tree, mv, &cur.to_homogeneous(), max_d);
+        m = correspond(&tree, &foot, &nrm, fx, mv, &cur.to_homogeneous(), max_d);
         if step.translation.vector.norm() < p.stop_translation_m
             && step.rotation.angle() < p.stop_rotation_rad
         {
@@ -414,7 +563,10 @@ mod tests {
                 [t.sin(), (1.3 * t).cos(), 0.1 * t]
             })
             .collect();
-        let truth = Isometry3::new(Vector3::new(0.03, -0.02, 0.01), Vector3::new(0.01, -0.02, 0.026));
+        let truth = Isometry3::new(
+            Vector3::new(0.03, -0.02, 0.01),
+            Vector3::new(0.01, -0.02, 0.026),
+        );
         let b: Vec<[f64; 3]> = a
             .iter()
             .map(|p| {
@@ -430,7 +582,11 @@ mod tests {
     #[test]
     fn voxel_average_takes_centroids_per_cell() {
         let c = Cloud {
-            xyz: vec![[0.001, 0.001, 0.001], [0.003, 0.005, 0.001], [0.1, 0.1, 0.1]],
+            xyz: vec![
+                [0.001, 0.001, 0.001],
+                [0.003, 0.005, 0.001],
+                [0.1, 0.1, 0.1],
+            ],
             rgb: vec![[0; 3]; 3],
             exgr: vec![0.5, -0.5, -0.5],
         };

@@ -306,14 +306,18 @@ pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
         plane.offset = -plane.offset;
     }
     let n = Vector3::from(plane.normal);
-    let tilt_deg = n.dot(&Vector3::new(0.0, 0.0, -1.0)).clamp(-1.0, 1.0).acos().to_degrees();
+    let tilt_deg = n
+        .dot(&Vector3::new(0.0, 0.0, -1.0))
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
     // Section 3.1.1's fixed 180° rotations about y then z: (x, y, z) → (x, −y, −z).
     let flip = Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0);
     let (r, t) = if p.level {
         // Smallest rotation taking the flipped normal to +z; then z = n·p + d.
         let nf = flip * n;
-        let lev = Rotation3::rotation_between(&nf, &Vector3::z())
-            .unwrap_or_else(Rotation3::identity);
+        let lev =
+            Rotation3::rotation_between(&nf, &Vector3::z()).unwrap_or_else(Rotation3::identity);
         (lev.matrix() * flip, Vector3::new(0.0, 0.0, plane.offset))
     } else {
         // The plane's depth on the optical axis: n_z·z + d = 0.
@@ -427,7 +431,10 @@ mod tests {
             let r = iso * nalgebra::Point3::from(*q);
             worst = worst.max(r.z.abs());
         }
-        assert!(worst < 0.015, "levelled ground within noise of z = 0, worst {worst}");
+        assert!(
+            worst < 0.015,
+            "levelled ground within noise of z = 0, worst {worst}"
+        );
         // The camera sits right above the origin at its height.
         let cam = iso * nalgebra::Point3::origin();
         assert!(cam.x.abs() < 1e-12 && cam.y.abs() < 1e-12);

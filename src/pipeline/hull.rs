@@ -108,18 +108,31 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
         let d = sub(a, b);
         d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
     };
-    let i1 = (0..p.len()).max_by_key(|&i| (dist2(p[i], p[i0]), std::cmp::Reverse(i))).unwrap_or(0);
+    let i1 = (0..p.len())
+        .max_by_key(|&i| (dist2(p[i], p[i0]), std::cmp::Reverse(i)))
+        .unwrap_or(0);
     let line2 = |q: [i64; 3]| {
         let (u, w) = (sub(p[i1], p[i0]), sub(q, p[i0]));
-        let c = [u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]];
+        let c = [
+            u[1] * w[2] - u[2] * w[1],
+            u[2] * w[0] - u[0] * w[2],
+            u[0] * w[1] - u[1] * w[0],
+        ];
         c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
     };
-    let i2 = (0..p.len()).max_by_key(|&i| (line2(p[i]), std::cmp::Reverse(i))).unwrap_or(0);
+    let i2 = (0..p.len())
+        .max_by_key(|&i| (line2(p[i]), std::cmp::Reverse(i)))
+        .unwrap_or(0);
     if line2(p[i2]) == 0 {
         return 0; // collinear
     }
     let i3 = (0..p.len())
-        .max_by_key(|&i| (orient(p[i0], p[i1], p[i2], p[i]).abs(), std::cmp::Reverse(i)))
+        .max_by_key(|&i| {
+            (
+                orient(p[i0], p[i1], p[i2], p[i]).abs(),
+                std::cmp::Reverse(i),
+            )
+        })
         .unwrap_or(0);
     if orient(p[i0], p[i1], p[i2], p[i3]) == 0 {
         return 0; // coplanar
@@ -148,7 +161,14 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
         }
         add_face(&mut faces, &mut edges, [v[0], v[1], v[2]]);
     }
-    let ofs = |f: &Face, q: [i64; 3]| orient(p[f.v[0] as usize], p[f.v[1] as usize], p[f.v[2] as usize], q);
+    let ofs = |f: &Face, q: [i64; 3]| {
+        orient(
+            p[f.v[0] as usize],
+            p[f.v[1] as usize],
+            p[f.v[2] as usize],
+            q,
+        )
+    };
     for i in 0..p.len() as u32 {
         if simplex.contains(&i) {
             continue;
@@ -160,7 +180,9 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
             }
         }
     }
-    let mut stack: Vec<u32> = (0..4).filter(|&f| !faces[f as usize].outside.is_empty()).collect();
+    let mut stack: Vec<u32> = (0..4)
+        .filter(|&f| !faces[f as usize].outside.is_empty())
+        .collect();
     let mut stamp: Vec<u32> = vec![0; 4];
     let mut round = 0u32;
     while let Some(f0) = stack.pop() {
@@ -240,7 +262,14 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
     let six: i128 = faces
         .iter()
         .filter(|f| f.alive)
-        .map(|f| orient(r, p[f.v[0] as usize], p[f.v[1] as usize], p[f.v[2] as usize]))
+        .map(|f| {
+            orient(
+                r,
+                p[f.v[0] as usize],
+                p[f.v[1] as usize],
+                p[f.v[2] as usize],
+            )
+        })
         .sum();
     six.abs()
 }
@@ -272,7 +301,14 @@ mod tests {
         assert_eq!(hull_volume6(&tet), 10 * 20 * 30);
         // Octahedron |x| + |y| + |z| ≤ r: volume 4r³/3, six times: 8r³.
         let r = 9;
-        let oct = [[r, 0, 0], [-r, 0, 0], [0, r, 0], [0, -r, 0], [0, 0, r], [0, 0, -r]];
+        let oct = [
+            [r, 0, 0],
+            [-r, 0, 0],
+            [0, r, 0],
+            [0, -r, 0],
+            [0, 0, r],
+            [0, 0, -r],
+        ];
         assert_eq!(hull_volume6(&oct), 8 * (r * r * r) as i128);
     }
 
@@ -299,7 +335,10 @@ mod tests {
     fn degenerate_inputs_are_zero() {
         assert_eq!(hull_volume6(&[]), 0);
         assert_eq!(hull_volume6(&[[1, 2, 3]; 10]), 0);
-        assert_eq!(hull_volume6(&[[0, 0, 0], [1, 1, 1], [2, 2, 2], [5, 5, 5]]), 0);
+        assert_eq!(
+            hull_volume6(&[[0, 0, 0], [1, 1, 1], [2, 2, 2], [5, 5, 5]]),
+            0
+        );
         let flat: Vec<[i64; 3]> = (0..50).map(|i| [i % 7, i / 7, 0]).collect();
         assert_eq!(hull_volume6(&flat), 0);
         assert_eq!(hull_volume6(&[[0, 0, 0], [1, 0, 0], [0, 1, 0]]), 0);
@@ -313,7 +352,13 @@ mod tests {
         for _ in 0..20 {
             let n = 6 + rng.below(12);
             let pts: Vec<[i64; 3]> = (0..n)
-                .map(|_| [rng.below(9) as i64, rng.below(9) as i64, rng.below(9) as i64])
+                .map(|_| {
+                    [
+                        rng.below(9) as i64,
+                        rng.below(9) as i64,
+                        rng.below(9) as i64,
+                    ]
+                })
                 .collect();
             let mut u = pts.clone();
             u.sort_unstable();

@@ -182,14 +182,23 @@ pub fn change_between(
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
     let t = Instant::now();
-    let icp = align::align(&before.cloud, &after.cloud, init_after_from_before, mask, &p.align)?;
+    let icp = align::align(
+        &before.cloud,
+        &after.cloud,
+        init_after_from_before,
+        mask,
+        &p.align,
+    )?;
     let t_align = ms_since(t);
 
     let t = Instant::now();
     let mut moved = before.cloud.clone();
     moved.transform(&icp.isometry());
     let d = p.resample.delta_m;
-    let (lim_before, lim_after) = (resample::xy_limits(&moved, d), resample::xy_limits(&after.cloud, d));
+    let (lim_before, lim_after) = (
+        resample::xy_limits(&moved, d),
+        resample::xy_limits(&after.cloud, d),
+    );
     let (gb, ga) = rayon::join(
         || resample::resample(&moved, lim_after, &p.resample),
         || resample::resample(&after.cloud, lim_before, &p.resample),
@@ -331,3 +340,5 @@ mod tests {
         assert!(toml::from_str::<PipelineParams>("[segmnt]\n").is_err());
     }
 }
+#[cfg(test)]
+mod scene_tests;

@@ -64,22 +64,26 @@ impl Ply {
     }
     /// A `double` property.
     pub fn f64(mut self, name: &str, v: impl IntoIterator<Item = f64>) -> Self {
-        self.columns.push((name.into(), Column::F64(v.into_iter().collect())));
+        self.columns
+            .push((name.into(), Column::F64(v.into_iter().collect())));
         self
     }
     /// A `float` property.
     pub fn f32(mut self, name: &str, v: impl IntoIterator<Item = f32>) -> Self {
-        self.columns.push((name.into(), Column::F32(v.into_iter().collect())));
+        self.columns
+            .push((name.into(), Column::F32(v.into_iter().collect())));
         self
     }
     /// A `uchar` property.
     pub fn u8(mut self, name: &str, v: impl IntoIterator<Item = u8>) -> Self {
-        self.columns.push((name.into(), Column::U8(v.into_iter().collect())));
+        self.columns
+            .push((name.into(), Column::U8(v.into_iter().collect())));
         self
     }
     /// An `int` property.
     pub fn i32(mut self, name: &str, v: impl IntoIterator<Item = i32>) -> Self {
-        self.columns.push((name.into(), Column::I32(v.into_iter().collect())));
+        self.columns
+            .push((name.into(), Column::I32(v.into_iter().collect())));
         self
     }
 
@@ -87,7 +91,9 @@ impl Ply {
     pub fn encode(&self) -> Result<Vec<u8>> {
         let n = self.columns.first().map_or(0, |c| c.1.len());
         if let Some((name, _)) = self.columns.iter().find(|c| c.1.len() != n) {
-            return Err(Error::Other(format!("ply: property {name} has a different length")));
+            return Err(Error::Other(format!(
+                "ply: property {name} has a different length"
+            )));
         }
         let mut h = String::from("ply\nformat binary_little_endian 1.0\n");
         for c in &self.comments {
@@ -167,7 +173,9 @@ mod tests {
         let text = String::from_utf8_lossy(&bytes);
         let end = text.find("end_header\n").unwrap() + "end_header\n".len();
         assert!(text.starts_with("ply\nformat binary_little_endian 1.0\ncomment haulm test\n"));
-        assert!(text[..end].contains("element vertex 2\nproperty double x\nproperty uchar red\nproperty float s\n"));
+        assert!(text[..end].contains(
+            "element vertex 2\nproperty double x\nproperty uchar red\nproperty float s\n"
+        ));
         let body = &bytes[end..];
         assert_eq!(body.len(), 2 * 13);
         assert_eq!(f64::from_le_bytes(body[13..21].try_into().unwrap()), 2.0);

@@ -20,6 +20,17 @@
 //! the surface seen from above, the same rule 3.2.3 uses to link. [`ColumnRule::Every`] is the
 //! literal reading.
 //!
+//! *Decision* — empty columns under the surface. Where the canopy is steep, a pixel's ray
+//! meets it at a grazing angle and its xy footprint grows several-fold (on a 35 cm dome the
+//! outer flank is sampled every ~10 mm), and missing depth punches isolated holes; those
+//! columns hold no point and their volume is lost (measured −8.5 % on a 46 L dome). With
+//! `fill_gap_cells = g > 0` (default 2), a run of at most `g` empty columns between two
+//! occupied ones along a grid row, then along a grid column, is filled by linear
+//! interpolation of z (and ExGR) between them. A cloud's outline never grows (a gap needs
+//! points on both sides), and gaps wider than 2δ (occlusion shadows) stay empty. Applies
+//! to the [`ColumnRule::Highest`] rule on the dense index (every 544 × 1024 frame); 0 is the
+//! report's reading.
+//!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 
 use serde::{Deserialize, Serialize};
@@ -45,6 +56,9 @@ pub struct ResampleParams {
     pub delta_m: f64,
     /// Points per column. Default [`ColumnRule::Highest`].
     pub columns: ColumnRule,
+    /// Fill runs of at most this many empty columns by interpolation (see the module
+    /// docs; 0 = off). Default 2.
+    pub fill_gap_cells: u32,
 }
 
 impl Default for ResampleParams {
@@ -52,6 +66,7 @@ impl Default for ResampleParams {
         ResampleParams {
             delta_m: 0.003,
             columns: ColumnRule::Highest,
+            fill_gap_cells: 2,
         }
     }
 }
@@ -67,6 +82,8 @@ pub struct GridCloud {
     pub rgb: Vec<[u8; 3]>,
     /// ExGR of the original point.
     pub exgr: Vec<f32>,
+    /// How many of the points were interpolated into empty columns.
+    pub filled: usize,
 }
 
 impl GridCloud {
@@ -224,7 +241,12 @@ pub fn resample(cloud: &Cloud, limits: Option<[i64; 4]>, p: &ResampleParams) -> 
             for k in keys.iter().filter(|k| inside(k)) {
                 b = Some(match b {
                     None => [k[0], k[1], k[0], k[1]],
-                    Some(b) => [b[0].min(k[0]), b[1].min(k[1]), b[2].max(k[0]), b[3].max(k[1])],
+                    Some(b) => [
+                        b[0].min(k[0]),
+                        b[1].min(k[1]),
+                        b[2].max(k[0]),
+                        b[3].max(k[1]),
+                    ],
                 });
             }
             let Some(b) = b else { return out };
@@ -239,13 +261,92 @@ pub fn resample(cloud: &Cloud, limits: Option<[i64; 4]>, p: &ResampleParams) -> 
                     _ => idx.set(k[0], k[1], i as u32),
                 }
             }
+            let mut fill = Filled {
+                n: keys.len(),
+                keys: Vec::new(),
+                rgb: Vec::new(),
+                exgr: Vec::new(),
+            };
+            if p.fill_gap_cells > 0 && matches!(idx, ColumnIndex::Dense { .. }) {
+                let get = |f: &Filled, i: u32| -> ([i64; 3], [u8; 3], f32) {
+                    let i = i as usize;
+                    if i < f.n {
+                        (keys[i], cloud.rgb[i], cloud.exgr[i])
+                    } else {
+                        (f.keys[i - f.n], f.rgb[i - f.n], f.exgr[i - f.n])
+                    }
+                };
+                fill_gaps(&mut idx, &mut fill, p.fill_gap_cells as i64, get);
+            }
             let sel = idx.values();
-            out.keys = sel.iter().map(|&i| keys[i as usize]).collect();
-            out.rgb = sel.iter().map(|&i| cloud.rgb[i as usize]).collect();
-            out.exgr = sel.iter().map(|&i| cloud.exgr[i as usize]).collect();
+            out.filled = fill.keys.len();
+            for &i in &sel {
+                let i = i as usize;
+                if i < fill.n {
+                    out.keys.push(keys[i]);
+                    out.rgb.push(cloud.rgb[i]);
+                    out.exgr.push(cloud.exgr[i]);
+                } else {
+                    out.keys.push(fill.keys[i - fill.n]);
+                    out.rgb.push(fill.rgb[i - fill.n]);
+                    out.exgr.push(fill.exgr[i - fill.n]);
+                }
+            }
         }
     }
     out
+}
+
+/// Interpolated points, indexed after the `n` original ones.
+struct Filled {
+    n: usize,
+    keys: Vec<[i64; 3]>,
+    rgb: Vec<[u8; 3]>,
+    exgr: Vec<f32>,
+}
+
+/// Fill runs of ≤ `g` empty columns between occupied ones, along rows then along columns.
+fn fill_gaps(
+    idx: &mut ColumnIndex,
+    fill: &mut Filled,
+    g: i64,
+    get: impl Fn(&Filled, u32) -> ([i64; 3], [u8; 3], f32),
+) {
+    let ColumnIndex::Dense { x0, y0, nx, ny, .. } = *idx else {
+        return;
+    };
+    for axis in 0..2 {
+        let (outer, inner) = if axis == 0 { (ny, nx) } else { (nx, ny) };
+        for o in 0..outer as i64 {
+            let mut last: Option<(i64, u32)> = None;
+            for m in 0..inner as i64 {
+                let (x, y) = if axis == 0 {
+                    (x0 + m, y0 + o)
+                } else {
+                    (x0 + o, y0 + m)
+                };
+                let Some(v) = idx.get(x, y) else { continue };
+                if let Some((lm, lv)) = last
+                    && m - lm > 1
+                    && m - lm - 1 <= g
+                {
+                    let (ka, ca, ea) = get(fill, lv);
+                    let (kb, cb, eb) = get(fill, v);
+                    for q in lm + 1..m {
+                        let t = (q - lm) as f64 / (m - lm) as f64;
+                        let z = (ka[2] as f64 + t * (kb[2] - ka[2]) as f64).round() as i64;
+                        let (fx, fy) = if axis == 0 { (x0 + q, y) } else { (x, y0 + q) };
+                        let id = (fill.n + fill.keys.len()) as u32;
+                        fill.keys.push([fx, fy, z]);
+                        fill.rgb.push(if t < 0.5 { ca } else { cb });
+                        fill.exgr.push(ea + t as f32 * (eb - ea));
+                        idx.set(fx, fy, id);
+                    }
+                }
+                last = Some((m, v));
+            }
+        }
+    }
 }
 
 /// The xy key bounds of `cloud` on the δ grid, for the other cloud's limits.
@@ -277,7 +378,14 @@ mod tests {
     #[test]
     fn snapping_follows_eq_7_to_9_with_cell_centres() {
         let c = cloud(&[[0.0014, -0.0016, 0.0046], [0.0029, 0.0, -0.0015]]);
-        let g = resample(&c, None, &ResampleParams { columns: ColumnRule::Every, ..Default::default() });
+        let g = resample(
+            &c,
+            None,
+            &ResampleParams {
+                columns: ColumnRule::Every,
+                ..Default::default()
+            },
+        );
         // 0.0014 → cell 0 (|p| < δ/2), −0.0016 → −1, 0.0046 → 2 (0.0045 is the boundary).
         assert_eq!(g.keys[0], [0, -1, 2]);
         // 0.0029 → 1; −0.0015 is on the boundary of cells −1 and 0: floor puts it in −1... but
@@ -288,18 +396,63 @@ mod tests {
 
     #[test]
     fn highest_point_per_column_wins_and_every_keeps_all() {
-        let pts = [[0.0, 0.0, 0.010], [0.0005, 0.0, 0.020], [0.0007, 0.0005, 0.015], [0.01, 0.0, 0.0]];
-        let hi = resample(&cloud(&pts), None, &ResampleParams::default());
+        let pts = [
+            [0.0, 0.0, 0.010],
+            [0.0005, 0.0, 0.020],
+            [0.0007, 0.0005, 0.015],
+            [0.01, 0.0, 0.0],
+        ];
+        let no_fill = ResampleParams {
+            fill_gap_cells: 0,
+            ..Default::default()
+        };
+        let hi = resample(&cloud(&pts), None, &no_fill);
         assert_eq!(hi.len(), 2);
         assert_eq!(hi.rgb[0], [1, 0, 0], "the 20 mm point is the column's top");
-        let every = resample(&cloud(&pts), None, &ResampleParams { columns: ColumnRule::Every, ..Default::default() });
+        let every = resample(
+            &cloud(&pts),
+            None,
+            &ResampleParams {
+                columns: ColumnRule::Every,
+                ..Default::default()
+            },
+        );
         assert_eq!(every.len(), 4);
+    }
+
+    #[test]
+    fn gaps_of_two_columns_are_interpolated_wider_ones_and_the_outline_are_not() {
+        let d = 0.003;
+        // Row y = 0: columns 0, 3 (gap 2 → filled), 7 (gap 3 → not).
+        let pts = [
+            [0.0, 0.0, 0.0],
+            [3.0 * d, 0.0, 9.0 * d],
+            [7.0 * d, 0.0, 0.0],
+        ];
+        let g = resample(&cloud(&pts), None, &ResampleParams::default());
+        assert_eq!(g.filled, 2);
+        assert_eq!(g.len(), 5);
+        assert!(
+            g.keys.contains(&[1, 0, 3]) && g.keys.contains(&[2, 0, 6]),
+            "{:?}",
+            g.keys
+        );
+        assert!(!g.keys.iter().any(|k| k[0] > 3 && k[0] < 7));
+        let off = ResampleParams {
+            fill_gap_cells: 0,
+            ..Default::default()
+        };
+        assert_eq!(resample(&cloud(&pts), None, &off).len(), 3);
     }
 
     #[test]
     fn limits_discard_points_outside_the_other_cloud() {
         let pts = [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]];
-        let g = resample(&cloud(&pts), Some([0, 0, 10, 100]), &ResampleParams::default());
+        let g = resample(
+            &cloud(&pts),
+            Some([0, 0, 10, 100]),
+            &ResampleParams::default(),
+        );
         assert_eq!(g.len(), 2);
     }
 
@@ -307,15 +460,27 @@ mod tests {
     fn keys_stay_exact_far_from_the_origin() {
         // ENU coordinates thousands of kilometres out: 64-bit keys, exact neighbours.
         let far = 4.0e6;
-        let pts = [[far, -far, 0.0], [far + 0.003, -far, 0.0], [far, -far + 0.003, 0.003]];
+        let pts = [
+            [far, -far, 0.0],
+            [far + 0.003, -far, 0.0],
+            [far, -far + 0.003, 0.003],
+        ];
         let g = resample(&cloud(&pts), None, &ResampleParams::default());
-        assert_eq!(g.len(), 3, "three distinct columns, the sparse index handles the extent");
+        assert_eq!(
+            g.len(),
+            3,
+            "three distinct columns, the sparse index handles the extent"
+        );
         let k0 = (far / 0.003).round() as i64;
         assert!(g.keys.contains(&[k0, -k0, 0]));
         assert!(g.keys.contains(&[k0 + 1, -k0, 0]));
         assert!(g.keys.contains(&[k0, -k0 + 1, 1]));
         // And a cloud spanning a huge extent falls back to the sparse index.
-        let wide = resample(&cloud(&[[0.0, 0.0, 0.0], [1.0e5, 1.0e5, 0.0]]), None, &ResampleParams::default());
+        let wide = resample(
+            &cloud(&[[0.0, 0.0, 0.0], [1.0e5, 1.0e5, 0.0]]),
+            None,
+            &ResampleParams::default(),
+        );
         assert_eq!(wide.len(), 2);
     }
 }

@@ -97,15 +97,26 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
 /// Threshold and cluster (steps 1–2).
 pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Clusters {
     let n = change.len();
-    let sel: Vec<u32> = (0..n as u32).filter(|&i| change.dexgr[i as usize] > dexgr_th).collect();
+    let sel: Vec<u32> = (0..n as u32)
+        .filter(|&i| change.dexgr[i as usize] > dexgr_th)
+        .collect();
     let mut cluster_of = vec![u32::MAX; n];
     if sel.is_empty() {
-        return Clusters { cluster_of, sizes: Vec::new(), thresholded: 0 };
+        return Clusters {
+            cluster_of,
+            sizes: Vec::new(),
+            thresholded: 0,
+        };
     }
     let keys: Vec<[i64; 3]> = sel.iter().map(|&i| change.cell[i as usize]).collect();
     let mut b = [keys[0][0], keys[0][1], keys[0][0], keys[0][1]];
     for k in &keys {
-        b = [b[0].min(k[0]), b[1].min(k[1]), b[2].max(k[0]), b[3].max(k[1])];
+        b = [
+            b[0].min(k[0]),
+            b[1].min(k[1]),
+            b[2].max(k[0]),
+            b[3].max(k[1]),
+        ];
     }
     // Column → first point of a linked list of the thresholded points in that column.
     let mut head = ColumnIndex::new(b, keys.len());
@@ -159,7 +170,11 @@ pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Cluste
         sizes[l as usize] += 1;
         cluster_of[sel[s] as usize] = l;
     }
-    Clusters { cluster_of, sizes, thresholded: sel.len() }
+    Clusters {
+        cluster_of,
+        sizes,
+        thresholded: sel.len(),
+    }
 }
 
 /// Steps 3–4 on given clusters.
@@ -226,7 +241,10 @@ mod tests {
         let d = 0.003;
         ChangeCloud {
             delta_m: d,
-            xy: cells.iter().map(|k| [k[0] as f64 * d, k[1] as f64 * d]).collect(),
+            xy: cells
+                .iter()
+                .map(|k| [k[0] as f64 * d, k[1] as f64 * d])
+                .collect(),
             dz: cells.iter().map(|k| k[2] as f64 * d).collect(),
             dexgr: dexgr.to_vec(),
             cell: cells.to_vec(),
@@ -250,7 +268,9 @@ mod tests {
                 for j in 0..n {
                     if lab[j] == u32::MAX && c.dexgr[j] > th {
                         let (a, b) = (pos(i), pos(j));
-                        let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+                        let d =
+                            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                                .sqrt();
                         if d <= r {
                             lab[j] = next;
                             stack.push(j);
@@ -267,7 +287,9 @@ mod tests {
     fn same_partition(a: &[u32], b: &[u32]) -> bool {
         let mut m = std::collections::HashMap::new();
         let mut r = std::collections::HashMap::new();
-        a.iter().zip(b).all(|(&x, &y)| *m.entry(x).or_insert(y) == y && *r.entry(y).or_insert(x) == x)
+        a.iter()
+            .zip(b)
+            .all(|(&x, &y)| *m.entry(x).or_insert(y) == y && *r.entry(y).or_insert(x) == x)
     }
 
     proptest::proptest! {
@@ -304,16 +326,29 @@ mod tests {
         cells.push([21, 10, 5]); // 1 cell outside the hull edge at x = 19: 6 mm away
         let dexgr = vec![0.5; cells.len()];
         let c = change(&cells, &dexgr);
-        let p = SegmentParams { c_th: 100, ..SegmentParams::default() };
+        let p = SegmentParams {
+            c_th: 100,
+            ..SegmentParams::default()
+        };
         let s = segment(&c, &p);
         assert_eq!(s.large_clusters, 1);
         assert_eq!(s.clusters, 4);
         assert_eq!(s.small_added, 1);
         assert_eq!(s.selected.len(), big + 1);
         assert!(s.selected.contains(&big));
-        let wide = SegmentParams { hull_margin_m: 0.0065, ..p.clone() };
-        assert_eq!(segment(&c, &wide).small_added, 2, "the flank speck within 6.5 mm is admitted");
-        let none = SegmentParams { include_small: false, ..p };
+        let wide = SegmentParams {
+            hull_margin_m: 0.0065,
+            ..p.clone()
+        };
+        assert_eq!(
+            segment(&c, &wide).small_added,
+            2,
+            "the flank speck within 6.5 mm is admitted"
+        );
+        let none = SegmentParams {
+            include_small: false,
+            ..p
+        };
         assert_eq!(segment(&c, &none).selected.len(), big);
     }
 
@@ -323,7 +358,10 @@ mod tests {
         let c = change(&cells, &[0.2, 0.2, 0.1, 0.2]);
         let k = cluster(&c, 0.1, 3f64.sqrt());
         assert_eq!(k.thresholded, 3, "ΔExGR = 0.1 is not above 0.1");
-        assert_eq!(k.cluster_of[0], k.cluster_of[1], "the cube diagonal √3·δ joins");
+        assert_eq!(
+            k.cluster_of[0], k.cluster_of[1],
+            "the cube diagonal √3·δ joins"
+        );
         assert_ne!(k.cluster_of[1], k.cluster_of[3], "Δk = 2 is too far");
     }
 }

@@ -9,6 +9,14 @@
 //! `(Δi² + Δj²)·δ² < r²` — so no float tie decides a link. Then `Δz = z_before − z_after`
 //! and `ΔExGR = ExGR_before − ExGR_after`; the change cloud takes the "before" point's xy.
 //!
+//! *Decision* — empty columns. A pixel covers ≈ 3.06 mm of ground at 1.7 m, a little more
+//! than δ, so ≈ 3.5 % of the "after" soil columns hold no point (more with missing depth).
+//! The strict rule drops every "before" point above such a column, and with it that share of
+//! the removed volume (measured: −4.7 % on an 18 L box). By default haulm links such a point
+//! to the *nearest* non-empty column within `empty_column_fallback_m` (the 8-neighbourhood,
+//! √2·δ ≈ 4.24 mm; the highest point among equally near columns), which keeps the strict rule
+//! wherever it finds a candidate. `empty_column_fallback_m = 0` is the report's literal rule.
+//!
 //! # Frames and units
 //!
 //! The fixed ("after") ground frame, metres. Δz is a whole number of δ cells, kept as an
@@ -25,12 +33,16 @@ use super::resample::{ColumnIndex, GridCloud};
 pub struct SubtractParams {
     /// Link distance in xy (3.2.3, strictly less than), metres. Default 0.003.
     pub link_radius_m: f64,
+    /// Without a candidate within `link_radius_m`, link to the nearest column within this
+    /// distance (see the module docs; 0 = off, the report's rule), metres. Default 0.0043.
+    pub empty_column_fallback_m: f64,
 }
 
 impl Default for SubtractParams {
     fn default() -> Self {
         SubtractParams {
             link_radius_m: 0.003,
+            empty_column_fallback_m: 0.0043,
         }
     }
 }
@@ -83,7 +95,9 @@ pub fn subtract(before: &GridCloud, after: &GridCloud, p: &SubtractParams) -> Ch
         delta_m: d,
         ..ChangeCloud::default()
     };
-    let Some(b) = after.xy_bounds() else { return out };
+    let Some(b) = after.xy_bounds() else {
+        return out;
+    };
     // Highest "after" point per column: the only candidate a column can offer.
     let mut top = ColumnIndex::new(b, after.len());
     for (i, k) in after.keys.iter().enumerate() {
@@ -103,21 +117,39 @@ pub fn subtract(before: &GridCloud, after: &GridCloud, p: &SubtractParams) -> Ch
             }
         }
     }
+    // Fallback rings: farther columns, grouped by distance, nearest first.
+    let f_cells = (p.empty_column_fallback_m / d).ceil() as i64;
+    let f2 = p.empty_column_fallback_m * p.empty_column_fallback_m;
+    let mut rings: Vec<(i64, Vec<(i64, i64)>)> = Vec::new();
+    for dj in -f_cells..=f_cells {
+        for di in -f_cells..=f_cells {
+            let q = di * di + dj * dj;
+            let dist2 = q as f64 * d * d;
+            if dist2 >= r2 * (1.0 - 1e-9) && dist2 <= f2 {
+                match rings.iter_mut().find(|r| r.0 == q) {
+                    Some(r) => r.1.push((di, dj)),
+                    None => rings.push((q, vec![(di, dj)])),
+                }
+            }
+        }
+    }
+    rings.sort_by_key(|r| r.0);
+    let highest_of = |k: &[i64; 3], offs: &[(i64, i64)]| {
+        let mut best: Option<u32> = None;
+        for &(di, dj) in offs {
+            if let Some(j) = top.get(k[0] + di, k[1] + dj)
+                && best.is_none_or(|bj| after.keys[j as usize][2] > after.keys[bj as usize][2])
+            {
+                best = Some(j);
+            }
+        }
+        best
+    };
     let links: Vec<Option<u32>> = before
         .keys
         .par_iter()
         .with_min_len(4096)
-        .map(|k| {
-            let mut best: Option<u32> = None;
-            for &(di, dj) in &offsets {
-                if let Some(j) = top.get(k[0] + di, k[1] + dj)
-                    && best.is_none_or(|bj| after.keys[j as usize][2] > after.keys[bj as usize][2])
-                {
-                    best = Some(j);
-                }
-            }
-            best
-        })
+        .map(|k| highest_of(k, &offsets).or_else(|| rings.iter().find_map(|r| highest_of(k, &r.1))))
         .collect();
     let n = links.iter().flatten().count();
     out.xy.reserve(n);
@@ -147,6 +179,7 @@ mod tests {
             keys: keys.to_vec(),
             rgb: vec![[0; 3]; keys.len()],
             exgr: vec![exgr; keys.len()],
+            filled: 0,
         }
     }
 
@@ -154,7 +187,11 @@ mod tests {
     fn links_same_column_only_and_takes_the_highest_candidate() {
         let before = grid(&[[0, 0, 50], [1, 0, 10], [5, 5, 0]], 0.4);
         let after = grid(&[[0, 0, 2], [0, 0, 7], [2, 0, 9], [5, 5, 1]], -0.2);
-        let c = subtract(&before, &after, &SubtractParams::default());
+        let strict = SubtractParams {
+            empty_column_fallback_m: 0.0,
+            ..SubtractParams::default()
+        };
+        let c = subtract(&before, &after, &strict);
         // (1,0) has no after point in its own column (neighbours are 3 mm away: not < 3 mm).
         assert_eq!(c.len(), 2);
         assert_eq!(c.cell[0], [0, 0, 43], "highest after point (z = 7) wins");
@@ -167,8 +204,31 @@ mod tests {
     fn a_wider_radius_reaches_neighbour_columns() {
         let before = grid(&[[1, 0, 10]], 0.0);
         let after = grid(&[[0, 0, 2], [2, 0, 4], [1, 2, 9]], 0.0);
-        let p = SubtractParams { link_radius_m: 0.0035 };
+        let p = SubtractParams {
+            link_radius_m: 0.0035,
+            empty_column_fallback_m: 0.0,
+        };
         let c = subtract(&before, &after, &p);
         assert_eq!(c.cell, vec![[1, 0, 6]]);
+    }
+
+    #[test]
+    fn empty_columns_fall_back_to_the_nearest_neighbour_only() {
+        // (1,0) is empty after: its 4-neighbours (0,0) z=2 and (2,0) z=4 are nearest (the
+        // diagonal (2,1) z=9 is farther and loses despite being higher); (9,9) has none.
+        let before = grid(&[[1, 0, 10], [9, 9, 5], [5, 5, 3]], 0.0);
+        let after = grid(
+            &[[0, 0, 2], [2, 0, 4], [2, 1, 9], [5, 5, 1], [6, 6, 8]],
+            0.0,
+        );
+        let c = subtract(&before, &after, &SubtractParams::default());
+        assert_eq!(
+            c.cell,
+            vec![[1, 0, 6], [5, 5, 2]],
+            "own column first, then the nearest ring"
+        );
+        let diag = grid(&[[1, 1, 10]], 0.0);
+        let c = subtract(&diag, &grid(&[[2, 2, 4]], 0.0), &SubtractParams::default());
+        assert_eq!(c.cell, vec![[1, 1, 6]], "diagonal within 4.3 mm");
     }
 }

@@ -15,7 +15,9 @@ use rayon::prelude::*;
 use super::rng::SplitMix64;
 use crate::frame::{ColorImage, DepthEncoding, DepthImage, Frame, Intrinsics};
 
-/// The soil surface: `z = ridge_amp·cos(2πx/ridge_period) + bump_amp·sin(2πy/0.41)·cos(2πx/0.53)`.
+/// The soil surface: `z = ridge_amp·cos(2πx/ridge_period) + bump_amp·N(x, y)`, N a smooth,
+/// non-periodic value noise on a 0.12 m lattice (clods; without it, ridges along y leave
+/// any alignment free to slide along the row).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Terrain {
     /// Ridge amplitude, metres.
@@ -42,8 +44,15 @@ impl Terrain {
     /// Height at (x, y).
     pub fn z(&self, x: f64, y: f64) -> f64 {
         use std::f64::consts::TAU;
-        self.ridge_amp * (TAU * x / self.ridge_period).cos()
-            + self.bump_amp * (TAU * y / 0.41).sin() * (TAU * x / 0.53).cos()
+        let ridge = if self.ridge_amp == 0.0 {
+            0.0
+        } else {
+            self.ridge_amp * (TAU * x / self.ridge_period).cos()
+        };
+        if self.bump_amp == 0.0 {
+            return ridge;
+        }
+        ridge + self.bump_amp * value_noise(x / 0.12, y / 0.12)
     }
 }
 
@@ -78,7 +87,9 @@ impl Solid {
     /// Volume above its base, m³.
     pub fn volume_m3(&self) -> f64 {
         match *self {
-            Solid::Box { min, max, .. } => (max[0] - min[0]) * (max[1] - min[1]) * (max[2] - min[2]),
+            Solid::Box { min, max, .. } => {
+                (max[0] - min[0]) * (max[1] - min[1]) * (max[2] - min[2])
+            }
             Solid::Dome { r, h, .. } => 2.0 / 3.0 * std::f64::consts::PI * r * r * h,
         }
     }
@@ -101,7 +112,13 @@ impl Solid {
                 }
                 (t0 <= t1 && t0 > 0.0).then_some((t0, rgb))
             }
-            Solid::Dome { centre, z0, r, h, rgb } => {
+            Solid::Dome {
+                centre,
+                z0,
+                r,
+                h,
+                rgb,
+            } => {
                 // Scale z by r/h: a sphere of radius r.
                 let s = r / h;
                 let oc = Vector3::new(o.x - centre[0], o.y - centre[1], (o.z - z0) * s);
@@ -193,6 +210,24 @@ impl Noise {
     };
 }
 
+/// Smooth value noise in [−1, 1]: hashed lattice values, smoothstep-interpolated.
+fn value_noise(x: f64, y: f64) -> f64 {
+    let (i, j) = (x.floor(), y.floor());
+    let (fx, fy) = (x - i, y - j);
+    let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
+    let v = |a: i64, b: i64| {
+        let h = SplitMix64::new(
+            (a as u64).wrapping_mul(0x2545_F491_4F6C_DD1D) ^ (b as u64).rotate_left(32),
+        )
+        .next_u64();
+        (h >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    };
+    let (i, j) = (i as i64, j as i64);
+    let top = v(i, j) + sx * (v(i + 1, j) - v(i, j));
+    let bot = v(i, j + 1) + sx * (v(i + 1, j + 1) - v(i, j + 1));
+    top + sy * (bot - top)
+}
+
 fn soil_rgb(x: f64, y: f64) -> [u8; 3] {
     // Texture: a hash of the 5 mm cell, so colour varies but stays soil (ExGR < 0).
     let (i, j) = ((x / 0.005).floor() as i64, (y / 0.005).floor() as i64);
@@ -210,7 +245,8 @@ pub fn render(scene: &Scene, camera: &Camera, noise: &Noise) -> Frame {
     let rows: Vec<(Vec<f32>, Vec<u8>)> = (0..h)
         .into_par_iter()
         .map(|v| {
-            let mut rng = SplitMix64::new(noise.seed ^ (v as u64).wrapping_mul(0xA24B_AED4_963E_E407));
+            let mut rng =
+                SplitMix64::new(noise.seed ^ (v as u64).wrapping_mul(0xA24B_AED4_963E_E407));
             let mut depth = Vec::with_capacity(w);
             let mut rgb = Vec::with_capacity(3 * w);
             for u in 0..w {
@@ -243,7 +279,11 @@ pub fn render(scene: &Scene, camera: &Camera, noise: &Noise) -> Frame {
                 // Draw both numbers for every pixel so the stream does not depend on content.
                 let (n, m) = (rng.normal(), rng.unit());
                 let z = z + noise.depth_sigma_m * (z / 1.7).powi(2) * n;
-                depth.push(if m < noise.missing { f32::NAN } else { z as f32 });
+                depth.push(if m < noise.missing {
+                    f32::NAN
+                } else {
+                    z as f32
+                });
                 rgb.extend_from_slice(&c);
             }
             (depth, rgb)
@@ -282,18 +322,54 @@ pub const GREEN: [u8; 3] = [60, 140, 50];
 /// removed volume in litres).
 pub fn plant_pair(noise: &Noise, after_camera: &Camera) -> (Frame, Frame, f64) {
     let neighbours = vec![
-        Solid::Dome { centre: [1.1, 0.3], z0: -0.02, r: 0.15, h: 0.2, rgb: GREEN },
-        Solid::Dome { centre: [-1.1, -0.4], z0: -0.02, r: 0.18, h: 0.25, rgb: GREEN },
+        Solid::Dome {
+            centre: [1.1, 0.3],
+            z0: -0.02,
+            r: 0.15,
+            h: 0.2,
+            rgb: GREEN,
+        },
+        Solid::Dome {
+            centre: [-1.1, -0.4],
+            z0: -0.02,
+            r: 0.18,
+            h: 0.25,
+            rgb: GREEN,
+        },
     ];
-    let plant = Solid::Dome { centre: [0.05, -0.03], z0: 0.0, r: 0.25, h: 0.35, rgb: GREEN };
-    let mut before = Scene { terrain: Terrain::RIDGED, solids: neighbours.clone() };
+    let plant = Solid::Dome {
+        centre: [0.05, -0.03],
+        z0: 0.0,
+        r: 0.25,
+        h: 0.35,
+        rgb: GREEN,
+    };
+    let mut before = Scene {
+        terrain: Terrain::RIDGED,
+        solids: neighbours.clone(),
+    };
     before.solids.push(plant);
-    let after = Scene { terrain: Terrain::RIDGED, solids: neighbours };
+    let after = Scene {
+        terrain: Terrain::RIDGED,
+        solids: neighbours,
+    };
     let b = render(&before, &Camera::s21(), noise);
-    let a = render(&after, after_camera, &Noise { seed: noise.seed.wrapping_add(1), ..*noise });
+    let a = render(
+        &after,
+        after_camera,
+        &Noise {
+            seed: noise.seed.wrapping_add(1),
+            ..*noise
+        },
+    );
     // The dome's base sits on ridged soil: the removed volume is the dome above the soil,
     // integrated numerically on a 1 mm grid.
-    let Solid::Dome { centre, z0, r, h, .. } = plant else { unreachable!() };
+    let Solid::Dome {
+        centre, z0, r, h, ..
+    } = plant
+    else {
+        unreachable!()
+    };
     let step = 0.001;
     let n = (r / step).ceil() as i64;
     let mut vol = 0.0;

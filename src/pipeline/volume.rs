@@ -57,7 +57,9 @@ pub fn sum_of_columns_l(change: &ChangeCloud, indices: impl IntoIterator<Item = 
 /// Section 3.4: convex-hull volume of the points at `indices` with a virtual zero-height
 /// point under each, litres.
 pub fn convex_hull_volume_l(change: &ChangeCloud, indices: &[usize]) -> f64 {
-    let Some(&first) = indices.first() else { return 0.0 };
+    let Some(&first) = indices.first() else {
+        return 0.0;
+    };
     // Relative keys keep the determinants small however far the grid is from its origin.
     let o = change.cell[first];
     let mut pts: Vec<[i64; 3]> = indices
@@ -92,7 +94,10 @@ mod tests {
 
     fn slab(nx: i64, ny: i64, h: i64, x0: i64) -> ChangeCloud {
         let d = 0.003;
-        let mut c = ChangeCloud { delta_m: d, ..Default::default() };
+        let mut c = ChangeCloud {
+            delta_m: d,
+            ..Default::default()
+        };
         for i in 0..nx {
             for j in 0..ny {
                 c.xy.push([(x0 + i) as f64 * d, j as f64 * d]);
@@ -115,7 +120,10 @@ mod tests {
         // Hull: the points span 39 × 29 cells of footprint (centres), 50 cells high.
         let want_hull = 39.0 * 29.0 * 50.0 * d * d * d * 1e3;
         let got = convex_hull_volume_l(&c, &all);
-        assert!((got - want_hull).abs() <= 1e-9 * want_hull, "{got} vs {want_hull}");
+        assert!(
+            (got - want_hull).abs() <= 1e-9 * want_hull,
+            "{got} vs {want_hull}"
+        );
     }
 
     #[test]

@@ -1,0 +1,308 @@
+//! Whole-pipeline checks on analytic scenes rendered at full resolution (544 × 1024).
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+
+use super::synthetic::*;
+use super::*;
+
+fn flat_pair(solid: Solid, noise: &Noise) -> (Frame, Frame) {
+    let before = Scene {
+        terrain: Terrain::FLAT,
+        solids: vec![solid],
+    };
+    let after = Scene {
+        terrain: Terrain::FLAT,
+        solids: vec![],
+    };
+    let cam = Camera::s21();
+    (
+        render(&before, &cam, noise),
+        render(
+            &after,
+            &cam,
+            &Noise {
+                seed: noise.seed + 1,
+                ..*noise
+            },
+        ),
+    )
+}
+
+fn rel(got: f64, want: f64) -> f64 {
+    (got - want) / want
+}
+
+#[test]
+fn removed_box_and_hemisphere_sum_of_columns_within_two_percent() {
+    let b = Solid::Box {
+        min: [-0.2, -0.15, 0.0],
+        max: [0.2, 0.15, 0.15],
+        rgb: GREEN,
+    };
+    let (before, after) = flat_pair(b, &Noise::NONE);
+    let r = run_pair(&before, &after, &PipelineParams::default()).unwrap();
+    let truth = b.volume_m3() * 1e3;
+    let e = rel(r.volumes.sum_of_columns_l, truth);
+    assert!(
+        e.abs() < 0.02,
+        "box: {} L vs {truth} L ({:+.2} %)",
+        r.volumes.sum_of_columns_l,
+        100.0 * e
+    );
+
+    let h = Solid::Dome {
+        centre: [0.05, -0.03],
+        z0: 0.0,
+        r: 0.2,
+        h: 0.2,
+        rgb: GREEN,
+    };
+    let noise = Noise {
+        depth_sigma_m: 0.001,
+        missing: 0.0,
+        seed: 3,
+    };
+    let (before, after) = flat_pair(h, &noise);
+    let r = run_pair(&before, &after, &PipelineParams::default()).unwrap();
+    let truth = h.volume_m3() * 1e3;
+    let e = rel(r.volumes.sum_of_columns_l, truth);
+    assert!(
+        e.abs() < 0.02,
+        "hemisphere: {} L vs {truth} L ({:+.2} %)",
+        r.volumes.sum_of_columns_l,
+        100.0 * e
+    );
+    // The convex hull of a convex solid is close too (its facets cut the curved surface).
+    let e = rel(r.volumes.convex_hull_l, truth);
+    assert!(
+        e.abs() < 0.03,
+        "hemisphere hull: {} L vs {truth} L",
+        r.volumes.convex_hull_l
+    );
+}
+
+#[test]
+fn the_reports_literal_choices_lose_or_double_volume() {
+    // The decisions documented in resample/subtract, measured: strict linking and no gap
+    // filling lose volume on a tall dome; every point per column roughly doubles it.
+    let d = Solid::Dome {
+        centre: [0.05, -0.03],
+        z0: 0.0,
+        r: 0.25,
+        h: 0.35,
+        rgb: GREEN,
+    };
+    let (before, after) = flat_pair(d, &Noise::NONE);
+    let truth = d.volume_m3() * 1e3;
+    let ours = run_pair(&before, &after, &PipelineParams::default())
+        .unwrap()
+        .volumes;
+    let mut lit = PipelineParams::default();
+    lit.resample.fill_gap_cells = 0;
+    lit.subtract.empty_column_fallback_m = 0.0;
+    let literal = run_pair(&before, &after, &lit).unwrap().volumes;
+    lit.resample.columns = ColumnRule::Every;
+    let every = run_pair(&before, &after, &lit).unwrap().volumes;
+    let (eo, el, ee) = (
+        rel(ours.unsegmented_sum_of_columns_l, truth),
+        rel(literal.unsegmented_sum_of_columns_l, truth),
+        rel(every.unsegmented_sum_of_columns_l, truth),
+    );
+    eprintln!("dome {truth:.2} L: haulm {eo:+.3}, strict {el:+.3}, every point {ee:+.3}");
+    assert!(eo.abs() < 0.03, "haulm default {eo:+.3}");
+    assert!(el < -0.07, "strict rules lose the empty columns: {el:+.3}");
+    // Every point per column over-counts the near canopy (net of the strict rules' losses).
+    assert!(ee - el > 0.15, "every point per column: {ee:+.3}");
+}
+
+/// Camera → world of a rendered camera.
+fn camera_pose(c: &Camera) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(c.x, c.y, c.height),
+        UnitQuaternion::from_rotation_matrix(&c.rotation()),
+    )
+}
+
+#[test]
+fn icp_recovers_a_known_rigid_transform() {
+    // Ridged soil seen twice with noise; the second camera 3 cm off and turned 1.5°.
+    let scene = Scene {
+        terrain: Terrain::RIDGED,
+        solids: vec![],
+    };
+    let noise = Noise {
+        depth_sigma_m: 0.003,
+        missing: 0.02,
+        seed: 11,
+    };
+    let cb = Camera::s21();
+    let ca = Camera {
+        x: 0.024,
+        y: -0.018,
+        yaw: 1.5f64.to_radians(),
+        ..Camera::s21()
+    };
+    let fb = render(&scene, &cb, &noise);
+    let fa = render(&scene, &ca, &Noise { seed: 12, ..noise });
+    let p = PipelineParams::default();
+    let (b, a) = (prepare(&fb, &p).unwrap(), prepare(&fa, &p).unwrap());
+    // Truth: ground_b → camera_b → world → camera_a → ground_a.
+    let truth = a.ground.isometry()
+        * camera_pose(&ca).inverse()
+        * camera_pose(&cb)
+        * b.ground.isometry().inverse();
+    let icp = align::align(
+        &b.cloud,
+        &a.cloud,
+        &Isometry3::identity(),
+        AlignMask::All,
+        &p.align,
+    )
+    .unwrap();
+    let err = icp.isometry().inverse() * truth;
+    let angle = err.rotation.angle().to_degrees();
+    // Displacement error over the footprint, not just at the origin.
+    let worst = [
+        [1.5, 0.8, 0.0],
+        [-1.5, 0.8, 0.0],
+        [1.5, -0.8, 0.0],
+        [-1.5, -0.8, 0.0],
+        [0.0, 0.0, 0.0],
+    ]
+    .iter()
+    .map(|q| {
+        let q = nalgebra::Point3::from(*q);
+        (icp.isometry() * q - truth * q).norm()
+    })
+    .fold(0.0, f64::max);
+    assert!(icp.converged, "{icp:?}");
+    assert!(angle < 0.1, "rotation off by {angle}°");
+    assert!(
+        worst < 0.003,
+        "translation off by up to {worst} m over the footprint"
+    );
+    assert!(icp.improved_over_init);
+}
+
+#[test]
+fn icp_never_makes_a_perfect_start_worse() {
+    let scene = Scene {
+        terrain: Terrain::RIDGED,
+        solids: vec![],
+    };
+    let f = render(
+        &scene,
+        &Camera::s21(),
+        &Noise {
+            depth_sigma_m: 0.003,
+            missing: 0.0,
+            seed: 2,
+        },
+    );
+    let p = PipelineParams::default();
+    let b = prepare(&f, &p).unwrap();
+    let icp = align::align(
+        &b.cloud,
+        &b.cloud,
+        &Isometry3::identity(),
+        AlignMask::All,
+        &p.align,
+    )
+    .unwrap();
+    assert!(!icp.improved_over_init);
+    assert_eq!(icp.transform, align::to_rows(&Isometry3::identity()));
+    assert_eq!(icp.inlier_rmse_m, 0.0);
+}
+
+#[test]
+fn moving_robot_is_bridged_by_the_coarse_search_and_results_are_thread_independent() {
+    let noise = Noise {
+        depth_sigma_m: 0.003,
+        missing: 0.03,
+        seed: 5,
+    };
+    let ca = Camera {
+        y: 0.3,
+        yaw: 1f64.to_radians(),
+        ..Camera::s21()
+    };
+    let (b, a, truth) = plant_pair(&noise, &ca);
+    let p = PipelineParams::default();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let r1 = one.install(|| run_pair(&b, &a, &p)).unwrap();
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let r2 = two.install(|| run_pair(&b, &a, &p)).unwrap();
+    assert_eq!(r1.change, r2.change, "bit-identical change cloud");
+    assert_eq!(r1.volumes, r2.volumes);
+    assert_eq!(r1.icp, r2.icp);
+    // The after camera is 0.3 m further along +y: before points move by −0.3 m.
+    assert!(
+        (r1.icp.coarse_shift_m[1] + 0.3).abs() < 0.03,
+        "coarse {:?}",
+        r1.icp.coarse_shift_m
+    );
+    let e = rel(r1.volumes.unsegmented_sum_of_columns_l, truth);
+    assert!(
+        e.abs() < 0.1,
+        "moving pair unsegmented {} vs {truth} L",
+        r1.volumes.unsegmented_sum_of_columns_l
+    );
+    // Without the coarse search ICP from the identity cannot bridge 30 cm.
+    let mut lit = p.clone();
+    lit.align.coarse = false;
+    let r = run_pair(&b, &a, &lit).unwrap();
+    assert!(
+        rel(r.volumes.unsegmented_sum_of_columns_l, truth).abs() > 0.2,
+        "{:?}",
+        r.volumes
+    );
+}
+
+#[test]
+fn levelling_does_not_change_the_volume_of_a_tilted_view() {
+    let d = Solid::Dome {
+        centre: [0.05, -0.03],
+        z0: 0.0,
+        r: 0.2,
+        h: 0.15,
+        rgb: GREEN,
+    };
+    let before = Scene {
+        terrain: Terrain::FLAT,
+        solids: vec![d],
+    };
+    let after = Scene {
+        terrain: Terrain::FLAT,
+        solids: vec![],
+    };
+    let cam = Camera {
+        roll: 3f64.to_radians(),
+        pitch: -2f64.to_radians(),
+        ..Camera::s21()
+    };
+    let (fb, fa) = (
+        render(&before, &cam, &Noise::NONE),
+        render(&after, &cam, &Noise::NONE),
+    );
+    let lev = run_pair(&fb, &fa, &PipelineParams::default()).unwrap();
+    let mut p = PipelineParams::default();
+    p.ground.level = false;
+    let flip = run_pair(&fb, &fa, &p).unwrap();
+    let truth = d.volume_m3() * 1e3;
+    assert!(
+        (lev.ground_before.tilt_deg - 13f64.sqrt()).abs() < 0.05,
+        "{}",
+        lev.ground_before.tilt_deg
+    );
+    let (a, b) = (lev.volumes.sum_of_columns_l, flip.volumes.sum_of_columns_l);
+    assert!(
+        rel(a, truth).abs() < 0.02 && rel(b, truth).abs() < 0.03,
+        "{a} {b} vs {truth}"
+    );
+}
