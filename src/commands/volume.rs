@@ -1,14 +1,254 @@
-//! `haulm volume`.
+//! `haulm volume BEFORE.mcap AFTER.mcap`: the report's pipeline on two bags.
+//!
+//! Without frame options every frame of BEFORE runs against every frame of AFTER (a moving
+//! robot gives several viewpoints, as on the report's 16 August) and the result is the
+//! median of each volume, with every pair listed. `--dump DIR` writes the intermediate clouds
+//! of each pair as binary PLY (`pair-I-J-{before,after,aligned,change,segmented}.ply`).
+
+use std::path::{Path, PathBuf};
 
 use clap::Args;
+use serde_json::json;
 
+use super::bench::read_params;
 use super::{Context, Outcome};
+use crate::bag::read::{ReadOptions, for_each_frame};
+use crate::frame::Frame;
+use crate::pipeline::ply::{change_ply, cloud_ply};
+use crate::pipeline::{self, PairResult, PipelineParams, Prepared};
+use crate::{Error, Result};
 
 /// Arguments of `haulm volume`.
 #[derive(Debug, Args)]
-pub struct VolumeArgs {}
+pub struct VolumeArgs {
+    /// The bag before the plants were removed.
+    pub before: PathBuf,
+    /// The bag after.
+    pub after: PathBuf,
+    /// Use only this frame (from 0) of BEFORE.
+    #[arg(long)]
+    pub before_frame: Option<usize>,
+    /// Use only this frame (from 0) of AFTER.
+    #[arg(long)]
+    pub after_frame: Option<usize>,
+    /// Pipeline parameters (TOML); any subset, an unknown key is an error.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the intermediate clouds of every pair as binary PLY into this directory.
+    #[arg(long)]
+    pub dump: Option<PathBuf>,
+}
+
+/// The frames of `path` (only `only`, if given), with their indices.
+fn frames(path: &Path, only: Option<usize>) -> Result<Vec<(usize, Frame)>> {
+    let opts = ReadOptions {
+        require_gnss: false,
+        ..ReadOptions::default()
+    };
+    let mut out = Vec::new();
+    let mut i = 0;
+    for_each_frame(path, &opts, |f| {
+        if only.is_none_or(|o| o == i) {
+            out.push((i, f));
+        }
+        i += 1;
+        Ok(())
+    })?;
+    if let Some(o) = only
+        && out.is_empty()
+    {
+        return Err(Error::bag(
+            path,
+            format!("no frame {o} (the bag has {i} frames)"),
+        ));
+    }
+    if out.is_empty() {
+        return Err(Error::bag(
+            path,
+            "no complete frame (colour + depth + camera_info)",
+        ));
+    }
+    Ok(out)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn write(path: &Path, bytes: Result<Vec<u8>>) -> Result<()> {
+    std::fs::write(path, bytes?).map_err(|e| Error::io(path, e))
+}
+
+fn dump(dir: &Path, i: usize, j: usize, r: &PairResult, b: &Prepared, a: &Prepared) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let name = |s: &str| dir.join(format!("pair-{i}-{j}-{s}.ply"));
+    write(
+        &name("before"),
+        cloud_ply(&b.cloud)
+            .comment("haulm: before, its ground frame")
+            .encode(),
+    )?;
+    write(
+        &name("after"),
+        cloud_ply(&a.cloud)
+            .comment("haulm: after, its ground frame")
+            .encode(),
+    )?;
+    let mut aligned = b.cloud.clone();
+    aligned.transform(&r.icp.isometry());
+    write(
+        &name("aligned"),
+        cloud_ply(&aligned)
+            .comment("haulm: before aligned onto after")
+            .encode(),
+    )?;
+    let all: Vec<usize> = (0..r.change.len()).collect();
+    write(
+        &name("change"),
+        change_ply(&r.change, &all, None)
+            .comment("haulm: change cloud, z = dz")
+            .encode(),
+    )?;
+    write(
+        &name("segmented"),
+        change_ply(&r.change, &r.segmentation.selected, Some(&r.segmentation))
+            .comment("haulm: segmented plant, cluster id")
+            .encode(),
+    )
+}
+
+fn pair_json(i: usize, j: usize, r: &PairResult) -> serde_json::Value {
+    json!({
+        "before_frame": i,
+        "after_frame": j,
+        "sum_of_columns_l": r.volumes.sum_of_columns_l,
+        "convex_hull_l": r.volumes.convex_hull_l,
+        "unsegmented_sum_of_columns_l": r.volumes.unsegmented_sum_of_columns_l,
+        "icp": r.icp,
+        "ground_before": r.ground_before,
+        "ground_after": r.ground_after,
+        "counts": r.counts,
+        "segmentation": {
+            "thresholded": r.segmentation.thresholded,
+            "clusters": r.segmentation.clusters,
+            "large_clusters": r.segmentation.large_clusters,
+            "small_added": r.segmentation.small_added,
+        },
+        "stages_ms": r.stages_ms.iter().map(|(k, v)| (k.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
+    })
+}
 
 /// Run `haulm volume`.
-pub fn run(_ctx: &Context, _args: VolumeArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("volume: not built yet".into()))
+pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
+    let p: PipelineParams = read_params(args.params.as_ref())?;
+    let before = frames(&args.before, args.before_frame)?;
+    let after = frames(&args.after, args.after_frame)?;
+    ctx.info(format!(
+        "{} before × {} after frames",
+        before.len(),
+        after.len()
+    ));
+    let bar = ctx.progress((before.len() * after.len()) as u64, "pairs");
+    let mut done: Vec<(usize, usize, PairResult)> = Vec::new();
+    let mut failed = 0;
+    for (i, fb) in &before {
+        for (j, fa) in &after {
+            match pipeline::run_pair_full(fb, fa, &p) {
+                Ok((r, b, a)) => {
+                    if let Some(dir) = &args.dump {
+                        dump(dir, *i, *j, &r, &b, &a)?;
+                    }
+                    done.push((*i, *j, r));
+                }
+                Err(e) => {
+                    failed += 1;
+                    eprintln!(
+                        "error: {} frame {i} × {} frame {j}: {e}",
+                        args.before.display(),
+                        args.after.display()
+                    );
+                }
+            }
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    if done.is_empty() {
+        return Err(Error::Pipeline(format!(
+            "no pair of {} and {} could be processed",
+            args.before.display(),
+            args.after.display()
+        )));
+    }
+    let med = |f: fn(&PairResult) -> f64| median(done.iter().map(|d| f(&d.2)).collect());
+    let soc = med(|r| r.volumes.sum_of_columns_l);
+    let hull = med(|r| r.volumes.convex_hull_l);
+    let unseg = med(|r| r.volumes.unsegmented_sum_of_columns_l);
+    // Stage times summed over the pairs, in pipeline order.
+    let mut stages: Vec<(String, f64)> = done[0]
+        .2
+        .stages_ms
+        .iter()
+        .map(|(k, _)| (k.clone(), 0.0))
+        .collect();
+    for d in &done {
+        for (s, (_, v)) in stages.iter_mut().zip(&d.2.stages_ms) {
+            s.1 += v;
+        }
+    }
+    if args.json {
+        let out = json!({
+            "before": args.before,
+            "after": args.after,
+            "sum_of_columns_l": soc,
+            "convex_hull_l": hull,
+            "unsegmented_sum_of_columns_l": unseg,
+            "pairs": done.iter().map(|(i, j, r)| pair_json(*i, *j, r)).collect::<Vec<_>>(),
+            "failed_pairs": failed,
+            "params": p,
+            "stages_ms": stages.iter().map(|(k, v)| (k.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&out).map_err(|e| Error::Other(e.to_string()))?
+        );
+    } else {
+        println!(
+            "{:>6} {:>6} {:>12} {:>12} {:>12} {:>8} {:>9}",
+            "before", "after", "columns_L", "hull_L", "unseg_L", "icp_fit", "icp_mm"
+        );
+        for (i, j, r) in &done {
+            println!(
+                "{:>6} {:>6} {:>12.3} {:>12.3} {:>12.3} {:>8.3} {:>9.2}",
+                i,
+                j,
+                r.volumes.sum_of_columns_l,
+                r.volumes.convex_hull_l,
+                r.volumes.unsegmented_sum_of_columns_l,
+                r.icp.fitness,
+                1e3 * r.icp.inlier_rmse_m
+            );
+        }
+        println!(
+            "median of {} pair{}: sum of columns {soc:.3} L, convex hull {hull:.3} L, unsegmented {unseg:.3} L",
+            done.len(),
+            if done.len() == 1 { "" } else { "s" }
+        );
+    }
+    Ok(if failed > 0 {
+        Outcome::SomeFailed
+    } else {
+        Outcome::Success
+    })
 }
