@@ -185,29 +185,58 @@ pub(crate) fn to_rows(iso: &Isometry3<f64>) -> [[f64; 4]; 4] {
 }
 
 /// Centroids of the occupied `voxel`-sized cells of the masked points, in key order.
+///
+/// Fixed chunks are accumulated in parallel and merged in chunk order, so the sums (and
+/// the centroids) are the same for any thread count.
 pub fn voxel_average(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]> {
-    let mut acc: KeyMap<[i64; 3], ([f64; 3], u32)> = key_map(cloud.len() / 16 + 16);
-    for (p, &e) in cloud.xyz.iter().zip(&cloud.exgr) {
-        if !mask.keeps(*p, e) {
-            continue;
-        }
-        let k = [
-            cell(p[0], 0.0, voxel),
-            cell(p[1], 0.0, voxel),
-            cell(p[2], 0.0, voxel),
-        ];
-        let a = acc.entry(k).or_insert(([0.0; 3], 0));
-        a.0[0] += p[0];
-        a.0[1] += p[1];
-        a.0[2] += p[2];
-        a.1 += 1;
-    }
-    let mut cells: Vec<([i64; 3], [f64; 3])> = acc
-        .into_iter()
-        .map(|(k, (s, n))| (k, s.map(|v| v / f64::from(n))))
+    const CHUNK: usize = 1 << 16;
+    type Acc = KeyMap<[i64; 3], ([f64; 3], u32)>;
+    let parts: Vec<Acc> = cloud
+        .xyz
+        .par_chunks(CHUNK)
+        .zip(cloud.exgr.par_chunks(CHUNK))
+        .map(|(xs, es)| {
+            let mut acc: Acc = key_map(xs.len() / 8 + 16);
+            for (p, &e) in xs.iter().zip(es) {
+                if !mask.keeps(*p, e) {
+                    continue;
+                }
+                let k = [
+                    cell(p[0], 0.0, voxel),
+                    cell(p[1], 0.0, voxel),
+                    cell(p[2], 0.0, voxel),
+                ];
+                let a = acc.entry(k).or_insert(([0.0; 3], 0));
+                a.0[0] += p[0];
+                a.0[1] += p[1];
+                a.0[2] += p[2];
+                a.1 += 1;
+            }
+            acc
+        })
         .collect();
+    let mut cells: Vec<([i64; 3], [f64; 3], u32)> = Vec::new();
+    {
+        let mut acc: Acc = key_map(cloud.len() / 16 + 16);
+        for part in parts {
+            // Merge each part's entries in key order: deterministic whatever the map layout.
+            let mut entries: Vec<_> = part.into_iter().collect();
+            entries.sort_unstable_by_key(|e| e.0);
+            for (k, (s, n)) in entries {
+                let a = acc.entry(k).or_insert(([0.0; 3], 0));
+                a.0[0] += s[0];
+                a.0[1] += s[1];
+                a.0[2] += s[2];
+                a.1 += n;
+            }
+        }
+        cells.extend(acc.into_iter().map(|(k, (s, n))| (k, s, n)));
+    }
     cells.sort_unstable_by_key(|c| c.0);
-    cells.into_iter().map(|c| c.1).collect()
+    cells
+        .into_iter()
+        .map(|(_, s, n)| s.map(|v| v / f64::from(n)))
+        .collect()
 }
 
 /// Correspondence statistics of `moving` under `m` against the tree.
@@ -406,6 +435,27 @@ fn coarse_shift(
     if mv.is_empty() || fx.is_empty() {
         return None;
     }
+    // The fixed raster as a dense array (a few thousand cells) for the inner loop.
+    let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+    for k in fx.keys() {
+        (x0, y0, x1, y1) = (x0.min(k[0]), y0.min(k[1]), x1.max(k[0]), y1.max(k[1]));
+    }
+    let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+    if w.saturating_mul(h) > 1 << 24 {
+        return None; // an absurd extent: no coarse search
+    }
+    let mut dense = vec![f64::NAN; w * h];
+    for (k, z) in &fx {
+        dense[(k[1] - y0) as usize * w + (k[0] - x0) as usize] = *z;
+    }
+    let lookup = |x: i64, y: i64| -> Option<f64> {
+        let (i, j) = (x - x0, y - y0);
+        if i < 0 || j < 0 || i as usize >= w || j as usize >= h {
+            return None;
+        }
+        let z = dense[j as usize * w + i as usize];
+        (!z.is_nan()).then_some(z)
+    };
     let mut mv: Vec<([i64; 2], f64)> = mv.into_iter().collect();
     mv.sort_unstable_by_key(|c| c.0);
     let r = (p.coarse_search_m / cell_m).ceil() as i64;
@@ -419,7 +469,7 @@ fn coarse_shift(
         .map(|&(dx, dy)| {
             let (mut sum, mut n) = (0.0, 0usize);
             for (k, h) in &mv {
-                if let Some(g) = fx.get(&[k[0] + dx, k[1] + dy]) {
+                if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
                     sum += ((h - g) * (h - g)).min(trunc2);
                     n += 1;
                 }

@@ -154,7 +154,7 @@ fn plane_through(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> Option<Plane> {
     let v = Vector3::new(c[0] - a[0], c[1] - a[1], c[2] - a[2]);
     let n = u.cross(&v);
     let len = n.norm();
-    if !(len > 1e-12 * u.norm() * v.norm()) || len == 0.0 {
+    if len <= 1e-12 * u.norm() * v.norm() || !len.is_finite() || len == 0.0 {
         return None;
     }
     let n = n / len;

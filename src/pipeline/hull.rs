@@ -252,8 +252,8 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
                 }
             }
         }
-        for f in first_new..faces.len() {
-            if !faces[f].outside.is_empty() {
+        for (f, face) in faces.iter().enumerate().skip(first_new) {
+            if !face.outside.is_empty() {
                 stack.push(f as u32);
             }
         }

@@ -93,7 +93,11 @@ impl PipelineParams {
             return bad("subtract: link_radius_m must be positive");
         }
         let s = &self.segment;
-        if !s.dexgr_th.is_finite() || !(s.cluster_radius_cells >= 0.0) || s.hull_margin_m < 0.0 {
+        if !s.dexgr_th.is_finite()
+            || s.cluster_radius_cells.is_nan()
+            || s.cluster_radius_cells < 0.0
+            || s.hull_margin_m < 0.0
+        {
             return bad("segment: dexgr_th finite, cluster_radius_cells and hull_margin_m ≥ 0");
         }
         Ok(())
@@ -192,17 +196,18 @@ pub fn change_between(
     let t_align = ms_since(t);
 
     let t = Instant::now();
-    let mut moved = before.cloud.clone();
-    moved.transform(&icp.isometry());
     let d = p.resample.delta_m;
-    let (lim_before, lim_after) = (
-        resample::xy_limits(&moved, d),
-        resample::xy_limits(&after.cloud, d),
+    let m = icp.isometry().to_homogeneous();
+    let (kb, ka) = rayon::join(
+        || resample::grid_keys(&before.cloud, Some(&m), d),
+        || resample::grid_keys(&after.cloud, None, d),
     );
+    let (lim_before, lim_after) = (resample::key_bounds(&kb), resample::key_bounds(&ka));
     let (gb, ga) = rayon::join(
-        || resample::resample(&moved, lim_after, &p.resample),
-        || resample::resample(&after.cloud, lim_before, &p.resample),
+        || resample::resample_keys(&before.cloud, &kb, lim_after, &p.resample),
+        || resample::resample_keys(&after.cloud, &ka, lim_before, &p.resample),
     );
+    drop((kb, ka));
     let t_resample = ms_since(t);
 
     let t = Instant::now();

@@ -33,6 +33,7 @@
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::cloud::Cloud;
@@ -211,17 +212,52 @@ impl ColumnIndex {
 /// Eq. (7)–(9): snap `cloud` (fixed-frame coordinates) to the δ grid, keeping points inside
 /// `limits` (xy key bounds, inclusive) and applying the column rule.
 pub fn resample(cloud: &Cloud, limits: Option<[i64; 4]>, p: &ResampleParams) -> GridCloud {
-    let d = p.delta_m;
+    let keys = grid_keys(cloud, None, p.delta_m);
+    resample_keys(cloud, &keys, limits, p)
+}
+
+/// Eq. (7)–(9): the cell keys of `cloud`'s points, moved by `m` first if given (so the
+/// aligned cloud is never materialised).
+pub fn grid_keys(cloud: &Cloud, m: Option<&nalgebra::Matrix4<f64>>, d: f64) -> Vec<[i64; 3]> {
     // p₀ = 0, so the cell origin p₀ − δ/2 is −δ/2.
     let o = -0.5 * d;
+    cloud
+        .xyz
+        .par_iter()
+        .with_min_len(8192)
+        .map(|&q| {
+            let q = m.map_or(q, |m| super::cloud::apply(m, q));
+            [cell(q[0], o, d), cell(q[1], o, d), cell(q[2], o, d)] // Eq. (7), (8), (9)
+        })
+        .collect()
+}
+
+/// The xy bounds `[min_x, min_y, max_x, max_y]` of keys.
+pub fn key_bounds(keys: &[[i64; 3]]) -> Option<[i64; 4]> {
+    let f = keys.first()?;
+    let mut b = [f[0], f[1], f[0], f[1]];
+    for k in keys {
+        b = [
+            b[0].min(k[0]),
+            b[1].min(k[1]),
+            b[2].max(k[0]),
+            b[3].max(k[1]),
+        ];
+    }
+    Some(b)
+}
+
+/// [`resample`] from precomputed [`grid_keys`].
+pub fn resample_keys(
+    cloud: &Cloud,
+    keys: &[[i64; 3]],
+    limits: Option<[i64; 4]>,
+    p: &ResampleParams,
+) -> GridCloud {
+    let d = p.delta_m;
     let inside = |k: &[i64; 3]| {
         limits.is_none_or(|b| k[0] >= b[0] && k[1] >= b[1] && k[0] <= b[2] && k[1] <= b[3])
     };
-    let keys: Vec<[i64; 3]> = cloud
-        .xyz
-        .iter()
-        .map(|q| [cell(q[0], o, d), cell(q[1], o, d), cell(q[2], o, d)]) // Eq. (7), (8), (9)
-        .collect();
     let mut out = GridCloud {
         delta_m: d,
         ..GridCloud::default()
@@ -306,61 +342,79 @@ struct Filled {
 }
 
 /// Fill runs of ≤ `g` empty columns between occupied ones, along rows then along columns.
+/// Both passes walk the dense array in memory order (the column pass keeps one "last
+/// occupied row" per column), so the cost is two sequential sweeps.
 fn fill_gaps(
     idx: &mut ColumnIndex,
     fill: &mut Filled,
     g: i64,
     get: impl Fn(&Filled, u32) -> ([i64; 3], [u8; 3], f32),
 ) {
-    let ColumnIndex::Dense { x0, y0, nx, ny, .. } = *idx else {
+    let ColumnIndex::Dense {
+        x0,
+        y0,
+        nx,
+        ny,
+        cells,
+    } = idx
+    else {
         return;
     };
-    for axis in 0..2 {
-        let (outer, inner) = if axis == 0 { (ny, nx) } else { (nx, ny) };
-        for o in 0..outer as i64 {
-            let mut last: Option<(i64, u32)> = None;
-            for m in 0..inner as i64 {
-                let (x, y) = if axis == 0 {
-                    (x0 + m, y0 + o)
-                } else {
-                    (x0 + o, y0 + m)
-                };
-                let Some(v) = idx.get(x, y) else { continue };
-                if let Some((lm, lv)) = last
-                    && m - lm > 1
-                    && m - lm - 1 <= g
-                {
-                    let (ka, ca, ea) = get(fill, lv);
-                    let (kb, cb, eb) = get(fill, v);
-                    for q in lm + 1..m {
-                        let t = (q - lm) as f64 / (m - lm) as f64;
-                        let z = (ka[2] as f64 + t * (kb[2] - ka[2]) as f64).round() as i64;
-                        let (fx, fy) = if axis == 0 { (x0 + q, y) } else { (x, y0 + q) };
-                        let id = (fill.n + fill.keys.len()) as u32;
-                        fill.keys.push([fx, fy, z]);
-                        fill.rgb.push(if t < 0.5 { ca } else { cb });
-                        fill.exgr.push(ea + t as f32 * (eb - ea));
-                        idx.set(fx, fy, id);
-                    }
-                }
-                last = Some((m, v));
+    let (x0, y0, nx, ny) = (*x0, *y0, *nx, *ny);
+    let g = g as usize;
+    let push = |fill: &mut Filled, a: u32, b: u32, t: f64, x: i64, y: i64| -> u32 {
+        let (ka, ca, ea) = get(fill, a);
+        let (kb, cb, eb) = get(fill, b);
+        let z = (ka[2] as f64 + t * (kb[2] - ka[2]) as f64).round() as i64;
+        let id = (fill.n + fill.keys.len()) as u32;
+        fill.keys.push([x, y, z]);
+        fill.rgb.push(if t < 0.5 { ca } else { cb });
+        fill.exgr.push(ea + t as f32 * (eb - ea));
+        id
+    };
+    // Along rows (x).
+    for row in 0..ny {
+        let base = row * nx;
+        let mut last: Option<(usize, u32)> = None;
+        for col in 0..nx {
+            let v = cells[base + col];
+            if v == u32::MAX {
+                continue;
             }
+            if let Some((lc, lv)) = last
+                && col - lc > 1
+                && col - lc - 1 <= g
+            {
+                for q in lc + 1..col {
+                    let t = (q - lc) as f64 / (col - lc) as f64;
+                    let id = push(fill, lv, v, t, x0 + q as i64, y0 + row as i64);
+                    cells[base + q] = id;
+                }
+            }
+            last = Some((col, v));
         }
     }
-}
-
-/// The xy key bounds of `cloud` on the δ grid, for the other cloud's limits.
-pub fn xy_limits(cloud: &Cloud, delta: f64) -> Option<[i64; 4]> {
-    let o = -0.5 * delta;
-    let mut it = cloud.xyz.iter();
-    let f = it.next()?;
-    let (x, y) = (cell(f[0], o, delta), cell(f[1], o, delta));
-    let mut b = [x, y, x, y];
-    for q in it {
-        let (x, y) = (cell(q[0], o, delta), cell(q[1], o, delta));
-        b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+    // Along columns (y), on the row-filled grid.
+    let mut last_row = vec![usize::MAX; nx];
+    let mut last_val = vec![u32::MAX; nx];
+    for row in 0..ny {
+        for col in 0..nx {
+            let v = cells[row * nx + col];
+            if v == u32::MAX {
+                continue;
+            }
+            let lr = last_row[col];
+            if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
+                for q in lr + 1..row {
+                    let t = (q - lr) as f64 / (row - lr) as f64;
+                    let id = push(fill, last_val[col], v, t, x0 + col as i64, y0 + q as i64);
+                    cells[q * nx + col] = id;
+                }
+            }
+            last_row[col] = row;
+            last_val[col] = v;
+        }
     }
-    Some(b)
 }
 
 #[cfg(test)]

@@ -252,6 +252,7 @@ mod tests {
     }
 
     /// O(n²) reference: components of the graph "float distance ≤ √3·δ".
+    #[allow(clippy::needless_range_loop)]
     fn brute(c: &ChangeCloud, th: f64) -> Vec<u32> {
         let n = c.len();
         let pos = |i: usize| [c.xy[i][0], c.xy[i][1], c.dz[i]];
