@@ -253,12 +253,15 @@ fn moving_robot_is_bridged_by_the_coarse_search_and_results_are_thread_independe
         "moving pair unsegmented {} vs {truth} L",
         r1.volumes.unsegmented_sum_of_columns_l
     );
-    // Without the coarse search ICP from the identity cannot bridge 30 cm.
+    let seg = rel(r1.volumes.sum_of_columns_l, truth);
+    assert!(seg.abs() < 0.15, "moving pair segmented {seg:+.3}");
+    // Without the coarse search ICP from the identity cannot bridge 30 cm: the change cloud
+    // is a misregistered mess (segmented volume +50 %, hull ×5 on this scene).
     let mut lit = p.clone();
     lit.align.coarse = false;
     let r = run_pair(&b, &a, &lit).unwrap();
     assert!(
-        rel(r.volumes.unsegmented_sum_of_columns_l, truth).abs() > 0.2,
+        rel(r.volumes.sum_of_columns_l, truth) > 0.3,
         "{:?}",
         r.volumes
     );
