@@ -1,1 +1,218 @@
-//! Integration tests: sim.
+//! Integration tests: sim — the simulator's scenes checked against their own truth.
+
+use haulm::frame::Frame;
+use haulm::sim::render::CameraPose;
+use haulm::sim::{SamplePairOptions, sample_pair};
+use nalgebra::{Isometry3, Point3};
+
+/// The pipeline's resampling grid δ (report section 3.2.2), metres.
+const DELTA_M: f64 = 0.003;
+/// Above any canopy the simulator grows (plants are at most 0.6 m tall), metres.
+const CANOPY_TOP_M: f64 = 0.8;
+
+/// Top height per δ-column of a frame's depth pixels put into a common ground frame
+/// (`common_from_ground`), over `bounds` (x0, x1, y0, y1); NaN where no pixel fell.
+fn top_grid(
+    frame: &Frame,
+    pose: &CameraPose,
+    common_from_ground: &Isometry3<f64>,
+    bounds: [f64; 4],
+) -> (usize, usize, Vec<f64>) {
+    let nx = ((bounds[1] - bounds[0]) / DELTA_M).ceil() as usize;
+    let ny = ((bounds[3] - bounds[2]) / DELTA_M).ceil() as usize;
+    let mut top = vec![f64::NAN; nx * ny];
+    let k = &frame.intrinsics;
+    let t = common_from_ground * pose.ground_from_camera();
+    let w = frame.depth.width as usize;
+    for (i, &z) in frame.depth.metres.iter().enumerate() {
+        if !z.is_finite() {
+            continue;
+        }
+        let z = z as f64;
+        let (c, r) = ((i % w) as f64, (i / w) as f64);
+        let p = t * Point3::new((c - k.cx) * z / k.fx, (r - k.cy) * z / k.fy, z);
+        let gx = ((p.x - bounds[0]) / DELTA_M).floor();
+        let gy = ((p.y - bounds[2]) / DELTA_M).floor();
+        if gx < 0.0 || gy < 0.0 || gx >= nx as f64 || gy >= ny as f64 {
+            continue;
+        }
+        let cell = &mut top[gy as usize * nx + gx as usize];
+        if !(cell.is_finite() && *cell >= p.z) {
+            *cell = p.z;
+        }
+    }
+    // Columns no pixel fell in: hidden behind nearer surfaces (steep canopy flanks facing
+    // away from the camera, gaps between leaves) or missed by the ~1-pixel sampling. Space
+    // carving bounds them: every pixel's ray is free space from the camera to its hit, so a
+    // column's top is at most the lowest height at which any ray passes over it.
+    let cam = (t * Point3::origin()).coords;
+    let mut bound = vec![f64::INFINITY; nx * ny];
+    for (i, &z) in frame.depth.metres.iter().enumerate() {
+        if !z.is_finite() {
+            continue;
+        }
+        let z = z as f64;
+        let (c, r) = ((i % w) as f64, (i / w) as f64);
+        let p = (t * Point3::new((c - k.cx) * z / k.fx, (r - k.cy) * z / k.fy, z)).coords;
+        let d = cam - p;
+        let horiz = (d.x * d.x + d.y * d.y).sqrt();
+        // Only rays that can pass over the grid matter.
+        let reach = 0.3;
+        if p.z >= CANOPY_TOP_M
+            || p.x < bounds[0] - reach
+            || p.x > bounds[1] + reach
+            || p.y < bounds[2] - reach
+            || p.y > bounds[3] + reach
+        {
+            continue;
+        }
+        let s_max = (CANOPY_TOP_M - p.z) / d.z;
+        let steps = (s_max * horiz / DELTA_M).ceil() as usize;
+        for st in 1..=steps {
+            let q = p + d * (s_max * st as f64 / steps as f64);
+            let gx = ((q.x - bounds[0]) / DELTA_M).floor();
+            let gy = ((q.y - bounds[2]) / DELTA_M).floor();
+            if gx < 0.0 || gy < 0.0 || gx >= nx as f64 || gy >= ny as f64 {
+                continue;
+            }
+            let b = &mut bound[gy as usize * nx + gx as usize];
+            *b = b.min(q.z);
+        }
+    }
+    for (v, b) in top.iter_mut().zip(&bound) {
+        if !v.is_finite() && b.is_finite() {
+            *v = *b;
+        }
+    }
+    (nx, ny, top)
+}
+
+/// Σ δ²·(before − after) over the removed footprint, in after's ground frame, litres.
+fn grid_removed_volume_l(pair: &haulm::sim::SamplePair) -> (f64, f64) {
+    let fp = pair.removed_footprint;
+    let after_from_before = pair.before_from_after.inverse();
+    let (_, _, a) = top_grid(&pair.after, &pair.after_pose, &Isometry3::identity(), fp);
+    let (_, _, b) = top_grid(&pair.before, &pair.before_pose, &after_from_before, fp);
+    let (mut sum, mut both) = (0.0, 0usize);
+    for (x, y) in b.iter().zip(&a) {
+        if x.is_finite() && y.is_finite() {
+            sum += x - y;
+            both += 1;
+        }
+    }
+    (
+        sum * DELTA_M * DELTA_M * 1000.0,
+        both as f64 / a.len() as f64,
+    )
+}
+
+#[test]
+fn sample_pair_grid_volume_matches_truth_within_2_percent() {
+    for (seed, moving, plants) in [(1, false, 1), (4, true, 2)] {
+        let pair = sample_pair(&SamplePairOptions {
+            seed,
+            moving,
+            noise: false,
+            plants_removed: plants,
+            dm_per_plant_g: 90.0,
+        });
+        let (got, covered) = grid_removed_volume_l(&pair);
+        eprintln!(
+            "seed {seed} moving {moving} plants {plants}: grid {got:.3} l, truth {:.3} l, covered {covered:.3}",
+            pair.removed_volume_l
+        );
+        let rel = (got - pair.removed_volume_l).abs() / pair.removed_volume_l;
+        assert!(
+            rel < 0.02,
+            "seed {seed}: grid {got} l vs truth {} l ({:.2} %)",
+            pair.removed_volume_l,
+            100.0 * rel
+        );
+    }
+}
+
+#[test]
+fn same_seed_gives_identical_frames_and_another_seed_does_not() {
+    let opts = SamplePairOptions {
+        seed: 11,
+        moving: true,
+        noise: true,
+        plants_removed: 1,
+        dm_per_plant_g: 60.0,
+    };
+    let a = sample_pair(&opts);
+    let b = sample_pair(&opts);
+    assert_eq!(a.before.color.rgb, b.before.color.rgb);
+    let bits = |f: &Frame| {
+        f.depth
+            .metres
+            .iter()
+            .map(|d| d.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&a.after), bits(&b.after));
+    assert_eq!(a.removed_volume_l.to_bits(), b.removed_volume_l.to_bits());
+    let c = sample_pair(&SamplePairOptions { seed: 12, ..opts });
+    assert_ne!(a.before.color.rgb, c.before.color.rgb);
+}
+
+/// ExGR = ExG − ExR with ExG = (2G − R − B)/(R + G + B), ExR = (1.4R − G)/(R + G + B)
+/// (report Eq. 4–6).
+fn exgr(p: [u8; 3]) -> f64 {
+    let [r, g, b] = p.map(f64::from);
+    let s = r + g + b;
+    (2.0 * g - r - b) / s - (1.4 * r - g) / s
+}
+
+#[test]
+fn noisy_sample_frames_look_like_the_s21() {
+    let pair = sample_pair(&SamplePairOptions {
+        seed: 5,
+        moving: false,
+        noise: true,
+        plants_removed: 1,
+        dm_per_plant_g: 80.0,
+    });
+    let f = &pair.before;
+    assert_eq!((f.color.width, f.color.height), (1024, 544));
+    // Missing depth: the band on the left with no stereo match (disparity ≈ f·B/z ≈ 69 px
+    // at 1.7 m) is empty; elsewhere most pixels have depth.
+    let w = 1024usize;
+    let band_valid = (0..544)
+        .flat_map(|r| (0..50).map(move |c| r * w + c))
+        .filter(|&i| f.depth.metres[i].is_finite())
+        .count();
+    assert_eq!(band_valid, 0, "the left no-match band has depth");
+    let v = f.depth.valid_fraction();
+    assert!((0.75..0.97).contains(&v), "valid depth fraction {v}");
+    // Depth noise at 1.7 m: compare with the ideal frame of the same scene on the soil.
+    let ideal = sample_pair(&SamplePairOptions {
+        noise: false,
+        seed: 5,
+        moving: false,
+        plants_removed: 1,
+        dm_per_plant_g: 80.0,
+    });
+    let mut d2 = Vec::new();
+    for (i, (&a, &b)) in f
+        .depth
+        .metres
+        .iter()
+        .zip(&ideal.before.depth.metres)
+        .enumerate()
+    {
+        // Soil far from the plant: z ≈ 1.7 m; same pose as `ideal` up to wind, which only
+        // moves leaves.
+        if a.is_finite() && b.is_finite() && b > 1.62 && (i % w) > 100 {
+            d2.push((a - b) as f64);
+        }
+    }
+    d2.sort_by(f64::total_cmp);
+    // Robust sigma from the interquartile range (leaf/soil edges give outliers).
+    let iqr = d2[3 * d2.len() / 4] - d2[d2.len() / 4];
+    let sigma = iqr / 1.349;
+    assert!(
+        (0.003..0.010).contains(&sigma),
+        "sigma_z at 1.7 m = {sigma} m"
+    );
+}
