@@ -156,14 +156,6 @@ fn same_seed_gives_identical_frames_and_another_seed_does_not() {
     assert_ne!(a.before.color.rgb, c.before.color.rgb);
 }
 
-/// ExGR = ExG − ExR with ExG = (2G − R − B)/(R + G + B), ExR = (1.4R − G)/(R + G + B)
-/// (report Eq. 4–6).
-fn exgr(p: [u8; 3]) -> f64 {
-    let [r, g, b] = p.map(f64::from);
-    let s = r + g + b;
-    (2.0 * g - r - b) / s - (1.4 * r - g) / s
-}
-
 #[test]
 fn noisy_sample_frames_look_like_the_s21() {
     let pair = sample_pair(&SamplePairOptions {
