@@ -208,3 +208,127 @@ fn noisy_sample_frames_look_like_the_s21() {
         "sigma_z at 1.7 m = {sigma} m"
     );
 }
+
+/// A small season through the real binary: every file is there, the bags read back with
+/// haulm's own reader, frame for frame, at the true positions.
+#[test]
+fn simulate_writes_a_season_that_reads_back() {
+    use haulm::bag::read::{ReadOptions, inspect};
+    use haulm::frame::HeadingQuality;
+    use haulm::geo::LocalFrame;
+    use haulm::sim::Truth;
+
+    let dir = crate::common::tempdir();
+    let out = dir.path().join("season");
+    let o = crate::common::run(&[
+        "simulate",
+        "--out",
+        out.to_str().expect("utf-8 temp path"),
+        "--seed",
+        "3",
+        "--plots",
+        "2",
+        "--weeks",
+        "1",
+        "--samples-per-date",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let truth = Truth::load(&out.join("truth.json")).expect("truth.json");
+    assert_eq!(truth.plots.len(), 2);
+    assert_eq!(truth.weeks.len(), 1);
+    assert_eq!(truth.samples.len(), 2);
+    assert_eq!(truth.blight.len(), 1);
+
+    // plots.geojson: polygons in lon/lat whose ENU area is the plot's 0.99 m × 1.5 m, rows
+    // not along north.
+    let gj: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plots.geojson")).expect("geojson"))
+            .expect("valid JSON");
+    let feats = gj["features"].as_array().expect("features");
+    assert_eq!(feats.len(), 2);
+    let lf = LocalFrame::new(
+        truth.origin.lat0_deg,
+        truth.origin.lon0_deg,
+        truth.origin.alt0_m,
+    );
+    for f in feats {
+        assert!(
+            f["properties"]["plot_id"]
+                .as_str()
+                .is_some_and(|s| s.starts_with('P'))
+        );
+        let ring = f["geometry"]["coordinates"][0].as_array().expect("ring");
+        assert_eq!(ring.len(), 5);
+        let en: Vec<[f64; 2]> = ring
+            .iter()
+            .map(|p| lf.to_en(p[1].as_f64().expect("lat"), p[0].as_f64().expect("lon")))
+            .collect();
+        let area: f64 = 0.5
+            * en.windows(2)
+                .map(|w| w[0][0] * w[1][1] - w[1][0] * w[0][1])
+                .sum::<f64>();
+        crate::common::assert_close(area, 0.99 * 1.5, 1e-3, "plot area m²");
+        let (de, dn) = (en[1][0] - en[0][0], en[1][1] - en[0][1]);
+        let az = dn.atan2(de).to_degrees();
+        assert!(
+            (az - 90.0).abs() > 10.0 && az.abs() > 10.0,
+            "rows at {az}° from east"
+        );
+    }
+
+    // Weekly bags: frames as in the truth, each placed by GNSS within 5 cm of the camera,
+    // heading within 3° of the truth.
+    for week in &truth.weeks {
+        let info = inspect(&out.join(&week.bag), &ReadOptions::default()).expect("bag reads");
+        assert_eq!(info.frames.len(), week.frames.len(), "{}", week.bag);
+        for (f, t) in info.frames.iter().zip(&week.frames) {
+            assert_eq!(f.stamp_ns, t.stamp_ns);
+            assert_eq!((f.width, f.height), (1024, 544));
+            let p = f.position.expect("position");
+            let en = lf.to_en(p.lat_deg, p.lon_deg);
+            let d = ((en[0] - t.east_m).powi(2) + (en[1] - t.north_m).powi(2)).sqrt();
+            assert!(d < 0.05, "frame at {} off by {d} m", t.stamp_ns);
+            let h = f.heading.expect("heading");
+            assert_ne!(h.quality, HeadingQuality::Unknown);
+            let dy = (h.yaw_rad - t.yaw_rad + std::f64::consts::PI)
+                .rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            assert!(
+                dy.abs() < 3f64.to_radians(),
+                "heading off by {}°",
+                dy.to_degrees()
+            );
+            assert!((0.6..0.98).contains(&f.valid_depth_fraction));
+        }
+        for p in &week.plots {
+            assert!(p.dm_g > 0.0 && p.canopy_volume_l > 0.0, "{p:?}");
+        }
+    }
+    // The reference is bare soil.
+    let r = inspect(&out.join(&truth.reference.bag), &ReadOptions::default()).expect("reference");
+    assert_eq!(r.frames.len(), truth.reference.frames.len());
+
+    // samples.csv: header, one line per sample, scan paths relative to the CSV that exist.
+    let csv = std::fs::read_to_string(out.join("samples/samples.csv")).expect("csv");
+    let mut lines = csv.lines();
+    assert_eq!(
+        lines.next(),
+        Some("sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan,split")
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 2);
+    assert_eq!((rows[0][7], rows[1][7]), ("train", "test"));
+    for (row, s) in rows.iter().zip(&truth.samples) {
+        let dw: f64 = row[4].parse().expect("dry weight");
+        let fw: f64 = row[3].parse().expect("fresh weight");
+        crate::common::assert_close(dw, s.removed_dm_g, 0.05, "dry weight");
+        assert!((6.0..12.0).contains(&(fw / dw)), "fresh/dry {}", fw / dw);
+        assert!(s.removed_volume_l > 0.0);
+        for scan in [row[5], row[6]] {
+            let info = inspect(&out.join("samples").join(scan), &ReadOptions::default())
+                .expect("sample bag reads");
+            assert_eq!(info.frames.len(), 1, "{scan}");
+        }
+    }
+}

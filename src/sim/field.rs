@@ -345,10 +345,15 @@ impl Soil {
     /// `z − h(x, y)` is monotonic and the fixed-point iteration `z ← h(ray(z))` converges to
     /// the single intersection (contraction factor ≤ slope · tan θ ≈ 0.5).
     pub fn intersect(&self, origin: [f64; 3], dir: [f64; 3]) -> Option<f64> {
+        self.intersect_from(origin, dir, 0.0)
+    }
+
+    /// [`Self::intersect`], starting the iteration at height `z0` (a neighbour's hit).
+    pub fn intersect_from(&self, origin: [f64; 3], dir: [f64; 3], z0: f64) -> Option<f64> {
         if dir[2] >= -1e-6 {
             return None;
         }
-        let mut z = 0.0;
+        let mut z = z0;
         for _ in 0..40 {
             let t = (z - origin[2]) / dir[2];
             let h = self.height(origin[0] + t * dir[0], origin[1] + t * dir[1]);

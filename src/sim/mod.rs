@@ -23,6 +23,8 @@ pub mod field;
 pub mod plant;
 pub mod render;
 pub mod rng;
+pub mod season;
+pub mod truth;
 
 use nalgebra::{Isometry3, Vector3};
 
@@ -32,6 +34,9 @@ use field::{FieldLayout, PlantSite, Soil};
 use plant::{GrowthParams, Leaf, PlantState, PlantTraits, Wind};
 use render::{CameraPose, Scene, Sensor, ortho_top, render};
 use rng::Rng;
+
+pub use season::{SimConfig, SimSummary, simulate_season};
+pub use truth::Truth;
 
 /// The simulated camera's intrinsics: close to, but deliberately not equal to, the report's
 /// manufacturer values (f = 556 px, ρ = [252, 498]), so a pipeline that ignores `camera_info`

@@ -287,6 +287,8 @@ pub fn render(
             for rl in 0..rows {
                 let r = row0 + rl;
                 let dy = (r as f64 - k.cy) / k.fy;
+                // Neighbouring soil hits are at nearly the same height: start there.
+                let mut z_prev = 0.0;
                 for col in 0..w {
                     let i = rl * w + col;
                     let dx = (col as f64 - k.cx) / k.fx;
@@ -310,9 +312,10 @@ pub fn render(
                     }
                     let d = rot * Vector3::new(dx, dy, 1.0);
                     let o = [origin.x, origin.y, origin.z];
-                    let Some(t) = scene.soil.intersect(o, [d.x, d.y, d.z]) else {
+                    let Some(t) = scene.soil.intersect_from(o, [d.x, d.y, d.z], z_prev) else {
                         continue;
                     };
+                    z_prev = o[2] + t * d.z;
                     let (px, py) = (o[0] + t * d.x, o[1] + t * d.y);
                     let g = scene.soil.gradient(px, py);
                     let n = Vector3::new(-g[0], -g[1], 1.0).normalize();
@@ -341,7 +344,7 @@ pub fn render(
                 let x = (v[ch] * gain * sensor.white_balance[ch]).clamp(0.0, 1.0);
                 let mut dn = 255.0 * x.powf(1.0 / 2.2);
                 if sensor.noise {
-                    dn += sensor.color_sigma_dn * nr.normal() as f32;
+                    dn += sensor.color_sigma_dn * nr.normal_fast() as f32;
                 }
                 out[3 * col + ch] = dn.round().clamp(0.0, 255.0) as u8;
             }
@@ -459,7 +462,8 @@ fn stereo_errors(
                 row[c] = f32::NAN;
                 continue;
             }
-            let noisy = d + s.disparity_sigma_px * nr.normal() + s.disparity_smooth_px * bil(&grid);
+            let noisy =
+                d + s.disparity_sigma_px * nr.normal_fast() + s.disparity_smooth_px * bil(&grid);
             let q = (noisy / s.disparity_step_px).round() * s.disparity_step_px;
             row[c] = if q > 0.0 { (fb / q) as f32 } else { f32::NAN };
         }

@@ -96,6 +96,17 @@ impl Rng {
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
+    /// Approximately standard normal, cheaply: the Irwin–Hall sum of four 16-bit uniforms
+    /// from one draw, scaled to unit variance (tails end at ±3.46 σ). For per-pixel sensor
+    /// noise, where Box–Muller's logarithm and cosine would dominate the render time.
+    #[inline]
+    pub fn normal_fast(&mut self) -> f64 {
+        let x = self.next_u64();
+        let s = (x & 0xFFFF) + ((x >> 16) & 0xFFFF) + ((x >> 32) & 0xFFFF) + (x >> 48);
+        // Mean of the sum 4 · 32767.5, variance 4 · (65536² − 1)/12.
+        (s as f64 - 131_070.0) * (3.0f64.sqrt() / 65_536.0)
+    }
+
     /// Normal with mean `mu` and standard deviation `sigma`.
     #[inline]
     pub fn gauss(&mut self, mu: f64, sigma: f64) -> f64 {
@@ -172,6 +183,21 @@ mod tests {
             "normal variance {}",
             sn2 / n
         );
+    }
+
+    #[test]
+    fn fast_normal_has_unit_moments() {
+        let mut r = Rng::new(8);
+        let n = 200_000;
+        let (mut s, mut s2) = (0.0, 0.0);
+        for _ in 0..n {
+            let z = r.normal_fast();
+            s += z;
+            s2 += z * z;
+        }
+        let n = n as f64;
+        assert!((s / n).abs() < 1.2e-2, "mean {}", s / n);
+        assert!((s2 / n - 1.0).abs() < 1.6e-2, "variance {}", s2 / n);
     }
 
     #[test]

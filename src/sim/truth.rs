@@ -1,0 +1,237 @@
+//! `truth.json`: the simulator's ground truth for a season directory.
+//!
+//! Tests of the other stages read it with [`Truth::load`]. Layout (all lengths in metres,
+//! angles in radians, dates ISO `YYYY-MM-DD`, stamps in ns since the Unix epoch, paths
+//! relative to the season directory):
+//!
+//! ```text
+//! { "version": 1, "seed": 1,
+//!   "origin": { "lat0_deg", "lon0_deg", "alt0_m" },       // ENU origin of the field
+//!   "row_azimuth_rad": 0.55,                             // rows' direction, CCW from east
+//!   "planting_date": "2021-05-03",
+//!   "camera": { "fx", "fy", "cx", "cy", "width", "height", "baseline_m" },
+//!   "plots":  [ { "plot_id": "P01", "bed": 0, "area_m2", "plants",
+//!                 "polygon_en": [[e, n] ×4], "polygon_lonlat": [[lon, lat] ×4],
+//!                 "blight_onset": "2021-07-16" | null } ],
+//!   "blight": [ { "plot_id", "onset_date", "onset_week" } ],
+//!   "reference": { "date", "bag", "frames": [Frame] },   // bare soil
+//!   "weeks": [ { "index", "date", "day_after_planting", "bag", "exposure",
+//!                "plots": [ { "plot_id", "dm_g", "dm_g_m2", "canopy_volume_l", "plants",
+//!                             "senescence", "blight" } ],
+//!                "frames": [Frame] } ],
+//!   "samples": [ { "sample_id", "plot_id", "date", "split", "moving", "plants_removed",
+//!                  "removed_dm_g", "removed_fresh_g", "removed_volume_l",
+//!                  "before_scan", "after_scan", "before": Frame, "after": Frame } ] }
+//!
+//! Frame = { "stamp_ns", "plot_id" | null, "east_m", "north_m", "up_m", "lat_deg",
+//!           "lon_deg", "alt_m", "yaw_rad", "roll_rad", "pitch_rad",
+//!           "enu_from_camera": [[r00, r01, r02], [r10, …], [r20, …]] }
+//! ```
+//!
+//! - `dm_g` is the plot's plants' haulm dry matter that day (sampled plants are gone from
+//!   the plot after their sampling date); `dm_g_m2` divides by the plot polygon's area.
+//! - `canopy_volume_l` and `removed_volume_l` are 2.5-D columns volumes (report section 3.4)
+//!   of the pit-free top surface above the soil on a fine orthographic grid, over the plot
+//!   polygon and over the removed plants' footprint respectively (see
+//!   [`super::render::OrthoTop`]).
+//! - A frame's pose: camera position in ENU (`up_m` above the origin's height) and WGS84
+//!   (the GNSS antenna is taken to sit on the camera); `yaw_rad` is the direction the
+//!   image top points to (the direction of travel), CCW from east, as in
+//!   [`crate::frame::Heading`]; `enu_from_camera` rotates optical-frame vectors (x right,
+//!   y down, z forward) into ENU.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::frame::Intrinsics;
+use crate::geo::LocalFrame;
+use crate::{Error, Result};
+
+/// The whole truth of a simulated season.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    /// Layout version of this file.
+    pub version: u32,
+    /// The seed that made the season.
+    pub seed: u64,
+    /// The ENU origin of the field.
+    pub origin: LocalFrame,
+    /// Direction of the rows, radians CCW from east.
+    pub row_azimuth_rad: f64,
+    /// Planting date.
+    pub planting_date: String,
+    /// The camera intrinsics written to every `camera_info`.
+    pub camera: Intrinsics,
+    /// Every plot.
+    pub plots: Vec<PlotTruth>,
+    /// The blighted plots.
+    pub blight: Vec<BlightTruth>,
+    /// The bare-soil reference drive.
+    pub reference: DriveTruth,
+    /// The weekly drives, in date order.
+    pub weeks: Vec<WeekTruth>,
+    /// The destructive samples.
+    pub samples: Vec<SampleTruth>,
+}
+
+/// One plot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlotTruth {
+    /// Plot id, as in `plots.geojson`.
+    pub plot_id: String,
+    /// Bed (drive pass) index.
+    pub bed: usize,
+    /// Polygon area, m².
+    pub area_m2: f64,
+    /// Plants planted in it.
+    pub plants: usize,
+    /// Corners in ENU (east, north), counter-clockwise.
+    pub polygon_en: Vec<[f64; 2]>,
+    /// Corners in WGS84 (lon, lat).
+    pub polygon_lonlat: Vec<[f64; 2]>,
+    /// First day of blight, if the plot gets it.
+    pub blight_onset: Option<String>,
+}
+
+/// A blighted plot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlightTruth {
+    /// Plot id.
+    pub plot_id: String,
+    /// First day of infection.
+    pub onset_date: String,
+    /// Index into `weeks` of the first weekly drive after onset.
+    pub onset_week: usize,
+}
+
+/// A drive (one bag) and its frames.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DriveTruth {
+    /// Date of the drive.
+    pub date: String,
+    /// The bag, relative to the season directory.
+    pub bag: String,
+    /// Each frame's true pose.
+    pub frames: Vec<FrameTruth>,
+}
+
+/// One weekly drive with the plots' truth that day.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WeekTruth {
+    /// 0-based week index.
+    pub index: usize,
+    /// Date of the drive.
+    pub date: String,
+    /// Days after planting.
+    pub day_after_planting: i64,
+    /// The bag, relative to the season directory.
+    pub bag: String,
+    /// The auto-exposure gain that week (1 = nominal).
+    pub exposure: f64,
+    /// Each plot that day.
+    pub plots: Vec<PlotWeekTruth>,
+    /// Each frame's true pose.
+    pub frames: Vec<FrameTruth>,
+}
+
+/// A plot on a weekly date.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlotWeekTruth {
+    /// Plot id.
+    pub plot_id: String,
+    /// Haulm dry matter of the plot's standing plants, g.
+    pub dm_g: f64,
+    /// `dm_g` per m² of plot polygon.
+    pub dm_g_m2: f64,
+    /// Columns volume of the canopy above the soil over the plot polygon, litres.
+    pub canopy_volume_l: f64,
+    /// Plants standing (planted minus sampled).
+    pub plants: usize,
+    /// Mean senescence of its plants, 0..1.
+    pub senescence: f64,
+    /// Mean blight infection of its plants, 0..1.
+    pub blight: f64,
+}
+
+/// A destructive sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SampleTruth {
+    /// Sample id, as in `samples.csv`.
+    pub sample_id: String,
+    /// The plot the plants were cut from.
+    pub plot_id: String,
+    /// Sampling date.
+    pub date: String,
+    /// `train` (first sampling date) or `test` (second).
+    pub split: String,
+    /// Whether the robot moved between the before and after frames.
+    pub moving: bool,
+    /// Plants cut.
+    pub plants_removed: usize,
+    /// Their dry matter, g.
+    pub removed_dm_g: f64,
+    /// Their fresh weight, g.
+    pub removed_fresh_g: f64,
+    /// Columns volume of (before − after) over the removed plants' footprint, litres.
+    pub removed_volume_l: f64,
+    /// Before bag, relative to the season directory.
+    pub before_scan: String,
+    /// After bag, relative to the season directory.
+    pub after_scan: String,
+    /// Pose of the before frame.
+    pub before: FrameTruth,
+    /// Pose of the after frame.
+    pub after: FrameTruth,
+}
+
+/// The true pose of one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameTruth {
+    /// `header.stamp`, ns.
+    pub stamp_ns: i64,
+    /// The plot the capture was meant for (`None` for none).
+    pub plot_id: Option<String>,
+    /// Camera east of the origin, m.
+    pub east_m: f64,
+    /// Camera north of the origin, m.
+    pub north_m: f64,
+    /// Camera above the origin's height, m.
+    pub up_m: f64,
+    /// Camera latitude.
+    pub lat_deg: f64,
+    /// Camera longitude.
+    pub lon_deg: f64,
+    /// Camera ellipsoidal height, m.
+    pub alt_m: f64,
+    /// Direction of the image top (= travel), CCW from east.
+    pub yaw_rad: f64,
+    /// Roll about the travel direction (right side down positive).
+    pub roll_rad: f64,
+    /// Pitch about the right axis (nose up positive).
+    pub pitch_rad: f64,
+    /// Rotation ENU ← camera optical frame, row-major.
+    pub enu_from_camera: [[f64; 3]; 3],
+}
+
+impl Truth {
+    /// Read `truth.json`.
+    ///
+    /// # Errors
+    /// The file cannot be read or is not a truth file of this layout.
+    pub fn load(path: &Path) -> Result<Truth> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        serde_json::from_str(&text)
+            .map_err(|e| Error::input(path, format!("not a truth file: {e}")))
+    }
+
+    /// Write `truth.json` (pretty-printed).
+    ///
+    /// # Errors
+    /// The file cannot be written.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Other(format!("serialising truth: {e}")))?;
+        std::fs::write(path, text).map_err(|e| Error::io(path, e))
+    }
+}
