@@ -267,9 +267,9 @@ impl Soil {
                     let hue = fbm(seed, 6, u, v, 0.25, 2) - 0.5;
                     let k = (bright * dark) as f32;
                     al.push([
-                        k * (0.50 + 0.06 * hue as f32),
-                        k * (0.38 + 0.02 * hue as f32),
-                        k * (0.28 - 0.04 * hue as f32),
+                        k * (0.33 + 0.04 * hue as f32),
+                        k * (0.245 + 0.015 * hue as f32),
+                        k * (0.17 - 0.03 * hue as f32),
                     ]);
                 }
                 (hs, al)

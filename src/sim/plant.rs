@@ -11,8 +11,9 @@
 //!   dies and drops.
 //! - **Canopy shape** scales with DM as a dome: horizontal radius and height grow as
 //!   `(DM/100 g)^(1/3)` from 0.275 m / 0.45 m at 100 g (so a 100 g plant is ≈ 0.55 m across
-//!   and 0.45 m tall, issue 2), a little wider across the rows (plants lean into the furrow),
-//!   so the canopy closes over the rows mid-season.
+//!   along the row and 0.45 m tall, issue 2), wider across the rows (0.34 m: plants crowded
+//!   in the row lean into the furrow), so the canopy closes over the 0.75 m rows from
+//!   ~130 g a plant, mid-season.
 //! - **Leaves** are small flat ellipses (leaflets 4–7 cm long); their number is proportional
 //!   to DM (≈ 0.008 m² of leaf per g of haulm DM). Leaf `i` of a plant always draws the same
 //!   random numbers, so a plant grows coherently from week to week rather than reshuffling.
@@ -242,7 +243,7 @@ pub fn leaves(
 ) {
     let grow = (state.extent_dm_g.max(0.0) / 100.0).cbrt();
     let r_along = 0.275 * grow;
-    let r_across = 0.30 * grow;
+    let r_across = 0.34 * grow;
     let height = (0.45 * grow).min(0.60);
     // Leaves present: proportional to DM; extra leaves exist while the canopy has its peak
     // extent but some have been shed (dead leaves dropped).
@@ -344,7 +345,7 @@ pub fn leaves(
         ];
         let age = 0.65 * (1.0 - frac_height) + 0.35 * sen_key;
         if state.senescence > 0.0 {
-            let s = ((state.senescence * 1.4 - age) * 4.0).clamp(0.0, 2.0) as f32;
+            let s = ((state.senescence * 1.4 - (1.0 - age)) * 4.0).clamp(0.0, 2.0) as f32;
             albedo = if s <= 1.0 {
                 mix(albedo, YELLOW, s)
             } else {
@@ -401,7 +402,7 @@ mod tests {
             .fold(0.0, f64::max);
         assert!((0.38..0.52).contains(&zmax), "height {zmax}");
         assert!((0.25..0.34).contains(&xmax), "half-width along {xmax}");
-        assert!((0.27..0.37).contains(&ymax), "half-width across {ymax}");
+        assert!((0.31..0.41).contains(&ymax), "half-width across {ymax}");
         assert!(
             ls.iter()
                 .all(|l| l.normal.z > 0.0 && (l.normal.norm() - 1.0).abs() < 1e-9)
