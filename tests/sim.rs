@@ -332,3 +332,59 @@ fn simulate_writes_a_season_that_reads_back() {
         }
     }
 }
+
+/// The same seed gives the same bytes in every file, bags included (they are rendered and
+/// written in parallel).
+#[test]
+fn simulate_is_deterministic_for_a_seed() {
+    let dir = crate::common::tempdir();
+    let run = |name: &str, seed: &str| {
+        let out = dir.path().join(name);
+        let o = crate::common::run(&[
+            "simulate",
+            "--out",
+            out.to_str().expect("utf-8 temp path"),
+            "--seed",
+            seed,
+            "--plots",
+            "1",
+            "--weeks",
+            "1",
+            "--samples-per-date",
+            "0",
+            "-q",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        out
+    };
+    let (a, b, c) = (run("a", "9"), run("b", "9"), run("c", "10"));
+    let files = ["plots.geojson", "truth.json", "samples/samples.csv"];
+    let bags = |d: &std::path::Path| {
+        let mut v: Vec<_> = std::fs::read_dir(d.join("bags"))
+            .expect("bags dir")
+            .map(|e| e.expect("entry").path())
+            .collect();
+        v.sort();
+        v
+    };
+    let (ba, bb) = (bags(&a), bags(&b));
+    assert_eq!(ba.len(), 2, "reference + one week");
+    for (x, y) in ba.iter().zip(&bb) {
+        assert_eq!(x.file_name(), y.file_name());
+        assert!(
+            std::fs::read(x).expect("bag") == std::fs::read(y).expect("bag"),
+            "{x:?} differs"
+        );
+    }
+    for f in files {
+        assert_eq!(
+            std::fs::read(a.join(f)).expect(f),
+            std::fs::read(b.join(f)).expect(f),
+            "{f}"
+        );
+    }
+    assert_ne!(
+        std::fs::read(a.join("truth.json")).expect("truth"),
+        std::fs::read(c.join("truth.json")).expect("truth")
+    );
+}

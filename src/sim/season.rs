@@ -240,8 +240,9 @@ fn plan_drive(
             mine.reverse();
         }
         for p in mine {
+            // RTK-guided robots hold the line to ~1 cm and stop within a few cm.
             let x = p.centre_uv[0] + rng.gauss(0.0, 0.04);
-            let y = v + rng.gauss(0.0, 0.02);
+            let y = v + rng.gauss(0.0, 0.01);
             track.go_to(x, y, SPEED_MPS);
             track.wait(0.6);
             let (pose, roll, pitch) = stop_pose(rng, x, y, heading);
