@@ -147,6 +147,9 @@ impl Default for SamplePairOptions {
 }
 
 /// A destructive sample: full-resolution before/after frames and what was removed.
+///
+/// The frames carry the true camera position and heading (`HeadingQuality::Good`), what a
+/// bag's GNSS track would give; intrinsics are [`sim_intrinsics`].
 #[derive(Debug, Clone)]
 pub struct SamplePair {
     /// Before the plants were cut.
@@ -238,14 +241,13 @@ pub fn sample_pair(opts: &SamplePairOptions) -> SamplePair {
         std::f64::consts::PI
     };
     let jit = |r: &mut Rng, s: f64| r.gauss(0.0, s);
-    let before_pose = CameraPose::looking_down(
-        u_c + jit(&mut rng, 0.03),
-        v_c + jit(&mut rng, 0.02),
+    let (x_b, y_b) = (u_c + jit(&mut rng, 0.03), v_c + jit(&mut rng, 0.02));
+    let (z_b, yaw_b) = (
         CAMERA_HEIGHT_M + jit(&mut rng, 0.015),
         heading + jit(&mut rng, 0.01),
-        jit(&mut rng, 0.008),
-        jit(&mut rng, 0.008),
     );
+    let (roll_b, pitch_b) = (jit(&mut rng, 0.008), jit(&mut rng, 0.008));
+    let before_pose = CameraPose::looking_down(x_b, y_b, z_b, yaw_b, roll_b, pitch_b);
     let after_pose = if opts.moving {
         // Two plants span ~0.95 m of the 1.66 m footprint: move less so both stay in view.
         let reach = if removed.len() > 1 {
@@ -265,14 +267,13 @@ pub fn sample_pair(opts: &SamplePairOptions) -> SamplePair {
         )
     } else if opts.noise {
         // A standing robot still vibrates a little (engine, operator stepping off).
-        let p = before_pose.position();
         CameraPose::looking_down(
-            p.x + jit(&mut rng, 0.001),
-            p.y + jit(&mut rng, 0.001),
-            p.z + jit(&mut rng, 0.0005),
-            before_pose.heading() + jit(&mut rng, 0.0005),
-            jit(&mut rng, 0.008) * 0.05,
-            jit(&mut rng, 0.008) * 0.05,
+            x_b + jit(&mut rng, 0.001),
+            y_b + jit(&mut rng, 0.001),
+            z_b + jit(&mut rng, 0.0005),
+            yaw_b + jit(&mut rng, 0.0005),
+            roll_b + jit(&mut rng, 0.0004),
+            pitch_b + jit(&mut rng, 0.0004),
         )
     } else {
         before_pose
