@@ -7,9 +7,11 @@
 //! 2. Stream its frames (the bag reader decodes one at a time; only a few numbers per frame
 //!    are kept, so memory stays flat whatever the bag's size). Each frame's GNSS position is
 //!    projected into the field frame and assigned to the plot containing it ([`PlotIndex`]).
-//! 3. Refuse a bag with no frames, or (weekly and reference drives) none over a plot.
-//! 4. Copy the bag into the store's temp directory, re-hashing it ([`store::stage`]).
-//! 5. One `IMMEDIATE` transaction: re-check the hash (a concurrent ingest of the same bag may
+//!    Meanwhile a second thread copies the bag into the store's temp directory, re-hashing it
+//!    ([`store::stage`]); the two read the same bytes, so the disk reads them once.
+//! 3. Refuse a bag that failed to decode, has no frames, or (weekly and reference drives)
+//!    has none over a plot; its temporary copy is removed.
+//! 4. One `IMMEDIATE` transaction: re-check the hash (a concurrent ingest of the same bag may
 //!    have won), insert the bag and its frames, and for a reference drive set each plot's
 //!    best frame as its current reference (superseding, not deleting, the previous one).
 //!    Commit, then rename the copy to `bags/<sha256>.mcap`.
@@ -28,7 +30,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use rusqlite::{TransactionBehavior, params};
+use rusqlite::{OptionalExtension, TransactionBehavior, params};
 use serde::Serialize;
 
 use super::plots::PlotIndex;
@@ -81,6 +83,9 @@ pub struct IngestReport {
     pub unassigned: usize,
     /// Plots whose current reference this bag set (reference drives).
     pub references_set: Vec<String>,
+    /// The kind the bag is archived as (for an already archived bag, the kind it was first
+    /// ingested as, which a later ingest does not change).
+    pub kind: Option<BagKind>,
 }
 
 struct Row {
@@ -98,6 +103,20 @@ fn quality_str(q: HeadingQuality) -> &'static str {
 }
 
 impl Archive {
+    /// Ingest one bag read by the bag reader (see the module docs).
+    pub fn ingest(
+        &mut self,
+        path: &Path,
+        kind: BagKind,
+        opts: &crate::bag::read::ReadOptions,
+    ) -> Result<IngestReport> {
+        let topics = serde_json::to_string(&opts.topics).unwrap_or_else(|_| "{}".into());
+        self.ingest_with(path, kind, &topics, |sink| {
+            crate::bag::read::for_each_frame(path, opts, |frame| sink(FrameMeta::of(&frame)))
+                .map(|_| ())
+        })
+    }
+
     /// Ingest one bag whose frames `read` feeds to the sink it is given, in bag order.
     /// `topics_json` records the topics they came from. Errors from `read` (naming the
     /// file) abort the bag with nothing stored.
@@ -114,7 +133,7 @@ impl Archive {
         let (sha, size) = store::sha256_file(path)?;
         if self.has_bag(&sha)? {
             self.restore_copy_if_missing(path, &sha)?;
-            return Ok(already(sha));
+            return self.already(sha);
         }
         let field = self.field_frame()?;
         let plots = self.plots()?;
@@ -127,21 +146,34 @@ impl Archive {
         }
         let index = PlotIndex::new(&plots);
 
+        // Decode the frames and copy the bag into the store at the same time: both stream
+        // the same file (one read from disk, then the page cache), on two cores.
+        let tmp_dir = self.tmp_dir();
         let mut rows: Vec<Row> = Vec::new();
-        read(&mut |meta: FrameMeta| {
-            let en = match (field, meta.position) {
-                (Some(f), Some(p)) if p.lat_deg.is_finite() && p.lon_deg.is_finite() => {
-                    Some(f.to_en(p.lat_deg, p.lon_deg))
-                }
-                _ => None,
-            };
-            let plot = en.and_then(|p| index.locate(p)).map(str::to_string);
-            rows.push(Row { meta, en, plot });
-            Ok(())
-        })?;
+        let (staged, decoded) = std::thread::scope(|s| {
+            let copier = s.spawn(|| store::stage(&tmp_dir, path, &sha));
+            let decoded = read(&mut |meta: FrameMeta| {
+                let en = match (field, meta.position) {
+                    (Some(f), Some(p)) if p.lat_deg.is_finite() && p.lon_deg.is_finite() => {
+                        Some(f.to_en(p.lat_deg, p.lon_deg))
+                    }
+                    _ => None,
+                };
+                let plot = en.and_then(|p| index.locate(p)).map(str::to_string);
+                rows.push(Row { meta, en, plot });
+                Ok(())
+            });
+            let staged = copier
+                .join()
+                .unwrap_or_else(|_| Err(Error::bag(path, "copying into the store panicked")));
+            (staged, decoded)
+        });
+        // A decoding error names the bag's problem; report it before any copy error. Either
+        // way the staged copy (if any) is removed when dropped.
+        decoded?;
+        let staged = staged?;
         check_frames(path, kind, &rows, &index)?;
 
-        let staged = store::stage(&self.tmp_dir(), path, &sha)?;
         let run_id = self.current_run();
         let original_name = path
             .file_name()
@@ -158,12 +190,13 @@ impl Archive {
             .transaction_with_behavior(TransactionBehavior::Immediate)?;
         let raced = tx
             .query_row("SELECT 1 FROM bag WHERE sha256 = ?1", [&sha], |_| Ok(()))
-            .is_ok();
+            .optional()?
+            .is_some();
         if raced {
             // Another process archived the same bytes while we read them: theirs stands.
             drop(tx);
             drop(staged);
-            return Ok(already(sha));
+            return self.already(sha);
         }
         tx.execute(
             "INSERT INTO bag (sha256, size_bytes, original_name, original_path, kind, \
@@ -242,6 +275,7 @@ impl Archive {
             frames_per_plot,
             unassigned,
             references_set,
+            kind: Some(kind),
         })
     }
 
@@ -254,11 +288,19 @@ impl Archive {
     }
 }
 
-fn already(sha256: String) -> IngestReport {
-    IngestReport {
-        sha256,
-        already_archived: true,
-        ..IngestReport::default()
+impl Archive {
+    fn already(&self, sha256: String) -> Result<IngestReport> {
+        let kind: String =
+            self.conn()
+                .query_row("SELECT kind FROM bag WHERE sha256 = ?1", [&sha256], |r| {
+                    r.get(0)
+                })?;
+        Ok(IngestReport {
+            sha256,
+            already_archived: true,
+            kind: Some(kind.parse()?),
+            ..IngestReport::default()
+        })
     }
 }
 
@@ -551,6 +593,26 @@ mod tests {
             .unwrap();
         assert_eq!(hist, 2);
         assert!(a.current_reference("nope").unwrap().is_none());
+        // Shrinking A so that its reference frame (east 5.1) falls outside drops the
+        // reference; frames are re-assigned.
+        let r = a
+            .import_plot_features(
+                Path::new("p.geojson"),
+                &[rect("A", 0.0, 0.0, 4.0, 4.0)],
+                true,
+            )
+            .unwrap();
+        assert_eq!(r.references_dropped, 1);
+        assert!(r.frames_reassigned >= 3, "{}", r.frames_reassigned);
+        assert!(a.current_reference("A").unwrap().is_none());
+        assert_eq!(a.current_reference("B").unwrap().unwrap().stamp_ns, 4);
+        let in_a = a
+            .frames(&FrameFilter {
+                plot_id: Some("A".into()),
+                kind: None,
+            })
+            .unwrap();
+        assert!(in_a.is_empty(), "{in_a:?}");
     }
 
     #[test]
