@@ -32,6 +32,7 @@
 
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use super::field::Soil;
 use super::plant::Leaf;
@@ -113,26 +114,32 @@ impl CameraPose {
     }
 }
 
-/// The stereo sensor: its noise, its missing-depth mechanisms, and the exposure.
-#[derive(Debug, Clone, PartialEq)]
+/// The stereo sensor: its noise, its missing-depth mechanisms, and the exposure. None of
+/// these is in the report (it measured nothing about the S21's errors); defaults are the
+/// S21 data sheet's baseline and noise that gives σ_z ≈ 5 mm at 1.7 m (issue 2: 3–10 mm).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct Sensor {
     /// Whether to add noise and missing depth at all (false: ideal colour and depth).
+    /// Default true.
     pub noise: bool,
-    /// Stereo baseline B, metres (S21 data sheet: 0.21 m).
+    /// Stereo baseline B, metres. Default 0.21 (S21 data sheet; the report's 28 cm
+    /// disagrees with it).
     pub baseline_m: f64,
-    /// Independent disparity noise σ_d, pixels (σ_z ≈ 5 mm at 1.7 m with the rest).
+    /// Independent disparity noise σ_d, pixels. Default 0.16.
     pub disparity_sigma_px: f64,
-    /// Spatially correlated disparity noise (over ~16 px), pixels.
+    /// Spatially correlated disparity noise (over ~16 px), pixels. Default 0.12.
     pub disparity_smooth_px: f64,
-    /// Sub-pixel resolution of the matcher, pixels (1/16).
+    /// Sub-pixel resolution of the matcher, pixels. Default 1/16.
     pub disparity_step_px: f64,
-    /// Linear luminance below which matching starts to fail (dark patches).
+    /// Linear luminance below which matching starts to fail (dark patches). Default 0.035.
     pub dark_luminance: f32,
-    /// Exposure gain applied to the scene radiance (auto-exposure changes it week to week).
+    /// Exposure gain on the scene radiance (auto-exposure changes it week to week).
+    /// Default 1.
     pub exposure: f32,
-    /// White-balance multipliers on R, G, B.
+    /// White-balance multipliers on R, G, B. Default 1, 1, 1.
     pub white_balance: [f32; 3],
-    /// Colour noise, 8-bit digital numbers (one sigma).
+    /// Colour noise, 8-bit digital numbers (one sigma). Default 1.5.
     pub color_sigma_dn: f32,
 }
 
