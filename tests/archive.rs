@@ -249,6 +249,18 @@ fn every_command_creates_the_archive_on_first_use() {
     assert!(help.contains("created on first use"), "{help}");
 }
 
+#[test]
+fn a_file_that_is_not_an_archive_database_is_named() {
+    let d = tempdir();
+    let arch = d.path().join("arch");
+    std::fs::create_dir_all(&arch).unwrap();
+    std::fs::write(arch.join("haulm.sqlite"), vec![0x5a; 8192]).unwrap();
+    let o = on(&arch, &["status"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains("haulm.sqlite") && e.contains("not a"), "{e}");
+}
+
 // ---------------------------------------------------------------------------------------
 // Ingest: bags written with the crate's own BagWriter.
 
@@ -272,6 +284,7 @@ struct Drive {
     noise: bool,
     valid: f64,
     t0_ns: i64,
+    topics: Topics,
 }
 
 impl Default for Drive {
@@ -285,6 +298,7 @@ impl Default for Drive {
             noise: false,
             valid: 0.95,
             t0_ns: T0_NS,
+            topics: Topics::default(),
         }
     }
 }
@@ -293,7 +307,7 @@ fn write_drive(path: &Path, d: &Drive) {
     let field = haulm::geo::LocalFrame::new(55.3264, 11.3916, 40.0);
     let speed = 0.5;
     let dur_s = (d.e1 - d.e0) / speed;
-    let mut w = BagWriter::create(path, &Topics::default()).unwrap();
+    let mut w = BagWriter::create(path, &d.topics).unwrap();
     let fix_at = |t_s: f64| {
         let (lat, lon, alt) = field.to_wgs84(d.e0 + speed * t_s, d.north_m, 0.0);
         Fix {
@@ -332,16 +346,13 @@ fn write_drive(path: &Path, d: &Drive) {
         };
         let metres: Vec<f32> = (0..n)
             .map(|i| {
-                let r = if d.noise {
-                    (next() % 10_000) as f64 / 10_000.0
+                let (r, jitter) = if d.noise {
+                    let x = next();
+                    ((x % 10_000) as f64 / 10_000.0, (x >> 32) as f32 * 1e-12)
                 } else {
-                    (i % 100) as f64 / 100.0
+                    ((i % 100) as f64 / 100.0, 0.001 * (i % 13) as f32)
                 };
-                if r < d.valid {
-                    1.7 + 0.001 * (i % 13) as f32
-                } else {
-                    f32::NAN
-                }
+                if r < d.valid { 1.7 + jitter } else { f32::NAN }
             })
             .collect();
         let frame = Frame {
@@ -471,7 +482,8 @@ fn ingest_assigns_frames_and_the_same_bag_twice_or_renamed_adds_nothing() {
         "{e}"
     );
     let c = db(&arch);
-    // Frames at east 1,3,5,7,9 are in A; 13,15,17,19,21 in B; -1, 11, 23 over no plot.
+    // The field origin is the middle of the plots' extent: (11, 1.5) m in the drive's frame,
+    // so the drive runs along north_m = 0. Frames at east 1,3,5,7,9 are in A; 13,15,17,19,21 in B; -1, 11, 23 over no plot.
     assert_eq!(
         count(&c, "SELECT count(*) FROM frame WHERE plot_id = 'A'"),
         5
@@ -486,7 +498,7 @@ fn ingest_assigns_frames_and_the_same_bag_twice_or_renamed_adds_nothing() {
     );
     let max_err: f64 = c
         .query_row(
-            "SELECT max(abs(north_m - 1.5)) FROM frame WHERE north_m IS NOT NULL",
+            "SELECT max(abs(north_m)) FROM frame WHERE north_m IS NOT NULL",
             [],
             |r| r.get(0),
         )
@@ -495,6 +507,13 @@ fn ingest_assigns_frames_and_the_same_bag_twice_or_renamed_adds_nothing() {
     drop(c);
     assert_sound(&arch);
 
+    // Asked again as a reference drive: still nothing changes, and the user is told why.
+    let o = ok(on(&arch, &["ingest", "--reference", bag.to_str().unwrap()]));
+    assert!(
+        stderr(&o).contains("already archived (as weekly; not re-marked as reference)"),
+        "{}",
+        stderr(&o)
+    );
     let renamed = d.path().join("copy-of-week1.mcap");
     std::fs::copy(&bag, &renamed).unwrap();
     let o = ok(on(
@@ -598,7 +617,16 @@ fn bad_bags_are_named_the_rest_is_ingested_and_nothing_of_them_remains() {
     let js: serde_json::Value =
         serde_json::from_str(&stdout(&ok(on(&arch, &["status", "--json"])))).unwrap();
     assert_eq!(js["days"].as_array().unwrap().len(), 2, "{js}");
-    assert_eq!(js["runs"][1]["outcome"], "4 of 6 failed");
+    let text = stdout(&ok(on(&arch, &["status"])));
+    for want in [
+        "2026-05-04  1 weekly",
+        "2026-05-11  1 weekly",
+        "2 bags",
+        "4 of 6 failed",
+    ] {
+        assert!(text.contains(want), "{want:?} not in:\n{text}");
+    }
+    assert_eq!(js["runs"][0]["outcome"], "4 of 6 failed");
 }
 
 #[test]
@@ -734,11 +762,11 @@ fn sigkill_mid_ingest_leaves_all_or_nothing_and_a_rerun_completes() {
     let d = tempdir();
     let arch = archive_with_plots(d.path());
     let big = d.path().join("big.mcap");
-    // 26 full-size frames of incompressible pixels: ~100 MB.
+    // 30 full-size frames of nearly incompressible pixels: ~100 MB.
     write_drive(
         &big,
         &Drive {
-            frames: 26,
+            frames: 30,
             size: (1024, 544),
             noise: true,
             ..Drive::default()
@@ -747,7 +775,7 @@ fn sigkill_mid_ingest_leaves_all_or_nothing_and_a_rerun_completes() {
     let size = std::fs::metadata(&big).unwrap().len();
     assert!(size > 80_000_000, "bag only {size} bytes");
     let tmp = arch.join("bags/tmp");
-    // Kill while the frames are read, then while the copy is being written.
+    // Kill early (decoding), then once half the copy is written.
     for phase in ["reading", "copying"] {
         let mut child = haulm()
             .arg("--archive")
@@ -758,12 +786,17 @@ fn sigkill_mid_ingest_leaves_all_or_nothing_and_a_rerun_completes() {
             .unwrap();
         let start = std::time::Instant::now();
         loop {
-            let part = std::fs::read_dir(&tmp)
-                .map(|mut it| it.next().is_some())
-                .unwrap_or(false);
+            // The copy into the store runs beside the decoding: half copied is mid-ingest.
+            let copied: u64 = std::fs::read_dir(&tmp)
+                .map(|it| {
+                    it.filter_map(|e| e.ok()?.metadata().ok())
+                        .map(|m| m.len())
+                        .sum()
+                })
+                .unwrap_or(0);
             let ready = match phase {
                 "reading" => start.elapsed() > std::time::Duration::from_millis(150),
-                _ => part,
+                _ => copied > size / 2,
             };
             if ready || child.try_wait().unwrap().is_some() {
                 break;
@@ -775,6 +808,10 @@ fn sigkill_mid_ingest_leaves_all_or_nothing_and_a_rerun_completes() {
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
         let finished_first = child.try_wait().unwrap().is_some();
+        eprintln!(
+            "{phase}: killed after {:?} (finished first: {finished_first})",
+            start.elapsed()
+        );
         let _ = child.kill(); // SIGKILL on Unix
         child.wait().unwrap();
         // Reopen (status opens the archive, cleaning stale temporary copies), then check.
@@ -784,7 +821,7 @@ fn sigkill_mid_ingest_leaves_all_or_nothing_and_a_rerun_completes() {
         let bags = count(&c, "SELECT count(*) FROM bag");
         let frames = count(&c, "SELECT count(*) FROM frame");
         assert!(
-            (bags, frames) == (0, 0) || (bags, frames) == (1, 26),
+            (bags, frames) == (0, 0) || (bags, frames) == (1, 30),
             "{phase}: {bags} bags, {frames} frames"
         );
         if !finished_first {
@@ -809,7 +846,99 @@ fn sigkill_mid_ingest_leaves_all_or_nothing_and_a_rerun_completes() {
     ok(on(&arch, &["ingest", big.to_str().unwrap()]));
     let c = db(&arch);
     assert_eq!(count(&c, "SELECT count(*) FROM bag"), 1);
-    assert_eq!(count(&c, "SELECT count(*) FROM frame"), 26);
+    assert_eq!(count(&c, "SELECT count(*) FROM frame"), 30);
     drop(c);
     assert_sound(&arch);
+}
+
+/// Not a check: writes the bags behind the closing note's figures. Run by hand:
+/// `HAULM_FIGURES_DIR=/tmp/haulm-fig HAULM_FIGURES_BIG_FRAMES=450 cargo test --release
+/// --test integration -- --ignored archive::write_figure_bags`, then time `haulm ingest` on
+/// them (see the closing note).
+#[test]
+#[ignore = "writes ~2 GB of bags for the figures; run by hand"]
+fn write_figure_bags() {
+    let Ok(dir) = std::env::var("HAULM_FIGURES_DIR") else {
+        eprintln!("set HAULM_FIGURES_DIR");
+        return;
+    };
+    let dir = PathBuf::from(dir);
+    std::fs::create_dir_all(dir.join("season")).unwrap();
+    std::fs::write(
+        dir.join("plots.geojson"),
+        serde_json::json!({ "type": "FeatureCollection", "features": [
+            feature("A", "A", &rect_coords(0.0, 0.0, 10.0, 3.0)),
+            feature("B", "B", &rect_coords(12.0, 0.0, 10.0, 3.0)),
+        ]})
+        .to_string(),
+    )
+    .unwrap();
+    // A season: 6 weekly full-resolution drives of 26 frames of incompressible pixels (the
+    // worst case for the reader and the store; real soil and leaves compress partly).
+    for week in 0..6 {
+        write_drive(
+            &dir.join(format!("season/week{week:02}.mcap")),
+            &Drive {
+                frames: 26,
+                size: (1024, 544),
+                noise: true,
+                t0_ns: T0_NS + week * 7 * 86_400_000_000_000,
+                ..Drive::default()
+            },
+        );
+    }
+    let big: usize = std::env::var("HAULM_FIGURES_BIG_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(450);
+    write_drive(
+        &dir.join("big.mcap"),
+        &Drive {
+            frames: big,
+            size: (1024, 544),
+            noise: true,
+            ..Drive::default()
+        },
+    );
+}
+
+#[test]
+fn topic_flags_reach_the_reader_and_are_recorded() {
+    let d = tempdir();
+    let arch = archive_with_plots(d.path());
+    let bag = d.path().join("gps.mcap");
+    let topics = Topics {
+        gnss: "/gps/fix".into(),
+        ..Topics::default()
+    };
+    write_drive(
+        &bag,
+        &Drive {
+            topics,
+            ..Drive::default()
+        },
+    );
+    let o = on(&arch, &["ingest", bag.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains("gps.mcap") && e.contains("/fix"), "{e}");
+    ok(on(
+        &arch,
+        &["ingest", "--gnss-topic", "/gps/fix", bag.to_str().unwrap()],
+    ));
+    let c = db(&arch);
+    let topics: String = c
+        .query_row("SELECT topics_json FROM bag", [], |r| r.get(0))
+        .unwrap();
+    let t: serde_json::Value = serde_json::from_str(&topics).unwrap();
+    assert_eq!(t["gnss"], "/gps/fix");
+    assert_eq!(t["color"], Topics::default().color);
+    let params: String = c
+        .query_row(
+            "SELECT params_json FROM run WHERE command = 'ingest' ORDER BY id DESC",
+            [],
+            |r| r.get(0),
+        )
+        .unwrap();
+    assert!(params.contains("/gps/fix"), "{params}");
 }

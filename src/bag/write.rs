@@ -6,6 +6,10 @@
 //! (`haulm inspect` reports the rest as missing). Log and publish time are the message's
 //! `header.stamp`, which is what a recorder on the robot's clock writes too.
 //!
+//! GNSS fixes get chunks of their own (the writer closes the chunk whenever it switches
+//! between GNSS and camera messages), so a reader that wants only the track — the first
+//! pass of [`super::read`] — decompresses a few kilobytes instead of every image.
+//!
 //! Compression runs single-threaded on purpose: multi-threaded zstd frames its output
 //! differently, and the archive identifies bags by SHA-256, so a given simulation must
 //! give the same bytes on every machine.
@@ -62,6 +66,8 @@ pub struct BagWriter<W: Write + Seek> {
     schemas: HashMap<String, u16>,
     channels: HashMap<String, u16>,
     sequence: HashMap<u16, u32>,
+    /// Whether the open chunk holds GNSS (`Some(true)`) or camera messages.
+    chunk_is_gnss: Option<bool>,
 }
 
 impl BagWriter<BufWriter<File>> {
@@ -92,6 +98,7 @@ impl<W: Write + Seek> BagWriter<W> {
             schemas: HashMap::new(),
             channels: HashMap::new(),
             sequence: HashMap::new(),
+            chunk_is_gnss: None,
         })
     }
 
@@ -138,6 +145,11 @@ impl<W: Write + Seek> BagWriter<W> {
             )
         })?;
         let channel_id = self.channel(topic, schema_name, msgdef)?;
+        let gnss = topic == self.topics.gnss;
+        if self.chunk_is_gnss.is_some_and(|g| g != gnss) {
+            self.w.flush().map_err(|e| self.err(topic, e))?;
+        }
+        self.chunk_is_gnss = Some(gnss);
         let seq = self.sequence.entry(channel_id).or_insert(0);
         *seq = seq.wrapping_add(1);
         let header = mcap::records::MessageHeader {
@@ -305,7 +317,23 @@ impl<W: Write + Seek> BagWriter<W> {
 
     /// camera_info, colour and depth of `frame`, all at `frame.stamp_ns` (GNSS is the
     /// caller's: fixes come at their own rate, not per frame).
+    /// The three must agree in size, or the bag would not read back.
     pub fn write_frame(&mut self, frame: &Frame, enc: ColorEncoding) -> Result<()> {
+        let k = &frame.intrinsics;
+        let sizes = [
+            (k.width, k.height),
+            (frame.color.width, frame.color.height),
+            (frame.depth.width, frame.depth.height),
+        ];
+        if sizes[1..].iter().any(|s| *s != sizes[0]) {
+            return Err(self.err(
+                "frame",
+                format!(
+                    "intrinsics, colour and depth sizes differ: {}×{}, {}×{}, {}×{}",
+                    sizes[0].0, sizes[0].1, sizes[1].0, sizes[1].1, sizes[2].0, sizes[2].1
+                ),
+            ));
+        }
         self.write_camera_info(frame.stamp_ns, &frame.intrinsics)?;
         self.write_color(frame.stamp_ns, &frame.color, enc)?;
         self.write_depth(frame.stamp_ns, &frame.depth, frame.depth_encoding)
@@ -460,6 +488,42 @@ mod tests {
     }
 
     #[test]
+    fn gnss_fixes_get_chunks_of_their_own() {
+        let t = Topics::default();
+        let f = frame(DepthEncoding::Float32Metres);
+        let fix = Fix {
+            lat_deg: 55.3,
+            lon_deg: 11.4,
+            alt_m: 40.0,
+            status: 0,
+            covariance: [0.0; 9],
+            covariance_type: 0,
+        };
+        let mut w = BagWriter::new(Cursor::new(Vec::new()), &t).unwrap();
+        for k in 0..3 {
+            w.write_fix(k, &fix).unwrap();
+            w.write_fix(k, &fix).unwrap();
+            w.write_frame(&f, ColorEncoding::Rgb8).unwrap();
+        }
+        let bytes = w.finish().unwrap().into_inner();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let gnss_id = summary
+            .channels
+            .values()
+            .find(|c| c.topic == t.gnss)
+            .unwrap()
+            .id;
+        assert_eq!(summary.chunk_indexes.len(), 6);
+        for ci in &summary.chunk_indexes {
+            let ids: Vec<u16> = ci.message_index_offsets.keys().copied().collect();
+            assert!(
+                ids == [gnss_id] || !ids.contains(&gnss_id),
+                "mixed chunk: {ids:?}"
+            );
+        }
+    }
+
+    #[test]
     fn refuses_negative_stamps_and_wrong_sizes() {
         let mut w = BagWriter::new(Cursor::new(Vec::new()), &Topics::default()).unwrap();
         let f = frame(DepthEncoding::Float32Metres);
@@ -470,5 +534,12 @@ mod tests {
             .write_depth(0, &bad, DepthEncoding::Float32Metres)
             .unwrap_err();
         assert!(err.to_string().contains("14 depths for 5×3"), "{err}");
+        let mut g = f.clone();
+        g.intrinsics.width = 6;
+        let err = w.write_frame(&g, ColorEncoding::Rgb8).unwrap_err();
+        assert!(
+            err.to_string().contains("sizes differ: 6×3, 5×3, 5×3"),
+            "{err}"
+        );
     }
 }

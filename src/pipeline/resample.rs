@@ -20,8 +20,20 @@
 //! the surface seen from above, the same rule 3.2.3 uses to link. [`ColumnRule::Every`] is the
 //! literal reading.
 //!
+//! *Decision* — empty columns under the surface. Where the canopy is steep, a pixel's ray
+//! meets it at a grazing angle and its xy footprint grows several-fold (on a 35 cm dome the
+//! outer flank is sampled every ~10 mm), and missing depth punches isolated holes; those
+//! columns hold no point and their volume is lost (measured −8.5 % on a 46 L dome). With
+//! `fill_gap_cells = g > 0` (default 2), a run of at most `g` empty columns between two
+//! occupied ones along a grid row, then along a grid column, is filled by linear
+//! interpolation of z (and ExGR) between them. A cloud's outline never grows (a gap needs
+//! points on both sides), and gaps wider than 2δ (occlusion shadows) stay empty. Applies
+//! to the [`ColumnRule::Highest`] rule on the dense index (every 544 × 1024 frame); 0 is the
+//! report's reading.
+//!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::cloud::Cloud;
@@ -45,6 +57,9 @@ pub struct ResampleParams {
     pub delta_m: f64,
     /// Points per column. Default [`ColumnRule::Highest`].
     pub columns: ColumnRule,
+    /// Fill runs of at most this many empty columns by interpolation (see the module
+    /// docs; 0 = off). Default 2.
+    pub fill_gap_cells: u32,
 }
 
 impl Default for ResampleParams {
@@ -52,6 +67,7 @@ impl Default for ResampleParams {
         ResampleParams {
             delta_m: 0.003,
             columns: ColumnRule::Highest,
+            fill_gap_cells: 2,
         }
     }
 }
@@ -67,6 +83,8 @@ pub struct GridCloud {
     pub rgb: Vec<[u8; 3]>,
     /// ExGR of the original point.
     pub exgr: Vec<f32>,
+    /// How many of the points were interpolated into empty columns.
+    pub filled: usize,
 }
 
 impl GridCloud {
@@ -194,17 +212,52 @@ impl ColumnIndex {
 /// Eq. (7)–(9): snap `cloud` (fixed-frame coordinates) to the δ grid, keeping points inside
 /// `limits` (xy key bounds, inclusive) and applying the column rule.
 pub fn resample(cloud: &Cloud, limits: Option<[i64; 4]>, p: &ResampleParams) -> GridCloud {
-    let d = p.delta_m;
+    let keys = grid_keys(cloud, None, p.delta_m);
+    resample_keys(cloud, &keys, limits, p)
+}
+
+/// Eq. (7)–(9): the cell keys of `cloud`'s points, moved by `m` first if given (so the
+/// aligned cloud is never materialised).
+pub fn grid_keys(cloud: &Cloud, m: Option<&nalgebra::Matrix4<f64>>, d: f64) -> Vec<[i64; 3]> {
     // p₀ = 0, so the cell origin p₀ − δ/2 is −δ/2.
     let o = -0.5 * d;
+    cloud
+        .xyz
+        .par_iter()
+        .with_min_len(8192)
+        .map(|&q| {
+            let q = m.map_or(q, |m| super::cloud::apply(m, q));
+            [cell(q[0], o, d), cell(q[1], o, d), cell(q[2], o, d)] // Eq. (7), (8), (9)
+        })
+        .collect()
+}
+
+/// The xy bounds `[min_x, min_y, max_x, max_y]` of keys.
+pub fn key_bounds(keys: &[[i64; 3]]) -> Option<[i64; 4]> {
+    let f = keys.first()?;
+    let mut b = [f[0], f[1], f[0], f[1]];
+    for k in keys {
+        b = [
+            b[0].min(k[0]),
+            b[1].min(k[1]),
+            b[2].max(k[0]),
+            b[3].max(k[1]),
+        ];
+    }
+    Some(b)
+}
+
+/// [`resample`] from precomputed [`grid_keys`].
+pub fn resample_keys(
+    cloud: &Cloud,
+    keys: &[[i64; 3]],
+    limits: Option<[i64; 4]>,
+    p: &ResampleParams,
+) -> GridCloud {
+    let d = p.delta_m;
     let inside = |k: &[i64; 3]| {
         limits.is_none_or(|b| k[0] >= b[0] && k[1] >= b[1] && k[0] <= b[2] && k[1] <= b[3])
     };
-    let keys: Vec<[i64; 3]> = cloud
-        .xyz
-        .iter()
-        .map(|q| [cell(q[0], o, d), cell(q[1], o, d), cell(q[2], o, d)]) // Eq. (7), (8), (9)
-        .collect();
     let mut out = GridCloud {
         delta_m: d,
         ..GridCloud::default()
@@ -224,7 +277,12 @@ pub fn resample(cloud: &Cloud, limits: Option<[i64; 4]>, p: &ResampleParams) -> 
             for k in keys.iter().filter(|k| inside(k)) {
                 b = Some(match b {
                     None => [k[0], k[1], k[0], k[1]],
-                    Some(b) => [b[0].min(k[0]), b[1].min(k[1]), b[2].max(k[0]), b[3].max(k[1])],
+                    Some(b) => [
+                        b[0].min(k[0]),
+                        b[1].min(k[1]),
+                        b[2].max(k[0]),
+                        b[3].max(k[1]),
+                    ],
                 });
             }
             let Some(b) = b else { return out };
@@ -239,27 +297,124 @@ pub fn resample(cloud: &Cloud, limits: Option<[i64; 4]>, p: &ResampleParams) -> 
                     _ => idx.set(k[0], k[1], i as u32),
                 }
             }
+            let mut fill = Filled {
+                n: keys.len(),
+                keys: Vec::new(),
+                rgb: Vec::new(),
+                exgr: Vec::new(),
+            };
+            if p.fill_gap_cells > 0 && matches!(idx, ColumnIndex::Dense { .. }) {
+                let get = |f: &Filled, i: u32| -> ([i64; 3], [u8; 3], f32) {
+                    let i = i as usize;
+                    if i < f.n {
+                        (keys[i], cloud.rgb[i], cloud.exgr[i])
+                    } else {
+                        (f.keys[i - f.n], f.rgb[i - f.n], f.exgr[i - f.n])
+                    }
+                };
+                fill_gaps(&mut idx, &mut fill, p.fill_gap_cells as i64, get);
+            }
             let sel = idx.values();
-            out.keys = sel.iter().map(|&i| keys[i as usize]).collect();
-            out.rgb = sel.iter().map(|&i| cloud.rgb[i as usize]).collect();
-            out.exgr = sel.iter().map(|&i| cloud.exgr[i as usize]).collect();
+            out.filled = fill.keys.len();
+            for &i in &sel {
+                let i = i as usize;
+                if i < fill.n {
+                    out.keys.push(keys[i]);
+                    out.rgb.push(cloud.rgb[i]);
+                    out.exgr.push(cloud.exgr[i]);
+                } else {
+                    out.keys.push(fill.keys[i - fill.n]);
+                    out.rgb.push(fill.rgb[i - fill.n]);
+                    out.exgr.push(fill.exgr[i - fill.n]);
+                }
+            }
         }
     }
     out
 }
 
-/// The xy key bounds of `cloud` on the δ grid, for the other cloud's limits.
-pub fn xy_limits(cloud: &Cloud, delta: f64) -> Option<[i64; 4]> {
-    let o = -0.5 * delta;
-    let mut it = cloud.xyz.iter();
-    let f = it.next()?;
-    let (x, y) = (cell(f[0], o, delta), cell(f[1], o, delta));
-    let mut b = [x, y, x, y];
-    for q in it {
-        let (x, y) = (cell(q[0], o, delta), cell(q[1], o, delta));
-        b = [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)];
+/// Interpolated points, indexed after the `n` original ones.
+struct Filled {
+    n: usize,
+    keys: Vec<[i64; 3]>,
+    rgb: Vec<[u8; 3]>,
+    exgr: Vec<f32>,
+}
+
+/// Fill runs of ≤ `g` empty columns between occupied ones, along rows then along columns.
+/// Both passes walk the dense array in memory order (the column pass keeps one "last
+/// occupied row" per column), so the cost is two sequential sweeps.
+fn fill_gaps(
+    idx: &mut ColumnIndex,
+    fill: &mut Filled,
+    g: i64,
+    get: impl Fn(&Filled, u32) -> ([i64; 3], [u8; 3], f32),
+) {
+    let ColumnIndex::Dense {
+        x0,
+        y0,
+        nx,
+        ny,
+        cells,
+    } = idx
+    else {
+        return;
+    };
+    let (x0, y0, nx, ny) = (*x0, *y0, *nx, *ny);
+    let g = g as usize;
+    let push = |fill: &mut Filled, a: u32, b: u32, t: f64, x: i64, y: i64| -> u32 {
+        let (ka, ca, ea) = get(fill, a);
+        let (kb, cb, eb) = get(fill, b);
+        let z = (ka[2] as f64 + t * (kb[2] - ka[2]) as f64).round() as i64;
+        let id = (fill.n + fill.keys.len()) as u32;
+        fill.keys.push([x, y, z]);
+        fill.rgb.push(if t < 0.5 { ca } else { cb });
+        fill.exgr.push(ea + t as f32 * (eb - ea));
+        id
+    };
+    // Along rows (x).
+    for row in 0..ny {
+        let base = row * nx;
+        let mut last: Option<(usize, u32)> = None;
+        for col in 0..nx {
+            let v = cells[base + col];
+            if v == u32::MAX {
+                continue;
+            }
+            if let Some((lc, lv)) = last
+                && col - lc > 1
+                && col - lc - 1 <= g
+            {
+                for q in lc + 1..col {
+                    let t = (q - lc) as f64 / (col - lc) as f64;
+                    let id = push(fill, lv, v, t, x0 + q as i64, y0 + row as i64);
+                    cells[base + q] = id;
+                }
+            }
+            last = Some((col, v));
+        }
     }
-    Some(b)
+    // Along columns (y), on the row-filled grid.
+    let mut last_row = vec![usize::MAX; nx];
+    let mut last_val = vec![u32::MAX; nx];
+    for row in 0..ny {
+        for col in 0..nx {
+            let v = cells[row * nx + col];
+            if v == u32::MAX {
+                continue;
+            }
+            let lr = last_row[col];
+            if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
+                for q in lr + 1..row {
+                    let t = (q - lr) as f64 / (row - lr) as f64;
+                    let id = push(fill, last_val[col], v, t, x0 + col as i64, y0 + q as i64);
+                    cells[q * nx + col] = id;
+                }
+            }
+            last_row[col] = row;
+            last_val[col] = v;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -277,7 +432,14 @@ mod tests {
     #[test]
     fn snapping_follows_eq_7_to_9_with_cell_centres() {
         let c = cloud(&[[0.0014, -0.0016, 0.0046], [0.0029, 0.0, -0.0015]]);
-        let g = resample(&c, None, &ResampleParams { columns: ColumnRule::Every, ..Default::default() });
+        let g = resample(
+            &c,
+            None,
+            &ResampleParams {
+                columns: ColumnRule::Every,
+                ..Default::default()
+            },
+        );
         // 0.0014 → cell 0 (|p| < δ/2), −0.0016 → −1, 0.0046 → 2 (0.0045 is the boundary).
         assert_eq!(g.keys[0], [0, -1, 2]);
         // 0.0029 → 1; −0.0015 is on the boundary of cells −1 and 0: floor puts it in −1... but
@@ -288,18 +450,63 @@ mod tests {
 
     #[test]
     fn highest_point_per_column_wins_and_every_keeps_all() {
-        let pts = [[0.0, 0.0, 0.010], [0.0005, 0.0, 0.020], [0.0007, 0.0005, 0.015], [0.01, 0.0, 0.0]];
-        let hi = resample(&cloud(&pts), None, &ResampleParams::default());
+        let pts = [
+            [0.0, 0.0, 0.010],
+            [0.0005, 0.0, 0.020],
+            [0.0007, 0.0005, 0.015],
+            [0.01, 0.0, 0.0],
+        ];
+        let no_fill = ResampleParams {
+            fill_gap_cells: 0,
+            ..Default::default()
+        };
+        let hi = resample(&cloud(&pts), None, &no_fill);
         assert_eq!(hi.len(), 2);
         assert_eq!(hi.rgb[0], [1, 0, 0], "the 20 mm point is the column's top");
-        let every = resample(&cloud(&pts), None, &ResampleParams { columns: ColumnRule::Every, ..Default::default() });
+        let every = resample(
+            &cloud(&pts),
+            None,
+            &ResampleParams {
+                columns: ColumnRule::Every,
+                ..Default::default()
+            },
+        );
         assert_eq!(every.len(), 4);
+    }
+
+    #[test]
+    fn gaps_of_two_columns_are_interpolated_wider_ones_and_the_outline_are_not() {
+        let d = 0.003;
+        // Row y = 0: columns 0, 3 (gap 2 → filled), 7 (gap 3 → not).
+        let pts = [
+            [0.0, 0.0, 0.0],
+            [3.0 * d, 0.0, 9.0 * d],
+            [7.0 * d, 0.0, 0.0],
+        ];
+        let g = resample(&cloud(&pts), None, &ResampleParams::default());
+        assert_eq!(g.filled, 2);
+        assert_eq!(g.len(), 5);
+        assert!(
+            g.keys.contains(&[1, 0, 3]) && g.keys.contains(&[2, 0, 6]),
+            "{:?}",
+            g.keys
+        );
+        assert!(!g.keys.iter().any(|k| k[0] > 3 && k[0] < 7));
+        let off = ResampleParams {
+            fill_gap_cells: 0,
+            ..Default::default()
+        };
+        assert_eq!(resample(&cloud(&pts), None, &off).len(), 3);
     }
 
     #[test]
     fn limits_discard_points_outside_the_other_cloud() {
         let pts = [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]];
-        let g = resample(&cloud(&pts), Some([0, 0, 10, 100]), &ResampleParams::default());
+        let g = resample(
+            &cloud(&pts),
+            Some([0, 0, 10, 100]),
+            &ResampleParams::default(),
+        );
         assert_eq!(g.len(), 2);
     }
 
@@ -307,15 +514,27 @@ mod tests {
     fn keys_stay_exact_far_from_the_origin() {
         // ENU coordinates thousands of kilometres out: 64-bit keys, exact neighbours.
         let far = 4.0e6;
-        let pts = [[far, -far, 0.0], [far + 0.003, -far, 0.0], [far, -far + 0.003, 0.003]];
+        let pts = [
+            [far, -far, 0.0],
+            [far + 0.003, -far, 0.0],
+            [far, -far + 0.003, 0.003],
+        ];
         let g = resample(&cloud(&pts), None, &ResampleParams::default());
-        assert_eq!(g.len(), 3, "three distinct columns, the sparse index handles the extent");
+        assert_eq!(
+            g.len(),
+            3,
+            "three distinct columns, the sparse index handles the extent"
+        );
         let k0 = (far / 0.003).round() as i64;
         assert!(g.keys.contains(&[k0, -k0, 0]));
         assert!(g.keys.contains(&[k0 + 1, -k0, 0]));
         assert!(g.keys.contains(&[k0, -k0 + 1, 1]));
         // And a cloud spanning a huge extent falls back to the sparse index.
-        let wide = resample(&cloud(&[[0.0, 0.0, 0.0], [1.0e5, 1.0e5, 0.0]]), None, &ResampleParams::default());
+        let wide = resample(
+            &cloud(&[[0.0, 0.0, 0.0], [1.0e5, 1.0e5, 0.0]]),
+            None,
+            &ResampleParams::default(),
+        );
         assert_eq!(wide.len(), 2);
     }
 }
