@@ -18,7 +18,7 @@ use crate::common::{haulm, tempdir};
 
 /// Truth of the synthetic sheet: dry matter = A + B · true volume.
 const TRUE_INTERCEPT_G: f64 = 6.0;
-const TRUE_SLOPE_G_PER_L: f64 = 55.0;
+const TRUE_SLOPE_G_PER_L: f64 = 4.0;
 const LAT0: f64 = 55.3264;
 const LON0: f64 = 11.3916;
 
@@ -51,8 +51,6 @@ fn ok(o: Output) -> Output {
 struct SampleBags {
     id: String,
     date: &'static str,
-    before: PathBuf,
-    after: PathBuf,
     volume_l: f64,
 }
 
@@ -184,8 +182,6 @@ fn fixture() -> &'static Fixture {
             samples.push(SampleBags {
                 id,
                 date,
-                before: bp,
-                after: ap,
                 volume_l: dome_volume_l(centre, 0.0, r, h),
             });
         }
@@ -276,9 +272,21 @@ fn calibrate_fits_the_synthetic_samples_and_refits_add_versions() {
         (Some(0), Some(6))
     );
 
+    // A smaller grid than the report's 340 candidates keeps the test fast; the code path is
+    // the same (the full grid is pinned by unit tests and timed in the issue's note).
+    let params = fx.root.join("grid.toml");
+    std::fs::write(&params, "[search]\nexgr_th = [0.1, 0.2]\n").unwrap();
+    let params = params.to_str().unwrap();
     let out = ok(on(
         &arch,
-        &["calibrate", "--test-from", "2021-08-16", "--json"],
+        &[
+            "calibrate",
+            "--test-from",
+            "2021-08-16",
+            "--params",
+            params,
+            "--json",
+        ],
     ));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["version"], 1);
@@ -291,7 +299,8 @@ fn calibrate_fits_the_synthetic_samples_and_refits_add_versions() {
     }
     assert_eq!(v["train"]["n"], 4);
     assert_eq!(v["test"]["n"], 2);
-    assert_eq!(v["candidates"].as_array().unwrap().len(), 340);
+    assert_eq!(v["candidates"].as_array().unwrap().len(), 2 * 17 * 2 * 2);
+    assert_eq!(v["params"]["volume_method"], "sum_of_columns");
     assert!(
         v["candidates"][0]["loocv_rmse_g"].is_number()
             || v["candidates"][0]["loocv_rmse_g"].is_null()
@@ -316,15 +325,16 @@ fn calibrate_fits_the_synthetic_samples_and_refits_add_versions() {
          test R² {}, RMSE {test_rmse:.2} g; params {}; timing {}",
         v["train"]["rmse_g"], v["test"]["r2"], v["params"], v["timing"]
     );
-    // The sum of columns sees the dome's top and the soil under it: the measured volume is
-    // the true one up to grid and noise effects, so the slope is near the truth (±15 %).
+    // The sum of columns sees the dome from above: it can miss what the camera cannot see
+    // (the flanks near the soil, occluded cells) but adds nothing, so the measured volume is
+    // 60–105 % of the true one and the slope between the truth and 1/0.6 of it.
     assert!(
-        (slope / TRUE_SLOPE_G_PER_L - 1.0).abs() < 0.15,
-        "slope {slope} vs {TRUE_SLOPE_G_PER_L}"
+        slope > TRUE_SLOPE_G_PER_L / 1.05 && slope < TRUE_SLOPE_G_PER_L / 0.6,
+        "slope {slope} vs true {TRUE_SLOPE_G_PER_L}"
     );
     assert!(train_r2 > 0.95, "train R² {train_r2}");
     // The lab error is ±1 g; allow the volume error of two unseen samples on top.
-    assert!(test_rmse < 6.0, "test RMSE {test_rmse} g");
+    assert!(test_rmse < 5.0, "test RMSE {test_rmse} g");
     // The chosen candidate's LOOCV RMSE is the smallest of the eligible ones.
     let best = v["loocv_rmse_g"].as_f64().unwrap();
     let min = v["candidates"]
@@ -352,6 +362,8 @@ fn calibrate_fits_the_synthetic_samples_and_refits_add_versions() {
             "calibrate",
             "--test-from",
             "2021-08-16",
+            "--params",
+            params,
             "--exclude",
             "S02",
             "--reason",

@@ -151,8 +151,8 @@ pub fn calibrate(
     let Some(best) = search::best(&candidates) else {
         let any_cv = candidates.iter().any(|c| c.loocv_rmse_g.is_some());
         return Err(Error::Calibration(if any_cv {
-            "every candidate's line falls (more volume, less dry matter): the segmentation \
-             does not find the removed plants; check the sample bags"
+            "every candidate that may be chosen has a falling line (more volume, less dry \
+             matter): the segmentation does not find the removed plants; check the sample bags"
                 .into()
         } else {
             "no candidate can be cross-validated: the training volumes are equal (or all but \

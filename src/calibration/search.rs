@@ -20,7 +20,9 @@
 //!
 //! [`best`] picks the lowest LOOCV RMSE among candidates whose line rises (slope > 0: more
 //! removed volume must mean more dry matter; a falling line is an artefact of a segmentation
-//! that lost the plant). Ties keep the earlier candidate in grid order.
+//! that lost the plant) and whose volume method may be chosen (sum of columns by default,
+//! as the report's §4.2 model; see [`SearchParams::choose_from`]). Ties keep the earlier
+//! candidate in grid order.
 //!
 //! # Units
 //!
@@ -117,6 +119,13 @@ pub struct SearchParams {
     pub volume_methods: Vec<VolumeMethod>,
     /// Small clusters left out / included (§3.4). Default: both.
     pub small_clusters: Vec<bool>,
+    /// Volume methods the chosen model may use. Default: sum of columns only — the report
+    /// scores both (figure 9) but fits its model on sum of columns (§4.2) because the convex
+    /// hull is "very sensitive to outliers" and overestimates concave plants (§4.1). Its
+    /// LOOCV score on one date does not reveal that fragility (see issue 5's note: on the
+    /// simulator it wins LOOCV on the training date and fails the test date), so the
+    /// hull candidates are scored and reported, and chosen only if listed here.
+    pub choose_from: Vec<VolumeMethod>,
 }
 
 impl Default for SearchParams {
@@ -126,6 +135,7 @@ impl Default for SearchParams {
             c_th: (0..=16).map(|k| 10f64.powf(k as f64 / 5.0)).collect(),
             volume_methods: vec![VolumeMethod::SumOfColumns, VolumeMethod::ConvexHull],
             small_clusters: vec![false, true],
+            choose_from: vec![VolumeMethod::SumOfColumns],
         }
     }
 }
@@ -177,6 +187,13 @@ impl SearchParams {
         }
         if self.volume_methods.is_empty() || self.small_clusters.is_empty() {
             return bad("volume_methods and small_clusters must not be empty");
+        }
+        if !self
+            .choose_from
+            .iter()
+            .any(|m| self.volume_methods.contains(m))
+        {
+            return bad("choose_from must name a method of volume_methods");
         }
         Ok(())
     }
@@ -265,7 +282,8 @@ pub struct CandidateScore {
     pub loocv_mean_abs_g: Option<f64>,
     /// Slope of the line on all training samples, g/L.
     pub slope: Option<f64>,
-    /// Whether [`best`] may choose it (cross-validated and slope > 0).
+    /// Whether [`best`] may choose it (cross-validated, slope > 0, method in
+    /// [`SearchParams::choose_from`]).
     pub eligible: bool,
 }
 
@@ -292,8 +310,9 @@ pub fn score_candidates(
                 ),
                 None => (None, None),
             };
-            let eligible =
-                cv.is_some_and(|c: Loocv| c.rmse_g.is_finite()) && slope.is_some_and(|b| b > 0.0);
+            let eligible = cv.is_some_and(|c: Loocv| c.rmse_g.is_finite())
+                && slope.is_some_and(|b| b > 0.0)
+                && params.choose_from.contains(&candidate.volume_method);
             CandidateScore {
                 candidate,
                 loocv_rmse_g: cv.map(|c| c.rmse_g),
@@ -340,6 +359,11 @@ mod tests {
             ..SearchParams::default()
         };
         assert!(empty.validate().is_err());
+        let unchoosable = SearchParams {
+            volume_methods: vec![VolumeMethod::ConvexHull],
+            ..SearchParams::default()
+        };
+        assert!(unchoosable.validate().is_err());
     }
 
     /// A fake segmentation in which the volume is the true one only at ΔExGR_th = 0.1 and
@@ -391,6 +415,45 @@ mod tests {
     }
 
     #[test]
+    fn the_hull_is_scored_but_chosen_only_when_allowed() {
+        let truth = [0.4, 0.9, 1.3, 0.7, 2.0, 1.6];
+        let dry: Vec<f64> = truth.iter().map(|v| 5.0 + 60.0 * v).collect();
+        let t = truth;
+        // The hull volume is exact; the sum of columns wobbles.
+        let src = move |i: usize, _: f64, sels: &[Selection]| {
+            let w = 0.05 * ((i * 7 % 5) as f64 - 2.0);
+            vec![
+                SampleVolumes {
+                    sum_of_columns_l: t[i] + w,
+                    convex_hull_l: 2.0 * t[i],
+                };
+                sels.len()
+            ]
+        };
+        let train: Vec<usize> = (0..truth.len()).collect();
+        let p = SearchParams::default();
+        let scores = score_candidates(&p, &measure(&p, 6, src).unwrap(), &train, &dry);
+        let hull_best = scores
+            .iter()
+            .filter(|s| s.candidate.volume_method == VolumeMethod::ConvexHull)
+            .all(|s| s.loocv_rmse_g.unwrap() < 1e-9 && !s.eligible);
+        assert!(hull_best, "hull candidates are scored, not eligible");
+        assert_eq!(
+            best(&scores).unwrap().candidate.volume_method,
+            VolumeMethod::SumOfColumns
+        );
+        let both = SearchParams {
+            choose_from: vec![VolumeMethod::SumOfColumns, VolumeMethod::ConvexHull],
+            ..SearchParams::default()
+        };
+        let scores = score_candidates(&both, &measure(&both, 6, src).unwrap(), &train, &dry);
+        assert_eq!(
+            best(&scores).unwrap().candidate.volume_method,
+            VolumeMethod::ConvexHull
+        );
+    }
+
+    #[test]
     fn measure_is_deterministic_and_indexes_correctly() {
         let p = SearchParams {
             exgr_th: vec![0.0, 0.5],
@@ -429,6 +492,7 @@ mod tests {
             c_th: vec![1.0],
             small_clusters: vec![false],
             volume_methods: vec![VolumeMethod::SumOfColumns],
+            choose_from: vec![VolumeMethod::SumOfColumns],
         };
         let x = [1.0, 2.0, 3.0, 4.0];
         let table = measure(&p, 4, |i, _, _| {

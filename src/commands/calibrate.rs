@@ -24,9 +24,26 @@ pub struct CalibrateArgs {
     /// Why the matching --exclude is left out (stored with the version).
     #[arg(long, value_name = "TEXT")]
     pub reason: Vec<String>,
+    /// A TOML file with `[search]` (the grid: exgr_th, c_th, volume_methods, small_clusters)
+    /// and `[pipeline]` (stage parameters) overriding the report's defaults.
+    #[arg(long, value_name = "FILE")]
+    pub params: Option<std::path::PathBuf>,
     /// Print the whole calibration as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The `--params` file.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct ParamsFile {
+    search: crate::calibration::SearchParams,
+    pipeline: crate::pipeline::PipelineParams,
+}
+
+fn load_params(path: &std::path::Path) -> Result<ParamsFile> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    toml::from_str(&text).map_err(|e| Error::input(path, e.to_string().trim_end().to_string()))
 }
 
 /// Run `haulm calibrate`.
@@ -38,6 +55,10 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
             args.reason.len()
         )));
     }
+    let file = match &args.params {
+        Some(p) => load_params(p)?,
+        None => ParamsFile::default(),
+    };
     let opts = CalibrateOptions {
         test: match (args.test_date, args.test_from) {
             (Some(d), _) => TestRule::Date(d),
@@ -53,13 +74,15 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
                 reason: why.clone(),
             })
             .collect(),
-        ..CalibrateOptions::default()
+        pipeline: file.pipeline,
+        search: file.search,
     };
     let mut archive = Archive::open(&ctx.archive_dir)?;
     let params = serde_json::json!({
         "test": opts.test,
         "exclude": opts.exclude,
         "search": opts.search,
+        "pipeline": opts.pipeline,
     })
     .to_string();
     let run_id = archive.begin_run("calibrate", &params)?;
