@@ -26,7 +26,10 @@ pub type Migration = (&'static str, &'static str);
 /// Every migration, in order. **Append only.**
 pub const MIGRATIONS: &[Migration] = &[
     ("0001_init", include_str!("../../schema/0001_init.sql")),
-    ("0002_calibration", include_str!("../../schema/0002_calibration.sql")),
+    (
+        "0002_calibration",
+        include_str!("../../schema/0002_calibration.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.
