@@ -203,6 +203,10 @@ fn noisy_sample_frames_look_like_the_s21() {
     // Robust sigma from the interquartile range (leaf/soil edges give outliers).
     let iqr = d2[3 * d2.len() / 4] - d2[d2.len() / 4];
     let sigma = iqr / 1.349;
+    eprintln!(
+        "valid depth {v:.3}, sigma_z at ~1.7 m {:.2} mm",
+        1000.0 * sigma
+    );
     assert!(
         (0.003..0.010).contains(&sigma),
         "sigma_z at 1.7 m = {sigma} m"

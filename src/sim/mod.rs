@@ -419,6 +419,29 @@ mod tests {
     }
 
     #[test]
+    fn defaults_match_report() {
+        // Report section 2.1: rows 0.75 m, plants 0.33 m, camera ≈ 1.7 m; section 3.1:
+        // f = 556 px, ρ = [252, 498] (the simulator's own camera differs by < 2 px on
+        // purpose).
+        let l = FieldLayout::default();
+        assert_eq!((l.row_spacing_m, l.plant_spacing_m), (0.75, 0.33));
+        assert_eq!(CAMERA_HEIGHT_M, 1.7);
+        let k = sim_intrinsics();
+        let r = Intrinsics::report_s21();
+        assert!(
+            (k.fx - r.fx).abs() < 2.0 && (k.cx - r.cx).abs() < 2.0 && (k.cy - r.cy).abs() < 2.0
+        );
+        assert!(
+            k != r,
+            "the simulated camera must differ from the report's values"
+        );
+        assert_eq!((k.width, k.height), (1024, 544));
+        assert_eq!(Sensor::default().baseline_m, 0.21);
+        let s = SimConfig::default();
+        assert_eq!((s.plots, s.weeks, s.samples_per_date), (6, 10, 3));
+    }
+
+    #[test]
     fn soil_is_brown_and_fresh_leaves_are_green_in_exgr() {
         let layout = FieldLayout::default();
         let growth = GrowthParams::default();
