@@ -158,7 +158,7 @@ impl Track {
     fn at(&self, t: f64) -> (f64, f64) {
         let i = self.pts.partition_point(|p| p.0 <= t);
         if i == 0 {
-            return (self.pts[0].1, self.pts[0].2);
+            return self.pts.first().map_or((0.0, 0.0), |p| (p.1, p.2));
         }
         if i >= self.pts.len() {
             return self.last();
