@@ -66,9 +66,10 @@ pub fn default_origin() -> LocalFrame {
 /// discretisation error is far below the tolerances it is checked against.
 pub const TRUTH_CELL_M: f64 = 0.001;
 
-/// Half-width of the closing that makes the truth's top surface pit-free, metres: half a
-/// 7-px stereo-matcher window at canopy range (≈ 2.2 mm/px at 1.2 m). See
-/// [`render::OrthoTop::closed`].
+/// Half-width of the closing that makes the truth's top surface pit-free, metres: about
+/// half a 9-px stereo-matcher window at canopy range (≈ 2.2 mm/px at 1.2 m). Gaps narrower
+/// than 2 cm between leaves are seen by neither the matcher nor, at 1.7 m, the camera's
+/// oblique rays. See [`render::OrthoTop::closed`].
 pub const TRUTH_CLOSING_M: f64 = 0.010;
 
 /// Leaves of the plants `sites` (with `states`), standing on `soil`, optionally in wind.
