@@ -335,6 +335,12 @@ fn topic_flags_reach_the_reader() {
         err.contains("no GNSS fixes on /fix") && err.contains("/gps/fix"),
         "{err}"
     );
+    // the topic table is still shown, so the user sees which topic to pass
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("/gps/fix") && table.contains("sensor_msgs/msg/NavSatFix"),
+        "{table}"
+    );
     let out = common::run(&["inspect", p, "--gnss-topic", "/gps/fix", "--json"]);
     assert!(
         out.status.success(),
@@ -929,6 +935,18 @@ fn haulm_reads_bags_written_by_python_mcap_ros2() {
 
 // ---------------------------------------------------------------- foreign bags
 
+/// `../shared/testdata/<sub>` (see [`common::testdata`]), or `$HAULM_TESTDATA/<sub>` when
+/// that is set — for running these tests from a worktree that has no `../shared` beside it.
+fn testdata(sub: &str) -> Option<PathBuf> {
+    if let Some(dir) = std::env::var_os("HAULM_TESTDATA") {
+        let p = Path::new(&dir).join(sub);
+        if p.exists() {
+            return Some(p);
+        }
+    }
+    common::testdata(sub)
+}
+
 /// The records of a file in the conformance JSON's form.
 fn record_json(r: &mcap::records::Record) -> Value {
     use mcap::records::Record as R;
@@ -1079,7 +1097,7 @@ fn mcap_files(dir: &Path) -> Vec<PathBuf> {
 
 #[test]
 fn foxglove_conformance_files_give_exactly_their_records() {
-    let Some(dir) = common::testdata("foxglove-mcap-conformance") else {
+    let Some(dir) = testdata("foxglove-mcap-conformance") else {
         return;
     };
     let files = mcap_files(&dir);
@@ -1098,35 +1116,67 @@ fn foxglove_conformance_files_give_exactly_their_records() {
 
 #[test]
 fn foxglove_conformance_messages_match_the_indexed_expectation() {
-    // The same messages, by channel, through the message reader and the frame reader's
-    // index path (read_frames_at needs S21 topics, so count through raw instead).
-    let Some(dir) = common::testdata("foxglove-mcap-conformance/current/TenMessages") else {
+    // Upstream rule: on variants with ch, chx, rch and rsh and a message, an indexed reader
+    // yields the Message records stably sorted by log_time. Without an index haulm scans,
+    // which must give the same messages in file order.
+    let Some(dir) = testdata("foxglove-mcap-conformance") else {
         return;
     };
+    let mut indexed = 0;
     for path in mcap_files(&dir) {
-        let msgs = raw::read_messages(&path).unwrap();
-        let mut times: Vec<u64> = msgs.iter().map(|m| m.log_time).collect();
-        assert_eq!(
-            times,
-            vec![0, 2, 1, 3, 3, 5, 4, 7, 8, 9],
-            "{}",
-            path.display()
-        );
-        times.sort();
-        assert!(
-            msgs.iter()
-                .all(|m| m.data == [1, 2, 3] && m.topic == "example")
-        );
+        let want: Value =
+            serde_json::from_slice(&std::fs::read(path.with_extension("json")).unwrap()).unwrap();
+        let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
+        let features: Vec<&str> = stem.split('-').skip(1).collect();
+        let file_order: Vec<(u64, u64, u64)> = want["records"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["type"] == "Message")
+            .map(|r| {
+                let f: BTreeMap<&str, &Value> = r["fields"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|kv| (kv[0].as_str().unwrap(), &kv[1]))
+                    .collect();
+                let n = |k: &str| f[k].as_str().unwrap().parse::<u64>().unwrap();
+                (n("channel_id"), n("log_time"), n("sequence"))
+            })
+            .collect();
+        let key = |m: &RawMessage| (m.channel_id as u64, m.log_time, m.sequence as u64);
+        let scanned: Vec<_> = raw::read_messages(&path).unwrap().iter().map(key).collect();
+        assert_eq!(scanned, file_order, "{}", path.display());
+        let full_index = ["ch", "chx", "rch", "rsh"]
+            .iter()
+            .all(|f| features.contains(f));
+        match raw::read_messages_indexed(&path).unwrap() {
+            Some(msgs) => {
+                let mut sorted = file_order.clone();
+                sorted.sort_by_key(|m| m.1);
+                let got: Vec<_> = msgs.iter().map(key).collect();
+                assert_eq!(got, sorted, "{}", path.display());
+                assert!(msgs.iter().all(|m| m.data == [1, 2, 3]));
+                if full_index && !file_order.is_empty() {
+                    indexed += 1;
+                }
+            }
+            // no index, or a summary that needs the data section's channels or schemas
+            None => assert!(!full_index, "{} has a usable chunk index", path.display()),
+        }
     }
+    assert!(
+        indexed >= 8,
+        "only {indexed} fully indexed variants with messages"
+    );
 }
 
 #[test]
 fn every_prefix_of_a_conformance_file_is_an_error_not_a_panic() {
-    let Some(dir) = common::testdata("foxglove-mcap-conformance/current") else {
+    let Some(dir) = testdata("foxglove-mcap-conformance/current") else {
         return;
     };
     let tmp = common::tempdir();
-    let cut = tmp.path().join("cut.mcap");
     for name in [
         "OneMessage/OneMessage-ch-chx-mx-rch-rsh-st-sum.mcap",
         "TenMessages/TenMessages-ch-chx-mx-st-sum.mcap",
@@ -1134,10 +1184,14 @@ fn every_prefix_of_a_conformance_file_is_an_error_not_a_panic() {
     ] {
         let bytes = std::fs::read(dir.join(name)).unwrap();
         for n in 0..bytes.len() {
+            // a fresh file each time: truncating one in place makes ext4 flush it to disk
+            let cut = tmp.path().join(format!("cut{n}.mcap"));
             std::fs::write(&cut, &bytes[..n]).unwrap();
             assert!(raw::read_records(&cut).is_err(), "{name} cut at {n}");
+            // and the frame reader's open, summary and scan paths
             let e = bag::inspect(&cut, &ReadOptions::default()).unwrap_err();
-            assert!(e.to_string().contains("cut.mcap"), "{e}");
+            assert!(e.to_string().contains(&format!("cut{n}.mcap")), "{e}");
+            std::fs::remove_file(&cut).unwrap();
         }
     }
 }
@@ -1194,7 +1248,7 @@ fn check_summary(path: &Path, want: &Value) {
 
 #[test]
 fn mcap_crate_fixtures_read_with_their_counts() {
-    let Some(dir) = common::testdata("mcap-crate-fixtures") else {
+    let Some(dir) = testdata("mcap-crate-fixtures") else {
         return;
     };
     let summary: Vec<Value> =
@@ -1239,12 +1293,16 @@ fn mcap_crate_fixtures_read_with_their_counts() {
 
 #[test]
 fn rosbag2_bags_read_with_their_counts() {
-    let Some(dir) = common::testdata("rosbag2-test-bags") else {
+    let Some(dir) = testdata("rosbag2-test-bags") else {
         return;
     };
     let summary: Vec<Value> =
         serde_json::from_slice(&std::fs::read(dir.join("expected_summary.json")).unwrap()).unwrap();
-    assert!(summary.len() >= 20);
+    assert_eq!(
+        summary.len(),
+        mcap_files(&dir).len(),
+        "every bag has its summary"
+    );
     for s in &summary {
         check_summary(&dir.join(s["file"].as_str().unwrap()), s);
     }
@@ -1267,7 +1325,7 @@ fn rosbag2_bags_read_with_their_counts() {
 
 #[test]
 fn rerun_bag_decodes_image_camera_info_and_navsatfix() {
-    let Some(dir) = common::testdata("rerun-mcap") else {
+    let Some(dir) = testdata("rerun-mcap") else {
         return;
     };
     let path = dir.join("supported_ros2_messages.mcap");
@@ -1372,7 +1430,7 @@ fn rerun_bag_decodes_image_camera_info_and_navsatfix() {
 
 #[test]
 fn non_ros_bags_are_refused_plainly() {
-    let Some(dir) = common::testdata("rerun-mcap") else {
+    let Some(dir) = testdata("rerun-mcap") else {
         return;
     };
     for name in [
@@ -1388,7 +1446,7 @@ fn non_ros_bags_are_refused_plainly() {
             "{e}"
         );
     }
-    let Some(dir) = common::testdata("rosbag2-test-bags") else {
+    let Some(dir) = testdata("rosbag2-test-bags") else {
         return;
     };
     // CDR payloads on a channel that claims another encoding: found, and not decoded
@@ -1534,5 +1592,119 @@ fn large_bag_for_throughput() {
         "{}: {} bytes, {n} frames",
         path.display(),
         std::fs::metadata(&path).unwrap().len()
+    );
+}
+
+/// ENU position at `t` along a polyline of timed waypoints (t s, e m, n m).
+fn at(path: &[(f64, f64, f64)], t: f64) -> (f64, f64) {
+    let i = path.iter().position(|p| p.0 > t).unwrap_or(path.len());
+    if i == 0 {
+        return (path[0].1, path[0].2);
+    }
+    if i == path.len() {
+        let p = path[i - 1];
+        return (p.1, p.2);
+    }
+    let (a, b) = (path[i - 1], path[i]);
+    let w = (t - a.0) / (b.0 - a.0);
+    (a.1 + w * (b.1 - a.1), a.2 + w * (b.2 - a.2))
+}
+
+#[test]
+fn a_serpentine_drive_flips_the_heading_and_flags_the_turn() {
+    // up bed 1 (north) stopping at n = 3 and 6, turn east 1.5 m at the headland, down
+    // bed 2 (south) stopping at n = 3; each stop 6 s, frames in the middle of each stop
+    let path = [
+        (0.0, 0.0, 0.0),
+        (3.0, 0.0, 3.0),
+        (9.0, 0.0, 3.0),
+        (12.0, 0.0, 6.0),
+        (18.0, 0.0, 6.0),
+        (19.5, 1.5, 6.0),
+        (22.5, 1.5, 3.0),
+        (28.5, 1.5, 3.0),
+        (31.5, 1.5, 0.0),
+    ];
+    let frame_t = [6.0, 15.0, 25.5];
+    let dir = common::tempdir();
+    let p = dir.path().join("serpentine.mcap");
+    let o = origin();
+    let mut bw = BagWriter::create(&p, &Topics::default()).unwrap();
+    for (k, &t) in frame_t.iter().enumerate() {
+        let mut f = frame(k, 8, 4, DepthEncoding::Float32Metres);
+        f.stamp_ns = T0 + (t * 1e9) as i64;
+        bw.write_frame(&f, ColorEncoding::Bgr8).unwrap();
+    }
+    for i in 0..=(31.5f64 * 5.0) as i64 {
+        let (e, n) = at(&path, i as f64 / 5.0);
+        let (lat, lon, alt) = o.to_wgs84(e, n, 0.0);
+        let fix = Fix {
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: alt,
+            status: 0,
+            covariance: [4e-4, 0.0, 0.0, 0.0, 4e-4, 0.0, 0.0, 0.0, 1e-3],
+            covariance_type: 2,
+        };
+        bw.write_fix(T0 + i * S / 5, &fix).unwrap();
+    }
+    bw.finish().unwrap();
+    let (frames, _) = read_all(&p, &ReadOptions::default()).unwrap();
+    let h: Vec<_> = frames.iter().map(|f| f.heading.unwrap()).collect();
+    use std::f64::consts::FRAC_PI_2;
+    // mid-bed: straight through
+    assert_eq!(h[0].quality, HeadingQuality::Good, "{:?}", h[0]);
+    assert_close(h[0].yaw_rad, FRAC_PI_2, 1e-6, "bed 1 north");
+    // at the headland: arrived going north, leaves going east → poor, arrival kept
+    assert_eq!(h[1].quality, HeadingQuality::Poor, "{:?}", h[1]);
+    assert_close(h[1].yaw_rad, FRAC_PI_2, 1e-6, "arrival direction");
+    assert!(
+        h[1].sigma_rad > 0.3,
+        "σ covers the turn: {}",
+        h[1].sigma_rad
+    );
+    // bed 2: south, arrived over 2 m of straight track and leaves straight
+    assert_eq!(h[2].quality, HeadingQuality::Good, "{:?}", h[2]);
+    assert_close(h[2].yaw_rad, -FRAC_PI_2, 1e-6, "bed 2 south");
+}
+
+#[test]
+fn with_both_depth_topics_the_float_one_is_used() {
+    let dir = common::tempdir();
+    let p = dir.path().join("both.mcap");
+    let f32f = frame(0, 8, 4, DepthEncoding::Float32Metres);
+    let f16 = frame(0, 8, 4, DepthEncoding::U16Millimetres);
+    let mut bw = BagWriter::create(&p, &Topics::default()).unwrap();
+    with_fixes(&mut bw);
+    bw.write_camera_info(f32f.stamp_ns, &f32f.intrinsics)
+        .unwrap();
+    bw.write_color(f32f.stamp_ns, &f32f.color, ColorEncoding::Bgr8)
+        .unwrap();
+    bw.write_depth(f16.stamp_ns, &f16.depth, f16.depth_encoding)
+        .unwrap();
+    bw.write_depth(f32f.stamp_ns, &f32f.depth, f32f.depth_encoding)
+        .unwrap();
+    bw.finish().unwrap();
+    let (frames, info) = read_all(&p, &ReadOptions::default()).unwrap();
+    assert_eq!(frames.len(), 1);
+    assert_same_pixels(&frames[0], &f32f);
+    assert!(info.warnings.is_empty(), "{:?}", info.warnings);
+}
+
+/// Random access into the large bag of [`large_bag_for_throughput`]: prints how long one
+/// frame in the middle takes through the chunk index (no assertion on time).
+#[test]
+#[ignore]
+fn large_bag_random_access() {
+    let path =
+        PathBuf::from(std::env::var("HAULM_LARGE_BAG").unwrap_or("/tmp/haulm-large.mcap".into()));
+    let t = std::time::Instant::now();
+    let f = read_frames_at(&path, &ReadOptions::default(), &[stamp(200)]).unwrap();
+    assert_eq!(f[0].stamp_ns, stamp(200));
+    assert_eq!(f[0].heading.unwrap().quality, HeadingQuality::Good);
+    eprintln!(
+        "frame 200 of {}: {:.3} s",
+        path.display(),
+        t.elapsed().as_secs_f64()
     );
 }
