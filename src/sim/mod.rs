@@ -66,9 +66,10 @@ pub fn default_origin() -> LocalFrame {
 /// discretisation error is far below the tolerances it is checked against.
 pub const TRUTH_CELL_M: f64 = 0.001;
 
-/// Half-width of the closing that makes the truth's top surface pit-free, metres: half a
-/// 7-px stereo-matcher window at canopy range (≈ 2.2 mm/px at 1.2 m). See
-/// [`render::OrthoTop::closed`].
+/// Half-width of the closing that makes the truth's top surface pit-free, metres: about
+/// half a 9-px stereo-matcher window at canopy range (≈ 2.2 mm/px at 1.2 m). Gaps narrower
+/// than 2 cm between leaves are seen by neither the matcher nor, at 1.7 m, the camera's
+/// oblique rays. See [`render::OrthoTop::closed`].
 pub const TRUTH_CLOSING_M: f64 = 0.010;
 
 /// Leaves of the plants `sites` (with `states`), standing on `soil`, optionally in wind.
@@ -416,6 +417,29 @@ mod tests {
         let (r, g, b) = (p[0] as f64, p[1] as f64, p[2] as f64);
         let s = (r + g + b).max(1.0);
         (2.0 * g - r - b) / s - (1.4 * r - g) / s
+    }
+
+    #[test]
+    fn defaults_match_report() {
+        // Report section 2.1: rows 0.75 m, plants 0.33 m, camera ≈ 1.7 m; section 3.1:
+        // f = 556 px, ρ = [252, 498] (the simulator's own camera differs by < 2 px on
+        // purpose).
+        let l = FieldLayout::default();
+        assert_eq!((l.row_spacing_m, l.plant_spacing_m), (0.75, 0.33));
+        assert_eq!(CAMERA_HEIGHT_M, 1.7);
+        let k = sim_intrinsics();
+        let r = Intrinsics::report_s21();
+        assert!(
+            (k.fx - r.fx).abs() < 2.0 && (k.cx - r.cx).abs() < 2.0 && (k.cy - r.cy).abs() < 2.0
+        );
+        assert!(
+            k != r,
+            "the simulated camera must differ from the report's values"
+        );
+        assert_eq!((k.width, k.height), (1024, 544));
+        assert_eq!(Sensor::default().baseline_m, 0.21);
+        let s = SimConfig::default();
+        assert_eq!((s.plots, s.weeks, s.samples_per_date), (6, 10, 3));
     }
 
     #[test]
