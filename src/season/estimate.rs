@@ -1,0 +1,1091 @@
+//! One weekly frame against its plot's bare-soil reference: QA gates, alignment with a
+//! graceful fallback, restriction to the plot polygon, columns volume, dry matter.
+//!
+//! # Method
+//!
+//! 1. **Gates before any work**: the plot must have a reference; the frame needs enough
+//!    valid depth ([`EstimateParams::min_valid_depth_fraction`]) and a GNSS position and
+//!    heading (the initial transform, [`super::register`]).
+//! 2. **Alignment** (section 3.2.1): the pipeline's ICP on *soil points only* (the canopy
+//!    changes every week, the soil does not), moving = scan, fixed = reference, started from
+//!    the GNSS transform. The ICP is trusted when it converged with fitness, inlier RMSE and
+//!    soil points within the gates and did not move the GNSS guess implausibly far. Late in
+//!    the season little soil stays visible; then the estimate **falls back to the GNSS
+//!    transform** when the GNSS is good enough for it (heading quality good, horizontal σ
+//!    within [`EstimateParams::max_gnss_sigma_m`]) — both clouds are levelled on their own
+//!    ground plane (section 3.1.1), so a pure xy/yaw error of a few cm moves little volume —
+//!    and records that it did and why (`alignment = "gnss"`, `alignment_note`). Otherwise
+//!    the frame is rejected with the ICP's figures in the reason.
+//! 3. **Plot restriction**: the plot polygon (ENU) is mapped into the reference's ground
+//!    frame, where the change cloud lives; columns outside it, or inside a footprint sampled
+//!    on or before the frame's date, are dropped.
+//! 4. **Volume** (section 3.4, sum of columns): V = Σ δ²·Δz over the segmented columns in the
+//!    plot; the observed area is the number of linked columns in the plot × δ². Too little of
+//!    the plot in view ([`EstimateParams::min_plot_coverage`]) rejects the frame.
+//! 5. **Dry matter**: the observed volume density (L/m²) scaled to the plot's net area, with
+//!    the plants that area holds (report section 2: 0.75 m × 0.33 m), goes through the current
+//!    calibration, which gives g per plot and its interval; per m² divides by the net area.
+//!
+//! # Frames and units
+//!
+//! Change-cloud xy in the reference's ground frame (metres), Δz metres (scan − reference,
+//! positive = plant above the reference soil), volumes in litres, dry matter in g and g/m².
+//!
+//! # Failure modes
+//!
+//! Nothing here returns an error for a bad frame: every failure becomes a [`Rejection`] with
+//! its reason in words, stored like an estimate. Errors are for the caller's I/O.
+
+use std::path::PathBuf;
+
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::register::{self, bounds, contains};
+use crate::frame::{Frame, HeadingQuality};
+use crate::geo::{GroundPose, LocalFrame};
+
+/// Per-frame QA gates and the alignment fallback. The report gives none of these (its
+/// pairs were all usable); each default says where it comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EstimateParams {
+    /// Smallest fraction of pixels with valid depth. Default 0.5: below half the image the
+    /// S21's matcher has failed (glare, rain on the lens, motion blur), not the canopy.
+    pub min_valid_depth_fraction: f64,
+    /// Smallest ICP fitness (fraction of soil points matched) to trust the ICP. Default 0.5.
+    pub min_icp_fitness: f64,
+    /// Largest ICP inlier RMSE to trust it, metres. Default 0.02: twice the S21's depth
+    /// noise at 1.7 m (~3–10 mm, DESIGN).
+    pub max_icp_rmse_m: f64,
+    /// Fewest soil points the ICP must have used, on the 27 mm averaging grid (section
+    /// 3.2.1). Default 300 (about 0.2 m² of visible soil).
+    pub min_icp_soil_points: usize,
+    /// Largest translation the ICP may add to the GNSS guess before it is distrusted,
+    /// metres. Default 0.5 (a third of the 1.5 m-wide view: beyond that ICP on weakly
+    /// textured soil has usually slid along a row).
+    pub max_icp_correction_m: f64,
+    /// Largest GNSS horizontal one-sigma for falling back to the GNSS transform, metres.
+    /// Default 0.05 (RTK fix; a metre-class fix would put the plot edge in the wrong place).
+    pub max_gnss_sigma_m: f64,
+    /// Smallest fraction of the plot's net area in view and linked. Default 0.15.
+    pub min_plot_coverage: f64,
+    /// Yaw of the camera's image-up direction from the direction of travel, radians.
+    /// Default 0 (the S21 on Robotti, DESIGN / `geo`).
+    pub mount_yaw_rad: f64,
+    /// Plants per m²: the report's section 2 spacing, 0.75 m rows × 0.33 m, = 4.04.
+    pub plants_per_m2: f64,
+}
+
+impl Default for EstimateParams {
+    fn default() -> Self {
+        EstimateParams {
+            min_valid_depth_fraction: 0.5,
+            min_icp_fitness: 0.5,
+            max_icp_rmse_m: 0.02,
+            min_icp_soil_points: 300,
+            max_icp_correction_m: 0.5,
+            max_gnss_sigma_m: 0.05,
+            min_plot_coverage: 0.15,
+            mount_yaw_rad: 0.0,
+            plants_per_m2: 1.0 / (0.75 * 0.33),
+        }
+    }
+}
+
+/// Why a frame did not enter the series.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Rejection {
+    /// The plot has no bare-soil reference.
+    NoReference,
+    /// Too little valid depth.
+    LowValidDepth {
+        /// Measured fraction.
+        fraction: f64,
+        /// The gate.
+        min: f64,
+    },
+    /// No GNSS position or no heading: no initial transform.
+    NoGeoreference {
+        /// What was missing.
+        what: String,
+    },
+    /// Neither the ICP nor the GNSS fallback could be trusted.
+    AlignmentFailed {
+        /// The ICP's figures and the GNSS state, in words.
+        detail: String,
+    },
+    /// Too little of the plot in view.
+    PlotNotInView {
+        /// Observed fraction of the net area.
+        coverage: f64,
+        /// The gate.
+        min: f64,
+    },
+    /// The pipeline could not run on this frame (e.g. no ground plane).
+    Pipeline {
+        /// Its message.
+        message: String,
+    },
+    /// The frame could not be loaded from its bag.
+    Unreadable {
+        /// The message.
+        message: String,
+    },
+}
+
+impl Rejection {
+    /// The reason in words, as stored and printed.
+    pub fn reason(&self) -> String {
+        match self {
+            Rejection::NoReference => "the plot has no bare-soil reference scan".into(),
+            Rejection::LowValidDepth { fraction, min } => format!(
+                "only {:.0} % of pixels have valid depth (needs {:.0} %)",
+                100.0 * fraction,
+                100.0 * min
+            ),
+            Rejection::NoGeoreference { what } => {
+                format!("no initial alignment: the frame has no {what}")
+            }
+            Rejection::AlignmentFailed { detail } => format!("alignment failed: {detail}"),
+            Rejection::PlotNotInView { coverage, min } => format!(
+                "only {:.0} % of the plot is in view and linked (needs {:.0} %)",
+                100.0 * coverage,
+                100.0 * min
+            ),
+            Rejection::Pipeline { message } => format!("pipeline: {message}"),
+            Rejection::Unreadable { message } => format!("cannot read the frame: {message}"),
+        }
+    }
+}
+
+/// How the ICP went, as the pipeline reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IcpQa {
+    /// Fraction of moving soil points with a fixed neighbour within the ICP's distance.
+    pub fitness: f64,
+    /// RMSE of the inlier pairs, metres.
+    pub inlier_rmse_m: f64,
+    /// Soil points the ICP used.
+    pub points_used: usize,
+    /// Whether it converged within its iteration budget.
+    pub converged: bool,
+}
+
+/// A change cloud in the reference's ground frame, as the season needs it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChangeColumns {
+    /// Grid step δ, metres (section 3.2.2).
+    pub cell_m: f64,
+    /// Column centres, reference ground frame, metres.
+    pub xy: Vec<[f64; 2]>,
+    /// Δz = scan − reference, metres.
+    pub dz: Vec<f64>,
+    /// Whether the segmentation (section 3.3) kept the column as plant.
+    pub plant: Vec<bool>,
+    /// The transform used: reference_from_scan.
+    pub reference_from_scan: Isometry3<f64>,
+    /// The ICP's figures (`None` when the ICP was not run).
+    pub icp: Option<IcpQa>,
+}
+
+/// The difference/volume pipeline as the season uses it. The production implementation
+/// wraps `crate::pipeline`; tests use analytic scenes.
+pub trait ChangeEngine: Sync {
+    /// A frame prepared once (cloud, ground plane, colour indices, soil mask).
+    type Prepared: Send + Sync;
+    /// Prepare a frame (sections 3.1–3.1.1).
+    ///
+    /// # Errors
+    /// When the frame cannot be prepared (no ground plane, no points).
+    fn prepare(&self, frame: &Frame) -> crate::Result<Self::Prepared>;
+    /// The change cloud of `scan` against `reference`, starting from `init`
+    /// (reference_from_scan); with `refine`, ICP on soil points only refines it.
+    ///
+    /// # Errors
+    /// When the pipeline cannot produce a change cloud.
+    fn change(
+        &self,
+        scan: &Self::Prepared,
+        reference: &Self::Prepared,
+        init: &Isometry3<f64>,
+        refine: bool,
+    ) -> crate::Result<ChangeColumns>;
+}
+
+/// A calibration's prediction for a plot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DmPrediction {
+    /// Dry matter, g.
+    pub dm_g: f64,
+    /// Lower end of the 95 % prediction interval, g.
+    pub low_g: f64,
+    /// Upper end, g.
+    pub high_g: f64,
+    /// Whether the volume lies outside the calibration's range.
+    pub extrapolated: bool,
+}
+
+/// Volume → dry matter, versioned. The production implementation wraps
+/// `crate::calibration`.
+pub trait DryMatterModel: Sync {
+    /// The version recorded with each estimate.
+    fn version(&self) -> String;
+    /// Dry matter of `plants` plants whose summed columns volume is `volume_l` litres.
+    fn predict(&self, volume_l: f64, plants: f64) -> DmPrediction;
+}
+
+/// An area sampled destructively: masked from the given date on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SampledArea {
+    /// Masked from this stamp on (ns since the Unix epoch; the sampling date's midnight).
+    pub from_stamp_ns: i64,
+    /// The footprint, ENU metres.
+    pub polygon_en: Vec<[f64; 2]>,
+}
+
+/// A frame to estimate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameJob {
+    /// The archive's frame id.
+    pub frame_id: i64,
+    /// Its stamp, ns.
+    pub stamp_ns: i64,
+    /// The archived bag it is in.
+    pub bag_path: PathBuf,
+    /// Valid depth fraction known from ingest, to reject without loading.
+    pub valid_depth_fraction: Option<f64>,
+}
+
+/// One plot's work: its polygon, reference and weekly frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlotWork {
+    /// The plot.
+    pub plot_id: String,
+    /// Its polygon, ENU metres.
+    pub polygon_en: Vec<[f64; 2]>,
+    /// Its current bare-soil reference frame.
+    pub reference: Option<FrameJob>,
+    /// Weekly frames to estimate.
+    pub frames: Vec<FrameJob>,
+    /// Sampled footprints.
+    pub sampled: Vec<SampledArea>,
+}
+
+/// Alignment QA of an accepted estimate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlignmentQa {
+    /// `icp` or `gnss`.
+    pub method: String,
+    /// Why the GNSS fallback was used (empty for ICP).
+    pub note: String,
+    /// The ICP's figures, if it ran.
+    pub icp: Option<IcpQa>,
+    /// How far the ICP moved the GNSS guess, metres (`NaN` without ICP).
+    pub correction_m: f64,
+}
+
+/// An accepted frame estimate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameEstimate {
+    /// Plant volume in the observed part of the plot, litres.
+    pub volume_l: f64,
+    /// Observed (linked, in-plot) area, m².
+    pub observed_area_m2: f64,
+    /// Net plot area at this date, m².
+    pub net_area_m2: f64,
+    /// Dry matter of the net plot, g, with its 95 % interval.
+    pub dm_g: f64,
+    /// Lower end, g.
+    pub dm_low_g: f64,
+    /// Upper end, g.
+    pub dm_high_g: f64,
+    /// Whether the calibration extrapolated.
+    pub extrapolated: bool,
+    /// Alignment QA.
+    pub alignment: AlignmentQa,
+}
+
+impl FrameEstimate {
+    /// g/m² of net area.
+    pub fn dm_g_m2(&self) -> f64 {
+        self.dm_g / self.net_area_m2
+    }
+}
+
+/// What became of one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum FrameOutcome {
+    /// Entered the series.
+    Accepted(FrameEstimate),
+    /// Did not, with the reason.
+    Rejected(Rejection),
+}
+
+/// The georeference of a frame: ground pose and whether the GNSS is good enough to align on
+/// alone.
+fn georeference(
+    frame: &Frame,
+    field: &LocalFrame,
+    params: &EstimateParams,
+) -> Result<(GroundPose, bool), Rejection> {
+    let pos = frame.position.ok_or(Rejection::NoGeoreference {
+        what: "GNSS position".into(),
+    })?;
+    let heading = frame
+        .heading
+        .filter(|h| h.quality != HeadingQuality::Unknown)
+        .ok_or(Rejection::NoGeoreference {
+            what: "heading (the GNSS track did not move)".into(),
+        })?;
+    let pose = register::ground_pose(
+        field,
+        pos.lat_deg,
+        pos.lon_deg,
+        heading.yaw_rad,
+        params.mount_yaw_rad,
+    )
+    .ok_or(Rejection::NoGeoreference {
+        what: "finite GNSS position and heading".into(),
+    })?;
+    let gnss_good = heading.quality == HeadingQuality::Good
+        && pos.horizontal_sigma_m.is_finite()
+        && pos.horizontal_sigma_m <= params.max_gnss_sigma_m;
+    Ok((pose, gnss_good))
+}
+
+/// `v < min`, NaN counting as failing the gate.
+fn below(v: f64, min: f64) -> bool {
+    v.is_nan() || v < min
+}
+
+/// `v > max`, NaN counting as failing the gate.
+fn above(v: f64, max: f64) -> bool {
+    v.is_nan() || v > max
+}
+
+/// Why the ICP result is not trusted (`None`: it is).
+fn icp_distrust(
+    c: &ChangeColumns,
+    init: &Isometry3<f64>,
+    params: &EstimateParams,
+) -> Option<String> {
+    let Some(q) = c.icp else {
+        return Some("the ICP did not run".into());
+    };
+    let correction = (c.reference_from_scan.translation.vector - init.translation.vector).norm();
+    let mut why = Vec::new();
+    if !q.converged {
+        why.push("did not converge".to_string());
+    }
+    if q.points_used < params.min_icp_soil_points {
+        why.push(format!(
+            "{} soil points (needs {})",
+            q.points_used, params.min_icp_soil_points
+        ));
+    }
+    if below(q.fitness, params.min_icp_fitness) {
+        why.push(format!(
+            "fitness {:.2} (needs {:.2})",
+            q.fitness, params.min_icp_fitness
+        ));
+    }
+    if above(q.inlier_rmse_m, params.max_icp_rmse_m) {
+        why.push(format!(
+            "RMSE {:.1} mm (max {:.1})",
+            1e3 * q.inlier_rmse_m,
+            1e3 * params.max_icp_rmse_m
+        ));
+    }
+    if above(correction, params.max_icp_correction_m) {
+        why.push(format!(
+            "moved the GNSS guess {:.2} m (max {:.2})",
+            correction, params.max_icp_correction_m
+        ));
+    }
+    (!why.is_empty()).then(|| format!("ICP on soil {}", why.join(", ")))
+}
+
+/// Net area of the plot at `stamp_ns`: the polygon less the footprints sampled by then
+/// (clipped to nothing more than the plot's own area).
+pub fn net_area_m2(polygon_en: &[[f64; 2]], sampled: &[SampledArea], stamp_ns: i64) -> f64 {
+    let masked: f64 = sampled
+        .iter()
+        .filter(|s| s.from_stamp_ns <= stamp_ns)
+        .map(|s| register::area(&s.polygon_en))
+        .sum();
+    (register::area(polygon_en) - masked).max(0.0)
+}
+
+/// Estimate one prepared frame against its prepared reference.
+#[allow(clippy::too_many_arguments)]
+pub fn estimate_prepared<E: ChangeEngine, M: DryMatterModel>(
+    engine: &E,
+    model: &M,
+    params: &EstimateParams,
+    field: &LocalFrame,
+    plot: &PlotWork,
+    scan_frame: &Frame,
+    scan: &E::Prepared,
+    reference_frame: &Frame,
+    reference: &E::Prepared,
+) -> FrameOutcome {
+    match estimate_inner(
+        engine,
+        model,
+        params,
+        field,
+        plot,
+        scan_frame,
+        scan,
+        reference_frame,
+        reference,
+    ) {
+        Ok(e) => FrameOutcome::Accepted(e),
+        Err(r) => FrameOutcome::Rejected(r),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
+    engine: &E,
+    model: &M,
+    params: &EstimateParams,
+    field: &LocalFrame,
+    plot: &PlotWork,
+    scan_frame: &Frame,
+    scan: &E::Prepared,
+    reference_frame: &Frame,
+    reference: &E::Prepared,
+) -> Result<FrameEstimate, Rejection> {
+    let (scan_pose, scan_gnss_good) = georeference(scan_frame, field, params)?;
+    let (ref_pose, ref_gnss_good) = georeference(reference_frame, field, params)?;
+    let init = register::reference_from_scan(&scan_pose, &ref_pose);
+    let pipeline_err = |e: crate::Error| Rejection::Pipeline {
+        message: e.to_string(),
+    };
+
+    // Alignment: ICP on soil, or the GNSS transform when the ICP cannot be trusted.
+    let trusted = match engine.change(scan, reference, &init, true) {
+        Ok(c) => match icp_distrust(&c, &init, params) {
+            None => Ok(c),
+            Some(why) => Err((why, c.icp)),
+        },
+        Err(e) => Err((format!("ICP on soil failed ({e})"), None)),
+    };
+    let (columns, alignment) = match trusted {
+        Ok(c) => {
+            let correction =
+                (c.reference_from_scan.translation.vector - init.translation.vector).norm();
+            let qa = AlignmentQa {
+                method: "icp".into(),
+                note: String::new(),
+                icp: c.icp,
+                correction_m: correction,
+            };
+            (c, qa)
+        }
+        Err((why, icp)) => {
+            if !(scan_gnss_good && ref_gnss_good) {
+                return Err(Rejection::AlignmentFailed {
+                    detail: format!(
+                        "{why}, and the GNSS is not good enough to align on alone (needs a \
+                         good heading and σ ≤ {:.0} mm for scan and reference)",
+                        1e3 * params.max_gnss_sigma_m
+                    ),
+                });
+            }
+            let c = engine
+                .change(scan, reference, &init, false)
+                .map_err(pipeline_err)?;
+            let qa = AlignmentQa {
+                method: "gnss".into(),
+                note: format!("{why}; aligned on GNSS position and heading"),
+                icp,
+                correction_m: f64::NAN,
+            };
+            (c, qa)
+        }
+    };
+
+    // Plot restriction in the reference's ground frame, less the sampled footprints.
+    let poly = register::polygon_in_ground(&plot.polygon_en, &ref_pose);
+    let masks: Vec<Vec<[f64; 2]>> = plot
+        .sampled
+        .iter()
+        .filter(|s| s.from_stamp_ns <= scan_frame.stamp_ns)
+        .map(|s| register::polygon_in_ground(&s.polygon_en, &ref_pose))
+        .collect();
+    let net_area = net_area_m2(&plot.polygon_en, &plot.sampled, scan_frame.stamp_ns);
+    let b = bounds(&poly);
+    let cell2 = columns.cell_m * columns.cell_m;
+    let (mut linked, mut volume_m3) = (0usize, 0.0f64);
+    for ((&[x, y], &dz), &plant) in columns.xy.iter().zip(&columns.dz).zip(&columns.plant) {
+        if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !contains(&poly, x, y) {
+            continue;
+        }
+        if masks.iter().any(|m| contains(m, x, y)) {
+            continue;
+        }
+        linked += 1;
+        if plant && dz.is_finite() {
+            // Section 3.4: v_col = δ²·Δz, summed over the segmented columns.
+            volume_m3 += cell2 * dz;
+        }
+    }
+    let observed = linked as f64 * cell2;
+    let coverage = if net_area > 0.0 {
+        observed / net_area
+    } else {
+        0.0
+    };
+    if below(coverage, params.min_plot_coverage) {
+        return Err(Rejection::PlotNotInView {
+            coverage,
+            min: params.min_plot_coverage,
+        });
+    }
+    let volume_l = 1e3 * volume_m3;
+    let plot_volume_l = volume_l / observed * net_area;
+    let p = model.predict(plot_volume_l, params.plants_per_m2 * net_area);
+    Ok(FrameEstimate {
+        volume_l,
+        observed_area_m2: observed,
+        net_area_m2: net_area,
+        dm_g: p.dm_g,
+        dm_low_g: p.low_g,
+        dm_high_g: p.high_g,
+        extrapolated: p.extrapolated,
+        alignment,
+    })
+}
+
+/// Everything [`estimate_plots`] needs besides the work list.
+pub struct EstimateContext<'a, E, M> {
+    /// The pipeline.
+    pub engine: &'a E,
+    /// The calibration.
+    pub model: &'a M,
+    /// The gates.
+    pub params: &'a EstimateParams,
+    /// The field's local frame (plot polygons are in it).
+    pub field: &'a LocalFrame,
+    /// Loads a frame from its bag.
+    pub load: &'a (dyn Fn(&FrameJob) -> crate::Result<Frame> + Sync),
+    /// Called once per finished frame (progress bars).
+    pub tick: &'a (dyn Fn() + Sync),
+}
+
+/// Estimate all frames of all plots: plot by plot (so only one prepared reference is held at
+/// a time, which bounds memory), the plot's frames in parallel (rayon). The reference is
+/// prepared once per plot. Results come back in input order, whatever the thread count.
+pub fn estimate_plots<E: ChangeEngine, M: DryMatterModel>(
+    work: &[PlotWork],
+    cx: &EstimateContext<'_, E, M>,
+) -> Vec<Vec<FrameOutcome>> {
+    work.iter()
+        .map(|plot| {
+            let reference = plot.reference.as_ref().map(|r| {
+                let frame = (cx.load)(r).map_err(|e| Rejection::Unreadable {
+                    message: format!("reference: {e}"),
+                })?;
+                let prepared = cx.engine.prepare(&frame).map_err(|e| Rejection::Pipeline {
+                    message: format!("reference: {e}"),
+                })?;
+                Ok::<_, Rejection>((frame, prepared))
+            });
+            plot.frames
+                .par_iter()
+                .map(|job| {
+                    let out = estimate_job(plot, job, reference.as_ref(), cx);
+                    (cx.tick)();
+                    out
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
+    plot: &PlotWork,
+    job: &FrameJob,
+    reference: Option<&Result<(Frame, E::Prepared), Rejection>>,
+    cx: &EstimateContext<'_, E, M>,
+) -> FrameOutcome {
+    let (ref_frame, ref_prep) = match reference {
+        None => return FrameOutcome::Rejected(Rejection::NoReference),
+        Some(Err(r)) => return FrameOutcome::Rejected(r.clone()),
+        Some(Ok((f, p))) => (f, p),
+    };
+    let min = cx.params.min_valid_depth_fraction;
+    if let Some(fraction) = job.valid_depth_fraction
+        && below(fraction, min)
+    {
+        return FrameOutcome::Rejected(Rejection::LowValidDepth { fraction, min });
+    }
+    let frame = match (cx.load)(job) {
+        Ok(f) => f,
+        Err(e) => {
+            return FrameOutcome::Rejected(Rejection::Unreadable {
+                message: e.to_string(),
+            });
+        }
+    };
+    let fraction = frame.depth.valid_fraction();
+    if below(fraction, min) {
+        return FrameOutcome::Rejected(Rejection::LowValidDepth { fraction, min });
+    }
+    let prepared = match cx.engine.prepare(&frame) {
+        Ok(p) => p,
+        Err(e) => {
+            return FrameOutcome::Rejected(Rejection::Pipeline {
+                message: e.to_string(),
+            });
+        }
+    };
+    estimate_prepared(
+        cx.engine, cx.model, cx.params, cx.field, plot, &frame, &prepared, ref_frame, ref_prep,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{ColorImage, DepthEncoding, DepthImage, GeoPosition, Heading, Intrinsics};
+    use std::collections::HashMap;
+    use std::sync::Mutex;
+
+    /// An analytic field seen by an ideal stereo camera: flat soil, and a plant "box" of
+    /// known height over a known ENU rectangle. The engine knows every frame's *true* pose;
+    /// the frame's GNSS may be wrong, and the ICP (when `icp_ok`) recovers the truth.
+    struct Scene {
+        truth: HashMap<i64, GroundPose>,
+        /// Plant rectangle in ENU [e0, n0, e1, n1] and its height, m (per stamp: growth).
+        plants: HashMap<i64, ([f64; 4], f64)>,
+        icp: Option<IcpQa>,
+        icp_errors: bool,
+        calls: Mutex<usize>,
+    }
+
+    /// Half the view, m (a 3 m × 1.6 m footprint: the S21 at 1.7 m).
+    const HALF_X: f64 = 1.5;
+    const HALF_Y: f64 = 0.8;
+    const CELL: f64 = 0.01;
+
+    impl ChangeEngine for Scene {
+        type Prepared = i64;
+        fn prepare(&self, frame: &Frame) -> crate::Result<i64> {
+            *self.calls.lock().unwrap() += 1;
+            Ok(frame.stamp_ns)
+        }
+        fn change(
+            &self,
+            scan: &i64,
+            reference: &i64,
+            init: &Isometry3<f64>,
+            refine: bool,
+        ) -> crate::Result<ChangeColumns> {
+            if refine && self.icp_errors {
+                return Err(crate::Error::Pipeline("3 soil points, 50 needed".into()));
+            }
+            let (ts, tr) = (self.truth[scan], self.truth[reference]);
+            let used = if refine && self.icp.is_some() {
+                register::reference_from_scan(&ts, &tr)
+            } else {
+                *init
+            };
+            let scan_from_reference = used.inverse();
+            let (rect, h) = self.plants.get(scan).copied().unwrap_or(([0.0; 4], 0.0));
+            let mut c = ChangeColumns {
+                cell_m: CELL,
+                xy: vec![],
+                dz: vec![],
+                plant: vec![],
+                reference_from_scan: used,
+                icp: if refine { self.icp } else { None },
+            };
+            let (nx, ny) = ((HALF_X / CELL) as i32, (HALF_Y / CELL) as i32);
+            for i in -nx..nx {
+                for j in -ny..ny {
+                    let q = [(i as f64 + 0.5) * CELL, (j as f64 + 0.5) * CELL];
+                    // The scan point that lands here under the transform used...
+                    let p = scan_from_reference * nalgebra::Point3::new(q[0], q[1], 0.0);
+                    if p.x.abs() > HALF_X || p.y.abs() > HALF_Y {
+                        continue; // outside the scan's view: no link
+                    }
+                    // ...and where it truly is.
+                    let [e, n] = ts.to_en(p.x, p.y);
+                    let inside = e >= rect[0] && e < rect[2] && n >= rect[1] && n < rect[3];
+                    let dz = if inside { h } else { 0.0 };
+                    c.xy.push(q);
+                    c.dz.push(dz);
+                    c.plant.push(dz > 0.01);
+                }
+            }
+            Ok(c)
+        }
+    }
+
+    /// 40 g per litre, plus 1 g per plant; ±10 % interval.
+    struct Linear;
+    impl DryMatterModel for Linear {
+        fn version(&self) -> String {
+            "test-1".into()
+        }
+        fn predict(&self, volume_l: f64, plants: f64) -> DmPrediction {
+            let dm = 40.0 * volume_l + plants;
+            DmPrediction {
+                dm_g: dm,
+                low_g: 0.9 * dm,
+                high_g: 1.1 * dm,
+                extrapolated: false,
+            }
+        }
+    }
+
+    fn field() -> LocalFrame {
+        LocalFrame::new(55.3264, 11.3916, 40.0)
+    }
+
+    /// A 4×4 frame at `pose` (its GNSS), all depth valid unless `valid` says otherwise.
+    fn frame(
+        stamp_ns: i64,
+        pose: &GroundPose,
+        quality: HeadingQuality,
+        sigma: f64,
+        valid: usize,
+    ) -> Frame {
+        let (lat, lon, _) = field().to_wgs84(pose.east_m, pose.north_m, 0.0);
+        let mut metres = vec![1.7f32; 16];
+        for m in metres.iter_mut().skip(valid) {
+            *m = f32::NAN;
+        }
+        Frame {
+            stamp_ns,
+            color: ColorImage {
+                width: 4,
+                height: 4,
+                rgb: vec![90; 48],
+            },
+            depth: DepthImage {
+                width: 4,
+                height: 4,
+                metres,
+            },
+            intrinsics: Intrinsics::report_s21(),
+            depth_encoding: DepthEncoding::Float32Metres,
+            position: Some(GeoPosition {
+                lat_deg: lat,
+                lon_deg: lon,
+                alt_m: 40.0,
+                horizontal_sigma_m: sigma,
+            }),
+            heading: Some(Heading {
+                yaw_rad: pose.yaw_rad,
+                sigma_rad: 0.01,
+                quality,
+            }),
+        }
+    }
+
+    const REF: i64 = 1_000;
+    const WEEK: i64 = 2_000;
+
+    /// The plot: 1.4 m east–west × 2.0 m north–south centred at (100, 50); cameras over its
+    /// centre heading east (so the plot is 1.4 m along the view's 1.6 m y, 2.0 m across its
+    /// 3 m x).
+    fn setup(icp: Option<IcpQa>, gnss_error_m: f64) -> (Scene, PlotWork, Frame, Frame) {
+        let truth_ref = GroundPose {
+            east_m: 100.0,
+            north_m: 50.0,
+            yaw_rad: 0.0,
+        };
+        let truth_scan = GroundPose {
+            east_m: 100.2,
+            north_m: 49.9,
+            yaw_rad: 0.02,
+        };
+        let scene = Scene {
+            truth: [(REF, truth_ref), (WEEK, truth_scan)].into(),
+            // 0.5 m × 0.4 m of plants, 0.25 m tall → 50 L.
+            plants: [(WEEK, ([99.5, 49.8, 100.0, 50.2], 0.25))].into(),
+            icp,
+            icp_errors: false,
+            calls: Mutex::new(0),
+        };
+        let plot = PlotWork {
+            plot_id: "P1".into(),
+            polygon_en: vec![[99.3, 49.0], [100.7, 49.0], [100.7, 51.0], [99.3, 51.0]],
+            reference: None,
+            frames: vec![],
+            sampled: vec![],
+        };
+        let gnss_scan = GroundPose {
+            east_m: truth_scan.east_m + gnss_error_m,
+            ..truth_scan
+        };
+        let f_ref = frame(REF, &truth_ref, HeadingQuality::Good, 0.02, 16);
+        let f_scan = frame(WEEK, &gnss_scan, HeadingQuality::Good, 0.02, 16);
+        (scene, plot, f_scan, f_ref)
+    }
+
+    fn good_icp() -> Option<IcpQa> {
+        Some(IcpQa {
+            fitness: 0.9,
+            inlier_rmse_m: 0.004,
+            points_used: 2000,
+            converged: true,
+        })
+    }
+
+    fn run(scene: &Scene, plot: &PlotWork, scan: &Frame, reference: &Frame) -> FrameOutcome {
+        run_with(scene, plot, scan, reference, &EstimateParams::default())
+    }
+
+    fn run_with(
+        scene: &Scene,
+        plot: &PlotWork,
+        scan: &Frame,
+        reference: &Frame,
+        params: &EstimateParams,
+    ) -> FrameOutcome {
+        estimate_prepared(
+            scene,
+            &Linear,
+            params,
+            &field(),
+            plot,
+            scan,
+            &scan.stamp_ns,
+            reference,
+            &reference.stamp_ns,
+        )
+    }
+
+    fn accepted(o: FrameOutcome) -> FrameEstimate {
+        match o {
+            FrameOutcome::Accepted(e) => e,
+            FrameOutcome::Rejected(r) => panic!("rejected: {}", r.reason()),
+        }
+    }
+
+    #[test]
+    fn icp_aligned_volume_matches_the_scene() {
+        // The GNSS is 0.15 m off; the ICP recovers the truth, so the volume is exact up to
+        // the 1 cm grid's edge cells (±1 cell on a 0.5 × 0.4 m box: ~4.5 %, here well under).
+        let (scene, plot, scan, reference) = setup(good_icp(), 0.15);
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.method, "icp");
+        assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
+        assert!((e.alignment.correction_m - 0.15).abs() < 1e-6);
+        // The plot (2.8 m²) lies inside the reference's view, but its westmost 0.1 m is
+        // outside the scan's (which sits 0.2 m further east): observed ≈ 2.6 m².
+        assert!((e.net_area_m2 - 2.8).abs() < 1e-9);
+        assert!(
+            (e.observed_area_m2 - 2.6).abs() < 0.05,
+            "{}",
+            e.observed_area_m2
+        );
+        let plot_l = e.volume_l / e.observed_area_m2 * 2.8;
+        let want = 40.0 * plot_l + 2.8 / (0.75 * 0.33);
+        assert!((e.dm_g - want).abs() < 1e-6);
+        assert!((e.dm_low_g - 0.9 * want).abs() < 1e-6);
+        assert!((e.dm_g_m2() - want / 2.8).abs() < 1e-9);
+    }
+
+    #[test]
+    fn plants_outside_the_plot_do_not_count() {
+        let (mut scene, plot, scan, reference) = setup(good_icp(), 0.0);
+        // Move the plants north of the plot's north edge (still in both views).
+        scene.plants.insert(WEEK, ([99.5, 51.1, 100.0, 51.4], 0.25));
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.volume_l, 0.0);
+    }
+
+    #[test]
+    fn sampled_footprint_is_masked_from_its_date_and_reduces_the_area() {
+        let (scene, mut plot, scan, reference) = setup(good_icp(), 0.0);
+        // Sampled: the west half of the plant box (0.25 m × 0.4 m), before this frame.
+        plot.sampled.push(SampledArea {
+            from_stamp_ns: WEEK - 1,
+            polygon_en: vec![[99.5, 49.8], [99.75, 49.8], [99.75, 50.2], [99.5, 50.2]],
+        });
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert!((e.volume_l - 25.0).abs() < 0.7, "{}", e.volume_l);
+        assert!((e.net_area_m2 - (2.8 - 0.1)).abs() < 1e-9);
+        // Sampled after the frame: no effect.
+        plot.sampled[0].from_stamp_ns = WEEK + 1;
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert!((e.volume_l - 50.0).abs() < 1.0);
+        assert!((e.net_area_m2 - 2.8).abs() < 1e-9);
+    }
+
+    #[test]
+    fn poor_icp_falls_back_to_good_gnss_and_says_so() {
+        let poor = Some(IcpQa {
+            fitness: 0.2,
+            inlier_rmse_m: 0.004,
+            points_used: 40,
+            converged: true,
+        });
+        let (scene, plot, scan, reference) = setup(poor, 0.0);
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.method, "gnss");
+        assert!(
+            e.alignment.note.contains("40 soil points"),
+            "{}",
+            e.alignment.note
+        );
+        assert!(
+            e.alignment.note.contains("fitness 0.20"),
+            "{}",
+            e.alignment.note
+        );
+        assert_eq!(e.alignment.icp.unwrap().points_used, 40);
+        // The GNSS is exact here, so the fallback's volume is right too.
+        assert!((e.volume_l - 50.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn failed_icp_with_poor_gnss_is_rejected_with_both_reasons() {
+        let (mut scene, plot, mut scan, reference) = setup(good_icp(), 0.0);
+        scene.icp_errors = true;
+        if let Some(h) = scan.heading.as_mut() {
+            h.quality = HeadingQuality::Poor;
+        }
+        match run(&scene, &plot, &scan, &reference) {
+            FrameOutcome::Rejected(r @ Rejection::AlignmentFailed { .. }) => {
+                let why = r.reason();
+                assert!(why.contains("3 soil points"), "{why}");
+                assert!(why.contains("GNSS is not good enough"), "{why}");
+            }
+            o => panic!("{o:?}"),
+        }
+        // An ICP that slid 0.6 m along a row is distrusted too.
+        let (scene, plot, scan, reference) = setup(good_icp(), 0.6);
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.method, "gnss");
+        assert!(
+            e.alignment.note.contains("moved the GNSS guess 0.60 m"),
+            "{}",
+            e.alignment.note
+        );
+    }
+
+    #[test]
+    fn gates_reject_with_reasons() {
+        let (scene, plot, mut scan, reference) = setup(good_icp(), 0.0);
+        scan.position = None;
+        match run(&scene, &plot, &scan, &reference) {
+            FrameOutcome::Rejected(r) => assert!(r.reason().contains("GNSS position")),
+            o => panic!("{o:?}"),
+        }
+        let (scene, mut plot, scan, reference) = setup(good_icp(), 0.0);
+        // Plot moved 3 m north: out of view.
+        for v in plot.polygon_en.iter_mut() {
+            v[1] += 3.0;
+        }
+        match run(&scene, &plot, &scan, &reference) {
+            FrameOutcome::Rejected(Rejection::PlotNotInView { coverage, .. }) => {
+                assert_eq!(coverage, 0.0)
+            }
+            o => panic!("{o:?}"),
+        }
+    }
+
+    #[test]
+    fn estimate_plots_prepares_each_reference_once_and_is_thread_count_independent() {
+        let (scene, mut plot, scan, reference) = setup(good_icp(), 0.05);
+        let mut frames: HashMap<i64, Frame> = [(REF, reference.clone())].into();
+        let mut truth = scene.truth.clone();
+        let mut plants = scene.plants.clone();
+        for k in 0..6 {
+            let stamp = WEEK + k;
+            let mut f = scan.clone();
+            f.stamp_ns = stamp;
+            frames.insert(stamp, f);
+            truth.insert(stamp, truth[&WEEK]);
+            plants.insert(stamp, ([99.5, 49.8, 100.0, 50.2], 0.05 * (k + 1) as f64));
+            plot.frames.push(FrameJob {
+                frame_id: stamp,
+                stamp_ns: stamp,
+                bag_path: "x.mcap".into(),
+                valid_depth_fraction: Some(if k == 3 { 0.1 } else { 0.9 }),
+            });
+        }
+        plot.reference = Some(FrameJob {
+            frame_id: REF,
+            stamp_ns: REF,
+            bag_path: "r.mcap".into(),
+            valid_depth_fraction: Some(1.0),
+        });
+        let no_ref = PlotWork {
+            plot_id: "P2".into(),
+            reference: None,
+            ..plot.clone()
+        };
+        let scene = Scene {
+            truth,
+            plants,
+            ..scene
+        };
+        let load = |j: &FrameJob| -> crate::Result<Frame> {
+            frames
+                .get(&j.stamp_ns)
+                .cloned()
+                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
+        };
+        let ticks = Mutex::new(0usize);
+        let tick = || *ticks.lock().unwrap() += 1;
+        let params = EstimateParams::default();
+        let f = field();
+        let cx = EstimateContext {
+            engine: &scene,
+            model: &Linear,
+            params: &params,
+            field: &f,
+            load: &load,
+            tick: &tick,
+        };
+        let work = [plot, no_ref];
+        let run_on = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| estimate_plots(&work, &cx))
+        };
+        let one = run_on(1);
+        // 1 reference + 5 frames prepared (the low-depth one is rejected before loading).
+        assert_eq!(*scene.calls.lock().unwrap(), 6);
+        let two = run_on(2);
+        assert_eq!(one, two);
+        assert_eq!(*ticks.lock().unwrap(), 24);
+        let volumes: Vec<f64> = one[0]
+            .iter()
+            .map(|o| match o {
+                FrameOutcome::Accepted(e) => e.volume_l,
+                FrameOutcome::Rejected(_) => f64::NAN,
+            })
+            .collect();
+        for (k, v) in volumes.iter().enumerate() {
+            if k == 3 {
+                assert!(v.is_nan());
+            } else {
+                assert!((v - 10.0 * (k + 1) as f64).abs() < 0.3, "frame {k}: {v}");
+            }
+        }
+        assert!(matches!(
+            one[0][3],
+            FrameOutcome::Rejected(Rejection::LowValidDepth { .. })
+        ));
+        assert!(
+            one[1]
+                .iter()
+                .all(|o| *o == FrameOutcome::Rejected(Rejection::NoReference))
+        );
+    }
+}

@@ -1,0 +1,581 @@
+//! Deceleration flags: `none`, `watch`, `alert`, each with its reason in words.
+//!
+//! # The rule, for the agronomist
+//!
+//! Each week every plot gets a growth rate (g/m²/day, since its previous scan). What matters
+//! for blight is not a slow plot — plots differ in vigour all season — but a plot that *slows
+//! down more than its neighbours do*. So the rule compares each plot's change of growth rate
+//! with the change of the **field's** growth rate: the median rate of the *other* plots
+//! scanned the same weeks, scaled to this plot's size (its dry matter over the field's median
+//! dry matter, at the earlier of the two weeks compared), so a vigorous plot that slows in
+//! proportion with the field stays in step. A whole field that slows (the season turning,
+//! senescence, drought) moves that median too; one plot falling behind does not.
+//!
+//! A plot's **drop** this week is the change of its growth rate since one or two scans ago,
+//! minus the field's (scaled) change over the same scans — whichever of the two spans shows
+//! the larger drop; two scans catch a drop that started mid-way between drives. The drop is
+//! compared with its own uncertainty σ, computed from the frame-to-frame spread of the weekly
+//! values involved (see `growth` for the arithmetic, which includes the covariance of shared
+//! weeks, the noise of the field's median and of the size ratio), as z = drop / σ. Then:
+//!
+//! - **watch** — the drop is more than [`FlagParams::k_sigma`] (2) times its uncertainty and
+//!   at least [`FlagParams::min_drop_g_m2_day`] (1 g/m²/day = 10 kg/ha/day), for the first
+//!   time. Reads: *slowed more than the field; check next week.*
+//! - **alert** — the next scan confirms it: the plot was on watch (or alert) last week and its
+//!   pace is still more than `k_sigma` σ (and the minimum drop) below the pace it had before
+//!   the drop. Reads: *this plot is falling behind its neighbours — possible blight or another
+//!   local stress; go and look.*
+//! - **none** — otherwise. The reason then says whether the plot is in step with the field,
+//!   or slowed *together with* the whole field (field median delta given), which points at
+//!   the season, senescence or drought rather than this plot.
+//!
+//! Once a plot is on watch, its pace before the drop (the earlier of the two scans compared)
+//! is kept as its reference, so a plot that stopped growing stays on alert in the following
+//! weeks instead of looking "steady". The flag clears when its pace relative to the field
+//! comes back within `k_sigma` σ of that reference.
+//!
+//! When fewer than [`FlagParams::min_field_plots`] (3) other plots have a growth rate that
+//! week, there is no field to compare with: the plot's own rate history is used and the flag
+//! is capped at **watch** (its own slowdown could be the season), which the reason says.
+//!
+//! One bad weekly value cannot raise an alert on its own: a value read too low makes one
+//! week's pace low and the next week's high, a value read too high the reverse; an alert needs
+//! the pace to *stay* down for two scans. So a plot is flagged (watch) at the first scan after
+//! a drop and alerted at the second.
+//!
+//! # Failure modes
+//!
+//! Weeks without a growth rate (the first scan, weeks whose frames were all rejected) get
+//! `none` with the reason.
+
+use serde::{Deserialize, Serialize};
+
+use super::growth::{LinComb, rate_combinations};
+use super::weekly::{WeekKey, WeeklyValue, median};
+
+/// √(π/2): the median's standard error relative to the mean's, for normal data.
+const MEDIAN_SE_FACTOR: f64 = 1.253_314_137_315_500_3;
+
+/// Flag rule parameters. The report has no flag rule (its section 5 only says "a
+/// deceleration in new growth could indicate plant stress"); with normal noise a healthy
+/// plot is on watch in ~2–3 % of its weeks and on alert (two confirming scans, correlated
+/// through the shared reference week) in well under 1 %.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FlagParams {
+    /// How many σ a drop must exceed to count (watch, and its confirmation to alert). Default 2.
+    pub k_sigma: f64,
+    /// Smallest drop of the growth rate worth flagging, g/m²/day. Default 1 (10 kg/ha/day,
+    /// a few per cent of a potato crop's peak growth of 15–25 g/m²/day).
+    pub min_drop_g_m2_day: f64,
+    /// Other plots with a growth rate the same week needed for the field comparison.
+    /// Default 3 (a median of fewer is one plot's noise).
+    pub min_field_plots: usize,
+}
+
+impl Default for FlagParams {
+    fn default() -> Self {
+        FlagParams {
+            k_sigma: 2.0,
+            min_drop_g_m2_day: 1.0,
+            min_field_plots: 3,
+        }
+    }
+}
+
+/// The flag levels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Flag {
+    /// Nothing beyond what the uncertainty explains.
+    None,
+    /// Slowed more than expected; look again next week.
+    Watch,
+    /// Falling behind the field; go and look.
+    Alert,
+}
+
+impl Flag {
+    /// `none`, `watch` or `alert`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Flag::None => "none",
+            Flag::Watch => "watch",
+            Flag::Alert => "alert",
+        }
+    }
+}
+
+impl std::fmt::Display for Flag {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The decision for one plot-week.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlagDecision {
+    /// The level.
+    pub flag: Flag,
+    /// Why, in words an agronomist can check.
+    pub reason: String,
+    /// The drop of the (relative) growth rate the decision rests on, g/m²/day (`NaN` if none).
+    pub drop_g_m2_day: f64,
+    /// drop / σ (`NaN` if none).
+    pub z: f64,
+    /// Other plots the field comparison used (0: own history only).
+    pub field_plots: usize,
+}
+
+impl FlagDecision {
+    fn none(reason: impl Into<String>) -> Self {
+        FlagDecision {
+            flag: Flag::None,
+            reason: reason.into(),
+            drop_g_m2_day: f64::NAN,
+            z: f64::NAN,
+            field_plots: 0,
+        }
+    }
+}
+
+/// One plot's growth in one week, as the field comparison needs it.
+#[derive(Debug, Clone, Copy)]
+struct PlotWeek {
+    plot: usize,
+    rate: f64,
+    rate_var: f64,
+    /// Its own delta (`NaN` without one).
+    delta: f64,
+    dm: f64,
+}
+
+/// What the other plots of the field did in one week.
+#[derive(Debug, Clone, Copy)]
+struct FieldMedian {
+    /// Their median growth rate, g/m²/day.
+    rate: f64,
+    /// The variance of that median.
+    rate_var: f64,
+    /// How many.
+    plots: usize,
+    /// Their median dry matter, g/m².
+    dm: f64,
+}
+
+/// The field comparison for one plot and week (`None`: too few other plots).
+#[derive(Debug, Clone, Copy)]
+struct FieldWeek {
+    others: Option<FieldMedian>,
+}
+
+struct PlotSeries<'a> {
+    series: &'a [WeeklyValue],
+    d: Vec<f64>,
+    sigma: Vec<f64>,
+    rates: Vec<Option<LinComb>>,
+}
+
+/// Flag every plot-week of a field. `plots[p]` is plot p's weekly series ordered by time;
+/// the result has the same shape.
+pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<FlagDecision>> {
+    let ps: Vec<PlotSeries> = plots
+        .iter()
+        .map(|s| PlotSeries {
+            series: s,
+            d: s.iter().map(|w| w.dm_g_m2).collect(),
+            sigma: s.iter().map(|w| w.sigma_random_g_m2).collect(),
+            rates: rate_combinations(s),
+        })
+        .collect();
+    let mut by_week: std::collections::BTreeMap<WeekKey, Vec<PlotWeek>> = Default::default();
+    for (p, s) in ps.iter().enumerate() {
+        let mut prev: Option<&LinComb> = None;
+        for (i, r) in s.rates.iter().enumerate() {
+            if let Some(r) = r {
+                let delta = prev.map_or(f64::NAN, |q| r.minus(q).value(&s.d));
+                by_week.entry(s.series[i].week).or_default().push(PlotWeek {
+                    plot: p,
+                    rate: r.value(&s.d),
+                    rate_var: r.variance(&s.sigma),
+                    delta,
+                    dm: s.d[i],
+                });
+                prev = Some(r);
+            } else if s.series[i].has_value() {
+                prev = None;
+            }
+        }
+    }
+    let field = |p: usize, week: WeekKey| -> FieldWeek {
+        let Some(all) = by_week.get(&week) else {
+            return FieldWeek { others: None };
+        };
+        let others: Vec<_> = all.iter().filter(|o| o.plot != p).collect();
+        if others.len() < params.min_field_plots {
+            return FieldWeek { others: None };
+        }
+        let rates: Vec<f64> = others.iter().map(|o| o.rate).collect();
+        let vars: Vec<f64> = others.iter().map(|o| o.rate_var).collect();
+        let dms: Vec<f64> = others.iter().map(|o| o.dm).collect();
+        let n = others.len() as f64;
+        FieldWeek {
+            others: Some(FieldMedian {
+                rate: median(&rates),
+                rate_var: MEDIAN_SE_FACTOR.powi(2) * median(&vars) / n,
+                plots: others.len(),
+                dm: median(&dms),
+            }),
+        }
+    };
+    let field_delta = |week: WeekKey| -> f64 {
+        let ds: Vec<f64> = by_week
+            .get(&week)
+            .map(|all| {
+                all.iter()
+                    .map(|o| o.delta)
+                    .filter(|d| d.is_finite())
+                    .collect()
+            })
+            .unwrap_or_default();
+        if ds.is_empty() { f64::NAN } else { median(&ds) }
+    };
+
+    ps.iter()
+        .enumerate()
+        .map(|(p, s)| flag_plot(p, s, &field, &field_delta, params))
+        .collect()
+}
+
+fn flag_plot(
+    p: usize,
+    s: &PlotSeries,
+    field: &dyn Fn(usize, WeekKey) -> FieldWeek,
+    field_delta: &dyn Fn(WeekKey) -> f64,
+    params: &FlagParams,
+) -> Vec<FlagDecision> {
+    let mut out = Vec::with_capacity(s.series.len());
+    // Weeks with a rate so far, and the locked reference week of an ongoing episode.
+    let mut rated: Vec<usize> = Vec::new();
+    let mut episode: Option<usize> = None;
+    let mut prev_flag = Flag::None;
+    for (i, w) in s.series.iter().enumerate() {
+        let Some(rate_i) = &s.rates[i] else {
+            out.push(FlagDecision::none(if w.has_value() {
+                "first scan with a value: no growth rate yet"
+            } else {
+                "no accepted frame this week"
+            }));
+            continue;
+        };
+        let refs: Vec<usize> = match episode {
+            Some(r) => vec![r],
+            None => rated.iter().rev().take(2).copied().collect(),
+        };
+        rated.push(i);
+        if refs.is_empty() {
+            out.push(FlagDecision::none(
+                "second scan: growth rate, but no change yet",
+            ));
+            continue;
+        }
+        let fw_i = field(p, w.week);
+        // The most negative drop over the candidate reference weeks.
+        let mut best: Option<(f64, f64, usize, usize)> = None; // (z, drop, ref, n_field)
+        for &r in &refs {
+            let Some(rate_r) = &s.rates[r] else { continue };
+            let fw_r = field(p, s.series[r].week);
+            let comb = rate_i.minus(rate_r);
+            let mut drop = comb.value(&s.d);
+            let mut var = comb.variance(&s.sigma);
+            let mut n_field = 0;
+            if let (Some(fi), Some(fr)) = (fw_i.others, fw_r.others) {
+                // The plot's size relative to the field at week r, and its noise.
+                let (size, size_sigma) = if fr.dm > 0.0 && s.d[r] > 0.0 {
+                    let k = s.d[r] / fr.dm;
+                    (k, k * s.sigma[r] / s.d[r])
+                } else {
+                    (1.0, 0.0)
+                };
+                let field_change = fi.rate - fr.rate;
+                drop -= size * field_change;
+                var +=
+                    size * size * (fi.rate_var + fr.rate_var) + (size_sigma * field_change).powi(2);
+                n_field = fi.plots.min(fr.plots);
+            }
+            let z = if var > 0.0 {
+                drop / var.sqrt()
+            } else {
+                f64::NAN
+            };
+            if z.is_finite() && best.is_none_or(|b| z < b.0) {
+                best = Some((z, drop, r, n_field));
+            }
+        }
+        let Some((z, drop, r, n_field)) = best else {
+            out.push(FlagDecision::none("no uncertainty for this week's change"));
+            continue;
+        };
+        let significant = |k: f64| z <= -k && drop <= -params.min_drop_g_m2_day;
+        let week_r = s.series[r].week;
+        let sigma = drop / z;
+        let mut flag = if significant(params.k_sigma) {
+            if prev_flag >= Flag::Watch {
+                Flag::Alert
+            } else {
+                Flag::Watch
+            }
+        } else {
+            Flag::None
+        };
+        let reason = if n_field > 0 {
+            match flag {
+                Flag::Alert if prev_flag >= Flag::Watch => format!(
+                    "still falling behind the field: pace {:.1} ± {:.1} g/m²/day below its pace \
+                     relative to the other {n_field} plots in {week_r} ({z:.1}σ) — possible \
+                     blight or local stress",
+                    -drop, sigma
+                ),
+                Flag::Alert => format!(
+                    "fell behind the field: growth slowed {:.1} ± {:.1} g/m²/day more than the \
+                     other {n_field} plots since {week_r} ({z:.1}σ) — possible blight or local \
+                     stress",
+                    -drop, sigma
+                ),
+                Flag::Watch => format!(
+                    "slowed {:.1} ± {:.1} g/m²/day more than the other {n_field} plots since \
+                     {week_r} ({z:.1}σ) — check next week",
+                    -drop, sigma
+                ),
+                Flag::None => {
+                    let own = rate_i.minus(s.rates[r].as_ref().unwrap_or(rate_i));
+                    let own_drop = own.value(&s.d);
+                    let own_z = own_drop / own.variance(&s.sigma).sqrt();
+                    let fd = field_delta(w.week);
+                    if own_z <= -params.k_sigma && fd < 0.0 {
+                        format!(
+                            "slowed {:.1} g/m²/day since {week_r}, with the whole field (median \
+                             change {fd:.1} g/m²/day): season, senescence or drought, not this \
+                             plot alone",
+                            -own_drop
+                        )
+                    } else {
+                        format!(
+                            "in step with the field: pace relative to the other {n_field} plots \
+                             changed {drop:+.1} ± {sigma:.1} g/m²/day since {week_r}"
+                        )
+                    }
+                }
+            }
+        } else {
+            // Own history only: its own slowdown could be the season, so at most watch.
+            if flag == Flag::Alert {
+                flag = Flag::Watch;
+            }
+            match flag {
+                Flag::None => format!(
+                    "growth rate changed {drop:+.1} ± {sigma:.1} g/m²/day since {week_r} (own \
+                     history only: fewer than {} other plots scanned this week)",
+                    params.min_field_plots
+                ),
+                _ => format!(
+                    "growth slowed {:.1} ± {:.1} g/m²/day since {week_r} ({z:.1}σ); own history \
+                     only (fewer than {} other plots scanned this week), so it may be the season \
+                     — check next week",
+                    -drop, sigma, params.min_field_plots
+                ),
+            }
+        };
+        // An episode keeps the earliest compared week as the pace before the drop (a week
+        // read too high must not become the baseline of the next week's confirmation).
+        episode = match flag {
+            Flag::None => None,
+            _ => episode.or(refs.last().copied()),
+        };
+        prev_flag = flag;
+        out.push(FlagDecision {
+            flag,
+            reason,
+            drop_g_m2_day: drop,
+            z,
+            field_plots: n_field,
+        });
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chrono::NaiveDate;
+
+    /// A plot scanned weekly, dm given per week, σ fixed.
+    fn plot(id: &str, dm: &[f64], sigma: f64) -> Vec<WeeklyValue> {
+        dm.iter()
+            .enumerate()
+            .map(|(i, &d)| WeeklyValue {
+                plot_id: id.into(),
+                week: WeekKey {
+                    year: 2026,
+                    week: 22 + i as u32,
+                },
+                date: NaiveDate::from_ymd_opt(2026, 6, 1).unwrap()
+                    + chrono::Duration::days(7 * i as i64),
+                t_days: 7.0 * i as f64,
+                frames_used: 2,
+                frames_rejected: 0,
+                dm_g_m2: d,
+                sigma_random_g_m2: sigma,
+                spread_g_m2: sigma,
+                low_g_m2: d - 2.0 * sigma,
+                high_g_m2: d + 2.0 * sigma,
+                net_area_m2: 6.0,
+            })
+            .collect()
+    }
+
+    /// Cumulative dry matter from weekly rates (g/m²/day), scaled by `vigour`.
+    fn from_rates(rates: &[f64], vigour: f64) -> Vec<f64> {
+        let mut d = vec![5.0];
+        for r in rates {
+            let last = *d.last().unwrap();
+            d.push(last + 7.0 * r * vigour);
+        }
+        d
+    }
+
+    const HEALTHY: [f64; 9] = [2.0, 6.0, 12.0, 18.0, 20.0, 20.0, 16.0, 8.0, 2.0];
+
+    fn flags(plots: &[Vec<WeeklyValue>]) -> Vec<Vec<FlagDecision>> {
+        let refs: Vec<&[WeeklyValue]> = plots.iter().map(|p| p.as_slice()).collect();
+        flag_field(&refs, &FlagParams::default())
+    }
+
+    #[test]
+    fn healthy_field_with_senescence_raises_nothing() {
+        // Five plots of different vigour; the field's senescence (weeks 7–9) slows all of
+        // them alike.
+        let plots: Vec<_> = [0.8, 0.9, 1.0, 1.1, 1.2]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| plot(&format!("P{k}"), &from_rates(&HEALTHY, v), 5.0))
+            .collect();
+        let f = flags(&plots);
+        for (p, fp) in f.iter().enumerate() {
+            for (i, d) in fp.iter().enumerate() {
+                assert_eq!(d.flag, Flag::None, "plot {p} week {i}: {}", d.reason);
+            }
+        }
+        // The senescence weeks say that the field slowed, in words.
+        let late = &f[2][8].reason;
+        assert!(late.contains("whole field"), "{late}");
+        assert!(f[2][0].reason.contains("first scan"));
+        assert!(f[2][1].reason.contains("second scan"));
+    }
+
+    #[test]
+    fn blighted_plot_is_watched_then_alerted_and_stays_alerted() {
+        // Blight from week 4: growth stops.
+        let mut rates = HEALTHY;
+        for r in rates.iter_mut().skip(4) {
+            *r = 0.0;
+        }
+        let mut plots: Vec<_> = [0.9, 1.0, 1.1, 1.05]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| plot(&format!("P{k}"), &from_rates(&HEALTHY, v), 8.0))
+            .collect();
+        plots.push(plot("B", &from_rates(&rates, 1.0), 8.0));
+        let f = flags(&plots);
+        let b = &f[4];
+        // Index 5 is the first week whose rate covers the blighted interval (rates[4]).
+        for (i, d) in b.iter().enumerate().take(5) {
+            assert_eq!(d.flag, Flag::None, "week {i} before onset: {}", d.reason);
+        }
+        assert!(b[5].flag >= Flag::Watch, "{:?}", b[5]);
+        assert_eq!(b[6].flag, Flag::Alert, "{:?}", b[6]);
+        assert!(b[6].reason.contains("blight"), "{}", b[6].reason);
+        // Stays on alert while it does not grow and the field still does.
+        assert_eq!(b[7].flag, Flag::Alert, "{:?}", b[7]);
+        for (p, fp) in f.iter().take(4).enumerate() {
+            assert!(fp.iter().all(|d| d.flag == Flag::None), "healthy plot {p}");
+        }
+    }
+
+    #[test]
+    fn one_bad_week_does_not_raise_an_alert() {
+        let mut plots: Vec<_> = [0.9, 1.0, 1.1, 1.05]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| plot(&format!("P{k}"), &from_rates(&HEALTHY, v), 8.0))
+            .collect();
+        let mut d = from_rates(&HEALTHY, 1.0);
+        d[5] -= 120.0; // one week read far too low (e.g. a poorly aligned drive)
+        plots.push(plot("X", &d, 8.0));
+        let f = flags(&plots);
+        assert!(f[4].iter().all(|d| d.flag != Flag::Alert), "{:?}", f[4]);
+        assert_eq!(f[4][5].flag, Flag::Watch);
+        assert_eq!(f[4][6].flag, Flag::None, "{}", f[4][6].reason);
+    }
+
+    #[test]
+    fn one_week_read_too_high_does_not_raise_an_alert() {
+        let mut plots: Vec<_> = [0.9, 1.0, 1.1, 1.05]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| plot(&format!("P{k}"), &from_rates(&HEALTHY, v), 8.0))
+            .collect();
+        let mut d = from_rates(&HEALTHY, 1.0);
+        d[5] += 120.0;
+        plots.push(plot("X", &d, 8.0));
+        let f = flags(&plots);
+        assert_eq!(f[4][5].flag, Flag::None, "{}", f[4][5].reason);
+        assert_eq!(f[4][6].flag, Flag::Watch, "{}", f[4][6].reason);
+        assert_eq!(f[4][7].flag, Flag::None, "{}", f[4][7].reason);
+    }
+
+    #[test]
+    fn small_drops_within_noise_stay_none() {
+        // The same blight, but noise so large the drop is within 2σ: no flag.
+        let mut rates = HEALTHY;
+        rates[4] = 15.0;
+        let mut plots: Vec<_> = (0..4)
+            .map(|k| plot(&format!("P{k}"), &from_rates(&HEALTHY, 1.0), 60.0))
+            .collect();
+        plots.push(plot("B", &from_rates(&rates, 1.0), 60.0));
+        let f = flags(&plots);
+        assert!(f[4].iter().all(|d| d.flag == Flag::None));
+        assert!(f[4][5].z > -2.0 && f[4][5].z < 0.0, "{}", f[4][5].z);
+    }
+
+    #[test]
+    fn without_a_field_the_flag_is_capped_at_watch() {
+        let mut rates = HEALTHY;
+        for r in rates.iter_mut().skip(4) {
+            *r = 0.0;
+        }
+        let plots = vec![
+            plot("A", &from_rates(&HEALTHY, 1.0), 3.0),
+            plot("B", &from_rates(&rates, 1.0), 3.0),
+        ];
+        let f = flags(&plots);
+        assert_eq!(f[1][5].flag, Flag::Watch);
+        assert!(f[1][5].reason.contains("own history"), "{}", f[1][5].reason);
+        assert_eq!(f[1][5].field_plots, 0);
+        assert!(f.iter().flatten().all(|d| d.flag != Flag::Alert));
+    }
+
+    #[test]
+    fn minimum_drop_guards_against_trivial_significance() {
+        // Almost no noise: a 0.5 g/m²/day wobble is "significant" but agronomically nothing.
+        let mut rates = HEALTHY;
+        rates[4] -= 0.5;
+        let mut plots: Vec<_> = (0..4)
+            .map(|k| plot(&format!("P{k}"), &from_rates(&HEALTHY, 1.0), 0.01))
+            .collect();
+        plots.push(plot("B", &from_rates(&rates, 1.0), 0.01));
+        let f = flags(&plots);
+        assert!(f[4][5].z < -10.0);
+        assert!(f[4].iter().all(|d| d.flag == Flag::None));
+    }
+}

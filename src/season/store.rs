@@ -1,0 +1,362 @@
+//! Season estimates in the archive: the `season_estimate` table of `schema/0003_season.sql`.
+//!
+//! Rows are only ever inserted. The key (frame, reference, parameter fingerprint,
+//! calibration version) makes a second `haulm estimate` a no-op and a new calibration
+//! version a full recompute, while the old rows stay.
+//!
+//! # Failure modes
+//!
+//! SQLite errors come back as [`crate::Error::Sqlite`]; a row whose outcome JSON cannot be
+//! read back (a newer haulm wrote it) is an [`crate::Error::Other`] naming the row.
+
+use std::collections::HashSet;
+
+use rusqlite::{Connection, params};
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use super::estimate::{FrameOutcome, SampledArea};
+use super::weekly::FrameValue;
+
+/// The migration this module owns (appended to the archive's ordered list).
+pub const MIGRATION: &str = include_str!("../../schema/0003_season.sql");
+
+/// What produced a batch of estimates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Provenance {
+    /// SHA-256 (first 16 hex digits) of `params_json`.
+    pub params_fingerprint: String,
+    /// Pipeline and season parameters, JSON.
+    pub params_json: String,
+    /// The calibration version.
+    pub calibration_version: String,
+    /// `crate::VERSION`.
+    pub haulm_version: String,
+}
+
+impl Provenance {
+    /// Provenance for these parameters (any serialisable set: the pipeline's and the
+    /// season's together) and calibration version.
+    ///
+    /// # Errors
+    /// When the parameters do not serialise (cannot happen for plain structs).
+    pub fn new(params: &impl Serialize, calibration_version: &str) -> crate::Result<Self> {
+        let params_json = serde_json::to_string(params)
+            .map_err(|e| crate::Error::Other(format!("parameters: {e}")))?;
+        Ok(Provenance {
+            params_fingerprint: fingerprint(&params_json),
+            params_json,
+            calibration_version: calibration_version.to_string(),
+            haulm_version: crate::VERSION.to_string(),
+        })
+    }
+}
+
+/// The first 16 hex digits of SHA-256.
+pub fn fingerprint(text: &str) -> String {
+    let digest = Sha256::digest(text.as_bytes());
+    digest.iter().take(8).map(|b| format!("{b:02x}")).collect()
+}
+
+/// One estimate to store.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateRecord {
+    /// The frame.
+    pub frame_id: i64,
+    /// The plot's reference at the time (None: it had none).
+    pub reference_frame_id: Option<i64>,
+    /// The plot.
+    pub plot_id: String,
+    /// The frame's stamp, ns.
+    pub stamp_ns: i64,
+    /// What became of it.
+    pub outcome: FrameOutcome,
+}
+
+/// Insert a batch in one transaction; rows whose key exists are left alone. Returns the
+/// rows inserted.
+///
+/// # Errors
+/// SQLite errors.
+pub fn insert(
+    conn: &Connection,
+    prov: &Provenance,
+    rows: &[EstimateRecord],
+) -> crate::Result<usize> {
+    let tx = conn.unchecked_transaction()?;
+    let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true);
+    let mut n = 0;
+    {
+        let mut stmt = tx.prepare_cached(
+            "INSERT OR IGNORE INTO season_estimate (frame_id, reference_frame_id, plot_id, \
+             stamp_ns, params_fingerprint, params_json, calibration_version, haulm_version, \
+             created_at, status, reason, volume_l, observed_area_m2, net_area_m2, dm_g, \
+             dm_low_g, dm_high_g, extrapolated, alignment, alignment_note, icp_fitness, \
+             icp_rmse_m, icp_points, icp_converged, icp_correction_m, outcome_json) VALUES \
+             (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, \
+             ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26)",
+        )?;
+        for r in rows {
+            let json = serde_json::to_string(&r.outcome)
+                .map_err(|e| crate::Error::Other(format!("frame {}: {e}", r.frame_id)))?;
+            let finite = |v: f64| v.is_finite().then_some(v);
+            n += match &r.outcome {
+                FrameOutcome::Accepted(e) => {
+                    let icp = e.alignment.icp;
+                    stmt.execute(params![
+                        r.frame_id,
+                        r.reference_frame_id,
+                        r.plot_id,
+                        r.stamp_ns,
+                        prov.params_fingerprint,
+                        prov.params_json,
+                        prov.calibration_version,
+                        prov.haulm_version,
+                        now,
+                        "accepted",
+                        e.alignment.note,
+                        finite(e.volume_l),
+                        finite(e.observed_area_m2),
+                        finite(e.net_area_m2),
+                        finite(e.dm_g),
+                        finite(e.dm_low_g),
+                        finite(e.dm_high_g),
+                        e.extrapolated,
+                        e.alignment.method,
+                        e.alignment.note,
+                        icp.map(|q| q.fitness).and_then(finite),
+                        icp.map(|q| q.inlier_rmse_m).and_then(finite),
+                        icp.map(|q| q.points_used as i64),
+                        icp.map(|q| q.converged),
+                        finite(e.alignment.correction_m),
+                        json,
+                    ])?
+                }
+                FrameOutcome::Rejected(why) => stmt.execute(params![
+                    r.frame_id,
+                    r.reference_frame_id,
+                    r.plot_id,
+                    r.stamp_ns,
+                    prov.params_fingerprint,
+                    prov.params_json,
+                    prov.calibration_version,
+                    prov.haulm_version,
+                    now,
+                    "rejected",
+                    why.reason(),
+                    None::<f64>,
+                    None::<f64>,
+                    None::<f64>,
+                    None::<f64>,
+                    None::<f64>,
+                    None::<f64>,
+                    None::<bool>,
+                    None::<String>,
+                    None::<String>,
+                    None::<f64>,
+                    None::<f64>,
+                    None::<i64>,
+                    None::<bool>,
+                    None::<f64>,
+                    json,
+                ])?,
+            };
+        }
+    }
+    tx.commit()?;
+    Ok(n)
+}
+
+/// The (frame, reference) pairs already estimated under this provenance.
+///
+/// # Errors
+/// SQLite errors.
+pub fn done(conn: &Connection, prov: &Provenance) -> crate::Result<HashSet<(i64, Option<i64>)>> {
+    let mut stmt = conn.prepare_cached(
+        "SELECT frame_id, reference_frame_id FROM season_estimate \
+         WHERE params_fingerprint = ?1 AND calibration_version = ?2",
+    )?;
+    let rows = stmt.query_map(
+        params![prov.params_fingerprint, prov.calibration_version],
+        |r| Ok((r.get::<_, i64>(0)?, r.get::<_, Option<i64>>(1)?)),
+    )?;
+    Ok(rows.collect::<Result<_, _>>()?)
+}
+
+/// The season's frame values under one provenance: for each frame its latest row (a newer
+/// reference supersedes an older one), ordered by plot and stamp. Net areas are recomputed
+/// by the caller's `net_area` (sampled footprints may have arrived since).
+///
+/// # Errors
+/// SQLite errors.
+pub fn frame_values(
+    conn: &Connection,
+    params_fingerprint: &str,
+    calibration_version: &str,
+) -> crate::Result<Vec<FrameValue>> {
+    let mut stmt = conn.prepare_cached(
+        "SELECT plot_id, stamp_ns, status, dm_g, dm_low_g, dm_high_g, net_area_m2 \
+         FROM season_estimate s WHERE params_fingerprint = ?1 AND calibration_version = ?2 \
+         AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
+                   AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
+         ORDER BY plot_id, stamp_ns, frame_id",
+    )?;
+    let rows = stmt.query_map(params![params_fingerprint, calibration_version], |r| {
+        let accepted = r.get::<_, String>(2)? == "accepted";
+        let area = r.get::<_, Option<f64>>(6)?.unwrap_or(f64::NAN);
+        let per_m2 = |v: Option<f64>| v.map_or(f64::NAN, |g| g / area);
+        Ok(FrameValue {
+            plot_id: r.get(0)?,
+            stamp_ns: r.get(1)?,
+            accepted,
+            dm_g_m2: per_m2(r.get(3)?),
+            low_g_m2: per_m2(r.get(4)?),
+            high_g_m2: per_m2(r.get(5)?),
+            net_area_m2: area,
+        })
+    })?;
+    Ok(rows.collect::<Result<_, _>>()?)
+}
+
+/// The most recent provenance used for estimates with this calibration version, if any
+/// (what `haulm season` shows by default).
+///
+/// # Errors
+/// SQLite errors.
+pub fn latest_fingerprint(
+    conn: &Connection,
+    calibration_version: Option<&str>,
+) -> crate::Result<Option<(String, String)>> {
+    let mut stmt = conn.prepare_cached(
+        "SELECT params_fingerprint, calibration_version FROM season_estimate \
+         WHERE ?1 IS NULL OR calibration_version = ?1 ORDER BY id DESC LIMIT 1",
+    )?;
+    let mut rows = stmt.query(params![calibration_version])?;
+    Ok(match rows.next()? {
+        Some(r) => Some((r.get(0)?, r.get(1)?)),
+        None => None,
+    })
+}
+
+/// Net-area bookkeeping shared with `estimate`: re-exported for callers of the store.
+pub fn net_area_m2(polygon_en: &[[f64; 2]], sampled: &[SampledArea], stamp_ns: i64) -> f64 {
+    super::estimate::net_area_m2(polygon_en, sampled, stamp_ns)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::season::estimate::{AlignmentQa, FrameEstimate, IcpQa, Rejection};
+
+    fn db() -> Connection {
+        let c = Connection::open_in_memory().unwrap();
+        c.execute_batch(MIGRATION).unwrap();
+        c
+    }
+
+    fn accepted(dm_g: f64) -> FrameOutcome {
+        FrameOutcome::Accepted(FrameEstimate {
+            volume_l: 2.0,
+            observed_area_m2: 3.0,
+            net_area_m2: 6.0,
+            dm_g,
+            dm_low_g: dm_g - 60.0,
+            dm_high_g: dm_g + 60.0,
+            extrapolated: false,
+            alignment: AlignmentQa {
+                method: "icp".into(),
+                note: String::new(),
+                icp: Some(IcpQa {
+                    fitness: 0.9,
+                    inlier_rmse_m: 0.004,
+                    points_used: 1200,
+                    converged: true,
+                }),
+                correction_m: 0.03,
+            },
+        })
+    }
+
+    fn rec(
+        frame_id: i64,
+        reference: Option<i64>,
+        stamp_ns: i64,
+        outcome: FrameOutcome,
+    ) -> EstimateRecord {
+        EstimateRecord {
+            frame_id,
+            reference_frame_id: reference,
+            plot_id: "P1".into(),
+            stamp_ns,
+            outcome,
+        }
+    }
+
+    #[test]
+    fn insert_is_idempotent_and_calibration_versions_coexist() {
+        let c = db();
+        let p1 = Provenance::new(&("params", 1), "cal-1").unwrap();
+        let rows = vec![
+            rec(1, Some(9), 100, accepted(600.0)),
+            rec(2, None, 200, FrameOutcome::Rejected(Rejection::NoReference)),
+        ];
+        assert_eq!(insert(&c, &p1, &rows).unwrap(), 2);
+        assert_eq!(
+            insert(&c, &p1, &rows).unwrap(),
+            0,
+            "second run does nothing"
+        );
+        let done = done(&c, &p1).unwrap();
+        assert!(done.contains(&(1, Some(9))) && done.contains(&(2, None)));
+        let p2 = Provenance::new(&("params", 1), "cal-2").unwrap();
+        assert_eq!(p1.params_fingerprint, p2.params_fingerprint);
+        assert!(super::done(&c, &p2).unwrap().is_empty());
+        assert_eq!(insert(&c, &p2, &rows[..1]).unwrap(), 1);
+        let total: i64 = c
+            .query_row("SELECT count(*) FROM season_estimate", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(total, 3, "old estimates stay");
+        let reason: String = c
+            .query_row(
+                "SELECT reason FROM season_estimate WHERE frame_id = 2",
+                [],
+                |r| r.get(0),
+            )
+            .unwrap();
+        assert!(reason.contains("no bare-soil reference"), "{reason}");
+    }
+
+    #[test]
+    fn frame_values_take_the_latest_row_per_frame() {
+        let c = db();
+        let p = Provenance::new(&"x", "cal-1").unwrap();
+        insert(
+            &c,
+            &p,
+            &[rec(
+                1,
+                None,
+                100,
+                FrameOutcome::Rejected(Rejection::NoReference),
+            )],
+        )
+        .unwrap();
+        insert(&c, &p, &[rec(1, Some(5), 100, accepted(600.0))]).unwrap();
+        let v = frame_values(&c, &p.params_fingerprint, "cal-1").unwrap();
+        assert_eq!(v.len(), 1);
+        assert!(v[0].accepted);
+        assert!((v[0].dm_g_m2 - 100.0).abs() < 1e-12);
+        assert!((v[0].low_g_m2 - 90.0).abs() < 1e-12);
+        assert_eq!(
+            latest_fingerprint(&c, None).unwrap(),
+            Some((p.params_fingerprint.clone(), "cal-1".into()))
+        );
+        assert_eq!(latest_fingerprint(&c, Some("cal-9")).unwrap(), None);
+    }
+
+    #[test]
+    fn fingerprint_is_stable_and_short() {
+        assert_eq!(fingerprint("abc"), "ba7816bf8f01cfea");
+        assert_ne!(fingerprint("abc"), fingerprint("abd"));
+    }
+}
