@@ -20,11 +20,16 @@
 //!    frame, where the change cloud lives; columns outside it, or inside a footprint sampled
 //!    on or before the frame's date, are dropped.
 //! 4. **Volume** (section 3.4, sum of columns): V = Σ δ²·Δz over the segmented columns in the
-//!    plot; the observed area is the number of linked columns in the plot × δ². Too little of
-//!    the plot in view ([`EstimateParams::min_plot_coverage`]) rejects the frame.
-//! 5. **Dry matter**: the observed volume density (L/m²) scaled to the plot's net area, with
-//!    the plants that area holds (report section 2: 0.75 m × 0.33 m), goes through the current
-//!    calibration, which gives g per plot and its interval; per m² divides by the net area.
+//!    plot — the same quantity, computed the same way, as the calibration's sample volumes, so
+//!    the calibration applies to it as fitted. At 1.7 m a pixel covers about one 3 mm cell:
+//!    bare soil fills only ~70 % of the grid (Eq. 7–9 rounding leaves gaps), canopy nearer the
+//!    camera fills more, so the number of linked columns is *not* an area. The *observed
+//!    area* is geometric instead: the 5 cm cells holding at least one linked column in the
+//!    plot. V scaled by net area / observed area is the plot's volume. Too little of the plot
+//!    in view ([`EstimateParams::min_plot_coverage`]) rejects the frame.
+//! 5. **Dry matter**: the volume density scaled to the plot's net area, with the plants that
+//!    area holds (report section 2: 0.75 m × 0.33 m), goes through the current calibration,
+//!    which gives g per plot and its interval; per m² divides by the net area.
 //!
 //! # Frames and units
 //!
@@ -76,6 +81,9 @@ pub struct EstimateParams {
     pub mount_yaw_rad: f64,
     /// Plants per m²: the report's section 2 spacing, 0.75 m rows × 0.33 m, = 4.04.
     pub plants_per_m2: f64,
+    /// Cell of the observed-area occupancy grid, metres. Default 0.05 (well above the 3 mm
+    /// grid's gaps, well below a plot's size).
+    pub coverage_cell_m: f64,
 }
 
 impl Default for EstimateParams {
@@ -90,6 +98,7 @@ impl Default for EstimateParams {
             min_plot_coverage: 0.15,
             mount_yaw_rad: 0.0,
             plants_per_m2: 1.0 / (0.75 * 0.33),
+            coverage_cell_m: 0.05,
         }
     }
 }
@@ -129,6 +138,11 @@ pub enum Rejection {
         /// Its message.
         message: String,
     },
+    /// The calibration could not convert the volume.
+    Calibration {
+        /// Its message.
+        message: String,
+    },
     /// The frame could not be loaded from its bag.
     Unreadable {
         /// The message.
@@ -156,6 +170,7 @@ impl Rejection {
                 100.0 * min
             ),
             Rejection::Pipeline { message } => format!("pipeline: {message}"),
+            Rejection::Calibration { message } => format!("calibration: {message}"),
             Rejection::Unreadable { message } => format!("cannot read the frame: {message}"),
         }
     }
@@ -234,7 +249,10 @@ pub trait DryMatterModel: Sync {
     /// The version recorded with each estimate.
     fn version(&self) -> String;
     /// Dry matter of `plants` plants whose summed columns volume is `volume_l` litres.
-    fn predict(&self, volume_l: f64, plants: f64) -> DmPrediction;
+    ///
+    /// # Errors
+    /// When the calibration cannot be applied (e.g. a non-finite volume).
+    fn predict(&self, volume_l: f64, plants: f64) -> crate::Result<DmPrediction>;
 }
 
 /// An area sampled destructively: masked from the given date on.
@@ -290,8 +308,12 @@ pub struct AlignmentQa {
 /// An accepted frame estimate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameEstimate {
-    /// Plant volume in the observed part of the plot, litres.
+    /// Plant volume summed over the linked columns in the plot (Σ δ²·Δz), litres.
     pub volume_l: f64,
+    /// Linked columns in the plot × δ², m² (what `volume_l` was summed over).
+    pub linked_area_m2: f64,
+    /// Volume scaled to the plot's net area, litres (what the calibration converted).
+    pub plot_volume_l: f64,
     /// Observed (linked, in-plot) area, m².
     pub observed_area_m2: f64,
     /// Net plot area at this date, m².
@@ -523,6 +545,8 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     let b = bounds(&poly);
     let cell2 = columns.cell_m * columns.cell_m;
     let (mut linked, mut volume_m3) = (0usize, 0.0f64);
+    let cc = params.coverage_cell_m;
+    let mut occupied: std::collections::HashSet<(i64, i64)> = Default::default();
     for ((&[x, y], &dz), &plant) in columns.xy.iter().zip(&columns.dz).zip(&columns.plant) {
         if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !contains(&poly, x, y) {
             continue;
@@ -531,12 +555,14 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
             continue;
         }
         linked += 1;
+        occupied.insert(((x / cc).floor() as i64, (y / cc).floor() as i64));
         if plant && dz.is_finite() {
             // Section 3.4: v_col = δ²·Δz, summed over the segmented columns.
             volume_m3 += cell2 * dz;
         }
     }
-    let observed = linked as f64 * cell2;
+    let observed = occupied.len() as f64 * cc * cc;
+    let linked_area = linked as f64 * cell2;
     let coverage = if net_area > 0.0 {
         observed / net_area
     } else {
@@ -550,9 +576,15 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     }
     let volume_l = 1e3 * volume_m3;
     let plot_volume_l = volume_l / observed * net_area;
-    let p = model.predict(plot_volume_l, params.plants_per_m2 * net_area);
+    let p = model
+        .predict(plot_volume_l, params.plants_per_m2 * net_area)
+        .map_err(|e| Rejection::Calibration {
+            message: e.to_string(),
+        })?;
     Ok(FrameEstimate {
         volume_l,
+        linked_area_m2: linked_area,
+        plot_volume_l,
         observed_area_m2: observed,
         net_area_m2: net_area,
         dm_g: p.dm_g,
@@ -735,14 +767,14 @@ mod tests {
         fn version(&self) -> String {
             "test-1".into()
         }
-        fn predict(&self, volume_l: f64, plants: f64) -> DmPrediction {
+        fn predict(&self, volume_l: f64, plants: f64) -> crate::Result<DmPrediction> {
             let dm = 40.0 * volume_l + plants;
-            DmPrediction {
+            Ok(DmPrediction {
                 dm_g: dm,
                 low_g: 0.9 * dm,
                 high_g: 1.1 * dm,
                 extrapolated: false,
-            }
+            })
         }
     }
 
@@ -889,7 +921,11 @@ mod tests {
             "{}",
             e.observed_area_m2
         );
+        // On the gap-free 1 cm grid the linked area is the geometric area (less the partial
+        // 5 cm cells along the scan's slanted view edge).
+        assert!((e.linked_area_m2 - e.observed_area_m2).abs() < 0.06);
         let plot_l = e.volume_l / e.observed_area_m2 * 2.8;
+        assert!((e.plot_volume_l - plot_l).abs() < 1e-9);
         let want = 40.0 * plot_l + 2.8 / (0.75 * 0.33);
         assert!((e.dm_g - want).abs() < 1e-6);
         assert!((e.dm_low_g - 0.9 * want).abs() < 1e-6);

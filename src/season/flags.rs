@@ -579,3 +579,114 @@ mod tests {
         assert!(f[4].iter().all(|d| d.flag == Flag::None));
     }
 }
+
+#[cfg(test)]
+mod monte_carlo {
+    use super::*;
+    use chrono::NaiveDate;
+
+    /// Seeded SplitMix64 → standard normal (Box–Muller).
+    pub(crate) struct Rng(u64);
+    impl Rng {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn normal(&mut self) -> f64 {
+            let (u1, u2) = (self.uniform().max(1e-300), self.uniform());
+            (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        }
+    }
+
+    /// Weekly rates of a healthy crop (g/m²/day): emergence, canopy closure, senescence
+    /// from index 7.
+    const HEALTHY: [f64; 10] = [1.0, 4.0, 9.0, 15.0, 19.0, 20.0, 19.0, 14.0, 7.0, 2.0];
+    const SENESCENCE: usize = 8; // first series index whose rate is in senescence
+
+    fn season(rng: &mut Rng, rates: &[f64], vigour: f64, rel: f64, id: &str) -> Vec<WeeklyValue> {
+        let mut truth = 3.0;
+        let mut out = Vec::new();
+        for i in 0..=rates.len() {
+            if i > 0 {
+                truth += 7.0 * rates[i - 1] * vigour;
+            }
+            let sigma = rel * truth;
+            let d = truth + sigma * rng.normal();
+            out.push(WeeklyValue {
+                plot_id: id.into(),
+                week: WeekKey {
+                    year: 2026,
+                    week: 20 + i as u32,
+                },
+                date: NaiveDate::from_ymd_opt(2026, 5, 11).unwrap(),
+                t_days: 7.0 * i as f64,
+                frames_used: 2,
+                frames_rejected: 0,
+                dm_g_m2: d,
+                sigma_random_g_m2: sigma,
+                spread_g_m2: sigma,
+                low_g_m2: d - 2.0 * sigma,
+                high_g_m2: d + 2.0 * sigma,
+                net_area_m2: 6.0,
+            });
+        }
+        out
+    }
+
+    /// Over 400 simulated fields (5 healthy plots of random vigour, one blighted at a
+    /// random week) with 5 % weekly noise: false alerts on healthy plots before senescence
+    /// stay under 1 % of plot-weeks, and the blight is flagged within two scans of onset in
+    /// at least 90 % of fields.
+    #[test]
+    fn false_alerts_are_rare_and_blight_is_caught_within_two_scans() {
+        let mut rng = Rng(42);
+        let (mut healthy_weeks, mut false_alerts, mut false_watch) = (0usize, 0usize, 0usize);
+        let (mut fields, mut caught, mut alerted) = (0usize, 0usize, 0usize);
+        for _ in 0..400 {
+            let onset = 3 + (rng.uniform() * 4.0) as usize; // rates index 3..6
+            let mut blight = HEALTHY;
+            for r in blight.iter_mut().skip(onset) {
+                *r = 0.0;
+            }
+            let mut plots: Vec<Vec<WeeklyValue>> = (0..5)
+                .map(|k| {
+                    let v = 0.8 + 0.4 * rng.uniform();
+                    season(&mut rng, &HEALTHY, v, 0.05, &format!("H{k}"))
+                })
+                .collect();
+            plots.push(season(&mut rng, &blight, 1.0, 0.05, "B"));
+            let refs: Vec<&[WeeklyValue]> = plots.iter().map(|p| p.as_slice()).collect();
+            let f = flag_field(&refs, &FlagParams::default());
+            for fp in &f[..5] {
+                for d in &fp[..SENESCENCE] {
+                    healthy_weeks += 1;
+                    false_alerts += usize::from(d.flag == Flag::Alert);
+                    false_watch += usize::from(d.flag == Flag::Watch);
+                }
+            }
+            // rates[onset] is the first blighted interval: series index onset + 1.
+            fields += 1;
+            let first = onset + 1;
+            if f[5][first..=first + 1]
+                .iter()
+                .any(|d| d.flag >= Flag::Watch)
+            {
+                caught += 1;
+            }
+            alerted += usize::from(f[5][first + 1].flag == Flag::Alert);
+        }
+        let fa = false_alerts as f64 / healthy_weeks as f64;
+        let fw = false_watch as f64 / healthy_weeks as f64;
+        let det = caught as f64 / fields as f64;
+        let al = alerted as f64 / fields as f64;
+        eprintln!(
+            "false alert {fa:.4}, false watch {fw:.4}, flagged {det:.3}, alert by 2nd scan {al:.3}"
+        );
+        assert!(fa < 0.01, "false alert rate {fa}");
+        assert!(fw < 0.06, "false watch rate {fw}");
+        assert!(det >= 0.9, "detection {det}");
+    }
+}

@@ -24,6 +24,7 @@
 //! see [`crate::geo`]) for clouds. Dry matter in g per plot and g/m² of net plot area; growth
 //! in g/m²/day; times as days since the Unix epoch.
 
+pub mod engine;
 pub mod estimate;
 pub mod flags;
 pub mod growth;

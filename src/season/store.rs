@@ -257,6 +257,8 @@ mod tests {
     fn accepted(dm_g: f64) -> FrameOutcome {
         FrameOutcome::Accepted(FrameEstimate {
             volume_l: 2.0,
+            linked_area_m2: 2.0,
+            plot_volume_l: 6.0,
             observed_area_m2: 3.0,
             net_area_m2: 6.0,
             dm_g,

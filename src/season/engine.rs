@@ -1,0 +1,256 @@
+//! The production [`ChangeEngine`]: the report's pipeline (`crate::pipeline`) as the season
+//! uses it.
+//!
+//! # Method
+//!
+//! - prepare: sections 3.1–3.1.1 ([`pipeline::prepare`]), once per frame; a plot's
+//!   reference is prepared once and shared by all its weekly frames.
+//! - change: section 3.2 ([`pipeline::change_between`]) with moving = weekly scan, fixed =
+//!   reference, ICP on **soil points only** ([`AlignMask::SoilOnly`]) from the GNSS guess;
+//!   without refinement the same call runs with no ICP iterations and no coarse search, so
+//!   the change cloud is computed at the GNSS transform exactly.
+//! - segmentation: section 3.3 ([`pipeline::segment`]) with the parameters the current
+//!   calibration was fitted with (the caller puts them in `params.segment`), so the season's
+//!   volumes mean what the calibration's volumes meant.
+//!
+//! # Failure modes
+//!
+//! Pipeline errors (no ground plane, too few soil voxels for the ICP) come back as
+//! [`crate::Error::Pipeline`]; the estimate turns them into rejections or the GNSS fallback.
+
+use std::borrow::Cow;
+
+use nalgebra::Isometry3;
+
+use super::estimate::{ChangeColumns, ChangeEngine, IcpQa};
+use crate::frame::Frame;
+use crate::pipeline::{self, AlignMask, PipelineParams};
+
+/// The pipeline with one parameter set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PipelineEngine {
+    /// Pipeline parameters (segmentation from the calibration in force).
+    pub params: PipelineParams,
+}
+
+impl ChangeEngine for PipelineEngine {
+    type Prepared = pipeline::Prepared;
+
+    fn prepare(&self, frame: &Frame) -> crate::Result<pipeline::Prepared> {
+        pipeline::prepare(frame, &self.params)
+    }
+
+    fn change(
+        &self,
+        scan: &pipeline::Prepared,
+        reference: &pipeline::Prepared,
+        init: &Isometry3<f64>,
+        refine: bool,
+    ) -> crate::Result<ChangeColumns> {
+        let (params, mask) = if refine {
+            (Cow::Borrowed(&self.params), AlignMask::SoilOnly)
+        } else {
+            // No ICP step and no coarse search: the alignment returns `init` as is. Every
+            // point takes part only in the (ignored) fitness figures, so a canopy without
+            // visible soil cannot make this path fail.
+            let mut p = self.params.clone();
+            p.align.max_iterations = 0;
+            p.align.coarse = false;
+            (Cow::Owned(p), AlignMask::All)
+        };
+        let (change, icp, _) = pipeline::change_between(scan, reference, init, mask, &params)?;
+        let seg = pipeline::segment(&change, &params.segment);
+        let mut plant = vec![false; change.len()];
+        for &i in &seg.selected {
+            plant[i] = true;
+        }
+        Ok(ChangeColumns {
+            cell_m: change.delta_m,
+            reference_from_scan: icp.isometry(),
+            icp: refine.then_some(IcpQa {
+                fitness: icp.fitness,
+                inlier_rmse_m: icp.inlier_rmse_m,
+                points_used: icp.points_used,
+                converged: icp.converged,
+            }),
+            xy: change.xy,
+            dz: change.dz,
+            plant,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{GeoPosition, Heading, HeadingQuality};
+    use crate::geo::LocalFrame;
+    use crate::pipeline::synthetic::{Camera, GREEN, Noise, Scene, Solid, Terrain, render};
+    use crate::season::estimate::{
+        DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork, estimate_prepared,
+    };
+    use std::f64::consts::FRAC_PI_2;
+
+    /// Synthetic world x, y = ENU east, north; the camera's yaw 0 has image-up north.
+    fn georeferenced(mut f: Frame, cam: &Camera, field: &LocalFrame, stamp_ns: i64) -> Frame {
+        let (lat, lon, _) = field.to_wgs84(cam.x, cam.y, 0.0);
+        f.stamp_ns = stamp_ns;
+        f.position = Some(GeoPosition {
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: 0.0,
+            horizontal_sigma_m: 0.02,
+        });
+        f.heading = Some(Heading {
+            yaw_rad: cam.yaw + FRAC_PI_2,
+            sigma_rad: 0.005,
+            quality: HeadingQuality::Good,
+        });
+        f
+    }
+
+    struct Litres;
+    impl DryMatterModel for Litres {
+        fn version(&self) -> String {
+            "litres".into()
+        }
+        fn predict(&self, volume_l: f64, _plants: f64) -> crate::Result<DmPrediction> {
+            // 1 g per litre: dm_g is the plot's volume.
+            Ok(DmPrediction {
+                dm_g: volume_l,
+                low_g: volume_l,
+                high_g: volume_l,
+                extrapolated: false,
+            })
+        }
+    }
+
+    /// Volume of a dome above ridged soil, litres (1 mm numerical integration).
+    fn dome_above_soil_l(centre: [f64; 2], z0: f64, r: f64, h: f64) -> f64 {
+        let step = 0.001;
+        let n = (r / step).ceil() as i64;
+        let mut vol = 0.0;
+        for i in -n..=n {
+            for j in -n..=n {
+                let (dx, dy) = ((i as f64 + 0.5) * step, (j as f64 + 0.5) * step);
+                let q = 1.0 - (dx * dx + dy * dy) / (r * r);
+                if q > 0.0 {
+                    let top = z0 + h * q.sqrt();
+                    let soil = Terrain::RIDGED.z(centre[0] + dx, centre[1] + dy);
+                    vol += (top - soil).max(0.0) * step * step;
+                }
+            }
+        }
+        vol * 1e3
+    }
+
+    #[test]
+    fn weekly_scan_against_bare_soil_recovers_the_plants_in_the_plot() {
+        let field = LocalFrame::new(55.3264, 11.3916, 40.0);
+        let inside = (
+            [0.15, -0.1],
+            Solid::Dome {
+                centre: [0.15, -0.1],
+                z0: -0.02,
+                r: 0.2,
+                h: 0.3,
+                rgb: GREEN,
+            },
+        );
+        // A second plant outside the plot polygon (x > 0.6): in view, but not counted.
+        let outside = Solid::Dome {
+            centre: [1.0, 0.2],
+            z0: -0.02,
+            r: 0.15,
+            h: 0.25,
+            rgb: GREEN,
+        };
+        let bare = Scene {
+            terrain: Terrain::RIDGED,
+            solids: vec![],
+        };
+        let grown = Scene {
+            terrain: Terrain::RIDGED,
+            solids: vec![inside.1, outside],
+        };
+        let ref_cam = Camera::s21();
+        let scan_cam = Camera {
+            x: 0.08,
+            y: -0.05,
+            yaw: 0.02,
+            ..Camera::s21()
+        };
+        let noise = Noise {
+            depth_sigma_m: 0.002,
+            missing: 0.02,
+            seed: 7,
+        };
+        let reference = georeferenced(render(&bare, &ref_cam, &noise), &ref_cam, &field, 1);
+        let scan = georeferenced(
+            render(&grown, &scan_cam, &Noise { seed: 8, ..noise }),
+            &scan_cam,
+            &field,
+            2,
+        );
+        let engine = PipelineEngine {
+            params: PipelineParams::default(),
+        };
+        let (rp, sp) = (
+            engine.prepare(&reference).unwrap(),
+            engine.prepare(&scan).unwrap(),
+        );
+        let plot = PlotWork {
+            plot_id: "P".into(),
+            polygon_en: vec![[-0.6, -0.7], [0.6, -0.7], [0.6, 0.7], [-0.6, 0.7]],
+            reference: None,
+            frames: vec![],
+            sampled: vec![],
+        };
+        let e = match estimate_prepared(
+            &engine,
+            &Litres,
+            &EstimateParams::default(),
+            &field,
+            &plot,
+            &scan,
+            &sp,
+            &reference,
+            &rp,
+        ) {
+            FrameOutcome::Accepted(e) => e,
+            FrameOutcome::Rejected(r) => panic!("{}", r.reason()),
+        };
+        let want = dome_above_soil_l(inside.0, -0.02, 0.2, 0.3);
+        assert_eq!(e.alignment.method, "icp", "{}", e.alignment.note);
+        // The plot is 1.2 m × 1.4 m = 1.68 m², all inside both views; the 5 cm occupancy
+        // grid counts it to within its edge cells.
+        assert!(
+            (e.observed_area_m2 - 1.68).abs() < 0.1,
+            "{}",
+            e.observed_area_m2
+        );
+        // The 3 mm grid is only partly filled at 1.7 m: linked columns are not an area.
+        let fill = e.linked_area_m2 / 1.68;
+        assert!(fill > 0.4 && fill < 0.95, "fill {fill}");
+        // The sum of columns sees the dome's top surface with the grid's gaps, as the
+        // calibration's sample volumes do: 70–100 % of the analytic volume.
+        let ratio = e.volume_l / want;
+        assert!(
+            ratio > 0.7 && ratio < 1.0,
+            "raw {} L vs {want} L",
+            e.volume_l
+        );
+        // The plot is the observed area: scaling changes nothing but edge cells.
+        assert!((e.plot_volume_l / e.volume_l - 1.0).abs() < 0.07);
+        let icp = e.alignment.icp.unwrap();
+        assert!(icp.fitness > 0.8 && icp.inlier_rmse_m < 0.02, "{icp:?}");
+
+        // Without refinement the transform is the GNSS guess itself.
+        let init = Isometry3::translation(0.01, -0.02, 0.0);
+        let c = engine.change(&sp, &rp, &init, false).unwrap();
+        assert!(
+            (c.reference_from_scan.translation.vector - init.translation.vector).norm() < 1e-12
+        );
+        assert!(c.icp.is_none());
+    }
+}
