@@ -5,10 +5,10 @@
 -- answer in the archive.
 CREATE TABLE season_estimate (
     id                  INTEGER PRIMARY KEY,
-    frame_id            INTEGER NOT NULL,
+    frame_id            INTEGER NOT NULL REFERENCES frame(id),
     -- NULL when the plot had no reference (then status is 'rejected').
-    reference_frame_id  INTEGER,
-    plot_id             TEXT NOT NULL,
+    reference_frame_id  INTEGER REFERENCES frame(id),
+    plot_id             TEXT NOT NULL REFERENCES plot(id),
     stamp_ns            INTEGER NOT NULL,
     -- Provenance: the parameters (pipeline + season) as JSON and their SHA-256 prefix,
     -- the calibration version and the haulm version that produced the row.
@@ -16,7 +16,8 @@ CREATE TABLE season_estimate (
     params_json         TEXT NOT NULL,
     calibration_version TEXT NOT NULL,
     haulm_version       TEXT NOT NULL,
-    created_at          TEXT NOT NULL,
+    created_at_utc      TEXT NOT NULL,
+    run_id              INTEGER REFERENCES run(id),
     status              TEXT NOT NULL CHECK (status IN ('accepted', 'rejected')),
     reason              TEXT NOT NULL DEFAULT '',
     volume_l            REAL,

@@ -1,1 +1,385 @@
-//! Integration tests: season.
+//! Integration tests: the season through the real binary — `haulm season` on an archive
+//! whose estimates tell a known story (one plot blighted mid-season), `haulm estimate` and
+//! `haulm run-weekly` failure paths and exit codes.
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use haulm::archive::ingest::FrameMeta;
+use haulm::archive::{Archive, BagKind};
+use haulm::frame::{GeoPosition, Heading, HeadingQuality};
+use haulm::geo::LocalFrame;
+use haulm::season::estimate::{AlignmentQa, FrameEstimate, FrameOutcome, IcpQa, Rejection};
+use haulm::season::store::{EstimateRecord, Provenance, insert};
+
+use crate::common::{haulm, tempdir};
+
+fn on(arch: &Path, args: &[&str]) -> Output {
+    haulm()
+        .arg("--archive")
+        .arg(arch)
+        .args(args)
+        .env_remove("HAULM_ARCHIVE")
+        .output()
+        .expect("spawn haulm")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The field's anchor (the plots are placed in this frame and converted to WGS84).
+fn anchor() -> LocalFrame {
+    LocalFrame::new(55.3264, 11.3916, 0.0)
+}
+
+const PLOTS: [&str; 6] = ["H1", "H2", "H3", "H4", "H5", "BL"];
+/// Plot size, m: 3 m × 8 m = 24 m².
+const W: f64 = 3.0;
+const H: f64 = 8.0;
+
+fn plot_centre(k: usize) -> [f64; 2] {
+    [k as f64 * 5.0 + W / 2.0, H / 2.0]
+}
+
+fn plots_geojson(dir: &Path) -> PathBuf {
+    let f = anchor();
+    let features: Vec<serde_json::Value> = PLOTS
+        .iter()
+        .enumerate()
+        .map(|(k, id)| {
+            let (e, n) = (k as f64 * 5.0, 0.0);
+            let ring: Vec<[f64; 2]> = [[e, n], [e + W, n], [e + W, n + H], [e, n + H], [e, n]]
+                .iter()
+                .map(|c| {
+                    let (lat, lon, _) = f.to_wgs84(c[0], c[1], 0.0);
+                    [lon, lat]
+                })
+                .collect();
+            serde_json::json!({
+                "type": "Feature",
+                "properties": { "plot_id": id, "name": id },
+                "geometry": { "type": "Polygon", "coordinates": [ring] }
+            })
+        })
+        .collect();
+    let path = dir.join("plots.geojson");
+    let fc = serde_json::json!({ "type": "FeatureCollection", "features": features });
+    std::fs::write(&path, fc.to_string()).unwrap();
+    path
+}
+
+/// 2026-05-04 10:00 UTC, a Monday; one drive a week.
+const DAY0_NS: i64 = 1_777_888_800_000_000_000;
+const DAY_NS: i64 = 86_400_000_000_000;
+
+/// Weekly crop growth rates, g/m²/day (emergence → canopy → senescence from index 7).
+const RATES: [f64; 9] = [1.0, 4.0, 9.0, 15.0, 19.0, 20.0, 18.0, 12.0, 6.0];
+/// The blighted plot stops growing from this interval on (between scans 4 and 5).
+const BLIGHT_FROM: usize = 4;
+const SENESCENCE_SCAN: usize = 8;
+
+/// True dry matter of plot `k` at scan `w`, g/m².
+fn truth(k: usize, w: usize) -> f64 {
+    let vigour = [0.85, 0.95, 1.0, 1.05, 1.15, 1.0][k];
+    let mut d = 4.0;
+    for (i, r) in RATES.iter().enumerate().take(w) {
+        let blighted = PLOTS[k] == "BL" && i >= BLIGHT_FROM;
+        d += 7.0 * if blighted { 0.0 } else { r * vigour };
+    }
+    d
+}
+
+/// A seeded deterministic noise in [-1, 1].
+fn wobble(seed: u64) -> f64 {
+    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    2.0 * (((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64) - 1.0
+}
+
+/// Ingest frame metadata as one "bag" (a unique file; the archive only hashes it here).
+fn ingest_metas(
+    archive: &mut Archive,
+    dir: &Path,
+    name: &str,
+    kind: BagKind,
+    metas: Vec<FrameMeta>,
+) {
+    let path = dir.join(format!("{name}.mcap"));
+    std::fs::write(&path, name.as_bytes()).unwrap();
+    archive
+        .ingest_with(&path, kind, "{}", move |sink| {
+            for m in metas {
+                sink(m)?;
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+fn meta(k: usize, stamp_ns: i64, dy: f64) -> FrameMeta {
+    let [e, n] = plot_centre(k);
+    let (lat, lon, _) = anchor().to_wgs84(e, n + dy, 0.0);
+    FrameMeta {
+        stamp_ns,
+        position: Some(GeoPosition {
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: 0.0,
+            horizontal_sigma_m: 0.02,
+        }),
+        heading: Some(Heading {
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+            sigma_rad: 0.005,
+            quality: HeadingQuality::Good,
+        }),
+        valid_depth_fraction: 0.95,
+    }
+}
+
+/// An archive with 6 plots, references, 9 weekly drives of 2 frames per plot, and stored
+/// estimates that follow [`truth`] with ±5 % frame noise; one frame in week 3 of H2 is
+/// rejected. Returns the archive directory.
+fn season_archive(dir: &Path) -> PathBuf {
+    let arch = dir.join("archive");
+    let mut archive = Archive::open(&arch).unwrap();
+    archive
+        .import_plots(&plots_geojson(dir), &Default::default())
+        .unwrap();
+    let refs: Vec<FrameMeta> = (0..PLOTS.len())
+        .map(|k| meta(k, DAY0_NS - 20 * DAY_NS + k as i64, 0.0))
+        .collect();
+    ingest_metas(&mut archive, dir, "reference", BagKind::Reference, refs);
+    for w in 0..=RATES.len() {
+        let metas: Vec<FrameMeta> = (0..PLOTS.len())
+            .flat_map(|k| {
+                let t = DAY0_NS + 7 * w as i64 * DAY_NS + 600_000_000_000 * k as i64;
+                [meta(k, t, -1.0), meta(k, t + 30_000_000_000, 1.0)]
+            })
+            .collect();
+        ingest_metas(
+            &mut archive,
+            dir,
+            &format!("week{w}"),
+            BagKind::Weekly,
+            metas,
+        );
+    }
+    let prov = Provenance::new(&"integration-test", "v1").unwrap();
+    let frames = archive
+        .frames(&haulm::archive::FrameFilter {
+            plot_id: None,
+            kind: Some(BagKind::Weekly),
+        })
+        .unwrap();
+    let area = W * H;
+    let records: Vec<EstimateRecord> = frames
+        .iter()
+        .map(|f| {
+            let plot = f.plot_id.clone().unwrap();
+            let k = PLOTS.iter().position(|p| *p == plot).unwrap();
+            let w = ((f.stamp_ns - DAY0_NS) / (7 * DAY_NS)) as usize;
+            let reference = archive.current_reference(&plot).unwrap().map(|r| r.id);
+            let outcome = if plot == "H2" && w == 3 && f.id % 2 == 0 {
+                FrameOutcome::Rejected(Rejection::PlotNotInView {
+                    coverage: 0.05,
+                    min: 0.15,
+                })
+            } else {
+                let dm = truth(k, w) * (1.0 + 0.05 * wobble(f.id as u64)) * area;
+                FrameOutcome::Accepted(FrameEstimate {
+                    volume_l: dm / 40.0,
+                    linked_area_m2: 3.0,
+                    plot_volume_l: dm / 40.0,
+                    observed_area_m2: 4.5,
+                    net_area_m2: area,
+                    dm_g: dm,
+                    dm_low_g: 0.8 * dm,
+                    dm_high_g: 1.2 * dm,
+                    extrapolated: false,
+                    alignment: AlignmentQa {
+                        method: "icp".into(),
+                        note: String::new(),
+                        icp: Some(IcpQa {
+                            fitness: 0.9,
+                            inlier_rmse_m: 0.005,
+                            points_used: 2000,
+                            converged: true,
+                        }),
+                        correction_m: 0.03,
+                    },
+                })
+            };
+            EstimateRecord {
+                frame_id: f.id,
+                reference_frame_id: reference,
+                plot_id: plot,
+                stamp_ns: f.stamp_ns,
+                outcome,
+            }
+        })
+        .collect();
+    assert_eq!(
+        insert(archive.conn(), &prov, &records).unwrap(),
+        records.len()
+    );
+    arch
+}
+
+#[test]
+fn season_json_tells_the_blight_story_with_honest_fields() {
+    let d = tempdir();
+    let arch = season_archive(d.path());
+    if let Ok(keep) = std::env::var("HAULM_KEEP_SEASON_ARCHIVE") {
+        let _ = std::process::Command::new("cp")
+            .arg("-r")
+            .arg(&arch)
+            .arg(keep)
+            .status();
+    }
+    let o = on(&arch, &["season", "--json"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(rows.len(), PLOTS.len() * (RATES.len() + 1));
+    for key in [
+        "plot_id",
+        "date",
+        "dm_g",
+        "dm_g_m2",
+        "dm_low_g_m2",
+        "dm_high_g_m2",
+        "growth_rate_g_m2_day",
+        "growth_delta_g_m2_day",
+        "flag",
+        "reason",
+        "frames_used",
+        "frames_rejected",
+    ] {
+        assert!(rows[0].get(key).is_some(), "missing {key}: {}", rows[0]);
+    }
+    let of = |plot: &str| -> Vec<&serde_json::Value> {
+        rows.iter().filter(|r| r["plot_id"] == plot).collect()
+    };
+    // Weekly values track the truth (two frames of ±5 % noise → well under 5 % each week).
+    for (k, plot) in PLOTS.iter().enumerate() {
+        for (w, r) in of(plot).iter().enumerate() {
+            let got = r["dm_g_m2"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{plot} week {w}: {r}"));
+            let want = truth(k, w);
+            assert!(
+                (got / want - 1.0).abs() < 0.05,
+                "{plot} week {w}: {got} vs {want}"
+            );
+            assert!(r["dm_low_g_m2"].as_f64().unwrap() < got);
+            assert!(r["dm_high_g_m2"].as_f64().unwrap() > got);
+            let dm_g = r["dm_g"].as_f64().unwrap();
+            assert!((dm_g - got * W * H).abs() < 1e-6 * dm_g.abs().max(1.0));
+        }
+        assert!(of(plot)[0]["growth_rate_g_m2_day"].is_null());
+        assert!(of(plot)[1]["growth_delta_g_m2_day"].is_null());
+    }
+    // The rejected frame counts, and its week still has a value from the other frame.
+    let h2w3 = of("H2")[3];
+    assert_eq!(
+        (
+            h2w3["frames_used"].as_u64(),
+            h2w3["frames_rejected"].as_u64()
+        ),
+        (Some(1), Some(1))
+    );
+    // Growth rates recover the truth's (±5 % values over 7 days: a few g/m²/day).
+    let bl = of("BL");
+    let rate5 = bl[BLIGHT_FROM + 1]["growth_rate_g_m2_day"]
+        .as_f64()
+        .unwrap();
+    assert!(rate5.abs() < 4.0, "blighted plot still grows {rate5}");
+    // Flagged at most two scans after onset (onset in the interval ending at scan 5).
+    let onset_scan = BLIGHT_FROM + 1;
+    let flagged = (onset_scan..=onset_scan + 1).any(|w| bl[w]["flag"] != "none");
+    assert!(flagged, "{:#?}", &bl[onset_scan..]);
+    assert_eq!(
+        bl[onset_scan + 1]["flag"],
+        "alert",
+        "{:#}",
+        bl[onset_scan + 1]
+    );
+    assert!(
+        bl[onset_scan + 1]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("blight")
+    );
+    // No healthy plot raises alert before senescence.
+    for plot in &PLOTS[..5] {
+        for (w, r) in of(plot).iter().enumerate().take(SENESCENCE_SCAN) {
+            assert_ne!(r["flag"], "alert", "{plot} week {w}: {}", r["reason"]);
+        }
+    }
+
+    // One plot: same numbers and flags (computed on the whole field, then filtered).
+    let o = on(&arch, &["season", "--plot", "BL", "--json"]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let only: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(only.len(), RATES.len() + 1);
+    for (a, b) in only.iter().zip(&bl) {
+        assert_eq!(a, *b);
+    }
+
+    // The table: header, one line per plot-week, flags and reasons in words.
+    let o = on(&arch, &["season"]);
+    assert!(o.status.success());
+    let t = text(&o.stdout);
+    assert!(t.lines().next().unwrap().contains("dm g/m² [95 %]"), "{t}");
+    assert_eq!(t.lines().count(), 1 + rows.len());
+    assert!(
+        t.lines()
+            .any(|l| l.starts_with("BL") && l.contains("alert")),
+        "{t}"
+    );
+}
+
+#[test]
+fn season_of_an_unknown_plot_is_an_error_naming_it() {
+    let d = tempdir();
+    let arch = d.path().join("a");
+    let o = on(&arch, &["season", "--plot", "nope"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = text(&o.stderr);
+    assert!(e.contains("no plot \"nope\""), "{e}");
+    // An empty archive has no estimates: exit 0 with a hint.
+    let o = on(&arch, &["season"]);
+    assert!(o.status.success());
+    assert!(text(&o.stderr).contains("no estimates yet"));
+    let o = on(&arch, &["season", "--json"]);
+    assert_eq!(text(&o.stdout).trim(), "[]");
+}
+
+#[test]
+fn estimate_without_a_calibration_says_what_to_do() {
+    let d = tempdir();
+    let arch = d.path().join("a");
+    let o = on(&arch, &["estimate"]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = text(&o.stderr);
+    assert!(
+        e.contains("no calibration yet") && e.contains("haulm calibrate"),
+        "{e}"
+    );
+}
+
+#[test]
+fn run_weekly_names_failed_bags_and_exits_1() {
+    let d = tempdir();
+    let arch = d.path().join("a");
+    let missing = d.path().join("missing.mcap");
+    let o = on(&arch, &["-q", "run-weekly", missing.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(1));
+    let out = text(&o.stdout);
+    assert!(
+        out.contains("1 failed") && out.contains("missing.mcap"),
+        "{out}"
+    );
+    assert!(out.contains("flags:"), "{out}");
+}

@@ -24,7 +24,10 @@ use crate::{Error, Result};
 pub type Migration = (&'static str, &'static str);
 
 /// Every migration, in order. **Append only.**
-pub const MIGRATIONS: &[Migration] = &[("0001_init", include_str!("../../schema/0001_init.sql"))];
+pub const MIGRATIONS: &[Migration] = &[
+    ("0001_init", include_str!("../../schema/0001_init.sql")),
+    ("0003_season", include_str!("../../schema/0003_season.sql")),
+];
 
 /// The schema version this haulm writes: the number of migrations it knows.
 pub fn current_version() -> i64 {

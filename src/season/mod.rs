@@ -28,6 +28,7 @@ pub mod engine;
 pub mod estimate;
 pub mod flags;
 pub mod growth;
+pub mod job;
 pub mod register;
 pub mod store;
 pub mod weekly;

@@ -1,4 +1,5 @@
-//! Season estimates in the archive: the `season_estimate` table of `schema/0003_season.sql`.
+//! Season estimates in the archive: the `season_estimate` table of `schema/0003_season.sql`
+//! (registered in [`crate::archive::migrate::MIGRATIONS`]).
 //!
 //! Rows are only ever inserted. The key (frame, reference, parameter fingerprint,
 //! calibration version) makes a second `haulm estimate` a no-op and a new calibration
@@ -18,9 +19,6 @@ use sha2::{Digest, Sha256};
 use super::estimate::{FrameOutcome, SampledArea};
 use super::weekly::FrameValue;
 
-/// The migration this module owns (appended to the archive's ordered list).
-pub const MIGRATION: &str = include_str!("../../schema/0003_season.sql");
-
 /// What produced a batch of estimates.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Provenance {
@@ -32,6 +30,8 @@ pub struct Provenance {
     pub calibration_version: String,
     /// `crate::VERSION`.
     pub haulm_version: String,
+    /// The archive run that made the rows, if any.
+    pub run_id: Option<i64>,
 }
 
 impl Provenance {
@@ -48,6 +48,7 @@ impl Provenance {
             params_json,
             calibration_version: calibration_version.to_string(),
             haulm_version: crate::VERSION.to_string(),
+            run_id: None,
         })
     }
 }
@@ -84,17 +85,17 @@ pub fn insert(
     rows: &[EstimateRecord],
 ) -> crate::Result<usize> {
     let tx = conn.unchecked_transaction()?;
-    let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true);
+    let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
     let mut n = 0;
     {
         let mut stmt = tx.prepare_cached(
             "INSERT OR IGNORE INTO season_estimate (frame_id, reference_frame_id, plot_id, \
              stamp_ns, params_fingerprint, params_json, calibration_version, haulm_version, \
-             created_at, status, reason, volume_l, observed_area_m2, net_area_m2, dm_g, \
+             created_at_utc, run_id, status, reason, volume_l, observed_area_m2, net_area_m2, dm_g, \
              dm_low_g, dm_high_g, extrapolated, alignment, alignment_note, icp_fitness, \
              icp_rmse_m, icp_points, icp_converged, icp_correction_m, outcome_json) VALUES \
              (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, \
-             ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26)",
+             ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26, ?27)",
         )?;
         for r in rows {
             let json = serde_json::to_string(&r.outcome)
@@ -113,6 +114,7 @@ pub fn insert(
                         prov.calibration_version,
                         prov.haulm_version,
                         now,
+                        prov.run_id,
                         "accepted",
                         e.alignment.note,
                         finite(e.volume_l),
@@ -142,6 +144,7 @@ pub fn insert(
                     prov.calibration_version,
                     prov.haulm_version,
                     now,
+                    prov.run_id,
                     "rejected",
                     why.reason(),
                     None::<f64>,
@@ -250,7 +253,13 @@ mod tests {
 
     fn db() -> Connection {
         let c = Connection::open_in_memory().unwrap();
-        c.execute_batch(MIGRATION).unwrap();
+        // This module's migration alone: the archive's tables are not needed (foreign keys
+        // are not enforced on a bare connection).
+        let (_, sql) = crate::archive::migrate::MIGRATIONS
+            .iter()
+            .find(|m| m.0 == "0003_season")
+            .unwrap();
+        c.execute_batch(sql).unwrap();
         c
     }
 

@@ -1,0 +1,297 @@
+//! The season against the archive: which frames still need an estimate, estimating them,
+//! storing the outcomes, and reading the season table back.
+//!
+//! # Method
+//!
+//! - **Plan**: for every plot, its current reference and its weekly frames; a frame is
+//!   *done* when it has a row for (frame, current reference, parameter fingerprint,
+//!   calibration version). A second run with nothing new does nothing; a new calibration
+//!   version, new parameters or a new reference makes every affected frame due again (the
+//!   old rows stay).
+//! - **Estimate**: [`estimate_plots`] (plot by plot, frames in parallel), then one
+//!   transaction per plot, so a killed run keeps the plots it finished.
+//! - **Read**: the rows of one provenance → [`season_table`].
+//!
+//! # Failure modes
+//!
+//! Archive errors (no plots, no field frame, SQLite) are errors; frames that cannot be
+//! estimated are stored as rejected with their reason.
+
+use std::collections::{BTreeMap, HashSet};
+
+use serde::Serialize;
+
+use super::engine::PipelineEngine;
+use super::estimate::{
+    DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, SampledArea, estimate_plots,
+};
+use super::store::{self, EstimateRecord, Provenance};
+use super::{SeasonParams, SeasonRow, season_table};
+use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
+use crate::bag::Topics;
+use crate::bag::read::{ReadOptions, read_frames_at};
+use crate::frame::Frame;
+use crate::pipeline::PipelineParams;
+use crate::{Error, Result};
+
+/// What an estimate run used: stored as the provenance's parameters.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunParams<'a> {
+    /// The pipeline (segmentation from the calibration in force).
+    pub pipeline: &'a PipelineParams,
+    /// The season.
+    pub season: &'a SeasonParams,
+}
+
+/// The work an estimate run has to do.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Per plot with something to do.
+    pub work: Vec<PlotWork>,
+    /// Frames already estimated under this provenance.
+    pub already_done: usize,
+}
+
+impl Plan {
+    /// Frames to estimate.
+    pub fn frames(&self) -> usize {
+        self.work.iter().map(|w| w.frames.len()).sum()
+    }
+}
+
+fn job(r: &FrameRecord) -> FrameJob {
+    FrameJob {
+        frame_id: r.id,
+        stamp_ns: r.stamp_ns,
+        bag_path: r.bag_path.clone(),
+        valid_depth_fraction: Some(r.valid_depth_fraction),
+    }
+}
+
+/// The frames of `plot_filter` (all plots if `None`) with no row under `prov`.
+/// `sampled` gives each plot's sampled footprints.
+///
+/// # Errors
+/// Archive errors; an unknown plot id.
+pub fn plan(
+    archive: &Archive,
+    prov: &Provenance,
+    plot_filter: Option<&str>,
+    sampled: &BTreeMap<String, Vec<SampledArea>>,
+) -> Result<Plan> {
+    let done: HashSet<(i64, Option<i64>)> = store::done(archive.conn(), prov)?;
+    let plots = archive.plots()?;
+    if let Some(id) = plot_filter
+        && !plots.iter().any(|p| p.id == id)
+    {
+        return Err(Error::Archive {
+            path: archive.db_path(),
+            reason: format!("no plot {id:?} (see `haulm status`)"),
+        });
+    }
+    let mut work = Vec::new();
+    let mut already_done = 0;
+    for plot in plots
+        .iter()
+        .filter(|p| plot_filter.is_none_or(|id| p.id == id))
+    {
+        let reference = archive.current_reference(&plot.id)?;
+        let ref_id = reference.as_ref().map(|r| r.id);
+        let frames = archive.frames(&FrameFilter {
+            plot_id: Some(plot.id.clone()),
+            kind: Some(BagKind::Weekly),
+        })?;
+        let todo: Vec<FrameJob> = frames
+            .iter()
+            .filter(|f| {
+                let d = done.contains(&(f.id, ref_id));
+                already_done += usize::from(d);
+                !d
+            })
+            .map(job)
+            .collect();
+        if todo.is_empty() {
+            continue;
+        }
+        work.push(PlotWork {
+            plot_id: plot.id.clone(),
+            polygon_en: plot.polygon_local.clone(),
+            reference: reference.as_ref().map(job),
+            frames: todo,
+            sampled: sampled.get(&plot.id).cloned().unwrap_or_default(),
+        });
+    }
+    Ok(Plan { work, already_done })
+}
+
+/// Read one frame of an archived bag with the topics it was ingested with.
+///
+/// # Errors
+/// The bag's errors (naming the file).
+pub fn load_frame(archive: &Archive, job: &FrameJob) -> Result<Frame> {
+    let opts = read_options(archive, job)?;
+    let mut frames = read_frames_at(&job.bag_path, &opts, &[job.stamp_ns])?;
+    frames
+        .pop()
+        .ok_or_else(|| Error::bag(&job.bag_path, format!("no frame at stamp {}", job.stamp_ns)))
+}
+
+fn read_options(archive: &Archive, job: &FrameJob) -> Result<ReadOptions> {
+    let sha = job
+        .bag_path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or_default();
+    let topics_json: Option<String> = archive
+        .conn()
+        .query_row(
+            "SELECT topics_json FROM bag WHERE sha256 = ?1",
+            [sha],
+            |r| r.get(0),
+        )
+        .ok();
+    // `{}` (or a bag from before topics were recorded) means the default topics.
+    let topics: Topics = topics_json
+        .as_deref()
+        .and_then(|j| serde_json::from_str(j).ok())
+        .unwrap_or_default();
+    Ok(ReadOptions {
+        topics,
+        ..ReadOptions::default()
+    })
+}
+
+/// What an estimate run did.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct EstimateSummary {
+    /// The calibration version used.
+    pub calibration_version: String,
+    /// The parameter fingerprint.
+    pub params_fingerprint: String,
+    /// Frames estimated now.
+    pub estimated: usize,
+    /// Of which accepted.
+    pub accepted: usize,
+    /// Of which rejected.
+    pub rejected: usize,
+    /// Accepted with the GNSS fallback alignment.
+    pub gnss_aligned: usize,
+    /// Frames skipped because they were done already.
+    pub already_done: usize,
+    /// Rejections by reason.
+    pub rejections: BTreeMap<String, usize>,
+}
+
+/// Estimate every due frame and store the outcomes (one transaction per plot).
+///
+/// The rows are identical whatever the thread count: each frame's outcome depends only on
+/// its inputs, and rows are written in plan order.
+///
+/// # Errors
+/// Archive errors while storing.
+pub fn run_estimates<M: DryMatterModel>(
+    archive: &Archive,
+    plan: &Plan,
+    engine: &PipelineEngine,
+    model: &M,
+    params: &SeasonParams,
+    prov: &Provenance,
+    tick: &(dyn Fn() + Sync),
+) -> Result<EstimateSummary> {
+    let field = archive.field_frame()?.ok_or_else(|| Error::Archive {
+        path: archive.db_path(),
+        reason: "no field frame yet: import plots first (`haulm plots import`)".into(),
+    })?;
+    let mut summary = EstimateSummary {
+        calibration_version: prov.calibration_version.clone(),
+        params_fingerprint: prov.params_fingerprint.clone(),
+        already_done: plan.already_done,
+        ..Default::default()
+    };
+    // The archive's connection is not Sync: gather the read options per bag up front.
+    let mut opts: BTreeMap<std::path::PathBuf, ReadOptions> = BTreeMap::new();
+    for w in &plan.work {
+        for j in w.frames.iter().chain(w.reference.iter()) {
+            if !opts.contains_key(&j.bag_path) {
+                opts.insert(j.bag_path.clone(), read_options(archive, j)?);
+            }
+        }
+    }
+    let load = |j: &FrameJob| -> Result<Frame> {
+        let o = opts.get(&j.bag_path).cloned().unwrap_or_default();
+        read_frames_at(&j.bag_path, &o, &[j.stamp_ns])?
+            .pop()
+            .ok_or_else(|| Error::bag(&j.bag_path, format!("no frame at stamp {}", j.stamp_ns)))
+    };
+    for plot in &plan.work {
+        let cx = EstimateContext {
+            engine,
+            model,
+            params: &params.estimate,
+            field: &field,
+            load: &load,
+            tick,
+        };
+        let outcomes = estimate_plots(std::slice::from_ref(plot), &cx)
+            .pop()
+            .unwrap_or_default();
+        let ref_id = plot.reference.as_ref().map(|r| r.frame_id);
+        let rows: Vec<EstimateRecord> = plot
+            .frames
+            .iter()
+            .zip(outcomes)
+            .map(|(j, outcome)| {
+                summary.estimated += 1;
+                match &outcome {
+                    FrameOutcome::Accepted(e) => {
+                        summary.accepted += 1;
+                        summary.gnss_aligned += usize::from(e.alignment.method == "gnss");
+                    }
+                    FrameOutcome::Rejected(r) => {
+                        summary.rejected += 1;
+                        *summary.rejections.entry(rejection_kind(r)).or_insert(0) += 1;
+                    }
+                }
+                EstimateRecord {
+                    frame_id: j.frame_id,
+                    reference_frame_id: ref_id,
+                    plot_id: plot.plot_id.clone(),
+                    stamp_ns: j.stamp_ns,
+                    outcome,
+                }
+            })
+            .collect();
+        store::insert(archive.conn(), prov, &rows)?;
+    }
+    Ok(summary)
+}
+
+fn rejection_kind(r: &super::estimate::Rejection) -> String {
+    serde_json::to_value(r)
+        .ok()
+        .and_then(|v| v.get("kind").and_then(|k| k.as_str()).map(str::to_string))
+        .unwrap_or_else(|| "other".into())
+}
+
+/// The season table of one provenance (`None`: the latest estimates of `calibration`, or of
+/// any calibration), optionally one plot.
+///
+/// # Errors
+/// SQLite errors.
+pub fn season_rows(
+    archive: &Archive,
+    calibration_version: Option<&str>,
+    params: &SeasonParams,
+    plot_filter: Option<&str>,
+) -> Result<Vec<SeasonRow>> {
+    let Some((fp, cal)) = store::latest_fingerprint(archive.conn(), calibration_version)? else {
+        return Ok(Vec::new());
+    };
+    let frames = store::frame_values(archive.conn(), &fp, &cal)?;
+    // Flags compare plots with the field, so the whole field is computed before filtering.
+    let mut rows = season_table(&frames, params);
+    if let Some(id) = plot_filter {
+        rows.retain(|r| r.plot_id == id);
+    }
+    Ok(rows)
+}
