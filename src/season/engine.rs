@@ -253,4 +253,92 @@ mod tests {
         );
         assert!(c.icp.is_none());
     }
+
+    #[test]
+    fn estimates_are_identical_with_one_and_two_threads() {
+        use crate::season::estimate::{EstimateContext, FrameJob, estimate_plots};
+        let field = LocalFrame::new(55.3264, 11.3916, 40.0);
+        let noise = Noise {
+            depth_sigma_m: 0.003,
+            missing: 0.03,
+            seed: 3,
+        };
+        let bare = Scene {
+            terrain: Terrain::RIDGED,
+            solids: vec![],
+        };
+        let ref_cam = Camera::s21();
+        let mut frames = vec![georeferenced(
+            render(&bare, &ref_cam, &noise),
+            &ref_cam,
+            &field,
+            0,
+        )];
+        for k in 1..=3 {
+            let scene = Scene {
+                terrain: Terrain::RIDGED,
+                solids: (0..4)
+                    .map(|i| Solid::Dome {
+                        centre: [-0.6 + 0.4 * i as f64, 0.1 * k as f64],
+                        z0: -0.02,
+                        r: 0.1 + 0.03 * k as f64,
+                        h: 0.2,
+                        rgb: GREEN,
+                    })
+                    .collect(),
+            };
+            let cam = Camera {
+                x: 0.02 * k as f64,
+                y: -0.04 * k as f64,
+                ..Camera::s21()
+            };
+            let seed = Noise {
+                seed: 10 + k as u64,
+                ..noise
+            };
+            frames.push(georeferenced(render(&scene, &cam, &seed), &cam, &field, k));
+        }
+        let job = |i: i64| FrameJob {
+            frame_id: i,
+            stamp_ns: i,
+            bag_path: "x.mcap".into(),
+            valid_depth_fraction: None,
+        };
+        let work = [PlotWork {
+            plot_id: "P".into(),
+            polygon_en: vec![[-1.0, -0.6], [1.0, -0.6], [1.0, 0.6], [-1.0, 0.6]],
+            reference: Some(job(0)),
+            frames: (1..=3).map(job).collect(),
+            sampled: vec![],
+        }];
+        let engine = PipelineEngine {
+            params: PipelineParams::default(),
+        };
+        let params = EstimateParams::default();
+        let load = |j: &FrameJob| Ok(frames[j.stamp_ns as usize].clone());
+        let tick = || {};
+        let cx = EstimateContext {
+            engine: &engine,
+            model: &Litres,
+            params: &params,
+            field: &field,
+            load: &load,
+            tick: &tick,
+        };
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| estimate_plots(&work, &cx))
+        };
+        let (one, two) = (run(1), run(2));
+        assert!(
+            one[0].iter().all(|o| matches!(o, FrameOutcome::Accepted(_))),
+            "{one:?}"
+        );
+        // Bit for bit: every float of every estimate.
+        assert_eq!(format!("{one:?}"), format!("{two:?}"));
+        assert_eq!(one, two);
+    }
 }

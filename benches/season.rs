@@ -1,0 +1,265 @@
+//! The season benchmark (issue 6): 50 plots × 12 weeks × 2 frames = 1,200 scan–reference
+//! pairs through the real estimate path — each plot's reference prepared once, its frames
+//! in parallel (rayon), soil-only ICP from the GNSS guess, resample, subtract, segment,
+//! polygon restriction, calibration — and the wall time, CPU time and peak memory.
+//!
+//! ```text
+//! cargo bench --bench season                         # the full 1,200 pairs
+//! HAULM_BENCH_PLOTS=5 cargo bench --bench season     # a quick look
+//! ```
+//!
+//! Frames are full-resolution (1024 × 544) S21 renders of ridged soil with potato rows
+//! (0.75 m × 0.33 m) growing week by week (`crate::pipeline::synthetic`); 25 distinct
+//! renders are made once and served to every plot (decoding bags is not part of this
+//! figure: `haulm bench` times bag reading). Run on an otherwise idle machine; the CPU time
+//! is printed next to the wall time because the machine may be shared.
+
+use std::collections::BTreeMap;
+use std::f64::consts::FRAC_PI_2;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use haulm::frame::{Frame, GeoPosition, Heading, HeadingQuality};
+use haulm::geo::LocalFrame;
+use haulm::pipeline::PipelineParams;
+use haulm::pipeline::synthetic::{Camera, GREEN, Noise, Scene, Solid, Terrain, render};
+use haulm::season::engine::PipelineEngine;
+use haulm::season::estimate::{
+    DmPrediction, DryMatterModel, EstimateContext, EstimateParams, FrameJob, FrameOutcome,
+    PlotWork, estimate_plots,
+};
+
+const WEEKS: usize = 12;
+const VIEWS: usize = 2;
+
+struct Linear;
+impl DryMatterModel for Linear {
+    fn version(&self) -> String {
+        "bench".into()
+    }
+    fn predict(&self, volume_l: f64, plants: f64) -> haulm::Result<DmPrediction> {
+        // The report's order of magnitude: ~1 g per 10 mL plus a little per plant.
+        let dm = 0.1 * volume_l * 1e3 / 10.0 + 2.0 * plants;
+        Ok(DmPrediction {
+            dm_g: dm,
+            low_g: 0.85 * dm,
+            high_g: 1.15 * dm,
+            extrapolated: false,
+        })
+    }
+}
+
+fn georeferenced(mut f: Frame, cam: &Camera, field: &LocalFrame, stamp_ns: i64) -> Frame {
+    let (lat, lon, _) = field.to_wgs84(cam.x, cam.y, 0.0);
+    f.stamp_ns = stamp_ns;
+    f.position = Some(GeoPosition {
+        lat_deg: lat,
+        lon_deg: lon,
+        alt_m: 0.0,
+        horizontal_sigma_m: 0.02,
+    });
+    f.heading = Some(Heading {
+        yaw_rad: cam.yaw + FRAC_PI_2,
+        sigma_rad: 0.005,
+        quality: HeadingQuality::Good,
+    });
+    f
+}
+
+/// Potato rows along y at x = ±0.375, ±1.125 m, plants every 0.33 m, at growth stage
+/// `s` ∈ (0, 1]: dome radius and height grow with it.
+fn canopy(s: f64) -> Vec<Solid> {
+    let mut v = Vec::new();
+    for row in [-1.125, -0.375, 0.375, 1.125] {
+        for k in -3..=3 {
+            v.push(Solid::Dome {
+                centre: [row, k as f64 * 0.33],
+                z0: -0.03,
+                r: 0.06 + 0.3 * s,
+                h: 0.05 + 0.45 * s,
+                rgb: GREEN,
+            });
+        }
+    }
+    v
+}
+
+fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kib| kib / 1024.0)
+}
+
+fn cpu_seconds() -> f64 {
+    // utime + stime, clock ticks (fields 14 and 15 of /proc/self/stat).
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            let rest = s.rsplit_once(')')?.1;
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+        })
+        .unwrap_or(f64::NAN)
+}
+
+fn main() {
+    let plots: usize = std::env::var("HAULM_BENCH_PLOTS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(50);
+    let field = LocalFrame::new(55.3264, 11.3916, 40.0);
+    let noise = Noise {
+        depth_sigma_m: 0.003,
+        missing: 0.03,
+        seed: 1,
+    };
+    let t = Instant::now();
+    let ref_cam = Camera::s21();
+    let bare = Scene {
+        terrain: Terrain::RIDGED,
+        solids: vec![],
+    };
+    let mut frames: BTreeMap<i64, Frame> = BTreeMap::new();
+    frames.insert(0, georeferenced(render(&bare, &ref_cam, &noise), &ref_cam, &field, 0));
+    for w in 0..WEEKS {
+        let scene = Scene {
+            terrain: Terrain::RIDGED,
+            solids: canopy((w + 1) as f64 / WEEKS as f64),
+        };
+        for v in 0..VIEWS {
+            let cam = Camera {
+                x: 0.03 * v as f64,
+                y: -0.12 + 0.24 * v as f64,
+                yaw: 0.01 * (v as f64 - 0.5),
+                ..Camera::s21()
+            };
+            let id = (1 + w * VIEWS + v) as i64;
+            let seed = Noise {
+                seed: 100 + id as u64,
+                ..noise
+            };
+            frames.insert(id, georeferenced(render(&scene, &cam, &seed), &cam, &field, id));
+        }
+    }
+    eprintln!(
+        "rendered {} frames in {:.1} s",
+        frames.len(),
+        t.elapsed().as_secs_f64()
+    );
+
+    let polygon = vec![[-1.4, -0.7], [1.4, -0.7], [1.4, 0.7], [-1.4, 0.7], [-1.4, -0.7]];
+    let per_plot = (WEEKS * VIEWS) as i64;
+    let work: Vec<PlotWork> = (0..plots)
+        .map(|p| PlotWork {
+            plot_id: format!("P{p:02}"),
+            polygon_en: polygon.clone(),
+            reference: Some(FrameJob {
+                frame_id: 0,
+                stamp_ns: 0,
+                bag_path: "reference.mcap".into(),
+                valid_depth_fraction: None,
+            }),
+            frames: (1..=per_plot)
+                .map(|i| FrameJob {
+                    frame_id: p as i64 * 1000 + i,
+                    stamp_ns: i,
+                    bag_path: "weekly.mcap".into(),
+                    valid_depth_fraction: None,
+                })
+                .collect(),
+            sampled: vec![],
+        })
+        .collect();
+    let load = |j: &FrameJob| -> haulm::Result<Frame> {
+        frames
+            .get(&j.stamp_ns)
+            .cloned()
+            .ok_or_else(|| haulm::Error::Other("no such frame".into()))
+    };
+    let done = AtomicUsize::new(0);
+    let tick = || {
+        done.fetch_add(1, Ordering::Relaxed);
+    };
+    let engine = PipelineEngine {
+        params: PipelineParams::default(),
+    };
+    let params = EstimateParams::default();
+    let cx = EstimateContext {
+        engine: &engine,
+        model: &Linear,
+        params: &params,
+        field: &field,
+        load: &load,
+        tick: &tick,
+    };
+    let (cpu0, t) = (cpu_seconds(), Instant::now());
+    let out = estimate_plots(&work, &cx);
+    let wall = t.elapsed().as_secs_f64();
+    let cpu = cpu_seconds() - cpu0;
+    let pairs: usize = out.iter().map(Vec::len).sum();
+    let accepted = out
+        .iter()
+        .flatten()
+        .filter(|o| matches!(o, FrameOutcome::Accepted(_)))
+        .count();
+    let first = &out[0];
+    let vols: Vec<String> = first
+        .iter()
+        .step_by(VIEWS)
+        .map(|o| match o {
+            FrameOutcome::Accepted(e) => format!("{:.1}", e.dm_g_m2()),
+            FrameOutcome::Rejected(r) => format!("rejected ({})", r.reason()),
+        })
+        .collect();
+    println!(
+        "season bench: {plots} plots × {WEEKS} weeks × {VIEWS} frames = {pairs} pairs \
+         ({accepted} accepted) in {wall:.1} s wall, {cpu:.1} s CPU ({:.0} ms wall/pair) on {} \
+         threads; peak RSS {:.0} MiB",
+        1e3 * wall / pairs as f64,
+        rayon::current_num_threads(),
+        peak_rss_mib()
+    );
+    println!("plot P00 weekly g/m² (first view): {}", vols.join(", "));
+
+    // Where one pair's time goes (the last week: the densest canopy), single-threaded.
+    let (r, s) = (&frames[&0], &frames[&per_plot]);
+    let p = &engine.params;
+    let time = |what: &str, f: &mut dyn FnMut()| {
+        let t = Instant::now();
+        f();
+        println!("  {what:<28} {:7.1} ms", 1e3 * t.elapsed().as_secs_f64());
+    };
+    let (mut rp, mut sp) = (None, None);
+    time("prepare reference", &mut || rp = haulm::pipeline::prepare(r, p).ok());
+    time("prepare scan", &mut || sp = haulm::pipeline::prepare(s, p).ok());
+    let (rp, sp) = (rp.expect("reference prepares"), sp.expect("scan prepares"));
+    for (k, v) in &sp.stages_ms {
+        println!("    {k:<26} {v:7.1} ms");
+    }
+    let init = nalgebra::Isometry3::identity();
+    let mut change = None;
+    time("change (align+resample+sub)", &mut || {
+        change = haulm::pipeline::change_between(
+            &sp,
+            &rp,
+            &init,
+            haulm::pipeline::AlignMask::SoilOnly,
+            p,
+        )
+        .ok()
+    });
+    let (change, _, detail) = change.expect("change");
+    for (k, v) in &detail.stages_ms {
+        println!("    {k:<26} {v:7.1} ms");
+    }
+    time("segment", &mut || {
+        let _ = haulm::pipeline::segment(&change, &p.segment);
+    });
+    println!("  change cloud: {} points", change.len());
+    assert_eq!(done.load(Ordering::Relaxed), pairs);
+}
