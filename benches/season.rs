@@ -125,7 +125,10 @@ fn main() {
         solids: vec![],
     };
     let mut frames: BTreeMap<i64, Frame> = BTreeMap::new();
-    frames.insert(0, georeferenced(render(&bare, &ref_cam, &noise), &ref_cam, &field, 0));
+    frames.insert(
+        0,
+        georeferenced(render(&bare, &ref_cam, &noise), &ref_cam, &field, 0),
+    );
     for w in 0..WEEKS {
         let scene = Scene {
             terrain: Terrain::RIDGED,
@@ -143,7 +146,10 @@ fn main() {
                 seed: 100 + id as u64,
                 ..noise
             };
-            frames.insert(id, georeferenced(render(&scene, &cam, &seed), &cam, &field, id));
+            frames.insert(
+                id,
+                georeferenced(render(&scene, &cam, &seed), &cam, &field, id),
+            );
         }
     }
     eprintln!(
@@ -152,7 +158,13 @@ fn main() {
         t.elapsed().as_secs_f64()
     );
 
-    let polygon = vec![[-1.4, -0.7], [1.4, -0.7], [1.4, 0.7], [-1.4, 0.7], [-1.4, -0.7]];
+    let polygon = vec![
+        [-1.4, -0.7],
+        [1.4, -0.7],
+        [1.4, 0.7],
+        [-1.4, 0.7],
+        [-1.4, -0.7],
+    ];
     let per_plot = (WEEKS * VIEWS) as i64;
     let work: Vec<PlotWork> = (0..plots)
         .map(|p| PlotWork {
@@ -235,8 +247,12 @@ fn main() {
         println!("  {what:<28} {:7.1} ms", 1e3 * t.elapsed().as_secs_f64());
     };
     let (mut rp, mut sp) = (None, None);
-    time("prepare reference", &mut || rp = haulm::pipeline::prepare(r, p).ok());
-    time("prepare scan", &mut || sp = haulm::pipeline::prepare(s, p).ok());
+    time("prepare reference", &mut || {
+        rp = haulm::pipeline::prepare(r, p).ok()
+    });
+    time("prepare scan", &mut || {
+        sp = haulm::pipeline::prepare(s, p).ok()
+    });
     let (rp, sp) = (rp.expect("reference prepares"), sp.expect("scan prepares"));
     for (k, v) in &sp.stages_ms {
         println!("    {k:<26} {v:7.1} ms");

@@ -208,6 +208,8 @@ fn season_archive(dir: &Path) -> PathBuf {
                             converged: true,
                         }),
                         correction_m: 0.03,
+                        soil_offset_m: 0.001,
+                        soil_columns: 40_000,
                     },
                 })
             };

@@ -84,6 +84,13 @@ pub struct EstimateParams {
     /// Cell of the observed-area occupancy grid, metres. Default 0.05 (well above the 3 mm
     /// grid's gaps, well below a plot's size).
     pub coverage_cell_m: f64,
+    /// Soil columns (soil in both clouds) needed to measure and correct the soil level.
+    /// Default 5000 (≈ 0.05 m² of visible soil on the 3 mm grid).
+    pub min_soil_columns: usize,
+    /// Largest soil-level difference between scan and reference that is corrected rather
+    /// than rejected, metres. Default 0.10 (more means a ground plane fitted to something
+    /// other than the soil).
+    pub max_soil_offset_m: f64,
 }
 
 impl Default for EstimateParams {
@@ -99,6 +106,8 @@ impl Default for EstimateParams {
             mount_yaw_rad: 0.0,
             plants_per_m2: 1.0 / (0.75 * 0.33),
             coverage_cell_m: 0.05,
+            min_soil_columns: 5000,
+            max_soil_offset_m: 0.10,
         }
     }
 }
@@ -200,6 +209,9 @@ pub struct ChangeColumns {
     pub dz: Vec<f64>,
     /// Whether the segmentation (section 3.3) kept the column as plant.
     pub plant: Vec<bool>,
+    /// Whether the column is soil in both clouds (its Δz measures how well the two ground
+    /// levels agree).
+    pub soil: Vec<bool>,
     /// The transform used: reference_from_scan.
     pub reference_from_scan: Isometry3<f64>,
     /// The ICP's figures (`None` when the ICP was not run).
@@ -303,6 +315,11 @@ pub struct AlignmentQa {
     pub icp: Option<IcpQa>,
     /// How far the ICP moved the GNSS guess, metres (`NaN` without ICP).
     pub correction_m: f64,
+    /// Median Δz of the soil columns, metres, subtracted from the plant columns (`NaN`
+    /// when too little soil was visible to measure it; then nothing is subtracted).
+    pub soil_offset_m: f64,
+    /// Soil columns it was measured on.
+    pub soil_columns: usize,
 }
 
 /// An accepted frame estimate.
@@ -498,7 +515,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         },
         Err(e) => Err((format!("ICP on soil failed ({e})"), None)),
     };
-    let (columns, alignment) = match trusted {
+    let (columns, mut alignment) = match trusted {
         Ok(c) => {
             let correction =
                 (c.reference_from_scan.translation.vector - init.translation.vector).norm();
@@ -507,6 +524,8 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
                 note: String::new(),
                 icp: c.icp,
                 correction_m: correction,
+                soil_offset_m: f64::NAN,
+                soil_columns: 0,
             };
             (c, qa)
         }
@@ -528,9 +547,58 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
                 note: format!("{why}; aligned on GNSS position and heading"),
                 icp,
                 correction_m: f64::NAN,
+                soil_offset_m: f64::NAN,
+                soil_columns: 0,
             };
             (c, qa)
         }
+    };
+
+    // Soil level: both clouds stand on their own ground-plane fit (section 3.1.1), which a
+    // canopy hiding most of the soil, or ridges, can bias by centimetres — a bias every plant
+    // column would carry. Soil seen in both clouds measures it (its median Δz); it is
+    // subtracted, or the frame rejected when it is implausibly large.
+    let mut soil_dz: Vec<f64> = columns
+        .dz
+        .iter()
+        .zip(&columns.soil)
+        .filter(|&(d, &s)| s && d.is_finite())
+        .map(|(&d, _)| d)
+        .collect();
+    alignment.soil_columns = soil_dz.len();
+    let soil_offset = if soil_dz.len() >= params.min_soil_columns {
+        let mid = soil_dz.len() / 2;
+        let (_, m, _) = soil_dz.select_nth_unstable_by(mid, f64::total_cmp);
+        *m
+    } else {
+        f64::NAN
+    };
+    if above(soil_offset.abs(), params.max_soil_offset_m) && soil_offset.is_finite() {
+        return Err(Rejection::AlignmentFailed {
+            detail: format!(
+                "the soil of scan and reference differs by {:.0} mm in height (max {:.0}): a \
+                 ground plane was fitted to something else",
+                1e3 * soil_offset,
+                1e3 * params.max_soil_offset_m
+            ),
+        });
+    }
+    alignment.soil_offset_m = soil_offset;
+    if soil_offset.is_nan() {
+        let note = format!(
+            "too little soil in view to check the soil level ({} of {} columns)",
+            alignment.soil_columns, params.min_soil_columns
+        );
+        alignment.note = if alignment.note.is_empty() {
+            note
+        } else {
+            format!("{}; {note}", alignment.note)
+        };
+    }
+    let level = if soil_offset.is_finite() {
+        soil_offset
+    } else {
+        0.0
     };
 
     // Plot restriction in the reference's ground frame, less the sampled footprints.
@@ -558,7 +626,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         occupied.insert(((x / cc).floor() as i64, (y / cc).floor() as i64));
         if plant && dz.is_finite() {
             // Section 3.4: v_col = δ²·Δz, summed over the segmented columns.
-            volume_m3 += cell2 * dz;
+            volume_m3 += cell2 * (dz - level);
         }
     }
     let observed = occupied.len() as f64 * cc * cc;
@@ -699,6 +767,8 @@ mod tests {
         plants: HashMap<i64, ([f64; 4], f64)>,
         icp: Option<IcpQa>,
         icp_errors: bool,
+        /// Added to every Δz: a scan ground plane fitted too low (positive) or high.
+        soil_bias_m: f64,
         calls: Mutex<usize>,
     }
 
@@ -736,6 +806,7 @@ mod tests {
                 xy: vec![],
                 dz: vec![],
                 plant: vec![],
+                soil: vec![],
                 reference_from_scan: used,
                 icp: if refine { self.icp } else { None },
             };
@@ -751,10 +822,11 @@ mod tests {
                     // ...and where it truly is.
                     let [e, n] = ts.to_en(p.x, p.y);
                     let inside = e >= rect[0] && e < rect[2] && n >= rect[1] && n < rect[3];
-                    let dz = if inside { h } else { 0.0 };
+                    let dz = if inside { h } else { 0.0 } + self.soil_bias_m;
                     c.xy.push(q);
                     c.dz.push(dz);
-                    c.plant.push(dz > 0.01);
+                    c.plant.push(inside);
+                    c.soil.push(!inside);
                 }
             }
             Ok(c)
@@ -846,6 +918,7 @@ mod tests {
             plants: [(WEEK, ([99.5, 49.8, 100.0, 50.2], 0.25))].into(),
             icp,
             icp_errors: false,
+            soil_bias_m: 0.0,
             calls: Mutex::new(0),
         };
         let plot = PlotWork {
@@ -1006,6 +1079,35 @@ mod tests {
         assert_eq!(e.alignment.method, "gnss");
         assert!(
             e.alignment.note.contains("moved the GNSS guess 0.60 m"),
+            "{}",
+            e.alignment.note
+        );
+    }
+
+    #[test]
+    fn a_biased_ground_plane_is_measured_on_the_soil_and_removed() {
+        let (mut scene, plot, scan, reference) = setup(good_icp(), 0.0);
+        scene.soil_bias_m = 0.04;
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert!((e.alignment.soil_offset_m - 0.04).abs() < 1e-12);
+        assert!(e.alignment.soil_columns > 20_000);
+        assert!((e.volume_l - 50.0).abs() < 1.0, "{}", e.volume_l);
+        // Too large to be a plane-fit wobble: rejected with the figure.
+        scene.soil_bias_m = 0.15;
+        match run(&scene, &plot, &scan, &reference) {
+            FrameOutcome::Rejected(r) => assert!(r.reason().contains("150 mm"), "{}", r.reason()),
+            o => panic!("{o:?}"),
+        }
+        // Too little soil to measure: nothing subtracted, and the note says so.
+        scene.soil_bias_m = 0.0;
+        let params = EstimateParams {
+            min_soil_columns: 10_000_000,
+            ..EstimateParams::default()
+        };
+        let e = accepted(run_with(&scene, &plot, &scan, &reference, &params));
+        assert!(e.alignment.soil_offset_m.is_nan());
+        assert!(
+            e.alignment.note.contains("too little soil"),
             "{}",
             e.alignment.note
         );

@@ -251,15 +251,25 @@ mod tests {
     use super::*;
     use crate::season::estimate::{AlignmentQa, FrameEstimate, IcpQa, Rejection};
 
+    /// The archive's whole schema with one plot `P1` and frames 1–9 behind the estimates
+    /// (the bundled SQLite enforces foreign keys).
     fn db() -> Connection {
-        let c = Connection::open_in_memory().unwrap();
-        // This module's migration alone: the archive's tables are not needed (foreign keys
-        // are not enforced on a bare connection).
-        let (_, sql) = crate::archive::migrate::MIGRATIONS
-            .iter()
-            .find(|m| m.0 == "0003_season")
+        let mut c = Connection::open_in_memory().unwrap();
+        crate::archive::migrate::migrate(&mut c, std::path::Path::new(":memory:")).unwrap();
+        let sha = "a".repeat(64);
+        c.execute_batch(&format!(
+            "INSERT INTO plot VALUES ('P1', 'P1', 'plot', '{{}}', '[]', 6.0, 0, 0, 'now');
+             INSERT INTO bag VALUES ('{sha}', 1, 'b', 'b', 'weekly', '{{}}', 9, 1, 9, 'now', NULL);"
+        ))
+        .unwrap();
+        for i in 1..=9 {
+            c.execute(
+                "INSERT INTO frame (id, bag_sha256, frame_index, stamp_ns, heading_quality, \
+                 plot_id, valid_depth_fraction) VALUES (?1, ?2, ?1, ?1, 'good', 'P1', 0.9)",
+                rusqlite::params![i, sha],
+            )
             .unwrap();
-        c.execute_batch(sql).unwrap();
+        }
         c
     }
 
@@ -284,6 +294,8 @@ mod tests {
                     converged: true,
                 }),
                 correction_m: 0.03,
+                soil_offset_m: 0.001,
+                soil_columns: 40_000,
             },
         })
     }
