@@ -4,17 +4,26 @@
 //!
 //! 1. **Open.** The file must be non-empty and start with the MCAP magic. Its summary
 //!    (channels, statistics, chunk index) is read from the footer when there is one; a
-//!    missing or damaged summary only means the reader scans instead of seeking.
+//!    missing or damaged summary, or one that leans on the data section for its channels
+//!    ([`super::raw::index_is_usable`]), only means the reader scans instead of seeking.
 //! 2. **GNSS pass.** Fixes are few and small, so they are read first: through the chunk
 //!    index, only the chunks holding the GNSS topic, or by a scan when the bag has no
 //!    index. They make the [`Track`] that gives each frame its position and heading.
 //! 3. **Frame pass.** One streaming pass in file order (memory: one chunk plus the frame
 //!    being assembled). Colour and depth with equal `header.stamp` are paired in a small
 //!    pending map ([`MAX_PENDING`] stamps; older unpaired images are reported and dropped).
+//!    When a bag has both depth topics, the `32FC1` one is used (it keeps sub-millimetre
+//!    depth) and the 16-bit one is ignored.
 //!    The intrinsics in force are those of the latest `camera_info` stamped at or before
 //!    the frame. If the first `camera_info` only comes after a frame, that frame waits for
 //!    it (at most [`MAX_HELD`] frames) and takes it, with a warning: the driver publishes
 //!    constant intrinsics, so the later message describes the same camera.
+//! 4. **Random access** ([`read_frames_at`]): the same assembly over only the chunks whose
+//!    log times lie around the wanted stamps, plus the latest `camera_info` before them
+//!    (read backwards through the index); a scan when that window misses a frame.
+//!
+//! Positions and headings come from the track ([`super::gnss`]); a frame more than
+//! [`TrackParams::max_extrapolation_s`] outside the track has neither (with a warning).
 //!
 //! Intrinsics (fx, fy, cx, cy) come from P's left 3 × 3 — these are rectified images, for
 //! which ROS defines P as the intrinsics — or from K when P is zero; an all-zero K is an
@@ -28,7 +37,8 @@
 //!
 //! # Failure modes
 //!
-//! Every error is [`Error::Bag`] naming the file: empty, not MCAP, truncated or corrupt;
+//! Every error names the file ([`Error::Bag`], or [`Error::Io`] when the OS refuses):
+//! empty, not MCAP, truncated or corrupt;
 //! a bag from another driver (the expected topics and the ones found are listed); no
 //! `camera_info` or an all-zero K; image data shorter than height × step; an unknown
 //! encoding; colour and depth of different sizes; no GNSS or only `NO_FIX` fixes (unless
@@ -40,10 +50,7 @@ use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use mcap::sans_io::indexed_reader::ReadOrder;
-use mcap::sans_io::{
-    IndexedReadEvent, IndexedReader, IndexedReaderOptions, LinearReaderOptions, SummaryReadEvent,
-    SummaryReader,
-};
+use mcap::sans_io::{IndexedReaderOptions, LinearReaderOptions};
 use serde::Serialize;
 
 use super::Topics;
@@ -152,6 +159,45 @@ pub struct BagInfo {
     pub warnings: Vec<String>,
 }
 
+/// The topics of any MCAP file with their types and message counts, from its summary
+/// statistics when it has them, else by a scan: what `haulm inspect` still shows of a bag
+/// it cannot read frames from.
+pub fn list_topics(path: &Path) -> Result<Vec<TopicInfo>> {
+    let mut bag = OpenBag::open(path)?;
+    let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
+    if let Some(summary) = &bag.summary
+        && let Some(stats) = &summary.stats
+    {
+        for (id, c) in &summary.channels {
+            let e = topics.entry(c.topic.clone()).or_insert_with(|| TopicInfo {
+                topic: c.topic.clone(),
+                schema: c
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default(),
+                message_encoding: c.message_encoding.clone(),
+                count: 0,
+            });
+            e.count += stats.channel_message_counts.get(id).copied().unwrap_or(0);
+        }
+        return Ok(topics.into_values().collect());
+    }
+    bag.scan(|_, _| Ok(()))?;
+    for ((topic, schema, enc), n) in &bag.counts {
+        topics
+            .entry(topic.clone())
+            .or_insert_with(|| TopicInfo {
+                topic: topic.clone(),
+                schema: schema.clone(),
+                message_encoding: enc.clone(),
+                count: 0,
+            })
+            .count += n;
+    }
+    Ok(topics.into_values().collect())
+}
+
 /// Read every frame and describe the bag (what `haulm inspect` prints).
 pub fn inspect(path: &Path, opts: &ReadOptions) -> Result<BagInfo> {
     for_each_frame(path, opts, |_| Ok(()))
@@ -202,17 +248,30 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
         bag.scan(|ch, m| asm.message(ch, m, &mut keep))?;
         asm.finish(&mut keep)?;
     }
-    stamps_ns
-        .iter()
-        .map(|s| {
-            found.get(s).cloned().ok_or_else(|| {
-                Error::bag(
-                    path,
-                    format!("no frame with header.stamp {s} ns in the bag"),
-                )
-            })
-        })
-        .collect()
+    // frames are megabytes: move each out at its last request, clone only for repeats
+    let mut left: HashMap<i64, usize> = HashMap::new();
+    for s in stamps_ns {
+        *left.entry(*s).or_insert(0) += 1;
+    }
+    let mut out = Vec::with_capacity(stamps_ns.len());
+    for s in stamps_ns {
+        let n = left.get_mut(s).map_or(0, |n| {
+            *n -= 1;
+            *n
+        });
+        let fr = if n == 0 {
+            found.remove(s)
+        } else {
+            found.get(s).cloned()
+        };
+        out.push(fr.ok_or_else(|| {
+            Error::bag(
+                path,
+                format!("no frame with header.stamp {s} ns in the bag"),
+            )
+        })?);
+    }
+    Ok(out)
 }
 
 /// A channel as the frame assembler needs it.
@@ -280,11 +339,13 @@ impl OpenBag {
                 format!("not an MCAP file (starts with \"{shown}\", not the MCAP magic)"),
             ));
         }
-        let (summary, summary_warning) = match read_summary(&mut file, size) {
+        let (summary, summary_warning) = match super::raw::read_summary(&mut file, size) {
             Ok(s) => (s, None),
             Err(e) => (
                 None,
-                Some(format!("summary unreadable ({e}); scanned instead")),
+                Some(format!(
+                    "summary not usable on its own ({e}); the bag was scanned instead"
+                )),
             ),
         };
         Ok(OpenBag {
@@ -302,7 +363,7 @@ impl OpenBag {
     fn indexable(&self) -> bool {
         self.summary
             .as_ref()
-            .is_some_and(|s| !s.chunk_indexes.is_empty())
+            .is_some_and(super::raw::index_is_usable)
     }
 
     /// Stream every message in file order.
@@ -315,8 +376,11 @@ impl OpenBag {
             src,
             LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
         );
-        let mut chans: HashMap<u16, Chan> = HashMap::new();
+        // (channel, count) by id while streaming; names are resolved once at the end
+        let mut chans: HashMap<u16, (Chan, u64)> = HashMap::new();
         self.counts.clear();
+        self.start = None;
+        self.end = None;
         for (seen, m) in reader.enumerate() {
             let m = m.map_err(|e| {
                 mcap_err(
@@ -325,20 +389,20 @@ impl OpenBag {
                     e,
                 )
             })?;
-            let ch = chans.entry(m.channel.id).or_insert_with(|| Chan {
-                topic: m.channel.topic.clone(),
-                schema: m
-                    .channel
-                    .schema
-                    .as_ref()
-                    .map(|s| s.name.clone())
-                    .unwrap_or_default(),
-                encoding: m.channel.message_encoding.clone(),
+            let (ch, n) = chans.entry(m.channel.id).or_insert_with(|| {
+                let ch = Chan {
+                    topic: m.channel.topic.clone(),
+                    schema: m
+                        .channel
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
+                    encoding: m.channel.message_encoding.clone(),
+                };
+                (ch, 0)
             });
-            *self
-                .counts
-                .entry((ch.topic.clone(), ch.schema.clone(), ch.encoding.clone()))
-                .or_insert(0) += 1;
+            *n += 1;
             self.start = Some(self.start.map_or(m.log_time, |s| s.min(m.log_time)));
             self.end = Some(self.end.map_or(m.log_time, |s| s.max(m.log_time)));
             f(
@@ -348,6 +412,12 @@ impl OpenBag {
                     data: &m.data,
                 },
             )?;
+        }
+        for (ch, n) in chans.into_values() {
+            *self
+                .counts
+                .entry((ch.topic, ch.schema, ch.encoding))
+                .or_insert(0) += n;
         }
         Ok(())
     }
@@ -379,55 +449,28 @@ impl OpenBag {
                 )
             })
             .collect();
-        let mut reader = IndexedReader::new_with_options(summary, options)
-            .map_err(|e| mcap_err(&self.path, "chunk index unusable", e))?;
-        let mut buf = Vec::new();
-        while let Some(ev) = reader.next_event() {
-            let mut request = None;
-            match ev.map_err(|e| mcap_err(&self.path, "corrupt chunk", e))? {
-                IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                    request = Some((offset, length));
-                }
-                IndexedReadEvent::Message { header, data } => {
-                    let Some(ch) = chans.get(&header.channel_id) else {
-                        return Err(Error::bag(
-                            &self.path,
-                            format!("message on unknown channel {}", header.channel_id),
-                        ));
-                    };
-                    let go_on = f(
-                        ch,
-                        Msg {
-                            log_time: header.log_time,
-                            data,
-                        },
-                    )?;
-                    if !go_on {
-                        return Ok(());
-                    }
-                }
-            }
-            if let Some((offset, length)) = request {
-                if offset.saturating_add(length as u64) > self.size {
+        super::raw::indexed_messages(
+            &self.path,
+            &mut self.file,
+            self.size,
+            summary,
+            options,
+            |header, data| {
+                let Some(ch) = chans.get(&header.channel_id) else {
                     return Err(Error::bag(
                         &self.path,
-                        format!(
-                            "chunk index points past the end of the file ({} bytes at {offset}, file is {} bytes); truncated?",
-                            length, self.size
-                        ),
+                        format!("message on unknown channel {}", header.channel_id),
                     ));
-                }
-                buf.resize(length, 0);
-                self.file
-                    .seek(SeekFrom::Start(offset))
-                    .and_then(|_| self.file.read_exact(&mut buf))
-                    .map_err(|e| Error::io(&self.path, e))?;
-                reader
-                    .insert_chunk_record_data(offset, &buf)
-                    .map_err(|e| mcap_err(&self.path, "corrupt chunk", e))?;
-            }
-        }
-        Ok(())
+                };
+                f(
+                    ch,
+                    Msg {
+                        log_time: header.log_time,
+                        data,
+                    },
+                )
+            },
+        )
     }
 
     /// The channel list and the GNSS track.
@@ -607,26 +650,6 @@ fn read_up_to(f: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
     Ok(n)
 }
 
-fn read_summary(file: &mut File, size: u64) -> mcap::McapResult<Option<mcap::Summary>> {
-    let mut reader = SummaryReader::new_with_options(
-        mcap::sans_io::SummaryReaderOptions::default()
-            .with_file_size(size)
-            .with_record_length_limit(RECORD_LIMIT),
-    );
-    while let Some(ev) = reader.next_event() {
-        match ev? {
-            SummaryReadEvent::ReadRequest(need) => {
-                let n = file.read(reader.insert(need))?;
-                reader.notify_read(n);
-            }
-            SummaryReadEvent::SeekRequest(to) => {
-                reader.notify_seeked(file.seek(to)?);
-            }
-        }
-    }
-    Ok(reader.finish())
-}
-
 /// A colour image and a depth image waiting for each other.
 #[derive(Default)]
 struct Pending {
@@ -785,11 +808,15 @@ impl<'a> Assembler<'a> {
                 let d = depth_from_image(&v).map_err(|e| self.err(&ch.topic, stamp, e))?;
                 self.pending.entry(stamp).or_default().depth = Some(d);
             }
-            if let Some(p) = self.pending.get(&stamp)
-                && p.color.is_some()
-                && p.depth.is_some()
-                && let Some(p) = self.pending.remove(&stamp)
-                && let (Some(c), Some((d, enc))) = (p.color, p.depth)
+            let paired = self
+                .pending
+                .get(&stamp)
+                .is_some_and(|p| p.color.is_some() && p.depth.is_some());
+            if paired
+                && let Some(Pending {
+                    color: Some(c),
+                    depth: Some((d, enc)),
+                }) = self.pending.remove(&stamp)
             {
                 self.complete(stamp, c, d, enc, out)?;
             }
@@ -1082,15 +1109,19 @@ pub fn color_from_image(v: &ImageView) -> std::result::Result<ColorImage, String
         }
     };
     let rows = rows(v, 3)?;
-    // sizes are checked against the data by now, so this capacity is bounded by the message
-    let mut rgb = Vec::with_capacity(v.width as usize * v.height as usize * 3);
-    for r in rows {
+    let row_len = v.width as usize * 3;
+    // sizes are checked against the data by now, so this allocation is bounded by the
+    // message; fill-in-place loops vectorise where pushing pixel by pixel does not
+    let mut rgb = vec![0u8; row_len * v.height as usize];
+    for (dst, src) in rgb.chunks_exact_mut(row_len).zip(rows) {
         if swap {
-            for px in r.chunks_exact(3) {
-                rgb.extend_from_slice(&[px[2], px[1], px[0]]);
+            for (d, s) in dst.chunks_exact_mut(3).zip(src.chunks_exact(3)) {
+                d[0] = s[2];
+                d[1] = s[1];
+                d[2] = s[0];
             }
         } else {
-            rgb.extend_from_slice(r);
+            dst.copy_from_slice(src);
         }
     }
     Ok(ColorImage {
@@ -1113,36 +1144,33 @@ pub fn depth_from_image(v: &ImageView) -> std::result::Result<(DepthImage, Depth
         }
     };
     let rows = rows(v, bpp)?;
-    let mut metres = Vec::with_capacity(v.width as usize * v.height as usize);
+    let w = v.width as usize;
+    let mut metres = vec![0f32; w * v.height as usize];
     let enc = if bpp == 4 {
-        {
-            for r in rows {
-                metres.extend(r.chunks_exact(4).map(|b| {
-                    let b = [b[0], b[1], b[2], b[3]];
-                    let d = if be {
-                        f32::from_be_bytes(b)
-                    } else {
-                        f32::from_le_bytes(b)
-                    };
-                    if d.is_finite() { d } else { f32::NAN }
-                }));
+        for (dst, src) in metres.chunks_exact_mut(w).zip(rows) {
+            for (d, b) in dst.iter_mut().zip(src.chunks_exact(4)) {
+                let b = [b[0], b[1], b[2], b[3]];
+                let x = if be {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                };
+                *d = if x.is_finite() { x } else { f32::NAN };
             }
-            DepthEncoding::Float32Metres
         }
+        DepthEncoding::Float32Metres
     } else {
-        {
-            for r in rows {
-                metres.extend(r.chunks_exact(2).map(|b| {
-                    let mm = if be {
-                        u16::from_be_bytes([b[0], b[1]])
-                    } else {
-                        u16::from_le_bytes([b[0], b[1]])
-                    };
-                    mm_to_metres(mm)
-                }));
+        for (dst, src) in metres.chunks_exact_mut(w).zip(rows) {
+            for (d, b) in dst.iter_mut().zip(src.chunks_exact(2)) {
+                let mm = if be {
+                    u16::from_be_bytes([b[0], b[1]])
+                } else {
+                    u16::from_le_bytes([b[0], b[1]])
+                };
+                *d = mm_to_metres(mm);
             }
-            DepthEncoding::U16Millimetres
         }
+        DepthEncoding::U16Millimetres
     };
     Ok((
         DepthImage {
