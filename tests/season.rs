@@ -385,3 +385,197 @@ fn run_weekly_names_failed_bags_and_exits_1() {
     );
     assert!(out.contains("flags:"), "{out}");
 }
+
+/// Volume → dry matter fitted in the test on the simulated season's training samples (the
+/// calibration module's job; here a line through the origin on the pipeline's sample-mode
+/// volumes, so the test does not depend on it).
+struct SampleLine {
+    g_per_l: f64,
+    rel_half_width: f64,
+}
+
+impl haulm::season::estimate::DryMatterModel for SampleLine {
+    fn version(&self) -> String {
+        "test-samples".into()
+    }
+    fn predict(
+        &self,
+        volume_l: f64,
+        _plants: f64,
+    ) -> haulm::Result<haulm::season::estimate::DmPrediction> {
+        let dm = self.g_per_l * volume_l;
+        Ok(haulm::season::estimate::DmPrediction {
+            dm_g: dm,
+            low_g: dm * (1.0 - self.rel_half_width),
+            high_g: dm * (1.0 + self.rel_half_width),
+            extrapolated: false,
+        })
+    }
+}
+
+fn first_frame(path: &Path) -> haulm::frame::Frame {
+    let mut first = None;
+    haulm::bag::read::for_each_frame(path, &Default::default(), |f| {
+        if first.is_none() {
+            first = Some(f);
+        }
+        Ok(())
+    })
+    .unwrap();
+    first.unwrap()
+}
+
+/// The check on a simulated season: 5 plots, 8 weekly drives, one blighted plot,
+/// through the real binary (simulate, plots import, ingest) and the real estimate path.
+/// Prints the weekly median absolute percentage error against the simulator's truth.
+/// Heavy (simulating and estimating a season takes a minute or more on 2 cores).
+#[test]
+#[ignore = "heavy: simulates, ingests and estimates a whole season (run with --ignored)"]
+fn simulated_season_tracks_truth_and_flags_the_blight() {
+    use haulm::season::SeasonParams;
+    use haulm::season::engine::PipelineEngine;
+    use haulm::season::job::{RunParams, plan, run_estimates, season_rows};
+
+    let d = tempdir();
+    let sim = d.path().join("sim");
+    let arch = d.path().join("archive");
+    let o = haulm()
+        .args(["simulate", "--out"])
+        .arg(&sim)
+        .args(["--plots", "5", "--weeks", "8", "--samples-per-date", "2"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let truth = haulm::sim::truth::Truth::load(&sim.join("truth.json")).unwrap();
+    let run_ok = |args: Vec<String>| {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = on(&arch, &a);
+        assert!(o.status.success(), "{a:?}: {}", text(&o.stderr));
+    };
+    run_ok(vec![
+        "plots".into(),
+        "import".into(),
+        sim.join("plots.geojson").display().to_string(),
+    ]);
+    let bags = sim.join("bags");
+    run_ok(vec![
+        "ingest".into(),
+        "--reference".into(),
+        bags.join(&truth.reference.bag.replace("bags/", "")).display().to_string(),
+    ]);
+    let weekly: Vec<String> = truth
+        .weeks
+        .iter()
+        .map(|w| sim.join(&w.bag).display().to_string())
+        .collect();
+    run_ok([vec!["ingest".to_string()], weekly].concat());
+
+    // The test's calibration: sample-mode volumes of the training samples.
+    let pipeline = haulm::pipeline::PipelineParams::default();
+    let mut pairs = Vec::new();
+    for s in truth.samples.iter().filter(|s| s.split == "train") {
+        let before = first_frame(&sim.join(&s.before_scan));
+        let after = first_frame(&sim.join(&s.after_scan));
+        let r = haulm::pipeline::run_pair(&before, &after, &pipeline).unwrap();
+        pairs.push((r.volumes.sum_of_columns_l, s.removed_dm_g));
+    }
+    let sxy: f64 = pairs.iter().map(|(v, m)| v * m).sum();
+    let sxx: f64 = pairs.iter().map(|(v, _)| v * v).sum();
+    let g_per_l = sxy / sxx;
+    let rel: f64 = (pairs
+        .iter()
+        .map(|(v, m)| ((g_per_l * v - m) / m).powi(2))
+        .sum::<f64>()
+        / pairs.len() as f64)
+        .sqrt();
+    let model = SampleLine {
+        g_per_l,
+        rel_half_width: 1.96 * rel,
+    };
+
+    let archive = Archive::open(&arch).unwrap();
+    let season = SeasonParams::default();
+    let estimate = |version: &str, threads: usize| {
+        let mut prov = Provenance::new(
+            &RunParams {
+                pipeline: &pipeline,
+                season: &season,
+            },
+            version,
+        )
+        .unwrap();
+        prov.calibration_version = version.into();
+        let plan = plan(&archive, &prov, None, &Default::default()).unwrap();
+        let engine = PipelineEngine {
+            params: pipeline.clone(),
+        };
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        run_estimates(&archive, &plan, &engine, &model, &season, &prov, &|| {}, Some(&pool))
+            .unwrap()
+    };
+    let s1 = estimate("one-thread", 1);
+    assert!(s1.estimated > 0 && s1.accepted > 0, "{s1:?}");
+    eprintln!("estimates: {s1:?}");
+    // Incremental: nothing left to do under the same provenance.
+    assert_eq!(estimate("one-thread", 1).estimated, 0);
+    // Determinism: two threads give the same numbers.
+    let _ = estimate("two-threads", 2);
+    let one = season_rows(&archive, Some("one-thread"), &season, None).unwrap();
+    let two = season_rows(&archive, Some("two-threads"), &season, None).unwrap();
+    assert_eq!(format!("{one:?}"), format!("{two:?}"));
+
+    // Against the truth, week by week.
+    let mut report = Vec::new();
+    for (wi, w) in truth.weeks.iter().enumerate() {
+        let mut ape: Vec<f64> = w
+            .plots
+            .iter()
+            .filter_map(|p| {
+                let r = one
+                    .iter()
+                    .find(|r| r.plot_id == p.plot_id && r.date.to_string() == w.date)?;
+                r.dm_g_m2
+                    .is_finite()
+                    .then(|| 100.0 * (r.dm_g_m2 - p.dm_g_m2).abs() / p.dm_g_m2)
+            })
+            .collect();
+        ape.sort_by(f64::total_cmp);
+        let mdape = if ape.is_empty() {
+            f64::NAN
+        } else {
+            ape[ape.len() / 2]
+        };
+        report.push(format!("week {wi} ({}): MdAPE {mdape:.1} % over {}", w.date, ape.len()));
+    }
+    eprintln!("{}", report.join("\n"));
+    // Blight: flagged (watch or alert) at most two scans after onset.
+    for b in &truth.blight {
+        let rows: Vec<_> = one.iter().filter(|r| r.plot_id == b.plot_id).collect();
+        let after: Vec<_> = rows
+            .iter()
+            .filter(|r| r.date.to_string() > b.onset_date)
+            .take(2)
+            .collect();
+        assert!(
+            after.iter().any(|r| r.flag != haulm::season::Flag::None),
+            "blight in {} from {} not flagged: {:#?}",
+            b.plot_id,
+            b.onset_date,
+            rows
+        );
+    }
+    // No healthy plot on alert before senescence.
+    for w in &truth.weeks {
+        for p in w.plots.iter().filter(|p| p.senescence == 0.0 && p.blight == 0.0) {
+            if let Some(r) = one
+                .iter()
+                .find(|r| r.plot_id == p.plot_id && r.date.to_string() == w.date)
+            {
+                assert_ne!(r.flag, haulm::season::Flag::Alert, "{r:#?}");
+            }
+        }
+    }
+}

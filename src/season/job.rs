@@ -185,7 +185,8 @@ pub struct EstimateSummary {
 /// Estimate every due frame and store the outcomes (one transaction per plot).
 ///
 /// The rows are identical whatever the thread count: each frame's outcome depends only on
-/// its inputs, and rows are written in plan order.
+/// its inputs, and rows are written in plan order. `pool` runs the frames on a given rayon
+/// pool (tests compare thread counts); `None` uses the global one (`--threads`).
 ///
 /// # Errors
 /// Archive errors while storing.
@@ -197,6 +198,7 @@ pub fn run_estimates<M: DryMatterModel>(
     params: &SeasonParams,
     prov: &Provenance,
     tick: &(dyn Fn() + Sync),
+    pool: Option<&rayon::ThreadPool>,
 ) -> Result<EstimateSummary> {
     let field = archive.field_frame()?.ok_or_else(|| Error::Archive {
         path: archive.db_path(),
@@ -232,9 +234,13 @@ pub fn run_estimates<M: DryMatterModel>(
             load: &load,
             tick,
         };
-        let outcomes = estimate_plots(std::slice::from_ref(plot), &cx)
-            .pop()
-            .unwrap_or_default();
+        let run = || estimate_plots(std::slice::from_ref(plot), &cx);
+        let outcomes = match pool {
+            Some(p) => p.install(run),
+            None => run(),
+        }
+        .pop()
+        .unwrap_or_default();
         let ref_id = plot.reference.as_ref().map(|r| r.frame_id);
         let rows: Vec<EstimateRecord> = plot
             .frames
