@@ -551,6 +551,14 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
         report.push(format!("week {wi} ({}): MdAPE {mdape:.1} % over {}", w.date, ape.len()));
     }
     eprintln!("{}", report.join("\n"));
+    eprintln!("{}", haulm::commands::season::table(&one));
+    if let Ok(keep) = std::env::var("HAULM_KEEP_SEASON_SIM") {
+        let _ = std::process::Command::new("cp")
+            .arg("-r")
+            .arg(d.path())
+            .arg(keep)
+            .status();
+    }
     // Blight: flagged (watch or alert) at most two scans after onset.
     for b in &truth.blight {
         let rows: Vec<_> = one.iter().filter(|r| r.plot_id == b.plot_id).collect();

@@ -15,8 +15,11 @@
 //!   frames, and otherwise the field's *pooled* relative frame-to-frame spread × value (two
 //!   frames give a very unstable σ_b on their own; one frame gives none). The pooled spread
 //!   is the root-mean-square of `σ_b / value` over all plot-weeks of the field with two or
-//!   more frames; with none, [`WeeklyParams::frame_rel_sigma`] is the prior. σ_r is what
-//!   varies independently from week to week: views, wind, occlusion, alignment.
+//!   more frames; with none, [`WeeklyParams::frame_rel_sigma`] is the prior. To that
+//!   standard error is added, in quadrature, a week-to-week reproducibility floor
+//!   ([`WeeklyParams::week_rel_sigma_floor`] × value): frames of one drive share its light,
+//!   wind and leaf posture, so their spread misses what changes between drives. σ_r is what
+//!   varies independently from week to week.
 //! - the **calibration interval** is the median frame's interval from the calibration
 //!   (volume → dry matter prediction interval, 95 %). It is combined with 1.96·σ_r in
 //!   quadrature on each side, keeping its asymmetry, into `low`/`high` (95 %).
@@ -55,12 +58,17 @@ pub struct WeeklyParams {
     /// report's test RMSE (18.5 g on 30–116 g samples) is ~25 % for single plants; a view
     /// of a plot covers tens of plants, whose independent errors average down.
     pub frame_rel_sigma: f64,
+    /// Week-to-week reproducibility floor of a weekly value, relative. Default 0.05: in the
+    /// simulated seasons two frames of one drive agree to ~1 %, while drives a week apart
+    /// differ in exposure and leaf posture by several per cent.
+    pub week_rel_sigma_floor: f64,
 }
 
 impl Default for WeeklyParams {
     fn default() -> Self {
         WeeklyParams {
             frame_rel_sigma: 0.10,
+            week_rel_sigma_floor: 0.05,
         }
     }
 }
@@ -217,7 +225,7 @@ pub fn aggregate(frames: &[FrameValue], params: &WeeklyParams) -> Vec<WeeklyValu
 
     groups
         .into_iter()
-        .map(|((plot_id, week), g)| one_week(plot_id, week, &g, pooled_rel))
+        .map(|((plot_id, week), g)| one_week(plot_id, week, &g, pooled_rel, params))
         .collect()
 }
 
@@ -227,7 +235,13 @@ fn accepted<'a>(g: &'a [&'a FrameValue]) -> impl Iterator<Item = &'a FrameValue>
         .filter(|f| f.accepted && f.dm_g_m2.is_finite())
 }
 
-fn one_week(plot_id: String, week: WeekKey, g: &[&FrameValue], pooled_rel: f64) -> WeeklyValue {
+fn one_week(
+    plot_id: String,
+    week: WeekKey,
+    g: &[&FrameValue],
+    pooled_rel: f64,
+    params: &WeeklyParams,
+) -> WeeklyValue {
     let used: Vec<&FrameValue> = accepted(g).collect();
     let frames_rejected = g.len() - used.len();
     let n = used.len();
@@ -258,7 +272,8 @@ fn one_week(plot_id: String, week: WeekKey, g: &[&FrameValue], pooled_rel: f64) 
     } else {
         pooled_rel * value.abs()
     };
-    let sigma_r = MEDIAN_SE_FACTOR * sigma / (n as f64).sqrt();
+    let se = MEDIAN_SE_FACTOR * sigma / (n as f64).sqrt();
+    let sigma_r = se.hypot(params.week_rel_sigma_floor * value.abs());
     // The calibration's half-widths of the frame at the median (median of each side).
     let lo_hw = median(
         &used
@@ -320,6 +335,22 @@ mod tests {
         assert_eq!(WeekKey::of_stamp(MONDAY).to_string(), "2026-W23");
     }
 
+    /// Without the reproducibility floor, so the standard errors can be checked exactly.
+    fn no_floor() -> WeeklyParams {
+        WeeklyParams {
+            week_rel_sigma_floor: 0.0,
+            ..WeeklyParams::default()
+        }
+    }
+
+    #[test]
+    fn the_floor_adds_in_quadrature() {
+        let frames = [fv("A", MONDAY, 100.0), fv("A", MONDAY + HOUR, 100.0)];
+        let w = aggregate(&frames, &WeeklyParams::default());
+        // Identical frames: σ_b = 0 → pooled 0 → only the 5 % floor remains.
+        assert!((w[0].sigma_random_g_m2 - 5.0).abs() < 1e-12);
+    }
+
     #[test]
     fn median_is_robust_to_one_bad_frame_of_three() {
         let frames = [
@@ -327,7 +358,7 @@ mod tests {
             fv("A", MONDAY + 2 * HOUR, 104.0),
             fv("A", MONDAY + 3 * HOUR, 900.0), // misaligned frame
         ];
-        let w = aggregate(&frames, &WeeklyParams::default());
+        let w = aggregate(&frames, &no_floor());
         assert_eq!(w.len(), 1);
         assert_eq!(w[0].dm_g_m2, 104.0);
         // MAD of {100,104,900} about 104 is 4 → σ_b = 5.93.
@@ -340,7 +371,7 @@ mod tests {
     #[test]
     fn interval_combines_calibration_and_random_in_quadrature() {
         // One frame alone: σ from the prior (no pairs anywhere in the field).
-        let w = aggregate(&[fv("A", MONDAY, 200.0)], &WeeklyParams::default());
+        let w = aggregate(&[fv("A", MONDAY, 200.0)], &no_floor());
         let sr = MEDIAN_SE_FACTOR * 0.10 * 200.0;
         assert!((w[0].sigma_random_g_m2 - sr).abs() < 1e-9);
         let rnd = Z95 * sr;
@@ -360,7 +391,7 @@ mod tests {
             fv("B", MONDAY + 7 * 24 * HOUR + HOUR, 220.0),
             fv("A", MONDAY, 50.0),
         ];
-        let w = aggregate(&frames, &WeeklyParams::default());
+        let w = aggregate(&frames, &no_floor());
         let a = w.iter().find(|w| w.plot_id == "A").unwrap();
         let pooled = ((0.005 + 0.02) / 2.0f64).sqrt();
         assert!((a.sigma_random_g_m2 - MEDIAN_SE_FACTOR * pooled * 50.0).abs() < 1e-9);
