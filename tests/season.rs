@@ -461,7 +461,9 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
     run_ok(vec![
         "ingest".into(),
         "--reference".into(),
-        bags.join(&truth.reference.bag.replace("bags/", "")).display().to_string(),
+        bags.join(&truth.reference.bag.replace("bags/", ""))
+            .display()
+            .to_string(),
     ]);
     let weekly: Vec<String> = truth
         .weeks
@@ -513,8 +515,17 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
             .num_threads(threads)
             .build()
             .unwrap();
-        run_estimates(&archive, &plan, &engine, &model, &season, &prov, &|| {}, Some(&pool))
-            .unwrap()
+        run_estimates(
+            &archive,
+            &plan,
+            &engine,
+            &model,
+            &season,
+            &prov,
+            &|| {},
+            Some(&pool),
+        )
+        .unwrap()
     };
     let s1 = estimate("one-thread", 1);
     assert!(s1.estimated > 0 && s1.accepted > 0, "{s1:?}");
@@ -548,7 +559,11 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
         } else {
             ape[ape.len() / 2]
         };
-        report.push(format!("week {wi} ({}): MdAPE {mdape:.1} % over {}", w.date, ape.len()));
+        report.push(format!(
+            "week {wi} ({}): MdAPE {mdape:.1} % over {}",
+            w.date,
+            ape.len()
+        ));
     }
     eprintln!("{}", report.join("\n"));
     eprintln!("{}", haulm::commands::season::table(&one));
@@ -577,7 +592,11 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
     }
     // No healthy plot on alert before senescence.
     for w in &truth.weeks {
-        for p in w.plots.iter().filter(|p| p.senescence == 0.0 && p.blight == 0.0) {
+        for p in w
+            .plots
+            .iter()
+            .filter(|p| p.senescence == 0.0 && p.blight == 0.0)
+        {
             if let Some(r) = one
                 .iter()
                 .find(|r| r.plot_id == p.plot_id && r.date.to_string() == w.date)

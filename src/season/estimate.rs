@@ -469,8 +469,7 @@ fn soil_level(c: &ChangeColumns, params: &EstimateParams) -> (f64, usize) {
         (b >= 0.0 && (b as usize) < bins).then_some(b as usize)
     };
     for (&d, &s) in c.dz.iter().zip(&c.soil) {
-        if s
-            && d.is_finite()
+        if s && d.is_finite()
             && let Some(b) = bin_of(d)
         {
             hist[b] += 1;
@@ -487,13 +486,12 @@ fn soil_level(c: &ChangeColumns, params: &EstimateParams) -> (f64, usize) {
     };
     let lo = -half + (peak as f64 - 2.0) * SOIL_BIN_M;
     let hi = -half + (peak as f64 + 3.0) * SOIL_BIN_M;
-    let mut near: Vec<f64> = c
-        .dz
-        .iter()
-        .zip(&c.soil)
-        .filter(|&(&d, &s)| s && d >= lo && d < hi)
-        .map(|(&d, _)| d)
-        .collect();
+    let mut near: Vec<f64> =
+        c.dz.iter()
+            .zip(&c.soil)
+            .filter(|&(&d, &s)| s && d >= lo && d < hi)
+            .map(|(&d, _)| d)
+            .collect();
     let n = near.len();
     if n < params.min_soil_columns {
         return (f64::NAN, n);
@@ -1138,7 +1136,11 @@ mod tests {
         scene.soil_bias_m = 0.098;
         match run(&scene, &plot, &scan, &reference) {
             FrameOutcome::Rejected(r) => {
-                assert!(r.reason().contains("soil of scan and reference"), "{}", r.reason())
+                assert!(
+                    r.reason().contains("soil of scan and reference"),
+                    "{}",
+                    r.reason()
+                )
             }
             o => panic!("{o:?}"),
         }
