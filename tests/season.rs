@@ -434,7 +434,7 @@ fn first_frame(path: &Path) -> haulm::frame::Frame {
 fn simulated_season_tracks_truth_and_flags_the_blight() {
     use haulm::season::SeasonParams;
     use haulm::season::engine::PipelineEngine;
-    use haulm::season::job::{RunParams, plan, run_estimates, season_rows};
+    use haulm::season::job::{Estimator, RunParams, plan, run_estimates, season_rows};
 
     let d = tempdir();
     let sim = d.path().join("sim");
@@ -457,13 +457,10 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
         "import".into(),
         sim.join("plots.geojson").display().to_string(),
     ]);
-    let bags = sim.join("bags");
     run_ok(vec![
         "ingest".into(),
         "--reference".into(),
-        bags.join(&truth.reference.bag.replace("bags/", ""))
-            .display()
-            .to_string(),
+        sim.join(&truth.reference.bag).display().to_string(),
     ]);
     let weekly: Vec<String> = truth
         .weeks
@@ -515,17 +512,13 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
             .num_threads(threads)
             .build()
             .unwrap();
-        run_estimates(
-            &archive,
-            &plan,
-            &engine,
-            &model,
-            &season,
-            &prov,
-            &|| {},
-            Some(&pool),
-        )
-        .unwrap()
+        let with = Estimator {
+            engine: &engine,
+            model: &model,
+            params: &season,
+            prov: &prov,
+        };
+        run_estimates(&archive, &plan, &with, &|| {}, Some(&pool)).unwrap()
     };
     let s1 = estimate("one-thread", 1);
     assert!(s1.estimated > 0 && s1.accepted > 0, "{s1:?}");

@@ -115,8 +115,18 @@ pub fn estimate_due(
         let bar = ctx.progress(plan.frames() as u64, "estimate");
         let tick = || bar.inc(1);
         let engine = PipelineEngine { params: pipeline };
-        let summary =
-            job::run_estimates(archive, &plan, &engine, &cal, &season, &prov, &tick, None);
+        let summary = job::run_estimates(
+            archive,
+            &plan,
+            &job::Estimator {
+                engine: &engine,
+                model: &cal,
+                params: &season,
+                prov: &prov,
+            },
+            &tick,
+            None,
+        );
         bar.finish_and_clear();
         summary
     })();

@@ -161,6 +161,20 @@ fn read_options(archive: &Archive, job: &FrameJob) -> Result<ReadOptions> {
     })
 }
 
+/// What estimates are made with: the pipeline, the calibration, the season parameters and
+/// the provenance recorded with every row.
+#[derive(Clone, Copy)]
+pub struct Estimator<'a, M> {
+    /// The pipeline.
+    pub engine: &'a PipelineEngine,
+    /// The calibration in force.
+    pub model: &'a M,
+    /// Season parameters.
+    pub params: &'a SeasonParams,
+    /// What the rows record.
+    pub prov: &'a Provenance,
+}
+
 /// What an estimate run did.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct EstimateSummary {
@@ -193,13 +207,16 @@ pub struct EstimateSummary {
 pub fn run_estimates<M: DryMatterModel>(
     archive: &Archive,
     plan: &Plan,
-    engine: &PipelineEngine,
-    model: &M,
-    params: &SeasonParams,
-    prov: &Provenance,
+    with: &Estimator<'_, M>,
     tick: &(dyn Fn() + Sync),
     pool: Option<&rayon::ThreadPool>,
 ) -> Result<EstimateSummary> {
+    let Estimator {
+        engine,
+        model,
+        params,
+        prov,
+    } = *with;
     let field = archive.field_frame()?.ok_or_else(|| Error::Archive {
         path: archive.db_path(),
         reason: "no field frame yet: import plots first (`haulm plots import`)".into(),
