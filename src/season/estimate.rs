@@ -8,7 +8,7 @@
 //!    heading (the initial transform, [`super::register`]).
 //! 2. **Alignment** (section 3.2.1): the pipeline's ICP on *soil points only* (the canopy
 //!    changes every week, the soil does not), moving = scan, fixed = reference, started from
-//!    the GNSS transform. The ICP is trusted when it converged with fitness, inlier RMSE and
+//!    the GNSS transform. The ICP is trusted when its fitness, inlier RMSE and
 //!    soil points within the gates and did not move the GNSS guess implausibly far. Late in
 //!    the season little soil stays visible; then the estimate **falls back to the GNSS
 //!    transform** when the GNSS is good enough for it (heading quality good, horizontal σ
