@@ -9,7 +9,8 @@
 //! 2. **Alignment** (section 3.2.1): the pipeline's ICP on *soil points only* (the canopy
 //!    changes every week, the soil does not), moving = scan, fixed = reference, started from
 //!    the GNSS transform. The ICP is trusted when its fitness, inlier RMSE and
-//!    soil points within the gates and did not move the GNSS guess implausibly far. Late in
+//!    soil points are within the gates and it did not move the GNSS guess implausibly far
+//!    (whether it stopped on its iteration limit is recorded, not gated). Late in
 //!    the season little soil stays visible; then the estimate **falls back to the GNSS
 //!    transform** when the GNSS is good enough for it (heading quality good, horizontal σ
 //!    within [`EstimateParams::max_gnss_sigma_m`]) — both clouds are levelled on their own
