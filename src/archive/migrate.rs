@@ -30,6 +30,7 @@ pub const MIGRATIONS: &[Migration] = &[
         "0002_calibration",
         include_str!("../../schema/0002_calibration.sql"),
     ),
+    ("0003_season", include_str!("../../schema/0003_season.sql")),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.
