@@ -14,6 +14,9 @@ use clap::Args;
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
 use crate::archive::Archive;
+use crate::calibration::measure::segment_params;
+use crate::calibration::search::Selection;
+use crate::calibration::{self, CalibrationVersion};
 use crate::pipeline::{PipelineParams, SegmentParams};
 use crate::season::SeasonParams;
 use crate::season::engine::PipelineEngine;
@@ -51,23 +54,69 @@ impl DryMatterModel for CalibrationInForce {
     }
 }
 
-/// The current calibration version of the archive.
-///
-/// TEMPORARY until the calibration module lands on main: it then becomes
-/// `crate::calibration::current(archive)` mapped onto [`CalibrationInForce`] (its
-/// `predict_plot` and chosen `Candidate`).
-pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInForce>> {
-    let _ = archive;
-    Ok(None)
+/// A stored calibration version as the season's volume → dry-matter model.
+struct VersionModel(CalibrationVersion);
+
+impl DryMatterModel for VersionModel {
+    fn version(&self) -> String {
+        format!("v{}", self.0.version)
+    }
+    fn predict(&self, volume_l: f64, plants: f64) -> Result<DmPrediction> {
+        let p = calibration::predict_plot(&self.0, volume_l, plants)?;
+        Ok(DmPrediction {
+            dm_g: p.dm_g,
+            low_g: p.low_g,
+            high_g: p.high_g,
+            extrapolated: p.extrapolated,
+        })
+    }
 }
 
-/// The sampled footprints per plot, masked from their sampling date on.
-///
-/// TEMPORARY until the calibration module lands on main: it then becomes
-/// `crate::calibration::footprints(archive)` grouped by plot.
+/// The current calibration version of the archive, with the segmentation it chose.
+pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInForce>> {
+    let Some(version) = calibration::current(archive)? else {
+        return Ok(None);
+    };
+    let chosen = version.calibration.params;
+    let segment = segment_params(
+        &SegmentParams::default(),
+        chosen.exgr_th,
+        &Selection {
+            c_th: chosen.c_th,
+            small_clusters: chosen.small_clusters,
+        },
+    );
+    Ok(Some(CalibrationInForce {
+        model: Box::new(VersionModel(version)),
+        segment,
+    }))
+}
+
+/// The sampled footprints per plot, masked from their sampling date (midnight UTC) on.
+/// A footprint without a field-frame ring (its sample bag had no GNSS pose) cannot be
+/// placed in the plot and is reported, not silently dropped.
 pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<SampledArea>>> {
-    let _ = archive;
-    Ok(BTreeMap::new())
+    let mut out: BTreeMap<String, Vec<SampledArea>> = BTreeMap::new();
+    for f in calibration::footprints(archive.conn(), None)? {
+        let Some(ring) = f.ring_local else {
+            eprintln!(
+                "warning: sample {} of plot {} has no georeferenced footprint; it is not \
+                 masked from the plot's series",
+                f.sample_id, f.plot_id
+            );
+            continue;
+        };
+        let midnight = f
+            .date
+            .and_hms_opt(0, 0, 0)
+            .and_then(|t| t.and_utc().timestamp_nanos_opt())
+            .ok_or_else(|| Error::Other(format!("sample {}: date out of range", f.sample_id)))?;
+        out.entry(f.plot_id).or_default().push(SampledArea {
+            from_stamp_ns: midnight,
+            polygon_en: ring,
+        });
+    }
+    Ok(out)
 }
 
 /// Estimate every due frame of the archive (or of one plot) with the calibration in force.
