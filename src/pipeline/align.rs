@@ -184,11 +184,107 @@ pub(crate) fn to_rows(iso: &Isometry3<f64>) -> [[f64; 4]; 4] {
     t
 }
 
-/// Centroids of the occupied `voxel`-sized cells of the masked points, in key order.
+/// Centroids of the occupied `voxel`-sized cells of the masked points, in key order
+/// (x, then y, then z).
+///
+/// A full frame's cloud spans ~10⁵ voxels, so the cells are indexed densely over the
+/// masked points' key bounds (a counting sort: count, number the occupied cells in key
+/// order, accumulate) instead of hashing each of the ~5·10⁵ points; extents too large for
+/// that (outliers far away) fall back to hash maps. Each voxel's sum runs over its points
+/// in cloud order, whatever the thread count.
+pub fn voxel_average(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]> {
+    const NONE: u32 = u32::MAX;
+    // Key bounds from the coordinate bounds (floor is monotone); min/max are exact in any
+    // reduction order.
+    let (lo, hi) = cloud
+        .xyz
+        .par_iter()
+        .zip(cloud.exgr.par_iter())
+        .with_min_len(8192)
+        .filter(|(p, e)| mask.keeps(**p, **e))
+        .fold(
+            || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+            |(lo, hi), (p, _)| {
+                (
+                    [lo[0].min(p[0]), lo[1].min(p[1]), lo[2].min(p[2])],
+                    [hi[0].max(p[0]), hi[1].max(p[1]), hi[2].max(p[2])],
+                )
+            },
+        )
+        .reduce(
+            || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+            |a, b| {
+                (
+                    [a.0[0].min(b.0[0]), a.0[1].min(b.0[1]), a.0[2].min(b.0[2])],
+                    [a.1[0].max(b.1[0]), a.1[1].max(b.1[1]), a.1[2].max(b.1[2])],
+                )
+            },
+        );
+    if !(lo[0] <= hi[0] && lo[1] <= hi[1] && lo[2] <= hi[2]) {
+        return Vec::new(); // no masked point
+    }
+    let k0 = lo.map(|v| cell(v, 0.0, voxel));
+    let k1 = hi.map(|v| cell(v, 0.0, voxel));
+    let ext: Vec<u128> = (0..3)
+        .map(|a| (k1[a] as i128 - k0[a] as i128 + 1) as u128)
+        .collect();
+    let cells = ext[0].saturating_mul(ext[1]).saturating_mul(ext[2]);
+    if cells > (2 * cloud.len() as u128).max(1 << 20) {
+        return voxel_average_sparse(cloud, mask, voxel);
+    }
+    let (ny, nz) = (ext[1] as usize, ext[2] as usize);
+    // Row-major in (x, y, z): the linear index sorts like the key.
+    let lin: Vec<u32> = cloud
+        .xyz
+        .par_iter()
+        .zip(cloud.exgr.par_iter())
+        .with_min_len(8192)
+        .map(|(p, &e)| {
+            if !mask.keeps(*p, e) {
+                return NONE;
+            }
+            let i = (cell(p[0], 0.0, voxel) - k0[0]) as usize;
+            let j = (cell(p[1], 0.0, voxel) - k0[1]) as usize;
+            let k = (cell(p[2], 0.0, voxel) - k0[2]) as usize;
+            ((i * ny + j) * nz + k) as u32
+        })
+        .collect();
+    let mut id = vec![0u32; cells as usize];
+    for &l in &lin {
+        if l != NONE {
+            id[l as usize] = 1;
+        }
+    }
+    let mut occupied = 0u32;
+    for v in id.iter_mut() {
+        if *v != 0 {
+            *v = occupied;
+            occupied += 1;
+        } else {
+            *v = NONE;
+        }
+    }
+    let mut acc = vec![([0.0f64; 3], 0u32); occupied as usize];
+    for (&l, p) in lin.iter().zip(&cloud.xyz) {
+        if l == NONE {
+            continue;
+        }
+        let a = &mut acc[id[l as usize] as usize];
+        a.0[0] += p[0];
+        a.0[1] += p[1];
+        a.0[2] += p[2];
+        a.1 += 1;
+    }
+    acc.into_iter()
+        .map(|(s, n)| s.map(|v| v / f64::from(n)))
+        .collect()
+}
+
+/// [`voxel_average`] through hash maps, for extents too large for the dense index.
 ///
 /// Fixed chunks are accumulated in parallel and merged in chunk order, so the sums (and
 /// the centroids) are the same for any thread count.
-pub fn voxel_average(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]> {
+fn voxel_average_sparse(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]> {
     const CHUNK: usize = 1 << 16;
     type Acc = KeyMap<[i64; 3], ([f64; 3], u32)>;
     let parts: Vec<Acc> = cloud
@@ -248,28 +344,73 @@ struct Matches {
     rmse: f64,
 }
 
-/// The fixed cloud's xy footprint on the voxel grid, dilated by one cell.
+/// The fixed cloud's xy footprint on the voxel grid, dilated by one cell: a dense bitmap
+/// over its key bounds (a few thousand cells for a frame), a hash set for absurd extents.
 struct Footprint {
-    cells: KeyMap<[i64; 2], ()>,
+    cells: FootCells,
     voxel: f64,
+}
+
+enum FootCells {
+    Dense {
+        x0: i64,
+        y0: i64,
+        nx: usize,
+        ny: usize,
+        on: Vec<bool>,
+    },
+    Sparse(KeyMap<[i64; 2], ()>),
 }
 
 impl Footprint {
     fn new(fx: &[[f64; 3]], voxel: f64) -> Self {
-        let mut cells = key_map(fx.len() * 2);
-        for p in fx {
-            let (i, j) = (cell(p[0], 0.0, voxel), cell(p[1], 0.0, voxel));
-            for dj in -1..=1 {
-                for di in -1..=1 {
-                    cells.insert([i + di, j + dj], ());
+        let keys: Vec<[i64; 2]> = fx
+            .iter()
+            .map(|p| [cell(p[0], 0.0, voxel), cell(p[1], 0.0, voxel)])
+            .collect();
+        let mut b = [i64::MAX, i64::MAX, i64::MIN, i64::MIN];
+        for k in &keys {
+            b = [b[0].min(k[0]), b[1].min(k[1]), b[2].max(k[0]), b[3].max(k[1])];
+        }
+        // Dilated bounds; i128 so no extent overflows.
+        let nx = (b[2] as i128 - b[0] as i128 + 3).max(0) as u128;
+        let ny = (b[3] as i128 - b[1] as i128 + 3).max(0) as u128;
+        let cells = if !keys.is_empty() && nx.saturating_mul(ny) <= (1 << 22) {
+            let (x0, y0, nx, ny) = (b[0] - 1, b[1] - 1, nx as usize, ny as usize);
+            let mut on = vec![false; nx * ny];
+            for k in &keys {
+                let (i, j) = ((k[0] - x0) as usize, (k[1] - y0) as usize);
+                for jj in j - 1..=j + 1 {
+                    on[jj * nx + i - 1..=jj * nx + i + 1].fill(true);
                 }
             }
-        }
+            FootCells::Dense { x0, y0, nx, ny, on }
+        } else {
+            let mut m = key_map(keys.len() * 2);
+            for k in &keys {
+                for dj in -1..=1 {
+                    for di in -1..=1 {
+                        m.insert([k[0] + di, k[1] + dj], ());
+                    }
+                }
+            }
+            FootCells::Sparse(m)
+        };
         Footprint { cells, voxel }
     }
     fn contains(&self, q: [f64; 3]) -> bool {
-        self.cells
-            .contains_key(&[cell(q[0], 0.0, self.voxel), cell(q[1], 0.0, self.voxel)])
+        let (x, y) = (cell(q[0], 0.0, self.voxel), cell(q[1], 0.0, self.voxel));
+        match &self.cells {
+            FootCells::Dense { x0, y0, nx, ny, on } => {
+                let (i, j) = (x.wrapping_sub(*x0), y.wrapping_sub(*y0));
+                i >= 0
+                    && j >= 0
+                    && (i as u64) < *nx as u64
+                    && (j as u64) < *ny as u64
+                    && on[j as usize * nx + i as usize]
+            }
+            FootCells::Sparse(m) => m.contains_key(&[x, y]),
+        }
     }
 }
 
@@ -512,8 +653,10 @@ pub fn align(
     mask: AlignMask,
     p: &AlignParams,
 ) -> Result<IcpReport> {
-    let mv = voxel_average(moving, mask, p.voxel_m);
-    let fx = voxel_average(fixed, mask, p.voxel_m);
+    let (mv, fx) = rayon::join(
+        || voxel_average(moving, mask, p.voxel_m),
+        || voxel_average(fixed, mask, p.voxel_m),
+    );
     if mv.len() < 3 || fx.len() < 3 {
         return Err(Error::Pipeline(format!(
             "align: too few points after masking ({} before, {} after voxels)",

@@ -316,6 +316,9 @@ pub fn resample_keys(
             }
             let sel = idx.values();
             out.filled = fill.keys.len();
+            out.keys.reserve_exact(sel.len());
+            out.rgb.reserve_exact(sel.len());
+            out.exgr.reserve_exact(sel.len());
             for &i in &sel {
                 let i = i as usize;
                 if i < fill.n {
