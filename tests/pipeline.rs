@@ -162,3 +162,53 @@ fn bench_prints_stage_medians_for_one_and_all_threads() {
         .unwrap();
     assert_close(unseg, truth, 0.1 * truth, "bench pair unsegmented volume");
 }
+
+#[test]
+fn simulated_samples_unsegmented_volume_within_ten_percent_of_truth() {
+    // The field simulator's destructive samples (full 544 × 1024 frames with stereo noise,
+    // missing depth and wind), the stationary and the moving date, two seeds each.
+    let out = haulm()
+        .args(["bench", "--sim-samples", "2", "--json", "--quiet"])
+        .output()
+        .expect("spawn");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+    let rows = v["samples"].as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    assert_eq!(rows.iter().filter(|r| r["moving"] == true).count(), 2);
+    let mut errs = Vec::new();
+    for r in rows {
+        let f = |k: &str| r[k].as_f64().unwrap();
+        let (truth, region, seg) = (
+            f("truth_l"),
+            f("unsegmented_region_l"),
+            f("sum_of_columns_l"),
+        );
+        assert!(truth > 10.0, "a real plant was removed: {r}");
+        errs.push(((region - truth) / truth).abs());
+        // Segmentation keeps a subset of the change cloud's positive columns: it loses
+        // volume (ΔExGR below the threshold where neighbours' leaves show through), but
+        // never most of the plant.
+        assert!(
+            seg > 0.4 * truth && seg < 1.05 * truth,
+            "segmented {seg} vs {truth}: {r}"
+        );
+        // A moving robot's views overlap only partly outside the ignored centre.
+        let min_fitness = if r["moving"] == true { 0.5 } else { 0.9 };
+        assert!(f("icp_fitness") > min_fitness, "{r}");
+    }
+    errs.sort_by(f64::total_cmp);
+    let median = 0.5 * (errs[1] + errs[2]);
+    assert!(
+        median <= 0.10,
+        "median |error| of the unsegmented sum of columns {median:.3} (all: {errs:?})"
+    );
+    let reported = v["summary"]["median_abs_rel_error"]["unsegmented_region"]
+        .as_f64()
+        .unwrap();
+    assert_close(reported, median, 1e-12, "reported median");
+}

@@ -156,10 +156,7 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
     let total = |m: &[(String, f64)]| m.iter().find(|s| s.0 == "total").map(|s| s.1);
     // Wall-time speedup of each setting over one thread (1.0 for the first row).
     let base = total(&tables[0].1);
-    let speedup: Vec<Option<f64>> = tables
-        .iter()
-        .map(|t| Some(base? / total(&t.1)?))
-        .collect();
+    let speedup: Vec<Option<f64>> = tables.iter().map(|t| Some(base? / total(&t.1)?)).collect();
     let r = last.ok_or_else(|| Error::Other("bench: no run".into()))?;
     let peak = peak_memory_mib();
     if args.json {

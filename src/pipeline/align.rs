@@ -370,7 +370,12 @@ impl Footprint {
             .collect();
         let mut b = [i64::MAX, i64::MAX, i64::MIN, i64::MIN];
         for k in &keys {
-            b = [b[0].min(k[0]), b[1].min(k[1]), b[2].max(k[0]), b[3].max(k[1])];
+            b = [
+                b[0].min(k[0]),
+                b[1].min(k[1]),
+                b[2].max(k[0]),
+                b[3].max(k[1]),
+            ];
         }
         // Dilated bounds; i128 so no extent overflows.
         let nx = (b[2] as i128 - b[0] as i128 + 3).max(0) as u128;

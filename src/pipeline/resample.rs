@@ -22,14 +22,22 @@
 //!
 //! *Decision* — empty columns under the surface. Where the canopy is steep, a pixel's ray
 //! meets it at a grazing angle and its xy footprint grows several-fold (on a 35 cm dome the
-//! outer flank is sampled every ~10 mm), and missing depth punches isolated holes; those
-//! columns hold no point and their volume is lost (measured −8.5 % on a 46 L dome). With
-//! `fill_gap_cells = g > 0` (default 2), a run of at most `g` empty columns between two
-//! occupied ones along a grid row, then along a grid column, is filled by linear
-//! interpolation of z (and ExGR) between them. A cloud's outline never grows (a gap needs
-//! points on both sides), and gaps wider than 2δ (occlusion shadows) stay empty. Applies
-//! to the [`ColumnRule::Highest`] rule on the dense index (every 544 × 1024 frame); 0 is the
-//! report's reading.
+//! outer flank is sampled every ~10 mm); a canopy of many small tilted leaves is seen
+//! partly edge-on, and missing depth punches holes. Those columns hold no point and their
+//! volume is lost. With `fill_gap_cells = g > 0`, a run of at most `g` empty columns
+//! between two occupied ones along a grid row, then along a grid column, is filled by
+//! linear interpolation of z (and ExGR) between them — what space carving gives too: every
+//! ray passing over an unseen column bounds its top, and on the line between two seen
+//! neighbours that bound is their interpolation. A cloud's outline never grows (a gap needs
+//! points on both sides). Measured on the simulator's destructive samples (seeds 1–3, the
+//! stationary and the moving date, noise, missing depth and wind; `haulm bench
+//! --sim-samples 3 --params P`), the unsegmented sum of columns over the sample's region
+//! against the truth, median |error|: g = 0 ≈ −20 %, 2: 14.0 %, 4: 7.6 %, **6: 2.4 %** (the
+//! default; 18 mm, about the stereo matcher's window at canopy range), 8: ≈ +0.3 % on seed 1.
+//! The cost: an occlusion shadow narrower than `g` cells beside a tall rigid object is
+//! bridged (a wedge of volume; for the analytic box and dome scenes the sum of columns
+//! stays within 2–3 %). Applies to the [`ColumnRule::Highest`] rule on the dense index
+//! (every 544 × 1024 frame); 0 is the report's reading.
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 
@@ -58,7 +66,7 @@ pub struct ResampleParams {
     /// Points per column. Default [`ColumnRule::Highest`].
     pub columns: ColumnRule,
     /// Fill runs of at most this many empty columns by interpolation (see the module
-    /// docs; 0 = off). Default 2.
+    /// docs; 0 = off, the report's reading). Default 6.
     pub fill_gap_cells: u32,
 }
 
@@ -67,7 +75,7 @@ impl Default for ResampleParams {
         ResampleParams {
             delta_m: 0.003,
             columns: ColumnRule::Highest,
-            fill_gap_cells: 2,
+            fill_gap_cells: 6,
         }
     }
 }
@@ -486,7 +494,11 @@ mod tests {
             [3.0 * d, 0.0, 9.0 * d],
             [7.0 * d, 0.0, 0.0],
         ];
-        let g = resample(&cloud(&pts), None, &ResampleParams::default());
+        let two = ResampleParams {
+            fill_gap_cells: 2,
+            ..Default::default()
+        };
+        let g = resample(&cloud(&pts), None, &two);
         assert_eq!(g.filled, 2);
         assert_eq!(g.len(), 5);
         assert!(
