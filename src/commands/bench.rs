@@ -276,7 +276,7 @@ fn sim_samples(
     let mut rows = Vec::new();
     for moving in [false, true] {
         for seed in 1..=n.max(1) {
-            ctx.info(&format!(
+            ctx.info(format!(
                 "simulating sample seed {seed}{}…",
                 if moving { " (moving)" } else { "" }
             ));
