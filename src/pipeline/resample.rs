@@ -295,6 +295,23 @@ pub fn resample_keys(
             }
             let Some(b) = b else { return out };
             let mut idx = ColumnIndex::new(b, keys.len());
+            if let ColumnIndex::Dense {
+                x0,
+                y0,
+                nx,
+                ny,
+                cells,
+            } = &mut idx
+            {
+                let grid = DenseGrid {
+                    x0: *x0,
+                    y0: *y0,
+                    nx: *nx,
+                    ny: *ny,
+                };
+                highest_dense(cloud, keys, inside, &grid, cells, p.fill_gap_cells, &mut out);
+                return out;
+            }
             for (i, k) in keys.iter().enumerate() {
                 if !inside(k) {
                     continue;
@@ -305,125 +322,172 @@ pub fn resample_keys(
                     _ => idx.set(k[0], k[1], i as u32),
                 }
             }
-            let mut fill = Filled {
-                n: keys.len(),
-                keys: Vec::new(),
-                rgb: Vec::new(),
-                exgr: Vec::new(),
-            };
-            if p.fill_gap_cells > 0 && matches!(idx, ColumnIndex::Dense { .. }) {
-                let get = |f: &Filled, i: u32| -> ([i64; 3], [u8; 3], f32) {
-                    let i = i as usize;
-                    if i < f.n {
-                        (keys[i], cloud.rgb[i], cloud.exgr[i])
-                    } else {
-                        (f.keys[i - f.n], f.rgb[i - f.n], f.exgr[i - f.n])
-                    }
-                };
-                fill_gaps(&mut idx, &mut fill, p.fill_gap_cells as i64, get);
-            }
             let sel = idx.values();
-            out.filled = fill.keys.len();
             out.keys.reserve_exact(sel.len());
             out.rgb.reserve_exact(sel.len());
             out.exgr.reserve_exact(sel.len());
             for &i in &sel {
                 let i = i as usize;
-                if i < fill.n {
-                    out.keys.push(keys[i]);
-                    out.rgb.push(cloud.rgb[i]);
-                    out.exgr.push(cloud.exgr[i]);
-                } else {
-                    out.keys.push(fill.keys[i - fill.n]);
-                    out.rgb.push(fill.rgb[i - fill.n]);
-                    out.exgr.push(fill.exgr[i - fill.n]);
-                }
+                out.keys.push(keys[i]);
+                out.rgb.push(cloud.rgb[i]);
+                out.exgr.push(cloud.exgr[i]);
             }
         }
     }
     out
 }
 
-/// Interpolated points, indexed after the `n` original ones.
+/// The extent of a dense column array: row-major over `[x0, y0] .. [x0 + nx, y0 + ny]`.
+struct DenseGrid {
+    x0: i64,
+    y0: i64,
+    nx: usize,
+    ny: usize,
+}
+
+/// Interpolated points' colour and ExGR, payloads numbered after the `n` original points.
 struct Filled {
     n: usize,
-    keys: Vec<[i64; 3]>,
     rgb: Vec<[u8; 3]>,
     exgr: Vec<f32>,
+}
+
+impl Filled {
+    #[inline]
+    fn colour(&self, cloud: &Cloud, v: u32) -> ([u8; 3], f32) {
+        let i = v as usize;
+        if i < self.n {
+            (cloud.rgb[i], cloud.exgr[i])
+        } else {
+            (self.rgb[i - self.n], self.exgr[i - self.n])
+        }
+    }
+}
+
+/// The column rule [`ColumnRule::Highest`] on a dense array, gap filling, and the output in
+/// row-major column order.
+///
+/// Each column's top z is kept beside its payload, so neither the comparison, the
+/// interpolation nor the output reads the (pixel-ordered, 24-byte) keys again in grid
+/// order — those scattered reads were most of this stage's time.
+fn highest_dense(
+    cloud: &Cloud,
+    keys: &[[i64; 3]],
+    inside: impl Fn(&[i64; 3]) -> bool,
+    g: &DenseGrid,
+    cells: &mut [u32],
+    fill_gap_cells: u32,
+    out: &mut GridCloud,
+) {
+    let mut top = vec![i64::MIN; cells.len()];
+    let mut occupied = 0usize;
+    for (i, k) in keys.iter().enumerate() {
+        if !inside(k) {
+            continue;
+        }
+        // Within the bounds by construction of `g`.
+        let s = (k[1] - g.y0) as usize * g.nx + (k[0] - g.x0) as usize;
+        // The highest wins; on a tie the first (in pixel order) stays.
+        if cells[s] == u32::MAX {
+            occupied += 1;
+        } else if top[s] >= k[2] {
+            continue;
+        }
+        cells[s] = i as u32;
+        top[s] = k[2];
+    }
+    let mut fill = Filled {
+        n: keys.len(),
+        rgb: Vec::new(),
+        exgr: Vec::new(),
+    };
+    if fill_gap_cells > 0 {
+        fill_gaps(cloud, g, cells, &mut top, &mut fill, fill_gap_cells as usize);
+    }
+    out.filled = fill.rgb.len();
+    let n = occupied + out.filled;
+    out.keys.reserve_exact(n);
+    out.rgb.reserve_exact(n);
+    out.exgr.reserve_exact(n);
+    for row in 0..g.ny {
+        let base = row * g.nx;
+        for col in 0..g.nx {
+            let v = cells[base + col];
+            if v == u32::MAX {
+                continue;
+            }
+            let (c, e) = fill.colour(cloud, v);
+            out.keys
+                .push([g.x0 + col as i64, g.y0 + row as i64, top[base + col]]);
+            out.rgb.push(c);
+            out.exgr.push(e);
+        }
+    }
 }
 
 /// Fill runs of ≤ `g` empty columns between occupied ones, along rows then along columns.
 /// Both passes walk the dense array in memory order (the column pass keeps one "last
 /// occupied row" per column), so the cost is two sequential sweeps.
 fn fill_gaps(
-    idx: &mut ColumnIndex,
+    cloud: &Cloud,
+    grid: &DenseGrid,
+    cells: &mut [u32],
+    top: &mut [i64],
     fill: &mut Filled,
-    g: i64,
-    get: impl Fn(&Filled, u32) -> ([i64; 3], [u8; 3], f32),
+    g: usize,
 ) {
-    let ColumnIndex::Dense {
-        x0,
-        y0,
-        nx,
-        ny,
-        cells,
-    } = idx
-    else {
-        return;
-    };
-    let (x0, y0, nx, ny) = (*x0, *y0, *nx, *ny);
-    let g = g as usize;
-    let push = |fill: &mut Filled, a: u32, b: u32, t: f64, x: i64, y: i64| -> u32 {
-        let (ka, ca, ea) = get(fill, a);
-        let (kb, cb, eb) = get(fill, b);
-        let z = (ka[2] as f64 + t * (kb[2] - ka[2]) as f64).round() as i64;
-        let id = (fill.n + fill.keys.len()) as u32;
-        fill.keys.push([x, y, z]);
+    let nx = grid.nx;
+    // Interpolate between the columns at slots `a` and `b`, fraction `t` from `a`.
+    let push = |fill: &mut Filled, top: &[i64], cells: &[u32], a: usize, b: usize, t: f64| {
+        let (ca, ea) = fill.colour(cloud, cells[a]);
+        let (cb, eb) = fill.colour(cloud, cells[b]);
+        let (za, zb) = (top[a], top[b]);
+        let z = (za as f64 + t * (zb - za) as f64).round() as i64;
+        let id = (fill.n + fill.rgb.len()) as u32;
         fill.rgb.push(if t < 0.5 { ca } else { cb });
         fill.exgr.push(ea + t as f32 * (eb - ea));
-        id
+        (id, z)
     };
     // Along rows (x).
-    for row in 0..ny {
+    for row in 0..grid.ny {
         let base = row * nx;
-        let mut last: Option<(usize, u32)> = None;
+        let mut last: Option<usize> = None;
         for col in 0..nx {
-            let v = cells[base + col];
-            if v == u32::MAX {
+            if cells[base + col] == u32::MAX {
                 continue;
             }
-            if let Some((lc, lv)) = last
+            if let Some(lc) = last
                 && col - lc > 1
                 && col - lc - 1 <= g
             {
                 for q in lc + 1..col {
                     let t = (q - lc) as f64 / (col - lc) as f64;
-                    let id = push(fill, lv, v, t, x0 + q as i64, y0 + row as i64);
+                    let (id, z) = push(fill, top, cells, base + lc, base + col, t);
                     cells[base + q] = id;
+                    top[base + q] = z;
                 }
             }
-            last = Some((col, v));
+            last = Some(col);
         }
     }
     // Along columns (y), on the row-filled grid.
     let mut last_row = vec![usize::MAX; nx];
-    let mut last_val = vec![u32::MAX; nx];
-    for row in 0..ny {
+    for row in 0..grid.ny {
         for col in 0..nx {
-            let v = cells[row * nx + col];
-            if v == u32::MAX {
+            let s = row * nx + col;
+            if cells[s] == u32::MAX {
                 continue;
             }
             let lr = last_row[col];
             if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
                 for q in lr + 1..row {
                     let t = (q - lr) as f64 / (row - lr) as f64;
-                    let id = push(fill, last_val[col], v, t, x0 + col as i64, y0 + q as i64);
+                    let (id, z) = push(fill, top, cells, lr * nx + col, s, t);
                     cells[q * nx + col] = id;
+                    top[q * nx + col] = z;
                 }
             }
             last_row[col] = row;
-            last_val[col] = v;
         }
     }
 }
