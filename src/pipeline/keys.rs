@@ -44,12 +44,60 @@ pub fn key_map<K, V>(n: usize) -> KeyMap<K, V> {
 /// (a cloud that far out is rejected before it gets here).
 #[inline]
 pub fn cell(v: f64, origin: f64, step: f64) -> i64 {
-    ((v - origin) / step).floor() as i64
+    floor_i64((v - origin) / step)
+}
+
+/// `x.floor() as i64`, without the libm `floor` call the x86-64 baseline target makes
+/// (no SSE4.1 `roundsd`; it was ~4 % of a pair's time, once per coordinate of every
+/// point). Truncate, then step down where that rounded up; the same result for every
+/// input, NaN (→ 0) and saturation included.
+#[inline]
+pub fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    t.saturating_sub(i64::from(x < t as f64))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_i64_equals_floor_as_i64_everywhere() {
+        let mut v = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            -1.0 - f64::EPSILON,
+            3.0 - 4.0 * f64::EPSILON,
+            -3.0 + 4.0 * f64::EPSILON,
+            4.5e15,
+            -4.5e15 - 0.5,
+            9.3e18,
+            -9.3e18,
+            i64::MIN as f64,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        // And a sweep of fractions around integers.
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        for _ in 0..10_000 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            v.push((s as i64 as f64) * 1e-12);
+        }
+        for x in v {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x:e}");
+        }
+    }
 
     #[test]
     fn cells_far_from_the_origin_do_not_wrap() {

@@ -309,7 +309,15 @@ pub fn resample_keys(
                     nx: *nx,
                     ny: *ny,
                 };
-                highest_dense(cloud, keys, inside, &grid, cells, p.fill_gap_cells, &mut out);
+                highest_dense(
+                    cloud,
+                    keys,
+                    inside,
+                    &grid,
+                    cells,
+                    p.fill_gap_cells,
+                    &mut out,
+                );
                 return out;
             }
             for (i, k) in keys.iter().enumerate() {
@@ -402,7 +410,14 @@ fn highest_dense(
         exgr: Vec::new(),
     };
     if fill_gap_cells > 0 {
-        fill_gaps(cloud, g, cells, &mut top, &mut fill, fill_gap_cells as usize);
+        fill_gaps(
+            cloud,
+            g,
+            cells,
+            &mut top,
+            &mut fill,
+            fill_gap_cells as usize,
+        );
     }
     out.filled = fill.rgb.len();
     let n = occupied + out.filled;
