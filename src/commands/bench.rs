@@ -70,6 +70,13 @@ pub fn peak_memory_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// Reset this process's peak resident memory to its current size (Linux ≥ 4.0:
+/// `/proc/self/clear_refs` ← 5), so [`peak_memory_mib`] then measures what follows.
+/// Returns whether it worked.
+pub fn reset_peak_memory() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
 /// Read a `--params` TOML file.
 pub fn read_params(path: Option<&PathBuf>) -> Result<PipelineParams> {
     let Some(path) = path else {
@@ -128,10 +135,14 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
         let mut runs: Vec<Vec<(String, f64)>> = Vec::new();
         // One untimed warm-up run, then `repeat` timed ones.
         let mut cpu0 = None;
+        // The peak of the runs only (the rendered pair stays resident, counted in it).
+        let reset = reset_peak_memory();
         for i in 0..=repeat {
             if i == 1 {
                 cpu0 = cpu_seconds();
             }
+            // The previous result is dropped first: one pair's memory at a time.
+            drop(last.take());
             let r = pool.install(|| pipeline::run_pair(&before, &after, &p))?;
             if i > 0 {
                 runs.push(r.stages_ms.clone());
@@ -151,23 +162,30 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
                 (n.clone(), median(&mut v))
             })
             .collect();
-        tables.push((threads, med, cpu_ms));
+        let peak_runs = if reset { peak_memory_mib() } else { None };
+        tables.push((threads, med, cpu_ms, peak_runs));
     }
     let total = |m: &[(String, f64)]| m.iter().find(|s| s.0 == "total").map(|s| s.1);
     // Wall-time speedup of each setting over one thread (1.0 for the first row).
     let base = total(&tables[0].1);
     let speedup: Vec<Option<f64>> = tables.iter().map(|t| Some(base? / total(&t.1)?)).collect();
     let r = last.ok_or_else(|| Error::Other("bench: no run".into()))?;
-    let peak = peak_memory_mib();
+    // The larger setting's peak of the runs, else (no reset) the process's whole peak.
+    let peak = tables
+        .iter()
+        .filter_map(|t| t.3)
+        .reduce(f64::max)
+        .or_else(peak_memory_mib);
     if args.json {
         let t: Vec<_> = tables
             .iter()
             .zip(&speedup)
-            .map(|((n, m, cpu), su)| json!({
+            .map(|((n, m, cpu, peak_runs), su)| json!({
                 "threads": n,
                 "median_ms": m.iter().map(|(k, v)| (k.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
                 "cpu_ms_per_pair": cpu,
                 "speedup_vs_1_thread": su,
+                "peak_memory_mib_runs": peak_runs,
             }))
             .collect();
         let out = json!({
@@ -192,7 +210,7 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
         if args.moving { " (moving)" } else { "" }
     );
     print!("{:<30}", "stage (ms)");
-    for (n, _, _) in &tables {
+    for (n, _, _, _) in &tables {
         print!(
             "{:>12}",
             format!("{n} thread{}", if *n == 1 { "" } else { "s" })
@@ -201,13 +219,13 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
     println!();
     for k in 0..tables[0].1.len() {
         print!("{:<30}", tables[0].1[k].0);
-        for (_, m, _) in &tables {
+        for (_, m, _, _) in &tables {
             print!("{:>12.1}", m[k].1);
         }
         println!();
     }
     print!("{:<30}", "CPU per pair (user+sys)");
-    for (_, _, cpu) in &tables {
+    for (_, _, cpu, _) in &tables {
         match cpu {
             Some(c) => print!("{c:>12.1}"),
             None => print!("{:>12}", "?"),
@@ -222,8 +240,18 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
         }
     }
     println!();
+    print!("{:<30}", "peak memory of the runs (MiB)");
+    for (_, _, _, pk) in &tables {
+        match pk {
+            Some(m) => print!("{m:>12.0}"),
+            None => print!("{:>12}", "?"),
+        }
+    }
+    println!();
     match peak {
-        Some(m) => println!("peak memory (VmHWM): {m:.0} MiB"),
+        Some(m) => {
+            println!("peak memory (VmHWM of the runs, the rendered pair resident): {m:.0} MiB")
+        }
         None => println!("peak memory: unknown (no /proc/self/status)"),
     }
     let v = r.volumes;
