@@ -156,6 +156,22 @@ fn bench_prints_stage_medians_for_one_and_all_threads() {
     ] {
         assert!(t[0]["median_ms"][stage].as_f64().unwrap() >= 0.0, "{stage}");
     }
+    // The ratio is against the one-thread row itself, exactly 1 there.
+    assert_eq!(t[0]["speedup_vs_1_thread"].as_f64(), Some(1.0));
+    for row in t {
+        let wall = row["median_ms"]["total"].as_f64().unwrap();
+        if let Some(s) = row["speedup_vs_1_thread"].as_f64() {
+            let one = t[0]["median_ms"]["total"].as_f64().unwrap();
+            assert_close(s, one / wall, 1e-9, "speedup = 1-thread wall / wall");
+        }
+        if let Some(cpu) = row["cpu_ms_per_pair"].as_f64() {
+            assert!(cpu >= 0.0, "{row}");
+        }
+        if let Some(m) = row["peak_memory_mib_runs"].as_f64() {
+            // Two 544 × 1024 frames and their clouds are resident: tens of MiB at least.
+            assert!(m > 20.0, "{row}");
+        }
+    }
     let truth = v["truth_removed_l"].as_f64().unwrap();
     let unseg = v["volumes"]["unsegmented_sum_of_columns_l"]
         .as_f64()
