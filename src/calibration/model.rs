@@ -323,6 +323,6 @@ mod tests {
         let table = measure(&p, 5, falling).unwrap();
         let o = obs(5, 5, |i| 50.0 - 3.0 * i as f64);
         let e = calibrate(&o, &table, &[1.0; 5], &p).unwrap_err();
-        assert!(e.to_string().contains("falls"), "{e}");
+        assert!(e.to_string().contains("falling line"), "{e}");
     }
 }
