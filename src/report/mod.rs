@@ -869,9 +869,6 @@ pub(crate) mod tests {
         let m = model();
         let dir = tempfile::tempdir().expect("tmp");
         let s = render(&m, dir.path()).expect("render");
-        let _ = std::process::Command::new("cp")
-            .args(["-r", dir.path().to_str().unwrap(), "/tmp/rv"])
-            .status();
         assert_eq!(s.pages.len(), 2 + m.plots.len());
         // field map + 4 per plot + 3 calibration figures
         assert_eq!(s.images.len(), 1 + 4 * m.plots.len() + 3);
