@@ -20,6 +20,7 @@
 //! naming the file; a chart that cannot be drawn is an error naming the chart. An empty
 //! season renders pages that say so rather than failing.
 
+pub mod browser;
 pub mod charts;
 pub mod export;
 pub mod font;
