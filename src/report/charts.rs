@@ -454,7 +454,7 @@ pub fn loocv_rmse(cal: &CalibrationView) -> Result<Vec<u8>> {
             }
             ch.configure_series_labels()
                 .position(SeriesLabelPosition::UpperRight)
-                .label_font(font(10))
+                .label_font(font(11))
                 .legend_area_size(26 * SCALE)
                 .background_style(WHITE.mix(0.85))
                 .border_style(RGBColor(0xcc, 0xcc, 0xcc))

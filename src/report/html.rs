@@ -175,7 +175,7 @@ pub fn fmt_interval(i: Option<Interval>, dp: usize) -> String {
 /// An `<img>` in a figure with an escaped caption; `src` is a relative path we made.
 pub fn figure(src: &str, alt: &str, caption: &str, width_px: u32) -> String {
     format!(
-        "<figure><img src=\"{}\" alt=\"{}\" width=\"{width_px}\"><figcaption>{}</figcaption></figure>\n",
+        "<figure style=\"max-width:{width_px}px\"><img src=\"{}\" alt=\"{}\" width=\"{width_px}\"><figcaption>{}</figcaption></figure>\n",
         esc(src),
         esc(alt),
         esc(caption)
