@@ -390,3 +390,92 @@ print(json.dumps(res))
         eprintln!("skipping ogrinfo: not installed");
     }
 }
+
+/// Run haulm on archive `arch` with `args`, asserting success.
+fn on(arch: &Path, args: &[&str]) -> std::process::Output {
+    let o = common::haulm()
+        .arg("--archive")
+        .arg(arch)
+        .args(args)
+        .env_remove("HAULM_ARCHIVE")
+        .output()
+        .expect("spawn haulm");
+    assert!(
+        o.status.success(),
+        "haulm {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+#[test]
+fn report_and_export_commands_on_an_archive_with_plots_only() {
+    let d = common::tempdir();
+    let arch = d.path().join("arch");
+    let f = haulm::geo::LocalFrame::new(55.3264, 11.3916, 0.0);
+    let ring = |e: f64| -> Vec<[f64; 2]> {
+        [[e, 0.0], [e + 3.0, 0.0], [e + 3.0, 8.0], [e, 8.0], [e, 0.0]]
+            .iter()
+            .map(|c| {
+                let (lat, lon, _) = f.to_wgs84(c[0], c[1], 0.0);
+                [lon, lat]
+            })
+            .collect()
+    };
+    let fc = serde_json::json!({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"plot_id": "../A1", "name": "<script>alert(1)</script>"},
+         "geometry": {"type": "Polygon", "coordinates": [ring(0.0)]}},
+        {"type": "Feature", "properties": {"plot_id": "B2", "name": "B, two"},
+         "geometry": {"type": "Polygon", "coordinates": [ring(4.0)]}},
+    ]});
+    let plots = d.path().join("plots.geojson");
+    std::fs::write(&plots, fc.to_string()).expect("write");
+    on(&arch, &["plots", "import", plots.to_str().expect("utf-8")]);
+
+    let o = on(&arch, &["report"]);
+    let index = std::path::PathBuf::from(String::from_utf8_lossy(&o.stdout).trim());
+    assert_eq!(
+        index,
+        arch.join("reports/index.html"),
+        "default --out is <archive>/reports"
+    );
+    let html = std::fs::read_to_string(&index).expect("index");
+    assert!(html.contains("&lt;script&gt;alert(1)&lt;/script&gt;") && !html.contains("<script>"));
+    assert!(html.contains(haulm::VERSION) && html.contains("no calibration yet"));
+    browser::check_images(&index).expect("images");
+    // The plot id with a path in it became a safe file name inside plots/.
+    let plots_dir: Vec<_> = std::fs::read_dir(arch.join("reports/plots"))
+        .expect("dir")
+        .collect();
+    assert_eq!(plots_dir.len(), 2);
+
+    let out = d.path().join("x/plots.geojson");
+    on(
+        &arch,
+        &[
+            "export",
+            "--format",
+            "geojson",
+            "--out",
+            out.to_str().expect("utf-8"),
+        ],
+    );
+    let g: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("read")).expect("json");
+    let feats = g["features"].as_array().expect("features");
+    assert_eq!(feats.len(), 2);
+    assert_eq!(feats[0]["properties"]["plot_id"], "../A1");
+    assert_eq!(feats[0]["properties"]["flag"], "none");
+    assert!(feats[0]["properties"]["dm_g_m2"].is_null(), "no season yet");
+    // Coordinates come back as imported (lon, lat), to well under a millimetre.
+    let c0 = &feats[0]["geometry"]["coordinates"][0][0];
+    let r0 = ring(0.0)[0];
+    common::assert_close(c0[0].as_f64().expect("lon"), r0[0], 1e-9, "lon");
+    common::assert_close(c0[1].as_f64().expect("lat"), r0[1], 1e-9, "lat");
+
+    let o = on(&arch, &["export", "--format", "csv"]);
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout),
+        format!("{}\r\n", export::CSV_HEADER.join(","))
+    );
+}

@@ -1,14 +1,74 @@
-//! `haulm export`.
+//! `haulm export --format csv|geojson [--out FILE]`: the season for spreadsheets and GIS.
+//!
+//! CSV is long format, one row per plot-week and trait; GeoJSON is the plot polygons with
+//! their latest values and flag (see [`crate::report::export`]). Without `--out` the export
+//! goes to stdout.
 
-use clap::Args;
+use std::io::Write;
+use std::path::PathBuf;
 
+use clap::{Args, ValueEnum};
+
+use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
+use crate::archive::Archive;
+use crate::report::{export, load};
+use crate::{Error, Result};
+
+/// Export formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Format {
+    /// Long-format CSV: plot_id,date,days_after_reference,trait,value,lower,upper,unit,
+    /// method,calibration_version,flag,qa.
+    Csv,
+    /// GeoJSON FeatureCollection of the plots (WGS84) with their latest values.
+    Geojson,
+}
 
 /// Arguments of `haulm export`.
 #[derive(Debug, Args)]
-pub struct ExportArgs {}
+#[command(after_help = ARCHIVE_NOTE)]
+pub struct ExportArgs {
+    /// What to write.
+    #[arg(long, value_enum)]
+    pub format: Format,
+    /// Output file [default: stdout].
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
+
+/// The export's text.
+pub fn render(archive: &Archive, format: Format) -> Result<String> {
+    let model = load::load(archive)?;
+    Ok(match format {
+        Format::Csv => export::csv(&model),
+        Format::Geojson => {
+            let mut s = serde_json::to_string_pretty(&export::geojson(&model))
+                .map_err(|e| Error::Other(format!("cannot encode GeoJSON: {e}")))?;
+            s.push('\n');
+            s
+        }
+    })
+}
 
 /// Run `haulm export`.
-pub fn run(_ctx: &Context, _args: ExportArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("export: not built yet".into()))
+pub fn run(ctx: &Context, args: ExportArgs) -> Result<Outcome> {
+    let archive = Archive::open(&ctx.archive_dir)?;
+    let text = render(&archive, args.format)?;
+    match &args.out {
+        Some(path) => {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
+            std::fs::write(path, &text).map_err(|e| Error::io(path, e))?;
+            ctx.info(format!("wrote {}", path.display()));
+        }
+        None => {
+            let mut out = std::io::stdout().lock();
+            out.write_all(text.as_bytes())
+                .and_then(|()| out.flush())
+                .map_err(|e| Error::io("<stdout>", e))?;
+        }
+    }
+    Ok(Outcome::Success)
 }

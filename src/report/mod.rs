@@ -25,6 +25,7 @@ pub mod charts;
 pub mod export;
 pub mod font;
 pub mod html;
+pub mod load;
 pub mod map;
 pub mod model;
 
@@ -135,11 +136,11 @@ fn stress_section(m: &ReportModel, stems: &[String]) -> String {
     }
     let share = flagged.len() as f64 / m.plots.len().max(1) as f64;
     if share > 0.5 {
-        let _ = write!(
+        let _ = writeln!(
             s,
             "<p><strong>{} of {} plots are slowing down together.</strong> A field-wide \
              slowdown points to the season (senescence, drought, heat) rather than to \
-             disease in one plot; scout a few of them to tell which.</p>\n",
+             disease in one plot; scout a few of them to tell which.</p>",
             flagged.len(),
             m.plots.len()
         );
@@ -576,6 +577,16 @@ fn stems(m: &ReportModel) -> Vec<String> {
         .collect()
 }
 
+/// Load the archive's season and render every page into `out_dir`: what `haulm report` and
+/// `haulm run-weekly` call.
+pub fn render_all(archive: &crate::archive::Archive, out_dir: &Path) -> Result<RenderSummary> {
+    let model = load::load(archive)?;
+    render(&model, out_dir)
+}
+
+/// Files to write: path and bytes.
+type Files = Vec<(PathBuf, Vec<u8>)>;
+
 /// Render every page and image of `model` into `out_dir`.
 pub fn render(model: &ReportModel, out_dir: &Path) -> Result<RenderSummary> {
     font::ensure_registered()?;
@@ -598,7 +609,7 @@ pub fn render(model: &ReportModel, out_dir: &Path) -> Result<RenderSummary> {
         &mut images,
     )?;
     // Plot charts are independent: draw them on all cores.
-    let per_plot: Vec<Result<Vec<(PathBuf, Vec<u8>)>>> = model
+    let per_plot: Vec<Result<Files>> = model
         .plots
         .par_iter()
         .zip(stems.par_iter())
@@ -810,7 +821,7 @@ pub(crate) mod tests {
                             c_th,
                             method: m.into(),
                             small_clusters: true,
-                            loocv_rmse_g: 20.0 + (c_th as f64).ln().powi(2) - 30.0 * th,
+                            loocv_rmse_g: 20.0 + c_th.ln().powi(2) - 30.0 * th,
                         })
                     })
             })
