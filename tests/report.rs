@@ -171,6 +171,7 @@ fn season() -> ReportModel {
             test_rmse_g: Some(18.5),
         }),
         versions: vec![current],
+        notes: vec![],
     }
 }
 

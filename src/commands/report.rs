@@ -26,6 +26,9 @@ pub fn print_summary(ctx: &Context, s: &RenderSummary) {
         s.pages.len(),
         s.images.len()
     ));
+    for n in &s.notes {
+        ctx.info(format!("note: {n}"));
+    }
     for (id, flag) in &s.flagged {
         ctx.info(format!("  {}: {id}", flag.as_str()));
     }

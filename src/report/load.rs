@@ -5,11 +5,24 @@
 //! Only reads; the archive is not changed. A season not yet estimated or a calibration not
 //! yet fitted leaves the corresponding parts empty, and the pages say so.
 
-use chrono::Utc;
+use chrono::{DateTime, NaiveDate, Utc};
+use rayon::prelude::*;
+use rusqlite::OptionalExtension;
 
-use super::model::{Meta, PlotView, ReportModel};
-use crate::Result;
-use crate::archive::Archive;
+use super::model::{Meta, PlotView, ReportModel, Thumbnail};
+use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
+use crate::bag::{ReadOptions, Topics};
+use crate::{Error, Result};
+
+/// Thumbnails are stored at most this wide (the page shows them at 360 px).
+const THUMB_WIDTH: u32 = 480;
+
+/// The UTC date of a stamp in ns.
+pub fn stamp_date(ns: i64) -> NaiveDate {
+    DateTime::from_timestamp(ns.div_euclid(1_000_000_000), 0)
+        .map(|t| t.date_naive())
+        .unwrap_or_default()
+}
 
 /// The whole report model of `archive`, rendered "now".
 pub fn load(archive: &Archive) -> Result<ReportModel> {
@@ -29,6 +42,9 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
             thumbnail: None,
         })
         .collect();
+    let mut plots: Vec<PlotView> = plots;
+    let mut notes = Vec::new();
+    thumbnails(archive, &mut plots, &mut notes)?;
     let field_name = archive
         .dir()
         .canonicalize()
@@ -45,6 +61,72 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
         plots,
         calibration: None,
         versions: Vec::new(),
+        notes,
+    })
+}
+
+/// The latest weekly frame of each plot, read back from its archived bag.
+fn thumbnails(archive: &Archive, plots: &mut [PlotView], notes: &mut Vec<String>) -> Result<()> {
+    let mut jobs: Vec<(usize, FrameRecord, String)> = Vec::new();
+    for (i, p) in plots.iter().enumerate() {
+        let frames = archive.frames(&FrameFilter {
+            plot_id: Some(p.id.clone()),
+            kind: Some(BagKind::Weekly),
+        })?;
+        if let Some(f) = frames.into_iter().max_by_key(|f| f.stamp_ns) {
+            let topics: Option<String> = archive
+                .conn()
+                .query_row(
+                    "SELECT topics_json FROM bag WHERE sha256 = ?1",
+                    [&f.bag_sha256],
+                    |r| r.get(0),
+                )
+                .optional()?;
+            jobs.push((i, f, topics.unwrap_or_default()));
+        }
+    }
+    // Reading a frame decodes a whole chunk of the bag: do the plots in parallel.
+    let thumbs: Vec<(usize, Result<Thumbnail>)> = jobs
+        .par_iter()
+        .map(|(i, f, topics)| (*i, thumbnail(f, topics)))
+        .collect();
+    for (i, t) in thumbs {
+        match t {
+            Ok(t) => plots[i].thumbnail = Some(t),
+            Err(e) => notes.push(format!("plot {}: no colour thumbnail: {e}", plots[i].id)),
+        }
+    }
+    Ok(())
+}
+
+fn thumbnail(f: &FrameRecord, topics_json: &str) -> Result<Thumbnail> {
+    let topics: Topics = serde_json::from_str(topics_json).unwrap_or_default();
+    let opts = ReadOptions {
+        topics,
+        require_gnss: false,
+        ..ReadOptions::default()
+    };
+    let frame = crate::bag::read_frames_at(&f.bag_path, &opts, &[f.stamp_ns])?
+        .into_iter()
+        .next()
+        .ok_or_else(|| Error::bag(&f.bag_path, format!("no frame at stamp {}", f.stamp_ns)))?;
+    let c = frame.color;
+    let img = image::RgbImage::from_raw(c.width, c.height, c.rgb).ok_or_else(|| {
+        Error::bag(&f.bag_path, "colour image size does not match its pixels")
+    })?;
+    let img = if img.width() > THUMB_WIDTH {
+        let h = (f64::from(img.height()) * f64::from(THUMB_WIDTH) / f64::from(img.width()))
+            .round()
+            .max(1.0) as u32;
+        image::imageops::resize(&img, THUMB_WIDTH, h, image::imageops::FilterType::Triangle)
+    } else {
+        img
+    };
+    Ok(Thumbnail {
+        date: stamp_date(f.stamp_ns),
+        width: img.width(),
+        height: img.height(),
+        rgb: img.into_raw(),
     })
 }
 

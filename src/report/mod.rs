@@ -51,6 +51,8 @@ pub struct RenderSummary {
     pub images: Vec<PathBuf>,
     /// Plots on `watch` or `alert`, alerts first: (id, flag).
     pub flagged: Vec<(String, Flag)>,
+    /// The model's notes (what could not be loaded).
+    pub notes: Vec<String>,
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -686,6 +688,7 @@ pub fn render(model: &ReportModel, out_dir: &Path) -> Result<RenderSummary> {
             .into_iter()
             .map(|p| (p.id.clone(), p.flag()))
             .collect(),
+        notes: model.notes.clone(),
     })
 }
 
@@ -873,6 +876,7 @@ pub(crate) mod tests {
                 test_rmse_g: Some(4.6),
             }),
             versions: vec![current, old],
+            notes: vec![],
         }
     }
 

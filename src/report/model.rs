@@ -383,6 +383,9 @@ pub struct ReportModel {
     pub calibration: Option<CalibrationView>,
     /// Every calibration version, newest first.
     pub versions: Vec<VersionView>,
+    /// What could not be loaded (an unreadable bag for a thumbnail, …), in words; shown on
+    /// the field page and printed by the command, never fatal to the report.
+    pub notes: Vec<String>,
 }
 
 impl ReportModel {
