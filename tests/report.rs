@@ -184,49 +184,29 @@ fn pages_load_in_chromium_without_console_errors() {
     };
     let dir = common::tempdir();
     let s = render(&season(), dir.path()).expect("render");
-    let pages = [
-        s.index.clone(),
-        dir.path().join("calibration.html"),
-        dir.path().join("plots/P1.html"),
-    ];
-    for page in &pages {
-        let imgs = browser::check_images(page).expect("every image exists and decodes");
-        assert!(!imgs.is_empty(), "{} references no image", page.display());
-        let shot = browser::screenshot(&chromium, page, 1280, 3000).expect("screenshot");
+    // `screenshots` checks each page's images and console before shooting it.
+    let shots = browser::screenshots(&chromium, dir.path(), &s, &dir.path().join("shots"))
+        .expect("every page loads cleanly");
+    let names: Vec<_> = shots
+        .iter()
+        .filter_map(|(p, _)| p.file_name()?.to_str())
+        .collect();
+    assert_eq!(names, ["index.png", "plot.png", "calibration.png"]);
+    for (p, _) in &shots {
+        let img = image::open(p).expect("screenshot decodes").to_rgb8();
+        // Cropped to the content, which runs well below the header (charts, tables).
         assert!(
-            shot.console.is_empty(),
-            "{}: console said {:?}",
-            page.display(),
-            shot.console
+            img.height() > 600 && img.height() < 4000,
+            "{}: {} px",
+            p.display(),
+            img.height()
         );
-        // The page drew content well below the header (charts, tables), not a blank page.
-        assert!(
-            shot.size.1 > 600,
-            "{}: only {} px of content",
-            page.display(),
-            shot.size.1
-        );
+        assert_eq!(img.width(), 1280);
     }
+    // The plot shot is of the alerted plot (P2), the first a scout should see.
+    assert!(shots[1].1.dom.contains("<h1>Plot P2</h1>"), "plot shot is not of P2");
     // The hostile name is text in the DOM, not a script element.
-    let out = Command::new(&chromium)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--dump-dom",
-        ])
-        .arg(format!(
-            "--user-data-dir={}",
-            dir.path().join("profile").display()
-        ))
-        .arg(format!("file://{}", s.index.display()))
-        .output()
-        .expect("chromium --dump-dom");
-    let dom = String::from_utf8_lossy(&out.stdout);
+    let dom = &shots[0].1.dom;
     assert!(dom.contains("Stress: plots to scout"), "page did not load");
     assert!(dom.contains("&lt;script&gt;alert(1)&lt;/script&gt;"));
     assert!(!dom.contains("<script>alert(1)"));

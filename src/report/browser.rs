@@ -62,6 +62,8 @@ pub struct Shot {
     pub png: Vec<u8>,
     /// Its size in pixels.
     pub size: (u32, u32),
+    /// The DOM after loading, serialised (what the browser made of the page).
+    pub dom: String,
 }
 
 /// Open `page` in headless Chromium at `width`×`height` CSS px, return its console messages
@@ -85,24 +87,30 @@ pub fn screenshot(chromium: &Path, page: &Path, width: u32, height: u32) -> Resu
             "--hide-scrollbars",
             "--enable-logging=stderr",
             "--v=0",
+            "--dump-dom",
         ])
         .arg(format!("--user-data-dir={}", profile.display()))
         .arg(format!("--window-size={width},{height}"))
         .arg(format!("--screenshot={}", shot.display()))
         .arg(&url)
-        .stdout(Stdio::null())
+        .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .map_err(|e| Error::io(chromium, e))?;
-    // Read stderr on a thread so a chatty browser cannot fill the pipe and stall.
-    let mut stderr = child.stderr.take();
-    let reader = std::thread::spawn(move || {
-        let mut s = String::new();
-        if let Some(e) = stderr.as_mut() {
-            let _ = std::io::Read::read_to_string(e, &mut s);
-        }
-        s
-    });
+    // Read both pipes on threads so a chatty browser cannot fill one and stall.
+    fn drain<R: std::io::Read + Send + 'static>(
+        pipe: Option<R>,
+    ) -> std::thread::JoinHandle<String> {
+        std::thread::spawn(move || {
+            let mut s = String::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_string(&mut s);
+            }
+            s
+        })
+    }
+    let reader = drain(child.stderr.take());
+    let dom_reader = drain(child.stdout.take());
     let start = Instant::now();
     let status = loop {
         if let Some(st) = child.try_wait().map_err(|e| Error::io(chromium, e))? {
@@ -120,6 +128,7 @@ pub fn screenshot(chromium: &Path, page: &Path, width: u32, height: u32) -> Resu
         std::thread::sleep(Duration::from_millis(50));
     };
     let log = reader.join().unwrap_or_default();
+    let dom = dom_reader.join().unwrap_or_default();
     if !status.success() {
         return Err(Error::Other(format!(
             "{}: chromium exited with {status}: {}",
@@ -144,7 +153,63 @@ pub fn screenshot(chromium: &Path, page: &Path, width: u32, height: u32) -> Resu
     let img = crop_background(img);
     let size = (img.width(), img.height());
     let png = super::charts::encode_png(size.0, size.1, img.as_raw(), "screenshot")?;
-    Ok(Shot { console, png, size })
+    Ok(Shot {
+        console,
+        png,
+        size,
+        dom,
+    })
+}
+
+/// One screenshot of each page type of the report in `report_dir` — `index.png`,
+/// `plot.png` (the first flagged plot, else the first plot) and `calibration.png` — written
+/// to `out_dir`, each checked for console errors and missing images first. Returns the
+/// files written with what the browser saw.
+pub fn screenshots(
+    chromium: &Path,
+    report_dir: &Path,
+    summary: &super::RenderSummary,
+    out_dir: &Path,
+) -> Result<Vec<(PathBuf, Shot)>> {
+    let plot_page = summary
+        .flagged
+        .first()
+        .and_then(|(id, _)| {
+            summary.pages.iter().find(|p| {
+                p.file_stem().and_then(|s| s.to_str()) == Some(super::html::file_stem(id).as_str())
+            })
+        })
+        .or_else(|| {
+            summary
+                .pages
+                .iter()
+                .find(|p| p.parent().is_some_and(|d| d.ends_with("plots")))
+        })
+        .cloned();
+    let mut pages = vec![
+        ("index.png", report_dir.join("index.html")),
+        ("calibration.png", report_dir.join("calibration.html")),
+    ];
+    if let Some(p) = plot_page {
+        pages.insert(1, ("plot.png", p));
+    }
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    let mut written = Vec::new();
+    for (name, page) in pages {
+        check_images(&page)?;
+        let shot = screenshot(chromium, &page, 1280, 4000)?;
+        if !shot.console.is_empty() {
+            return Err(Error::Other(format!(
+                "{}: console messages: {}",
+                page.display(),
+                shot.console.join(" | ")
+            )));
+        }
+        let path = out_dir.join(name);
+        std::fs::write(&path, &shot.png).map_err(|e| Error::io(&path, e))?;
+        written.push((path, shot));
+    }
+    Ok(written)
 }
 
 /// Cut the rows below the content that only repeat the bottom row (the page background),

@@ -111,9 +111,8 @@ fn thumbnail(f: &FrameRecord, topics_json: &str) -> Result<Thumbnail> {
         .next()
         .ok_or_else(|| Error::bag(&f.bag_path, format!("no frame at stamp {}", f.stamp_ns)))?;
     let c = frame.color;
-    let img = image::RgbImage::from_raw(c.width, c.height, c.rgb).ok_or_else(|| {
-        Error::bag(&f.bag_path, "colour image size does not match its pixels")
-    })?;
+    let img = image::RgbImage::from_raw(c.width, c.height, c.rgb)
+        .ok_or_else(|| Error::bag(&f.bag_path, "colour image size does not match its pixels"))?;
     let img = if img.width() > THUMB_WIDTH {
         let h = (f64::from(img.height()) * f64::from(THUMB_WIDTH) / f64::from(img.width()))
             .round()
