@@ -204,7 +204,10 @@ fn pages_load_in_chromium_without_console_errors() {
         assert_eq!(img.width(), 1280);
     }
     // The plot shot is of the alerted plot (P2), the first a scout should see.
-    assert!(shots[1].1.dom.contains("<h1>Plot P2</h1>"), "plot shot is not of P2");
+    assert!(
+        shots[1].1.dom.contains("<h1>Plot P2</h1>"),
+        "plot shot is not of P2"
+    );
     // The hostile name is text in the DOM, not a script element.
     let dom = &shots[0].1.dom;
     assert!(dom.contains("Stress: plots to scout"), "page did not load");
