@@ -952,3 +952,45 @@ pub(crate) mod tests {
         assert_ne!(s[0], s[1]);
     }
 }
+/// How long rendering a realistic season takes (printed, not asserted): 50 plots with a
+/// 300×800-cell change map and a 480×255 thumbnail each. Run with
+/// `cargo test --release --lib report::perf -- --ignored --nocapture`.
+#[cfg(test)]
+mod perf {
+    #[test]
+    #[ignore = "a measurement, not a check"]
+    fn render_fifty_plots() {
+        let mut m = super::tests::model();
+        let base = m.plots[0].clone();
+        m.plots = (0..50)
+            .map(|k| {
+                let mut p = base.clone();
+                p.id = format!("P{k:02}");
+                if let Some(cm) = &mut p.change_map {
+                    (cm.nx, cm.ny) = (300, 800);
+                    cm.dz_m = (0..300 * 800).map(|i| (i % 300) as f32 * 0.001).collect();
+                }
+                p.thumbnail = Some(super::model::Thumbnail {
+                    date: p.weeks[0].date,
+                    width: 480,
+                    height: 255,
+                    rgb: vec![100; 480 * 255 * 3],
+                });
+                for q in &mut p.polygon_local {
+                    q[0] += 4.0 * k as f64;
+                }
+                p
+            })
+            .collect();
+        let dir = tempfile::tempdir().expect("tmp");
+        let t = std::time::Instant::now();
+        let s = super::render(&m, dir.path()).expect("render");
+        eprintln!(
+            "rendered {} plots: {} pages, {} images in {:.2?}",
+            m.plots.len(),
+            s.pages.len(),
+            s.images.len(),
+            t.elapsed()
+        );
+    }
+}
