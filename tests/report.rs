@@ -151,27 +151,37 @@ fn season() -> ReportModel {
         calibration: Some(CalibrationView {
             current: current.clone(),
             candidates,
-            points: (0..20)
-                .map(|i| {
-                    let v = 5.0 + 4.0 * i as f64;
-                    let obs = 3.0 + 2.1 * v + if i % 3 == 0 { 9.0 } else { -5.0 };
-                    FitPoint {
-                        sample_id: format!("S{i:02}"),
-                        volume_l: v,
-                        observed_g: obs,
-                        predicted_g: Some(3.0 + 2.1 * v),
-                        test: i % 5 == 0,
-                        excluded: (i == 7).then(|| "plants not found in the after scan".into()),
-                    }
-                })
-                .collect(),
-            train_r2: Some(0.9),
-            train_rmse_g: Some(16.0),
-            test_r2: Some(0.86),
-            test_rmse_g: Some(18.5),
+            segmented: fit(2.1, 3.0, 1.0, (0.9, 16.0, 0.86, 18.5)),
+            unsegmented: Some(fit(1.4, 5.0, 1.5, (0.85, 19.0, 0.8, 20.5))),
         }),
         versions: vec![current],
         notes: vec![],
+    }
+}
+
+/// Twenty samples around the line `a + b·V` (V = `k`·(5…81) L), every fifth a test
+/// sample, sample 7 excluded; stats are (train R², RMSE, test R², RMSE).
+fn fit(b: f64, a: f64, k: f64, stats: (f64, f64, f64, f64)) -> FitView {
+    FitView {
+        slope_g_per_l: b,
+        intercept_g: a,
+        points: (0..20)
+            .map(|i| {
+                let v = k * (5.0 + 4.0 * i as f64);
+                FitPoint {
+                    sample_id: format!("S{i:02}"),
+                    volume_l: v,
+                    observed_g: a + b * v + if i % 3 == 0 { 9.0 } else { -5.0 },
+                    predicted_g: Some(a + b * v),
+                    test: i % 5 == 0,
+                    excluded: (i == 7).then(|| "plants not found in the after scan".into()),
+                }
+            })
+            .collect(),
+        train_r2: Some(stats.0),
+        train_rmse_g: Some(stats.1),
+        test_r2: Some(stats.2),
+        test_rmse_g: Some(stats.3),
     }
 }
 

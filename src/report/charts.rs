@@ -20,7 +20,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::font::{self, FAMILY};
-use super::model::{CalibrationView, Candidate, Flag, PlotView};
+use super::model::{CalibrationView, Candidate, FitView, Flag, PlotView};
 use crate::{Error, Result};
 
 /// Device pixels per CSS pixel.
@@ -509,8 +509,8 @@ where
     Ok(())
 }
 
-/// Figure 10: removed volume against weighed dry matter, with the fitted line.
-pub fn volume_vs_observed(cal: &CalibrationView) -> Result<Vec<u8>> {
+/// Figures 10a/11a: removed volume against weighed dry matter, with the fitted line.
+pub fn volume_vs_observed(cal: &FitView) -> Result<Vec<u8>> {
     let pts: Vec<(f64, f64, bool, bool)> = cal
         .points
         .iter()
@@ -519,7 +519,7 @@ pub fn volume_vs_observed(cal: &CalibrationView) -> Result<Vec<u8>> {
         .collect();
     let xmax = pts.iter().map(|p| p.0).fold(0.0, f64::max).max(0.1) * 1.1;
     let ymax = pts.iter().map(|p| p.1).fold(0.0, f64::max).max(1.0) * 1.1;
-    let (a, b) = (cal.current.intercept_g, cal.current.slope_g_per_l);
+    let (a, b) = (cal.intercept_g, cal.slope_g_per_l);
     png(560, 420, "volume vs dry matter chart", |root| {
         root.fill(&WHITE)?;
         let mut ch = ChartBuilder::on(root)
@@ -560,8 +560,8 @@ pub fn volume_vs_observed(cal: &CalibrationView) -> Result<Vec<u8>> {
     })
 }
 
-/// Figure 11: predicted against observed dry matter, the 1:1 line, R² and RMSE.
-pub fn predicted_vs_observed(cal: &CalibrationView) -> Result<Vec<u8>> {
+/// Figures 10b/11b: predicted against observed dry matter, the 1:1 line, R² and RMSE.
+pub fn predicted_vs_observed(cal: &FitView) -> Result<Vec<u8>> {
     let pts: Vec<(f64, f64, bool, bool)> = cal
         .points
         .iter()

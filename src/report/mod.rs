@@ -454,37 +454,70 @@ fn calibration_page(m: &ReportModel) -> String {
             let stat = |r2: Option<f64>, e: Option<f64>| {
                 format!("R² = {}, RMSE = {} g", fmt_opt(r2, 2), fmt_opt(e, 1))
             };
+            let seg = &c.segmented;
             let _ = writeln!(
                 b,
                 "<p>Training: {}. Test: {}.</p>",
-                stat(c.train_r2, c.train_rmse_g),
-                stat(c.test_r2, c.test_rmse_g)
+                stat(seg.train_r2, seg.train_rmse_g),
+                stat(seg.test_r2, seg.test_rmse_g)
             );
             b.push_str("<h2>Hyper-parameter search (cf. report figure 9)</h2>\n");
             b.push_str(&figure(
                 "img/calibration-rmse.png",
                 "LOOCV RMSE against C_th",
-                "Leave-one-out RMSE of the linear fit against the cluster size threshold C_th \
-                 (log axis), one line per ΔExGR threshold; dashed without small clusters; the \
-                 chosen combination ringed.",
+                "Leave-one-out RMSE of the linear fit on the training samples against the \
+                 cluster size threshold C_th (log axis), one line per ΔExGR threshold; dashed \
+                 without small clusters; the chosen combination ringed.",
                 920,
             ));
-            b.push_str("<h2>Fit (cf. report figures 10 and 11)</h2>\n<div class=\"row\">\n");
+            b.push_str("<h2>The chosen model (cf. report figure 10)</h2>\n<div class=\"row\">\n");
             b.push_str(&figure(
                 "img/calibration-volume.png",
                 "volume against observed dry matter",
-                "Removed volume against weighed dry matter with the fitted line.",
+                "a) Removed volume (segmented change cloud) against weighed dry matter, with the \
+                 fitted line.",
                 560,
             ));
             b.push_str(&figure(
                 "img/calibration-predicted.png",
                 "predicted against observed dry matter",
-                "Predicted against observed dry matter with the 1:1 line; training samples \
-                 are leave-one-out predictions.",
+                "b) Predicted against observed dry matter with the 1:1 line.",
                 560,
             ));
-            b.push_str("</div>\n<h2>Samples</h2>\n");
+            b.push_str("</div>\n");
+            match &c.unsegmented {
+                Some(u) => {
+                    b.push_str(
+                        "<h2>Without segmentation (cf. report figure 11)</h2>\n\
+                         <p class=\"note\">The same linear model on the whole change cloud's \
+                         sum-of-columns volume: does segmentation earn its keep?</p>\n<div class=\"row\">\n",
+                    );
+                    b.push_str(&figure(
+                        "img/calibration-unsegmented-volume.png",
+                        "unsegmented volume against observed dry matter",
+                        &format!(
+                            "a) Unsegmented volume against weighed dry matter. Training {}; test {}.",
+                            stat(u.train_r2, u.train_rmse_g),
+                            stat(u.test_r2, u.test_rmse_g)
+                        ),
+                        560,
+                    ));
+                    b.push_str(&figure(
+                        "img/calibration-unsegmented-predicted.png",
+                        "unsegmented: predicted against observed dry matter",
+                        "b) Predicted against observed dry matter with the 1:1 line.",
+                        560,
+                    ));
+                    b.push_str("</div>\n");
+                }
+                None => b.push_str(
+                    "<p class=\"note\">The unsegmented comparison (report figure 11) could not be \
+                     fitted for this version.</p>\n",
+                ),
+            }
+            b.push_str("<h2>Samples</h2>\n");
             let rows: Vec<Vec<String>> = c
+                .segmented
                 .points
                 .iter()
                 .map(|p| {
@@ -651,14 +684,26 @@ pub fn render(model: &ReportModel, out_dir: &Path) -> Result<RenderSummary> {
         )?;
         put(
             img.join("calibration-volume.png"),
-            &charts::volume_vs_observed(c)?,
+            &charts::volume_vs_observed(&c.segmented)?,
             &mut images,
         )?;
         put(
             img.join("calibration-predicted.png"),
-            &charts::predicted_vs_observed(c)?,
+            &charts::predicted_vs_observed(&c.segmented)?,
             &mut images,
         )?;
+        if let Some(u) = &c.unsegmented {
+            put(
+                img.join("calibration-unsegmented-volume.png"),
+                &charts::volume_vs_observed(u)?,
+                &mut images,
+            )?;
+            put(
+                img.join("calibration-unsegmented-predicted.png"),
+                &charts::predicted_vs_observed(u)?,
+                &mut images,
+            )?;
+        }
     }
     let index = out_dir.join("index.html");
     put(
@@ -869,11 +914,16 @@ pub(crate) mod tests {
             calibration: Some(CalibrationView {
                 current: current.clone(),
                 candidates: cands,
-                points,
-                train_r2: Some(0.95),
-                train_rmse_g: Some(4.0),
-                test_r2: Some(0.9),
-                test_rmse_g: Some(4.6),
+                segmented: FitView {
+                    slope_g_per_l: 80.0,
+                    intercept_g: 10.0,
+                    points,
+                    train_r2: Some(0.95),
+                    train_rmse_g: Some(4.0),
+                    test_r2: Some(0.9),
+                    test_rmse_g: Some(4.6),
+                },
+                unsegmented: None,
             }),
             versions: vec![current, old],
             notes: vec![],
@@ -886,7 +936,7 @@ pub(crate) mod tests {
         let dir = tempfile::tempdir().expect("tmp");
         let s = render(&m, dir.path()).expect("render");
         assert_eq!(s.pages.len(), 2 + m.plots.len());
-        // field map + 4 per plot + 3 calibration figures
+        // field map + 4 per plot + 3 calibration figures (no unsegmented fit here)
         assert_eq!(s.images.len(), 1 + 4 * m.plots.len() + 3);
         for i in &s.images {
             let bytes = std::fs::read(i).expect("read");

@@ -400,16 +400,16 @@ pub struct VersionView {
     pub current: bool,
 }
 
-/// The current calibration with the material of figures 9–11.
+/// One fitted line with its samples: figure 10 (segmented) or 11 (unsegmented).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct CalibrationView {
-    /// The current version's summary.
-    pub current: VersionView,
-    /// Every candidate of the hyper-parameter search.
-    pub candidates: Vec<Candidate>,
-    /// Every sample as fitted.
+pub struct FitView {
+    /// Slope, g per litre.
+    pub slope_g_per_l: f64,
+    /// Intercept, g.
+    pub intercept_g: f64,
+    /// Every sample as fitted (volume under this model's segmentation).
     pub points: Vec<FitPoint>,
-    /// Training R² and RMSE (g).
+    /// Training R².
     pub train_r2: Option<f64>,
     /// Training RMSE, g.
     pub train_rmse_g: Option<f64>,
@@ -417,6 +417,19 @@ pub struct CalibrationView {
     pub test_r2: Option<f64>,
     /// Test RMSE, g.
     pub test_rmse_g: Option<f64>,
+}
+
+/// The current calibration with the material of figures 9–11.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CalibrationView {
+    /// The current version's summary.
+    pub current: VersionView,
+    /// Every candidate of the hyper-parameter search (figure 9).
+    pub candidates: Vec<Candidate>,
+    /// The chosen model on the segmented change clouds (figure 10).
+    pub segmented: FitView,
+    /// The same fit on the unsegmented change clouds (figure 11), when it could be fitted.
+    pub unsegmented: Option<FitView>,
 }
 
 /// What every page states.
