@@ -206,6 +206,29 @@ fn stress_section(m: &ReportModel, stems: &[String]) -> String {
     s
 }
 
+/// Each plot's rank by dry matter among the plots scanned on the latest scan date (1 = the
+/// most), `None` for plots without a value that date: "how does it compare with the field".
+fn latest_ranks(m: &ReportModel) -> Vec<Option<usize>> {
+    let last = m
+        .plots
+        .iter()
+        .filter_map(|p| p.latest().map(|w| w.date))
+        .max();
+    let value = |p: &PlotView| {
+        p.latest()
+            .filter(|w| Some(w.date) == last)
+            .and_then(|w| w.dm_g_m2)
+            .map(|i| i.value)
+    };
+    m.plots
+        .iter()
+        .map(|p| {
+            let v = value(p)?;
+            Some(1 + m.plots.iter().filter_map(value).filter(|&o| o > v).count())
+        })
+        .collect()
+}
+
 fn index_page(m: &ReportModel, stems: &[String]) -> String {
     let mut b = stress_section(m, stems);
     b.push_str("<h2>Field map</h2>\n");
@@ -217,11 +240,14 @@ fn index_page(m: &ReportModel, stems: &[String]) -> String {
         760,
     ));
     b.push_str("<h2>Plots</h2>\n");
+    let ranks = latest_ranks(m);
+    let ranked = ranks.iter().flatten().count();
     let rows: Vec<Vec<String>> = m
         .plots
         .iter()
         .zip(stems)
-        .map(|(p, stem)| {
+        .zip(&ranks)
+        .map(|((p, stem), rank)| {
             let l = p.latest();
             vec![
                 format!("<a href=\"plots/{}.html\">{}</a>", esc(stem), esc(&p.id)),
@@ -232,6 +258,9 @@ fn index_page(m: &ReportModel, stems: &[String]) -> String {
                     .map(|d| d.to_string())
                     .unwrap_or_else(|| "–".into())),
                 num(fmt_interval(l.and_then(|w| w.dm_g_m2), 1)),
+                num(rank
+                    .map(|r| format!("{r} of {ranked}"))
+                    .unwrap_or_else(|| "–".into())),
                 num(fmt_interval(l.and_then(|w| w.growth_rate), 2)),
                 num(fmt_interval(l.and_then(|w| w.growth_delta), 2)),
                 flag_pill(p.flag()),
@@ -248,6 +277,7 @@ fn index_page(m: &ReportModel, stems: &[String]) -> String {
             "latest scan",
             "days after reference",
             "dry matter g/m² [interval]",
+            "rank in field",
             "growth g/m²/day",
             "Δ growth g/m²/day",
             "flag",
@@ -991,6 +1021,19 @@ pub(crate) mod tests {
         assert_eq!(s.pages.len(), 2);
         let cal = std::fs::read_to_string(dir.path().join("calibration.html")).expect("cal");
         assert!(cal.contains("No calibration has been fitted yet"));
+    }
+
+    #[test]
+    fn ranks_count_plots_ahead_on_the_latest_date() {
+        let mut m = model();
+        for (p, k) in m.plots.iter_mut().zip([1.0, 3.0, 2.0]) {
+            for w in &mut p.weeks {
+                w.dm_g_m2 = w.dm_g_m2.map(|i| Interval::bare(i.value * k));
+            }
+        }
+        // The last plot has no value on the latest date: unranked.
+        m.plots[2].weeks.last_mut().expect("w").dm_g_m2 = None;
+        assert_eq!(latest_ranks(&m), vec![Some(2), Some(1), None]);
     }
 
     #[test]
