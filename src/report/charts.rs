@@ -359,9 +359,22 @@ pub fn growth_rate(plot: &PlotView, origin: NaiveDate) -> Result<Vec<u8>> {
     })
 }
 
+/// The y-axis top for figure 9: the largest RMSE, but at most five times the smallest, so
+/// a few candidates that blow up (tiny clusters, a threshold that drops the plant) do not
+/// flatten the curves that matter; clipped curves leave the top of the panel.
+pub fn rmse_axis_top(rmse: impl Iterator<Item = f64>) -> f64 {
+    let (lo, hi) = rmse
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, 0.0_f64), |(a, b), v| (a.min(v), b.max(v)));
+    if !lo.is_finite() {
+        return 1.0;
+    }
+    (hi.min(5.0 * lo) * 1.1).max(1.0)
+}
+
 /// Figure 9: LOOCV RMSE against C_th (log axis), one line per ΔExGR_th, one panel per
-/// volume method; solid with small clusters kept, dashed without; the chosen candidate
-/// ringed.
+/// volume method stacked as in the report; solid with small clusters kept, dashed without;
+/// the chosen candidate ringed.
 pub fn loocv_rmse(cal: &CalibrationView) -> Result<Vec<u8>> {
     let mut by_method: BTreeMap<&str, Vec<&Candidate>> = BTreeMap::new();
     for c in &cal.candidates {
@@ -377,24 +390,27 @@ pub fn loocv_rmse(cal: &CalibrationView) -> Result<Vec<u8>> {
         t
     };
     let cur = &cal.current;
-    png(460 * n as u32, 380, "LOOCV RMSE chart", |root| {
+    png(920, 330 * n as u32, "LOOCV RMSE chart", |root| {
         root.fill(&WHITE)?;
-        let panels = root.split_evenly((1, n));
-        for (panel, (method, cands)) in panels.iter().zip(by_method.iter()) {
+        let panels = root.split_evenly((n, 1));
+        for (whole, (method, cands)) in panels.iter().zip(by_method.iter()) {
+            // A legend column on the right, drawn by hand: ten series would cover the curves.
+            let (panel, legend) = whole.split_horizontally(whole.dim_in_pixel().0 - 200 * SCALE);
+            let panel = &panel;
             let (cmin, cmax) = cands.iter().fold((f64::INFINITY, 0.0_f64), |(a, b), c| {
                 (a.min(c.c_th), b.max(c.c_th))
             });
-            let rmax = cands.iter().map(|c| c.loocv_rmse_g).fold(0.0, f64::max) * 1.1;
+            let top = rmse_axis_top(cands.iter().map(|c| c.loocv_rmse_g));
             let mut ch = ChartBuilder::on(panel)
                 .caption(format!("volume method: {method}"), font(14))
                 .margin(10 * SCALE)
                 .x_label_area_size(36 * SCALE)
                 .y_label_area_size(56 * SCALE)
-                .build_cartesian_2d((cmin * 0.8..cmax * 1.25).log_scale(), 0.0..rmax.max(1.0))?;
+                .build_cartesian_2d((cmin * 0.8..cmax * 1.25).log_scale(), 0.0..top)?;
             ch.configure_mesh()
                 .x_desc("cluster size threshold C_th (points)")
                 .x_label_formatter(&|x| format!("{x:.0}"))
-                .y_label_formatter(&|y| format!("{y:.0}"))
+                .y_label_formatter(&|y| tick(*y, top))
                 .y_desc("LOOCV RMSE (g)")
                 .label_style(font(11))
                 .axis_desc_style(font(12))
@@ -412,53 +428,81 @@ pub fn loocv_rmse(cal: &CalibrationView) -> Result<Vec<u8>> {
                         continue;
                     }
                     line.sort_by(|a, b| a.0.total_cmp(&b.0));
-                    let label = if small {
-                        format!("ΔExGR_th = {th:.2}")
-                    } else {
-                        format!("ΔExGR_th = {th:.2}, no small clusters")
-                    };
-                    let s = if small {
-                        ch.draw_series(LineSeries::new(line.clone(), stroke(col, 2)))?
+                    if small {
+                        ch.draw_series(LineSeries::new(line.clone(), stroke(col, 2)))?;
                     } else {
                         ch.draw_series(DashedLineSeries::new(
                             line.clone(),
                             5 * SCALE,
                             3 * SCALE,
                             stroke(col, 1),
-                        ))?
-                    };
-                    s.label(label).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 16 * SCALE as i32, y)], stroke(col, 2))
-                    });
+                        ))?;
+                    }
                     ch.draw_series(
                         line.iter()
+                            .filter(|p| p.1 <= top)
                             .map(|p| Circle::new(*p, 2 * SCALE, col.filled())),
                     )?;
                 }
             }
+            let mut chosen = false;
             if cur.method == *method {
                 let best = cands
                     .iter()
-                    .find(|c| c.delta_exgr_th == cur.delta_exgr_th && c.c_th == cur.c_th);
+                    .filter(|c| c.delta_exgr_th == cur.delta_exgr_th && c.c_th == cur.c_th)
+                    .min_by(|a, b| a.loocv_rmse_g.total_cmp(&b.loocv_rmse_g));
                 if let Some(b) = best {
+                    chosen = true;
                     ch.draw_series(std::iter::once(Circle::new(
                         (b.c_th, b.loocv_rmse_g),
                         7 * SCALE,
                         stroke(BLACK, 2),
-                    )))?
-                    .label("chosen")
-                    .legend(|(x, y)| {
-                        Circle::new((x + 8 * SCALE as i32, y), 5 * SCALE, stroke(BLACK, 2))
-                    });
+                    )))?;
                 }
             }
-            ch.configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .label_font(font(11))
-                .legend_area_size(26 * SCALE)
-                .background_style(WHITE.mix(0.85))
-                .border_style(RGBColor(0xcc, 0xcc, 0xcc))
-                .draw()?;
+            // The legend: one colour per threshold, the dash and the ring explained once.
+            let (x0, row) = (6 * SCALE as i32, 18 * SCALE as i32);
+            let mut y = 34 * SCALE as i32;
+            let text = |s: String, y: i32| {
+                Text::new(
+                    s,
+                    (x0 + 24 * SCALE as i32, y),
+                    font(11).pos(plotters::style::text_anchor::Pos::new(
+                        plotters::style::text_anchor::HPos::Left,
+                        plotters::style::text_anchor::VPos::Center,
+                    )),
+                )
+            };
+            for (ti, th) in ths.iter().enumerate() {
+                let col = PALETTE[ti % PALETTE.len()];
+                legend.draw(&PathElement::new(
+                    vec![(x0, y), (x0 + 18 * SCALE as i32, y)],
+                    stroke(col, 2),
+                ))?;
+                legend.draw(&text(format!("ΔExGR_th = {th:.2}"), y))?;
+                y += row;
+            }
+            if cands.iter().any(|c| !c.small_clusters) {
+                y += row / 2;
+                legend.draw(&PathElement::new(
+                    vec![(x0, y), (x0 + 6 * SCALE as i32, y)],
+                    stroke(GREY, 1),
+                ))?;
+                legend.draw(&PathElement::new(
+                    vec![(x0 + 11 * SCALE as i32, y), (x0 + 18 * SCALE as i32, y)],
+                    stroke(GREY, 1),
+                ))?;
+                legend.draw(&text("without small clusters".into(), y))?;
+                y += row;
+            }
+            if chosen {
+                legend.draw(&Circle::new(
+                    (x0 + 9 * SCALE as i32, y),
+                    6 * SCALE,
+                    stroke(BLACK, 2),
+                ))?;
+                legend.draw(&text("chosen".into(), y))?;
+            }
         }
         Ok(())
     })
@@ -668,6 +712,13 @@ pub(crate) mod tests {
         assert_eq!((w, h), (200 * SCALE, 60 * SCALE));
         let dark = rgb.chunks_exact(3).filter(|p| p[0] < 100).count();
         assert!(dark > 200, "only {dark} dark pixels: text not rendered");
+    }
+
+    #[test]
+    fn rmse_axis_clips_blow_ups() {
+        assert!((rmse_axis_top([20.0, 30.0, 8000.0].into_iter()) - 110.0).abs() < 1e-9);
+        assert!((rmse_axis_top([20.0, 30.0].into_iter()) - 33.0).abs() < 1e-9);
+        assert_eq!(rmse_axis_top(std::iter::empty()), 1.0);
     }
 
     #[test]

@@ -45,12 +45,7 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
     let mut plots: Vec<PlotView> = plots;
     let mut notes = Vec::new();
     thumbnails(archive, &mut plots, &mut notes)?;
-    let field_name = archive
-        .dir()
-        .canonicalize()
-        .ok()
-        .and_then(|d| d.file_name().map(|n| n.to_string_lossy().into_owned()))
-        .unwrap_or_else(|| "haulm archive".into());
+    let field_name = field_name(archive.dir());
     Ok(ReportModel {
         meta: Meta {
             haulm_version: crate::VERSION.into(),
@@ -127,6 +122,21 @@ fn thumbnail(f: &FrameRecord, topics_json: &str) -> Result<Thumbnail> {
         height: img.height(),
         rgb: img.into_raw(),
     })
+}
+
+/// A title for the pages: the archive directory's name, with its parent's when the name
+/// alone says nothing (`haulm-demo/archive`, not `archive`).
+fn field_name(dir: &std::path::Path) -> String {
+    let dir = dir.canonicalize().unwrap_or_else(|_| dir.to_path_buf());
+    let name = |p: &std::path::Path| p.file_name().map(|n| n.to_string_lossy().into_owned());
+    match name(&dir) {
+        Some(n) if n == "archive" || n == "haulm-archive" => match dir.parent().and_then(name) {
+            Some(parent) => format!("{parent}/{n}"),
+            None => n,
+        },
+        Some(n) => n,
+        None => "haulm archive".into(),
+    }
 }
 
 /// The archive stores closed rings; the view model's rings are open (drawing closes them).
