@@ -965,13 +965,6 @@ pub(crate) mod tests {
         let m = model();
         let dir = tempfile::tempdir().expect("tmp");
         let s = render(&m, dir.path()).expect("render");
-        if let Ok(k) = std::env::var("HAULM_KEEP_TMP") {
-            let _ = std::process::Command::new("cp")
-                .arg("-r")
-                .arg(dir.path())
-                .arg(k)
-                .status();
-        }
         assert_eq!(s.pages.len(), 2 + m.plots.len());
         // field map + 4 per plot + 3 calibration figures (no unsegmented fit here)
         assert_eq!(s.images.len(), 1 + 4 * m.plots.len() + 3);
