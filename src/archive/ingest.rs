@@ -7,9 +7,11 @@
 //! 2. Stream its frames (the bag reader decodes one at a time; only a few numbers per frame
 //!    are kept, so memory stays flat whatever the bag's size). Each frame's GNSS position is
 //!    projected into the field frame and assigned to the plot containing it ([`PlotIndex`]).
-//! 3. Refuse a bag with no frames, or (weekly and reference drives) none over a plot.
-//! 4. Copy the bag into the store's temp directory, re-hashing it ([`store::stage`]).
-//! 5. One `IMMEDIATE` transaction: re-check the hash (a concurrent ingest of the same bag may
+//!    Meanwhile a second thread copies the bag into the store's temp directory, re-hashing it
+//!    ([`store::stage`]); the two read the same bytes, so the disk reads them once.
+//! 3. Refuse a bag that failed to decode, has no frames, or (weekly and reference drives)
+//!    has none over a plot; its temporary copy is removed.
+//! 4. One `IMMEDIATE` transaction: re-check the hash (a concurrent ingest of the same bag may
 //!    have won), insert the bag and its frames, and for a reference drive set each plot's
 //!    best frame as its current reference (superseding, not deleting, the previous one).
 //!    Commit, then rename the copy to `bags/<sha256>.mcap`.
@@ -101,6 +103,20 @@ fn quality_str(q: HeadingQuality) -> &'static str {
 }
 
 impl Archive {
+    /// Ingest one bag read by the bag reader (see the module docs).
+    pub fn ingest(
+        &mut self,
+        path: &Path,
+        kind: BagKind,
+        opts: &crate::bag::read::ReadOptions,
+    ) -> Result<IngestReport> {
+        let topics = serde_json::to_string(&opts.topics).unwrap_or_else(|_| "{}".into());
+        self.ingest_with(path, kind, &topics, |sink| {
+            crate::bag::read::for_each_frame(path, opts, |frame| sink(FrameMeta::of(&frame)))
+                .map(|_| ())
+        })
+    }
+
     /// Ingest one bag whose frames `read` feeds to the sink it is given, in bag order.
     /// `topics_json` records the topics they came from. Errors from `read` (naming the
     /// file) abort the bag with nothing stored.
@@ -577,6 +593,26 @@ mod tests {
             .unwrap();
         assert_eq!(hist, 2);
         assert!(a.current_reference("nope").unwrap().is_none());
+        // Shrinking A so that its reference frame (east 5.1) falls outside drops the
+        // reference; frames are re-assigned.
+        let r = a
+            .import_plot_features(
+                Path::new("p.geojson"),
+                &[rect("A", 0.0, 0.0, 4.0, 4.0)],
+                true,
+            )
+            .unwrap();
+        assert_eq!(r.references_dropped, 1);
+        assert!(r.frames_reassigned >= 3, "{}", r.frames_reassigned);
+        assert!(a.current_reference("A").unwrap().is_none());
+        assert_eq!(a.current_reference("B").unwrap().unwrap().stamp_ns, 4);
+        let in_a = a
+            .frames(&FrameFilter {
+                plot_id: Some("A".into()),
+                kind: None,
+            })
+            .unwrap();
+        assert!(in_a.is_empty(), "{in_a:?}");
     }
 
     #[test]
