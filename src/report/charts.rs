@@ -359,17 +359,16 @@ pub fn growth_rate(plot: &PlotView, origin: NaiveDate) -> Result<Vec<u8>> {
     })
 }
 
-/// The y-axis top for figure 9: the largest RMSE, but at most five times the smallest, so
+/// The y-axis top for figure 9: the largest RMSE, but at most three times the median, so
 /// a few candidates that blow up (tiny clusters, a threshold that drops the plant) do not
 /// flatten the curves that matter; clipped curves leave the top of the panel.
 pub fn rmse_axis_top(rmse: impl Iterator<Item = f64>) -> f64 {
-    let (lo, hi) = rmse
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, 0.0_f64), |(a, b), v| (a.min(v), b.max(v)));
-    if !lo.is_finite() {
-        return 1.0;
+    let v: Vec<f64> = rmse.filter(|v| v.is_finite()).collect();
+    let hi = v.iter().copied().fold(0.0_f64, f64::max);
+    match super::model::median(v) {
+        Some(m) => (hi.min(3.0 * m) * 1.1).max(1.0),
+        None => 1.0,
     }
-    (hi.min(5.0 * lo) * 1.1).max(1.0)
 }
 
 /// Figure 9: LOOCV RMSE against C_th (log axis), one line per ΔExGR_th, one panel per
@@ -716,7 +715,8 @@ pub(crate) mod tests {
 
     #[test]
     fn rmse_axis_clips_blow_ups() {
-        assert!((rmse_axis_top([20.0, 30.0, 8000.0].into_iter()) - 110.0).abs() < 1e-9);
+        // Median 30: the axis stops at 3 × 30 (+10 %), not at the 8000 g blow-up.
+        assert!((rmse_axis_top([20.0, 30.0, 8000.0].into_iter()) - 99.0).abs() < 1e-9);
         assert!((rmse_axis_top([20.0, 30.0].into_iter()) - 33.0).abs() < 1e-9);
         assert_eq!(rmse_axis_top(std::iter::empty()), 1.0);
     }

@@ -146,3 +146,36 @@ fn open_ring(mut r: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
     }
     r
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn field_names_say_something() {
+        let d = tempfile::tempdir().expect("tmp");
+        let a = d.path().join("trial-7").join("archive");
+        std::fs::create_dir_all(&a).expect("mkdir");
+        assert_eq!(field_name(&a), "trial-7/archive");
+        let b = d.path().join("foulum-2026");
+        std::fs::create_dir_all(&b).expect("mkdir");
+        assert_eq!(field_name(&b), "foulum-2026");
+    }
+
+    #[test]
+    fn dates_of_stamps_are_utc() {
+        // 2021-06-22 23:30 UTC
+        let ns = 1_624_404_600_000_000_000;
+        assert_eq!(
+            stamp_date(ns),
+            NaiveDate::from_ymd_opt(2021, 6, 22).expect("d")
+        );
+    }
+
+    #[test]
+    fn closed_rings_are_opened_once() {
+        let r = open_ring(vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 0.0]]);
+        assert_eq!(r.len(), 3);
+        assert_eq!(open_ring(r.clone()), r);
+    }
+}

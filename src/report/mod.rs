@@ -119,8 +119,9 @@ fn centroid(ring: &[[f64; 2]]) -> Option<[f64; 2]> {
     Some([x / n, y / n])
 }
 
+/// A date for people; non-breaking spaces keep it on one line in narrow table columns.
 fn date(d: NaiveDate) -> String {
-    d.format("%-d %b %Y").to_string()
+    d.format("%-d\u{a0}%b\u{a0}%Y").to_string()
 }
 
 /// The stress section: one block per flagged plot with the reason, since when, where to
