@@ -90,8 +90,11 @@ fn prepare_dir(dir: &Path) -> Result<()> {
     }
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let marker = dir.join(MARKER);
-    std::fs::write(&marker, "made by `haulm demo`; the directory is replaced by the next demo\n")
-        .map_err(|e| Error::io(&marker, e))
+    std::fs::write(
+        &marker,
+        "made by `haulm demo`; the directory is replaced by the next demo\n",
+    )
+    .map_err(|e| Error::io(&marker, e))
 }
 
 /// `*.mcap` files of `dir` whose name starts with `prefix`, sorted.
@@ -139,7 +142,10 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
         weeks: args.weeks,
         ..SimConfig::default()
     };
-    step(1, &format!("simulating {} plots × {} weeks", cfg.plots, cfg.weeks));
+    step(
+        1,
+        &format!("simulating {} plots × {} weeks", cfg.plots, cfg.weeks),
+    );
     let bar = ctx.progress((cfg.weeks + 1) as u64, "simulate");
     let sim = simulate_season_with(&season_dir, &cfg, &|_| bar.inc(1))?;
     bar.finish_and_clear();
@@ -148,18 +154,26 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
         sim.bags, sim.frames, sim.samples
     ));
 
-    step(2, &format!("creating the archive {}", archive_dir.display()));
+    step(
+        2,
+        &format!("creating the archive {}", archive_dir.display()),
+    );
     let mut archive = Archive::open(&archive_dir)?;
 
     step(3, "importing the plots");
-    let plots = archive.import_plots(&season_dir.join("plots.geojson"), &ImportOptions::default())?;
+    let plots =
+        archive.import_plots(&season_dir.join("plots.geojson"), &ImportOptions::default())?;
     ctx.detail(format!("  {} plots", plots.added.len()));
 
     step(4, "ingesting the bare-soil reference drive");
     let bag_dir = season_dir.join("bags");
     for b in bags(&bag_dir, "reference")? {
         let r = super::ingest::ingest_file(&mut archive, &b, BagKind::Reference)?;
-        ctx.detail(format!("  {}: references for {} plots", b.display(), r.references_set.len()));
+        ctx.detail(format!(
+            "  {}: references for {} plots",
+            b.display(),
+            r.references_set.len()
+        ));
     }
 
     step(5, "ingesting the weekly drives");
@@ -263,4 +277,44 @@ pub fn run(ctx: &Context, args: DemoArgs) -> Result<Outcome> {
         s.archive.display()
     ));
     Ok(Outcome::Success)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refuses_a_foreign_directory_and_replaces_its_own() {
+        let d = tempfile::tempdir().expect("tmp");
+        let foreign = d.path().join("mine");
+        std::fs::create_dir_all(&foreign).expect("mkdir");
+        std::fs::write(foreign.join("thesis.tex"), "precious").expect("write");
+        let e = prepare_dir(&foreign).expect_err("refused");
+        assert!(e.to_string().contains("not a haulm demo"), "{e}");
+        assert!(foreign.join("thesis.tex").exists(), "nothing deleted");
+
+        let demo = d.path().join("demo");
+        prepare_dir(&demo).expect("fresh");
+        std::fs::create_dir_all(demo.join("archive")).expect("mkdir");
+        std::fs::write(demo.join("archive/old"), "x").expect("write");
+        prepare_dir(&demo).expect("again");
+        assert!(!demo.join("archive").exists(), "previous demo replaced");
+        assert!(demo.join(MARKER).exists());
+    }
+
+    #[test]
+    fn finds_bags_by_prefix_in_order() {
+        let d = tempfile::tempdir().expect("tmp");
+        for n in [
+            "week_2021-06-29.mcap",
+            "week_2021-06-22.mcap",
+            "reference_x.mcap",
+            "week_a.txt",
+        ] {
+            std::fs::write(d.path().join(n), "").expect("write");
+        }
+        let w = bags(d.path(), "week").expect("bags");
+        let names: Vec<_> = w.iter().filter_map(|p| p.file_name()?.to_str()).collect();
+        assert_eq!(names, ["week_2021-06-22.mcap", "week_2021-06-29.mcap"]);
+    }
 }

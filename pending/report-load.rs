@@ -579,6 +579,9 @@ mod tests {
     fn dates_of_stamps_are_utc() {
         // 2021-06-22 23:30 UTC
         let ns = 1_624_404_600_000_000_000;
-        assert_eq!(stamp_date(ns), NaiveDate::from_ymd_opt(2021, 6, 22).expect("d"));
+        assert_eq!(
+            stamp_date(ns),
+            NaiveDate::from_ymd_opt(2021, 6, 22).expect("d")
+        );
     }
 }
