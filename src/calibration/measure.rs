@@ -1,0 +1,597 @@
+//! The pipeline side of the search: one change cloud per sample, then cheap re-segmentations.
+//!
+//! # Method
+//!
+//! The expensive part of the report's pipeline — back-projection, ground fit, ICP, resampling,
+//! subtraction (§3.1–3.2) — runs once per sample ([`change_cloud`]). Everything the search
+//! varies lives after it: for each ΔExGR_th the change cloud is thresholded and clustered once
+//! ([`pipeline::cluster`]), and each (C_th, small clusters) selection only re-selects clusters
+//! ([`pipeline::segment_clusters`]) and sums the volume. Consecutive C_th values often select
+//! the same clusters; their volumes (the convex hull is the costly one) are reused.
+//!
+//! # Frames
+//!
+//! The change cloud is in the *after* frame's ground frame (x right, y forward, metres); the
+//! footprint ring is mapped to the field frame with that frame's GNSS pose when it has one.
+
+use rayon::prelude::*;
+
+use super::search::{SampleVolumes, SearchParams, Selection, VolumeMethod};
+use crate::Result;
+use crate::frame::{Frame, GeoPosition, Heading};
+use crate::geo::{GroundPose, LocalFrame};
+use crate::pipeline::{
+    self, AlignMask, ChangeCloud, Clusters, PipelineParams, SegmentParams, Segmentation,
+};
+
+/// A sample's change cloud and what the report's fig. 11 needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleCloud {
+    /// The change cloud (after frame's ground frame).
+    pub change: ChangeCloud,
+    /// Sum of columns of the whole change cloud, L (fig. 11).
+    pub unsegmented_l: f64,
+    /// ICP inlier RMSE, metres (QA; shown with `-v`).
+    pub icp_rmse_m: f64,
+}
+
+/// Run the report's pipeline up to the change cloud on a before/after sample pair
+/// (§3.2.1: from the identity, the centre ignored).
+///
+/// # Errors
+/// The pipeline's error when a frame has no usable ground or the alignment fails.
+pub fn change_cloud(before: &Frame, after: &Frame, p: &PipelineParams) -> Result<SampleCloud> {
+    p.validate()?;
+    let (b, a) = rayon::join(
+        || pipeline::prepare(before, p),
+        || pipeline::prepare(after, p),
+    );
+    let (b, a) = (b?, a?);
+    let mask = AlignMask::ExcludeCentre {
+        radius_m: p.align.sample_centre_radius_m,
+    };
+    let (change, icp, _) =
+        pipeline::change_between(&b, &a, &nalgebra::Isometry3::identity(), mask, p)?;
+    let unsegmented_l = pipeline::sum_of_columns_l(&change, 0..change.len());
+    Ok(SampleCloud {
+        change,
+        unsegmented_l,
+        icp_rmse_m: icp.inlier_rmse_m,
+    })
+}
+
+/// The segmentation parameters of one search point (other fields from `base`).
+pub fn segment_params(base: &SegmentParams, exgr_th: f64, sel: &Selection) -> SegmentParams {
+    SegmentParams {
+        dexgr_th: exgr_th,
+        // "Larger than C_th" on integer sizes: s > c ⇔ s > ⌊c⌋.
+        c_th: sel.c_th.floor() as usize,
+        include_small: sel.small_clusters,
+        ..base.clone()
+    }
+}
+
+/// What the search needs of one clustering, computed once per (sample, ΔExGR_th).
+struct ClusterSummary {
+    /// Per point: its cluster, or `u32::MAX` (from [`pipeline::cluster`]).
+    cluster_of: Vec<u32>,
+    /// Points per cluster.
+    sizes: Vec<usize>,
+    /// Σ xy per cluster, accumulated in point order exactly as
+    /// [`pipeline::segment_clusters`] does, so centroids are bit-identical.
+    xy_sum: Vec<[f64; 2]>,
+    /// Each cluster's 2-D hull vertices (integer cell keys).
+    hull_keys: Vec<Vec<[i64; 2]>>,
+    /// Every cluster's possible 3-D hull vertices, on grid lines ([`LineIndex::upper`]).
+    lines: Option<LineIndex>,
+}
+
+impl ClusterSummary {
+    fn new(cloud: &ChangeCloud, c: Clusters, want_hull: bool) -> Self {
+        let nc = c.sizes.len();
+        let mut xy_sum = vec![[0.0f64; 2]; nc];
+        // Keys grouped by cluster (a counting sort: one allocation, not one per cluster).
+        let mut start = vec![0usize; nc + 1];
+        for (l, &n) in c.sizes.iter().enumerate() {
+            start[l + 1] = start[l] + n;
+        }
+        let mut fill = start.clone();
+        let mut keys = vec![[0i64; 2]; start[nc]];
+        for (i, &l) in c.cluster_of.iter().enumerate() {
+            if l == u32::MAX {
+                continue;
+            }
+            let l = l as usize;
+            xy_sum[l][0] += cloud.xy[i][0];
+            xy_sum[l][1] += cloud.xy[i][1];
+            keys[fill[l]] = [cloud.cell[i][0], cloud.cell[i][1]];
+            fill[l] += 1;
+        }
+        let hull_keys = (0..nc)
+            .map(|l| {
+                let k = &keys[start[l]..start[l + 1]];
+                // One or two cells are their own hull (dedup as hull_2d would).
+                if k.len() <= 2 {
+                    let mut v = k.to_vec();
+                    v.sort_unstable();
+                    v.dedup();
+                    v
+                } else {
+                    pipeline::hull::hull_2d(k)
+                }
+            })
+            .collect();
+        // Filtering each cluster on its own lines first is exact (a point below a segment of
+        // its cluster is below it in any union) and leaves few points to walk per selection.
+        let lines = want_hull.then(|| {
+            let pts: Vec<usize> = (0..c.cluster_of.len())
+                .filter(|&i| c.cluster_of[i] != u32::MAX)
+                .collect();
+            let tags: Vec<u32> = pts.iter().map(|&i| c.cluster_of[i]).collect();
+            let own = LineIndex::new(cloud, pts, tags, true).upper(cloud, |_| true);
+            let tags: Vec<u32> = own.iter().map(|&i| c.cluster_of[i]).collect();
+            LineIndex::new(cloud, own, tags, false)
+        });
+        ClusterSummary {
+            cluster_of: c.cluster_of,
+            sizes: c.sizes,
+            xy_sum,
+            hull_keys,
+            lines,
+        }
+    }
+
+    /// Which clusters [`pipeline::segment_clusters`] keeps under `p` (steps 3–4, same rule).
+    fn keep(&self, delta_m: f64, p: &SegmentParams) -> Vec<bool> {
+        let large: Vec<bool> = self.sizes.iter().map(|&s| s > p.c_th).collect();
+        let mut keep = large.clone();
+        if p.include_small {
+            // The hull of the large clusters is the hull of their hulls' vertices.
+            let keys: Vec<[i64; 2]> = (0..self.sizes.len())
+                .filter(|&l| large[l])
+                .flat_map(|l| self.hull_keys[l].iter().copied())
+                .collect();
+            let hull: Vec<[f64; 2]> = pipeline::hull::hull_2d(&keys)
+                .into_iter()
+                .map(|k| [k[0] as f64 * delta_m, k[1] as f64 * delta_m])
+                .collect();
+            if !hull.is_empty() {
+                for l in 0..self.sizes.len() {
+                    if large[l] {
+                        continue;
+                    }
+                    let n = self.sizes[l] as f64;
+                    let c = [self.xy_sum[l][0] / n, self.xy_sum[l][1] / n];
+                    if pipeline::hull::inside_convex(&hull, c, p.hull_margin_m) {
+                        keep[l] = true;
+                    }
+                }
+            }
+        }
+        keep
+    }
+}
+
+/// Points sorted along grid lines (fixed x cell, and fixed y cell), each tagged with its
+/// cluster, so that the hull prefilter of any set of clusters is a walk without sorting.
+struct LineIndex {
+    /// Change-cloud point indices.
+    pts: Vec<usize>,
+    /// Their clusters.
+    cluster: Vec<u32>,
+    /// Per axis: positions into `pts` sorted by (line, position along it, Δz key), and the
+    /// start of each line in that order (with a final end marker).
+    axes: [(Vec<u32>, Vec<u32>); 2],
+}
+
+impl LineIndex {
+    /// With `per_cluster`, a line is cut where the cluster changes: each cluster's points
+    /// are filtered against their own cluster only (valid for any selection of clusters).
+    fn new(cloud: &ChangeCloud, pts: Vec<usize>, cluster: Vec<u32>, per_cluster: bool) -> Self {
+        let axis_index = |axis: usize| {
+            let line = 1 - axis;
+            let seg = |m: u32| {
+                let k = cloud.cell[pts[m as usize]];
+                (k[line], if per_cluster { cluster[m as usize] } else { 0 })
+            };
+            let mut order: Vec<u32> = (0..pts.len() as u32).collect();
+            order.sort_unstable_by_key(|&m| {
+                let k = cloud.cell[pts[m as usize]];
+                (seg(m), k[axis], k[2])
+            });
+            let mut starts = Vec::new();
+            for (n, &m) in order.iter().enumerate() {
+                if n == 0 || seg(order[n - 1]) != seg(m) {
+                    starts.push(n as u32);
+                }
+            }
+            starts.push(order.len() as u32);
+            (order, starts)
+        };
+        let axes = [axis_index(0), axis_index(1)];
+        LineIndex { pts, cluster, axes }
+    }
+
+    /// The points of the clusters `keep` accepts that can be vertices of the convex hull of
+    /// those points together with their zero-height copies
+    /// ([`pipeline::convex_hull_volume_l`]), ascending.
+    ///
+    /// A point with Δz ≥ 0 lying on or below the segment between two other points of its grid
+    /// line (same x cell, or same y cell) is a convex combination of those two and of their
+    /// zero-height copies — all inside the hull — so it is not a vertex and leaves the hull
+    /// unchanged when dropped. Likewise a point with Δz < 0 on or above such a segment (its
+    /// zero-height copy, inside the hull, is above it). What remains is the upper chain of
+    /// every x line and every y line for points at or above zero, and the lower chains for
+    /// points below (a point must survive both of its lines). The ends of every line are on
+    /// both chains, so the footprint's 2-D hull, and with it the virtual zero points, is
+    /// unchanged too: the volume is exactly the same, from a small fraction of the points.
+    fn upper(&self, cloud: &ChangeCloud, keep: impl Fn(u32) -> bool) -> Vec<usize> {
+        let n = self.pts.len();
+        // Bit `axis`: on the line's upper chain; bit `2 + axis`: on its lower chain.
+        let mut hits = vec![0u8; n];
+        let (mut up, mut low): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
+        let key = |m: u32| cloud.cell[self.pts[m as usize]];
+        for (axis, (order, starts)) in self.axes.iter().enumerate() {
+            // (b − a) × (q − a) in the (position, Δz) plane.
+            let cross = |a: [i64; 3], b: [i64; 3], q: [i64; 3]| {
+                (b[axis] - a[axis]) as i128 * (q[2] - a[2]) as i128
+                    - (b[2] - a[2]) as i128 * (q[axis] - a[axis]) as i128
+            };
+            for w in starts.windows(2) {
+                up.clear();
+                low.clear();
+                for &m in &order[w[0] as usize..w[1] as usize] {
+                    if !keep(self.cluster[m as usize]) {
+                        continue;
+                    }
+                    let q = key(m);
+                    // Same position: sorted by Δz, so q is the higher one; it replaces the
+                    // last on the upper chain and is itself dropped from the lower chain.
+                    if up.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
+                        up.pop();
+                    }
+                    // cross ≥ 0: the last is on or below the segment to q (upper chain).
+                    while up.len() >= 2
+                        && cross(key(up[up.len() - 2]), key(up[up.len() - 1]), q) >= 0
+                    {
+                        up.pop();
+                    }
+                    up.push(m);
+                    if low.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
+                        continue;
+                    }
+                    // cross ≤ 0: the last is on or above the segment to q (lower chain).
+                    while low.len() >= 2
+                        && cross(key(low[low.len() - 2]), key(low[low.len() - 1]), q) <= 0
+                    {
+                        low.pop();
+                    }
+                    low.push(m);
+                }
+                for &m in &up {
+                    hits[m as usize] |= 1 << axis;
+                }
+                for &m in &low {
+                    hits[m as usize] |= 4 << axis;
+                }
+            }
+        }
+        let mut out: Vec<usize> = (0..n)
+            .filter(|&m| {
+                keep(self.cluster[m])
+                    && if cloud.cell[self.pts[m]][2] >= 0 {
+                        hits[m] & 3 == 3
+                    } else {
+                        hits[m] & 12 == 12
+                    }
+            })
+            .map(|m| self.pts[m])
+            .collect();
+        out.sort_unstable();
+        out
+    }
+}
+
+/// [`LineIndex::upper`] of one set of points.
+#[cfg(test)]
+fn hull_candidates(cloud: &ChangeCloud, members: &[usize]) -> Vec<usize> {
+    LineIndex::new(cloud, members.to_vec(), vec![0; members.len()], false).upper(cloud, |_| true)
+}
+
+/// The volumes of every selection for one sample and ΔExGR_th: cluster once, select many.
+///
+/// Equal to [`pipeline::segment`] + [`pipeline::volumes`] for each selection (tested), but
+/// the per-selection work is over clusters, not points, except the sum of columns (summed
+/// over the selected points in point order, as the pipeline does) and the convex hull (over
+/// the selected clusters' hull candidates; selections that keep the same clusters share it).
+pub fn volumes_for(
+    cloud: &ChangeCloud,
+    base: &SegmentParams,
+    exgr_th: f64,
+    selections: &[Selection],
+    methods: &[VolumeMethod],
+) -> Vec<SampleVolumes> {
+    let want_hull = methods.contains(&VolumeMethod::ConvexHull);
+    let summary = ClusterSummary::new(
+        cloud,
+        pipeline::cluster(cloud, exgr_th, base.cluster_radius_cells),
+        want_hull,
+    );
+    let mut seen: Vec<(Vec<bool>, SampleVolumes)> = Vec::new();
+    selections
+        .iter()
+        .map(|sel| {
+            let keep = summary.keep(cloud.delta_m, &segment_params(base, exgr_th, sel));
+            if let Some((_, v)) = seen.iter().find(|(k, _)| *k == keep) {
+                return *v;
+            }
+            let selected = || {
+                summary
+                    .cluster_of
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, l)| **l != u32::MAX && keep[**l as usize])
+                    .map(|(i, _)| i)
+            };
+            let hull_l = match &summary.lines {
+                Some(lines) => {
+                    let pts = lines.upper(cloud, |l| keep[l as usize]);
+                    pipeline::convex_hull_volume_l(cloud, &pts)
+                }
+                None => 0.0,
+            };
+            let v = SampleVolumes {
+                sum_of_columns_l: pipeline::sum_of_columns_l(cloud, selected()),
+                convex_hull_l: hull_l,
+            };
+            seen.push((keep, v));
+            v
+        })
+        .collect()
+}
+
+/// A volume source for [`super::search::measure`] over `clouds`.
+pub fn source<'a>(
+    clouds: &'a [SampleCloud],
+    pipeline: &'a PipelineParams,
+    search: &'a SearchParams,
+) -> impl Fn(usize, f64, &[Selection]) -> Vec<SampleVolumes> + Sync + 'a {
+    move |i, exgr_th, sels| {
+        volumes_for(
+            &clouds[i].change,
+            &pipeline.segment,
+            exgr_th,
+            sels,
+            &search.volume_methods,
+        )
+    }
+}
+
+/// The removed footprint: the convex ring (closed) of the segmented points and its area.
+pub fn footprint(cloud: &ChangeCloud, seg: &Segmentation) -> (Vec<[f64; 2]>, f64) {
+    let keys: Vec<[i64; 2]> = seg
+        .selected
+        .iter()
+        .map(|&i| [cloud.cell[i][0], cloud.cell[i][1]])
+        .collect();
+    let d = cloud.delta_m;
+    let mut ring: Vec<[f64; 2]> = pipeline::hull::hull_2d(&keys)
+        .into_iter()
+        .map(|k| [k[0] as f64 * d, k[1] as f64 * d])
+        .collect();
+    let area = shoelace(&ring);
+    if let Some(&first) = ring.first() {
+        ring.push(first);
+    }
+    (ring, area)
+}
+
+/// Area of a simple polygon (open or closed ring), m².
+pub fn shoelace(ring: &[[f64; 2]]) -> f64 {
+    let n = ring.len();
+    if n < 3 {
+        return 0.0;
+    }
+    let mut s = 0.0;
+    for i in 0..n {
+        let (a, b) = (ring[i], ring[(i + 1) % n]);
+        s += a[0] * b[1] - b[0] * a[1];
+    }
+    (0.5 * s).abs()
+}
+
+/// A ground-frame ring in the field frame, when the frame has a GNSS position and heading.
+pub fn ring_in_field(
+    ring_ground: &[[f64; 2]],
+    position: Option<GeoPosition>,
+    heading: Option<Heading>,
+    field: Option<&LocalFrame>,
+) -> Option<Vec<[f64; 2]>> {
+    let (field, pos, heading) = (field?, position?, heading?);
+    if !(pos.lat_deg.is_finite() && pos.lon_deg.is_finite() && heading.yaw_rad.is_finite()) {
+        return None;
+    }
+    let [east_m, north_m] = field.to_en(pos.lat_deg, pos.lon_deg);
+    let pose = GroundPose {
+        east_m,
+        north_m,
+        yaw_rad: heading.yaw_rad,
+    };
+    Some(ring_ground.iter().map(|p| pose.to_en(p[0], p[1])).collect())
+}
+
+/// Change clouds of many samples, in parallel; each sample's result separately, in order.
+pub fn change_clouds<F>(n: usize, pair: F, p: &PipelineParams) -> Vec<Result<SampleCloud>>
+where
+    F: Fn(usize) -> Result<(Frame, Frame)> + Sync,
+{
+    (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let (before, after) = pair(i)?;
+            change_cloud(&before, &after, p)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two boxes of removed canopy (ΔExGR 0.5) far apart plus scattered specks.
+    fn scene() -> ChangeCloud {
+        let d = 0.003;
+        let mut c = ChangeCloud {
+            delta_m: d,
+            ..Default::default()
+        };
+        let mut put = |x: i64, y: i64, h: i64, dexgr: f64| {
+            c.xy.push([x as f64 * d, y as f64 * d]);
+            c.dz.push(h as f64 * d);
+            c.dexgr.push(dexgr);
+            c.cell.push([x, y, h]);
+        };
+        for x in 0..30 {
+            for y in 0..20 {
+                put(x, y, 40, 0.5); // 600 points, one cluster
+            }
+        }
+        for x in 100..110 {
+            for y in 0..10 {
+                put(x, y, 10, 0.15); // 100 points, only above ΔExGR 0.1
+            }
+        }
+        put(15, 10, 80, 0.5); // a lone speck above the big box: a small cluster inside its hull
+        put(200, 200, 5, -0.3); // soil that got covered: never selected
+        c
+    }
+
+    #[test]
+    fn reselection_matches_a_full_segmentation() {
+        let c = scene();
+        let base = SegmentParams::default();
+        let sels: Vec<Selection> = [1.0, 50.0, 150.0, 700.0]
+            .iter()
+            .flat_map(|&c_th| {
+                [false, true].map(|small_clusters| Selection {
+                    c_th,
+                    small_clusters,
+                })
+            })
+            .collect();
+        let methods = [VolumeMethod::SumOfColumns, VolumeMethod::ConvexHull];
+        for exgr in [-0.2, 0.1, 0.2] {
+            let got = volumes_for(&c, &base, exgr, &sels, &methods);
+            for (s, v) in sels.iter().zip(&got) {
+                let seg = pipeline::segment(&c, &segment_params(&base, exgr, s));
+                let want = pipeline::volumes(&c, &seg, &pipeline::VolumeParams::default());
+                assert_eq!(v.sum_of_columns_l, want.sum_of_columns_l, "{exgr} {s:?}");
+                assert_eq!(v.convex_hull_l, want.convex_hull_l, "{exgr} {s:?}");
+            }
+        }
+        // At ΔExGR 0.2 the 100-point box is gone; C_th 150 keeps the big box only.
+        let v = volumes_for(&c, &base, 0.2, &sels[4..5], &methods)[0];
+        let d = 0.003f64;
+        let big = 600.0 * d * d * 40.0 * d * 1e3;
+        assert!(v.sum_of_columns_l >= big - 1e-12, "{v:?}");
+    }
+
+    /// Bumpy mounds with holes, negative Δz, noise in ΔExGR: many clusters of odd shapes.
+    fn rough_scene() -> ChangeCloud {
+        let d = 0.003;
+        let mut c = ChangeCloud {
+            delta_m: d,
+            ..Default::default()
+        };
+        let mut state = 99u64;
+        let mut unit = || {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for x in -40i64..40 {
+            for y in -30i64..30 {
+                let r2 = ((x * x + y * y) as f64) / 900.0;
+                let mound = (60.0 * (1.0 - r2)).max(0.0) + 8.0 * ((x as f64) / 5.0).sin();
+                let h = (mound + 6.0 * (unit() - 0.5)).round() as i64 - 3;
+                let dexgr = if r2 < 1.0 { 0.4 } else { 0.0 } + 0.5 * (unit() - 0.5);
+                if unit() < 0.1 {
+                    continue; // missing columns break lines and clusters
+                }
+                c.xy.push([x as f64 * d, y as f64 * d]);
+                c.dz.push(h as f64 * d);
+                c.dexgr.push(dexgr);
+                c.cell.push([x, y, h]);
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn hull_candidates_change_no_volume_on_rough_clouds() {
+        let c = rough_scene();
+        let base = SegmentParams::default();
+        let p = SearchParams::default();
+        let methods = [VolumeMethod::SumOfColumns, VolumeMethod::ConvexHull];
+        let mut distinct = std::collections::BTreeSet::new();
+        for &exgr in &p.exgr_th {
+            let got = volumes_for(&c, &base, exgr, &p.selections(), &methods);
+            for (s, v) in p.selections().iter().zip(&got) {
+                let seg = pipeline::segment(&c, &segment_params(&base, exgr, s));
+                let want = pipeline::volumes(&c, &seg, &pipeline::VolumeParams::default());
+                assert_eq!(v.sum_of_columns_l, want.sum_of_columns_l, "{exgr} {s:?}");
+                assert_eq!(v.convex_hull_l, want.convex_hull_l, "{exgr} {s:?}");
+                distinct.insert(want.convex_hull_l.to_bits());
+            }
+        }
+        // The scene exercises many different segmentations, not one.
+        assert!(distinct.len() > 10, "{}", distinct.len());
+        // And the candidates are a small part of a mound.
+        let all: Vec<usize> = (0..c.len()).collect();
+        let cand = hull_candidates(&c, &all);
+        assert!(
+            cand.len() * 2 < all.len(),
+            "{} of {}",
+            cand.len(),
+            all.len()
+        );
+        assert_eq!(
+            pipeline::convex_hull_volume_l(&c, &cand),
+            pipeline::convex_hull_volume_l(&c, &all)
+        );
+    }
+
+    #[test]
+    fn segment_params_floor_c_th() {
+        let s = segment_params(
+            &SegmentParams::default(),
+            -0.1,
+            &Selection {
+                c_th: 251.188,
+                small_clusters: false,
+            },
+        );
+        assert_eq!((s.c_th, s.include_small, s.dexgr_th), (251, false, -0.1));
+    }
+
+    #[test]
+    fn footprint_of_a_box_is_its_hull() {
+        let c = scene();
+        let seg = pipeline::segment(
+            &c,
+            &SegmentParams {
+                dexgr_th: 0.2,
+                c_th: 500,
+                ..SegmentParams::default()
+            },
+        );
+        let (ring, area) = footprint(&c, &seg);
+        let d = 0.003f64;
+        // Cell centres span 29 × 19 cells.
+        assert!((area - 29.0 * 19.0 * d * d).abs() < 1e-12, "{area}");
+        assert_eq!(ring.first(), ring.last());
+        assert!((shoelace(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]) - 2.0).abs() < 1e-15);
+    }
+}
