@@ -18,8 +18,9 @@ use std::time::Instant;
 
 use clap::Args;
 
-use super::{Context, Outcome};
+use super::{Context, Outcome, Verbosity};
 use crate::archive::{Archive, BagKind, plots::ImportOptions};
+use crate::calibration::run::{self as calibration_run, CalibrateOptions};
 use crate::report::{self, browser};
 use crate::sim::SimConfig;
 use crate::sim::season::simulate_season_with;
@@ -60,6 +61,8 @@ pub struct DemoSummary {
     pub flagged: Vec<(String, report::model::Flag)>,
     /// The blighted plots of the simulation (the truth).
     pub blighted: Vec<String>,
+    /// The calibration's (version, test R², test RMSE g).
+    pub calibration: (i64, Option<f64>, Option<f64>),
     /// Screenshots written.
     pub screenshots: Vec<PathBuf>,
 }
@@ -124,6 +127,14 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
     prepare_dir(out)?;
     let season_dir = out.join("season");
     let archive_dir = out.join("archive");
+    let sub = Context {
+        archive_dir: archive_dir.clone(),
+        // The commands' own chatter is detail here; the demo prints the steps.
+        verbosity: match ctx.verbosity {
+            Verbosity::Verbose(n) => Verbosity::Verbose(n),
+            _ => Verbosity::Quiet,
+        },
+    };
 
     let cfg = SimConfig {
         seed: args.seed,
@@ -174,14 +185,34 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
     }
     bar.finish_and_clear();
 
-    // Steps 6-8 join here once the calibration and season modules are on main:
-    // `commands::samples::run` (Import), `calibration::run::calibrate`,
-    // `commands::estimate::estimate_due`.
+    step(6, "importing the destructive samples");
+    drop(archive);
+    super::samples::run(
+        &sub,
+        super::samples::SamplesArgs {
+            action: super::samples::SamplesAction::Import {
+                file: season_dir.join("samples").join("samples.csv"),
+                json: false,
+            },
+        },
+    )?;
+    let mut archive = Archive::open(&archive_dir)?;
+
+    step(7, "calibrating (hyper-parameter search, fit, test)");
+    let run_id = archive.begin_run("calibrate", "{\"by\":\"demo\"}")?;
+    let detail = |m: &str| sub.detail(m);
+    let result = calibration_run::calibrate(&mut archive, &CalibrateOptions::default(), &detail);
+    archive.finish_run(run_id, if result.is_ok() { "success" } else { "error" })?;
+    let (version, _) = result?;
+    let cal = &version.calibration;
+
+    // Step 8 joins here once the season module is on main (pending/commands-demo.rs):
+    // `commands::estimate::estimate_due(ctx, &archive, None)`.
     step(
-        6,
-        "samples, calibration and estimates: not in this build yet (steps 6-8 need the \
-         calibration and season modules)",
+        8,
+        "estimates: not in this build yet (needs the season module)",
     );
+
     step(9, "rendering the reports");
     let rendered = report::render_all(&archive, &out.join("reports"))?;
 
@@ -202,6 +233,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
         archive: archive_dir,
         flagged: rendered.flagged,
         blighted: sim.truth.blight.iter().map(|b| b.plot_id.clone()).collect(),
+        calibration: (version.version, cal.test.r2, cal.test.rmse_g),
         screenshots,
     })
 }
@@ -209,7 +241,14 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
 /// Run `haulm demo`.
 pub fn run(ctx: &Context, args: DemoArgs) -> Result<Outcome> {
     let s = demo(ctx, &args)?;
+    let fmt = |v: Option<f64>, dp: usize| v.map_or("–".to_string(), |x| format!("{x:.dp$}"));
     println!("{}", s.index.display());
+    ctx.info(format!(
+        "calibration v{}: test R² {}, RMSE {} g",
+        s.calibration.0,
+        fmt(s.calibration.1, 2),
+        fmt(s.calibration.2, 1)
+    ));
     if s.flagged.is_empty() {
         ctx.info("no plot flagged");
     } else {
