@@ -1,14 +1,234 @@
-//! `haulm estimate`.
+//! `haulm estimate [--plot ID] [--json]`: estimate dry matter for every weekly frame that has
+//! no estimate under the current calibration version and parameters (issue 6).
+//!
+//! Incremental: a second run with nothing new does nothing. A new calibration version (or
+//! new parameters, or a new reference) makes every affected frame due again; the old rows
+//! stay, traceable. Frames run in parallel (rayon, `--threads`); each plot's reference is
+//! prepared once. Exit 1 when any frame estimated by this run was rejected (each reason is
+//! counted in the summary and stored with the frame).
+
+use std::collections::BTreeMap;
 
 use clap::Args;
 
+use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
+use crate::archive::Archive;
+use crate::calibration::measure::segment_params;
+use crate::calibration::search::Selection;
+use crate::calibration::{self, CalibrationVersion};
+use crate::pipeline::{PipelineParams, SegmentParams};
+use crate::season::SeasonParams;
+use crate::season::engine::PipelineEngine;
+use crate::season::estimate::{DmPrediction, DryMatterModel, SampledArea};
+use crate::season::job::{self, EstimateSummary, RunParams};
+use crate::season::store::Provenance;
+use crate::{Error, Result};
 
 /// Arguments of `haulm estimate`.
 #[derive(Debug, Args)]
-pub struct EstimateArgs {}
+#[command(after_help = ARCHIVE_NOTE)]
+pub struct EstimateArgs {
+    /// Only this plot.
+    #[arg(long, value_name = "ID")]
+    pub plot: Option<String>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The calibration in force: the model, and the segmentation its volumes were measured with.
+pub struct CalibrationInForce {
+    /// Volume → dry matter.
+    pub model: Box<dyn DryMatterModel>,
+    /// ΔExGR_th, C_th, small clusters, as the calibration chose them.
+    pub segment: SegmentParams,
+}
+
+impl DryMatterModel for CalibrationInForce {
+    fn version(&self) -> String {
+        self.model.version()
+    }
+    fn predict(&self, volume_l: f64, plants: f64) -> Result<DmPrediction> {
+        self.model.predict(volume_l, plants)
+    }
+}
+
+/// A stored calibration version as the season's volume → dry-matter model.
+struct VersionModel(CalibrationVersion);
+
+impl DryMatterModel for VersionModel {
+    fn version(&self) -> String {
+        format!("v{}", self.0.version)
+    }
+    fn predict(&self, volume_l: f64, plants: f64) -> Result<DmPrediction> {
+        let p = calibration::predict_plot(&self.0, volume_l, plants)?;
+        Ok(DmPrediction {
+            dm_g: p.dm_g,
+            low_g: p.low_g,
+            high_g: p.high_g,
+            extrapolated: p.extrapolated,
+        })
+    }
+}
+
+/// The current calibration version of the archive, with the segmentation it chose.
+pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInForce>> {
+    let Some(version) = calibration::current(archive)? else {
+        return Ok(None);
+    };
+    let chosen = version.calibration.params;
+    let segment = segment_params(
+        &SegmentParams::default(),
+        chosen.exgr_th,
+        &Selection {
+            c_th: chosen.c_th,
+            small_clusters: chosen.small_clusters,
+        },
+    );
+    Ok(Some(CalibrationInForce {
+        model: Box::new(VersionModel(version)),
+        segment,
+    }))
+}
+
+/// The sampled footprints per plot, masked from their sampling date (midnight UTC) on.
+/// A footprint without a field-frame ring (its sample bag had no GNSS pose) cannot be
+/// placed in the plot and is reported, not silently dropped.
+pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<SampledArea>>> {
+    let mut out: BTreeMap<String, Vec<SampledArea>> = BTreeMap::new();
+    for f in calibration::footprints(archive.conn(), None)? {
+        let Some(ring) = f.ring_local else {
+            eprintln!(
+                "warning: sample {} of plot {} has no georeferenced footprint; it is not \
+                 masked from the plot's series",
+                f.sample_id, f.plot_id
+            );
+            continue;
+        };
+        let midnight = f
+            .date
+            .and_hms_opt(0, 0, 0)
+            .and_then(|t| t.and_utc().timestamp_nanos_opt())
+            .ok_or_else(|| Error::Other(format!("sample {}: date out of range", f.sample_id)))?;
+        out.entry(f.plot_id).or_default().push(SampledArea {
+            from_stamp_ns: midnight,
+            polygon_en: ring,
+        });
+    }
+    Ok(out)
+}
+
+/// Estimate every due frame of the archive (or of one plot) with the calibration in force.
+/// Used by `estimate` and `run-weekly`.
+///
+/// # Errors
+/// No calibration yet; archive errors.
+pub fn estimate_due(
+    ctx: &Context,
+    archive: &Archive,
+    plot: Option<&str>,
+) -> Result<EstimateSummary> {
+    let cal = calibration_in_force(archive)?.ok_or_else(|| Error::Archive {
+        path: archive.db_path(),
+        reason: "no calibration yet: import destructive samples (`haulm samples import`) and \
+                 run `haulm calibrate` first"
+            .into(),
+    })?;
+    let pipeline = PipelineParams {
+        segment: cal.segment.clone(),
+        ..PipelineParams::default()
+    };
+    pipeline.validate()?;
+    let season = SeasonParams::default();
+    let mut prov = Provenance::new(
+        &RunParams {
+            pipeline: &pipeline,
+            season: &season,
+        },
+        &cal.version(),
+    )?;
+    let run = archive.begin_run(
+        "estimate",
+        &serde_json::json!({
+            "plot": plot,
+            "calibration_version": prov.calibration_version,
+            "params_fingerprint": prov.params_fingerprint,
+        })
+        .to_string(),
+    )?;
+    prov.run_id = Some(run);
+    let result = (|| {
+        let sampled = sampled_footprints(archive)?;
+        let plan = job::plan(archive, &prov, plot, &sampled)?;
+        let bar = ctx.progress(plan.frames() as u64, "estimate");
+        let tick = || bar.inc(1);
+        let engine = PipelineEngine { params: pipeline };
+        let summary = job::run_estimates(
+            archive,
+            &plan,
+            &job::Estimator {
+                engine: &engine,
+                model: &cal,
+                params: &season,
+                prov: &prov,
+            },
+            &tick,
+            None,
+        );
+        bar.finish_and_clear();
+        summary
+    })();
+    let outcome = match &result {
+        Ok(s) if s.rejected == 0 => "ok".to_string(),
+        Ok(s) => format!("{} of {} frames rejected", s.rejected, s.estimated),
+        Err(e) => format!("error: {e}"),
+    };
+    archive.finish_run(run, &outcome)?;
+    result
+}
+
+/// The summary in words (a few lines).
+pub fn summary_lines(s: &EstimateSummary) -> Vec<String> {
+    let mut out = vec![format!(
+        "estimate: {} frames estimated ({} accepted, {} rejected), {} already done; \
+         calibration {}, parameters {}",
+        s.estimated,
+        s.accepted,
+        s.rejected,
+        s.already_done,
+        s.calibration_version,
+        s.params_fingerprint
+    )];
+    if s.gnss_aligned > 0 {
+        out.push(format!(
+            "  {} accepted on GNSS alignment alone (too little soil for the ICP; see `haulm \
+             season -v`)",
+            s.gnss_aligned
+        ));
+    }
+    for (kind, n) in &s.rejections {
+        out.push(format!("  rejected, {}: {n}", kind.replace('_', " ")));
+    }
+    out
+}
 
 /// Run `haulm estimate`.
-pub fn run(_ctx: &Context, _args: EstimateArgs) -> crate::Result<Outcome> {
-    Err(crate::Error::Other("estimate: not built yet".into()))
+pub fn run(ctx: &Context, args: EstimateArgs) -> Result<Outcome> {
+    let archive = Archive::open(&ctx.archive_dir)?;
+    let s = estimate_due(ctx, &archive, args.plot.as_deref())?;
+    if args.json {
+        let text = serde_json::to_string_pretty(&s)
+            .map_err(|e| Error::Other(format!("cannot encode the summary: {e}")))?;
+        println!("{text}");
+    } else {
+        for line in summary_lines(&s) {
+            ctx.info(line);
+        }
+    }
+    Ok(if s.rejected == 0 {
+        Outcome::Success
+    } else {
+        Outcome::SomeFailed
+    })
 }
