@@ -206,12 +206,12 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
     let (version, _) = result?;
     let cal = &version.calibration;
 
-    // Step 8 joins here once the season module is on main (pending/commands-demo.rs):
-    // `commands::estimate::estimate_due(ctx, &archive, None)`.
-    step(
-        8,
-        "estimates: not in this build yet (needs the season module)",
-    );
+    step(8, "estimating every weekly frame");
+    let est = super::estimate::estimate_due(ctx, &archive, None)?;
+    ctx.detail(format!(
+        "  {} frames: {} accepted, {} rejected",
+        est.estimated, est.accepted, est.rejected
+    ));
 
     step(9, "rendering the reports");
     let rendered = report::render_all(&archive, &out.join("reports"))?;

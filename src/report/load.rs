@@ -9,16 +9,26 @@ use std::collections::BTreeMap;
 
 use chrono::{DateTime, NaiveDate, Utc};
 use rayon::prelude::*;
-use rusqlite::OptionalExtension;
+use rusqlite::{OptionalExtension, params};
 
 use super::model::{
-    CalibrationView, Candidate, FitPoint, FitView, Meta, PlotView, ReportModel, Thumbnail,
-    VersionView,
+    CalibrationView, Candidate, ChangeMap, FitPoint, FitView, Flag, Interval, Meta, PlotView, Qa,
+    Rejection, ReportModel, Thumbnail, VersionView, WeekView, median,
 };
 use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
 use crate::bag::{ReadOptions, Topics};
 use crate::calibration::{self, CalibrationVersion, Role};
+use crate::geo::LocalFrame;
+use crate::season::estimate::ChangeEngine;
+use crate::season::{self, SeasonParams, WeekKey, engine::PipelineEngine, register};
 use crate::{Error, Result};
+
+/// Change maps are drawn at this cell size (the pipeline's 3 mm columns averaged): fine
+/// enough to see single plants, small enough for a page.
+const CHANGE_CELL_M: f64 = 0.01;
+
+/// Two-sided 95 % normal quantile: growth uncertainties are stored as one sigma.
+const Z95: f64 = 1.959_963_984_540_054;
 
 /// Thumbnails are stored at most this wide (the page shows them at 360 px).
 const THUMB_WIDTH: u32 = 480;
@@ -66,10 +76,11 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
             p.samplings.push(s.date);
         }
     }
-    // The weekly series, their volumes and QA, and the change maps join here once the
-    // season module is on main (pending/report-load.rs).
-    let _ = &method;
+    let latest = series(archive, &mut plots, &method)?;
     thumbnails(archive, &mut plots, &mut notes)?;
+    if let Some(field) = archive.field_frame()? {
+        change_maps(archive, &field, &mut plots, &latest, &mut notes);
+    }
     let calibration = match current {
         Some(c) => Some(calibration_view(archive, c)?),
         None => None,
@@ -88,6 +99,196 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
         versions,
         notes,
     })
+}
+
+/// One `season_estimate` row as the report needs it.
+struct EstimateRow {
+    plot_id: String,
+    stamp_ns: i64,
+    accepted: bool,
+    reason: String,
+    volume_l: Option<f64>,
+    icp_fitness: Option<f64>,
+    icp_rmse_m: Option<f64>,
+    valid_depth_fraction: f64,
+    frame_id: i64,
+    reference_frame_id: Option<i64>,
+}
+
+/// The latest estimate of each frame under one provenance, by plot and stamp.
+fn estimate_rows(archive: &Archive, fp: &str, cal: &str) -> Result<Vec<EstimateRow>> {
+    let mut st = archive.conn().prepare(
+        "SELECT s.plot_id, s.stamp_ns, s.status, s.reason, s.volume_l, s.icp_fitness, \
+         s.icp_rmse_m, f.valid_depth_fraction, s.frame_id, s.reference_frame_id \
+         FROM season_estimate s JOIN frame f ON f.id = s.frame_id \
+         WHERE s.params_fingerprint = ?1 AND s.calibration_version = ?2 \
+         AND s.id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
+                     AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
+         ORDER BY s.plot_id, s.stamp_ns, s.frame_id",
+    )?;
+    let rows = st.query_map(params![fp, cal], |r| {
+        Ok(EstimateRow {
+            plot_id: r.get(0)?,
+            stamp_ns: r.get(1)?,
+            accepted: r.get::<_, String>(2)? == "accepted",
+            reason: r.get(3)?,
+            volume_l: r.get(4)?,
+            icp_fitness: r.get(5)?,
+            icp_rmse_m: r.get(6)?,
+            valid_depth_fraction: r.get(7)?,
+            frame_id: r.get(8)?,
+            reference_frame_id: r.get(9)?,
+        })
+    })?;
+    Ok(rows.collect::<rusqlite::Result<_>>()?)
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+/// An interval of ±1.96 σ around `v`, or the bare value without σ.
+fn normal95(v: Option<f64>, sigma: Option<f64>) -> Option<Interval> {
+    let v = v?;
+    Some(match sigma.filter(|s| s.is_finite()) {
+        Some(s) => Interval::new(v, v - Z95 * s, v + Z95 * s),
+        None => Interval::bare(v),
+    })
+}
+
+/// The calibration number in the season store's text (`"3"` or `"v3"`).
+fn version_number(s: &str) -> Option<i64> {
+    s.trim().trim_start_matches(['v', 'V']).parse().ok()
+}
+
+/// Fill every plot's weekly series (the season table of the latest estimates, as `haulm
+/// season` shows it) with volumes and QA from the stored estimates. Returns, per plot, the
+/// latest accepted (frame, reference frame) for its change map.
+fn series(
+    archive: &Archive,
+    plots: &mut [PlotView],
+    method: &str,
+) -> Result<BTreeMap<String, (i64, i64)>> {
+    let mut latest = BTreeMap::new();
+    let Some((fp, cal)) = season::store::latest_fingerprint(archive.conn(), None)? else {
+        return Ok(latest);
+    };
+    let frames = season::store::frame_values(archive.conn(), &fp, &cal)?;
+    let table = season::season_table(&frames, &SeasonParams::default());
+    let mut by_week: BTreeMap<(String, String), Vec<EstimateRow>> = BTreeMap::new();
+    for r in estimate_rows(archive, &fp, &cal)? {
+        if r.accepted
+            && let Some(rf) = r.reference_frame_id
+        {
+            latest.insert(r.plot_id.clone(), (r.frame_id, rf));
+        }
+        let week = WeekKey::of_stamp(r.stamp_ns).to_string();
+        by_week
+            .entry((r.plot_id.clone(), week))
+            .or_default()
+            .push(r);
+    }
+    let cal_version = version_number(&cal);
+    for p in plots.iter_mut() {
+        let reference_date = archive
+            .current_reference(&p.id)?
+            .map(|f| stamp_date(f.stamp_ns));
+        for row in table.iter().filter(|r| r.plot_id == p.id) {
+            let est = by_week
+                .get(&(row.plot_id.clone(), row.week.clone()))
+                .map(Vec::as_slice)
+                .unwrap_or(&[]);
+            let acc: Vec<&EstimateRow> = est.iter().filter(|e| e.accepted).collect();
+            let vols: Vec<f64> = acc.iter().filter_map(|e| e.volume_l).collect();
+            let volume_l = median(vols.clone()).map(|m| {
+                let lo = vols.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = vols.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                Interval::new(m, lo, hi)
+            });
+            let mut rejections: BTreeMap<&str, u32> = BTreeMap::new();
+            for e in est.iter().filter(|e| !e.accepted) {
+                *rejections.entry(e.reason.as_str()).or_default() += 1;
+            }
+            let dm = (row.frames_used > 0)
+                .then(|| finite(row.dm_g_m2))
+                .flatten()
+                .map(
+                    |v| match (finite(row.dm_low_g_m2), finite(row.dm_high_g_m2)) {
+                        (Some(l), Some(h)) => Interval::new(v, l, h),
+                        _ => Interval::bare(v),
+                    },
+                );
+            p.weeks.push(WeekView {
+                date: row.date,
+                days_after_reference: reference_date.map(|r| (row.date - r).num_days()),
+                dm_g_m2: dm,
+                volume_l,
+                growth_rate: normal95(row.growth_rate_g_m2_day, row.growth_rate_sigma_g_m2_day),
+                growth_delta: normal95(row.growth_delta_g_m2_day, row.growth_delta_sigma_g_m2_day),
+                flag: Flag::parse(row.flag.as_str()).unwrap_or_default(),
+                reason: row.reason.clone(),
+                method: method.to_string(),
+                calibration_version: cal_version,
+                qa: Qa {
+                    frames_used: u32::try_from(row.frames_used).unwrap_or(u32::MAX),
+                    frames_rejected: u32::try_from(row.frames_rejected).unwrap_or(u32::MAX),
+                    rejections: rejections
+                        .into_iter()
+                        .map(|(reason, count)| Rejection {
+                            reason: reason.to_string(),
+                            count,
+                        })
+                        .collect(),
+                    valid_depth_fraction: median(
+                        est.iter().map(|e| e.valid_depth_fraction).collect(),
+                    ),
+                    icp_fitness: median(acc.iter().filter_map(|e| e.icp_fitness).collect()),
+                    icp_rmse_m: median(acc.iter().filter_map(|e| e.icp_rmse_m).collect()),
+                },
+            });
+        }
+    }
+    Ok(latest)
+}
+
+/// Each plot's latest change map: its latest accepted frame against its reference, through
+/// the season's pipeline engine again (the store keeps numbers, not clouds), columns placed
+/// in the field frame through the reference's GNSS pose. A plot whose map cannot be made
+/// gets a note.
+fn change_maps(
+    archive: &Archive,
+    field: &LocalFrame,
+    plots: &mut [PlotView],
+    latest: &BTreeMap<String, (i64, i64)>,
+    notes: &mut Vec<String>,
+) {
+    let mut jobs = Vec::new();
+    for (i, p) in plots.iter().enumerate() {
+        let Some(&(scan, reference)) = latest.get(&p.id) else {
+            continue;
+        };
+        match (archive.frame(scan), archive.frame(reference)) {
+            (Ok(Some(s)), Ok(Some(r))) => {
+                let (so, ro) = (read_options(archive, &s), read_options(archive, &r));
+                jobs.push((i, (s, so), (r, ro)))
+            }
+            (Err(e), _) | (_, Err(e)) => notes.push(format!("plot {}: no change map: {e}", p.id)),
+            _ => notes.push(format!(
+                "plot {}: no change map: frame not in the archive",
+                p.id
+            )),
+        }
+    }
+    let maps: Vec<(usize, Result<ChangeMap>)> = jobs
+        .par_iter()
+        .map(|(i, s, r)| (*i, change_map(field, &plots[*i], s, r)))
+        .collect();
+    for (i, m) in maps {
+        match m {
+            Ok(m) => plots[i].change_map = Some(m),
+            Err(e) => notes.push(format!("plot {}: no change map: {e}", plots[i].id)),
+        }
+    }
 }
 
 /// How to read a frame's bag again: the topics it was ingested with (`{}` or unknown: the
@@ -119,6 +320,49 @@ fn read_frame(f: &FrameRecord, opts: &ReadOptions) -> Result<crate::frame::Frame
         .into_iter()
         .next()
         .ok_or_else(|| Error::bag(&f.bag_path, format!("no frame at stamp {}", f.stamp_ns)))
+}
+
+fn change_map(
+    field: &LocalFrame,
+    plot: &PlotView,
+    (scan, scan_opts): &(FrameRecord, ReadOptions),
+    (reference, ref_opts): &(FrameRecord, ReadOptions),
+) -> Result<ChangeMap> {
+    let pose = |f: &FrameRecord| {
+        f.heading_rad
+            .and_then(|h| register::ground_pose(field, f.lat_deg, f.lon_deg, h, 0.0))
+            .ok_or_else(|| Error::Other(format!("frame {} has no GNSS pose", f.id)))
+    };
+    let (scan_pose, ref_pose) = (pose(scan)?, pose(reference)?);
+    let engine = PipelineEngine {
+        params: crate::pipeline::PipelineParams::default(),
+    };
+    let s = engine.prepare(&read_frame(scan, scan_opts)?)?;
+    let r = engine.prepare(&read_frame(reference, ref_opts)?)?;
+    let init = register::reference_from_scan(&scan_pose, &ref_pose);
+    // Soil-only ICP as the estimate did; the GNSS transform when the canopy hides the soil.
+    let cols = engine
+        .change(&s, &r, &init, true)
+        .or_else(|_| engine.change(&s, &r, &init, false))?;
+    let xy: Vec<[f64; 2]> = cols.xy.iter().map(|p| ref_pose.to_en(p[0], p[1])).collect();
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for q in &plot.polygon_local {
+        (x0, x1, y0, y1) = (x0.min(q[0]), x1.max(q[0]), y0.min(q[1]), y1.max(q[1]));
+    }
+    let pad = 0.05 * (x1 - x0).max(y1 - y0);
+    ChangeMap::from_columns(
+        stamp_date(scan.stamp_ns),
+        &xy,
+        &cols.dz,
+        CHANGE_CELL_M,
+        [x0 - pad, x1 + pad, y0 - pad, y1 + pad],
+    )
+    .ok_or_else(|| Error::Other("the plot's extent cannot be gridded".into()))
 }
 
 fn version_view(v: &CalibrationVersion) -> VersionView {
@@ -303,6 +547,22 @@ fn open_ring(mut r: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn calibration_numbers_from_the_season_store() {
+        assert_eq!(version_number("3"), Some(3));
+        assert_eq!(version_number("v12"), Some(12));
+        assert_eq!(version_number("none"), None);
+    }
+
+    #[test]
+    fn growth_intervals_are_95_percent() {
+        let i = normal95(Some(2.0), Some(0.5)).expect("interval");
+        assert!((i.lower.expect("l") - (2.0 - 0.98)).abs() < 1e-3);
+        assert!((i.upper.expect("u") - (2.0 + 0.98)).abs() < 1e-3);
+        assert_eq!(normal95(Some(2.0), None), Some(Interval::bare(2.0)));
+        assert_eq!(normal95(None, Some(1.0)), None);
+    }
 
     #[test]
     fn field_names_say_something() {
