@@ -20,7 +20,7 @@ use crate::archive::{Archive, BagKind};
 use crate::season::estimate::DryMatterModel as _;
 use crate::season::job::season_rows;
 use crate::season::{Flag, SeasonParams, SeasonRow};
-use crate::{Error, Result};
+use crate::Result;
 
 /// Arguments of `haulm run-weekly`.
 #[derive(Debug, Args)]
@@ -161,17 +161,7 @@ pub fn run(ctx: &Context, args: RunWeeklyArgs) -> Result<Outcome> {
 }
 
 /// Render the HTML reports.
-///
-/// TEMPORARY until the report renderer lands on main: it then becomes
-/// `crate::report::render_all(archive, out)`.
 fn render_reports(archive: &Archive, out: &std::path::Path) -> Result<String> {
-    let _ = archive;
-    if out.as_os_str().is_empty() {
-        return Err(Error::Other("empty reports directory".into()));
-    }
-    Ok(format!(
-        "reports: not rendered (this build has no report renderer); `haulm season` has the \
-         numbers; reports would go to {}",
-        out.display()
-    ))
+    let s = crate::report::render_all(archive, out)?;
+    Ok(format!("reports: {}", s.index.display()))
 }
