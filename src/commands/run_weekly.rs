@@ -16,11 +16,11 @@ use super::estimate::{calibration_in_force, estimate_due, summary_lines};
 use super::ingest::{collect_bags, ingest_file};
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome, Verbosity};
+use crate::Result;
 use crate::archive::{Archive, BagKind};
 use crate::season::estimate::DryMatterModel as _;
 use crate::season::job::season_rows;
 use crate::season::{Flag, SeasonParams, SeasonRow};
-use crate::Result;
 
 /// Arguments of `haulm run-weekly`.
 #[derive(Debug, Args)]
