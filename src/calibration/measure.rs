@@ -367,11 +367,21 @@ pub fn source<'a>(
     }
 }
 
-/// The removed footprint: the convex ring (closed) of the segmented points and its area.
+/// Height loss below which a segmented point does not count toward the removed footprint, m.
+///
+/// A cut plant leaves a hole tens of centimetres deep; 5 cm is ten times the stereo noise at
+/// 1.7 m (σ_z ≈ 5 mm) and above the flutter of wind-moved leaves, so scattered change points
+/// far from the cut cannot stretch the convex ring over the whole frame (which would mask the
+/// whole plot from the season).
+pub const FOOTPRINT_MIN_DZ_M: f64 = 0.05;
+
+/// The removed footprint: the convex ring (closed) of the segmented points that lost at least
+/// [`FOOTPRINT_MIN_DZ_M`] of height, and its area.
 pub fn footprint(cloud: &ChangeCloud, seg: &Segmentation) -> (Vec<[f64; 2]>, f64) {
     let keys: Vec<[i64; 2]> = seg
         .selected
         .iter()
+        .filter(|&&i| cloud.dz[i] >= FOOTPRINT_MIN_DZ_M)
         .map(|&i| [cloud.cell[i][0], cloud.cell[i][1]])
         .collect();
     let d = cloud.delta_m;
@@ -593,5 +603,24 @@ mod tests {
         assert!((area - 29.0 * 19.0 * d * d).abs() < 1e-12, "{area}");
         assert_eq!(ring.first(), ring.last());
         assert!((shoelace(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]) - 2.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn shallow_change_does_not_stretch_the_footprint() {
+        let c = scene();
+        // Permissive: both boxes are selected, 70 cells apart.
+        let seg = pipeline::segment(
+            &c,
+            &SegmentParams {
+                dexgr_th: 0.1,
+                c_th: 50,
+                ..SegmentParams::default()
+            },
+        );
+        assert!(seg.selected.len() >= 700, "{}", seg.selected.len());
+        // The 3 cm box is below FOOTPRINT_MIN_DZ_M: the ring is the 12 cm box alone.
+        let (_, area) = footprint(&c, &seg);
+        let d = 0.003f64;
+        assert!((area - 29.0 * 19.0 * d * d).abs() < 1e-12, "{area}");
     }
 }

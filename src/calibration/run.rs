@@ -253,16 +253,11 @@ pub fn calibrate(
     let cal = model::calibrate(&obs, &table, &unsegmented, &opts.search)?;
     let t_search = t.elapsed().as_secs_f64();
 
-    // Footprints under the chosen segmentation.
+    // Footprints under the report's segmentation (section 3.3 defaults), not the chosen
+    // candidate: LOOCV may pick a permissive ΔExGR_th/C_th that scores well on volume but
+    // keeps change points all over the frame, and the footprint must outline the cut plants.
     let field = archive.field_frame()?;
-    let chosen = measure::segment_params(
-        &opts.pipeline.segment,
-        cal.params.exgr_th,
-        &search::Selection {
-            c_th: cal.params.c_th,
-            small_clusters: cal.params.small_clusters,
-        },
-    );
+    let chosen = opts.pipeline.segment.clone();
     let rings: Vec<Ring> = clouds
         .par_iter()
         .zip(poses.par_iter())
