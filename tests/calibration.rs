@@ -77,25 +77,6 @@ fn write_bag(path: &Path, frame: &Frame) {
     w.finish().unwrap();
 }
 
-/// The dome's volume above the ridged soil, litres (1 mm quadrature).
-fn dome_volume_l(centre: [f64; 2], z0: f64, r: f64, h: f64) -> f64 {
-    let step = 0.001;
-    let n = (r / step).ceil() as i64;
-    let mut vol = 0.0;
-    for i in -n..=n {
-        for j in -n..=n {
-            let (dx, dy) = ((i as f64 + 0.5) * step, (j as f64 + 0.5) * step);
-            let q = 1.0 - (dx * dx + dy * dy) / (r * r);
-            if q > 0.0 {
-                let top = z0 + h * q.sqrt();
-                let soil = Terrain::RIDGED.z(centre[0] + dx, centre[1] + dy);
-                vol += (top - soil).max(0.0) * step * step;
-            }
-        }
-    }
-    vol * 1e3
-}
-
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
@@ -182,7 +163,7 @@ fn fixture() -> &'static Fixture {
             samples.push(SampleBags {
                 id,
                 date,
-                volume_l: dome_volume_l(centre, 0.0, r, h),
+                volume_l: haulm::pipeline::synthetic::dome_above_ridged_soil_l(centre, 0.0, r, h),
             });
         }
         let plots = root.join("plots.geojson");

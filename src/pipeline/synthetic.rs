@@ -362,14 +362,19 @@ pub fn plant_pair(noise: &Noise, after_camera: &Camera) -> (Frame, Frame, f64) {
             ..*noise
         },
     );
-    // The dome's base sits on ridged soil: the removed volume is the dome above the soil,
-    // integrated numerically on a 1 mm grid.
+    // The dome's base sits on ridged soil: the removed volume is the dome above the soil.
     let Solid::Dome {
         centre, z0, r, h, ..
     } = plant
     else {
         unreachable!()
     };
+    (b, a, dome_above_ridged_soil_l(centre, z0, r, h))
+}
+
+/// Volume of a dome (centre, base height `z0`, radius `r`, height `h`) above
+/// [`Terrain::RIDGED`], litres, by 1 mm quadrature: the truth for dome scenes.
+pub fn dome_above_ridged_soil_l(centre: [f64; 2], z0: f64, r: f64, h: f64) -> f64 {
     let step = 0.001;
     let n = (r / step).ceil() as i64;
     let mut vol = 0.0;
@@ -384,5 +389,5 @@ pub fn plant_pair(noise: &Noise, after_camera: &Camera) -> (Frame, Frame, f64) {
             }
         }
     }
-    (b, a, vol * 1e3)
+    vol * 1e3
 }

@@ -147,25 +147,6 @@ mod tests {
         }
     }
 
-    /// Volume of a dome above ridged soil, litres (1 mm numerical integration).
-    fn dome_above_soil_l(centre: [f64; 2], z0: f64, r: f64, h: f64) -> f64 {
-        let step = 0.001;
-        let n = (r / step).ceil() as i64;
-        let mut vol = 0.0;
-        for i in -n..=n {
-            for j in -n..=n {
-                let (dx, dy) = ((i as f64 + 0.5) * step, (j as f64 + 0.5) * step);
-                let q = 1.0 - (dx * dx + dy * dy) / (r * r);
-                if q > 0.0 {
-                    let top = z0 + h * q.sqrt();
-                    let soil = Terrain::RIDGED.z(centre[0] + dx, centre[1] + dy);
-                    vol += (top - soil).max(0.0) * step * step;
-                }
-            }
-        }
-        vol * 1e3
-    }
-
     #[test]
     fn weekly_scan_against_bare_soil_recovers_the_plants_in_the_plot() {
         let field = LocalFrame::new(55.3264, 11.3916, 40.0);
@@ -242,7 +223,7 @@ mod tests {
             FrameOutcome::Accepted(e) => e,
             FrameOutcome::Rejected(r) => panic!("{}", r.reason()),
         };
-        let want = dome_above_soil_l(inside.0, -0.02, 0.2, 0.3);
+        let want = crate::pipeline::synthetic::dome_above_ridged_soil_l(inside.0, -0.02, 0.2, 0.3);
         // In this partial view the scan's ground-plane fit is ~6 cm off (ridges, a dome over
         // the centre): the ICP's 5 cm correspondences cannot bridge it, the GNSS fallback
         // takes over, and the soil seen in both clouds measures and removes the offset.
