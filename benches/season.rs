@@ -15,14 +15,15 @@
 //! is printed next to the wall time because the machine may be shared.
 
 use std::collections::BTreeMap;
-use std::f64::consts::FRAC_PI_2;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-use haulm::frame::{Frame, GeoPosition, Heading, HeadingQuality};
+use haulm::frame::Frame;
 use haulm::geo::LocalFrame;
 use haulm::pipeline::PipelineParams;
-use haulm::pipeline::synthetic::{Camera, GREEN, Noise, Scene, Solid, Terrain, render};
+use haulm::pipeline::synthetic::{
+    Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
+};
 use haulm::season::engine::PipelineEngine;
 use haulm::season::estimate::{
     DmPrediction, DryMatterModel, EstimateContext, EstimateParams, FrameJob, FrameOutcome,
@@ -47,23 +48,6 @@ impl DryMatterModel for Linear {
             extrapolated: false,
         })
     }
-}
-
-fn georeferenced(mut f: Frame, cam: &Camera, field: &LocalFrame, stamp_ns: i64) -> Frame {
-    let (lat, lon, _) = field.to_wgs84(cam.x, cam.y, 0.0);
-    f.stamp_ns = stamp_ns;
-    f.position = Some(GeoPosition {
-        lat_deg: lat,
-        lon_deg: lon,
-        alt_m: 0.0,
-        horizontal_sigma_m: 0.02,
-    });
-    f.heading = Some(Heading {
-        yaw_rad: cam.yaw + FRAC_PI_2,
-        sigma_rad: 0.005,
-        quality: HeadingQuality::Good,
-    });
-    f
 }
 
 /// Potato rows along y at x = ±0.375, ±1.125 m, plants every 0.33 m, at growth stage

@@ -92,22 +92,7 @@ fn fixture() -> &'static Fixture {
             (0.17, 0.24),
             (0.21, 0.31),
         ];
-        let neighbours = vec![
-            Solid::Dome {
-                centre: [1.1, 0.3],
-                z0: -0.02,
-                r: 0.15,
-                h: 0.2,
-                rgb: GREEN,
-            },
-            Solid::Dome {
-                centre: [-1.1, -0.4],
-                z0: -0.02,
-                r: 0.18,
-                h: 0.25,
-                rgb: GREEN,
-            },
-        ];
+        let neighbours = haulm::pipeline::synthetic::neighbours();
         let mut samples = Vec::new();
         for (i, &(r, h)) in plants.iter().enumerate() {
             let centre = [0.04 * i as f64 - 0.1, 0.03 * (i % 3) as f64 - 0.03];

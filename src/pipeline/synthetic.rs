@@ -13,7 +13,10 @@ use nalgebra::{Rotation3, Vector3};
 use rayon::prelude::*;
 
 use super::rng::SplitMix64;
-use crate::frame::{ColorImage, DepthEncoding, DepthImage, Frame, Intrinsics};
+use crate::frame::{
+    ColorImage, DepthEncoding, DepthImage, Frame, GeoPosition, Heading, HeadingQuality, Intrinsics,
+};
+use crate::geo::LocalFrame;
 
 /// The soil surface: `z = ridge_amp·cos(2πx/ridge_period) + bump_amp·N(x, y)`, N a smooth,
 /// non-periodic value noise on a 0.12 m lattice (clods; without it, ridges along y leave
@@ -314,14 +317,10 @@ pub fn render(scene: &Scene, camera: &Camera, noise: &Noise) -> Frame {
     }
 }
 
-/// Leaf green.
-pub const GREEN: [u8; 3] = [60, 140, 50];
-
-/// A plant-removal pair on ridged soil: a green dome (the "plant") and a few small green
-/// domes (neighbours) before; the same without the plant after. Returns (before, after,
-/// removed volume in litres).
-pub fn plant_pair(noise: &Noise, after_camera: &Camera) -> (Frame, Frame, f64) {
-    let neighbours = vec![
+/// The two small neighbour plants of [`plant_pair`], left standing in both frames: they
+/// give ICP and segmentation something green that did not change.
+pub fn neighbours() -> Vec<Solid> {
+    vec![
         Solid::Dome {
             centre: [1.1, 0.3],
             z0: -0.02,
@@ -336,7 +335,37 @@ pub fn plant_pair(noise: &Noise, after_camera: &Camera) -> (Frame, Frame, f64) {
             h: 0.25,
             rgb: GREEN,
         },
-    ];
+    ]
+}
+
+/// `f` as captured by `cam` over a field: stamp, WGS84 position from the synthetic world's
+/// x, y (taken as ENU east, north of `field`'s origin) and a good heading. The synthetic
+/// camera's yaw 0 has image-up north, i.e. a direction of travel of π/2 from east.
+pub fn georeferenced(mut f: Frame, cam: &Camera, field: &LocalFrame, stamp_ns: i64) -> Frame {
+    let (lat, lon, _) = field.to_wgs84(cam.x, cam.y, 0.0);
+    f.stamp_ns = stamp_ns;
+    f.position = Some(GeoPosition {
+        lat_deg: lat,
+        lon_deg: lon,
+        alt_m: 0.0,
+        horizontal_sigma_m: 0.02,
+    });
+    f.heading = Some(Heading {
+        yaw_rad: cam.yaw + std::f64::consts::FRAC_PI_2,
+        sigma_rad: 0.005,
+        quality: HeadingQuality::Good,
+    });
+    f
+}
+
+/// Leaf green.
+pub const GREEN: [u8; 3] = [60, 140, 50];
+
+/// A plant-removal pair on ridged soil: a green dome (the "plant") and a few small green
+/// domes (neighbours) before; the same without the plant after. Returns (before, after,
+/// removed volume in litres).
+pub fn plant_pair(noise: &Noise, after_camera: &Camera) -> (Frame, Frame, f64) {
+    let neighbours = neighbours();
     let plant = Solid::Dome {
         centre: [0.05, -0.03],
         z0: 0.0,

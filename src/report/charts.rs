@@ -507,6 +507,48 @@ pub fn loocv_rmse(cal: &CalibrationView) -> Result<Vec<u8>> {
     })
 }
 
+/// The linear axes of a calibration scatter chart (figures 10–11): both from 0, light grid.
+type FitChart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+fn fit_axes<'a, 'b>(
+    root: &'a Area<'b>,
+    (xmax, x_desc): (f64, &str),
+    (ymax, y_desc): (f64, &str),
+) -> std::result::Result<FitChart<'a, 'b>, Box<dyn StdError>> {
+    root.fill(&WHITE)?;
+    let mut ch = ChartBuilder::on(root)
+        .margin(12 * SCALE)
+        .x_label_area_size(38 * SCALE)
+        .y_label_area_size(58 * SCALE)
+        .build_cartesian_2d(0.0..xmax, 0.0..ymax)?;
+    ch.configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .x_label_formatter(&|x| tick(*x, xmax))
+        .y_label_formatter(&|y| tick(*y, ymax))
+        .label_style(font(12))
+        .axis_desc_style(font(13))
+        .light_line_style(RGBColor(0xee, 0xee, 0xee))
+        .draw()?;
+    Ok(ch)
+}
+
+/// The legend box of a calibration scatter chart, upper left.
+fn fit_legend<'a, 'b: 'a>(ch: &mut FitChart<'a, 'b>) -> Draw {
+    ch.configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font(font(11))
+        .legend_area_size(26 * SCALE)
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(0xcc, 0xcc, 0xcc))
+        .draw()?;
+    Ok(())
+}
+
 /// Markers for fit points: training filled circles, test triangles, excluded grey crosses.
 fn fit_markers<DB: DrawingBackend>(
     ch: &mut ChartContext<
@@ -564,21 +606,11 @@ pub fn volume_vs_observed(cal: &FitView) -> Result<Vec<u8>> {
     let ymax = pts.iter().map(|p| p.1).fold(0.0, f64::max).max(1.0) * 1.1;
     let (a, b) = (cal.intercept_g, cal.slope_g_per_l);
     png(560, 420, "volume vs dry matter chart", |root| {
-        root.fill(&WHITE)?;
-        let mut ch = ChartBuilder::on(root)
-            .margin(12 * SCALE)
-            .x_label_area_size(38 * SCALE)
-            .y_label_area_size(58 * SCALE)
-            .build_cartesian_2d(0.0..xmax, 0.0..ymax)?;
-        ch.configure_mesh()
-            .x_desc("removed volume (L)")
-            .y_desc("observed dry matter (g)")
-            .x_label_formatter(&|x| tick(*x, xmax))
-            .y_label_formatter(&|y| tick(*y, ymax))
-            .label_style(font(12))
-            .axis_desc_style(font(13))
-            .light_line_style(RGBColor(0xee, 0xee, 0xee))
-            .draw()?;
+        let mut ch = fit_axes(
+            root,
+            (xmax, "removed volume (L)"),
+            (ymax, "observed dry matter (g)"),
+        )?;
         let line: Vec<(f64, f64)> = (0..=50)
             .map(|i| {
                 let x = xmax * f64::from(i) / 50.0;
@@ -592,13 +624,7 @@ pub fn volume_vs_observed(cal: &FitView) -> Result<Vec<u8>> {
                 PathElement::new(vec![(x, y), (x + 16 * SCALE as i32, y)], stroke(BLACK, 1))
             });
         fit_markers(&mut ch, &pts)?;
-        ch.configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .label_font(font(11))
-            .legend_area_size(26 * SCALE)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(0xcc, 0xcc, 0xcc))
-            .draw()?;
+        fit_legend(&mut ch)?;
         Ok(())
     })
 }
@@ -632,21 +658,11 @@ pub fn predicted_vs_observed(cal: &FitView) -> Result<Vec<u8>> {
         stats.push(format!("test: R² = {r2:.2}, RMSE = {e:.1} g"));
     }
     png(560, 420, "predicted vs observed chart", |root| {
-        root.fill(&WHITE)?;
-        let mut ch = ChartBuilder::on(root)
-            .margin(12 * SCALE)
-            .x_label_area_size(38 * SCALE)
-            .y_label_area_size(58 * SCALE)
-            .build_cartesian_2d(0.0..m, 0.0..m)?;
-        ch.configure_mesh()
-            .x_desc("observed dry matter (g)")
-            .y_desc("predicted dry matter (g)")
-            .x_label_formatter(&|x| tick(*x, m))
-            .y_label_formatter(&|y| tick(*y, m))
-            .label_style(font(12))
-            .axis_desc_style(font(13))
-            .light_line_style(RGBColor(0xee, 0xee, 0xee))
-            .draw()?;
+        let mut ch = fit_axes(
+            root,
+            (m, "observed dry matter (g)"),
+            (m, "predicted dry matter (g)"),
+        )?;
         ch.draw_series(DashedLineSeries::new(
             [(0.0, 0.0), (m, m)],
             6 * SCALE,
@@ -658,13 +674,7 @@ pub fn predicted_vs_observed(cal: &FitView) -> Result<Vec<u8>> {
             PathElement::new(vec![(x, y), (x + 16 * SCALE as i32, y)], stroke(BLACK, 1))
         });
         fit_markers(&mut ch, &pts)?;
-        ch.configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .label_font(font(11))
-            .legend_area_size(26 * SCALE)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(0xcc, 0xcc, 0xcc))
-            .draw()?;
+        fit_legend(&mut ch)?;
         for (i, s) in stats.iter().enumerate() {
             ch.draw_series(std::iter::once(Text::new(
                 s.clone(),

@@ -94,13 +94,13 @@ impl ChangeEngine for PipelineEngine {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::{GeoPosition, Heading, HeadingQuality};
     use crate::geo::LocalFrame;
-    use crate::pipeline::synthetic::{Camera, GREEN, Noise, Scene, Solid, Terrain, render};
+    use crate::pipeline::synthetic::{
+        Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
+    };
     use crate::season::estimate::{
         DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork, estimate_prepared,
     };
-    use std::f64::consts::FRAC_PI_2;
 
     /// The S21 at 1.7 m, cropped to the central 512 × 272 pixels: the same 3 mm pixel
     /// footprint (what the 3 mm grid and the segmentation need), a quarter of the work.
@@ -111,24 +111,6 @@ mod tests {
         c.intrinsics.cx -= 256.0;
         c.intrinsics.cy -= 136.0;
         c
-    }
-
-    /// Synthetic world x, y = ENU east, north; the camera's yaw 0 has image-up north.
-    fn georeferenced(mut f: Frame, cam: &Camera, field: &LocalFrame, stamp_ns: i64) -> Frame {
-        let (lat, lon, _) = field.to_wgs84(cam.x, cam.y, 0.0);
-        f.stamp_ns = stamp_ns;
-        f.position = Some(GeoPosition {
-            lat_deg: lat,
-            lon_deg: lon,
-            alt_m: 0.0,
-            horizontal_sigma_m: 0.02,
-        });
-        f.heading = Some(Heading {
-            yaw_rad: cam.yaw + FRAC_PI_2,
-            sigma_rad: 0.005,
-            quality: HeadingQuality::Good,
-        });
-        f
     }
 
     struct Litres;
