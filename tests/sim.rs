@@ -318,11 +318,21 @@ fn simulate_writes_a_season_that_reads_back() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next(),
-        Some("sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan,split")
+        Some(
+            "sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan,split,plants"
+        )
     );
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), 2);
     assert_eq!((rows[0][7], rows[1][7]), ("train", "test"));
+    for (row, t) in rows.iter().zip(&truth.samples) {
+        assert_eq!(
+            row[8],
+            t.plants_removed.to_string(),
+            "plants cut, {}",
+            t.sample_id
+        );
+    }
     for (row, s) in rows.iter().zip(&truth.samples) {
         let dw: f64 = row[4].parse().expect("dry weight");
         let fw: f64 = row[3].parse().expect("fresh weight");

@@ -31,6 +31,10 @@ pub const MIGRATIONS: &[Migration] = &[
         include_str!("../../schema/0002_calibration.sql"),
     ),
     ("0003_season", include_str!("../../schema/0003_season.sql")),
+    (
+        "0004_sample_plants",
+        include_str!("../../schema/0004_sample_plants.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.

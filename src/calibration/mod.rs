@@ -14,7 +14,8 @@
 //! | [`loocv`] | closed-form leave-one-out residuals through the hat matrix |
 //! | [`search`] | the candidate grid, the volume table, LOOCV scores, the choice |
 //! | [`model`] | search + fit + test + the unsegmented comparison (figures 9–11) |
-//! | [`apply`] | how a version converts a *plot's* volume (intercept per plant) |
+//! | [`apply`] | the removal line applied to a plot (intercept per plant; the fallback) |
+//! | [`stand`] | the stand ratio: dry matter per litre of standing canopy, for plots |
 //! | [`samples`] | the technicians' CSV, validated with line and column |
 //! | [`store`] | samples, footprints and versions in the archive's SQLite |
 //!
@@ -34,6 +35,7 @@ pub mod ols;
 pub mod run;
 pub mod samples;
 pub mod search;
+pub mod stand;
 pub mod stats;
 pub mod store;
 
@@ -73,4 +75,7 @@ pub struct CalibrationVersion {
     pub search: SearchParams,
     /// The pipeline parameters the sample volumes were measured with.
     pub pipeline: serde_json::Value,
+    /// The stand model plots are converted with (`None` in versions made before it existed).
+    #[serde(default)]
+    pub stand: Option<stand::StandCalibration>,
 }

@@ -19,6 +19,7 @@
 //! An unknown `--exclude` id, fewer than 3 training samples, equal volumes, a falling line:
 //! [`Error::Calibration`], nothing stored.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -30,12 +31,20 @@ use serde::{Deserialize, Serialize};
 use super::measure::{self, SampleCloud};
 use super::model::{self, Observation, Role};
 use super::search::{self, SearchParams};
+use super::stand::{StandCalibration, StandSample};
 use super::store::{self, Footprint, StoredSample};
 use super::{CalibrationVersion, Excluded};
 use crate::archive::Archive;
 use crate::bag::read::{ReadOptions, read_frames_at};
-use crate::frame::{GeoPosition, Heading};
+use crate::frame::{Frame, GeoPosition, Heading};
+use crate::geo::polygon;
 use crate::pipeline::{self, PipelineParams};
+use crate::season::engine::PipelineEngine;
+use crate::season::estimate::{
+    ChangeEngine, DmPrediction, DryMatterModel, EstimateParams, FrameJob, FrameOutcome, PlotWork,
+    SampledArea, estimate_prepared,
+};
+use crate::season::job::load_frame;
 use crate::{Error, Result};
 
 /// Which samples are held out for testing.
@@ -84,6 +93,8 @@ pub struct Timing {
     pub pipeline_s: f64,
     /// The volume table and the LOOCV search.
     pub search_s: f64,
+    /// Measuring the samples' canopy shares for the stand model.
+    pub stand_s: f64,
     /// Everything, storage included.
     pub total_s: f64,
 }
@@ -183,6 +194,10 @@ pub fn calibrate(
             ))
         })
         .collect();
+    let before_of: Vec<Option<(i64, PathBuf)>> = jobs
+        .iter()
+        .map(|j| j.as_ref().ok().map(|(b, _, bp, _)| (*b, bp.clone())))
+        .collect();
     let read_opts = ReadOptions {
         require_gnss: false,
         ..ReadOptions::default()
@@ -219,14 +234,17 @@ pub fn calibrate(
     let mut used: Vec<&StoredSample> = Vec::new();
     let mut clouds: Vec<SampleCloud> = Vec::new();
     let mut poses: Vec<Pose> = Vec::new();
-    for (s, r) in kept.iter().zip(outcomes) {
-        match r {
-            Ok((c, p)) => {
+    let mut befores: Vec<(i64, PathBuf)> = Vec::new();
+    for ((s, r), b) in kept.iter().zip(outcomes).zip(before_of) {
+        match (r, b) {
+            (Ok((c, p)), Some(b)) => {
                 used.push(s);
                 clouds.push(c);
                 poses.push(p);
+                befores.push(b);
             }
-            Err(e) => excluded.push(Excluded {
+            (Ok(_), None) => unreachable!("a sample whose stamps failed has no cloud"),
+            (Err(e), _) => excluded.push(Excluded {
                 sample_id: s.sample_id.clone(),
                 reason: format!("pipeline failed: {e}"),
             }),
@@ -269,6 +287,10 @@ pub fn calibrate(
         })
         .collect();
 
+    let t = Instant::now();
+    let stand = measure_stand(archive, &used, &obs, &befores, &rings, opts, progress)?;
+    let t_stand = t.elapsed().as_secs_f64();
+
     let pipeline_json = serde_json::to_value(&opts.pipeline)
         .map_err(|e| Error::Calibration(format!("cannot record the pipeline parameters: {e}")))?;
     let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
@@ -280,6 +302,7 @@ pub fn calibrate(
         excluded,
         opts.search.clone(),
         pipeline_json,
+        Some(stand),
         run_id,
         &now,
     )?;
@@ -303,7 +326,205 @@ pub fn calibrate(
         samples: clouds.len(),
         pipeline_s: t_pipeline,
         search_s: t_search,
+        stand_s: t_stand,
         total_s: t0.elapsed().as_secs_f64(),
     };
     Ok((version, timing))
+}
+
+/// The pipeline as the season runs it, without a calibration: dry matter = litres.
+struct Litres;
+
+impl DryMatterModel for Litres {
+    fn version(&self) -> String {
+        "litres".into()
+    }
+    fn predict(&self, volume_l: f64, _plants: f64) -> Result<DmPrediction> {
+        Ok(DmPrediction {
+            dm_g: volume_l,
+            low_g: volume_l,
+            high_g: volume_l,
+            extrapolated: false,
+        })
+    }
+}
+
+/// The stand model ([`super::stand`]): each sample's canopy share — its before scan against
+/// its plot's bare-soil reference through the season's estimate, over the cut plants' cell
+/// (their footprint scaled about its centroid to the area `plants` plants own at the field's
+/// planting density, clipped to the plot, less gaps cut on earlier dates) — and the ratio
+/// fitted on the training shares. A sample without a field-frame
+/// footprint, or whose plot has no reference, or whose estimate is rejected, has no share
+/// and says why. Plots are processed in parallel, each reference prepared once.
+fn measure_stand(
+    archive: &Archive,
+    used: &[&StoredSample],
+    obs: &[Observation],
+    befores: &[(i64, PathBuf)],
+    rings: &[Ring],
+    opts: &CalibrateOptions,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<StandCalibration> {
+    let segment = opts.pipeline.segment.clone();
+    let engine = PipelineEngine {
+        params: opts.pipeline.clone(),
+    };
+    let field = archive.field_frame()?;
+    let polygons: BTreeMap<String, Vec<[f64; 2]>> = archive
+        .plots()?
+        .into_iter()
+        .map(|p| (p.id, p.polygon_local))
+        .collect();
+    let mut by_plot: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
+    for (i, s) in used.iter().enumerate() {
+        by_plot.entry(s.plot_id.as_str()).or_default().push(i);
+    }
+    // The archive's connection is not shared between threads: references are read first.
+    let mut references: Vec<Option<Result<Frame>>> = Vec::new();
+    for plot in by_plot.keys() {
+        references.push(archive.current_reference(plot)?.map(|r| {
+            load_frame(
+                archive,
+                &FrameJob {
+                    frame_id: r.id,
+                    stamp_ns: r.stamp_ns,
+                    bag_path: r.bag_path.clone(),
+                    valid_depth_fraction: Some(r.valid_depth_fraction),
+                },
+            )
+        }));
+    }
+    let read_opts = ReadOptions {
+        require_gnss: false,
+        ..ReadOptions::default()
+    };
+    let estimate_params = EstimateParams {
+        fallback_accepts_poor_heading: true,
+        ..EstimateParams::default()
+    };
+    let plots: Vec<(&str, &Vec<usize>)> = by_plot.iter().map(|(p, m)| (*p, m)).collect();
+    let shares: Vec<Vec<(usize, std::result::Result<f64, String>)>> = plots
+        .par_iter()
+        .zip(references.par_iter())
+        .map(|((plot, members), reference)| {
+            let all_fail = |why: String| members.iter().map(|&i| (i, Err(why.clone()))).collect();
+            let Some(field) = field.as_ref() else {
+                return all_fail("the archive has no field frame".into());
+            };
+            let Some(reference) = reference else {
+                return all_fail(format!("plot {plot} has no bare-soil reference"));
+            };
+            let loaded = reference
+                .as_ref()
+                .map_err(|e| e.to_string())
+                .and_then(|f| engine.prepare(f).map(|p| (f, p)).map_err(|e| e.to_string()));
+            let (ref_frame, ref_prep) = match loaded {
+                Ok(x) => x,
+                Err(e) => return all_fail(format!("its plot's reference: {e}")),
+            };
+            members
+                .iter()
+                .map(|&i| {
+                    let Some(ring) = rings[i].2.as_ref() else {
+                        return (
+                            i,
+                            Err("its footprint has no field position (no GNSS)".into()),
+                        );
+                    };
+                    let Some(polygon) = polygons.get(*plot) else {
+                        return (i, Err(format!("plot {plot} has no polygon")));
+                    };
+                    // The cut plants' cell: the area they owned at the field's planting
+                    // density, centred on their footprint, within the plot.
+                    let owned_m2 = f64::from(used[i].plants) / estimate_params.plants_per_m2;
+                    let cell = polygon::scale_to_area(ring, owned_m2);
+                    let cell = match polygon::clip_to_convex(&cell, polygon) {
+                        Some(c) if c.is_empty() => {
+                            return (i, Err("its footprint lies outside its plot".into()));
+                        }
+                        Some(c) => c,
+                        None => cell, // a concave plot: the cell unclipped
+                    };
+                    // Gaps cut on earlier dates are not these plants' canopy.
+                    let sampled: Vec<SampledArea> = members
+                        .iter()
+                        .filter(|&&j| used[j].date < used[i].date)
+                        .filter_map(|&j| rings[j].2.as_ref())
+                        .filter_map(|r| polygon::clip_to_convex(r, &cell))
+                        .filter(|r| !r.is_empty())
+                        .map(|polygon_en| SampledArea {
+                            from_stamp_ns: i64::MIN,
+                            polygon_en,
+                        })
+                        .collect();
+                    let (stamp, path) = &befores[i];
+                    let frame = match read_frames_at(path, &read_opts, &[*stamp]) {
+                        Ok(mut f) => match f.pop() {
+                            Some(f) => f,
+                            None => return (i, Err("its before frame is missing".into())),
+                        },
+                        Err(e) => return (i, Err(e.to_string())),
+                    };
+                    let prep = match engine.prepare(&frame) {
+                        Ok(p) => p,
+                        Err(e) => return (i, Err(e.to_string())),
+                    };
+                    let work = PlotWork {
+                        plot_id: (*plot).to_string(),
+                        polygon_en: cell,
+                        reference: None,
+                        frames: vec![],
+                        sampled,
+                    };
+                    let out = estimate_prepared(
+                        &engine,
+                        &Litres,
+                        &estimate_params,
+                        field,
+                        &work,
+                        &frame,
+                        &prep,
+                        ref_frame,
+                        &ref_prep,
+                    );
+                    let share = match out {
+                        // The canopy's density over the cell's observed part, times the
+                        // area the plants owned.
+                        FrameOutcome::Accepted(e) if e.observed_area_m2 > 0.0 => {
+                            Ok(e.volume_l / e.observed_area_m2 * owned_m2)
+                        }
+                        FrameOutcome::Accepted(_) => Err("nothing of its cell in view".into()),
+                        FrameOutcome::Rejected(r) => Err(r.reason()),
+                    };
+                    if let Ok(v) = &share {
+                        progress(&format!(
+                            "sample {}: canopy share {v:.2} L",
+                            used[i].sample_id
+                        ));
+                    }
+                    (i, share)
+                })
+                .collect()
+        })
+        .collect();
+    let mut samples: Vec<StandSample> = used
+        .iter()
+        .zip(obs)
+        .map(|(s, o)| StandSample {
+            sample_id: s.sample_id.clone(),
+            role: o.role,
+            dry_g: s.dry_weight_g,
+            share_l: None,
+            note: String::new(),
+            predicted_g: None,
+        })
+        .collect();
+    for (i, share) in shares.into_iter().flatten() {
+        match share {
+            Ok(v) if v > 0.0 => samples[i].share_l = Some(v),
+            Ok(v) => samples[i].note = format!("no canopy measured over the footprint ({v:.3} L)"),
+            Err(why) => samples[i].note = why,
+        }
+    }
+    Ok(StandCalibration::new(segment, samples))
 }

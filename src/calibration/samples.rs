@@ -1,12 +1,14 @@
 //! The technicians' sample sheet: a CSV of weighed destructive samples.
 //!
 //! ```text
-//! sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan[,split][,note]
-//! S01,P03,2021-08-11,612.5,88.1,bags/S01_before.mcap,bags/S01_after.mcap,train,two plants
+//! sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan[,split][,note][,plants]
+//! S01,P03,2021-08-11,612.5,88.1,bags/S01_before.mcap,bags/S01_after.mcap,train,two plants,2
 //! ```
 //!
 //! Columns are found by their header name, in any order; `split` (`train`/`test`, empty =
-//! decided at calibrate time) and `note` are optional; any other column is an error, so a
+//! decided at calibrate time), `note` and `plants` (the number of plants cut, 1 when absent
+//! or empty: the stand model relates the weight to the area those plants owned) are
+//! optional; any other column is an error, so a
 //! typo cannot silently drop data. Scan paths are relative to the CSV's directory. Fields
 //! follow RFC 4180 (quotes, doubled quotes, commas and line breaks inside quotes); a UTF-8 BOM
 //! and CRLF line ends are accepted.
@@ -38,7 +40,7 @@ pub const REQUIRED: [&str; 7] = [
 ];
 
 /// The columns a sheet may have.
-pub const OPTIONAL: [&str; 2] = ["split", "note"];
+pub const OPTIONAL: [&str; 3] = ["split", "note", "plants"];
 
 /// One validated row of the sheet.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,6 +65,8 @@ pub struct SampleRow {
     pub split: Option<Role>,
     /// Free text.
     pub note: Option<String>,
+    /// Plants cut (the `plants` column; 1 when the sheet has none).
+    pub plants: u32,
 }
 
 impl SampleRow {
@@ -339,6 +343,19 @@ fn parse_records(
             }
         };
         let note = get("note").filter(|s| !s.is_empty()).map(str::to_string);
+        let plants = match get("plants").unwrap_or_default() {
+            "" => 1,
+            s => match s.parse::<u32>() {
+                Ok(n) if n >= 1 => n,
+                _ => {
+                    err(
+                        "plants",
+                        format!("{s:?} is not a count of plants cut (1 or more)"),
+                    );
+                    1
+                }
+            },
+        };
         let (Some(date), Some(fresh_weight_g), Some(dry_weight_g), true) =
             (date, fresh, dry, row_errors.is_empty())
         else {
@@ -356,6 +373,7 @@ fn parse_records(
             after_scan: base.join(after),
             split,
             note,
+            plants,
         };
         match first_seen.get(&row.sample_id) {
             Some(&k) if rows[k].same_values(&row) => {} // a repeated identical row is harmless
@@ -461,6 +479,33 @@ mod tests {
     fn one(errors: &[RowError]) -> &RowError {
         assert_eq!(errors.len(), 1, "{errors:?}");
         &errors[0]
+    }
+
+    #[test]
+    fn plants_cut_default_to_one_and_must_be_a_positive_count() {
+        let text = format!(
+            "{HEADER},plants\nS1,P1,2021-08-11,600,80,b.mcap,a.mcap,2\nS2,P1,2021-08-11,600,80,\
+             b.mcap,a.mcap,\n"
+        );
+        let rows = parse(&text, Path::new("/x")).unwrap();
+        assert_eq!((rows[0].plants, rows[1].plants), (2, 1));
+        let rows = parse(
+            &format!("{HEADER}\nS1,P1,2021-08-11,600,80,b.mcap,a.mcap\n"),
+            Path::new("/x"),
+        )
+        .unwrap();
+        assert_eq!(rows[0].plants, 1);
+        for bad in ["0", "1.5", "two", "-1"] {
+            let text = format!("{HEADER},plants\nS1,P1,2021-08-11,600,80,b.mcap,a.mcap,{bad}\n");
+            let errors = parse(&text, Path::new("/x")).unwrap_err();
+            let e = one(&errors);
+            assert_eq!(
+                (e.line, e.column.clone()),
+                (2, Some((8, "plants".into()))),
+                "{bad}"
+            );
+            assert!(e.reason.contains("count of plants"), "{}", e.reason);
+        }
     }
 
     #[test]

@@ -39,6 +39,8 @@ pub struct StoredSample {
     pub split: Option<Role>,
     /// Free text.
     pub note: Option<String>,
+    /// Plants cut.
+    pub plants: u32,
 }
 
 /// A sheet row ready to store: the row and its bags' hashes.
@@ -64,6 +66,7 @@ impl NewSample<'_> {
             after_bag_sha256: self.after_sha256.clone(),
             split: self.row.split,
             note: self.row.note.clone(),
+            plants: self.row.plants,
         }
     }
 }
@@ -98,7 +101,7 @@ fn bad_data(what: &str, e: impl std::fmt::Display) -> rusqlite::Error {
 }
 
 const SAMPLE_SELECT: &str = "SELECT sample_id, plot_id, date, fresh_weight_g, dry_weight_g, \
-     before_bag_sha256, after_bag_sha256, split, note FROM sample";
+     before_bag_sha256, after_bag_sha256, split, note, plants FROM sample";
 
 fn sample_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<StoredSample> {
     let date: String = r.get(2)?;
@@ -112,6 +115,7 @@ fn sample_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<StoredSample> {
         after_bag_sha256: r.get(6)?,
         split: role_from(r.get(7)?),
         note: r.get(8)?,
+        plants: r.get(9)?,
     })
 }
 
@@ -185,7 +189,8 @@ pub fn insert_samples(
     let mut ins = conn.prepare_cached(
         "INSERT INTO sample (sample_id, plot_id, date, fresh_weight_g, dry_weight_g, \
          before_bag_sha256, after_bag_sha256, split, note, source_csv, source_line, \
-         imported_at_utc, run_id) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+         imported_at_utc, run_id, plants) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, \
+         ?12, ?13, ?14)",
     )?;
     for n in new {
         if let Some(old) = sample(conn, &n.row.sample_id)? {
@@ -213,6 +218,7 @@ pub fn insert_samples(
             r.line as i64,
             now_utc,
             run_id,
+            r.plants,
         ])?;
         counts.added += 1;
     }
@@ -228,6 +234,7 @@ pub fn insert_version(
     excluded: Vec<Excluded>,
     search: SearchParams,
     pipeline: serde_json::Value,
+    stand: Option<super::stand::StandCalibration>,
     run_id: Option<i64>,
     now_utc: &str,
 ) -> Result<CalibrationVersion> {
@@ -245,6 +252,7 @@ pub fn insert_version(
         excluded,
         search,
         pipeline,
+        stand,
     };
     let detail = serde_json::to_string(&v)
         .map_err(|e| Error::Calibration(format!("cannot serialise the version: {e}")))?;
@@ -502,6 +510,7 @@ mod tests {
             before_scan: PathBuf::from("b.mcap"),
             after_scan: PathBuf::from("a.mcap"),
             split: None,
+            plants: 1,
             note: Some("x".into()),
         }
     }
@@ -594,6 +603,7 @@ mod tests {
             SearchParams::default(),
             serde_json::json!({"k": 1}),
             None,
+            None,
             "t1",
         )
         .unwrap();
@@ -606,6 +616,7 @@ mod tests {
             excluded.clone(),
             SearchParams::default(),
             serde_json::json!({"k": 2}),
+            None,
             None,
             "t2",
         )
@@ -657,6 +668,7 @@ mod tests {
                 vec![],
                 SearchParams::default(),
                 serde_json::Value::Null,
+                None,
                 None,
                 t,
             )

@@ -156,6 +156,28 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
             c.unsegmented.reason.as_deref().unwrap_or("unknown")
         ),
     }
+    if let Some(s) = &v.stand {
+        match &s.fit {
+            Some(f) => println!(
+                "stand model (plots): DM = {:.3} (± {:.3}) g/L · V over {} canopy shares \
+                 ({:.1} s); train RMSE {} g, test RMSE {} g (n = {})",
+                f.ratio_g_per_l,
+                f.se_ratio_g_per_l,
+                f.n,
+                t.stand_s,
+                opt(s.train.rmse_g, 2),
+                opt(s.test.rmse_g, 2),
+                s.test.n
+            ),
+            None => println!(
+                "stand model (plots): not fitted: {}; plots use the removal line per plant",
+                s.reason.as_deref().unwrap_or("unknown")
+            ),
+        }
+        for x in s.samples.iter().filter(|x| x.share_l.is_none()) {
+            println!("no canopy share for {}: {}", x.sample_id, x.note);
+        }
+    }
     for e in &v.excluded {
         println!("excluded {}: {}", e.sample_id, e.reason);
     }

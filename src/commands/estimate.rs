@@ -16,8 +16,9 @@ use super::{Context, Outcome};
 use crate::archive::Archive;
 use crate::calibration::measure::segment_params;
 use crate::calibration::search::Selection;
+use crate::calibration::stand::StandFit;
 use crate::calibration::{self, CalibrationVersion};
-use crate::pipeline::{PipelineParams, SegmentParams};
+use crate::pipeline::PipelineParams;
 use crate::season::SeasonParams;
 use crate::season::engine::PipelineEngine;
 use crate::season::estimate::{DmPrediction, DryMatterModel, SampledArea};
@@ -37,12 +38,16 @@ pub struct EstimateArgs {
     pub json: bool,
 }
 
-/// The calibration in force: the model, and the segmentation its volumes were measured with.
+/// The calibration in force: the model, and the pipeline its volumes were measured with.
 pub struct CalibrationInForce {
     /// Volume → dry matter.
     pub model: Box<dyn DryMatterModel>,
-    /// ΔExGR_th, C_th, small clusters, as the calibration chose them.
-    pub segment: SegmentParams,
+    /// The version's pipeline parameters with the segmentation its plot model was fitted
+    /// with: the stand model's (the report's segmentation by default), or, for a version
+    /// without one, the removal search's choice.
+    pub pipeline: PipelineParams,
+    /// Which model converts plots, in words (for the summary).
+    pub model_note: String,
 }
 
 impl DryMatterModel for CalibrationInForce {
@@ -54,32 +59,82 @@ impl DryMatterModel for CalibrationInForce {
     }
 }
 
-/// A stored calibration version as the season's volume → dry-matter model.
-struct VersionModel(CalibrationVersion);
+fn prediction(p: calibration::Prediction) -> DmPrediction {
+    DmPrediction {
+        dm_g: p.dm_g,
+        low_g: p.low_g,
+        high_g: p.high_g,
+        extrapolated: p.extrapolated,
+    }
+}
 
-impl DryMatterModel for VersionModel {
+/// A stored version's stand ratio ([`calibration::stand`]): litres of standing canopy → g.
+struct StandModel {
+    version: i64,
+    fit: StandFit,
+}
+
+impl DryMatterModel for StandModel {
+    fn version(&self) -> String {
+        format!("v{}", self.version)
+    }
+    fn predict(&self, volume_l: f64, plants: f64) -> Result<DmPrediction> {
+        self.fit.predict(volume_l, plants).map(prediction)
+    }
+}
+
+/// A stored version's removal line applied per plant ([`calibration::apply`]): the fallback
+/// for versions without a stand model.
+struct RemovalModel(CalibrationVersion);
+
+impl DryMatterModel for RemovalModel {
     fn version(&self) -> String {
         format!("v{}", self.0.version)
     }
     fn predict(&self, volume_l: f64, plants: f64) -> Result<DmPrediction> {
-        let p = calibration::predict_plot(&self.0, volume_l, plants)?;
-        Ok(DmPrediction {
-            dm_g: p.dm_g,
-            low_g: p.low_g,
-            high_g: p.high_g,
-            extrapolated: p.extrapolated,
-        })
+        calibration::predict_plot(&self.0, volume_l, plants).map(prediction)
     }
 }
 
-/// The current calibration version of the archive, with the segmentation it chose.
+/// The current calibration version of the archive as the season applies it: its stand
+/// ratio when it has one, else its removal line per plant (with the segmentation it chose),
+/// on the pipeline parameters the version's volumes were measured with.
 pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInForce>> {
     let Some(version) = calibration::current(archive)? else {
         return Ok(None);
     };
+    let mut pipeline: PipelineParams =
+        serde_json::from_value(version.pipeline.clone()).map_err(|e| {
+            Error::Calibration(format!(
+                "calibration version {}: its pipeline parameters are unreadable: {e}",
+                version.version
+            ))
+        })?;
+    if let Some(stand) = &version.stand
+        && let Some(fit) = &stand.fit
+    {
+        pipeline.segment = stand.segment.clone();
+        let model_note = format!(
+            "stand ratio {:.3} ± {:.3} g/L on {} samples",
+            fit.ratio_g_per_l, fit.se_ratio_g_per_l, fit.n
+        );
+        return Ok(Some(CalibrationInForce {
+            model: Box::new(StandModel {
+                version: version.version,
+                fit: fit.clone(),
+            }),
+            pipeline,
+            model_note,
+        }));
+    }
+    let why = version
+        .stand
+        .as_ref()
+        .and_then(|s| s.reason.clone())
+        .unwrap_or_else(|| "the version predates stand models".into());
     let chosen = version.calibration.params;
-    let segment = segment_params(
-        &SegmentParams::default(),
+    pipeline.segment = segment_params(
+        &pipeline.segment,
         chosen.exgr_th,
         &Selection {
             c_th: chosen.c_th,
@@ -87,8 +142,12 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
         },
     );
     Ok(Some(CalibrationInForce {
-        model: Box::new(VersionModel(version)),
-        segment,
+        model: Box::new(RemovalModel(version)),
+        pipeline,
+        model_note: format!(
+            "no stand model ({why}): the removal line is applied per plant, which \
+             over-predicts closed canopies"
+        ),
     }))
 }
 
@@ -135,10 +194,8 @@ pub fn estimate_due(
                  run `haulm calibrate` first"
             .into(),
     })?;
-    let pipeline = PipelineParams {
-        segment: cal.segment.clone(),
-        ..PipelineParams::default()
-    };
+    ctx.info(format!("calibration {}: {}", cal.version(), cal.model_note));
+    let pipeline = cal.pipeline.clone();
     pipeline.validate()?;
     let season = SeasonParams::default();
     let mut prov = Provenance::new(

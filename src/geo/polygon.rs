@@ -203,6 +203,101 @@ pub fn check_lon_lat(ring: &[Point]) -> Result<(), String> {
     Ok(())
 }
 
+/// The ring closed (first vertex repeated at the end) if it is not already.
+fn closed(ring: &[Point]) -> std::borrow::Cow<'_, [Point]> {
+    match (ring.first(), ring.last()) {
+        (Some(a), Some(b)) if a != b => {
+            let mut v = ring.to_vec();
+            v.push(*a);
+            std::borrow::Cow::Owned(v)
+        }
+        _ => std::borrow::Cow::Borrowed(ring),
+    }
+}
+
+/// Whether a ring (closed or open) is convex (every turn the same way; collinear vertices
+/// allowed).
+pub fn is_convex(ring: &[Point]) -> bool {
+    let ring = closed(ring);
+    let n = ring.len().saturating_sub(1);
+    if n < 3 {
+        return false;
+    }
+    let mut sign = 0.0f64;
+    for k in 0..n {
+        let (a, b, c) = (ring[k], ring[(k + 1) % n], ring[(k + 2) % n]);
+        let cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
+        if cross != 0.0 {
+            if sign != 0.0 && cross.signum() != sign {
+                return false;
+            }
+            sign = cross.signum();
+        }
+    }
+    sign != 0.0
+}
+
+/// `subject ∩ clip` for a convex `clip` ring (Sutherland–Hodgman; either ring closed or
+/// open), closed; empty when they do not overlap. `None` when `clip` is not convex (the
+/// algorithm would be wrong).
+pub fn clip_to_convex(subject: &[Point], clip: &[Point]) -> Option<Vec<Point>> {
+    if !is_convex(clip) {
+        return None;
+    }
+    let (subject, clip) = (closed(subject), closed(clip));
+    let ccw = signed_area(&clip) > 0.0;
+    let inside = |a: Point, b: Point, p: Point| {
+        let cross = (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+        if ccw { cross >= 0.0 } else { cross <= 0.0 }
+    };
+    let cut = |a: Point, b: Point, p: Point, q: Point| {
+        // Where segment p→q crosses the line a→b.
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let num = dx * (a[1] - p[1]) - dy * (a[0] - p[0]);
+        let den = dx * (q[1] - p[1]) - dy * (q[0] - p[0]);
+        let t = if den == 0.0 { 0.0 } else { num / den };
+        [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])]
+    };
+    let mut out: Vec<Point> = subject[..subject.len().saturating_sub(1)].to_vec();
+    for w in clip.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let input = std::mem::take(&mut out);
+        if input.is_empty() {
+            break;
+        }
+        for k in 0..input.len() {
+            let (p, q) = (input[k], input[(k + 1) % input.len()]);
+            match (inside(a, b, p), inside(a, b, q)) {
+                (true, true) => out.push(q),
+                (true, false) => out.push(cut(a, b, p, q)),
+                (false, true) => {
+                    out.push(cut(a, b, p, q));
+                    out.push(q);
+                }
+                (false, false) => {}
+            }
+        }
+    }
+    if out.len() < 3 {
+        return Some(Vec::new());
+    }
+    out.push(out[0]);
+    Some(out)
+}
+
+/// The closed ring scaled about its area centroid so that its area becomes `target_m2`.
+pub fn scale_to_area(ring: &[Point], target_m2: f64) -> Vec<Point> {
+    let a = area(ring);
+    if !(a > 0.0 && target_m2 > 0.0) {
+        return ring.to_vec();
+    }
+    let c = centroid(ring);
+    let k = (target_m2 / a).sqrt();
+    ring.iter()
+        .map(|p| [c[0] + k * (p[0] - c[0]), c[1] + k * (p[1] - c[1])])
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -362,5 +457,45 @@ mod tests {
         assert!(err.contains("(lat, lon)"), "{err}");
         let err = check_lon_lat(&[[650_000.0, 6_130_000.0]]).unwrap_err();
         assert!(err.contains("projected"), "{err}");
+    }
+
+    #[test]
+    fn convex_clip_and_scaling_are_exact_on_squares() {
+        let sq = |x0: f64, y0: f64, s: f64| {
+            vec![
+                [x0, y0],
+                [x0 + s, y0],
+                [x0 + s, y0 + s],
+                [x0, y0 + s],
+                [x0, y0],
+            ]
+        };
+        let a = sq(0.0, 0.0, 2.0);
+        let b = sq(1.0, 1.0, 2.0);
+        let i = clip_to_convex(&a, &b).unwrap();
+        assert!((area(&i) - 1.0).abs() < 1e-12);
+        // Open rings work the same.
+        let i = clip_to_convex(&a[..4], &b[..4]).unwrap();
+        assert!((area(&i) - 1.0).abs() < 1e-12);
+        // Either orientation of the clip ring.
+        let rev: Vec<Point> = b.iter().rev().copied().collect();
+        assert!((area(&clip_to_convex(&a, &rev).unwrap()) - 1.0).abs() < 1e-12);
+        assert!(clip_to_convex(&a, &sq(5.0, 5.0, 1.0)).unwrap().is_empty());
+        // A subject inside the clip comes back whole.
+        assert!((area(&clip_to_convex(&sq(0.5, 0.5, 0.5), &a).unwrap()) - 0.25).abs() < 1e-12);
+        let l = vec![
+            [0.0, 0.0],
+            [2.0, 0.0],
+            [2.0, 1.0],
+            [1.0, 1.0],
+            [1.0, 2.0],
+            [0.0, 2.0],
+            [0.0, 0.0],
+        ];
+        assert!(!is_convex(&l) && clip_to_convex(&a, &l).is_none());
+        let s = scale_to_area(&sq(1.0, 1.0, 1.0), 4.0);
+        assert!((area(&s) - 4.0).abs() < 1e-12);
+        let c = centroid(&s);
+        assert!((c[0] - 1.5).abs() < 1e-12 && (c[1] - 1.5).abs() < 1e-12);
     }
 }

@@ -26,11 +26,13 @@
 //!    bare soil fills only ~70 % of the grid (Eq. 7–9 rounding leaves gaps), canopy nearer the
 //!    camera fills more, so the number of linked columns is *not* an area. The *observed
 //!    area* is geometric instead: the 5 cm cells holding at least one linked column in the
-//!    plot. V scaled by net area / observed area is the plot's volume. Too little of the plot
+//!    plot, each with the share of it inside the plot (and outside sampled footprints).
+//!    V scaled by net area / observed area is the plot's volume. Too little of the plot
 //!    in view ([`EstimateParams::min_plot_coverage`]) rejects the frame.
 //! 5. **Dry matter**: the volume density scaled to the plot's net area, with the plants that
-//!    area holds (report section 2: 0.75 m × 0.33 m), goes through the current calibration,
-//!    which gives g per plot and its interval; per m² divides by the net area.
+//!    area holds (report section 2: 0.75 m × 0.33 m), goes through the current calibration
+//!    (its stand ratio, `crate::calibration::stand`), which gives g per plot and its
+//!    interval; per m² divides by the net area.
 //!
 //! # Frames and units
 //!
@@ -92,6 +94,12 @@ pub struct EstimateParams {
     /// than rejected, metres. Default 0.10 (more means a ground plane fitted to something
     /// other than the soil).
     pub max_soil_offset_m: f64,
+    /// Whether the GNSS fallback also accepts a scan whose heading is only `poor` (the
+    /// robot stood still for the whole bag, so its heading comes from one side of the stop).
+    /// Default false for weekly scans, which are driven; the calibration's canopy shares set
+    /// it, because a destructive sample is scanned standing still and its footprint was
+    /// placed in the field with that same heading.
+    pub fallback_accepts_poor_heading: bool,
 }
 
 impl Default for EstimateParams {
@@ -109,6 +117,7 @@ impl Default for EstimateParams {
             coverage_cell_m: 0.05,
             min_soil_columns: 5000,
             max_soil_offset_m: 0.10,
+            fallback_accepts_poor_heading: false,
         }
     }
 }
@@ -392,7 +401,9 @@ fn georeference(
     .ok_or(Rejection::NoGeoreference {
         what: "finite GNSS position and heading".into(),
     })?;
-    let gnss_good = heading.quality == HeadingQuality::Good
+    let heading_ok = heading.quality == HeadingQuality::Good
+        || (params.fallback_accepts_poor_heading && heading.quality == HeadingQuality::Poor);
+    let gnss_good = heading_ok
         && pos.horizontal_sigma_m.is_finite()
         && pos.horizontal_sigma_m <= params.max_gnss_sigma_m;
     Ok((pose, gnss_good))
@@ -502,13 +513,57 @@ fn soil_level(c: &ChangeColumns, params: &EstimateParams) -> (f64, usize) {
     (*m, n)
 }
 
+/// Sub-points per side of an occupancy cell for its share inside the plot.
+const COVERAGE_SUBSAMPLES: usize = 8;
+
+/// The observed area: each occupied coverage cell counts with the share of it that lies in
+/// the polygon and outside the masks (an 8 × 8 point test). Counting boundary cells whole
+/// would add about half a cell times the perimeter — 8 % of a 1.5 m² plot at 5 cm cells,
+/// 20 % of a single plant's footprint — and the volume scaled by net / observed area would
+/// lose as much.
+fn observed_area_m2(
+    occupied: &std::collections::HashSet<(i64, i64)>,
+    cell_m: f64,
+    polygon: &[[f64; 2]],
+    masks: &[Vec<[f64; 2]>],
+) -> f64 {
+    let n = COVERAGE_SUBSAMPLES;
+    let step = cell_m / n as f64;
+    let mut cells: Vec<&(i64, i64)> = occupied.iter().collect();
+    // A fixed order keeps the float sum, and so every estimate, bit-identical run to run.
+    cells.sort_unstable();
+    let mut area = 0.0;
+    for &&(i, j) in &cells {
+        let mut inside = 0usize;
+        for a in 0..n {
+            for b in 0..n {
+                let x = (i as f64 + (a as f64 + 0.5) / n as f64) * cell_m;
+                let y = (j as f64 + (b as f64 + 0.5) / n as f64) * cell_m;
+                if contains(polygon, x, y) && !masks.iter().any(|m| contains(m, x, y)) {
+                    inside += 1;
+                }
+            }
+        }
+        area += inside as f64 * step * step;
+    }
+    area
+}
+
 /// Net area of the plot at `stamp_ns`: the polygon less the footprints sampled by then
 /// (clipped to nothing more than the plot's own area).
 pub fn net_area_m2(polygon_en: &[[f64; 2]], sampled: &[SampledArea], stamp_ns: i64) -> f64 {
+    // Only the part of a footprint inside the plot reduces it (a cut at the plot's edge
+    // leaves its neighbour's area alone); a concave plot counts footprints whole.
     let masked: f64 = sampled
         .iter()
         .filter(|s| s.from_stamp_ns <= stamp_ns)
-        .map(|s| register::area(&s.polygon_en))
+        .map(
+            |s| match crate::geo::polygon::clip_to_convex(&s.polygon_en, polygon_en) {
+                Some(inside) if inside.is_empty() => 0.0,
+                Some(inside) => register::area(&inside),
+                None => register::area(&s.polygon_en),
+            },
+        )
         .sum();
     (register::area(polygon_en) - masked).max(0.0)
 }
@@ -670,7 +725,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
             volume_m3 += cell2 * (dz - level);
         }
     }
-    let observed = occupied.len() as f64 * cc * cc;
+    let observed = observed_area_m2(&occupied, cc, &poly, &masks);
     let linked_area = linked as f64 * cell2;
     let coverage = if net_area > 0.0 {
         observed / net_area

@@ -21,10 +21,15 @@
 //! - **watch** — the drop is more than [`FlagParams::k_sigma`] (2) times its uncertainty and
 //!   at least [`FlagParams::min_drop_g_m2_day`] (1 g/m²/day = 10 kg/ha/day), for the first
 //!   time. Reads: *slowed more than the field; check next week.*
-//! - **alert** — the next scan confirms it: the plot was on watch (or alert) last week and its
-//!   pace is still more than `k_sigma` σ (and the minimum drop) below the pace it had before
-//!   the drop. Reads: *this plot is falling behind its neighbours — possible blight or another
-//!   local stress; go and look.*
+//! - **alert** — the next scan confirms it: the plot was on watch (or alert) last week and
+//!   either its pace is still more than `k_sigma` σ (and the minimum drop) below the pace it
+//!   had before the drop, or it has *lost ground*: since the week before the drop it gained
+//!   more than `k_sigma` σ (and the minimum drop times the days) less dry matter than the
+//!   other plots' median gain predicts for a plot of its size (`d_r / m_r · m_i` against
+//!   `d_i`). The second test keeps a plot whose dry matter collapsed in one week and then went
+//!   on falling more slowly on alert — its pace no longer drops, but it stays behind. Reads:
+//!   *this plot is falling behind its neighbours — possible blight or another local stress;
+//!   go and look.*
 //! - **none** — otherwise. The reason then says whether the plot is in step with the field,
 //!   or slowed *together with* the whole field (field median delta given), which points at
 //!   the season, senescence or drought rather than this plot.
@@ -148,6 +153,7 @@ struct PlotWeek {
     /// Its own delta (`NaN` without one).
     delta: f64,
     dm: f64,
+    dm_var: f64,
 }
 
 /// What the other plots of the field did in one week.
@@ -161,6 +167,8 @@ struct FieldMedian {
     plots: usize,
     /// Their median dry matter, g/m².
     dm: f64,
+    /// The variance of that median.
+    dm_var: f64,
 }
 
 /// The field comparison for one plot and week (`None`: too few other plots).
@@ -200,6 +208,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
                     rate_var: r.variance(&s.sigma),
                     delta,
                     dm: s.d[i],
+                    dm_var: s.sigma[i] * s.sigma[i],
                 });
                 prev = Some(r);
             } else if s.series[i].has_value() {
@@ -218,6 +227,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         let rates: Vec<f64> = others.iter().map(|o| o.rate).collect();
         let vars: Vec<f64> = others.iter().map(|o| o.rate_var).collect();
         let dms: Vec<f64> = others.iter().map(|o| o.dm).collect();
+        let dm_vars: Vec<f64> = others.iter().map(|o| o.dm_var).collect();
         let n = others.len() as f64;
         FieldWeek {
             others: Some(FieldMedian {
@@ -225,6 +235,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
                 rate_var: MEDIAN_SE_FACTOR.powi(2) * median(&vars) / n,
                 plots: others.len(),
                 dm: median(&dms),
+                dm_var: MEDIAN_SE_FACTOR.powi(2) * median(&dm_vars) / n,
             }),
         }
     };
@@ -245,6 +256,50 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         .enumerate()
         .map(|(p, s)| flag_plot(p, s, &field, &field_delta, params))
         .collect()
+}
+
+/// How far a plot fell behind the field since week `since`.
+#[derive(Debug, Clone, Copy)]
+struct Shortfall {
+    since: usize,
+    /// `(d_i − d_r) − k·(m_i − m_r) = d_i − k·m_i`, `k = d_r / m_r`: the plot's gain less
+    /// the gain the other plots' median predicts for its size, g/m² (negative: behind).
+    g_m2: f64,
+    sigma: f64,
+    z: f64,
+    days: f64,
+    plots: usize,
+}
+
+fn shortfall(
+    s: &PlotSeries,
+    i: usize,
+    r: usize,
+    fw_i: &FieldWeek,
+    fw_r: &FieldWeek,
+) -> Option<Shortfall> {
+    let (fi, fr) = (fw_i.others?, fw_r.others?);
+    if !(fr.dm > 0.0 && s.d[r] > 0.0) {
+        return None;
+    }
+    let k = s.d[r] / fr.dm;
+    // g = d_i − d_r·m_i/m_r; first-order propagation of the four independent errors.
+    let g = s.d[i] - k * fi.dm;
+    let ratio = fi.dm / fr.dm;
+    let var = s.sigma[i].powi(2)
+        + (ratio * s.sigma[r]).powi(2)
+        + k * k * fi.dm_var
+        + (k * ratio).powi(2) * fr.dm_var;
+    let sigma = var.sqrt();
+    let days = s.series[i].t_days - s.series[r].t_days;
+    (sigma > 0.0 && days > 0.0).then_some(Shortfall {
+        since: r,
+        g_m2: g,
+        sigma,
+        z: g / sigma,
+        days,
+        plots: fi.plots.min(fr.plots),
+    })
 }
 
 fn flag_plot(
@@ -319,16 +374,29 @@ fn flag_plot(
         let significant = |k: f64| z <= -k && drop <= -params.min_drop_g_m2_day;
         let week_r = s.series[r].week;
         let sigma = drop / z;
-        let mut flag = if significant(params.k_sigma) {
-            if prev_flag >= Flag::Watch {
-                Flag::Alert
-            } else {
-                Flag::Watch
-            }
+        // Confirmation by what the plot lost: on watch, the dry matter it has fallen behind
+        // the field's trajectory since the pace before the drop.
+        let behind = match (prev_flag >= Flag::Watch, episode) {
+            (true, Some(r0)) => shortfall(s, i, r0, &fw_i, &field(p, s.series[r0].week)),
+            _ => None,
+        };
+        let confirmed = behind.is_some_and(|b| {
+            b.z <= -params.k_sigma && b.g_m2 <= -params.min_drop_g_m2_day * b.days
+        });
+        let mut flag = if confirmed || (significant(params.k_sigma) && prev_flag >= Flag::Watch) {
+            Flag::Alert
+        } else if significant(params.k_sigma) {
+            Flag::Watch
         } else {
             Flag::None
         };
-        let reason = if n_field > 0 {
+        let reason = if let (true, Some(b)) = (confirmed, behind) {
+            format!(
+                "fell behind the field: {:.0} ± {:.0} g/m² less dry matter than the other {} \
+                 plots' growth since {} predicts ({:.1}σ) — possible blight or local stress",
+                -b.g_m2, b.sigma, b.plots, s.series[b.since].week, b.z
+            )
+        } else if n_field > 0 {
             match flag {
                 Flag::Alert if prev_flag >= Flag::Watch => format!(
                     "still falling behind the field: pace {:.1} ± {:.1} g/m²/day below its pace \
@@ -393,6 +461,10 @@ fn flag_plot(
             _ => episode.or(refs.last().copied()),
         };
         prev_flag = flag;
+        let (drop, z, n_field) = match (confirmed, behind) {
+            (true, Some(b)) => (b.g_m2 / b.days, b.z, b.plots),
+            _ => (drop, z, n_field),
+        };
         out.push(FlagDecision {
             flag,
             reason,

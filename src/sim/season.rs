@@ -667,7 +667,7 @@ pub fn simulate_season_with(
     // Samples, in order (a sample's scene lacks the plants cut before it).
     let mut samples = Vec::new();
     let mut csv = String::from(
-        "sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan,split\n",
+        "sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan,split,plants\n",
     );
     let sample_results: Vec<Result<(SampleTruth, u64)>> = plan
         .par_iter()
@@ -689,7 +689,7 @@ pub fn simulate_season_with(
         bag_bytes += bytes;
         n_frames += 2;
         csv.push_str(&format!(
-            "{},{},{},{:.1},{:.1},{},{},{}\n",
+            "{},{},{},{:.1},{:.1},{},{},{},{}\n",
             t.sample_id,
             t.plot_id,
             t.date,
@@ -697,7 +697,8 @@ pub fn simulate_season_with(
             t.removed_dm_g,
             t.before_scan.trim_start_matches("samples/"),
             t.after_scan.trim_start_matches("samples/"),
-            t.split
+            t.split,
+            t.plants_removed
         ));
         samples.push(t);
     }
@@ -817,6 +818,13 @@ fn plot_truth(world: &World, states: &[PlantState]) -> Vec<PlotWeekTruth> {
                 .collect();
             let dm: f64 = mine.iter().map(|(_, st)| st.dm_g).sum();
             let n = mine.len().max(1) as f64;
+            let planted = world
+                .sites
+                .iter()
+                .filter(|s| s.plot == Some(p.index))
+                .count()
+                .max(1) as f64;
+            let net_area_m2 = plot_area(p) * mine.len() as f64 / planted;
             let leaves = world.leaves_near(states, p.centre_uv[0], p.centre_uv[1], 1.6, None);
             let top = ortho_top(
                 &Scene {
@@ -830,7 +838,12 @@ fn plot_truth(world: &World, states: &[PlantState]) -> Vec<PlotWeekTruth> {
             PlotWeekTruth {
                 plot_id: plot_id(p.index),
                 dm_g: dm,
-                dm_g_m2: dm / plot_area(p),
+                dm_g_m2: if net_area_m2 > 0.0 {
+                    dm / net_area_m2
+                } else {
+                    0.0
+                },
+                net_area_m2,
                 canopy_volume_l: top.volume_l(|_, _| true),
                 plants: mine.len(),
                 senescence: mine.iter().map(|(_, s)| s.senescence).sum::<f64>() / n,

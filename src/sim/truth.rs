@@ -16,7 +16,7 @@
 //!   "blight": [ { "plot_id", "onset_date", "onset_week" } ],
 //!   "reference": { "date", "bag", "frames": [Frame] },   // bare soil
 //!   "weeks": [ { "index", "date", "day_after_planting", "bag", "exposure",
-//!                "plots": [ { "plot_id", "dm_g", "dm_g_m2", "canopy_volume_l", "plants",
+//!                "plots": [ { "plot_id", "dm_g", "dm_g_m2", "net_area_m2", "canopy_volume_l", "plants",
 //!                             "senescence", "blight" } ],
 //!                "frames": [Frame] } ],
 //!   "samples": [ { "sample_id", "plot_id", "date", "split", "moving", "plants_removed",
@@ -29,7 +29,8 @@
 //! ```
 //!
 //! - `dm_g` is the plot's plants' haulm dry matter that day (sampled plants are gone from
-//!   the plot after their sampling date); `dm_g_m2` divides by the plot polygon's area.
+//!   the plot after their sampling date); `dm_g_m2` divides by `net_area_m2`, the polygon's
+//!   area less the sampled plants' shares (each planted plant owns `1/N` of the polygon).
 //! - `canopy_volume_l` and `removed_volume_l` are 2.5-D columns volumes (report section 3.4)
 //!   of the pit-free top surface above the soil on a fine orthographic grid, over the plot
 //!   polygon and over the removed plants' footprint respectively (see
@@ -142,8 +143,13 @@ pub struct PlotWeekTruth {
     pub plot_id: String,
     /// Haulm dry matter of the plot's standing plants, g.
     pub dm_g: f64,
-    /// `dm_g` per m² of plot polygon.
+    /// `dm_g` per m² of the plot's unsampled area: each planted plant owns `1/N` of the
+    /// polygon, and a sampled plant's share leaves the area with it (issue 6: a harvest must
+    /// not read as a collapse). Before any sampling this is `dm_g` over the polygon's area.
     pub dm_g_m2: f64,
+    /// The unsampled area `dm_g_m2` divides by, m².
+    #[serde(default)]
+    pub net_area_m2: f64,
     /// Columns volume of the canopy above the soil over the plot polygon, litres.
     pub canopy_volume_l: f64,
     /// Plants standing (planted minus sampled).

@@ -1,0 +1,365 @@
+//! The stand model: dry matter per litre of *standing* canopy, for plots (issue 6).
+//!
+//! # Why the per-removal line does not carry over to a plot
+//!
+//! The report's line (§4.2) maps the volume a removal frees to the plant's dry matter. In a
+//! canopy that touches its neighbours, removing a plant uncovers the neighbours' leaves it
+//! overlapped, so the freed volume is the plant's *marginal* volume, less than its share of
+//! the canopy: summed over every plant of a plot, marginal volumes fall short of the plot's
+//! volume, and the removal line over-predicts a plot (by ~30 % on our simulated fields). Its
+//! intercept, applied once per plant, also dominates small early-season plants.
+//!
+//! # Method
+//!
+//! A sample's *share* is the volume of the standing canopy over the sample's footprint (the
+//! area the removal left bare, which is where the cut plant formed the top of the canopy):
+//! its before scan against the plot's bare-soil reference, through the season's estimate
+//! (same alignment, segmentation, restriction and area scaling, with the footprint as the
+//! polygon). Footprints of neighbouring plants tile the canopy's top, so shares add up to a
+//! plot's volume the way the plants' dry matter adds up to the plot's.
+//!
+//! The model is a ratio through the origin, `DM_i = r·V_i + ε_i` with `Var ε_i = σ²·V_i`
+//! (dry matter and its spread both grow with the canopy; no canopy, no dry matter — so
+//! nothing is extrapolated from an intercept to the early weeks). Its weighted least-squares
+//! estimate is the classical ratio estimator (Cochran, *Sampling Techniques*, §6):
+//!
+//! ```text
+//! r = Σ DM_i / Σ V_i,   σ² = Σ (DM_i − r·V_i)² / V_i / (n − 1),   Var r = σ² / Σ V_i
+//! ```
+//!
+//! A plot of volume `V` is then `r·V` with `Var = σ²·V + V²·Var r` (its plants' own
+//! scatter, which sums over the plot, plus the ratio's uncertainty, which does not average
+//! out), and the 95 % interval is `± t(0.975, n−1)·√Var`.
+//!
+//! # Applicability
+//!
+//! The volume per plant `V / N` outside the range of the training shares (in units of a
+//! sample, as in [`super::apply`]) marks a prediction as extrapolated.
+//!
+//! # Failure modes
+//!
+//! Fewer than 3 shares, a non-finite or non-positive share, or a non-finite dry weight →
+//! [`Error::Calibration`] with the reason; the caller then stores the version without a stand
+//! model and says so.
+
+use serde::{Deserialize, Serialize};
+
+use super::apply::Prediction;
+use super::model::Role;
+use super::ols::{Metrics, metrics};
+use super::stats::student_t_quantile;
+use crate::pipeline::SegmentParams;
+use crate::{Error, Result};
+
+/// Fewest training shares a ratio is fitted on.
+pub const MIN_SHARES: usize = 3;
+
+/// The fitted ratio and what its interval needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StandFit {
+    /// Shares fitted.
+    pub n: usize,
+    /// `r`, g of dry matter per litre of standing canopy.
+    pub ratio_g_per_l: f64,
+    /// Standard error of `r`, g/L.
+    pub se_ratio_g_per_l: f64,
+    /// `σ²`, g²/L: the residual variance per litre of canopy.
+    pub sigma2_g2_per_l: f64,
+    /// `Σ V_i`, L.
+    pub volume_sum_l: f64,
+    /// Smallest training share, L.
+    pub share_min_l: f64,
+    /// Largest training share, L.
+    pub share_max_l: f64,
+}
+
+impl StandFit {
+    /// The ratio estimator on shares `v` (L) and dry weights `dm` (g).
+    ///
+    /// # Errors
+    /// See the module docs.
+    pub fn fit(v: &[f64], dm: &[f64]) -> Result<Self> {
+        if v.len() != dm.len() {
+            return Err(Error::Calibration(format!(
+                "{} shares but {} dry weights",
+                v.len(),
+                dm.len()
+            )));
+        }
+        if v.len() < MIN_SHARES {
+            return Err(Error::Calibration(format!(
+                "a stand ratio needs at least {MIN_SHARES} samples with a measured share, got {}",
+                v.len()
+            )));
+        }
+        if let Some(x) = v.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
+            return Err(Error::Calibration(format!(
+                "a canopy share of {x} L cannot be fitted (it must be a positive volume)"
+            )));
+        }
+        if let Some(y) = dm.iter().find(|y| !y.is_finite()) {
+            return Err(Error::Calibration(format!(
+                "dry weight {y} g is not a number"
+            )));
+        }
+        let sv: f64 = v.iter().sum();
+        let sy: f64 = dm.iter().sum();
+        let r = sy / sv;
+        let n = v.len();
+        let sigma2 = v
+            .iter()
+            .zip(dm)
+            .map(|(x, y)| (y - r * x).powi(2) / x)
+            .sum::<f64>()
+            / (n - 1) as f64;
+        Ok(StandFit {
+            n,
+            ratio_g_per_l: r,
+            se_ratio_g_per_l: (sigma2 / sv).sqrt(),
+            sigma2_g2_per_l: sigma2,
+            volume_sum_l: sv,
+            share_min_l: v.iter().copied().fold(f64::INFINITY, f64::min),
+            share_max_l: v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        })
+    }
+
+    /// `t(0.975, n − 1)`.
+    pub fn t_quantile(&self) -> f64 {
+        student_t_quantile(0.975, (self.n - 1) as f64)
+    }
+
+    /// Dry matter of a canopy of `volume_l` holding `plants` plants (for the extrapolation
+    /// flag only), with its 95 % interval, clipped at zero.
+    ///
+    /// # Errors
+    /// [`Error::Calibration`] for a non-finite volume or a plant count that is not positive.
+    pub fn predict(&self, volume_l: f64, plants: f64) -> Result<Prediction> {
+        if !volume_l.is_finite() {
+            return Err(Error::Calibration(format!(
+                "volume {volume_l} L is not a number"
+            )));
+        }
+        if !(plants.is_finite() && plants > 0.0) {
+            return Err(Error::Calibration(format!(
+                "a plot needs a positive plant count, got {plants}"
+            )));
+        }
+        let mean = self.ratio_g_per_l * volume_l;
+        let v = volume_l.max(0.0);
+        let var = self.sigma2_g2_per_l * v + v * v * self.se_ratio_g_per_l.powi(2);
+        let half = self.t_quantile() * var.sqrt();
+        let per_plant = volume_l / plants;
+        Ok(Prediction {
+            dm_g: mean.max(0.0),
+            low_g: (mean - half).max(0.0),
+            high_g: (mean + half).max(0.0),
+            extrapolated: per_plant < self.share_min_l || per_plant > self.share_max_l,
+        })
+    }
+}
+
+/// One sample's share, as stored with the version.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StandSample {
+    /// The sample.
+    pub sample_id: String,
+    /// Train or test (excluded samples are listed by the version).
+    pub role: Role,
+    /// Its dry weight, g.
+    pub dry_g: f64,
+    /// Standing canopy over its footprint, L (`None` when it could not be measured).
+    pub share_l: Option<f64>,
+    /// Why not (empty when measured).
+    pub note: String,
+    /// The ratio's prediction of its dry weight, g.
+    pub predicted_g: Option<f64>,
+}
+
+/// The stand model of a calibration version, or why there is none.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StandCalibration {
+    /// The ratio (`None` when fewer than [`MIN_SHARES`] training shares were measured).
+    pub fit: Option<StandFit>,
+    /// Why there is no fit.
+    pub reason: Option<String>,
+    /// The segmentation shares were measured with, and plots must be measured with.
+    pub segment: SegmentParams,
+    /// Every sample's share, in the version's sample order.
+    pub samples: Vec<StandSample>,
+    /// Fit on the training shares.
+    pub train: Metrics,
+    /// Prediction of the test shares.
+    pub test: Metrics,
+}
+
+impl StandCalibration {
+    /// Fit the ratio on the training shares of `samples` and evaluate it on both roles.
+    pub fn new(segment: SegmentParams, mut samples: Vec<StandSample>) -> Self {
+        let pick = |role: Role, s: &[StandSample]| -> (Vec<f64>, Vec<f64>) {
+            s.iter()
+                .filter(|s| s.role == role)
+                .filter_map(|s| s.share_l.map(|v| (v, s.dry_g)))
+                .unzip()
+        };
+        let (v, dm) = pick(Role::Train, &samples);
+        let fit = StandFit::fit(&v, &dm);
+        let (fit, reason) = match fit {
+            Ok(f) => (Some(f), None),
+            Err(e) => (None, Some(e.to_string())),
+        };
+        let empty = Metrics {
+            n: 0,
+            r2: None,
+            rmse_g: None,
+        };
+        let (mut train, mut test) = (empty, empty);
+        if let Some(f) = &fit {
+            for s in &mut samples {
+                s.predicted_g = s.share_l.map(|v| f.ratio_g_per_l * v);
+            }
+            let eval = |role: Role| {
+                let (p, o): (Vec<f64>, Vec<f64>) = samples
+                    .iter()
+                    .filter(|s| s.role == role)
+                    .filter_map(|s| s.predicted_g.map(|p| (p, s.dry_g)))
+                    .unzip();
+                metrics(&p, &o)
+            };
+            train = eval(Role::Train);
+            test = eval(Role::Test);
+        }
+        StandCalibration {
+            fit,
+            reason,
+            segment,
+            samples,
+            train,
+            test,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ratio_and_its_variance_match_a_hand_computation() {
+        let v = [10.0, 20.0, 40.0];
+        let dm = [16.0, 30.0, 62.0];
+        let f = StandFit::fit(&v, &dm).unwrap();
+        let r = 108.0 / 70.0;
+        assert!((f.ratio_g_per_l - r).abs() < 1e-12);
+        let s2 = ((16.0 - 10.0 * r).powi(2) / 10.0
+            + (30.0 - 20.0 * r).powi(2) / 20.0
+            + (62.0 - 40.0 * r).powi(2) / 40.0)
+            / 2.0;
+        assert!((f.sigma2_g2_per_l - s2).abs() < 1e-12);
+        assert!((f.se_ratio_g_per_l - (s2 / 70.0).sqrt()).abs() < 1e-12);
+        assert_eq!((f.share_min_l, f.share_max_l), (10.0, 40.0));
+        // t(0.975, 2) = 4.302653.
+        assert!((f.t_quantile() - 4.302_652_729_911).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_plot_is_the_ratio_times_its_volume_and_zero_canopy_is_zero() {
+        let f = StandFit::fit(&[10.0, 20.0, 40.0], &[16.0, 30.0, 62.0]).unwrap();
+        let p = f.predict(300.0, 12.0).unwrap();
+        assert!((p.dm_g - 300.0 * f.ratio_g_per_l).abs() < 1e-9);
+        let var = f.sigma2_g2_per_l * 300.0 + 300.0f64.powi(2) * f.se_ratio_g_per_l.powi(2);
+        assert!((p.high_g - p.dm_g - f.t_quantile() * var.sqrt()).abs() < 1e-9);
+        assert!(!p.extrapolated); // 25 L per plant, within [10, 40]
+        assert!(f.predict(300.0, 6.0).unwrap().extrapolated); // 50 L per plant
+        let z = f.predict(0.0, 6.0).unwrap();
+        assert_eq!((z.dm_g, z.low_g, z.high_g), (0.0, 0.0, 0.0));
+        // A slightly negative volume (noise over a bare plot) is clipped, never negative.
+        assert_eq!(f.predict(-1.0, 6.0).unwrap().dm_g, 0.0);
+        assert!(f.predict(f64::NAN, 6.0).is_err());
+        assert!(f.predict(10.0, 0.0).is_err());
+    }
+
+    #[test]
+    fn the_interval_covers_simulated_plots_at_its_nominal_rate() {
+        // Plants with DM = 1.6·V + noise of variance 4·V: the plot interval must cover the
+        // plot's true DM about 95 % of the time (the ratio refitted on 8 new samples each
+        // time, the plot's own plants drawn fresh).
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut unit = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut gauss = || {
+            let (u, v) = (unit().max(1e-300), unit());
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let (mut covered, trials) = (0, 2000);
+        for _ in 0..trials {
+            let mut vs = Vec::new();
+            let mut dms = Vec::new();
+            for k in 0..8 {
+                let v = 20.0 + 5.0 * k as f64;
+                vs.push(v);
+                dms.push(1.6 * v + 2.0 * v.sqrt() * gauss());
+            }
+            let f = StandFit::fit(&vs, &dms).unwrap();
+            let plot: Vec<f64> = (0..12).map(|k| 25.0 + 2.0 * k as f64).collect();
+            let v: f64 = plot.iter().sum();
+            let truth: f64 = plot
+                .iter()
+                .map(|x| 1.6 * x + 2.0 * x.sqrt() * gauss())
+                .sum();
+            let p = f.predict(v, 12.0).unwrap();
+            covered += usize::from(p.low_g <= truth && truth <= p.high_g);
+        }
+        let rate = covered as f64 / trials as f64;
+        assert!((0.93..=0.975).contains(&rate), "coverage {rate}");
+    }
+
+    #[test]
+    fn too_few_or_bad_shares_are_refused_with_the_reason() {
+        let e = StandFit::fit(&[1.0, 2.0], &[1.0, 2.0])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("at least 3"), "{e}");
+        let e = StandFit::fit(&[1.0, 0.0, 2.0], &[1.0, 1.0, 2.0])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("positive volume"), "{e}");
+        assert!(StandFit::fit(&[1.0, 2.0, 3.0], &[1.0, f64::NAN, 2.0]).is_err());
+    }
+
+    #[test]
+    fn calibration_fits_on_train_and_tests_on_test() {
+        let s = |id: &str, role, dry_g, share_l: Option<f64>| StandSample {
+            sample_id: id.into(),
+            role,
+            dry_g,
+            share_l,
+            note: String::new(),
+            predicted_g: None,
+        };
+        let c = StandCalibration::new(
+            SegmentParams::default(),
+            vec![
+                s("a", Role::Train, 30.0, Some(20.0)),
+                s("b", Role::Train, 61.0, Some(40.0)),
+                s("c", Role::Train, 44.0, Some(30.0)),
+                s("d", Role::Train, 50.0, None),
+                s("e", Role::Test, 100.0, Some(60.0)),
+            ],
+        );
+        let f = c.fit.as_ref().unwrap();
+        assert_eq!(f.n, 3);
+        assert!((f.ratio_g_per_l - 135.0 / 90.0).abs() < 1e-12);
+        assert_eq!((c.train.n, c.test.n), (3, 1));
+        assert!((c.test.rmse_g.unwrap() - 10.0).abs() < 1e-9); // 1.5·60 = 90 vs 100
+        assert_eq!(c.samples[3].predicted_g, None);
+        let none = StandCalibration::new(
+            SegmentParams::default(),
+            vec![s("a", Role::Train, 30.0, Some(20.0))],
+        );
+        assert!(none.fit.is_none() && none.reason.unwrap().contains("at least 3"));
+    }
+}
