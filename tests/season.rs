@@ -386,172 +386,172 @@ fn run_weekly_names_failed_bags_and_exits_1() {
     assert!(out.contains("flags:"), "{out}");
 }
 
-/// Volume → dry matter fitted in the test on the simulated season's training samples (the
-/// calibration module's job; here a line through the origin on the pipeline's sample-mode
-/// volumes, so the test does not depend on it).
-struct SampleLine {
-    g_per_l: f64,
-    rel_half_width: f64,
+fn json(o: &Output) -> serde_json::Value {
+    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", text(&o.stdout)))
 }
 
-impl haulm::season::estimate::DryMatterModel for SampleLine {
-    fn version(&self) -> String {
-        "test-samples".into()
-    }
-    fn predict(
-        &self,
-        volume_l: f64,
-        _plants: f64,
-    ) -> haulm::Result<haulm::season::estimate::DmPrediction> {
-        let dm = self.g_per_l * volume_l;
-        Ok(haulm::season::estimate::DmPrediction {
-            dm_g: dm,
-            low_g: dm * (1.0 - self.rel_half_width),
-            high_g: dm * (1.0 + self.rel_half_width),
-            extrapolated: false,
-        })
-    }
-}
-
-fn first_frame(path: &Path) -> haulm::frame::Frame {
-    let mut first = None;
-    haulm::bag::read::for_each_frame(path, &Default::default(), |f| {
-        if first.is_none() {
-            first = Some(f);
-        }
-        Ok(())
-    })
-    .unwrap();
-    first.unwrap()
-}
-
-/// The issue's check on a simulated season: 5 plots, 8 weekly drives, one blighted plot,
-/// through the real binary (simulate, plots import, ingest) and the real estimate path.
-/// Prints the weekly median absolute percentage error against the simulator's truth.
-/// Heavy (simulating and estimating a season takes a minute or more on 2 cores).
+/// The issue's check on a simulated season, all through the real binary: simulate 5 plots ×
+/// 8 weekly drives with one blighted plot and 3 destructive samples on each of two dates;
+/// plots import, ingest the reference and the weeks, import the samples, calibrate (the first
+/// date trains, the second tests), estimate, season. The weekly dry matter per plot is
+/// compared with the simulator's truth (the median absolute percentage error per week is
+/// printed; from the third week on it must stay under the issue's 15 %), the blighted plot
+/// must be flagged within two scans of its onset, no healthy plot may reach alert before
+/// senescence, a second estimate does nothing, and one thread gives the same numbers as two.
 #[test]
-#[ignore = "heavy: simulates, ingests and estimates a whole season (run with --ignored)"]
 fn simulated_season_tracks_truth_and_flags_the_blight() {
-    use haulm::season::SeasonParams;
-    use haulm::season::engine::PipelineEngine;
-    use haulm::season::job::{Estimator, RunParams, plan, run_estimates, season_rows};
-
     let d = tempdir();
     let sim = d.path().join("sim");
     let arch = d.path().join("archive");
     let o = haulm()
         .args(["simulate", "--out"])
         .arg(&sim)
-        .args(["--plots", "5", "--weeks", "8", "--samples-per-date", "2"])
+        .args(["--plots", "5", "--weeks", "8", "--samples-per-date", "3"])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", text(&o.stderr));
     let truth = haulm::sim::truth::Truth::load(&sim.join("truth.json")).unwrap();
-    let run_ok = |args: Vec<String>| {
+    let run_ok = |arch: &Path, args: Vec<String>| -> Output {
         let a: Vec<&str> = args.iter().map(String::as_str).collect();
-        let o = on(&arch, &a);
+        let o = on(arch, &a);
         assert!(o.status.success(), "{a:?}: {}", text(&o.stderr));
+        o
     };
-    run_ok(vec![
-        "plots".into(),
-        "import".into(),
-        sim.join("plots.geojson").display().to_string(),
-    ]);
-    run_ok(vec![
-        "ingest".into(),
-        "--reference".into(),
-        sim.join(&truth.reference.bag).display().to_string(),
-    ]);
+    let path = |p: &Path| p.display().to_string();
+    run_ok(
+        &arch,
+        vec![
+            "plots".into(),
+            "import".into(),
+            path(&sim.join("plots.geojson")),
+        ],
+    );
+    run_ok(
+        &arch,
+        vec![
+            "ingest".into(),
+            "--reference".into(),
+            path(&sim.join(&truth.reference.bag)),
+        ],
+    );
     let weekly: Vec<String> = truth
         .weeks
         .iter()
-        .map(|w| sim.join(&w.bag).display().to_string())
+        .map(|w| path(&sim.join(&w.bag)))
         .collect();
-    run_ok([vec!["ingest".to_string()], weekly].concat());
+    run_ok(&arch, [vec!["ingest".to_string()], weekly].concat());
+    run_ok(
+        &arch,
+        vec![
+            "samples".into(),
+            "import".into(),
+            path(&sim.join("samples/samples.csv")),
+        ],
+    );
+    let cal = json(&run_ok(&arch, vec!["calibrate".into(), "--json".into()]));
+    let stand = &cal["stand"];
+    eprintln!("stand model: {}", stand["fit"]);
+    let ratio = stand["fit"]["ratio_g_per_l"]
+        .as_f64()
+        .expect("a stand ratio was fitted");
+    // Simulated potato canopies hold 1.2–1.5 g of dry matter per litre (truth.json).
+    assert!((1.0..2.0).contains(&ratio), "{ratio} g/L");
 
-    // The test's calibration: sample-mode volumes of the training samples.
-    let pipeline = haulm::pipeline::PipelineParams::default();
-    let mut pairs = Vec::new();
-    for s in truth.samples.iter().filter(|s| s.split == "train") {
-        let before = first_frame(&sim.join(&s.before_scan));
-        let after = first_frame(&sim.join(&s.after_scan));
-        let r = haulm::pipeline::run_pair(&before, &after, &pipeline).unwrap();
-        pairs.push((r.volumes.sum_of_columns_l, s.removed_dm_g));
-    }
-    let sxy: f64 = pairs.iter().map(|(v, m)| v * m).sum();
-    let sxx: f64 = pairs.iter().map(|(v, _)| v * v).sum();
-    let g_per_l = sxy / sxx;
-    let rel: f64 = (pairs
-        .iter()
-        .map(|(v, m)| ((g_per_l * v - m) / m).powi(2))
-        .sum::<f64>()
-        / pairs.len() as f64)
-        .sqrt();
-    let model = SampleLine {
-        g_per_l,
-        rel_half_width: 1.96 * rel,
-    };
-
-    let archive = Archive::open(&arch).unwrap();
-    let season = SeasonParams::default();
-    let estimate = |version: &str, threads: usize| {
-        let mut prov = Provenance::new(
-            &RunParams {
-                pipeline: &pipeline,
-                season: &season,
-            },
-            version,
-        )
+    // A copy of the archive before estimating, for the one-thread run.
+    let copy = d.path().join("copy");
+    let st = std::process::Command::new("cp")
+        .arg("-r")
+        .arg(&arch)
+        .arg(&copy)
+        .status()
         .unwrap();
-        prov.calibration_version = version.into();
-        let plan = plan(&archive, &prov, None, &Default::default()).unwrap();
-        let engine = PipelineEngine {
-            params: pipeline.clone(),
-        };
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        let with = Estimator {
-            engine: &engine,
-            model: &model,
-            params: &season,
-            prov: &prov,
-        };
-        run_estimates(&archive, &plan, &with, &|| {}, Some(&pool)).unwrap()
-    };
-    let s1 = estimate("one-thread", 1);
-    assert!(s1.estimated > 0 && s1.accepted > 0, "{s1:?}");
-    eprintln!("estimates: {s1:?}");
-    // Incremental: nothing left to do under the same provenance.
-    assert_eq!(estimate("one-thread", 1).estimated, 0);
-    // Determinism: two threads give the same numbers.
-    let _ = estimate("two-threads", 2);
-    let one = season_rows(&archive, Some("one-thread"), &season, None).unwrap();
-    let two = season_rows(&archive, Some("two-threads"), &season, None).unwrap();
-    assert_eq!(format!("{one:?}"), format!("{two:?}"));
+    assert!(st.success());
 
+    // Exit 1 when any frame was rejected (each with its reason); a few may be.
+    let estimate = |arch: &Path| -> serde_json::Value {
+        let o = on(arch, &["estimate", "--json"]);
+        assert!(
+            matches!(o.status.code(), Some(0 | 1)),
+            "{}",
+            text(&o.stderr)
+        );
+        json(&o)
+    };
+    let e1 = estimate(&arch);
+    eprintln!("estimate: {e1}");
+    let (accepted, rejected) = (
+        e1["accepted"].as_u64().unwrap(),
+        e1["rejected"].as_u64().unwrap(),
+    );
+    assert!(accepted > 0 && rejected * 10 <= accepted + rejected, "{e1}");
+    // Incremental: nothing is left to do.
+    let e2 = estimate(&arch);
+    assert_eq!(e2["estimated"], 0, "{e2}");
+    let rows = json(&run_ok(&arch, vec!["season".into(), "--json".into()]));
+    let rows = rows.as_array().unwrap();
+
+    // One thread, on one plot: the same numbers as two threads.
+    let mut one = on(&copy, &["--threads", "1", "estimate", "--plot", "P01"]);
+    assert!(
+        matches!(one.status.code(), Some(0 | 1)),
+        "{}",
+        text(&one.stderr)
+    );
+    one = run_ok(
+        &copy,
+        vec![
+            "season".into(),
+            "--json".into(),
+            "--plot".into(),
+            "P01".into(),
+        ],
+    );
+    // (Intervals are not compared: a week with fewer than 3 frames borrows the spread pooled
+    // over the field's plots, and the copy estimated only this one.)
+    let fields = [
+        "date",
+        "dm_g",
+        "dm_g_m2",
+        "growth_rate_g_m2_day",
+        "frames_used",
+    ];
+    let pick = |r: &serde_json::Value| -> Vec<String> {
+        fields.iter().map(|f| r[*f].to_string()).collect()
+    };
+    let p01: Vec<Vec<String>> = rows
+        .iter()
+        .filter(|r| r["plot_id"] == "P01")
+        .map(pick)
+        .collect();
+    let p01_one: Vec<Vec<String>> = json(&one).as_array().unwrap().iter().map(pick).collect();
+    assert_eq!(p01, p01_one);
+
+    let row = |plot: &str, date: &str| {
+        rows.iter()
+            .find(|r| r["plot_id"] == plot && r["date"] == date)
+    };
     // Against the truth, week by week.
     let mut report = Vec::new();
+    let mut worst_after_week_2: f64 = 0.0;
     for (wi, w) in truth.weeks.iter().enumerate() {
         let mut ape: Vec<f64> = w
             .plots
             .iter()
             .filter_map(|p| {
-                let r = one
-                    .iter()
-                    .find(|r| r.plot_id == p.plot_id && r.date.to_string() == w.date)?;
-                r.dm_g_m2
-                    .is_finite()
-                    .then(|| 100.0 * (r.dm_g_m2 - p.dm_g_m2).abs() / p.dm_g_m2)
+                let est = row(&p.plot_id, &w.date)?["dm_g_m2"].as_f64()?;
+                Some(100.0 * (est - p.dm_g_m2).abs() / p.dm_g_m2)
             })
             .collect();
         ape.sort_by(f64::total_cmp);
-        let mdape = if ape.is_empty() {
-            f64::NAN
-        } else {
-            ape[ape.len() / 2]
-        };
+        assert!(
+            ape.len() >= 4,
+            "week {wi}: only {} plots estimated",
+            ape.len()
+        );
+        let mdape = ape[ape.len() / 2];
+        if wi >= 2 {
+            worst_after_week_2 = worst_after_week_2.max(mdape);
+        }
         report.push(format!(
             "week {wi} ({}): MdAPE {mdape:.1} % over {}",
             w.date,
@@ -559,28 +559,21 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
         ));
     }
     eprintln!("{}", report.join("\n"));
-    eprintln!("{}", haulm::commands::season::table(&one));
-    if let Ok(keep) = std::env::var("HAULM_KEEP_SEASON_SIM") {
-        let _ = std::process::Command::new("cp")
-            .arg("-r")
-            .arg(d.path())
-            .arg(keep)
-            .status();
-    }
+    assert!(worst_after_week_2 < 15.0, "{}", report.join("\n"));
+
     // Blight: flagged (watch or alert) at most two scans after onset.
     for b in &truth.blight {
-        let rows: Vec<_> = one.iter().filter(|r| r.plot_id == b.plot_id).collect();
         let after: Vec<_> = rows
             .iter()
-            .filter(|r| r.date.to_string() > b.onset_date)
+            .filter(|r| r["plot_id"] == b.plot_id.as_str())
+            .filter(|r| r["date"].as_str().unwrap() > b.onset_date.as_str())
             .take(2)
             .collect();
         assert!(
-            after.iter().any(|r| r.flag != haulm::season::Flag::None),
-            "blight in {} from {} not flagged: {:#?}",
+            after.iter().any(|r| r["flag"] != "none"),
+            "blight in {} from {} not flagged: {after:#?}",
             b.plot_id,
-            b.onset_date,
-            rows
+            b.onset_date
         );
     }
     // No healthy plot on alert before senescence.
@@ -590,11 +583,8 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
             .iter()
             .filter(|p| p.senescence == 0.0 && p.blight == 0.0)
         {
-            if let Some(r) = one
-                .iter()
-                .find(|r| r.plot_id == p.plot_id && r.date.to_string() == w.date)
-            {
-                assert_ne!(r.flag, haulm::season::Flag::Alert, "{r:#?}");
+            if let Some(r) = row(&p.plot_id, &w.date) {
+                assert_ne!(r["flag"], "alert", "{r:#?}");
             }
         }
     }

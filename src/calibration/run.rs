@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use super::measure::{self, SampleCloud};
 use super::model::{self, Observation, Role};
 use super::search::{self, SearchParams};
-use super::stand::{StandCalibration, StandSample};
+use super::stand::{StandCalibration, StandSample, cell};
 use super::store::{self, Footprint, StoredSample};
 use super::{CalibrationVersion, Excluded};
 use crate::archive::Archive;
@@ -437,13 +437,10 @@ fn measure_stand(
                     // The cut plants' cell: the area they owned at the field's planting
                     // density, centred on their footprint, within the plot.
                     let owned_m2 = f64::from(used[i].plants) / estimate_params.plants_per_m2;
-                    let cell = polygon::scale_to_area(ring, owned_m2);
-                    let cell = match polygon::clip_to_convex(&cell, polygon) {
-                        Some(c) if c.is_empty() => {
-                            return (i, Err("its footprint lies outside its plot".into()));
-                        }
-                        Some(c) => c,
-                        None => cell, // a concave plot: the cell unclipped
+                    let Some(cell) =
+                        cell(ring, used[i].plants, estimate_params.plants_per_m2, polygon)
+                    else {
+                        return (i, Err("its footprint lies outside its plot".into()));
                     };
                     // Gaps cut on earlier dates are not these plants' canopy.
                     let sampled: Vec<SampledArea> = members
@@ -491,17 +488,27 @@ fn measure_stand(
                         // The canopy's density over the cell's observed part, times the
                         // area the plants owned.
                         FrameOutcome::Accepted(e) if e.observed_area_m2 > 0.0 => {
-                            Ok(e.volume_l / e.observed_area_m2 * owned_m2)
+                            let v = e.volume_l / e.observed_area_m2 * owned_m2;
+                            let note = &e.alignment.note;
+                            progress(&format!(
+                                "sample {}: canopy share {v:.2} L ({:.2} L over {:.3} m² seen \
+                                 of a {:.3} m² cell; aligned by {}{}{}; ICP moved GNSS by {:.0} mm; soil \
+                                 offset {:.1} mm)",
+                                used[i].sample_id,
+                                e.volume_l,
+                                e.observed_area_m2,
+                                e.net_area_m2,
+                                e.alignment.method,
+                                if note.is_empty() { "" } else { ": " },
+                                note,
+                                1e3 * e.alignment.correction_m,
+                                1e3 * e.alignment.soil_offset_m
+                            ));
+                            Ok(v)
                         }
                         FrameOutcome::Accepted(_) => Err("nothing of its cell in view".into()),
                         FrameOutcome::Rejected(r) => Err(r.reason()),
                     };
-                    if let Ok(v) = &share {
-                        progress(&format!(
-                            "sample {}: canopy share {v:.2} L",
-                            used[i].sample_id
-                        ));
-                    }
                     (i, share)
                 })
                 .collect()

@@ -158,6 +158,31 @@ impl StandFit {
     }
 }
 
+/// The cell of a cut: the area `plants` plants own at `plants_per_m2`, as the sample's
+/// footprint (closed ring, field frame) scaled about its centroid to that area, clipped to
+/// the plot polygon (left unclipped when the plot is concave). Both the stand model's share
+/// and the season's sampled-area mask use it, so the area a harvest takes out of a plot is
+/// the area its dry matter was related to. `None` when the footprint is degenerate or lies
+/// outside the plot.
+pub fn cell(
+    footprint: &[[f64; 2]],
+    plants: u32,
+    plants_per_m2: f64,
+    plot_polygon: &[[f64; 2]],
+) -> Option<Vec<[f64; 2]>> {
+    use crate::geo::polygon;
+    if footprint.len() < 4 || polygon::area(footprint) <= 0.0 || plants_per_m2 <= 0.0 {
+        return None;
+    }
+    let owned_m2 = f64::from(plants.max(1)) / plants_per_m2;
+    let scaled = polygon::scale_to_area(footprint, owned_m2);
+    match polygon::clip_to_convex(&scaled, plot_polygon) {
+        Some(c) if c.is_empty() => None,
+        Some(c) => Some(c),
+        None => Some(scaled),
+    }
+}
+
 /// One sample's share, as stored with the version.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StandSample {
@@ -315,6 +340,30 @@ mod tests {
         }
         let rate = covered as f64 / trials as f64;
         assert!((0.93..=0.975).contains(&rate), "coverage {rate}");
+    }
+
+    #[test]
+    fn a_cut_cell_is_the_owned_area_round_the_footprint_within_the_plot() {
+        let sq = |x0: f64, y0: f64, s: f64| {
+            vec![
+                [x0, y0],
+                [x0 + s, y0],
+                [x0 + s, y0 + s],
+                [x0, y0 + s],
+                [x0, y0],
+            ]
+        };
+        let plot = sq(0.0, 0.0, 2.0);
+        // A 0.1 m² footprint of 2 plants at 4 plants/m²: a 0.5 m² cell, same centre.
+        let fp = sq(1.0, 1.0, 0.1f64.sqrt());
+        let c = cell(&fp, 2, 4.0, &plot).unwrap();
+        assert!((crate::geo::polygon::area(&c) - 0.5).abs() < 1e-12);
+        // At the plot's corner the cell is clipped: a quarter of it stays.
+        let corner = sq(-0.05, -0.05, 0.1);
+        let c = cell(&corner, 1, 1.0, &plot).unwrap();
+        assert!((crate::geo::polygon::area(&c) - 0.25).abs() < 1e-12);
+        assert!(cell(&sq(5.0, 5.0, 0.1), 1, 4.0, &plot).is_none());
+        assert!(cell(&fp[..2], 1, 4.0, &plot).is_none());
     }
 
     #[test]

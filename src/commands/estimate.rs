@@ -21,7 +21,7 @@ use crate::calibration::{self, CalibrationVersion};
 use crate::pipeline::PipelineParams;
 use crate::season::SeasonParams;
 use crate::season::engine::PipelineEngine;
-use crate::season::estimate::{DmPrediction, DryMatterModel, SampledArea};
+use crate::season::estimate::{DmPrediction, DryMatterModel, EstimateParams, SampledArea};
 use crate::season::job::{self, EstimateSummary, RunParams};
 use crate::season::store::Provenance;
 use crate::{Error, Result};
@@ -151,10 +151,22 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
     }))
 }
 
-/// The sampled footprints per plot, masked from their sampling date (midnight UTC) on.
-/// A footprint without a field-frame ring (its sample bag had no GNSS pose) cannot be
-/// placed in the plot and is reported, not silently dropped.
+/// The sampled areas per plot, masked from their sampling date (midnight UTC) on: each cut's
+/// cell ([`calibration::stand::cell`]: the area its plants owned at the field's planting
+/// density, round its footprint, within the plot), the same area the stand model related the
+/// sample's dry matter to. A footprint without a field-frame ring (its sample bag had no
+/// GNSS pose) cannot be placed in the plot and is reported, not silently dropped.
 pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<SampledArea>>> {
+    let plants: BTreeMap<String, u32> = calibration::store::samples(archive.conn())?
+        .into_iter()
+        .map(|s| (s.sample_id, s.plants))
+        .collect();
+    let polygons: BTreeMap<String, Vec<[f64; 2]>> = archive
+        .plots()?
+        .into_iter()
+        .map(|p| (p.id, p.polygon_local))
+        .collect();
+    let density = EstimateParams::default().plants_per_m2;
     let mut out: BTreeMap<String, Vec<SampledArea>> = BTreeMap::new();
     for f in calibration::footprints(archive.conn(), None)? {
         let Some(ring) = f.ring_local else {
@@ -165,6 +177,11 @@ pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<Samp
             );
             continue;
         };
+        let n = plants.get(&f.sample_id).copied().unwrap_or(1);
+        let area = polygons
+            .get(&f.plot_id)
+            .and_then(|plot| calibration::stand::cell(&ring, n, density, plot))
+            .unwrap_or(ring);
         let midnight = f
             .date
             .and_hms_opt(0, 0, 0)
@@ -172,7 +189,7 @@ pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<Samp
             .ok_or_else(|| Error::Other(format!("sample {}: date out of range", f.sample_id)))?;
         out.entry(f.plot_id).or_default().push(SampledArea {
             from_stamp_ns: midnight,
-            polygon_en: ring,
+            polygon_en: area,
         });
     }
     Ok(out)

@@ -71,9 +71,27 @@ pub struct EstimateParams {
     /// 3.2.1). Default 300 (about 0.2 m² of visible soil).
     pub min_icp_soil_points: usize,
     /// Largest translation the ICP may add to the GNSS guess before it is distrusted,
-    /// metres. Default 0.5 (a third of the 1.5 m-wide view: beyond that ICP on weakly
-    /// textured soil has usually slid along a row).
+    /// metres, whatever the GNSS claims. Default 0.5 (a third of the 1.5 m-wide view: beyond
+    /// that ICP on weakly textured soil has usually slid along a row).
     pub max_icp_correction_m: f64,
+    /// The ICP may move the GNSS guess by at most this many combined GNSS one-sigmas
+    /// (`√(σ_scan² + σ_ref²)`, from the fixes' covariances), but never less than
+    /// [`EstimateParams::min_icp_correction_gate_m`] nor more than `max_icp_correction_m`.
+    /// Default 5: a correction far beyond what an RTK fix allows is the ICP sliding a plant
+    /// spacing (0.33 m) along the rows on the little soil a closed canopy leaves, not the
+    /// GNSS being wrong.
+    pub icp_correction_sigmas: f64,
+    /// Floor of that GNSS-derived gate, metres. Default 0.05 (the heading's lever arm and
+    /// the mount's play make a few centimetres plausible even with a perfect fix).
+    pub min_icp_correction_gate_m: f64,
+    /// Largest tilt (roll/pitch) the ICP may add, degrees. Default 3: both clouds are
+    /// levelled on their own ground plane (section 3.1.1) to a fraction of a degree, so a
+    /// larger tilt is the ICP fitting a patch that is not flat soil (seen: 22° on a scan whose
+    /// only visible soil was a sampled gap), and it would tip every canopy column.
+    pub max_icp_tilt_deg: f64,
+    /// Largest yaw the ICP may add to the GNSS heading, degrees. Default 5 (an RTK heading
+    /// from the driven track is good to about a degree).
+    pub max_icp_yaw_deg: f64,
     /// Largest GNSS horizontal one-sigma for falling back to the GNSS transform, metres.
     /// Default 0.05 (RTK fix; a metre-class fix would put the plot edge in the wrong place).
     pub max_gnss_sigma_m: f64,
@@ -110,6 +128,10 @@ impl Default for EstimateParams {
             max_icp_rmse_m: 0.02,
             min_icp_soil_points: 300,
             max_icp_correction_m: 0.5,
+            icp_correction_sigmas: 5.0,
+            min_icp_correction_gate_m: 0.05,
+            max_icp_tilt_deg: 3.0,
+            max_icp_yaw_deg: 5.0,
             max_gnss_sigma_m: 0.05,
             min_plot_coverage: 0.15,
             mount_yaw_rad: 0.0,
@@ -420,9 +442,22 @@ fn above(v: f64, max: f64) -> bool {
 }
 
 /// Why the ICP result is not trusted (`None`: it is).
+/// How far the ICP may move the GNSS guess, given the combined GNSS σ (`NaN`: unknown, then
+/// the fixed cap).
+fn correction_gate(gnss_sigma_m: f64, params: &EstimateParams) -> f64 {
+    if gnss_sigma_m.is_finite() {
+        (params.icp_correction_sigmas * gnss_sigma_m)
+            .max(params.min_icp_correction_gate_m)
+            .min(params.max_icp_correction_m)
+    } else {
+        params.max_icp_correction_m
+    }
+}
+
 fn icp_distrust(
     c: &ChangeColumns,
     init: &Isometry3<f64>,
+    gnss_sigma_m: f64,
     params: &EstimateParams,
 ) -> Option<String> {
     let Some(q) = c.icp else {
@@ -451,10 +486,29 @@ fn icp_distrust(
             1e3 * params.max_icp_rmse_m
         ));
     }
-    if above(correction, params.max_icp_correction_m) {
+    let delta = init.inverse() * c.reference_from_scan;
+    let z = delta.rotation * nalgebra::Vector3::z();
+    let tilt_deg = z.z.clamp(-1.0, 1.0).acos().to_degrees();
+    let yaw_deg = delta.rotation.euler_angles().2.to_degrees();
+    if above(tilt_deg, params.max_icp_tilt_deg) {
         why.push(format!(
-            "moved the GNSS guess {:.2} m (max {:.2})",
-            correction, params.max_icp_correction_m
+            "tilted the levelled scan {tilt_deg:.1}° (max {:.1})",
+            params.max_icp_tilt_deg
+        ));
+    }
+    if above(yaw_deg.abs(), params.max_icp_yaw_deg) {
+        why.push(format!(
+            "turned the GNSS heading {yaw_deg:+.1}° (max {:.1})",
+            params.max_icp_yaw_deg
+        ));
+    }
+    let gate = correction_gate(gnss_sigma_m, params);
+    if above(correction, gate) {
+        why.push(format!(
+            "moved the GNSS guess {:.2} m (max {:.2} for GNSS σ {:.0} mm)",
+            correction,
+            gate,
+            1e3 * gnss_sigma_m
         ));
     }
     (!why.is_empty()).then(|| format!("ICP on soil {}", why.join(", ")))
@@ -611,6 +665,8 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
 ) -> Result<FrameEstimate, Rejection> {
     let (scan_pose, scan_gnss_good) = georeference(scan_frame, field, params)?;
     let (ref_pose, ref_gnss_good) = georeference(reference_frame, field, params)?;
+    let sigma = |f: &Frame| f.position.map_or(f64::NAN, |p| p.horizontal_sigma_m);
+    let gnss_sigma_m = sigma(scan_frame).hypot(sigma(reference_frame));
     let init = register::reference_from_scan(&scan_pose, &ref_pose);
     let pipeline_err = |e: crate::Error| Rejection::Pipeline {
         message: e.to_string(),
@@ -618,7 +674,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
 
     // Alignment: ICP on soil, or the GNSS transform when the ICP cannot be trusted.
     let trusted = match engine.change(scan, reference, &init, true) {
-        Ok(c) => match icp_distrust(&c, &init, params) {
+        Ok(c) => match icp_distrust(&c, &init, gnss_sigma_m, params) {
             None => Ok(c),
             Some(why) => Err((why, c.icp)),
         },

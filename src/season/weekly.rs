@@ -296,7 +296,8 @@ fn one_week(
     w.dm_g_m2 = value;
     w.sigma_random_g_m2 = sigma_r;
     w.spread_g_m2 = s_b;
-    w.low_g_m2 = value - lo_hw.max(0.0).hypot(rnd);
+    // Dry matter is never negative: a wide interval on a young canopy stops at zero.
+    w.low_g_m2 = (value - lo_hw.max(0.0).hypot(rnd)).max(0.0);
     w.high_g_m2 = value + hi_hw.max(0.0).hypot(rnd);
     w.net_area_m2 = used[n - 1].net_area_m2;
     w
