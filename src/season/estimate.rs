@@ -84,10 +84,12 @@ pub struct EstimateParams {
     /// Floor of that GNSS-derived gate, metres. Default 0.05 (the heading's lever arm and
     /// the mount's play make a few centimetres plausible even with a perfect fix).
     pub min_icp_correction_gate_m: f64,
-    /// Largest tilt (roll/pitch) the ICP may add, degrees. Default 3: both clouds are
-    /// levelled on their own ground plane (section 3.1.1) to a fraction of a degree, so a
-    /// larger tilt is the ICP fitting a patch that is not flat soil (seen: 22° on a scan whose
-    /// only visible soil was a sampled gap), and it would tip every canopy column.
+    /// Largest tilt (roll/pitch) the ICP may add, degrees. Default 10: both clouds are
+    /// levelled on their own ground plane (section 3.1.1); over ridged soil seen from two
+    /// places the two planes differ by a few degrees (3.5° seen on synthetic ridges), which the
+    /// ICP rightly removes, but a larger tilt is the ICP fitting a patch that is not flat
+    /// soil (seen: 22° on a simulated scan whose best soil was a sampled gap), and it would
+    /// tip every canopy column.
     pub max_icp_tilt_deg: f64,
     /// Largest yaw the ICP may add to the GNSS heading, degrees. Default 5 (an RTK heading
     /// from the driven track is good to about a degree).
@@ -130,7 +132,7 @@ impl Default for EstimateParams {
             max_icp_correction_m: 0.5,
             icp_correction_sigmas: 5.0,
             min_icp_correction_gate_m: 0.05,
-            max_icp_tilt_deg: 3.0,
+            max_icp_tilt_deg: 10.0,
             max_icp_yaw_deg: 5.0,
             max_gnss_sigma_m: 0.05,
             min_plot_coverage: 0.15,
@@ -921,6 +923,8 @@ mod tests {
         icp_errors: bool,
         /// Added to every Δz: a scan ground plane fitted too low (positive) or high.
         soil_bias_m: f64,
+        /// A tilt (about x, radians) the ICP adds to the true transform.
+        icp_tilt_rad: f64,
         calls: Mutex<usize>,
     }
 
@@ -948,6 +952,7 @@ mod tests {
             let (ts, tr) = (self.truth[scan], self.truth[reference]);
             let used = if refine && self.icp.is_some() {
                 register::reference_from_scan(&ts, &tr)
+                    * nalgebra::UnitQuaternion::from_euler_angles(self.icp_tilt_rad, 0.0, 0.0)
             } else {
                 *init
             };
@@ -1071,6 +1076,7 @@ mod tests {
             icp,
             icp_errors: false,
             soil_bias_m: 0.0,
+            icp_tilt_rad: 0.0,
             calls: Mutex::new(0),
         };
         let plot = PlotWork {
@@ -1133,7 +1139,21 @@ mod tests {
     fn icp_aligned_volume_matches_the_scene() {
         // The GNSS is 0.15 m off; the ICP recovers the truth, so the volume is exact up to
         // the 1 cm grid's edge cells (±1 cell on a 0.5 × 0.4 m box: ~4.5 %, here well under).
-        let (scene, plot, scan, reference) = setup(good_icp(), 0.15);
+        let (scene, plot, mut scan, reference) = setup(good_icp(), 0.15);
+        // A fix claiming σ = 20 mm cannot be 0.15 m off: the ICP is distrusted.
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.method, "gnss");
+        assert!(
+            e.alignment
+                .note
+                .contains("moved the GNSS guess 0.15 m (max 0.14 for GNSS σ 28 mm)"),
+            "{}",
+            e.alignment.note
+        );
+        // One claiming 50 mm can.
+        if let Some(p) = scan.position.as_mut() {
+            p.horizontal_sigma_m = 0.05;
+        }
         let e = accepted(run(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "icp");
         assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
@@ -1233,6 +1253,30 @@ mod tests {
             e.alignment.note.contains("moved the GNSS guess 0.60 m"),
             "{}",
             e.alignment.note
+        );
+    }
+
+    #[test]
+    fn an_icp_that_tilts_or_turns_the_levelled_scan_is_distrusted() {
+        let (mut scene, plot, scan, reference) = setup(good_icp(), 0.0);
+        scene.icp_tilt_rad = 0.4;
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.method, "gnss");
+        assert!(
+            e.alignment
+                .note
+                .contains("tilted the levelled scan 22.9° (max 10.0)"),
+            "{}",
+            e.alignment.note
+        );
+        assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
+        // A few degrees (ridges seen from two places) are the ICP's to correct.
+        scene.icp_tilt_rad = 0.05;
+        assert_eq!(
+            accepted(run(&scene, &plot, &scan, &reference))
+                .alignment
+                .method,
+            "icp"
         );
     }
 
