@@ -471,6 +471,7 @@ fn calibration_view(archive: &Archive, v: &CalibrationVersion) -> Result<Calibra
         candidates,
         segmented,
         unsegmented,
+        stand: v.stand.clone(),
     })
 }
 

@@ -459,6 +459,77 @@ fn plot_page(m: &ReportModel, p: &PlotView, stem: &str) -> String {
     page(&m.meta, &format!("Plot {}", p.id), "../", &b)
 }
 
+/// The stand model: what converts a plot's volume, and the canopy share of every sample.
+fn stand_section(stand: Option<&crate::calibration::stand::StandCalibration>) -> String {
+    let mut b = String::from("<h2>Plots: the stand model</h2>\n");
+    let Some(s) = stand else {
+        b.push_str(
+            "<p class=\"note\">This version predates stand models: plots are converted with \
+             the removal line, its intercept counted once per plant.</p>\n",
+        );
+        return b;
+    };
+    match &s.fit {
+        Some(f) => {
+            let _ = writeln!(
+                b,
+                "<p>Plots are converted with <strong>{:.3} ± {:.3} g per litre</strong> of \
+                 standing canopy, the ratio of the samples' dry matter to the canopy over the \
+                 cells their plants owned (before scan against the bare-soil reference; \
+                 ΔExGR_th = {:.2}, C_th = {}), fitted on {} samples. Training RMSE {} g; test \
+                 RMSE {} g on {} samples.</p>",
+                f.ratio_g_per_l,
+                f.se_ratio_g_per_l,
+                s.segment.dexgr_th,
+                s.segment.c_th,
+                f.n,
+                fmt_opt(s.train.rmse_g, 1),
+                fmt_opt(s.test.rmse_g, 1),
+                s.test.n
+            );
+        }
+        None => {
+            let _ = writeln!(
+                b,
+                "<p class=\"note\">No stand model: {}. Plots are converted with the removal \
+                 line, its intercept counted once per plant, which over-predicts closed \
+                 canopies.</p>",
+                esc(s.reason.as_deref().unwrap_or("unknown"))
+            );
+        }
+    }
+    let rows: Vec<Vec<String>> = s
+        .samples
+        .iter()
+        .map(|x| {
+            vec![
+                esc(&x.sample_id),
+                esc(x.role.as_str()),
+                num(fmt_opt(x.share_l, 1)),
+                num(format!("{:.1}", x.dry_g)),
+                num(fmt_opt(x.predicted_g, 1)),
+                if x.note.is_empty() {
+                    "–".into()
+                } else {
+                    esc(&x.note)
+                },
+            ]
+        })
+        .collect();
+    b.push_str(&table(
+        &[
+            "sample",
+            "set",
+            "canopy share L",
+            "observed g",
+            "predicted g",
+            "why no share",
+        ],
+        &rows,
+    ));
+    b
+}
+
 fn calibration_page(m: &ReportModel) -> String {
     let mut b = String::new();
     match &m.calibration {
@@ -546,6 +617,7 @@ fn calibration_page(m: &ReportModel) -> String {
                      fitted for this version.</p>\n",
                 ),
             }
+            b.push_str(&stand_section(c.stand.as_ref()));
             b.push_str("<h2>Samples</h2>\n");
             let rows: Vec<Vec<String>> = c
                 .segmented
@@ -794,6 +866,38 @@ pub(crate) mod tests {
     use super::model::*;
     use super::*;
 
+    #[test]
+    fn the_stand_section_names_the_ratio_and_every_share() {
+        use crate::calibration::Role;
+        use crate::calibration::stand::{StandCalibration, StandSample};
+        let sample = |id: &str, role, share: Option<f64>, note: &str| StandSample {
+            sample_id: id.into(),
+            role,
+            dry_g: 150.0,
+            share_l: share,
+            note: note.into(),
+            predicted_g: None,
+        };
+        let s = StandCalibration::new(
+            crate::pipeline::SegmentParams::default(),
+            vec![
+                sample("S1", Role::Train, Some(100.0), ""),
+                sample("S2", Role::Train, Some(110.0), ""),
+                sample("S3", Role::Train, Some(90.0), ""),
+                sample(
+                    "S<4>",
+                    Role::Test,
+                    None,
+                    "plot P9 has no bare-soil reference",
+                ),
+            ],
+        );
+        let html = stand_section(Some(&s));
+        assert!(html.contains("1.500 ± "), "{html}");
+        assert!(html.contains("S&lt;4&gt;") && html.contains("no bare-soil reference"));
+        assert!(stand_section(None).contains("predates stand models"));
+    }
+
     fn d0() -> NaiveDate {
         NaiveDate::from_ymd_opt(2026, 5, 20).expect("date")
     }
@@ -943,6 +1047,7 @@ pub(crate) mod tests {
             },
             plots: vec![plot("A1", 0.0, 0.0), plot("B2", 4.0, 0.0), c],
             calibration: Some(CalibrationView {
+                stand: None,
                 current: current.clone(),
                 candidates: cands,
                 segmented: FitView {

@@ -430,6 +430,8 @@ pub struct CalibrationView {
     pub segmented: FitView,
     /// The same fit on the unsegmented change clouds (figure 11), when it could be fitted.
     pub unsegmented: Option<FitView>,
+    /// The stand model plots are converted with (`None` for versions made before it).
+    pub stand: Option<crate::calibration::stand::StandCalibration>,
 }
 
 /// What every page states.
