@@ -34,7 +34,7 @@ pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
         return Ok(Outcome::Success);
     }
     println!(
-        "{:>3}  {:<24} {:>6} {:>6} {:<14} {:<5} {:>8} {:>8} {:>6} {:>9} {:>6} {:>9}",
+        "{:>3}  {:<24} {:>6} {:>6} {:<14} {:<5} {:>8} {:>8} {:>6} {:>9} {:>6} {:>9} {:>13}",
         "ver",
         "created",
         "ΔExGR",
@@ -46,12 +46,13 @@ pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
         "trR²",
         "trRMSE_g",
         "teR²",
-        "teRMSE_g"
+        "teRMSE_g",
+        "stand_g/L"
     );
     for v in &versions {
         let c = &v.calibration;
         println!(
-            "{:>3}{} {:<24} {:>6} {:>6.0} {:<14} {:<5} {:>8.2} {:>8.2} {:>6} {:>9} {:>6} {:>9}",
+            "{:>3}{} {:<24} {:>6} {:>6.0} {:<14} {:<5} {:>8.2} {:>8.2} {:>6} {:>9} {:>6} {:>9} {:>13}",
             v.version,
             if v.current { "*" } else { " " },
             v.created_at,
@@ -64,9 +65,16 @@ pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
             opt(c.train.r2, 3),
             opt(c.train.rmse_g, 2),
             opt(c.test.r2, 3),
-            opt(c.test.rmse_g, 2)
+            opt(c.test.rmse_g, 2),
+            v.stand
+                .as_ref()
+                .and_then(|s| s.fit.as_ref())
+                .map_or("-".into(), |f| format!(
+                    "{:.3}±{:.3}",
+                    f.ratio_g_per_l, f.se_ratio_g_per_l
+                ))
         );
     }
-    ctx.info("* current");
+    ctx.info("* current; slope and icpt_g: the removal line; stand_g/L: the plots' ratio");
     Ok(Outcome::Success)
 }
