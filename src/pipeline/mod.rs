@@ -176,6 +176,12 @@ pub struct ChangeDetail {
     pub stages_ms: Vec<(String, f64)>,
 }
 
+/// Both clouds on the δ grid: column arrays (the fast path) or grid clouds (the general one).
+enum Resampled<'a> {
+    Columns(resample::ColumnGrid<'a>, resample::ColumnGrid<'a>),
+    Grids(GridCloud, GridCloud),
+}
+
 /// Sections 3.2.1–3.2.3: align `before` onto `after` from `init_after_from_before`, resample
 /// both to the δ grid, subtract. The change cloud is in `after`'s ground frame.
 pub fn change_between(
@@ -199,25 +205,56 @@ pub fn change_between(
     let d = p.resample.delta_m;
     let m = icp.isometry().to_homogeneous();
     let (kb, ka) = rayon::join(
-        || resample::grid_keys(&before.cloud, Some(&m), d),
-        || resample::grid_keys(&after.cloud, None, d),
+        || resample::key_cloud(&before.cloud, Some(&m), d),
+        || resample::key_cloud(&after.cloud, None, d),
     );
-    let (lim_before, lim_after) = (resample::key_bounds(&kb), resample::key_bounds(&ka));
-    let (gb, ga) = rayon::join(
-        || resample::resample_keys(&before.cloud, &kb, lim_after, &p.resample),
-        || resample::resample_keys(&after.cloud, &ka, lim_before, &p.resample),
-    );
+    // The column arrays of both clouds where they apply (every real frame), subtracted
+    // directly; otherwise the grid clouds of the general path. The same change cloud.
+    let columns = match (&kb, &ka) {
+        (Some(kb), Some(ka)) => match rayon::join(
+            || resample::column_grid(&before.cloud, kb, ka.xy_bounds(), &p.resample),
+            || resample::column_grid(&after.cloud, ka, kb.xy_bounds(), &p.resample),
+        ) {
+            (Some(gb), Some(ga)) => Some((gb, ga)),
+            _ => None,
+        },
+        _ => None,
+    };
     drop((kb, ka));
+    let grids = match columns {
+        Some((gb, ga)) => Resampled::Columns(gb, ga),
+        None => {
+            let (kb, ka) = rayon::join(
+                || resample::grid_keys(&before.cloud, Some(&m), d),
+                || resample::grid_keys(&after.cloud, None, d),
+            );
+            let (lim_before, lim_after) = (resample::key_bounds(&kb), resample::key_bounds(&ka));
+            let (gb, ga) = rayon::join(
+                || resample::resample_keys(&before.cloud, &kb, lim_after, &p.resample),
+                || resample::resample_keys(&after.cloud, &ka, lim_before, &p.resample),
+            );
+            Resampled::Grids(gb, ga)
+        }
+    };
     let t_resample = ms_since(t);
 
     let t = Instant::now();
-    let change = subtract::subtract(&gb, &ga, &p.subtract);
+    let (change, resampled) = match &grids {
+        Resampled::Columns(gb, ga) => (
+            subtract::subtract_columns(gb, ga, &p.subtract),
+            (gb.len(), ga.len()),
+        ),
+        Resampled::Grids(gb, ga) => (
+            subtract::subtract(gb, ga, &p.subtract),
+            (gb.len(), ga.len()),
+        ),
+    };
     let t_subtract = ms_since(t);
     Ok((
         change,
         icp,
         ChangeDetail {
-            resampled: (gb.len(), ga.len()),
+            resampled,
             stages_ms: vec![
                 ("align".into(), t_align),
                 ("resample".into(), t_resample),

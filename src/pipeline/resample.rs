@@ -42,6 +42,8 @@
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -221,8 +223,7 @@ impl ColumnIndex {
 /// Eq. (7)–(9): snap `cloud` (fixed-frame coordinates) to the δ grid, keeping points inside
 /// `limits` (xy key bounds, inclusive) and applying the column rule.
 pub fn resample(cloud: &Cloud, limits: Option<[i64; 4]>, p: &ResampleParams) -> GridCloud {
-    let keys = grid_keys(cloud, None, p.delta_m);
-    resample_keys(cloud, &keys, limits, p)
+    resample_moved(cloud, None, limits, p)
 }
 
 /// Eq. (7)–(9): the cell keys of `cloud`'s points, moved by `m` first if given (so the
@@ -254,6 +255,428 @@ pub fn key_bounds(keys: &[[i64; 3]]) -> Option<[i64; 4]> {
         ];
     }
     Some(b)
+}
+
+/// Points per parallel task in the per-point passes: large enough that task overhead
+/// vanishes, small enough to balance two cores.
+const POINT_BLOCK: usize = 16 * 1024;
+
+/// A cloud's [`grid_keys`], stored compactly: 32-bit offsets from the first point's key
+/// (12 bytes a point instead of 24), with their bounds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeyedCloud {
+    /// The key the offsets are relative to.
+    pub origin: [i64; 3],
+    /// Per point: its key minus `origin`.
+    pub offsets: Vec<[i32; 3]>,
+    /// Bounds of the keys `[min_x, min_y, min_z, max_x, max_y, max_z]` (absolute), if any point.
+    pub bounds: Option<[i64; 6]>,
+}
+
+impl KeyedCloud {
+    /// The xy key bounds `[min_x, min_y, max_x, max_y]`: [`key_bounds`] of the full keys.
+    pub fn xy_bounds(&self) -> Option<[i64; 4]> {
+        self.bounds.map(|b| [b[0], b[1], b[3], b[4]])
+    }
+}
+
+/// Eq. (7)–(9) for every point of `cloud` moved by `m`, in one parallel pass: the same keys
+/// as [`grid_keys`]. `None` when the cloud spans more than 2³¹ cells along an axis (then
+/// the 64-bit keys of [`grid_keys`] are the way).
+pub fn key_cloud(cloud: &Cloud, m: Option<&nalgebra::Matrix4<f64>>, d: f64) -> Option<KeyedCloud> {
+    let o = -0.5 * d;
+    let key = |q: [f64; 3]| {
+        let q = m.map_or(q, |m| super::cloud::apply(m, q));
+        [cell(q[0], o, d), cell(q[1], o, d), cell(q[2], o, d)] // Eq. (7), (8), (9)
+    };
+    let origin = cloud.xyz.first().map_or([0; 3], |&q| key(q));
+    // An indexed collect (written in place); an offset that does not fit flags the cloud.
+    let overflow = AtomicBool::new(false);
+    let offsets: Vec<[i32; 3]> = cloud
+        .xyz
+        .par_iter()
+        .with_min_len(POINT_BLOCK)
+        .map(|&q| {
+            let k = key(q);
+            std::array::from_fn(|a| {
+                k[a].checked_sub(origin[a])
+                    .and_then(|r| i32::try_from(r).ok())
+                    .unwrap_or_else(|| {
+                        overflow.store(true, Ordering::Relaxed);
+                        0
+                    })
+            })
+        })
+        .collect();
+    if overflow.into_inner() {
+        return None;
+    }
+    let bounds = offsets
+        .par_iter()
+        .with_min_len(4 * POINT_BLOCK)
+        .map(|k| [k[0], k[1], k[2], k[0], k[1], k[2]])
+        .reduce_with(|a, b| {
+            [
+                a[0].min(b[0]),
+                a[1].min(b[1]),
+                a[2].min(b[2]),
+                a[3].max(b[3]),
+                a[4].max(b[4]),
+                a[5].max(b[5]),
+            ]
+        })
+        .map(|b| std::array::from_fn(|i| origin[i % 3] + i64::from(b[i])));
+    Some(KeyedCloud {
+        origin,
+        offsets,
+        bounds,
+    })
+}
+
+/// A cloud resampled under [`ColumnRule::Highest`] as a dense array of columns — what
+/// [`resample_keys`] gives, before it is listed as a [`GridCloud`]: [`subtract`] reads it
+/// directly (its column index is this array), so neither the grid cloud nor a second index
+/// is built.
+///
+/// [`subtract`]: super::subtract::subtract_columns
+pub struct ColumnGrid<'a> {
+    /// Grid step δ, metres.
+    pub delta_m: f64,
+    cloud: &'a Cloud,
+    g: DenseGrid,
+    z0: i64,
+    /// Per column: `(z key − z0) << 32 | !payload`, 0 = empty (see [`pack`]).
+    cells: Vec<u64>,
+    fill: Filled,
+    occupied: usize,
+}
+
+impl ColumnGrid<'_> {
+    /// Occupied columns (one point each), interpolated ones included.
+    pub fn len(&self) -> usize {
+        self.occupied + self.fill.rgb.len()
+    }
+    /// Whether no column is occupied.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Interpolated columns.
+    pub fn filled(&self) -> usize {
+        self.fill.rgb.len()
+    }
+    /// The top of column (x, y): its z key, colour and ExGR.
+    #[inline]
+    pub fn get(&self, x: i64, y: i64) -> Option<(i64, [u8; 3], f32)> {
+        let (i, j) = (x.wrapping_sub(self.g.x0), y.wrapping_sub(self.g.y0));
+        if i < 0 || j < 0 || i as u64 >= self.g.nx as u64 || j as u64 >= self.g.ny as u64 {
+            return None;
+        }
+        let v = self.cells[j as usize * self.g.nx + i as usize];
+        (v != 0).then(|| {
+            let (dz, payload) = unpack(v);
+            let (c, e) = self.fill.colour(self.cloud, payload);
+            (self.z0 + dz, c, e)
+        })
+    }
+    /// The z key of column (x, y), if occupied.
+    #[inline]
+    pub fn z(&self, x: i64, y: i64) -> Option<i64> {
+        let (i, j) = (x.wrapping_sub(self.g.x0), y.wrapping_sub(self.g.y0));
+        if i < 0 || j < 0 || i as u64 >= self.g.nx as u64 || j as u64 >= self.g.ny as u64 {
+            return None;
+        }
+        let v = self.cells[j as usize * self.g.nx + i as usize];
+        (v != 0).then(|| self.z0 + unpack(v).0)
+    }
+    /// The occupied columns of whole grid rows in bands of about `POINT_BLOCK` cells, each
+    /// band in row-major order: `(first row, number of rows)`.
+    pub(crate) fn row_bands(&self) -> Vec<(usize, usize)> {
+        let per = (POINT_BLOCK / self.g.nx.max(1)).max(1);
+        (0..self.g.ny)
+            .step_by(per)
+            .map(|r| (r, per.min(self.g.ny - r)))
+            .collect()
+    }
+    /// Visit the occupied columns of rows `rows.0 .. rows.0 + rows.1` in row-major order:
+    /// `(x, y, z)` keys and the payload [`ColumnGrid::colour`] reads.
+    #[inline]
+    pub(crate) fn for_each_in(&self, rows: (usize, usize), mut f: impl FnMut([i64; 3], u32)) {
+        let nx = self.g.nx;
+        for row in rows.0..rows.0 + rows.1 {
+            let y = self.g.y0 + row as i64;
+            for (col, &v) in self.cells[row * nx..(row + 1) * nx].iter().enumerate() {
+                if v == 0 {
+                    continue;
+                }
+                let (dz, payload) = unpack(v);
+                f([self.g.x0 + col as i64, y, self.z0 + dz], payload);
+            }
+        }
+    }
+    /// Colour and ExGR of a payload from [`ColumnGrid::for_each_in`].
+    #[inline]
+    pub(crate) fn colour(&self, payload: u32) -> ([u8; 3], f32) {
+        self.fill.colour(self.cloud, payload)
+    }
+    /// The columns as a grid cloud, in row-major order (the same as [`resample_keys`]).
+    pub fn to_grid_cloud(&self) -> GridCloud {
+        let bands = self.row_bands();
+        let counts: Vec<usize> = bands
+            .par_iter()
+            .map(|&(r, n)| {
+                let nx = self.g.nx;
+                self.cells[r * nx..(r + n) * nx]
+                    .iter()
+                    .filter(|&&v| v != 0)
+                    .count()
+            })
+            .collect();
+        let total: usize = counts.iter().sum();
+        let mut out = GridCloud {
+            delta_m: self.delta_m,
+            keys: vec![[0; 3]; total],
+            rgb: vec![[0; 3]; total],
+            exgr: vec![0.0; total],
+            filled: self.filled(),
+        };
+        let mut parts = Vec::with_capacity(counts.len());
+        {
+            let (mut k, mut c, mut e) = (&mut out.keys[..], &mut out.rgb[..], &mut out.exgr[..]);
+            for &len in &counts {
+                let (k1, k2) = k.split_at_mut(len);
+                let (c1, c2) = c.split_at_mut(len);
+                let (e1, e2) = e.split_at_mut(len);
+                parts.push((k1, c1, e1));
+                (k, c, e) = (k2, c2, e2);
+            }
+        }
+        bands
+            .par_iter()
+            .zip(parts)
+            .for_each(|(&rows, (keys, rgb, exgr))| {
+                let mut o = 0;
+                self.for_each_in(rows, |k, payload| {
+                    let (c, e) = self.colour(payload);
+                    (keys[o], rgb[o], exgr[o]) = (k, c, e);
+                    o += 1;
+                });
+            });
+        out
+    }
+}
+
+/// [`resample_keys`] under [`ColumnRule::Highest`] from [`key_cloud`]'s keys, as columns.
+///
+/// The points are scattered in parallel, each into its column with an atomic maximum on
+/// `(z key, !point index)` packed in a `u64` ([`pack`]): the highest point wins and, on a
+/// tie, the first in pixel order — the sequential rule's result, since a maximum does not
+/// depend on the order the threads apply it. Gap filling as in [`resample_keys`].
+///
+/// `None` when [`resample_keys`] would not use its dense index (or z does not pack into 32
+/// bits): call it instead. The array spans the cloud's bounds within `limits`, a superset
+/// of the kept points' bounds that [`resample_keys`] sizes its index on; neither the
+/// row-major order nor the gap filling depends on the extent, and a superset passing the
+/// dense test means the exact bounds do.
+pub fn column_grid<'a>(
+    cloud: &'a Cloud,
+    keyed: &KeyedCloud,
+    limits: Option<[i64; 4]>,
+    p: &ResampleParams,
+) -> Option<ColumnGrid<'a>> {
+    let n = cloud.len();
+    if p.columns != ColumnRule::Highest || n >= 1 << 28 || keyed.offsets.len() != n {
+        return None;
+    }
+    let empty = || ColumnGrid {
+        delta_m: p.delta_m,
+        cloud,
+        g: DenseGrid {
+            x0: 0,
+            y0: 0,
+            nx: 0,
+            ny: 0,
+        },
+        z0: 0,
+        cells: Vec::new(),
+        fill: Filled {
+            n,
+            rgb: Vec::new(),
+            exgr: Vec::new(),
+        },
+        occupied: 0,
+    };
+    let Some(kb) = keyed.bounds else {
+        return Some(empty());
+    };
+    let mut b = [kb[0], kb[1], kb[3], kb[4]];
+    if let Some(l) = limits {
+        b = [
+            b[0].max(l[0]),
+            b[1].max(l[1]),
+            b[2].min(l[2]),
+            b[3].min(l[3]),
+        ];
+    }
+    if b[0] > b[2] || b[1] > b[3] {
+        return Some(empty()); // no point inside the limits
+    }
+    let nx = (b[2] as i128 - b[0] as i128 + 1) as u128;
+    let ny = (b[3] as i128 - b[1] as i128 + 1) as u128;
+    let z_span = (kb[5] as i128 - kb[2] as i128) as u128;
+    // [`ColumnIndex::new`]'s dense test.
+    if nx.saturating_mul(ny) > (8 * n as u128).max(1 << 20) || z_span >= u128::from(u32::MAX) {
+        return None;
+    }
+    let g = DenseGrid {
+        x0: b[0],
+        y0: b[1],
+        nx: nx as usize,
+        ny: ny as usize,
+    };
+    let z0 = kb[2];
+    let o = keyed.origin;
+    // The grid and the limits relative to the keys' origin, and z relative to z0.
+    let (rx0, ry0, rx1, ry1) = (b[0] - o[0], b[1] - o[1], b[2] - o[0], b[3] - o[1]);
+    let rz0 = z0 - o[2];
+    let atomic: Vec<AtomicU64> = (0..g.nx * g.ny)
+        .into_par_iter()
+        .with_min_len(4 * POINT_BLOCK)
+        .map(|_| AtomicU64::new(0))
+        .collect();
+    keyed
+        .offsets
+        .par_iter()
+        .enumerate()
+        .with_min_len(POINT_BLOCK)
+        .for_each(|(i, k)| {
+            let (x, y) = (i64::from(k[0]), i64::from(k[1]));
+            if x >= rx0 && y >= ry0 && x <= rx1 && y <= ry1 {
+                let s = (y - ry0) as usize * g.nx + (x - rx0) as usize;
+                atomic[s].fetch_max(pack(i64::from(k[2]) - rz0, i as u32), Ordering::Relaxed);
+            }
+        });
+    // Reuses the allocation (same size and alignment).
+    let mut cells: Vec<u64> = atomic.into_iter().map(AtomicU64::into_inner).collect();
+    let occupied = cells
+        .par_iter()
+        .with_min_len(4 * POINT_BLOCK)
+        .filter(|&&v| v != 0)
+        .count();
+    let mut fill = Filled {
+        n,
+        rgb: Vec::new(),
+        exgr: Vec::new(),
+    };
+    if p.fill_gap_cells > 0 {
+        fill_gaps_packed(
+            cloud,
+            &g,
+            z0,
+            &mut cells,
+            &mut fill,
+            p.fill_gap_cells as usize,
+        );
+    }
+    Some(ColumnGrid {
+        delta_m: p.delta_m,
+        cloud,
+        g,
+        z0,
+        cells,
+        fill,
+        occupied,
+    })
+}
+
+/// [`resample`] of `cloud` moved by `m` first (the aligned cloud is never materialised):
+/// [`key_cloud`] + [`column_grid`] where they apply, else [`grid_keys`] +
+/// [`resample_keys`] — the same grid cloud either way, bit for bit.
+pub fn resample_moved(
+    cloud: &Cloud,
+    m: Option<&nalgebra::Matrix4<f64>>,
+    limits: Option<[i64; 4]>,
+    p: &ResampleParams,
+) -> GridCloud {
+    if let Some(k) = key_cloud(cloud, m, p.delta_m)
+        && let Some(c) = column_grid(cloud, &k, limits, p)
+    {
+        return c.to_grid_cloud();
+    }
+    let keys = grid_keys(cloud, m, p.delta_m);
+    resample_keys(cloud, &keys, limits, p)
+}
+
+/// A column's top point: `(z key − z₀) << 32 | !payload`, so the `u64` maximum is the
+/// highest point and, among equal heights, the smallest payload (the first in pixel order).
+/// No point has payload `u32::MAX`, so 0 means empty.
+#[inline]
+fn pack(dz: i64, payload: u32) -> u64 {
+    ((dz as u64) << 32) | u64::from(!payload)
+}
+
+#[inline]
+fn unpack(v: u64) -> (i64, u32) {
+    ((v >> 32) as i64, !(v as u32))
+}
+
+/// [`fill_gaps`] on packed columns.
+fn fill_gaps_packed(
+    cloud: &Cloud,
+    grid: &DenseGrid,
+    z0: i64,
+    cells: &mut [u64],
+    fill: &mut Filled,
+    g: usize,
+) {
+    let nx = grid.nx;
+    let push = |fill: &mut Filled, a: u64, b: u64, t: f64| {
+        let ((za, pa), (zb, pb)) = (unpack(a), unpack(b));
+        let (ca, ea) = fill.colour(cloud, pa);
+        let (cb, eb) = fill.colour(cloud, pb);
+        // In absolute keys, as [`fill_gaps`] rounds: the same float for the same column.
+        let z = ((za + z0) as f64 + t * (zb - za) as f64).round() as i64 - z0;
+        let id = (fill.n + fill.rgb.len()) as u32;
+        fill.rgb.push(if t < 0.5 { ca } else { cb });
+        fill.exgr.push(ea + t as f32 * (eb - ea));
+        pack(z, id)
+    };
+    // Along rows (x).
+    for row in cells.chunks_exact_mut(nx) {
+        let mut last: Option<usize> = None;
+        for col in 0..nx {
+            if row[col] == 0 {
+                continue;
+            }
+            if let Some(lc) = last
+                && col - lc > 1
+                && col - lc - 1 <= g
+            {
+                for q in lc + 1..col {
+                    let t = (q - lc) as f64 / (col - lc) as f64;
+                    row[q] = push(fill, row[lc], row[col], t);
+                }
+            }
+            last = Some(col);
+        }
+    }
+    // Along columns (y), on the row-filled grid.
+    let mut last_row = vec![usize::MAX; nx];
+    for row in 0..grid.ny {
+        for col in 0..nx {
+            let s = row * nx + col;
+            if cells[s] == 0 {
+                continue;
+            }
+            let lr = last_row[col];
+            if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
+                for q in lr + 1..row {
+                    let t = (q - lr) as f64 / (row - lr) as f64;
+                    cells[q * nx + col] = push(fill, cells[lr * nx + col], cells[s], t);
+                }
+            }
+            last_row[col] = row;
+        }
+    }
 }
 
 /// [`resample`] from precomputed [`grid_keys`].
@@ -509,7 +932,7 @@ fn fill_gaps(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     fn cloud(pts: &[[f64; 3]]) -> Cloud {
@@ -631,5 +1054,63 @@ mod tests {
             &ResampleParams::default(),
         );
         assert_eq!(wide.len(), 2);
+    }
+
+    /// A bumpy, holey random patch: columns with several points, ties, gaps of every width.
+    pub(crate) fn random_patch(seed: u64, n: usize) -> Cloud {
+        let mut r = crate::pipeline::rng::SplitMix64::new(seed);
+        let xyz: Vec<[f64; 3]> = (0..n)
+            .map(|_| {
+                let (x, y) = (0.3 * r.unit() - 0.1, 0.2 * r.unit() - 0.05);
+                // Quantised heights: equal z keys within a column happen.
+                let z = (0.05 * (20.0 * x).sin() + 0.01 * r.unit() * 3.0).max(0.0);
+                [x, y, (z / 0.001).round() * 0.001]
+            })
+            .filter(|p| !(p[0] > 0.05 && p[0] < 0.07)) // a gap wider than any fill
+            .collect();
+        let rgb: Vec<[u8; 3]> = (0..xyz.len())
+            .map(|i| [i as u8, (i >> 8) as u8, 7])
+            .collect();
+        let exgr = rgb.iter().map(|&c| crate::pipeline::colour::exgr(c)).collect();
+        Cloud { xyz, rgb, exgr }
+    }
+
+    #[test]
+    fn column_grid_equals_the_general_path_bit_for_bit() {
+        let c = random_patch(5, 6000);
+        let m = nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(0.004, -0.002, 0.001),
+            nalgebra::Vector3::new(0.0, 0.0, 0.02),
+        )
+        .to_homogeneous();
+        for fill_gap_cells in [0, 2, 6] {
+            let p = ResampleParams {
+                fill_gap_cells,
+                ..Default::default()
+            };
+            for (mm, limits) in [
+                (None, None),
+                (Some(&m), Some([-20, -10, 30, 12])),
+                (Some(&m), Some([100, 100, 200, 200])),
+            ] {
+                let keys = grid_keys(&c, mm, p.delta_m);
+                let want = resample_keys(&c, &keys, limits, &p);
+                let k = key_cloud(&c, mm, p.delta_m).unwrap();
+                assert_eq!(k.xy_bounds(), key_bounds(&keys));
+                let got = column_grid(&c, &k, limits, &p).unwrap();
+                assert_eq!(got.len(), want.len());
+                assert_eq!(got.filled(), want.filled);
+                assert_eq!(got.to_grid_cloud(), want, "fill {fill_gap_cells}, {limits:?}");
+            }
+        }
+        // Every rule and absurd extents are not for the column arrays.
+        let every = ResampleParams {
+            columns: ColumnRule::Every,
+            ..Default::default()
+        };
+        let k = key_cloud(&c, None, 0.003).unwrap();
+        assert!(column_grid(&c, &k, None, &every).is_none());
+        let far = cloud(&[[0.0, 0.0, 0.0], [1.0e7, 0.0, 0.0]]);
+        assert!(key_cloud(&far, None, 0.003).is_none(), "beyond 32-bit offsets");
     }
 }

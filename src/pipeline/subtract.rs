@@ -25,7 +25,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::resample::{ColumnIndex, GridCloud};
+use super::resample::{ColumnGrid, ColumnIndex, GridCloud};
 
 /// Subtraction parameters (section 3.2.3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -88,6 +88,124 @@ impl ChangeCloud {
     }
 }
 
+/// Column offsets strictly within the link radius, and the fallback rings: farther columns
+/// within `empty_column_fallback_m`, grouped by distance, nearest first.
+type Rings = Vec<(i64, Vec<(i64, i64)>)>;
+fn link_offsets(p: &SubtractParams, d: f64) -> (Vec<(i64, i64)>, Rings) {
+    let r_cells = (p.link_radius_m / d).ceil() as i64;
+    let r2 = p.link_radius_m * p.link_radius_m;
+    let mut offsets = Vec::new();
+    for dj in -r_cells..=r_cells {
+        for di in -r_cells..=r_cells {
+            if ((di * di + dj * dj) as f64) * d * d < r2 * (1.0 - 1e-9) {
+                offsets.push((di, dj));
+            }
+        }
+    }
+    let f_cells = (p.empty_column_fallback_m / d).ceil() as i64;
+    let f2 = p.empty_column_fallback_m * p.empty_column_fallback_m;
+    let mut rings: Rings = Vec::new();
+    for dj in -f_cells..=f_cells {
+        for di in -f_cells..=f_cells {
+            let q = di * di + dj * dj;
+            let dist2 = q as f64 * d * d;
+            if dist2 >= r2 * (1.0 - 1e-9) && dist2 <= f2 {
+                match rings.iter_mut().find(|r| r.0 == q) {
+                    Some(r) => r.1.push((di, dj)),
+                    None => rings.push((q, vec![(di, dj)])),
+                }
+            }
+        }
+    }
+    rings.sort_by_key(|r| r.0);
+    (offsets, rings)
+}
+
+/// [`subtract`] on the column arrays of both resampled clouds ([`ColumnGrid`], rule
+/// [`super::ColumnRule::Highest`]): the same change cloud, bit for bit, without listing
+/// either grid cloud or indexing "after" again — its array is the column index. "Before"
+/// is walked in bands of grid rows in parallel; each band is counted, then written into
+/// its place, so the order is the row-major order of [`subtract`]'s input.
+pub fn subtract_columns(
+    before: &ColumnGrid<'_>,
+    after: &ColumnGrid<'_>,
+    p: &SubtractParams,
+) -> ChangeCloud {
+    let d = before.delta_m;
+    let (offsets, rings) = link_offsets(p, d);
+    // The highest "after" column among `offs` around (x, y); the first on a tie.
+    let highest_of = |x: i64, y: i64, offs: &[(i64, i64)]| {
+        let mut best: Option<(i64, i64, i64)> = None;
+        for &(di, dj) in offs {
+            if let Some(z) = after.z(x + di, y + dj)
+                && best.is_none_or(|b| z > b.2)
+            {
+                best = Some((x + di, y + dj, z));
+            }
+        }
+        best
+    };
+    let link = |x: i64, y: i64| {
+        highest_of(x, y, &offsets).or_else(|| rings.iter().find_map(|r| highest_of(x, y, &r.1)))
+    };
+    let bands = before.row_bands();
+    let counts: Vec<usize> = bands
+        .par_iter()
+        .map(|&rows| {
+            let mut n = 0;
+            before.for_each_in(rows, |k, _| n += usize::from(link(k[0], k[1]).is_some()));
+            n
+        })
+        .collect();
+    let total: usize = counts.iter().sum();
+    let mut out = ChangeCloud {
+        delta_m: d,
+        xy: vec![[0.0; 2]; total],
+        dz: vec![0.0; total],
+        dexgr: vec![0.0; total],
+        cell: vec![[0; 3]; total],
+    };
+    let mut parts = Vec::with_capacity(counts.len());
+    {
+        let (mut xy, mut dz, mut de, mut ce) = (
+            &mut out.xy[..],
+            &mut out.dz[..],
+            &mut out.dexgr[..],
+            &mut out.cell[..],
+        );
+        for &len in &counts {
+            let (a1, a2) = xy.split_at_mut(len);
+            let (b1, b2) = dz.split_at_mut(len);
+            let (c1, c2) = de.split_at_mut(len);
+            let (d1, d2) = ce.split_at_mut(len);
+            parts.push((a1, b1, c1, d1));
+            (xy, dz, de, ce) = (a2, b2, c2, d2);
+        }
+    }
+    bands
+        .par_iter()
+        .zip(parts)
+        .for_each(|(&rows, (xy, dz, dexgr, cell))| {
+            let mut o = 0;
+            before.for_each_in(rows, |kb, payload| {
+                let Some((xa, ya, _)) = link(kb[0], kb[1]) else {
+                    return;
+                };
+                let Some((za, _, ea)) = after.get(xa, ya) else {
+                    return; // linked columns are occupied
+                };
+                let eb = before.colour(payload).1;
+                let dk = kb[2] - za;
+                xy[o] = [kb[0] as f64 * d, kb[1] as f64 * d];
+                dz[o] = dk as f64 * d;
+                dexgr[o] = f64::from(eb) - f64::from(ea);
+                cell[o] = [kb[0], kb[1], dk];
+                o += 1;
+            });
+        });
+    out
+}
+
 /// Section 3.2.3: link, difference, and build the change cloud.
 pub fn subtract(before: &GridCloud, after: &GridCloud, p: &SubtractParams) -> ChangeCloud {
     let d = before.delta_m;
@@ -106,34 +224,7 @@ pub fn subtract(before: &GridCloud, after: &GridCloud, p: &SubtractParams) -> Ch
             _ => top.set(k[0], k[1], i as u32),
         }
     }
-    // Column offsets strictly within the link radius.
-    let r_cells = (p.link_radius_m / d).ceil() as i64;
-    let r2 = p.link_radius_m * p.link_radius_m;
-    let mut offsets = Vec::new();
-    for dj in -r_cells..=r_cells {
-        for di in -r_cells..=r_cells {
-            if ((di * di + dj * dj) as f64) * d * d < r2 * (1.0 - 1e-9) {
-                offsets.push((di, dj));
-            }
-        }
-    }
-    // Fallback rings: farther columns, grouped by distance, nearest first.
-    let f_cells = (p.empty_column_fallback_m / d).ceil() as i64;
-    let f2 = p.empty_column_fallback_m * p.empty_column_fallback_m;
-    let mut rings: Vec<(i64, Vec<(i64, i64)>)> = Vec::new();
-    for dj in -f_cells..=f_cells {
-        for di in -f_cells..=f_cells {
-            let q = di * di + dj * dj;
-            let dist2 = q as f64 * d * d;
-            if dist2 >= r2 * (1.0 - 1e-9) && dist2 <= f2 {
-                match rings.iter_mut().find(|r| r.0 == q) {
-                    Some(r) => r.1.push((di, dj)),
-                    None => rings.push((q, vec![(di, dj)])),
-                }
-            }
-        }
-    }
-    rings.sort_by_key(|r| r.0);
+    let (offsets, rings) = link_offsets(p, d);
     let highest_of = |k: &[i64; 3], offs: &[(i64, i64)]| {
         let mut best: Option<u32> = None;
         for &(di, dj) in offs {
@@ -230,5 +321,38 @@ mod tests {
         let diag = grid(&[[1, 1, 10]], 0.0);
         let c = subtract(&diag, &grid(&[[2, 2, 4]], 0.0), &SubtractParams::default());
         assert_eq!(c.cell, vec![[1, 1, 6]], "diagonal within 4.3 mm");
+    }
+
+    #[test]
+    fn subtract_columns_equals_subtract_bit_for_bit() {
+        use crate::pipeline::resample::{column_grid, key_cloud};
+        let d = 0.003;
+        let before = crate::pipeline::resample::tests::random_patch(11, 5000);
+        let after = crate::pipeline::resample::tests::random_patch(12, 3000);
+        let rp = crate::pipeline::ResampleParams {
+            fill_gap_cells: 1,
+            ..Default::default()
+        };
+        let (kb, ka) = (
+            key_cloud(&before, None, d).unwrap(),
+            key_cloud(&after, None, d).unwrap(),
+        );
+        let cb = column_grid(&before, &kb, ka.xy_bounds(), &rp).unwrap();
+        let ca = column_grid(&after, &ka, kb.xy_bounds(), &rp).unwrap();
+        for p in [
+            SubtractParams::default(),
+            SubtractParams {
+                empty_column_fallback_m: 0.0,
+                ..Default::default()
+            },
+            SubtractParams {
+                link_radius_m: 0.0065,
+                empty_column_fallback_m: 0.01,
+            },
+        ] {
+            let want = subtract(&cb.to_grid_cloud(), &ca.to_grid_cloud(), &p);
+            assert!(want.len() > 1000);
+            assert_eq!(subtract_columns(&cb, &ca, &p), want, "{p:?}");
+        }
     }
 }
