@@ -108,41 +108,60 @@ pub fn back_project(frame: &Frame, p: &CloudParams) -> Result<(Cloud, CloudStats
         )));
     }
     let (min_d, max_d) = (p.min_depth_m, p.max_depth_m);
-    // One chunk per row, collected in row order: the cloud is the same for any thread count.
-    let rows: Vec<Cloud> = (0..h)
+    let valid = |d: f32| {
+        let d = f64::from(d);
+        // NaN fails both comparisons.
+        d >= min_d && d <= max_d
+    };
+    // Two passes over the rows: count the valid pixels, then write each row's points into
+    // its place in the output (no per-row buffers to copy). Row order, so the cloud is the
+    // same for any thread count.
+    let counts: Vec<usize> = frame
+        .depth
+        .metres
+        .par_chunks(w.max(1))
+        .map(|row| row.iter().filter(|&&d| valid(d)).count())
+        .collect();
+    let n: usize = counts.iter().sum();
+    let mut cloud = Cloud {
+        xyz: vec![[0.0; 3]; n],
+        rgb: vec![[0; 3]; n],
+        exgr: vec![0.0; n],
+    };
+    let mut parts = Vec::with_capacity(h);
+    {
+        let (mut xyz, mut rgb, mut exgr) =
+            (&mut cloud.xyz[..], &mut cloud.rgb[..], &mut cloud.exgr[..]);
+        for &len in &counts {
+            let (x1, x2) = xyz.split_at_mut(len);
+            let (c1, c2) = rgb.split_at_mut(len);
+            let (e1, e2) = exgr.split_at_mut(len);
+            parts.push((x1, c1, e1));
+            (xyz, rgb, exgr) = (x2, c2, e2);
+        }
+    }
+    parts
         .into_par_iter()
-        .map(|v| {
-            let mut c = Cloud::default();
+        .enumerate()
+        .for_each(|(v, (xyz, rgb, exgr))| {
             let y_ray = (v as f64 - k.cy) / k.fy;
             let depth_row = &frame.depth.metres[v * w..(v + 1) * w];
             let rgb_row = &frame.color.rgb[3 * v * w..3 * (v + 1) * w];
+            let mut o = 0;
             for (u, &d) in depth_row.iter().enumerate() {
-                let d = f64::from(d);
-                // NaN fails both comparisons.
-                if !(d >= min_d && d <= max_d) {
+                if !valid(d) {
                     continue;
                 }
+                let d = f64::from(d);
                 let x = (u as f64 - k.cx) * d / k.fx; // Eq. (1)
                 let y = y_ray * d; // Eq. (2)
-                c.xyz.push([x, y, d]); // Eq. (3)
-                let rgb = [rgb_row[3 * u], rgb_row[3 * u + 1], rgb_row[3 * u + 2]];
-                c.rgb.push(rgb);
-                c.exgr.push(colour::exgr(rgb));
+                xyz[o] = [x, y, d]; // Eq. (3)
+                let c = [rgb_row[3 * u], rgb_row[3 * u + 1], rgb_row[3 * u + 2]];
+                rgb[o] = c;
+                exgr[o] = colour::exgr(c);
+                o += 1;
             }
-            c
-        })
-        .collect();
-    let n: usize = rows.iter().map(Cloud::len).sum();
-    let mut cloud = Cloud {
-        xyz: Vec::with_capacity(n),
-        rgb: Vec::with_capacity(n),
-        exgr: Vec::with_capacity(n),
-    };
-    for r in rows {
-        cloud.xyz.extend_from_slice(&r.xyz);
-        cloud.rgb.extend_from_slice(&r.rgb);
-        cloud.exgr.extend_from_slice(&r.exgr);
-    }
+        });
     let stats = CloudStats {
         pixels: w * h,
         points: n,

@@ -11,7 +11,9 @@
 //!    truncated quadratic cost `Σ min(e², t²)` — not by counting inliers as RANSAC does, so
 //!    among planes with similar support the tighter one wins. Hypotheses are scored on a
 //!    fixed, evenly spread subset of the candidates (cost is O(subset), not O(cloud)); the
-//!    generator is seeded, so the fit is deterministic.
+//!    generator is seeded, so the fit is deterministic. Blocks of hypotheses are scored in
+//!    parallel, each score stopping once it reaches the best so far — the winner is the
+//!    one sequential exhaustive scoring picks.
 //! 3. Least-squares refinement (total least squares: centroid + smallest principal axis) on
 //!    the inliers `|e| < t` of all candidates, twice.
 //! 4. The rigid transform: the report's fixed 180° rotations about y and z (together, 180°
@@ -40,6 +42,7 @@ use super::cloud::Cloud;
 use super::colour;
 use super::rng::SplitMix64;
 use crate::{Error, Result};
+use rayon::prelude::*;
 
 /// How the soil band's "distance from the camera" is measured (section 3.1.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -167,16 +170,24 @@ fn plane_through(a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> Option<Plane> {
 /// Total-least-squares plane of `pts` (centroid and smallest principal axis), summed in
 /// order so the result is deterministic.
 pub fn fit_least_squares(pts: &[[f64; 3]]) -> Option<Plane> {
-    if pts.len() < 3 {
-        return None;
-    }
-    let n = pts.len() as f64;
+    fit_least_squares_of(pts.iter().copied())
+}
+
+/// [`fit_least_squares`] of the points an iterator gives (walked twice, in order: the same
+/// sums, without collecting the points).
+fn fit_least_squares_of(pts: impl Iterator<Item = [f64; 3]> + Clone) -> Option<Plane> {
     let mut c = [0.0; 3];
-    for p in pts {
+    let mut count = 0usize;
+    for p in pts.clone() {
         for k in 0..3 {
             c[k] += p[k];
         }
+        count += 1;
     }
+    if count < 3 {
+        return None;
+    }
+    let n = count as f64;
     let c = c.map(|s| s / n);
     let mut m = Matrix3::zeros();
     for p in pts {
@@ -209,40 +220,63 @@ pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
     let t2 = p.inlier_m * p.inlier_m;
     let step = (pts.len() / p.score_points.max(1)).max(1);
     let score: Vec<[f64; 3]> = pts.iter().step_by(step).copied().collect();
+    // The hypotheses first (the generator's sequence is the same as drawing them one by
+    // one), then scored in blocks in parallel.
     let mut rng = SplitMix64::new(p.seed);
-    let mut best: Option<(f64, Plane)> = None;
-    for _ in 0..p.iterations {
-        let (i, j, k) = (
-            rng.below(pts.len()),
-            rng.below(pts.len()),
-            rng.below(pts.len()),
-        );
-        if i == j || j == k || i == k {
-            continue;
-        }
-        let Some(h) = plane_through(pts[i], pts[j], pts[k]) else {
-            continue;
-        };
-        // Torr & Zisserman's MSAC cost: inliers pay e², outliers a constant t².
-        let cost: f64 = score
-            .iter()
-            .map(|&q| {
+    let hypotheses: Vec<Plane> = (0..p.iterations)
+        .filter_map(|_| {
+            let (i, j, k) = (
+                rng.below(pts.len()),
+                rng.below(pts.len()),
+                rng.below(pts.len()),
+            );
+            if i == j || j == k || i == k {
+                return None;
+            }
+            plane_through(pts[i], pts[j], pts[k])
+        })
+        .collect();
+    // Torr & Zisserman's MSAC cost: inliers pay e², outliers a constant t². A partial sum
+    // of non-negative terms never decreases, so a score stops as soon as it reaches the best
+    // cost of the blocks before: it cannot win. The best is the first hypothesis of least
+    // cost, exactly as scoring them all one by one (a hypothesis stopped against that
+    // threshold costs at least it, which the running best never exceeds). (A cheaper probe
+    // on a subset rejects almost nothing on soil: random triples of soil points give
+    // planes within a few times the best cost.)
+    let cost = |h: &Plane, stop: f64| -> Option<f64> {
+        let mut sum = 0.0;
+        for part in score.chunks(256) {
+            for &q in part {
                 let e = h.distance(q);
-                (e * e).min(t2)
-            })
-            .sum();
-        if best.as_ref().is_none_or(|(c, _)| cost < *c) {
-            best = Some((cost, h));
+                sum += (e * e).min(t2);
+            }
+            if sum >= stop {
+                return None;
+            }
+        }
+        Some(sum)
+    };
+    const BLOCK: usize = 32;
+    let mut best: Option<(f64, Plane)> = None;
+    for block in hypotheses.chunks(BLOCK) {
+        let stop = best.map_or(f64::INFINITY, |b| b.0);
+        let costs: Vec<Option<f64>> = block.par_iter().map(|h| cost(h, stop)).collect();
+        for (h, c) in block.iter().zip(costs) {
+            if let Some(c) = c
+                && best.as_ref().is_none_or(|(b, _)| c < *b)
+            {
+                best = Some((c, *h));
+            }
         }
     }
     let (_, mut plane) = best?;
     for _ in 0..2 {
-        let sel: Vec<[f64; 3]> = pts
+        let pl = plane;
+        let sel = pts
             .iter()
             .copied()
-            .filter(|&q| plane.distance(q).abs() < p.inlier_m)
-            .collect();
-        match fit_least_squares(&sel) {
+            .filter(move |&q| pl.distance(q).abs() < p.inlier_m);
+        match fit_least_squares_of(sel) {
             Some(r) => plane = r,
             None => break,
         }

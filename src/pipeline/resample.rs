@@ -1071,7 +1071,10 @@ pub(crate) mod tests {
         let rgb: Vec<[u8; 3]> = (0..xyz.len())
             .map(|i| [i as u8, (i >> 8) as u8, 7])
             .collect();
-        let exgr = rgb.iter().map(|&c| crate::pipeline::colour::exgr(c)).collect();
+        let exgr = rgb
+            .iter()
+            .map(|&c| crate::pipeline::colour::exgr(c))
+            .collect();
         Cloud { xyz, rgb, exgr }
     }
 
@@ -1100,7 +1103,11 @@ pub(crate) mod tests {
                 let got = column_grid(&c, &k, limits, &p).unwrap();
                 assert_eq!(got.len(), want.len());
                 assert_eq!(got.filled(), want.filled);
-                assert_eq!(got.to_grid_cloud(), want, "fill {fill_gap_cells}, {limits:?}");
+                assert_eq!(
+                    got.to_grid_cloud(),
+                    want,
+                    "fill {fill_gap_cells}, {limits:?}"
+                );
             }
         }
         // Every rule and absurd extents are not for the column arrays.
@@ -1111,6 +1118,9 @@ pub(crate) mod tests {
         let k = key_cloud(&c, None, 0.003).unwrap();
         assert!(column_grid(&c, &k, None, &every).is_none());
         let far = cloud(&[[0.0, 0.0, 0.0], [1.0e7, 0.0, 0.0]]);
-        assert!(key_cloud(&far, None, 0.003).is_none(), "beyond 32-bit offsets");
+        assert!(
+            key_cloud(&far, None, 0.003).is_none(),
+            "beyond 32-bit offsets"
+        );
     }
 }
