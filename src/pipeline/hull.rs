@@ -17,10 +17,54 @@ fn cross2(o: [i64; 2], a: [i64; 2], b: [i64; 2]) -> i128 {
 
 /// 2-D convex hull (Andrew's monotone chain), counter-clockwise, without collinear vertices.
 /// Fewer than three distinct points come back as they are (deduplicated).
+///
+/// Only the lowest and highest point of each x can be a vertex (any other lies on the
+/// segment between them), so where the x extent is small beside the input (a segmented
+/// plant: ~10⁵ points over a few hundred columns) the input is first reduced to those,
+/// already in sorted order — the same hull, without sorting every point.
 pub fn hull_2d(points: &[[i64; 2]]) -> Vec<[i64; 2]> {
-    let mut p = points.to_vec();
-    p.sort_unstable();
-    p.dedup();
+    let p = column_extremes(points).unwrap_or_else(|| {
+        let mut p = points.to_vec();
+        p.sort_unstable();
+        p.dedup();
+        p
+    });
+    monotone_chain(p)
+}
+
+/// The lowest and highest point of each x, sorted and distinct; `None` when the x extent
+/// is too wide for a dense pass.
+fn column_extremes(points: &[[i64; 2]]) -> Option<Vec<[i64; 2]>> {
+    let (x0, x1) = points
+        .iter()
+        .fold((i64::MAX, i64::MIN), |(a, b), q| (a.min(q[0]), b.max(q[0])));
+    let span = (x1 as i128 - x0 as i128 + 1).max(0) as u128;
+    if points.len() < 64 || span > (points.len() as u128 / 4).max(16) {
+        return None;
+    }
+    let mut lo = vec![i64::MAX; span as usize];
+    let mut hi = vec![i64::MIN; span as usize];
+    for q in points {
+        let i = (q[0] - x0) as usize;
+        lo[i] = lo[i].min(q[1]);
+        hi[i] = hi[i].max(q[1]);
+    }
+    let mut p = Vec::with_capacity(2 * lo.len());
+    for (i, (&l, &h)) in lo.iter().zip(&hi).enumerate() {
+        if l > h {
+            continue; // no point at this x
+        }
+        let x = x0 + i as i64;
+        p.push([x, l]);
+        if h != l {
+            p.push([x, h]);
+        }
+    }
+    Some(p)
+}
+
+/// Andrew's monotone chain on sorted, distinct points.
+fn monotone_chain(p: Vec<[i64; 2]>) -> Vec<[i64; 2]> {
     if p.len() < 3 {
         return p;
     }
@@ -404,5 +448,26 @@ mod tests {
             }
             assert_eq!(hull_volume6(&pts), six, "{pts:?}");
         }
+    }
+
+    #[test]
+    fn hull_2d_on_column_extremes_equals_the_full_sort() {
+        let mut rng = SplitMix64::new(9);
+        for case in 0..40 {
+            let n = 64 + rng.below(3000);
+            let w = 1 + rng.below(if case % 2 == 0 { 12 } else { 400 }) as i64;
+            let pts: Vec<[i64; 2]> = (0..n)
+                .map(|_| [rng.below(w as usize) as i64 - 7, rng.below(60) as i64 - 30])
+                .collect();
+            let mut u = pts.clone();
+            u.sort_unstable();
+            u.dedup();
+            assert_eq!(hull_2d(&pts), monotone_chain(u), "case {case}");
+        }
+        // Collinear along x and along y.
+        let vertical: Vec<[i64; 2]> = (0..100).map(|i| [3, i % 17]).collect();
+        assert_eq!(hull_2d(&vertical), vec![[3, 0], [3, 16]]);
+        let horizontal: Vec<[i64; 2]> = (0..100).map(|i| [i % 5, 2]).collect();
+        assert_eq!(hull_2d(&horizontal), vec![[0, 2], [4, 2]]);
     }
 }
