@@ -566,34 +566,126 @@ fn raster(pts: &[[f64; 3]], m: &nalgebra::Matrix4<f64>, cell_m: f64) -> KeyMap<[
     r
 }
 
+/// The fixed cloud's max-z height raster on voxel cells as a dense array (a few thousand
+/// cells for a frame), NaN where empty; `None` for an empty cloud or an absurd extent (no
+/// coarse search then).
+struct FixedRaster {
+    x0: i64,
+    y0: i64,
+    w: usize,
+    h: usize,
+    dense: Vec<f64>,
+}
+
+impl FixedRaster {
+    fn new(fixed: &[[f64; 3]], cell_m: f64) -> Option<Self> {
+        let fx = raster(fixed, &nalgebra::Matrix4::identity(), cell_m);
+        if fx.is_empty() {
+            return None;
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+        for k in fx.keys() {
+            (x0, y0, x1, y1) = (x0.min(k[0]), y0.min(k[1]), x1.max(k[0]), y1.max(k[1]));
+        }
+        let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+        if w.saturating_mul(h) > 1 << 24 {
+            return None;
+        }
+        let mut dense = vec![f64::NAN; w * h];
+        for (k, z) in &fx {
+            dense[(k[1] - y0) as usize * w + (k[0] - x0) as usize] = *z;
+        }
+        Some(FixedRaster {
+            x0,
+            y0,
+            w,
+            h,
+            dense,
+        })
+    }
+}
+
+/// The fixed ("after") cloud's side of the alignment, built once and reused for every
+/// moving cloud aligned onto it (a season plot's reference serves all its weekly scans):
+/// voxel centroids, their k-d tree, normals and footprint, and the coarse search's height
+/// raster. Aligning with it gives the same result as [`align`], bit for bit.
+pub struct FixedVoxels {
+    voxels: Vec<[f64; 3]>,
+    /// The mask and parameters it was built with (checked on use).
+    mask: Option<AlignMask>,
+    voxel_m: f64,
+    method: IcpMethod,
+    /// Built when there are at least three voxels; the k-d tree's error otherwise kept.
+    index: Option<std::result::Result<FixedIndex, String>>,
+}
+
+struct FixedIndex {
+    tree: ImmutableKdTree<f64, 3>,
+    foot: Footprint,
+    normals: Vec<Vector3<f64>>,
+    raster: Option<FixedRaster>,
+}
+
+impl FixedVoxels {
+    /// Voxel-average `fixed` under `mask` and index the centroids.
+    pub fn new(fixed: &Cloud, mask: AlignMask, p: &AlignParams) -> Self {
+        let mut f = Self::from_voxels(voxel_average(fixed, mask, p.voxel_m), p);
+        f.mask = Some(mask);
+        f
+    }
+
+    /// Index given voxel centroids (for [`icp`]).
+    fn from_voxels(fx: Vec<[f64; 3]>, p: &AlignParams) -> Self {
+        let index = (fx.len() >= 3).then(|| {
+            let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&fx)
+                .map_err(|e| format!("align: k-d tree of {} points: {e}", fx.len()))?;
+            let normals = match p.method {
+                IcpMethod::PointToPlane => normals(&tree, &fx),
+                IcpMethod::PointToPoint => Vec::new(),
+            };
+            Ok(FixedIndex {
+                foot: Footprint::new(&fx, p.voxel_m),
+                raster: FixedRaster::new(&fx, p.voxel_m),
+                tree,
+                normals,
+            })
+        });
+        FixedVoxels {
+            voxels: fx,
+            mask: None,
+            voxel_m: p.voxel_m,
+            method: p.method,
+            index,
+        }
+    }
+
+    /// Voxel centroids.
+    pub fn len(&self) -> usize {
+        self.voxels.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.voxels.is_empty()
+    }
+}
+
 /// The coarse xy search: the shift (in whole cells) minimising the mean truncated squared
 /// height difference over overlapping raster cells, with at least a third of the moving
 /// raster overlapping. Returns (shift, cost) and the best cost within one cell of zero.
 fn coarse_shift(
     moving: &[[f64; 3]],
-    fixed: &[[f64; 3]],
+    fixed: Option<&FixedRaster>,
     init: &nalgebra::Matrix4<f64>,
     p: &AlignParams,
 ) -> Option<([f64; 2], f64, f64)> {
     let cell_m = p.voxel_m;
     let mv = raster(moving, init, cell_m);
-    let fx = raster(fixed, &nalgebra::Matrix4::identity(), cell_m);
-    if mv.is_empty() || fx.is_empty() {
+    let fixed = fixed?;
+    if mv.is_empty() {
         return None;
     }
-    // The fixed raster as a dense array (a few thousand cells) for the inner loop.
-    let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
-    for k in fx.keys() {
-        (x0, y0, x1, y1) = (x0.min(k[0]), y0.min(k[1]), x1.max(k[0]), y1.max(k[1]));
-    }
-    let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
-    if w.saturating_mul(h) > 1 << 24 {
-        return None; // an absurd extent: no coarse search
-    }
-    let mut dense = vec![f64::NAN; w * h];
-    for (k, z) in &fx {
-        dense[(k[1] - y0) as usize * w + (k[0] - x0) as usize] = *z;
-    }
+    let (x0, y0, w, h, dense) = (fixed.x0, fixed.y0, fixed.w, fixed.h, &fixed.dense);
     let lookup = |x: i64, y: i64| -> Option<f64> {
         let (i, j) = (x - x0, y - y0);
         if i < 0 || j < 0 || i as usize >= w || j as usize >= h {
@@ -660,16 +752,26 @@ pub fn align(
 ) -> Result<IcpReport> {
     let (mv, fx) = rayon::join(
         || voxel_average(moving, mask, p.voxel_m),
-        || voxel_average(fixed, mask, p.voxel_m),
+        || FixedVoxels::new(fixed, mask, p),
     );
-    if mv.len() < 3 || fx.len() < 3 {
-        return Err(Error::Pipeline(format!(
-            "align: too few points after masking ({} before, {} after voxels)",
-            mv.len(),
-            fx.len()
-        )));
+    icp_onto(&mv, &fx, init, p)
+}
+
+/// [`align`] onto a fixed cloud indexed once ([`FixedVoxels::new`] with the same mask and
+/// parameters).
+pub fn align_onto(
+    moving: &Cloud,
+    fixed: &FixedVoxels,
+    init: &Isometry3<f64>,
+    mask: AlignMask,
+    p: &AlignParams,
+) -> Result<IcpReport> {
+    if fixed.mask != Some(mask) || fixed.voxel_m != p.voxel_m || fixed.method != p.method {
+        return Err(Error::Pipeline(
+            "align: the fixed cloud was indexed with another mask or parameters".into(),
+        ));
     }
-    icp(&mv, &fx, init, p)
+    icp_onto(&voxel_average(moving, mask, p.voxel_m), fixed, init, p)
 }
 
 /// ICP of voxel centroids `mv` onto `fx` from `init` (coarse search first if enabled).
@@ -679,22 +781,42 @@ pub fn icp(
     init: &Isometry3<f64>,
     p: &AlignParams,
 ) -> Result<IcpReport> {
-    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(fx)
-        .map_err(|e| Error::Pipeline(format!("align: k-d tree of {} points: {e}", fx.len())))?;
-    let max_d = p.max_correspondence_m;
-    let foot = Footprint::new(fx, p.voxel_m);
-    let nrm = match p.method {
-        IcpMethod::PointToPlane => normals(&tree, fx),
-        IcpMethod::PointToPoint => Vec::new(),
+    icp_onto(mv, &FixedVoxels::from_voxels(fx.to_vec(), p), init, p)
+}
+
+fn icp_onto(
+    mv: &[[f64; 3]],
+    fixed: &FixedVoxels,
+    init: &Isometry3<f64>,
+    p: &AlignParams,
+) -> Result<IcpReport> {
+    let fx = &fixed.voxels[..];
+    if mv.len() < 3 || fx.len() < 3 {
+        return Err(Error::Pipeline(format!(
+            "align: too few points after masking ({} before, {} after voxels)",
+            mv.len(),
+            fx.len()
+        )));
+    }
+    let FixedIndex {
+        tree,
+        foot,
+        normals: nrm,
+        raster,
+    } = match &fixed.index {
+        Some(Ok(ix)) => ix,
+        Some(Err(e)) => return Err(Error::Pipeline(e.clone())),
+        None => return Err(Error::Pipeline("align: fixed cloud not indexed".into())),
     };
+    let max_d = p.max_correspondence_m;
     let init_m = init.to_homogeneous();
-    let first = correspond(&tree, &foot, &nrm, fx, mv, &init_m, max_d);
+    let first = correspond(tree, foot, nrm, fx, mv, &init_m, max_d);
     let (initial_fitness, initial_rmse_m) = (first.fitness, first.rmse);
 
     let mut start = *init;
     let mut coarse_shift_m = [0.0, 0.0];
     if p.coarse
-        && let Some((s, c, zero)) = coarse_shift(mv, fx, &init_m, p)
+        && let Some((s, c, zero)) = coarse_shift(mv, raster.as_ref(), &init_m, p)
         && c < p.coarse_accept_ratio * zero
     {
         start = Translation3::new(s[0], s[1], 0.0) * *init;
@@ -705,7 +827,7 @@ pub fn icp(
     let mut cur = start;
     let mut converged = false;
     let mut iterations = 0;
-    let mut m = correspond(&tree, &foot, &nrm, fx, mv, &cur.to_homogeneous(), max_d);
+    let mut m = correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d);
     for _ in 0..p.max_iterations {
         if m.cost < best.0 {
             best = (m.cost, cur, m.fitness, m.rmse);
@@ -723,7 +845,7 @@ pub fn icp(
         let Some(step) = step else { break };
         cur = step * cur;
         iterations += 1;
-        m = correspond(&tree, &foot, &nrm, fx, mv, &cur.to_homogeneous(), max_d);
+        m = correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d);
         if step.translation.vector.norm() < p.stop_translation_m
             && step.rotation.angle() < p.stop_rotation_rad
         {

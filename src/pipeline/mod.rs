@@ -14,8 +14,11 @@
 //! - **sample pairs** ([`run_pair`]): before/after a destructive sample, aligned from the
 //!   identity (plus the coarse search for a moving robot), the centre 1.5 m ignored;
 //! - **season pairs**: [`prepare`] once per frame, then [`change_between`] with an initial
-//!   transform from GNSS and [`AlignMask::SoilOnly`]; the caller restricts the change cloud
-//!   to its plot ([`ChangeCloud::retain_xy`]) and calls [`segment`] / [`volumes`].
+//!   transform from GNSS and [`AlignMask::SoilOnly`] — or, for many scans against one
+//!   reference, [`FixedFrame::new`] once and [`change_against`] per scan (the reference's
+//!   voxels, k-d tree, normals and grid keys are built once; the same results); the caller
+//!   restricts the change cloud to its plot ([`ChangeCloud::retain_xy`]) and calls
+//!   [`segment`] / [`volumes`].
 
 pub mod align;
 pub mod cloud;
@@ -182,6 +185,57 @@ enum Resampled<'a> {
     Grids(GridCloud, GridCloud),
 }
 
+/// A fixed ("after") frame made ready once for many [`change_against`] calls — a season
+/// plot's reference against each of its weekly scans: its alignment voxels (k-d tree,
+/// normals, footprint, height raster) and its δ-grid keys, none of which depend on the
+/// moving frame. The results are those of [`change_between`], bit for bit.
+pub struct FixedFrame {
+    voxels: align::FixedVoxels,
+    keys: Option<resample::KeyedCloud>,
+    delta_m: f64,
+    mask: AlignMask,
+}
+
+impl FixedFrame {
+    /// Index `after` for alignments under `mask` with parameters `p`.
+    pub fn new(after: &Prepared, mask: AlignMask, p: &PipelineParams) -> Self {
+        let (voxels, keys) = rayon::join(
+            || align::FixedVoxels::new(&after.cloud, mask, &p.align),
+            || resample::key_cloud(&after.cloud, None, p.resample.delta_m),
+        );
+        FixedFrame {
+            voxels,
+            keys,
+            delta_m: p.resample.delta_m,
+            mask,
+        }
+    }
+    /// The mask it was built for.
+    pub fn mask(&self) -> AlignMask {
+        self.mask
+    }
+}
+
+/// Sections 3.2.1–3.2.3: align `before` onto `after`, indexed once as `fixed` (built from
+/// this `after` with the same mask and parameters), from `init_after_from_before`; resample
+/// both to the δ grid, subtract. The same as [`change_between`].
+pub fn change_against(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: &FixedFrame,
+    init_after_from_before: &Isometry3<f64>,
+    p: &PipelineParams,
+) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    change_inner(
+        before,
+        after,
+        Some(fixed),
+        init_after_from_before,
+        fixed.mask,
+        p,
+    )
+}
+
 /// Sections 3.2.1–3.2.3: align `before` onto `after` from `init_after_from_before`, resample
 /// both to the δ grid, subtract. The change cloud is in `after`'s ground frame.
 pub fn change_between(
@@ -191,26 +245,52 @@ pub fn change_between(
     mask: AlignMask,
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    change_inner(before, after, None, init_after_from_before, mask, p)
+}
+
+fn change_inner(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: Option<&FixedFrame>,
+    init_after_from_before: &Isometry3<f64>,
+    mask: AlignMask,
+    p: &PipelineParams,
+) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
     let t = Instant::now();
-    let icp = align::align(
-        &before.cloud,
-        &after.cloud,
-        init_after_from_before,
-        mask,
-        &p.align,
-    )?;
+    let icp = match fixed {
+        Some(f) => align::align_onto(
+            &before.cloud,
+            &f.voxels,
+            init_after_from_before,
+            mask,
+            &p.align,
+        ),
+        None => align::align(
+            &before.cloud,
+            &after.cloud,
+            init_after_from_before,
+            mask,
+            &p.align,
+        ),
+    }?;
     let t_align = ms_since(t);
 
     let t = Instant::now();
     let d = p.resample.delta_m;
     let m = icp.isometry().to_homogeneous();
-    let (kb, ka) = rayon::join(
+    // The fixed frame's keys, when built for this δ.
+    let cached = fixed.filter(|f| f.delta_m == d).map(|f| f.keys.as_ref());
+    let (kb, ka_own) = rayon::join(
         || resample::key_cloud(&before.cloud, Some(&m), d),
-        || resample::key_cloud(&after.cloud, None, d),
+        || match cached {
+            Some(_) => None,
+            None => resample::key_cloud(&after.cloud, None, d),
+        },
     );
+    let ka = cached.unwrap_or(ka_own.as_ref());
     // The column arrays of both clouds where they apply (every real frame), subtracted
     // directly; otherwise the grid clouds of the general path. The same change cloud.
-    let columns = match (&kb, &ka) {
+    let columns = match (&kb, ka) {
         (Some(kb), Some(ka)) => match rayon::join(
             || resample::column_grid(&before.cloud, kb, ka.xy_bounds(), &p.resample),
             || resample::column_grid(&after.cloud, ka, kb.xy_bounds(), &p.resample),
@@ -220,7 +300,7 @@ pub fn change_between(
         },
         _ => None,
     };
-    drop((kb, ka));
+    drop((kb, ka_own));
     let grids = match columns {
         Some((gb, ga)) => Resampled::Columns(gb, ga),
         None => {

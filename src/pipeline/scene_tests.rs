@@ -309,3 +309,71 @@ fn levelling_does_not_change_the_volume_of_a_tilted_view() {
         "{a} {b} vs {truth}"
     );
 }
+
+#[test]
+fn a_fixed_frame_indexed_once_gives_change_between_bit_for_bit() {
+    // A season plot: bare ridged soil as the reference, two scans of a growing canopy from
+    // shifted, GNSS-guessed viewpoints; soil-only ICP as the season runs it.
+    let noise = Noise {
+        depth_sigma_m: 0.003,
+        missing: 0.03,
+        seed: 21,
+    };
+    let reference = render(
+        &Scene {
+            terrain: Terrain::RIDGED,
+            solids: vec![],
+        },
+        &Camera::s21(),
+        &noise,
+    );
+    let p = PipelineParams::default();
+    let rp = prepare(&reference, &p).unwrap();
+    let fixed = FixedFrame::new(&rp, AlignMask::SoilOnly, &p);
+    assert_eq!(fixed.mask(), AlignMask::SoilOnly);
+    for (k, (x, y)) in [(0.03, -0.04), (-0.05, 0.06)].into_iter().enumerate() {
+        let cam = Camera {
+            x,
+            y,
+            yaw: 0.01,
+            ..Camera::s21()
+        };
+        let scene = Scene {
+            terrain: Terrain::RIDGED,
+            solids: (0..3)
+                .map(|i| Solid::Dome {
+                    centre: [-0.4 + 0.4 * i as f64, 0.05],
+                    z0: -0.02,
+                    r: 0.12 + 0.05 * k as f64,
+                    h: 0.25,
+                    rgb: GREEN,
+                })
+                .collect(),
+        };
+        let scan = render(
+            &scene,
+            &cam,
+            &Noise {
+                seed: 30 + k as u64,
+                ..noise
+            },
+        );
+        let sp = prepare(&scan, &p).unwrap();
+        let init = Isometry3::from_parts(
+            Translation3::new(x + 0.01, y - 0.01, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.012),
+        );
+        let (c1, i1, d1) = change_between(&sp, &rp, &init, AlignMask::SoilOnly, &p).unwrap();
+        let (c2, i2, d2) = change_against(&sp, &rp, &fixed, &init, &p).unwrap();
+        assert!(c1.len() > 100_000, "{}", c1.len());
+        assert_eq!(i1, i2);
+        assert_eq!(d1.resampled, d2.resampled);
+        assert_eq!(c1, c2);
+    }
+    // Built for another mask, the index is refused rather than misused.
+    let centre = FixedFrame::new(&rp, AlignMask::All, &p);
+    assert!(change_against(&rp, &rp, &centre, &Isometry3::identity(), &p).is_ok());
+    let mut other = p.clone();
+    other.align.voxel_m = 0.03;
+    assert!(change_against(&rp, &rp, &centre, &Isometry3::identity(), &other).is_err());
+}

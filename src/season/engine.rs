@@ -4,7 +4,8 @@
 //! # Method
 //!
 //! - prepare: sections 3.1–3.1.1 ([`pipeline::prepare`]), once per frame; a plot's
-//!   reference is prepared once and shared by all its weekly frames.
+//!   reference is prepared once and shared by all its weekly frames, and so is its side
+//!   of the alignment and resampling ([`pipeline::FixedFrame`], built on first use).
 //! - change: section 3.2 ([`pipeline::change_between`]) with moving = weekly scan, fixed =
 //!   reference, ICP on **soil points only** ([`AlignMask::SoilOnly`]) from the GNSS guess;
 //!   without refinement the same call runs with no ICP iterations and no coarse search, so
@@ -21,12 +22,22 @@
 //! [`crate::Error::Pipeline`]; the estimate turns them into rejections or the GNSS fallback.
 
 use std::borrow::Cow;
+use std::sync::OnceLock;
 
 use nalgebra::Isometry3;
 
 use super::estimate::{ChangeColumns, ChangeEngine, IcpQa};
 use crate::frame::Frame;
 use crate::pipeline::{self, AlignMask, PipelineParams};
+
+/// A frame prepared by the pipeline; when it serves as a reference, its side of the
+/// soil-only alignment and its grid keys ([`pipeline::FixedFrame`]) are built on first use
+/// and shared by every scan compared with it.
+pub struct PreparedFrame {
+    /// The prepared frame.
+    pub frame: pipeline::Prepared,
+    fixed: OnceLock<pipeline::FixedFrame>,
+}
 
 /// The pipeline with one parameter set.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,19 +47,24 @@ pub struct PipelineEngine {
 }
 
 impl ChangeEngine for PipelineEngine {
-    type Prepared = pipeline::Prepared;
+    type Prepared = PreparedFrame;
 
-    fn prepare(&self, frame: &Frame) -> crate::Result<pipeline::Prepared> {
-        pipeline::prepare(frame, &self.params)
+    fn prepare(&self, frame: &Frame) -> crate::Result<PreparedFrame> {
+        Ok(PreparedFrame {
+            frame: pipeline::prepare(frame, &self.params)?,
+            fixed: OnceLock::new(),
+        })
     }
 
     fn change(
         &self,
-        scan: &pipeline::Prepared,
-        reference: &pipeline::Prepared,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
         init: &Isometry3<f64>,
         refine: bool,
     ) -> crate::Result<ChangeColumns> {
+        let (scan, fixed) = (&scan.frame, &reference.fixed);
+        let reference = &reference.frame;
         let (params, mask) = if refine {
             (Cow::Borrowed(&self.params), AlignMask::SoilOnly)
         } else {
@@ -60,7 +76,14 @@ impl ChangeEngine for PipelineEngine {
             p.align.coarse = false;
             (Cow::Owned(p), AlignMask::All)
         };
-        let (change, icp, _) = pipeline::change_between(scan, reference, init, mask, &params)?;
+        let (change, icp, _) = if refine {
+            // The reference's index, built once for all its scans: the same result.
+            let fixed =
+                fixed.get_or_init(|| pipeline::FixedFrame::new(reference, mask, &self.params));
+            pipeline::change_against(scan, reference, fixed, init, &params)?
+        } else {
+            pipeline::change_between(scan, reference, init, mask, &params)?
+        };
         let seg = pipeline::segment(&change, &params.segment);
         let mut plant = vec![false; change.len()];
         for &i in &seg.selected {
