@@ -566,8 +566,8 @@ fn raster(pts: &[[f64; 3]], m: &nalgebra::Matrix4<f64>, cell_m: f64) -> KeyMap<[
     r
 }
 
-/// The fixed cloud's max-z height raster on voxel cells as a dense array (a few thousand
-/// cells for a frame), NaN where empty; `None` for an empty cloud or an absurd extent (no
+/// The fixed cloud's max-z height raster on voxel cells as a dense x-major array (a few
+/// thousand cells for a frame), NaN where empty (a height is never NaN); `None` for an empty cloud or an absurd extent (no
 /// coarse search then).
 struct FixedRaster {
     x0: i64,
@@ -593,7 +593,7 @@ impl FixedRaster {
         }
         let mut dense = vec![f64::NAN; w * h];
         for (k, z) in &fx {
-            dense[(k[1] - y0) as usize * w + (k[0] - x0) as usize] = *z;
+            dense[(k[0] - x0) as usize * h + (k[1] - y0) as usize] = *z;
         }
         Some(FixedRaster {
             x0,
@@ -679,6 +679,17 @@ fn coarse_shift(
     init: &nalgebra::Matrix4<f64>,
     p: &AlignParams,
 ) -> Option<([f64; 2], f64, f64)> {
+    coarse_shift_with(moving, fixed, init, p, true)
+}
+
+/// [`coarse_shift`], the moving raster dense (when small) or looked up cell by cell.
+fn coarse_shift_with(
+    moving: &[[f64; 3]],
+    fixed: Option<&FixedRaster>,
+    init: &nalgebra::Matrix4<f64>,
+    p: &AlignParams,
+    dense_moving: bool,
+) -> Option<([f64; 2], f64, f64)> {
     let cell_m = p.voxel_m;
     let mv = raster(moving, init, cell_m);
     let fixed = fixed?;
@@ -691,11 +702,32 @@ fn coarse_shift(
         if i < 0 || j < 0 || i as usize >= w || j as usize >= h {
             return None;
         }
-        let z = dense[j as usize * w + i as usize];
+        let z = dense[i as usize * h + j as usize];
         (!z.is_nan()).then_some(z)
     };
     let mut mv: Vec<([i64; 2], f64)> = mv.into_iter().collect();
     mv.sort_unstable_by_key(|c| c.0);
+    // The moving raster as a dense x-major array too, when small: each shift's cost is then
+    // a walk over two overlapping rectangles — the same terms in the same (key) order as
+    // looking every moving cell up, so the same sums.
+    let (mx0, my0) = mv.iter().fold((i64::MAX, i64::MAX), |(a, b), c| {
+        (a.min(c.0[0]), b.min(c.0[1]))
+    });
+    let (mx1, my1) = mv.iter().fold((i64::MIN, i64::MIN), |(a, b), c| {
+        (a.max(c.0[0]), b.max(c.0[1]))
+    });
+    let (mw, mh) = (
+        (mx1 as i128 - mx0 as i128 + 1) as u128,
+        (my1 as i128 - my0 as i128 + 1) as u128,
+    );
+    let moving_dense = (dense_moving && mw.saturating_mul(mh) <= (1 << 22)).then(|| {
+        let (mw, mh) = (mw as usize, mh as usize);
+        let mut z = vec![f64::NAN; mw * mh];
+        for (k, v) in &mv {
+            z[(k[0] - mx0) as usize * mh + (k[1] - my0) as usize] = *v;
+        }
+        (mh, z)
+    });
     let r = (p.coarse_search_m / cell_m).ceil() as i64;
     let trunc2 = (4.0 * p.max_correspondence_m).powi(2);
     let min_overlap = mv.len() / 3;
@@ -706,10 +738,30 @@ fn coarse_shift(
         .par_iter()
         .map(|&(dx, dy)| {
             let (mut sum, mut n) = (0.0, 0usize);
-            for (k, h) in &mv {
-                if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
-                    sum += ((h - g) * (h - g)).min(trunc2);
-                    n += 1;
+            if let Some((mh, mz)) = &moving_dense {
+                // Moving cells (x, y) whose shifted cell lies in the fixed array.
+                let (xa, xb) = (mx0.max(x0 - dx), mx1.min(x0 + w as i64 - 1 - dx));
+                let (ya, yb) = (my0.max(y0 - dy), my1.min(y0 + h as i64 - 1 - dy));
+                if xa <= xb && ya <= yb {
+                    let len = (yb - ya + 1) as usize;
+                    for x in xa..=xb {
+                        let m0 = (x - mx0) as usize * mh + (ya - my0) as usize;
+                        let f0 = (x + dx - x0) as usize * h + (ya + dy - y0) as usize;
+                        for (hm, g) in mz[m0..m0 + len].iter().zip(&dense[f0..f0 + len]) {
+                            if hm.is_nan() || g.is_nan() {
+                                continue;
+                            }
+                            sum += ((hm - g) * (hm - g)).min(trunc2);
+                            n += 1;
+                        }
+                    }
+                }
+            } else {
+                for (k, hm) in &mv {
+                    if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
+                        sum += ((hm - g) * (hm - g)).min(trunc2);
+                        n += 1;
+                    }
                 }
             }
             (n > min_overlap.max(8)).then(|| sum / n as f64)
@@ -916,5 +968,33 @@ mod tests {
         assert_eq!(voxel_average(&c, AlignMask::SoilOnly, 0.027).len(), 2);
         let centre = AlignMask::ExcludeCentre { radius_m: 0.05 };
         assert_eq!(voxel_average(&c, centre, 0.027), vec![[0.1, 0.1, 0.1]]);
+    }
+
+    #[test]
+    fn coarse_search_on_dense_rasters_equals_cell_lookups() {
+        let mut rng = crate::pipeline::rng::SplitMix64::new(3);
+        let bumpy = |rng: &mut crate::pipeline::rng::SplitMix64, n: usize, off: f64| {
+            (0..n)
+                .map(|_| {
+                    let (x, y) = (1.2 * rng.unit() - 0.6, 0.8 * rng.unit() - 0.4);
+                    let z = 0.05 * (8.0 * (x + off)).sin() * (5.0 * y).cos() + 0.01 * rng.unit();
+                    [x, y, z]
+                })
+                .collect::<Vec<_>>()
+        };
+        let p = AlignParams {
+            coarse_search_m: 0.3,
+            ..Default::default()
+        };
+        for case in 0..4 {
+            let fx = bumpy(&mut rng, 3000, 0.0);
+            let mv = bumpy(&mut rng, 2000 + 500 * case, 0.05 * case as f64);
+            let raster = FixedRaster::new(&fx, p.voxel_m);
+            let m = Isometry3::translation(0.01 * case as f64, -0.02, 0.0).to_homogeneous();
+            let dense = coarse_shift_with(&mv, raster.as_ref(), &m, &p, true);
+            let cells = coarse_shift_with(&mv, raster.as_ref(), &m, &p, false);
+            assert!(dense.is_some());
+            assert_eq!(dense, cells, "case {case}");
+        }
     }
 }
