@@ -42,7 +42,7 @@
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -290,25 +290,27 @@ pub fn key_cloud(cloud: &Cloud, m: Option<&nalgebra::Matrix4<f64>>, d: f64) -> O
         [cell(q[0], o, d), cell(q[1], o, d), cell(q[2], o, d)] // Eq. (7), (8), (9)
     };
     let origin = cloud.xyz.first().map_or([0; 3], |&q| key(q));
-    // An indexed collect (written in place); an offset that does not fit flags the cloud.
-    let overflow = AtomicBool::new(false);
-    let offsets: Vec<[i32; 3]> = cloud
+    // Fixed blocks written in place, each a plain loop; an offset that does not fit in 32
+    // bits flags the cloud.
+    let mut offsets = vec![[0i32; 3]; cloud.len()];
+    let overflow = cloud
         .xyz
-        .par_iter()
-        .with_min_len(POINT_BLOCK)
-        .map(|&q| {
-            let k = key(q);
-            std::array::from_fn(|a| {
-                k[a].checked_sub(origin[a])
-                    .and_then(|r| i32::try_from(r).ok())
-                    .unwrap_or_else(|| {
-                        overflow.store(true, Ordering::Relaxed);
-                        0
-                    })
-            })
+        .par_chunks(POINT_BLOCK)
+        .zip(offsets.par_chunks_mut(POINT_BLOCK))
+        .map(|(src, dst)| {
+            let mut bad = false;
+            for (q, o) in src.iter().zip(dst) {
+                let k = key(*q);
+                for a in 0..3 {
+                    let r = k[a].wrapping_sub(origin[a]);
+                    o[a] = r as i32;
+                    bad |= i64::from(o[a]) != r || (k[a] < origin[a]) != (r < 0);
+                }
+            }
+            bad
         })
-        .collect();
-    if overflow.into_inner() {
+        .reduce(|| false, |a, b| a || b);
+    if overflow {
         return None;
     }
     let bounds = offsets
