@@ -222,7 +222,8 @@ fn main() {
     );
     println!("plot P00 weekly g/m² (first view): {}", vols.join(", "));
 
-    // Where one pair's time goes (the last week: the densest canopy), single-threaded.
+    // Where one pair's time goes (the last week: the densest canopy), on the bench's
+    // threads, as the engine runs it (the reference indexed once per plot).
     let (r, s) = (&frames[&0], &frames[&per_plot]);
     let p = &engine.params;
     let time = |what: &str, f: &mut dyn FnMut()| {
@@ -242,23 +243,31 @@ fn main() {
         println!("    {k:<26} {v:7.1} ms");
     }
     let init = nalgebra::Isometry3::identity();
+    let mask = haulm::pipeline::AlignMask::SoilOnly;
+    let mut fixed = None;
+    time("index reference (once a plot)", &mut || {
+        fixed = Some(haulm::pipeline::FixedFrame::new(&rp, mask, p))
+    });
+    let fixed = fixed.expect("fixed");
     let mut change = None;
     time("change (align+resample+sub)", &mut || {
-        change = haulm::pipeline::change_between(
-            &sp,
-            &rp,
-            &init,
-            haulm::pipeline::AlignMask::SoilOnly,
-            p,
-        )
-        .ok()
+        change = haulm::pipeline::change_against(&sp, &rp, &fixed, &init, p).ok()
     });
     let (change, _, detail) = change.expect("change");
     for (k, v) in &detail.stages_ms {
         println!("    {k:<26} {v:7.1} ms");
     }
-    time("segment", &mut || {
-        let _ = haulm::pipeline::segment(&change, &p.segment);
+    let mut clusters = None;
+    time("segment: cluster", &mut || {
+        clusters = Some(haulm::pipeline::cluster(
+            &change,
+            p.segment.dexgr_th,
+            p.segment.cluster_radius_cells,
+        ))
+    });
+    let clusters = clusters.expect("clusters");
+    time("segment: select", &mut || {
+        let _ = haulm::pipeline::segment_clusters(&change, &clusters, &p.segment);
     });
     println!("  change cloud: {} points", change.len());
     assert_eq!(done.load(Ordering::Relaxed), pairs);

@@ -137,6 +137,16 @@ pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Cluste
             }
         }
     }
+    // The change cloud of the column path lists one point per column in row-major order
+    // (y, then x). Then a neighbour listed before a point lies in the row below or to its
+    // left in its own row: only those offsets can pass the `t < s` test below, so the
+    // others are not looked up — the same unions in the same order.
+    let row_major = keys
+        .windows(2)
+        .all(|w| (w[0][1], w[0][0]) < (w[1][1], w[1][0]));
+    if row_major {
+        offsets.retain(|&(di, dj)| dj < 0 || (dj == 0 && di < 0));
+    }
     let mut parent: Vec<u32> = (0..keys.len() as u32).collect();
     for (s, k) in keys.iter().enumerate() {
         for &(di, dj) in &offsets {
@@ -307,6 +317,31 @@ mod tests {
             let want = brute(&c, 0.1);
             proptest::prop_assert!(same_partition(&got.cluster_of, &want));
             proptest::prop_assert_eq!(got.sizes.iter().sum::<usize>(), dexgr.iter().filter(|&&d| d > 0.1).count());
+        }
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// One point per column in row-major order, as the column path's change cloud: the
+        /// backward-neighbour search gives the same labels as the full one, and the
+        /// reference's partition.
+        #[test]
+        fn row_major_columns_equal_the_full_search(seed in 0u64..1_000_000, n in 1usize..300) {
+            let mut rng = SplitMix64::new(seed);
+            let mut cells: Vec<[i64; 3]> = (0..n)
+                .map(|_| [rng.below(24) as i64 - 12, rng.below(16) as i64, rng.below(4) as i64 - 1])
+                .collect();
+            cells.sort_by_key(|k| (k[1], k[0]));
+            cells.dedup_by_key(|k| (k[0], k[1]));
+            let dexgr: Vec<f64> = (0..cells.len()).map(|_| rng.unit() - 0.3).collect();
+            let c = change(&cells, &dexgr);
+            let got = cluster(&c, 0.1, 3f64.sqrt());
+            proptest::prop_assert!(same_partition(&got.cluster_of, &brute(&c, 0.1)));
+            // The full search: the same cloud listed in reverse row order is not row-major.
+            let order: Vec<usize> = (0..c.len()).rev().collect();
+            let rev = cluster(&c.select(&order), 0.1, 3f64.sqrt());
+            let back: Vec<u32> = (0..c.len()).map(|i| rev.cluster_of[c.len() - 1 - i]).collect();
+            proptest::prop_assert!(same_partition(&got.cluster_of, &back));
         }
     }
 
