@@ -38,6 +38,12 @@
 //!
 //! Neighbour queries run in parallel but are collected in point order; every sum runs
 //! sequentially in that order.
+//!
+//! # Reuse
+//!
+//! The fixed cloud's side — voxels, k-d tree, normals, footprint, height raster — does not
+//! depend on the moving cloud: [`FixedVoxels`] builds it once and [`align_onto`] reuses it
+//! (a season reference against all its scans), with the same result as [`align`].
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};

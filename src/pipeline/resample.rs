@@ -41,6 +41,17 @@
 //! (every 544 × 1024 frame); 0 is the report's reading.
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
+//!
+//! # Performance
+//!
+//! A frame pair goes through [`key_cloud`] (the keys once, in parallel, stored as 32-bit
+//! offsets from the first point's key — 12 bytes a point) and [`column_grid`] (each point
+//! scattered into a dense column array by an atomic maximum, in parallel, then the gaps
+//! filled); [`super::subtract::subtract_columns`] reads the two arrays directly, so the
+//! grid clouds are never listed and "after" is never indexed twice. Results are those of
+//! [`grid_keys`] + [`resample_keys`] + [`super::subtract::subtract`], bit for bit (tested);
+//! those remain the path for [`ColumnRule::Every`] and for extents too large for a dense
+//! array.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 

@@ -17,6 +17,10 @@
 //! √2·δ ≈ 4.24 mm; the highest point among equally near columns), which keeps the strict rule
 //! wherever it finds a candidate. `empty_column_fallback_m = 0` is the report's literal rule.
 //!
+//! [`subtract_columns`] is the same rule on the dense column arrays of
+//! [`super::resample::column_grid`] (the pipeline's path for real frames): "after"'s array
+//! is its column index, and "before" is walked in parallel bands of grid rows.
+//!
 //! # Frames and units
 //!
 //! The fixed ("after") ground frame, metres. Δz is a whole number of δ cells, kept as an
