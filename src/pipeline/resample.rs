@@ -481,7 +481,7 @@ impl ColumnGrid<'_> {
 /// [`resample_keys`] under [`ColumnRule::Highest`] from [`key_cloud`]'s keys, as columns.
 ///
 /// The points are scattered in parallel, each into its column with an atomic maximum on
-/// `(z key, !point index)` packed in a `u64` ([`pack`]): the highest point wins and, on a
+/// `(z key, !point index)` packed in a `u64`: the highest point wins and, on a
 /// tie, the first in pixel order — the sequential rule's result, since a maximum does not
 /// depend on the order the threads apply it. Gap filling as in [`resample_keys`].
 ///
