@@ -203,6 +203,11 @@ fn main() {
         .flatten()
         .filter(|o| matches!(o, FrameOutcome::Accepted(_)))
         .count();
+    let gnss = out
+        .iter()
+        .flatten()
+        .filter(|o| matches!(o, FrameOutcome::Accepted(e) if e.alignment.method == "gnss"))
+        .count();
     let first = &out[0];
     let vols: Vec<String> = first
         .iter()
@@ -219,6 +224,10 @@ fn main() {
         1e3 * wall / pairs as f64,
         rayon::current_num_threads(),
         peak_rss_mib()
+    );
+    println!(
+        "aligned by ICP: {}, GNSS fallback (a second change cloud): {gnss}",
+        accepted - gnss
     );
     println!("plot P00 weekly g/m² (first view): {}", vols.join(", "));
 
