@@ -632,7 +632,8 @@ fn unpack(v: u64) -> (i64, u32) {
     ((v >> 32) as i64, !(v as u32))
 }
 
-/// [`fill_gaps`] on packed columns.
+/// [`fill_gaps`] on packed columns: the same interpolation, each gap's two ends decoded
+/// once.
 fn fill_gaps_packed(
     cloud: &Cloud,
     grid: &DenseGrid,
@@ -642,16 +643,21 @@ fn fill_gaps_packed(
     g: usize,
 ) {
     let nx = grid.nx;
-    let push = |fill: &mut Filled, a: u64, b: u64, t: f64| {
+    // Fill the `len − 1` cells between packed ends `a` and `b` (`len` steps apart), writing
+    // cell `q` (1 ≤ q < len) through `put`.
+    let gap = |fill: &mut Filled, a: u64, b: u64, len: usize, put: &mut dyn FnMut(usize, u64)| {
         let ((za, pa), (zb, pb)) = (unpack(a), unpack(b));
         let (ca, ea) = fill.colour(cloud, pa);
         let (cb, eb) = fill.colour(cloud, pb);
-        // In absolute keys, as [`fill_gaps`] rounds: the same float for the same column.
-        let z = ((za + z0) as f64 + t * (zb - za) as f64).round() as i64 - z0;
-        let id = (fill.n + fill.rgb.len()) as u32;
-        fill.rgb.push(if t < 0.5 { ca } else { cb });
-        fill.exgr.push(ea + t as f32 * (eb - ea));
-        pack(z, id)
+        for q in 1..len {
+            let t = q as f64 / len as f64;
+            // In absolute keys, as [`fill_gaps`] rounds: the same float for the same column.
+            let z = ((za + z0) as f64 + t * (zb - za) as f64).round() as i64 - z0;
+            let id = (fill.n + fill.rgb.len()) as u32;
+            fill.rgb.push(if t < 0.5 { ca } else { cb });
+            fill.exgr.push(ea + t as f32 * (eb - ea));
+            put(q, pack(z, id));
+        }
     };
     // Along rows (x).
     for row in cells.chunks_exact_mut(nx) {
@@ -664,10 +670,8 @@ fn fill_gaps_packed(
                 && col - lc > 1
                 && col - lc - 1 <= g
             {
-                for q in lc + 1..col {
-                    let t = (q - lc) as f64 / (col - lc) as f64;
-                    row[q] = push(fill, row[lc], row[col], t);
-                }
+                let (a, b) = (row[lc], row[col]);
+                gap(fill, a, b, col - lc, &mut |q, v| row[lc + q] = v);
             }
             last = Some(col);
         }
@@ -682,10 +686,10 @@ fn fill_gaps_packed(
             }
             let lr = last_row[col];
             if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
-                for q in lr + 1..row {
-                    let t = (q - lr) as f64 / (row - lr) as f64;
-                    cells[q * nx + col] = push(fill, cells[lr * nx + col], cells[s], t);
-                }
+                let (a, b) = (cells[lr * nx + col], cells[s]);
+                gap(fill, a, b, row - lr, &mut |q, v| {
+                    cells[(lr + q) * nx + col] = v
+                });
             }
             last_row[col] = row;
         }
