@@ -139,10 +139,37 @@ struct Face {
 
 /// Six times the volume of the convex hull of `points` (integer coordinates; keep their
 /// spread below ~10⁹ so determinants fit `i128` with room). Zero for degenerate input.
+///
+/// A hull vertex is a vertex of the 2-D hull of the points sharing its x (the slice of the
+/// hull at that x contains them and it is extreme there), so each such row is first reduced
+/// to its 2-D hull in (y, z): the same hull from a fraction of the points (a segmented plant:
+/// ~10⁴ points → a few thousand), and the volume is an exact integer either way.
 pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
     let mut p = points.to_vec();
     p.sort_unstable();
     p.dedup();
+    hull_volume6_sorted(row_hull_vertices(&p))
+}
+
+/// The points of sorted, distinct `p` that are vertices of their x-row's 2-D hull in (y, z)
+/// (rows of fewer than three points kept whole), still sorted.
+fn row_hull_vertices(p: &[[i64; 3]]) -> Vec<[i64; 3]> {
+    let mut out = Vec::with_capacity(p.len() / 4 + 16);
+    for row in p.chunk_by(|a, b| a[0] == b[0]) {
+        let x = row[0][0];
+        let yz: Vec<[i64; 2]> = row.iter().map(|q| [q[1], q[2]]).collect();
+        let mut h: Vec<[i64; 3]> = monotone_chain(yz)
+            .into_iter()
+            .map(|v| [x, v[0], v[1]])
+            .collect();
+        h.sort_unstable();
+        out.extend(h);
+    }
+    out
+}
+
+/// [`hull_volume6`] of sorted, distinct points.
+fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
     if p.len() < 4 {
         return 0;
     }
@@ -469,5 +496,32 @@ mod tests {
         assert_eq!(hull_2d(&vertical), vec![[3, 0], [3, 16]]);
         let horizontal: Vec<[i64; 2]> = (0..100).map(|i| [i % 5, 2]).collect();
         assert_eq!(hull_2d(&horizontal), vec![[0, 2], [4, 2]]);
+    }
+
+    #[test]
+    fn row_reduction_keeps_the_hull_volume_exactly() {
+        let mut rng = SplitMix64::new(17);
+        for case in 0..30 {
+            let n = 4 + rng.below(2000);
+            let w = 2 + rng.below(30);
+            let pts: Vec<[i64; 3]> = (0..n)
+                .map(|_| {
+                    let (x, y) = (rng.below(w) as i64, rng.below(40) as i64 - 20);
+                    // A dome-like cap with noise, and some points on the floor.
+                    let z = if rng.below(5) == 0 {
+                        0
+                    } else {
+                        (400 - (x - 10) * (x - 10) - y * y).max(0) / 8 + rng.below(3) as i64
+                    };
+                    [x - 1_000_000, y, z]
+                })
+                .collect();
+            let mut p = pts.clone();
+            p.sort_unstable();
+            p.dedup();
+            let reduced = row_hull_vertices(&p);
+            assert!(reduced.len() <= p.len());
+            assert_eq!(hull_volume6(&pts), hull_volume6_sorted(p), "case {case}");
+        }
     }
 }
