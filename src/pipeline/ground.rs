@@ -12,8 +12,8 @@
 //!    among planes with similar support the tighter one wins. Hypotheses are scored on a
 //!    fixed, evenly spread subset of the candidates (cost is O(subset), not O(cloud)); the
 //!    generator is seeded, so the fit is deterministic. Blocks of hypotheses are scored in
-//!    parallel, each score stopping once it reaches the best so far — the winner is the
-//!    one sequential exhaustive scoring picks.
+//!    parallel, four at a time in one pass over the points, each score stopping once it
+//!    reaches the best so far — the winner is the one sequential exhaustive scoring picks.
 //! 3. Least-squares refinement (total least squares: centroid + smallest principal axis) on
 //!    the inliers `|e| < t` of all candidates, twice.
 //! 4. The rigid transform: the report's fixed 180° rotations about y and z (together, 180°
@@ -237,32 +237,42 @@ pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
         })
         .collect();
     // Torr & Zisserman's MSAC cost: inliers pay e², outliers a constant t². A partial sum
-    // of non-negative terms never decreases, so a score stops as soon as it reaches the best
+    // of non-negative terms never decreases, so a score stops once it reaches the best
     // cost of the blocks before: it cannot win. The best is the first hypothesis of least
     // cost, exactly as scoring them all one by one (a hypothesis stopped against that
-    // threshold costs at least it, which the running best never exceeds). (A cheaper probe
-    // on a subset rejects almost nothing on soil: random triples of soil points give
-    // planes within a few times the best cost.)
-    let cost = |h: &Plane, stop: f64| -> Option<f64> {
-        let mut sum = 0.0;
+    // threshold costs at least it, which the running best never exceeds). On soil the stop
+    // rarely comes early (random triples of soil points give planes within a few times the
+    // best cost), so the time is the sum's chain of dependent additions: four hypotheses
+    // are scored in one pass over the points, each summed in the same order as alone.
+    const LANES: usize = 4;
+    let costs_of = |g: &[Plane], stop: f64| -> [Option<f64>; LANES] {
+        let h: [Plane; LANES] = std::array::from_fn(|l| g[l.min(g.len() - 1)]);
+        let mut sum = [0.0f64; LANES];
+        let mut stopped = [false; LANES];
         for part in score.chunks(256) {
             for &q in part {
-                let e = h.distance(q);
-                sum += (e * e).min(t2);
+                for l in 0..LANES {
+                    let e = h[l].distance(q);
+                    sum[l] += (e * e).min(t2);
+                }
             }
-            if sum >= stop {
-                return None;
+            for l in 0..LANES {
+                stopped[l] |= sum[l] >= stop;
+            }
+            if stopped.iter().all(|&x| x) {
+                break;
             }
         }
-        Some(sum)
+        std::array::from_fn(|l| (!stopped[l]).then_some(sum[l]))
     };
     const BLOCK: usize = 32;
     let mut best: Option<(f64, Plane)> = None;
     for block in hypotheses.chunks(BLOCK) {
         let stop = best.map_or(f64::INFINITY, |b| b.0);
-        let costs: Vec<Option<f64>> = block.par_iter().map(|h| cost(h, stop)).collect();
-        for (h, c) in block.iter().zip(costs) {
-            if let Some(c) = c
+        let costs: Vec<[Option<f64>; LANES]> =
+            block.par_chunks(LANES).map(|g| costs_of(g, stop)).collect();
+        for (h, c) in block.iter().zip(costs.iter().flatten()) {
+            if let Some(c) = *c
                 && best.as_ref().is_none_or(|(b, _)| c < *b)
             {
                 best = Some((c, *h));
