@@ -740,38 +740,69 @@ fn coarse_shift_with(
     let shifts: Vec<(i64, i64)> = (-r..=r)
         .flat_map(|dx| (-r..=r).map(move |dy| (dx, dy)))
         .collect();
-    let costs: Vec<Option<f64>> = shifts
-        .par_iter()
-        .map(|&(dx, dy)| {
-            let (mut sum, mut n) = (0.0, 0usize);
-            if let Some((mh, mz)) = &moving_dense {
-                // Moving cells (x, y) whose shifted cell lies in the fixed array.
-                let (xa, xb) = (mx0.max(x0 - dx), mx1.min(x0 + w as i64 - 1 - dx));
-                let (ya, yb) = (my0.max(y0 - dy), my1.min(y0 + h as i64 - 1 - dy));
-                if xa <= xb && ya <= yb {
-                    let len = (yb - ya + 1) as usize;
-                    for x in xa..=xb {
-                        let m0 = (x - mx0) as usize * mh + (ya - my0) as usize;
-                        let f0 = (x + dx - x0) as usize * h + (ya + dy - y0) as usize;
-                        for (hm, g) in mz[m0..m0 + len].iter().zip(&dense[f0..f0 + len]) {
-                            if hm.is_nan() || g.is_nan() {
-                                continue;
+    // Four shifts (dy … dy + 3 at one dx) per pass over the moving raster: four independent
+    // sums, each over the same terms in the same (key) order as alone, so the sum's chain
+    // of dependent additions is no longer the bottleneck.
+    const LANES: usize = 4;
+    let dys: Vec<i64> = (-r..=r).collect();
+    let groups: Vec<(i64, &[i64])> = (-r..=r)
+        .flat_map(|dx| dys.chunks(LANES).map(move |c| (dx, c)))
+        .collect();
+    let group_costs = |dx: i64, dys: &[i64]| -> Vec<Option<f64>> {
+        let (mut sum, mut n) = ([0.0f64; LANES], [0usize; LANES]);
+        if let Some((mh, mz)) = &moving_dense {
+            // Moving cells (x, y) whose shifted cell lies in the fixed array, per lane.
+            let (xa, xb) = (mx0.max(x0 - dx), mx1.min(x0 + w as i64 - 1 - dx));
+            let mut yr = [(1i64, 0i64); LANES]; // empty
+            for (l, &dy) in dys.iter().enumerate() {
+                yr[l] = (my0.max(y0 - dy), my1.min(y0 + h as i64 - 1 - dy));
+            }
+            let live = yr.iter().filter(|r| r.0 <= r.1);
+            let ya = live.clone().map(|r| r.0).min();
+            let yb = live.map(|r| r.1).max();
+            if let (Some(ya), Some(yb)) = (ya, yb)
+                && xa <= xb
+            {
+                for x in xa..=xb {
+                    let mcol = (x - mx0) as usize * mh;
+                    let fcol = (x + dx - x0) as usize * h;
+                    for y in ya..=yb {
+                        let hm = mz[mcol + (y - my0) as usize];
+                        if hm.is_nan() {
+                            continue;
+                        }
+                        for l in 0..LANES {
+                            if y >= yr[l].0 && y <= yr[l].1 {
+                                let g = dense[(fcol as i64 + y + dys[l] - y0) as usize];
+                                if !g.is_nan() {
+                                    sum[l] += ((hm - g) * (hm - g)).min(trunc2);
+                                    n[l] += 1;
+                                }
                             }
-                            sum += ((hm - g) * (hm - g)).min(trunc2);
-                            n += 1;
                         }
                     }
                 }
-            } else {
+            }
+        } else {
+            for (l, &dy) in dys.iter().enumerate() {
                 for (k, hm) in &mv {
                     if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
-                        sum += ((hm - g) * (hm - g)).min(trunc2);
-                        n += 1;
+                        sum[l] += ((hm - g) * (hm - g)).min(trunc2);
+                        n[l] += 1;
                     }
                 }
             }
-            (n > min_overlap.max(8)).then(|| sum / n as f64)
-        })
+        }
+        (0..dys.len())
+            .map(|l| (n[l] > min_overlap.max(8)).then(|| sum[l] / n[l] as f64))
+            .collect()
+    };
+    let costs: Vec<Option<f64>> = groups
+        .par_iter()
+        .map(|&(dx, dys)| group_costs(dx, dys))
+        .collect::<Vec<_>>()
+        .into_iter()
+        .flatten()
         .collect();
     // The reference: the best shift within one cell of the initial transform.
     let zero = shifts
