@@ -38,6 +38,12 @@
 //!
 //! Neighbour queries run in parallel but are collected in point order; every sum runs
 //! sequentially in that order.
+//!
+//! # Reuse
+//!
+//! The fixed cloud's side — voxels, k-d tree, normals, footprint, height raster — does not
+//! depend on the moving cloud: [`FixedVoxels`] builds it once and [`align_onto`] reuses it
+//! (a season reference against all its scans), with the same result as [`align`].
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -566,62 +572,237 @@ fn raster(pts: &[[f64; 3]], m: &nalgebra::Matrix4<f64>, cell_m: f64) -> KeyMap<[
     r
 }
 
+/// The fixed cloud's max-z height raster on voxel cells as a dense x-major array (a few
+/// thousand cells for a frame), NaN where empty (a height is never NaN); `None` for an empty cloud or an absurd extent (no
+/// coarse search then).
+struct FixedRaster {
+    x0: i64,
+    y0: i64,
+    w: usize,
+    h: usize,
+    dense: Vec<f64>,
+}
+
+impl FixedRaster {
+    fn new(fixed: &[[f64; 3]], cell_m: f64) -> Option<Self> {
+        let fx = raster(fixed, &nalgebra::Matrix4::identity(), cell_m);
+        if fx.is_empty() {
+            return None;
+        }
+        let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+        for k in fx.keys() {
+            (x0, y0, x1, y1) = (x0.min(k[0]), y0.min(k[1]), x1.max(k[0]), y1.max(k[1]));
+        }
+        let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+        if w.saturating_mul(h) > 1 << 24 {
+            return None;
+        }
+        let mut dense = vec![f64::NAN; w * h];
+        for (k, z) in &fx {
+            dense[(k[0] - x0) as usize * h + (k[1] - y0) as usize] = *z;
+        }
+        Some(FixedRaster {
+            x0,
+            y0,
+            w,
+            h,
+            dense,
+        })
+    }
+}
+
+/// The fixed ("after") cloud's side of the alignment, built once and reused for every
+/// moving cloud aligned onto it (a season plot's reference serves all its weekly scans):
+/// voxel centroids, their k-d tree, normals and footprint, and the coarse search's height
+/// raster. Aligning with it gives the same result as [`align`], bit for bit.
+pub struct FixedVoxels {
+    voxels: Vec<[f64; 3]>,
+    /// The mask and parameters it was built with (checked on use).
+    mask: Option<AlignMask>,
+    voxel_m: f64,
+    method: IcpMethod,
+    /// Built when there are at least three voxels; the k-d tree's error otherwise kept.
+    index: Option<std::result::Result<FixedIndex, String>>,
+}
+
+struct FixedIndex {
+    tree: ImmutableKdTree<f64, 3>,
+    foot: Footprint,
+    normals: Vec<Vector3<f64>>,
+    raster: Option<FixedRaster>,
+}
+
+impl FixedVoxels {
+    /// Voxel-average `fixed` under `mask` and index the centroids.
+    pub fn new(fixed: &Cloud, mask: AlignMask, p: &AlignParams) -> Self {
+        let mut f = Self::from_voxels(voxel_average(fixed, mask, p.voxel_m), p);
+        f.mask = Some(mask);
+        f
+    }
+
+    /// Index given voxel centroids (for [`icp`]).
+    fn from_voxels(fx: Vec<[f64; 3]>, p: &AlignParams) -> Self {
+        let index = (fx.len() >= 3).then(|| {
+            let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&fx)
+                .map_err(|e| format!("align: k-d tree of {} points: {e}", fx.len()))?;
+            let normals = match p.method {
+                IcpMethod::PointToPlane => normals(&tree, &fx),
+                IcpMethod::PointToPoint => Vec::new(),
+            };
+            Ok(FixedIndex {
+                foot: Footprint::new(&fx, p.voxel_m),
+                raster: FixedRaster::new(&fx, p.voxel_m),
+                tree,
+                normals,
+            })
+        });
+        FixedVoxels {
+            voxels: fx,
+            mask: None,
+            voxel_m: p.voxel_m,
+            method: p.method,
+            index,
+        }
+    }
+
+    /// Voxel centroids.
+    pub fn len(&self) -> usize {
+        self.voxels.len()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.voxels.is_empty()
+    }
+}
+
 /// The coarse xy search: the shift (in whole cells) minimising the mean truncated squared
 /// height difference over overlapping raster cells, with at least a third of the moving
 /// raster overlapping. Returns (shift, cost) and the best cost within one cell of zero.
 fn coarse_shift(
     moving: &[[f64; 3]],
-    fixed: &[[f64; 3]],
+    fixed: Option<&FixedRaster>,
     init: &nalgebra::Matrix4<f64>,
     p: &AlignParams,
 ) -> Option<([f64; 2], f64, f64)> {
+    coarse_shift_with(moving, fixed, init, p, true)
+}
+
+/// [`coarse_shift`], the moving raster dense (when small) or looked up cell by cell.
+fn coarse_shift_with(
+    moving: &[[f64; 3]],
+    fixed: Option<&FixedRaster>,
+    init: &nalgebra::Matrix4<f64>,
+    p: &AlignParams,
+    dense_moving: bool,
+) -> Option<([f64; 2], f64, f64)> {
     let cell_m = p.voxel_m;
     let mv = raster(moving, init, cell_m);
-    let fx = raster(fixed, &nalgebra::Matrix4::identity(), cell_m);
-    if mv.is_empty() || fx.is_empty() {
+    let fixed = fixed?;
+    if mv.is_empty() {
         return None;
     }
-    // The fixed raster as a dense array (a few thousand cells) for the inner loop.
-    let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
-    for k in fx.keys() {
-        (x0, y0, x1, y1) = (x0.min(k[0]), y0.min(k[1]), x1.max(k[0]), y1.max(k[1]));
-    }
-    let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
-    if w.saturating_mul(h) > 1 << 24 {
-        return None; // an absurd extent: no coarse search
-    }
-    let mut dense = vec![f64::NAN; w * h];
-    for (k, z) in &fx {
-        dense[(k[1] - y0) as usize * w + (k[0] - x0) as usize] = *z;
-    }
+    let (x0, y0, w, h, dense) = (fixed.x0, fixed.y0, fixed.w, fixed.h, &fixed.dense);
     let lookup = |x: i64, y: i64| -> Option<f64> {
         let (i, j) = (x - x0, y - y0);
         if i < 0 || j < 0 || i as usize >= w || j as usize >= h {
             return None;
         }
-        let z = dense[j as usize * w + i as usize];
+        let z = dense[i as usize * h + j as usize];
         (!z.is_nan()).then_some(z)
     };
     let mut mv: Vec<([i64; 2], f64)> = mv.into_iter().collect();
     mv.sort_unstable_by_key(|c| c.0);
+    // The moving raster as a dense x-major array too, when small: each shift's cost is then
+    // a walk over two overlapping rectangles — the same terms in the same (key) order as
+    // looking every moving cell up, so the same sums.
+    let (mx0, my0) = mv.iter().fold((i64::MAX, i64::MAX), |(a, b), c| {
+        (a.min(c.0[0]), b.min(c.0[1]))
+    });
+    let (mx1, my1) = mv.iter().fold((i64::MIN, i64::MIN), |(a, b), c| {
+        (a.max(c.0[0]), b.max(c.0[1]))
+    });
+    let (mw, mh) = (
+        (mx1 as i128 - mx0 as i128 + 1) as u128,
+        (my1 as i128 - my0 as i128 + 1) as u128,
+    );
+    let moving_dense = (dense_moving && mw.saturating_mul(mh) <= (1 << 22)).then(|| {
+        let (mw, mh) = (mw as usize, mh as usize);
+        let mut z = vec![f64::NAN; mw * mh];
+        for (k, v) in &mv {
+            z[(k[0] - mx0) as usize * mh + (k[1] - my0) as usize] = *v;
+        }
+        (mh, z)
+    });
     let r = (p.coarse_search_m / cell_m).ceil() as i64;
     let trunc2 = (4.0 * p.max_correspondence_m).powi(2);
     let min_overlap = mv.len() / 3;
     let shifts: Vec<(i64, i64)> = (-r..=r)
         .flat_map(|dx| (-r..=r).map(move |dy| (dx, dy)))
         .collect();
-    let costs: Vec<Option<f64>> = shifts
-        .par_iter()
-        .map(|&(dx, dy)| {
-            let (mut sum, mut n) = (0.0, 0usize);
-            for (k, h) in &mv {
-                if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
-                    sum += ((h - g) * (h - g)).min(trunc2);
-                    n += 1;
+    // Four shifts (dy … dy + 3 at one dx) per pass over the moving raster: four independent
+    // sums, each over the same terms in the same (key) order as alone, so the sum's chain
+    // of dependent additions is no longer the bottleneck.
+    const LANES: usize = 4;
+    let dys: Vec<i64> = (-r..=r).collect();
+    let groups: Vec<(i64, &[i64])> = (-r..=r)
+        .flat_map(|dx| dys.chunks(LANES).map(move |c| (dx, c)))
+        .collect();
+    let group_costs = |dx: i64, dys: &[i64]| -> Vec<Option<f64>> {
+        let (mut sum, mut n) = ([0.0f64; LANES], [0usize; LANES]);
+        if let Some((mh, mz)) = &moving_dense {
+            // Moving cells (x, y) whose shifted cell lies in the fixed array, per lane.
+            let (xa, xb) = (mx0.max(x0 - dx), mx1.min(x0 + w as i64 - 1 - dx));
+            let mut yr = [(1i64, 0i64); LANES]; // empty
+            for (l, &dy) in dys.iter().enumerate() {
+                yr[l] = (my0.max(y0 - dy), my1.min(y0 + h as i64 - 1 - dy));
+            }
+            let live = yr.iter().filter(|r| r.0 <= r.1);
+            let ya = live.clone().map(|r| r.0).min();
+            let yb = live.map(|r| r.1).max();
+            if let (Some(ya), Some(yb)) = (ya, yb)
+                && xa <= xb
+            {
+                for x in xa..=xb {
+                    let mcol = (x - mx0) as usize * mh;
+                    let fcol = (x + dx - x0) as usize * h;
+                    for y in ya..=yb {
+                        let hm = mz[mcol + (y - my0) as usize];
+                        if hm.is_nan() {
+                            continue;
+                        }
+                        for l in 0..LANES {
+                            if y >= yr[l].0 && y <= yr[l].1 {
+                                let g = dense[(fcol as i64 + y + dys[l] - y0) as usize];
+                                if !g.is_nan() {
+                                    sum[l] += ((hm - g) * (hm - g)).min(trunc2);
+                                    n[l] += 1;
+                                }
+                            }
+                        }
+                    }
                 }
             }
-            (n > min_overlap.max(8)).then(|| sum / n as f64)
-        })
+        } else {
+            for (l, &dy) in dys.iter().enumerate() {
+                for (k, hm) in &mv {
+                    if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
+                        sum[l] += ((hm - g) * (hm - g)).min(trunc2);
+                        n[l] += 1;
+                    }
+                }
+            }
+        }
+        (0..dys.len())
+            .map(|l| (n[l] > min_overlap.max(8)).then(|| sum[l] / n[l] as f64))
+            .collect()
+    };
+    let costs: Vec<Option<f64>> = groups
+        .par_iter()
+        .map(|&(dx, dys)| group_costs(dx, dys))
+        .collect::<Vec<_>>()
+        .into_iter()
+        .flatten()
         .collect();
     // The reference: the best shift within one cell of the initial transform.
     let zero = shifts
@@ -660,16 +841,26 @@ pub fn align(
 ) -> Result<IcpReport> {
     let (mv, fx) = rayon::join(
         || voxel_average(moving, mask, p.voxel_m),
-        || voxel_average(fixed, mask, p.voxel_m),
+        || FixedVoxels::new(fixed, mask, p),
     );
-    if mv.len() < 3 || fx.len() < 3 {
-        return Err(Error::Pipeline(format!(
-            "align: too few points after masking ({} before, {} after voxels)",
-            mv.len(),
-            fx.len()
-        )));
+    icp_onto(&mv, &fx, init, p)
+}
+
+/// [`align`] onto a fixed cloud indexed once ([`FixedVoxels::new`] with the same mask and
+/// parameters).
+pub fn align_onto(
+    moving: &Cloud,
+    fixed: &FixedVoxels,
+    init: &Isometry3<f64>,
+    mask: AlignMask,
+    p: &AlignParams,
+) -> Result<IcpReport> {
+    if fixed.mask != Some(mask) || fixed.voxel_m != p.voxel_m || fixed.method != p.method {
+        return Err(Error::Pipeline(
+            "align: the fixed cloud was indexed with another mask or parameters".into(),
+        ));
     }
-    icp(&mv, &fx, init, p)
+    icp_onto(&voxel_average(moving, mask, p.voxel_m), fixed, init, p)
 }
 
 /// ICP of voxel centroids `mv` onto `fx` from `init` (coarse search first if enabled).
@@ -679,22 +870,42 @@ pub fn icp(
     init: &Isometry3<f64>,
     p: &AlignParams,
 ) -> Result<IcpReport> {
-    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(fx)
-        .map_err(|e| Error::Pipeline(format!("align: k-d tree of {} points: {e}", fx.len())))?;
-    let max_d = p.max_correspondence_m;
-    let foot = Footprint::new(fx, p.voxel_m);
-    let nrm = match p.method {
-        IcpMethod::PointToPlane => normals(&tree, fx),
-        IcpMethod::PointToPoint => Vec::new(),
+    icp_onto(mv, &FixedVoxels::from_voxels(fx.to_vec(), p), init, p)
+}
+
+fn icp_onto(
+    mv: &[[f64; 3]],
+    fixed: &FixedVoxels,
+    init: &Isometry3<f64>,
+    p: &AlignParams,
+) -> Result<IcpReport> {
+    let fx = &fixed.voxels[..];
+    if mv.len() < 3 || fx.len() < 3 {
+        return Err(Error::Pipeline(format!(
+            "align: too few points after masking ({} before, {} after voxels)",
+            mv.len(),
+            fx.len()
+        )));
+    }
+    let FixedIndex {
+        tree,
+        foot,
+        normals: nrm,
+        raster,
+    } = match &fixed.index {
+        Some(Ok(ix)) => ix,
+        Some(Err(e)) => return Err(Error::Pipeline(e.clone())),
+        None => return Err(Error::Pipeline("align: fixed cloud not indexed".into())),
     };
+    let max_d = p.max_correspondence_m;
     let init_m = init.to_homogeneous();
-    let first = correspond(&tree, &foot, &nrm, fx, mv, &init_m, max_d);
+    let first = correspond(tree, foot, nrm, fx, mv, &init_m, max_d);
     let (initial_fitness, initial_rmse_m) = (first.fitness, first.rmse);
 
     let mut start = *init;
     let mut coarse_shift_m = [0.0, 0.0];
     if p.coarse
-        && let Some((s, c, zero)) = coarse_shift(mv, fx, &init_m, p)
+        && let Some((s, c, zero)) = coarse_shift(mv, raster.as_ref(), &init_m, p)
         && c < p.coarse_accept_ratio * zero
     {
         start = Translation3::new(s[0], s[1], 0.0) * *init;
@@ -705,7 +916,7 @@ pub fn icp(
     let mut cur = start;
     let mut converged = false;
     let mut iterations = 0;
-    let mut m = correspond(&tree, &foot, &nrm, fx, mv, &cur.to_homogeneous(), max_d);
+    let mut m = correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d);
     for _ in 0..p.max_iterations {
         if m.cost < best.0 {
             best = (m.cost, cur, m.fitness, m.rmse);
@@ -723,7 +934,7 @@ pub fn icp(
         let Some(step) = step else { break };
         cur = step * cur;
         iterations += 1;
-        m = correspond(&tree, &foot, &nrm, fx, mv, &cur.to_homogeneous(), max_d);
+        m = correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d);
         if step.translation.vector.norm() < p.stop_translation_m
             && step.rotation.angle() < p.stop_rotation_rad
         {
@@ -794,5 +1005,33 @@ mod tests {
         assert_eq!(voxel_average(&c, AlignMask::SoilOnly, 0.027).len(), 2);
         let centre = AlignMask::ExcludeCentre { radius_m: 0.05 };
         assert_eq!(voxel_average(&c, centre, 0.027), vec![[0.1, 0.1, 0.1]]);
+    }
+
+    #[test]
+    fn coarse_search_on_dense_rasters_equals_cell_lookups() {
+        let mut rng = crate::pipeline::rng::SplitMix64::new(3);
+        let bumpy = |rng: &mut crate::pipeline::rng::SplitMix64, n: usize, off: f64| {
+            (0..n)
+                .map(|_| {
+                    let (x, y) = (1.2 * rng.unit() - 0.6, 0.8 * rng.unit() - 0.4);
+                    let z = 0.05 * (8.0 * (x + off)).sin() * (5.0 * y).cos() + 0.01 * rng.unit();
+                    [x, y, z]
+                })
+                .collect::<Vec<_>>()
+        };
+        let p = AlignParams {
+            coarse_search_m: 0.3,
+            ..Default::default()
+        };
+        for case in 0..4 {
+            let fx = bumpy(&mut rng, 3000, 0.0);
+            let mv = bumpy(&mut rng, 2000 + 500 * case, 0.05 * case as f64);
+            let raster = FixedRaster::new(&fx, p.voxel_m);
+            let m = Isometry3::translation(0.01 * case as f64, -0.02, 0.0).to_homogeneous();
+            let dense = coarse_shift_with(&mv, raster.as_ref(), &m, &p, true);
+            let cells = coarse_shift_with(&mv, raster.as_ref(), &m, &p, false);
+            assert!(dense.is_some());
+            assert_eq!(dense, cells, "case {case}");
+        }
     }
 }
