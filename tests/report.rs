@@ -207,7 +207,7 @@ fn pages_load_in_chromium_without_console_errors() {
         let img = image::open(p).expect("screenshot decodes").to_rgb8();
         // Cropped to the content, which runs well below the header (charts, tables).
         assert!(
-            img.height() > 600 && img.height() < 4000,
+            img.height() > 600 && img.height() < 6000,
             "{}: {} px",
             p.display(),
             img.height()

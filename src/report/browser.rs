@@ -197,7 +197,7 @@ pub fn screenshots(
     let mut written = Vec::new();
     for (name, page) in pages {
         check_images(&page)?;
-        let shot = screenshot(chromium, &page, 1280, 4000)?;
+        let shot = screenshot(chromium, &page, 1280, 6000)?;
         if !shot.console.is_empty() {
             return Err(Error::Other(format!(
                 "{}: console messages: {}",
