@@ -63,6 +63,9 @@ pub struct DemoSummary {
     pub blighted: Vec<String>,
     /// The calibration's (version, test R², test RMSE g).
     pub calibration: (i64, Option<f64>, Option<f64>),
+    /// Per simulated week: its date and the median absolute percentage error of the plots'
+    /// estimated dry matter (g/m²) against the simulator's truth (`NaN`: no estimate).
+    pub weekly_mdape: Vec<(String, f64)>,
     /// Screenshots written.
     pub screenshots: Vec<PathBuf>,
 }
@@ -213,6 +216,39 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
         est.estimated, est.accepted, est.rejected
     ));
 
+    let rows = crate::season::job::season_rows(
+        &archive,
+        Some(&est.calibration_version),
+        &crate::season::SeasonParams::default(),
+        None,
+    )?;
+    let weekly_mdape = sim
+        .truth
+        .weeks
+        .iter()
+        .map(|w| {
+            let mut ape: Vec<f64> = w
+                .plots
+                .iter()
+                .filter_map(|p| {
+                    let r = rows
+                        .iter()
+                        .find(|r| r.plot_id == p.plot_id && r.date.to_string() == w.date)?;
+                    (r.dm_g_m2.is_finite() && p.dm_g_m2 > 0.0)
+                        .then(|| 100.0 * (r.dm_g_m2 - p.dm_g_m2).abs() / p.dm_g_m2)
+                })
+                .collect();
+            ape.sort_by(f64::total_cmp);
+            let mid = ape.len() / 2;
+            let mdape = match ape.len() {
+                0 => f64::NAN,
+                n if n % 2 == 1 => ape[mid],
+                _ => 0.5 * (ape[mid - 1] + ape[mid]),
+            };
+            (w.date.clone(), mdape)
+        })
+        .collect();
+
     step(9, "rendering the reports");
     let rendered = report::render_all(&archive, &out.join("reports"))?;
 
@@ -234,6 +270,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
         flagged: rendered.flagged,
         blighted: sim.truth.blight.iter().map(|b| b.plot_id.clone()).collect(),
         calibration: (version.version, cal.test.r2, cal.test.rmse_g),
+        weekly_mdape,
         screenshots,
     })
 }
@@ -248,6 +285,15 @@ pub fn run(ctx: &Context, args: DemoArgs) -> Result<Outcome> {
         s.calibration.0,
         fmt(s.calibration.1, 2),
         fmt(s.calibration.2, 1)
+    ));
+    let weeks: Vec<String> = s
+        .weekly_mdape
+        .iter()
+        .map(|(d, e)| format!("{} {e:.1} %", d.get(5..).unwrap_or(d)))
+        .collect();
+    ctx.info(format!(
+        "dry matter against the simulator's truth, median |error| of the plots per week: {}",
+        weeks.join(", ")
     ));
     if s.flagged.is_empty() {
         ctx.info("no plot flagged");
