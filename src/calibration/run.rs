@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use super::measure::{self, SampleCloud};
 use super::model::{self, Observation, Role};
 use super::search::{self, SearchParams};
-use super::stand::{StandCalibration, StandSample, cell};
+use super::stand::{StandCalibration, StandSample, cell, owned_area_m2};
 use super::store::{self, Footprint, StoredSample};
 use super::{CalibrationVersion, Excluded};
 use crate::archive::Archive;
@@ -436,7 +436,7 @@ fn measure_stand(
                     };
                     // The cut plants' cell: the area they owned at the field's planting
                     // density, centred on their footprint, within the plot.
-                    let owned_m2 = f64::from(used[i].plants) / estimate_params.plants_per_m2;
+                    let owned_m2 = owned_area_m2(used[i].plants, estimate_params.plants_per_m2);
                     let Some(cell) =
                         cell(ring, used[i].plants, estimate_params.plants_per_m2, polygon)
                     else {
@@ -454,6 +454,9 @@ fn measure_stand(
                             polygon_en,
                         })
                         .collect();
+                    // Read again rather than kept from the change-cloud pass: holding every
+                    // sample's frame (~4 MB each) for the whole search would grow with the
+                    // number of samples; one more indexed read per sample is ~50 ms.
                     let (stamp, path) = &befores[i];
                     let frame = match read_frames_at(path, &read_opts, &[*stamp]) {
                         Ok(mut f) => match f.pop() {

@@ -158,6 +158,11 @@ impl StandFit {
     }
 }
 
+/// The area `plants` plants own at `plants_per_m2` (at least one plant), m².
+pub fn owned_area_m2(plants: u32, plants_per_m2: f64) -> f64 {
+    f64::from(plants.max(1)) / plants_per_m2
+}
+
 /// The cell of a cut: the area `plants` plants own at `plants_per_m2`, as the sample's
 /// footprint (closed ring, field frame) scaled about its centroid to that area, clipped to
 /// the plot polygon (left unclipped when the plot is concave). Both the stand model's share
@@ -174,8 +179,7 @@ pub fn cell(
     if footprint.len() < 4 || polygon::area(footprint) <= 0.0 || plants_per_m2 <= 0.0 {
         return None;
     }
-    let owned_m2 = f64::from(plants.max(1)) / plants_per_m2;
-    let scaled = polygon::scale_to_area(footprint, owned_m2);
+    let scaled = polygon::scale_to_area(footprint, owned_area_m2(plants, plants_per_m2));
     match polygon::clip_to_convex(&scaled, plot_polygon) {
         Some(c) if c.is_empty() => None,
         Some(c) => Some(c),
@@ -344,15 +348,7 @@ mod tests {
 
     #[test]
     fn a_cut_cell_is_the_owned_area_round_the_footprint_within_the_plot() {
-        let sq = |x0: f64, y0: f64, s: f64| {
-            vec![
-                [x0, y0],
-                [x0 + s, y0],
-                [x0 + s, y0 + s],
-                [x0, y0 + s],
-                [x0, y0],
-            ]
-        };
+        use crate::geo::polygon::tests::square as sq;
         let plot = sq(0.0, 0.0, 2.0);
         // A 0.1 m² footprint of 2 plants at 4 plants/m²: a 0.5 m² cell, same centre.
         let fp = sq(1.0, 1.0, 0.1f64.sqrt());

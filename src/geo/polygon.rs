@@ -299,10 +299,11 @@ pub fn scale_to_area(ring: &[Point], target_m2: f64) -> Vec<Point> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn square(x0: f64, y0: f64, s: f64) -> Vec<Point> {
+    /// The closed counter-clockwise square with corner (x0, y0) and side s.
+    pub(crate) fn square(x0: f64, y0: f64, s: f64) -> Vec<Point> {
         vec![
             [x0, y0],
             [x0 + s, y0],
@@ -461,17 +462,8 @@ mod tests {
 
     #[test]
     fn convex_clip_and_scaling_are_exact_on_squares() {
-        let sq = |x0: f64, y0: f64, s: f64| {
-            vec![
-                [x0, y0],
-                [x0 + s, y0],
-                [x0 + s, y0 + s],
-                [x0, y0 + s],
-                [x0, y0],
-            ]
-        };
-        let a = sq(0.0, 0.0, 2.0);
-        let b = sq(1.0, 1.0, 2.0);
+        let a = square(0.0, 0.0, 2.0);
+        let b = square(1.0, 1.0, 2.0);
         let i = clip_to_convex(&a, &b).unwrap();
         assert!((area(&i) - 1.0).abs() < 1e-12);
         // Open rings work the same.
@@ -480,9 +472,13 @@ mod tests {
         // Either orientation of the clip ring.
         let rev: Vec<Point> = b.iter().rev().copied().collect();
         assert!((area(&clip_to_convex(&a, &rev).unwrap()) - 1.0).abs() < 1e-12);
-        assert!(clip_to_convex(&a, &sq(5.0, 5.0, 1.0)).unwrap().is_empty());
+        assert!(
+            clip_to_convex(&a, &square(5.0, 5.0, 1.0))
+                .unwrap()
+                .is_empty()
+        );
         // A subject inside the clip comes back whole.
-        assert!((area(&clip_to_convex(&sq(0.5, 0.5, 0.5), &a).unwrap()) - 0.25).abs() < 1e-12);
+        assert!((area(&clip_to_convex(&square(0.5, 0.5, 0.5), &a).unwrap()) - 0.25).abs() < 1e-12);
         let l = vec![
             [0.0, 0.0],
             [2.0, 0.0],
@@ -493,7 +489,7 @@ mod tests {
             [0.0, 0.0],
         ];
         assert!(!is_convex(&l) && clip_to_convex(&a, &l).is_none());
-        let s = scale_to_area(&sq(1.0, 1.0, 1.0), 4.0);
+        let s = scale_to_area(&square(1.0, 1.0, 1.0), 4.0);
         assert!((area(&s) - 4.0).abs() < 1e-12);
         let c = centroid(&s);
         assert!((c[0] - 1.5).abs() < 1e-12 && (c[1] - 1.5).abs() < 1e-12);
