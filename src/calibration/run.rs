@@ -456,7 +456,7 @@ fn measure_stand(
                         .collect();
                     // Read again rather than kept from the change-cloud pass: holding every
                     // sample's frame (~4 MB each) for the whole search would grow with the
-                    // number of samples; one more indexed read per sample is ~50 ms.
+                    // number of samples; one more indexed read per sample is cheap.
                     let (stamp, path) = &befores[i];
                     let frame = match read_frames_at(path, &read_opts, &[*stamp]) {
                         Ok(mut f) => match f.pop() {
