@@ -2,8 +2,17 @@
 //!
 //! # Method
 //!
-//! 1. Candidates: soil points (ExGR < 0, Eq. 6) whose distance from the camera lies in
-//!    1.6–1.8 m. *Decision*: "distance" is the depth D (Eq. 3), not the range ‖p‖, because
+//! 1. Candidates: soil points (ExGR < 0, Eq. 6) whose distance from the camera lies in a
+//!    band. The report's band is 1.6–1.8 m for its 1.7 m mount. *Decision*: by default the
+//!    band is found in the data, so a camera mounted at 1.1–2.0 m (another robot, tyre
+//!    sinkage, a Kinect at 1.13 m) needs no parameters: the soil-coloured points' distances
+//!    are histogrammed in 5 mm bins between [`GroundParams::band_search_m`], the histogram is
+//!    smoothed over ±2 cm and its mode taken; the band is the median soil distance within
+//!    ±[`GroundParams::band_half_width_m`] of that mode, ± the same half-width. The half-width
+//!    is the report's (±0.1 m around 1.7 m): it spans the soil's relief (ridges, clods), which
+//!    does not scale with the camera height. At 1.7 m over flat soil this is the report's
+//!    1.6–1.8 m. A fixed band (`band_min_m`, `band_max_m`) is the report's literal reading.
+//!    *Decision*: "distance" is the depth D (Eq. 3), not the range ‖p‖, because
 //!    the report itself calls the depth image's value "the distance from the camera" (3.1).
 //!    At 1.7 m the depth band takes soil across the whole image, the range band only a disc
 //!    of ≈ 0.6 m radius under the camera. [`BandMeasure::Range`] is the alternative.
@@ -58,10 +67,17 @@ pub enum BandMeasure {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GroundParams {
-    /// Near edge of the soil band, metres from the camera (3.1.1). Default 1.6.
-    pub band_min_m: f64,
-    /// Far edge of the soil band, metres from the camera (3.1.1). Default 1.8.
-    pub band_max_m: f64,
+    /// Near edge of a fixed soil band, metres from the camera (3.1.1: 1.6). Default `None`:
+    /// the band is found in the data (see the module docs). Set both edges or neither.
+    pub band_min_m: Option<f64>,
+    /// Far edge of a fixed soil band, metres from the camera (3.1.1: 1.8). Default `None`.
+    pub band_max_m: Option<f64>,
+    /// Half-width of the band found in the data, metres. Default 0.1 (the report's band,
+    /// 1.6–1.8 m around its 1.7 m mount).
+    pub band_half_width_m: f64,
+    /// Distances searched for the soil's mode, metres from the camera. Default [0.5, 3.0]:
+    /// every plausible mount of a field robot, short of the far outliers stereo gives.
+    pub band_search_m: [f64; 2],
     /// How distance is measured for the band. Default [`BandMeasure::Depth`].
     pub band_measure: BandMeasure,
     /// Soil ⇔ ExGR below this (Eq. 6, 3.1.1). Default 0.
@@ -86,8 +102,10 @@ pub struct GroundParams {
 impl Default for GroundParams {
     fn default() -> Self {
         GroundParams {
-            band_min_m: 1.6,
-            band_max_m: 1.8,
+            band_min_m: None,
+            band_max_m: None,
+            band_half_width_m: 0.1,
+            band_search_m: [0.5, 3.0],
             band_measure: BandMeasure::Depth,
             soil_exgr_below: 0.0,
             inlier_m: 0.01,
@@ -125,6 +143,8 @@ pub struct GroundReport {
     pub plane: Plane,
     /// Soil points in the band (MSAC candidates).
     pub band_points: usize,
+    /// The band used, metres from the camera (found in the data unless fixed).
+    pub band_m: [f64; 2],
     /// Fraction of the band's points within `inlier_m` of the refined plane.
     pub inlier_ratio: f64,
     /// RMS distance of the inliers from the refined plane, metres.
@@ -298,27 +318,83 @@ pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
     Some((plane, mask))
 }
 
+/// Bin of the soil-distance histogram, metres.
+const BAND_BIN_M: f64 = 0.005;
+/// Half-width of the histogram's smoothing window, bins (±2 cm: wider than the depth noise
+/// at any mount height, narrower than a ridge).
+const BAND_SMOOTH_BINS: usize = 4;
+
+/// The soil band found in the data (module docs, step 1): the mode of the soil-coloured
+/// points' distances, refined to their median within ± the half-width, ± the half-width.
+fn soil_band(cloud: &Cloud, p: &GroundParams, dist_of: impl Fn(&[f64; 3]) -> f64) -> Result<[f64; 2]> {
+    let [lo, hi] = p.band_search_m;
+    let bins = ((hi - lo) / BAND_BIN_M).ceil().max(1.0) as usize;
+    let mut hist = vec![0u32; bins];
+    let mut dists: Vec<f64> = Vec::new();
+    for (q, &e) in cloud.xyz.iter().zip(&cloud.exgr) {
+        if !colour::is_soil(e, p.soil_exgr_below) {
+            continue;
+        }
+        let d = dist_of(q);
+        if d >= lo && d < hi {
+            hist[(((d - lo) / BAND_BIN_M) as usize).min(bins - 1)] += 1;
+            dists.push(d);
+        }
+    }
+    let k = BAND_SMOOTH_BINS;
+    let smooth = |i: usize| -> u64 {
+        hist[i.saturating_sub(k)..(i + k + 1).min(bins)]
+            .iter()
+            .map(|&c| u64::from(c))
+            .sum()
+    };
+    // The first bin of the highest smoothed count: deterministic on ties.
+    let mode_bin = (0..bins).fold((0usize, 0u64), |best, i| {
+        let c = smooth(i);
+        if c > best.1 { (i, c) } else { best }
+    });
+    if mode_bin.1 < p.min_points.max(3) as u64 {
+        return Err(Error::Pipeline(format!(
+            "ground: only {} soil-coloured points {lo}–{hi} m from the camera, too few to find \
+             the soil's distance (need {})",
+            dists.len(),
+            p.min_points
+        )));
+    }
+    let mode = lo + (mode_bin.0 as f64 + 0.5) * BAND_BIN_M;
+    let h = p.band_half_width_m;
+    let mut near: Vec<f64> = dists.into_iter().filter(|d| (d - mode).abs() <= h).collect();
+    let mid = near.len() / 2;
+    let (_, centre, _) = near.select_nth_unstable_by(mid, f64::total_cmp);
+    Ok([*centre - h, *centre + h])
+}
+
 /// Fit the ground of `cloud` (camera frame) and return the camera → ground transform.
 pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
+    let dist_of = |q: &[f64; 3]| match p.band_measure {
+        BandMeasure::Depth => q[2],
+        BandMeasure::Range => (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt(),
+    };
+    let [band_min_m, band_max_m] = match (p.band_min_m, p.band_max_m) {
+        (Some(a), Some(b)) => [a, b],
+        _ => soil_band(cloud, p, dist_of)?,
+    };
     let band: Vec<[f64; 3]> = cloud
         .xyz
         .iter()
         .zip(&cloud.exgr)
         .filter(|&(q, &e)| {
-            let dist = match p.band_measure {
-                BandMeasure::Depth => q[2],
-                BandMeasure::Range => (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt(),
-            };
-            colour::is_soil(e, p.soil_exgr_below) && dist >= p.band_min_m && dist <= p.band_max_m
+            let dist = dist_of(q);
+            colour::is_soil(e, p.soil_exgr_below) && dist >= band_min_m && dist <= band_max_m
         })
         .map(|(q, _)| *q)
         .collect();
     if band.len() < p.min_points.max(3) {
         return Err(Error::Pipeline(format!(
-            "ground: only {} soil points {}–{} m from the camera (need {})",
+            "ground: only {} soil points {:.2}–{:.2} m from the camera (need {})",
             band.len(),
-            p.band_min_m,
-            p.band_max_m,
+            band_min_m,
+            band_max_m,
             p.min_points
         )));
     }
@@ -384,6 +460,7 @@ pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
     Ok(GroundReport {
         plane,
         band_points: band.len(),
+        band_m: [band_min_m, band_max_m],
         inlier_ratio,
         residual_rms_m,
         camera_height_m: plane.offset,
@@ -504,7 +581,48 @@ mod tests {
     fn too_few_band_points_is_an_error_naming_the_count() {
         let cloud = soil_cloud(vec![[0.0, 0.0, 1.7]; 10]);
         let e = fit_ground(&cloud, &GroundParams::default()).unwrap_err();
-        assert!(e.to_string().contains("only 10 soil points"), "{e}");
+        assert!(e.to_string().contains("only 10 soil-coloured points"), "{e}");
+        let fixed = GroundParams {
+            band_min_m: Some(1.6),
+            band_max_m: Some(1.8),
+            ..GroundParams::default()
+        };
+        let e = fit_ground(&cloud, &fixed).unwrap_err();
+        assert!(e.to_string().contains("only 10 soil points 1.60–1.80 m"), "{e}");
+    }
+
+    /// Flat soil `h` m below a nadir camera, with a robot part 0.35 m above it in a strip.
+    fn soil_at(h: f64) -> Cloud {
+        let mut pts = Vec::new();
+        for i in 0..200 {
+            for j in 0..100 {
+                let (x, y) = (i as f64 * 0.01 - 1.0, j as f64 * 0.01 - 0.5);
+                let z = if j < 10 { h - 0.35 } else { h + 0.004 * ((i * 7 + j * 3) % 5) as f64 };
+                pts.push([x, y, z]);
+            }
+        }
+        soil_cloud(pts)
+    }
+
+    #[test]
+    fn the_band_follows_the_camera_height() {
+        for h in [1.1, 1.13, 1.4, 1.7, 2.0] {
+            let g = fit_ground(&soil_at(h), &GroundParams::default()).unwrap();
+            // The soil's relief is 0–16 mm below the nominal height, 8 mm on average.
+            assert!((g.camera_height_m - h - 0.008).abs() < 0.003, "h {h}: {g:?}");
+            assert!(
+                (g.band_m[0] - (h - 0.1)).abs() < 0.02 && (g.band_m[1] - (h + 0.1)).abs() < 0.02,
+                "h {h}: band {:?}",
+                g.band_m
+            );
+        }
+        // The report's mount: its 1.6–1.8 m band.
+        let g = fit_ground(&soil_at(1.692), &GroundParams::default()).unwrap();
+        assert!(
+            (g.band_m[0] - 1.6).abs() < 0.006 && (g.band_m[1] - 1.8).abs() < 0.006,
+            "{:?}",
+            g.band_m
+        );
     }
 
     #[test]
@@ -513,6 +631,8 @@ mod tests {
         let cloud = soil_cloud(pts);
         let p = GroundParams {
             band_measure: BandMeasure::Range,
+            band_min_m: Some(1.6),
+            band_max_m: Some(1.8),
             min_points: 2,
             ..GroundParams::default()
         };
