@@ -26,6 +26,11 @@ pub struct CloudParams {
     pub min_depth_m: f64,
     /// Largest accepted depth D (Eq. 3), metres. Default 20 (far beyond the ground at 1.7 m).
     pub max_depth_m: f64,
+    /// Pixel rectangles `[u0, v0, u1, v1]` (inclusive, colour-image pixels) that never hold
+    /// the field: the robot's own wheels, frame or booms where the data cannot tell them
+    /// (a part that moves, or a single frame). Not in the report. Default none; static parts
+    /// are also found in the data ([`super::mask`]).
+    pub ignore_px: Vec<[u32; 4]>,
 }
 
 impl Default for CloudParams {
@@ -33,6 +38,7 @@ impl Default for CloudParams {
         CloudParams {
             min_depth_m: 0.2,
             max_depth_m: 20.0,
+            ignore_px: Vec::new(),
         }
     }
 }
@@ -87,6 +93,16 @@ pub struct CloudStats {
 
 /// Eq. (1)–(3): back-project every valid depth pixel of `frame`, coloured from its image.
 pub fn back_project(frame: &Frame, p: &CloudParams) -> Result<(Cloud, CloudStats)> {
+    back_project_masked(frame, p, None)
+}
+
+/// [`back_project`], dropping the pixels `mask` marks (and those of
+/// [`CloudParams::ignore_px`]); they count as invalid depth.
+pub fn back_project_masked(
+    frame: &Frame,
+    p: &CloudParams,
+    mask: Option<&super::mask::PixelMask>,
+) -> Result<(Cloud, CloudStats)> {
     let k = &frame.intrinsics;
     if !k.is_usable() {
         return Err(Error::Pipeline(format!("unusable intrinsics {k:?}")));
@@ -113,6 +129,20 @@ pub fn back_project(frame: &Frame, p: &CloudParams) -> Result<(Cloud, CloudStats
         // NaN fails both comparisons.
         d >= min_d && d <= max_d
     };
+    let own;
+    let mask: Option<&[bool]> = if p.ignore_px.is_empty() {
+        mask.filter(|m| m.width == w && m.height == h)
+            .map(|m| &m.ignore[..])
+    } else {
+        let mut m = match mask.filter(|m| m.width == w && m.height == h) {
+            Some(m) => m.clone(),
+            None => super::mask::PixelMask::empty(w, h),
+        };
+        m.add_rects(&p.ignore_px);
+        own = m;
+        Some(&own.ignore[..])
+    };
+    let kept = |v: usize, u: usize, d: f32| valid(d) && mask.is_none_or(|m| !m[v * w + u]);
     // Two passes over the rows: count the valid pixels, then write each row's points into
     // its place in the output (no per-row buffers to copy). Row order, so the cloud is the
     // same for any thread count.
@@ -120,7 +150,13 @@ pub fn back_project(frame: &Frame, p: &CloudParams) -> Result<(Cloud, CloudStats
         .depth
         .metres
         .par_chunks(w.max(1))
-        .map(|row| row.iter().filter(|&&d| valid(d)).count())
+        .enumerate()
+        .map(|(v, row)| {
+            row.iter()
+                .enumerate()
+                .filter(|&(u, &d)| kept(v, u, d))
+                .count()
+        })
         .collect();
     let n: usize = counts.iter().sum();
     let mut cloud = Cloud {
@@ -149,7 +185,7 @@ pub fn back_project(frame: &Frame, p: &CloudParams) -> Result<(Cloud, CloudStats
             let rgb_row = &frame.color.rgb[3 * v * w..3 * (v + 1) * w];
             let mut o = 0;
             for (u, &d) in depth_row.iter().enumerate() {
-                if !valid(d) {
+                if !kept(v, u, d) {
                     continue;
                 }
                 let d = f64::from(d);

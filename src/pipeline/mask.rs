@@ -1,0 +1,276 @@
+//! Pixels that are not the field: static parts of the robot in view (not in the report).
+//!
+//! # Method
+//!
+//! A field robot's camera often sees its own wheels, frame members or booms. Across a drive
+//! the field moves through the image while those parts keep their pixels, depth and colour.
+//! Seen in both frames of a pair they match themselves at zero residual, which pins an
+//! alignment to the identity; in a season pair they hide the plot. So, given two or more
+//! frames of one drive, a pixel is **static** when, in every frame,
+//!
+//! - its depth is valid and within [`MaskParams::depth_tolerance`] of the others (1 % of the
+//!   depth, at least 1 cm: stereo and time-of-flight noise at these ranges is well under it);
+//! - its colour differs by at most [`MaskParams::colour_tolerance`] (mean absolute, 0–255);
+//! - it is at least [`MaskParams::min_above_ground_m`] nearer than the ground (the median
+//!   depth of the first frame: flat soil is "static" in depth alone, and soil a stationary
+//!   camera sees is static in everything).
+//!
+//! A camera that stood still (the report's stationary pairs) sees its neighbouring plants
+//! unchanged too: they are masked alike, which costs nothing — they are not what changed,
+//! and the soil remains for the alignment — while the removed plant, changed by definition,
+//! stays. (Whether the camera moved cannot be told from pixel differences alone: low-contrast
+//! soil shifted by a few centimetres looks unchanged pixel by pixel.) The mask is dilated by
+//! [`MaskParams::dilate_px`] because stereo fattens depth edges. A user's rectangles
+//! ([`super::cloud::CloudParams::ignore_px`]) are added at back-projection for what the
+//! statistics cannot see (a moving arm, a single frame).
+
+use serde::{Deserialize, Serialize};
+
+use crate::frame::Frame;
+
+/// Static-part detection parameters (not in the report; see the module docs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MaskParams {
+    /// Find static pixels in the frames of a pair. Default true.
+    pub detect_static: bool,
+    /// Depth agreement of a static pixel, as a fraction of its depth (at least 1 cm).
+    /// Default 0.01.
+    pub depth_tolerance: f64,
+    /// Colour agreement of a static pixel, mean absolute difference of 0–255 channels.
+    /// Default 12 (sensor noise and auto-exposure drift between frames seconds apart).
+    pub colour_tolerance: f64,
+    /// A static pixel stands at least this much nearer than the ground, metres. Default 0.15
+    /// (above any clod or ridge crest; a robot part is tens of centimetres up).
+    pub min_above_ground_m: f64,
+    /// Dilation of the mask, pixels. Default 6.
+    pub dilate_px: usize,
+}
+
+impl Default for MaskParams {
+    fn default() -> Self {
+        MaskParams {
+            detect_static: true,
+            depth_tolerance: 0.01,
+            colour_tolerance: 12.0,
+            min_above_ground_m: 0.15,
+            dilate_px: 6,
+        }
+    }
+}
+
+/// Pixels to leave out of the cloud, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PixelMask {
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// `true`: not the field.
+    pub ignore: Vec<bool>,
+}
+
+impl PixelMask {
+    /// Nothing masked.
+    pub fn empty(width: usize, height: usize) -> Self {
+        PixelMask {
+            width,
+            height,
+            ignore: vec![false; width * height],
+        }
+    }
+
+    /// Masked pixels.
+    pub fn count(&self) -> usize {
+        self.ignore.iter().filter(|&&m| m).count()
+    }
+
+    /// Mask inclusive rectangles `[u0, v0, u1, v1]`, clipped to the image.
+    pub fn add_rects(&mut self, rects: &[[u32; 4]]) {
+        for r in rects {
+            let (u0, v0) = (r[0] as usize, r[1] as usize);
+            let (u1, v1) = (
+                (r[2] as usize).min(self.width.saturating_sub(1)),
+                (r[3] as usize).min(self.height.saturating_sub(1)),
+            );
+            for v in v0..=v1.max(v0) {
+                if v >= self.height || u0 > u1 {
+                    break;
+                }
+                self.ignore[v * self.width + u0..=v * self.width + u1].fill(true);
+            }
+        }
+    }
+
+    /// Grow the mask by `r` pixels (a square structuring element, separable).
+    fn dilate(&mut self, r: usize) {
+        if r == 0 {
+            return;
+        }
+        let (w, h) = (self.width, self.height);
+        let mut rows = vec![false; w * h];
+        for v in 0..h {
+            let src = &self.ignore[v * w..(v + 1) * w];
+            let dst = &mut rows[v * w..(v + 1) * w];
+            for (u, &m) in src.iter().enumerate() {
+                if m {
+                    dst[u.saturating_sub(r)..(u + r + 1).min(w)].fill(true);
+                }
+            }
+        }
+        let mut out = vec![false; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                if rows[v * w + u] {
+                    for vv in v.saturating_sub(r)..(v + r + 1).min(h) {
+                        out[vv * w + u] = true;
+                    }
+                }
+            }
+        }
+        self.ignore = out;
+    }
+}
+
+/// The static pixels of `frames` (one drive, the same camera), or `None` when there are
+/// none, fewer than two frames or different image sizes (see the module docs).
+pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
+    let first = frames.first()?;
+    let (w, h) = (first.depth.width as usize, first.depth.height as usize);
+    if !p.detect_static
+        || frames.len() < 2
+        || frames.iter().any(|f| {
+            f.depth.width as usize != w
+                || f.depth.height as usize != h
+                || f.depth.metres.len() != w * h
+                || f.color.rgb.len() != 3 * w * h
+        })
+    {
+        return None;
+    }
+    let ground = median_depth(&first.depth.metres)?;
+    let near = ground - p.min_above_ground_m;
+    let mut mask = PixelMask::empty(w, h);
+    for (i, m) in mask.ignore.iter_mut().enumerate() {
+        let d0 = first.depth.metres[i];
+        if !(d0.is_finite() && d0 > 0.0 && f64::from(d0) < near) {
+            continue;
+        }
+        let c0 = &first.color.rgb[3 * i..3 * i + 3];
+        *m = frames[1..].iter().all(|f| {
+            let d = f.depth.metres[i];
+            let tol = (p.depth_tolerance * f64::from(d0)).max(0.01);
+            let c = &f.color.rgb[3 * i..3 * i + 3];
+            let dc = c0
+                .iter()
+                .zip(c)
+                .map(|(&a, &b)| f64::from(a.abs_diff(b)))
+                .sum::<f64>()
+                / 3.0;
+            d.is_finite() && f64::from((d - d0).abs()) <= tol && dc <= p.colour_tolerance
+        });
+    }
+    if mask.count() == 0 {
+        return None;
+    }
+    mask.dilate(p.dilate_px);
+    Some(mask)
+}
+
+/// Median of the finite, positive depths.
+fn median_depth(d: &[f32]) -> Option<f64> {
+    let mut v: Vec<f32> = d.iter().copied().filter(|x| x.is_finite() && *x > 0.0).collect();
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(f64::from(*m))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{ColorImage, DepthEncoding, DepthImage, Intrinsics};
+
+    /// A 64 × 48 frame of textured soil at 1.2 m shifted by `shift` pixels, with a robot bar
+    /// at 0.8 m over the bottom 6 rows that does not move.
+    fn frame(shift: usize, bar: bool) -> Frame {
+        let (w, h) = (64usize, 48usize);
+        let mut metres = vec![1.2f32; w * h];
+        let mut rgb = vec![0u8; 3 * w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let t = ((u + shift) * 37 + v * 11) % 97;
+                let g = 60 + (t as u8);
+                rgb[3 * (v * w + u)..3 * (v * w + u) + 3].copy_from_slice(&[g + 20, g, g / 2]);
+                metres[v * w + u] = 1.2 + 0.002 * (t % 5) as f32;
+                if bar && v >= h - 6 {
+                    metres[v * w + u] = 0.8;
+                    rgb[3 * (v * w + u)..3 * (v * w + u) + 3].copy_from_slice(&[40, 40, 40]);
+                }
+            }
+        }
+        Frame {
+            stamp_ns: 0,
+            color: ColorImage {
+                width: w as u32,
+                height: h as u32,
+                rgb,
+            },
+            depth: DepthImage {
+                width: w as u32,
+                height: h as u32,
+                metres,
+            },
+            intrinsics: Intrinsics {
+                fx: 60.0,
+                fy: 60.0,
+                cx: 32.0,
+                cy: 24.0,
+                width: w as u32,
+                height: h as u32,
+                baseline_m: None,
+            },
+            depth_encoding: DepthEncoding::Float32Metres,
+            position: None,
+            heading: None,
+        }
+    }
+
+    #[test]
+    fn a_robot_bar_that_stays_put_is_masked_and_nothing_else() {
+        let (a, b) = (frame(0, true), frame(9, true));
+        let p = MaskParams {
+            dilate_px: 0,
+            ..MaskParams::default()
+        };
+        let m = static_pixels(&[&a, &b], &p).expect("a mask");
+        for v in 0..48 {
+            for u in 0..64 {
+                assert_eq!(m.ignore[v * 64 + u], v >= 42, "pixel ({u}, {v})");
+            }
+        }
+        // Dilated by 2: two more rows above the bar.
+        let p = MaskParams {
+            dilate_px: 2,
+            ..MaskParams::default()
+        };
+        assert_eq!(static_pixels(&[&a, &b], &p).unwrap().count(), 8 * 64);
+    }
+
+    #[test]
+    fn no_mask_when_no_part_is_in_view() {
+        let (a, b) = (frame(0, false), frame(9, false));
+        assert!(static_pixels(&[&a, &b], &MaskParams::default()).is_none());
+        assert!(static_pixels(&[&a], &MaskParams::default()).is_none());
+    }
+
+    #[test]
+    fn rectangles_are_clipped_to_the_image() {
+        let mut m = PixelMask::empty(10, 5);
+        m.add_rects(&[[8, 3, 20, 20], [0, 0, 0, 0]]);
+        assert_eq!(m.count(), 2 * 2 + 1);
+        assert!(m.ignore[3 * 10 + 9] && m.ignore[0] && !m.ignore[1]);
+    }
+}
