@@ -94,13 +94,14 @@ fn main() {
                 ));
             });
             let id = nalgebra::Isometry3::identity();
+            let none = pipeline::PosePrior::none();
             time("align::align", reps, &mut || {
                 std::hint::black_box(
-                    pipeline::align::align(&b.cloud, &a.cloud, &id, mask, &p.align).ok(),
+                    pipeline::align::align(&b.cloud, &a.cloud, &id, &none, mask, &p.align).ok(),
                 );
             });
             let icp =
-                pipeline::align::align(&b.cloud, &a.cloud, &id, mask, &p.align).expect("align");
+                pipeline::align::align(&b.cloud, &a.cloud, &id, &none, mask, &p.align).expect("align");
             let m = icp.isometry().to_homogeneous();
             let d = p.resample.delta_m;
             time("resample::key_cloud (one cloud)", reps, &mut || {

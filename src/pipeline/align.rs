@@ -52,6 +52,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cloud::{Cloud, apply};
 use super::keys::{KeyMap, cell, key_map};
+use super::observe::{self, Limits, Observability, PosePrior};
 use crate::{Error, Result};
 
 /// Which points take part in the alignment.
@@ -120,6 +121,20 @@ pub struct AlignParams {
     /// The coarse shift replaces the initial transform only if its cost is below this
     /// fraction of the initial cost. Default 0.8.
     pub coarse_accept_ratio: f64,
+    /// Correlation length of the residuals, metres: soil that changed between the scans
+    /// (crust, clods, wheel marks, a leaf taken for soil) and stereo matching errors move
+    /// whole patches, not single voxels, so the voxels within this distance count as one
+    /// independent residual when geometry is weighed against a prior. Default 0.1.
+    pub residual_correlation_m: f64,
+    /// Floor of the residual scale when weighing geometry, metres. Default 0.002 (a 27 mm
+    /// voxel's mean depth noise at 1.7 m is about 1 mm; it is never that clean in a field).
+    pub min_residual_m: f64,
+    /// An axis whose fused σ exceeds this is unconstrained, metres. Default 0.05 (a sixth of
+    /// the 0.33 m plant spacing: beyond it plants move in or out of a plot window).
+    pub observable_sigma_m: f64,
+    /// An axis whose fused σ exceeds this is unconstrained, degrees. Default 2 (5 cm at the
+    /// 1.5 m edge of the view).
+    pub observable_sigma_deg: f64,
 }
 
 impl Default for AlignParams {
@@ -135,6 +150,10 @@ impl Default for AlignParams {
             coarse: true,
             coarse_search_m: 0.5,
             coarse_accept_ratio: 0.8,
+            residual_correlation_m: 0.1,
+            min_residual_m: 0.002,
+            observable_sigma_m: 0.05,
+            observable_sigma_deg: 2.0,
         }
     }
 }
@@ -162,6 +181,9 @@ pub struct IcpReport {
     pub initial_fitness: f64,
     /// Inlier RMSE of the initial transform, metres.
     pub initial_rmse_m: f64,
+    /// Which axes geometry and the prior fixed, with σ per axis ([`observe`]).
+    #[serde(default)]
+    pub observability: Option<Observability>,
 }
 
 impl IcpReport {
@@ -346,6 +368,8 @@ struct Matches {
     pairs: Vec<(usize, usize)>,
     /// Σ min(d², c²) / n: the score that decides "best".
     cost: f64,
+    /// Moving voxels on the fixed footprint (the n of `cost`).
+    overlap: usize,
     fitness: f64,
     rmse: f64,
 }
@@ -478,6 +502,7 @@ fn correspond(
         } else {
             (sq / pairs.len() as f64).sqrt()
         },
+        overlap,
         // Less than a third of the moving cloud on the fixed footprint: not a candidate.
         cost: if 3 * overlap < moving.len() {
             f64::INFINITY
@@ -836,6 +861,7 @@ pub fn align(
     moving: &Cloud,
     fixed: &Cloud,
     init: &Isometry3<f64>,
+    prior: &PosePrior,
     mask: AlignMask,
     p: &AlignParams,
 ) -> Result<IcpReport> {
@@ -843,7 +869,7 @@ pub fn align(
         || voxel_average(moving, mask, p.voxel_m),
         || FixedVoxels::new(fixed, mask, p),
     );
-    icp_onto(&mv, &fx, init, p)
+    icp_onto(&mv, &fx, init, prior, p)
 }
 
 /// [`align`] onto a fixed cloud indexed once ([`FixedVoxels::new`] with the same mask and
@@ -852,6 +878,7 @@ pub fn align_onto(
     moving: &Cloud,
     fixed: &FixedVoxels,
     init: &Isometry3<f64>,
+    prior: &PosePrior,
     mask: AlignMask,
     p: &AlignParams,
 ) -> Result<IcpReport> {
@@ -860,7 +887,7 @@ pub fn align_onto(
             "align: the fixed cloud was indexed with another mask or parameters".into(),
         ));
     }
-    icp_onto(&voxel_average(moving, mask, p.voxel_m), fixed, init, p)
+    icp_onto(&voxel_average(moving, mask, p.voxel_m), fixed, init, prior, p)
 }
 
 /// ICP of voxel centroids `mv` onto `fx` from `init` (coarse search first if enabled).
@@ -870,13 +897,24 @@ pub fn icp(
     init: &Isometry3<f64>,
     p: &AlignParams,
 ) -> Result<IcpReport> {
-    icp_onto(mv, &FixedVoxels::from_voxels(fx.to_vec(), p), init, p)
+    icp_onto(
+        mv,
+        &FixedVoxels::from_voxels(fx.to_vec(), p),
+        init,
+        &PosePrior::none(),
+        p,
+    )
 }
 
+/// ICP from `init`. With a `prior` on some axes (GNSS, texture, the ground planes), each
+/// Gauss–Newton step minimises the MAP cost `Σ rᵢ²/σ² + dᵀΣ₀⁻¹d` (`d` the deviation from
+/// `init`), so geometry moves only what it observes better than the prior ([`observe`]);
+/// the coarse search stays within 3 σ of `init`. Without one it is the report's ICP.
 fn icp_onto(
     mv: &[[f64; 3]],
     fixed: &FixedVoxels,
     init: &Isometry3<f64>,
+    prior: &PosePrior,
     p: &AlignParams,
 ) -> Result<IcpReport> {
     let fx = &fixed.voxels[..];
@@ -904,13 +942,28 @@ fn icp_onto(
 
     let mut start = *init;
     let mut coarse_shift_m = [0.0, 0.0];
+    // With a horizontal prior the search spans its 3 σ window: a periodic field (plants every
+    // 0.33 m) has other optima a plant spacing away, which the prior rules out.
+    let xy_sigma = prior.axes[0].sigma.max(prior.axes[1].sigma);
+    let window = (3.0 * xy_sigma).min(p.coarse_search_m);
+    let coarse_p = AlignParams {
+        coarse_search_m: window,
+        ..p.clone()
+    };
+    let with_prior = !prior.is_none() && p.method == IcpMethod::PointToPlane;
+    let info = prior.information();
     if p.coarse
-        && let Some((s, c, zero)) = coarse_shift(mv, raster.as_ref(), &init_m, p)
+        && window >= p.voxel_m
+        && let Some((s, c, zero)) = coarse_shift(mv, raster.as_ref(), &init_m, &coarse_p)
         && c < p.coarse_accept_ratio * zero
     {
         start = Translation3::new(s[0], s[1], 0.0) * *init;
         coarse_shift_m = s;
     }
+    // Every transform visited, for the MAP choice at the end.
+    let mut visited: Vec<(f64, usize, Isometry3<f64>, f64, f64)> = Vec::new();
+    let inflation = (p.residual_correlation_m / p.voxel_m).powi(2).max(1.0);
+    visited.push((first.cost, first.overlap, *init, first.fitness, first.rmse));
 
     let mut best = (first.cost, *init, first.fitness, first.rmse);
     let mut cur = start;
@@ -926,6 +979,11 @@ fn icp_onto(
         let b: Vec<[f64; 3]> = m.pairs.iter().map(|&(_, j)| fx[j]).collect();
         let step = match p.method {
             IcpMethod::PointToPoint => kabsch(&a, &b),
+            IcpMethod::PointToPlane if with_prior => {
+                let n: Vec<Vector3<f64>> = m.pairs.iter().map(|&(_, j)| nrm[j]).collect();
+                let s2 = m.rmse.max(p.min_residual_m).powi(2) * inflation;
+                observe::map_step(&a, &b, &n, s2, &info, &(cur * init.inverse()))
+            }
             IcpMethod::PointToPlane => {
                 let n: Vec<Vector3<f64>> = m.pairs.iter().map(|&(_, j)| nrm[j]).collect();
                 point_to_plane_step(&a, &b, &n)
@@ -935,6 +993,7 @@ fn icp_onto(
         cur = step * cur;
         iterations += 1;
         m = correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d);
+        visited.push((m.cost, m.overlap, cur, m.fitness, m.rmse));
         if step.translation.vector.norm() < p.stop_translation_m
             && step.rotation.angle() < p.stop_rotation_rad
         {
@@ -945,7 +1004,49 @@ fn icp_onto(
     if m.cost < best.0 {
         best = (m.cost, cur, m.fitness, m.rmse);
     }
+    if with_prior {
+        // The MAP choice: data cost (Σ over the overlap, in units of the final residual
+        // scale) plus the prior's, so a transform that slid along a ridge does not win on a
+        // slightly lower data cost.
+        let s2 = m.rmse.max(p.min_residual_m).powi(2) * inflation;
+        let objective = |c: f64, n: usize, t: &Isometry3<f64>| {
+            let d = observe::named_deviation(&(t * init.inverse()));
+            c * n as f64 / s2 + (0..6).map(|k| info[k] * d[k] * d[k]).sum::<f64>()
+        };
+        let mut best_obj = f64::INFINITY;
+        for (c, n, t, f, r) in &visited {
+            let o = objective(*c, *n, t);
+            if o < best_obj {
+                best_obj = o;
+                best = (*c, *t, *f, *r);
+            }
+        }
+    }
     let improved_over_init = best.0 < first.cost;
+    // Observability at the result: the geometry's information from its correspondences.
+    let observability = (p.method == IcpMethod::PointToPlane).then(|| {
+        let bm = best.1.to_homogeneous();
+        let at = correspond(tree, foot, nrm, fx, mv, &bm, max_d);
+        let a: Vec<[f64; 3]> = at.pairs.iter().map(|&(i, _)| apply(&bm, mv[i])).collect();
+        let n: Vec<Vector3<f64>> = at.pairs.iter().map(|&(_, j)| nrm[j]).collect();
+        let residual = at.rmse.max(p.min_residual_m);
+        let s2 = residual * residual * inflation;
+        let h = observe::geometry_information(&a, &n) / s2;
+        observe::observe(
+            &h,
+            prior,
+            &observe::named_deviation(&(best.1 * init.inverse())),
+            if at.rmse.is_finite() { residual } else { f64::NAN },
+            at.pairs.len() as f64 / inflation,
+            Limits {
+                translation_m: p.observable_sigma_m,
+                rotation_rad: p.observable_sigma_deg.to_radians(),
+            },
+        )
+    });
+    // An identity (or any result) found by a degenerate problem is not a converged
+    // registration, whatever the update sizes said.
+    let converged = converged && observability.as_ref().is_none_or(|o| o.is_constrained());
     Ok(IcpReport {
         transform: to_rows(&best.1),
         iterations,
@@ -957,6 +1058,7 @@ fn icp_onto(
         coarse_shift_m,
         initial_fitness,
         initial_rmse_m,
+        observability,
     })
 }
 

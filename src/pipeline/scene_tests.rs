@@ -155,6 +155,7 @@ fn icp_recovers_a_known_rigid_transform() {
         &b.cloud,
         &a.cloud,
         &Isometry3::identity(),
+        &crate::pipeline::PosePrior::none(),
         AlignMask::All,
         &p.align,
     )
@@ -205,6 +206,7 @@ fn icp_never_makes_a_perfect_start_worse() {
         &b.cloud,
         &b.cloud,
         &Isometry3::identity(),
+        &crate::pipeline::PosePrior::none(),
         AlignMask::All,
         &p.align,
     )
@@ -241,12 +243,10 @@ fn moving_robot_is_bridged_by_the_coarse_search_and_results_are_thread_independe
     assert_eq!(r1.change, r2.change, "bit-identical change cloud");
     assert_eq!(r1.volumes, r2.volumes);
     assert_eq!(r1.icp, r2.icp);
-    // The after camera is 0.3 m further along +y: before points move by −0.3 m.
-    assert!(
-        (r1.icp.coarse_shift_m[1] + 0.3).abs() < 0.03,
-        "coarse {:?}",
-        r1.icp.coarse_shift_m
-    );
+    // The after camera is 0.3 m further along +y: before points move by −0.3 m (no GNSS in
+    // these frames: texture or the coarse search finds it, then ICP).
+    let t = r1.icp.isometry().translation.vector;
+    assert!((t.y + 0.3).abs() < 0.01 && t.x.abs() < 0.01, "moved {t:?}; {:?}", r1.texture);
     let e = rel(r1.volumes.unsegmented_sum_of_columns_l, truth);
     assert!(
         e.abs() < 0.1,
@@ -255,9 +255,19 @@ fn moving_robot_is_bridged_by_the_coarse_search_and_results_are_thread_independe
     );
     let seg = rel(r1.volumes.sum_of_columns_l, truth);
     assert!(seg.abs() < 0.15, "moving pair segmented {seg:+.3}");
-    // Without the coarse search ICP from the identity cannot bridge 30 cm: the change cloud
-    // is a misregistered mess (segmented volume +50 %, hull ×5 on this scene).
-    let mut lit = p.clone();
+    // Without texture the height-raster coarse search bridges it too.
+    let mut coarse = p.clone();
+    coarse.texture.pairs = false;
+    let r = run_pair(&b, &a, &coarse).unwrap();
+    assert!(
+        (r.icp.coarse_shift_m[1] + 0.3).abs() < 0.03,
+        "coarse {:?}",
+        r.icp.coarse_shift_m
+    );
+    assert!(rel(r.volumes.unsegmented_sum_of_columns_l, truth).abs() < 0.1);
+    // Without either, ICP from the identity cannot bridge 30 cm: the change cloud is a
+    // misregistered mess (segmented volume +50 %, hull ×5 on this scene).
+    let mut lit = coarse.clone();
     lit.align.coarse = false;
     let r = run_pair(&b, &a, &lit).unwrap();
     assert!(

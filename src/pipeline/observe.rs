@@ -1,0 +1,417 @@
+//! What each source of a registration can observe, and what it fixed (not in the report).
+//!
+//! # Method
+//!
+//! A rigid correction has six named axes in the fixed ("after") ground frame: `x` (image
+//! right: across the rows for a robot driving them), `y` (image up: along the rows), `z` (up),
+//! `roll` (about x), `pitch` (about y), `yaw` (about z). Each source constrains some of them:
+//!
+//! - **geometry** (point-to-plane ICP on soil) fixes z, roll and pitch on any soil; on ridges
+//!   also x and yaw, never y along a ridge; on flat soil nothing horizontal;
+//! - **GNSS** (RTK, a few centimetres) fixes x and y absolutely; the track's heading, yaw;
+//! - **texture** (correlation of ground-projected images) fixes x and y where the soil has
+//!   clods, stones or residue;
+//! - **ground**: both clouds are levelled on their own ground plane (section 3.1.1), so z,
+//!   roll and pitch start within a few centimetres and degrees.
+//!
+//! A [`PosePrior`] holds one σ per axis for what the non-geometric sources say (∞: nothing).
+//! The ICP's Gauss–Newton information `H = Σ JᵢJᵢᵀ / σ²` (σ the residual scale, inflated for
+//! correlated residuals) is fused with the prior's `diag(1/σ₀²)` (Tikhonov / MAP, Zhang et
+//! al. 2016; Tuna et al. 2022). Per axis the report gives the geometry-only σ (from `H⁻¹`,
+//! other axes marginalised), the prior's σ, the fused σ (`(H + Σ₀⁻¹)⁻¹`), and the source
+//! that fixed it — geometry when its σ is at most the prior's, else the prior's source, else
+//! none. An axis whose fused σ exceeds the observability limits is **unconstrained**: no
+//! source fixed it, and a result there is not a registration.
+
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use serde::{Deserialize, Serialize};
+
+/// Axis names in [`PosePrior::sigma`] order.
+pub const AXES: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+
+/// What constrained an axis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// The clouds' geometry (ICP).
+    Geometry,
+    /// GNSS positions (and the track's heading for yaw).
+    Gnss,
+    /// The ground-projected images' texture.
+    Texture,
+    /// The row direction.
+    Rows,
+    /// Each cloud's own ground-plane fit (z, roll, pitch).
+    Ground,
+    /// Nothing.
+    None,
+}
+
+/// One axis of a prior: its σ (metres or radians; `INFINITY` when nothing is known) and
+/// where it comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AxisPrior {
+    /// One-sigma, metres (x, y, z) or radians (roll, pitch, yaw).
+    pub sigma: f64,
+    /// Its source.
+    pub source: Source,
+}
+
+impl AxisPrior {
+    /// Nothing known.
+    pub const NONE: AxisPrior = AxisPrior {
+        sigma: f64::INFINITY,
+        source: Source::None,
+    };
+}
+
+/// What is known of the correction before geometry, per axis, centred on the initial
+/// transform given with it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PosePrior {
+    /// x, y, z, roll, pitch, yaw.
+    pub axes: [AxisPrior; 6],
+}
+
+/// Default σ of the ground planes' agreement in height, metres: a plane through ridged soil
+/// is its mean surface, which moves by a few centimetres with what part of the ridges is seen.
+pub const GROUND_SIGMA_Z_M: f64 = 0.05;
+/// Default σ of the ground planes' agreement in tilt, degrees (3.5° seen between two views
+/// of synthetic ridges).
+pub const GROUND_SIGMA_TILT_DEG: f64 = 3.0;
+
+impl PosePrior {
+    /// Nothing known on any axis: geometry alone (the report's ICP).
+    pub fn none() -> Self {
+        PosePrior {
+            axes: [AxisPrior::NONE; 6],
+        }
+    }
+
+    /// Both clouds levelled on their own ground plane: z, roll and pitch known to
+    /// [`GROUND_SIGMA_Z_M`] and [`GROUND_SIGMA_TILT_DEG`]; nothing horizontal.
+    pub fn levelled() -> Self {
+        let z = AxisPrior {
+            sigma: GROUND_SIGMA_Z_M,
+            source: Source::Ground,
+        };
+        let t = AxisPrior {
+            sigma: GROUND_SIGMA_TILT_DEG.to_radians(),
+            source: Source::Ground,
+        };
+        PosePrior {
+            axes: [AxisPrior::NONE, AxisPrior::NONE, z, t, t, AxisPrior::NONE],
+        }
+    }
+
+    /// With x and y known to `sigma_m` from `source`.
+    pub fn with_xy(mut self, sigma_m: f64, source: Source) -> Self {
+        for a in &mut self.axes[..2] {
+            *a = AxisPrior {
+                sigma: sigma_m,
+                source,
+            };
+        }
+        self
+    }
+
+    /// With yaw known to `sigma_rad` from `source`.
+    pub fn with_yaw(mut self, sigma_rad: f64, source: Source) -> Self {
+        self.axes[5] = AxisPrior {
+            sigma: sigma_rad,
+            source,
+        };
+        self
+    }
+
+    /// Whether any axis is known.
+    pub fn is_none(&self) -> bool {
+        self.axes.iter().all(|a| !a.sigma.is_finite())
+    }
+
+    /// The information `1/σ²` per axis (0 where nothing is known).
+    pub fn information(&self) -> [f64; 6] {
+        self.axes.map(|a| {
+            if a.sigma.is_finite() && a.sigma > 0.0 {
+                1.0 / (a.sigma * a.sigma)
+            } else {
+                0.0
+            }
+        })
+    }
+
+    /// Fuse an independent measurement of x and y (σ `sigma_m`, from `source`) into this
+    /// prior: information adds. Returns the weights (prior's, measurement's) of the fused
+    /// mean, which the caller applies to the two means.
+    pub fn fuse_xy(&mut self, sigma_m: f64, source: Source) -> (f64, f64) {
+        let m = 1.0 / (sigma_m * sigma_m);
+        let p = self.information()[0].min(self.information()[1]);
+        let fused = (1.0 / (p + m)).sqrt();
+        let src = if m >= p { source } else { self.axes[0].source };
+        for a in &mut self.axes[..2] {
+            *a = AxisPrior {
+                sigma: fused,
+                source: src,
+            };
+        }
+        (p / (p + m), m / (p + m))
+    }
+}
+
+/// One axis of a registration's result.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AxisObservation {
+    /// The prior's σ (∞: none), metres or radians.
+    pub sigma_prior: f64,
+    /// Geometry's σ alone (∞: geometry does not see this axis).
+    pub sigma_geometry: f64,
+    /// The fused σ.
+    pub sigma: f64,
+    /// What fixed it.
+    pub source: Source,
+    /// How far the result moved from the prior's centre, in prior σ (0 without a prior).
+    pub moved_sigmas: f64,
+}
+
+/// A registration's observability: per axis, and the axes nothing fixed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Observability {
+    /// x, y, z, roll, pitch, yaw.
+    pub axes: [AxisObservation; 6],
+    /// Residual scale of the geometry, metres (point-to-plane RMS, floored).
+    pub residual_m: f64,
+    /// Independent residuals assumed (correspondences ÷ the correlation inflation).
+    pub effective_points: f64,
+    /// Names of the axes no source fixed.
+    pub unconstrained: Vec<String>,
+}
+
+impl Observability {
+    /// Whether every axis was fixed by some source.
+    pub fn is_constrained(&self) -> bool {
+        self.unconstrained.is_empty()
+    }
+
+    /// "x: gnss 14 mm, y: texture 4 mm, …" for QA notes.
+    pub fn summary(&self) -> String {
+        AXES.iter()
+            .zip(&self.axes)
+            .map(|(n, a)| {
+                let src = format!("{:?}", a.source).to_lowercase();
+                if !a.sigma.is_finite() {
+                    format!("{n}: {src}")
+                } else if n.len() <= 1 {
+                    format!("{n}: {src} {:.0} mm", 1e3 * a.sigma)
+                } else {
+                    format!("{n}: {src} {:.2}°", a.sigma.to_degrees())
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+}
+
+/// Limits above which an axis counts as unconstrained.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Translation σ, metres.
+    pub translation_m: f64,
+    /// Rotation σ, radians.
+    pub rotation_rad: f64,
+}
+
+/// Fuse geometry information `h` (named-axis order, already divided by σ²) with `prior`;
+/// `deviation` is the result's offset from the prior's centre (named order).
+pub fn observe(
+    h: &Matrix6<f64>,
+    prior: &PosePrior,
+    deviation: &Vector6<f64>,
+    residual_m: f64,
+    effective_points: f64,
+    limits: Limits,
+) -> Observability {
+    let info = prior.information();
+    let geo = marginal_sigmas(h);
+    let mut fused_h = *h;
+    for (k, i) in info.iter().enumerate() {
+        fused_h[(k, k)] += i;
+    }
+    let fused = marginal_sigmas(&fused_h);
+    let mut unconstrained = Vec::new();
+    let axes: [AxisObservation; 6] = std::array::from_fn(|k| {
+        let p = prior.axes[k];
+        let source = if geo[k] <= p.sigma && geo[k].is_finite() {
+            Source::Geometry
+        } else if p.sigma.is_finite() {
+            p.source
+        } else {
+            Source::None
+        };
+        let limit = if k < 3 {
+            limits.translation_m
+        } else {
+            limits.rotation_rad
+        };
+        if !(fused[k] <= limit) {
+            unconstrained.push(AXES[k].to_string());
+        }
+        AxisObservation {
+            sigma_prior: p.sigma,
+            sigma_geometry: geo[k],
+            sigma: fused[k],
+            source: if fused[k] <= limit {
+                source
+            } else {
+                Source::None
+            },
+            moved_sigmas: if p.sigma.is_finite() {
+                deviation[k].abs() / p.sigma
+            } else {
+                0.0
+            },
+        }
+    });
+    Observability {
+        axes,
+        residual_m,
+        effective_points,
+        unconstrained,
+    }
+}
+
+/// A correction as a named-axis vector: translation (x, y, z), then the rotation vector.
+pub fn named_deviation(d: &Isometry3<f64>) -> Vector6<f64> {
+    let (t, w) = (d.translation.vector, d.rotation.scaled_axis());
+    Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z)
+}
+
+/// `Σ JᵢJᵢᵀ` of point-to-plane residuals at points `a` (moving, already transformed) with
+/// fixed normals `n`, in named-axis order: `Jᵢ = [nᵢ; aᵢ × nᵢ]`.
+pub fn geometry_information(a: &[[f64; 3]], n: &[Vector3<f64>]) -> Matrix6<f64> {
+    let mut h = Matrix6::zeros();
+    for (p, nn) in a.iter().zip(n) {
+        let c = Vector3::from(*p).cross(nn);
+        let j = Vector6::new(nn.x, nn.y, nn.z, c.x, c.y, c.z);
+        h += j * j.transpose();
+    }
+    h
+}
+
+/// One Gauss–Newton step of point-to-plane ICP under a prior: minimises
+/// `Σ ((aᵢ − bᵢ)·nᵢ + Jᵢx)²/s2 + (d + x)ᵀ diag(info) (d + x)` over the update `x`, where `d`
+/// (`deviation`) is how far the current transform already is from the prior's centre.
+pub fn map_step(
+    a: &[[f64; 3]],
+    b: &[[f64; 3]],
+    n: &[Vector3<f64>],
+    s2: f64,
+    info: &[f64; 6],
+    deviation: &Isometry3<f64>,
+) -> Option<Isometry3<f64>> {
+    let mut h = Matrix6::<f64>::zeros();
+    let mut g = Vector6::<f64>::zeros();
+    for ((p, q), nn) in a.iter().zip(b).zip(n) {
+        let (p, q) = (Vector3::from(*p), Vector3::from(*q));
+        let c = p.cross(nn);
+        let j = Vector6::new(nn.x, nn.y, nn.z, c.x, c.y, c.z);
+        let r = (p - q).dot(nn);
+        h += j * j.transpose();
+        g += j * r;
+    }
+    h /= s2;
+    g /= s2;
+    let d = named_deviation(deviation);
+    for k in 0..6 {
+        h[(k, k)] += info[k];
+        g[k] += info[k] * d[k];
+    }
+    let x = h.cholesky()?.solve(&(-g));
+    if !x.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        Translation3::new(x[0], x[1], x[2]),
+        UnitQuaternion::from_scaled_axis(Vector3::new(x[3], x[4], x[5])),
+    ))
+}
+
+/// √diag(H⁻¹) through the eigen-decomposition: directions with (numerically) no information
+/// give ∞ on every axis they touch.
+fn marginal_sigmas(h: &Matrix6<f64>) -> [f64; 6] {
+    let eig = h.symmetric_eigen();
+    let top = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b));
+    // Eigenvalues this far below the largest are round-off, not information.
+    let floor = top * 1e-12;
+    let mut out = [0.0f64; 6];
+    for (j, &l) in eig.eigenvalues.iter().enumerate() {
+        let v = eig.eigenvectors.column(j);
+        for (k, o) in out.iter_mut().enumerate() {
+            let c = v[k] * v[k];
+            if c < 1e-12 {
+                continue;
+            }
+            *o += if l > floor && l > 0.0 {
+                c / l
+            } else {
+                f64::INFINITY
+            };
+        }
+    }
+    out.map(f64::sqrt)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIM: Limits = Limits {
+        translation_m: 0.05,
+        rotation_rad: 0.035,
+    };
+
+    #[test]
+    fn a_direction_geometry_cannot_see_is_fixed_by_the_prior_or_by_nothing() {
+        // Ridges along y: geometry sees everything but y.
+        let mut h = Matrix6::<f64>::identity() * 1e6;
+        h[(1, 1)] = 0.0;
+        let zero = Vector6::zeros();
+        let o = observe(&h, &PosePrior::none(), &zero, 0.003, 1e3, LIM);
+        assert_eq!(o.unconstrained, vec!["y".to_string()]);
+        assert_eq!(o.axes[1].source, Source::None);
+        assert_eq!(o.axes[0].source, Source::Geometry);
+        assert!((o.axes[0].sigma - 1e-3).abs() < 1e-9);
+        let gnss = PosePrior::levelled().with_xy(0.02, Source::Gnss);
+        let o = observe(&h, &gnss, &zero, 0.003, 1e3, LIM);
+        assert!(o.is_constrained());
+        assert_eq!(o.axes[1].source, Source::Gnss);
+        assert!((o.axes[1].sigma - 0.02).abs() < 1e-9);
+        // x: geometry (1 mm) beats GNSS (20 mm) and the fused σ is a little below 1 mm.
+        assert_eq!(o.axes[0].source, Source::Geometry);
+        assert!(o.axes[0].sigma < 1e-3 && o.axes[0].sigma > 0.99e-3);
+    }
+
+    #[test]
+    fn coupled_degeneracy_shows_on_both_axes() {
+        // Information only on x + yaw·1 m, not on each apart.
+        let v = Vector6::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+        let mut h = v * v.transpose() * 1e6;
+        for k in 1..5 {
+            h[(k, k)] = 1e6;
+        }
+        let o = observe(&h, &PosePrior::none(), &Vector6::zeros(), 0.003, 1e3, LIM);
+        assert_eq!(o.unconstrained, vec!["x".to_string(), "yaw".to_string()]);
+    }
+
+    #[test]
+    fn fusing_two_measurements_adds_information() {
+        let mut p = PosePrior::levelled().with_xy(0.02, Source::Gnss);
+        let (wp, wm) = p.fuse_xy(0.01, Source::Texture);
+        assert!((wp - 0.2).abs() < 1e-12 && (wm - 0.8).abs() < 1e-12);
+        assert!((p.axes[0].sigma - (1.0f64 / (2500.0 + 10000.0)).sqrt()).abs() < 1e-12);
+        assert_eq!(p.axes[1].source, Source::Texture);
+        let mut none = PosePrior::none();
+        let (wp, wm) = none.fuse_xy(0.01, Source::Texture);
+        assert_eq!((wp, wm), (0.0, 1.0));
+        assert_eq!(none.axes[0].sigma, 0.01);
+    }
+}
