@@ -1,0 +1,567 @@
+//! The horizontal shift between two frames from the soil's texture (not in the report).
+//!
+//! # Method
+//!
+//! Soil geometry leaves the along-row shift free on ridges and every horizontal direction on
+//! flat soil, but clods, stones, cracks and residue are visible in the colour image. So:
+//!
+//! 1. **Ground-projected images.** Each cloud's soil points (ExGR below the soil threshold,
+//!    within [`TextureParams::max_height_m`] of its ground plane: no leaves, no robot parts)
+//!    are averaged to a luminance raster on the fixed frame's ground plane, the moving one
+//!    through the initial transform (which carries the heading), at
+//!    [`TextureParams::cell_m`] and four times coarser.
+//! 2. **High-pass.** Each raster less its local mean over ±[`TextureParams::highpass_m`],
+//!    divided by its local spread: shading, vignetting and a week's change of light become
+//!    flat, texture stays.
+//! 3. **Masked normalised cross-correlation** (Lewis 1995; masked as Padfield 2012: only
+//!    cells valid in both count, so holes from plants and missing depth make no false edges)
+//!    for every integer shift within the search window, on the coarse raster first, then on
+//!    the fine one within ±[`FINE_RADIUS`] cells of the coarse peak; a parabola through the
+//!    peak and its neighbours gives the sub-cell shift.
+//! 4. **Is the peak real?** The peak-to-sidelobe ratio `PSR = (p₁ − μ)/σ` of the fine
+//!    surface outside ±2 cells of the peak (Bolme et al. 2010: below 7 a correlation tracker
+//!    has lost its target) must reach [`TextureParams::min_psr`], and the shifted images must
+//!    overlap on [`TextureParams::min_overlap`] of the smaller one. Where the window holds the
+//!    peak ± one plant spacing along the rows and the correlation there is nearly as high
+//!    (a periodic field), the along-row shift is **ambiguous**: texture then says nothing of y.
+//!
+//! The shift's σ is taken as half a fine cell, scaled by `√(min_psr / PSR)` — a sharper peak
+//! is better placed; a heuristic, not a derived bound.
+//!
+//! # Frames and units
+//!
+//! Ground frames, metres: the shift is added to the initial transform's translation in the
+//! fixed frame (x right, y forward).
+
+use nalgebra::{Isometry3, Matrix4};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::cloud::{Cloud, apply};
+
+/// Texture registration parameters (not in the report; see the module docs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TextureParams {
+    /// Use texture for sample pairs (`run_pair`). Default true.
+    pub pairs: bool,
+    /// Use texture for season pairs (scan against its bare-soil reference, weeks apart).
+    /// Default false: rain, crusting and the canopy's shade change the soil's texture between
+    /// weeks, while RTK already holds the along-row position to about 2 cm.
+    pub season: bool,
+    /// Fine raster cell, metres. Default 0.012 (four pixels at 1.7 m: clods and stones are
+    /// centimetres across).
+    pub cell_m: f64,
+    /// Half-width of the high-pass window, metres. Default 0.05.
+    pub highpass_m: f64,
+    /// Soil points above the ground plane by more than this are left out, metres.
+    /// Default 0.1 (ridge crests stand up to this over the mean plane; leaves and robot parts
+    /// are higher).
+    pub max_height_m: f64,
+    /// Smallest peak-to-sidelobe ratio of an accepted shift. Default 7.
+    pub min_psr: f64,
+    /// Smallest overlap of the shifted rasters, as a share of the smaller one's valid cells.
+    /// Default 0.3.
+    pub min_overlap: f64,
+    /// Plant spacing along the rows, metres: the period a planted field repeats with.
+    /// Default 0.33 (report section 2).
+    pub period_m: f64,
+    /// A correlation at ± one period at least this share of the peak's makes the along-row
+    /// shift ambiguous. Default 0.9.
+    pub max_alias_ratio: f64,
+}
+
+impl Default for TextureParams {
+    fn default() -> Self {
+        TextureParams {
+            pairs: true,
+            season: false,
+            cell_m: 0.012,
+            highpass_m: 0.05,
+            max_height_m: 0.1,
+            min_psr: 7.0,
+            min_overlap: 0.3,
+            period_m: 0.33,
+            max_alias_ratio: 0.9,
+        }
+    }
+}
+
+/// What the texture said.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TextureReport {
+    /// Shift to add to the initial transform's translation, metres (zero when rejected).
+    pub shift_m: [f64; 2],
+    /// σ of x and of y, metres (∞ for an axis the texture does not fix).
+    pub sigma_m: [f64; 2],
+    /// Peak normalised correlation.
+    pub peak: f64,
+    /// Peak-to-sidelobe ratio.
+    pub psr: f64,
+    /// Cells that overlapped at the peak.
+    pub overlap_cells: usize,
+    /// Whether the correlation one plant spacing along the rows is nearly the peak's.
+    pub ambiguous_along_rows: bool,
+    /// Whether the shift is used.
+    pub accepted: bool,
+    /// Why not, when it is not.
+    pub note: String,
+}
+
+impl TextureReport {
+    fn rejected(note: String) -> Self {
+        TextureReport {
+            shift_m: [0.0; 2],
+            sigma_m: [f64::INFINITY; 2],
+            peak: f64::NAN,
+            psr: f64::NAN,
+            overlap_cells: 0,
+            ambiguous_along_rows: false,
+            accepted: false,
+            note,
+        }
+    }
+}
+
+/// Fine-level search radius around the coarse peak, cells.
+pub const FINE_RADIUS: i64 = 10;
+
+/// A raster of high-passed luminance on the fixed ground frame.
+#[derive(Debug, Clone)]
+struct Raster {
+    x0: i64,
+    y0: i64,
+    w: usize,
+    h: usize,
+    /// High-passed value, NaN where empty.
+    v: Vec<f32>,
+    valid: usize,
+}
+
+/// Mean luminance per cell of the soil points of `cloud` under `m`, high-passed.
+fn raster(cloud: &Cloud, m: &Matrix4<f64>, cell: f64, p: &TextureParams) -> Option<Raster> {
+    let pts: Vec<(i64, i64, f32)> = cloud
+        .xyz
+        .par_iter()
+        .zip(cloud.rgb.par_iter())
+        .zip(cloud.exgr.par_iter())
+        .with_min_len(8192)
+        .filter(|((q, _), e)| **e < 0.0 && q[2].abs() <= p.max_height_m)
+        .map(|((q, c), _)| {
+            let r = apply(m, *q);
+            let l = 0.299 * f32::from(c[0]) + 0.587 * f32::from(c[1]) + 0.114 * f32::from(c[2]);
+            ((r[0] / cell).floor() as i64, (r[1] / cell).floor() as i64, l)
+        })
+        .collect();
+    let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+    for &(x, y, _) in &pts {
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    if pts.is_empty() {
+        return None;
+    }
+    let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+    // A frame's footprint is a few metres: anything larger is outliers, not soil.
+    if w.saturating_mul(h) > 1 << 22 {
+        return None;
+    }
+    let mut sum = vec![0f32; w * h];
+    let mut n = vec![0u32; w * h];
+    for &(x, y, l) in &pts {
+        let k = (y - y0) as usize * w + (x - x0) as usize;
+        sum[k] += l;
+        n[k] += 1;
+    }
+    let mean: Vec<f32> = sum
+        .iter()
+        .zip(&n)
+        .map(|(&s, &c)| if c > 0 { s / c as f32 } else { f32::NAN })
+        .collect();
+    let r = (p.highpass_m / cell).round().max(1.0) as usize;
+    let v = highpass(&mean, w, h, r);
+    let valid = v.iter().filter(|x| !x.is_nan()).count();
+    Some(Raster {
+        x0,
+        y0,
+        w,
+        h,
+        v,
+        valid,
+    })
+}
+
+/// `(a − local mean) / local spread` over a (2r+1)² box of valid cells (integral images).
+fn highpass(a: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let (w1, h1) = (w + 1, h + 1);
+    let mut s = vec![0f64; w1 * h1];
+    let mut s2 = vec![0f64; w1 * h1];
+    let mut c = vec![0f64; w1 * h1];
+    for y in 0..h {
+        for x in 0..w {
+            let v = a[y * w + x];
+            let (vv, cc) = if v.is_nan() {
+                (0.0, 0.0)
+            } else {
+                (f64::from(v), 1.0)
+            };
+            let k = (y + 1) * w1 + x + 1;
+            s[k] = vv + s[k - 1] + s[k - w1] - s[k - w1 - 1];
+            s2[k] = vv * vv + s2[k - 1] + s2[k - w1] - s2[k - w1 - 1];
+            c[k] = cc + c[k - 1] + c[k - w1] - c[k - w1 - 1];
+        }
+    }
+    let boxed = |t: &[f64], xa: usize, ya: usize, xb: usize, yb: usize| {
+        t[yb * w1 + xb] - t[ya * w1 + xb] - t[yb * w1 + xa] + t[ya * w1 + xa]
+    };
+    (0..h * w)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|k| {
+            let (x, y) = (k % w, k / w);
+            let v = a[k];
+            if v.is_nan() {
+                return f32::NAN;
+            }
+            let (xa, ya) = (x.saturating_sub(r), y.saturating_sub(r));
+            let (xb, yb) = ((x + r + 1).min(w), (y + r + 1).min(h));
+            let n = boxed(&c, xa, ya, xb, yb);
+            if n < 4.0 {
+                return f32::NAN;
+            }
+            let m = boxed(&s, xa, ya, xb, yb) / n;
+            let var = boxed(&s2, xa, ya, xb, yb) / n - m * m;
+            // A flat patch (no texture) carries no shift; a floor keeps it from blowing up.
+            let sd = var.max(0.0).sqrt().max(1.0);
+            ((f64::from(v) - m) / sd) as f32
+        })
+        .collect()
+}
+
+/// Halve the resolution `f` times (mean of valid children).
+fn coarsen(r: &Raster, f: i64) -> Raster {
+    let x0 = r.x0.div_euclid(f);
+    let y0 = r.y0.div_euclid(f);
+    let x1 = (r.x0 + r.w as i64 - 1).div_euclid(f);
+    let y1 = (r.y0 + r.h as i64 - 1).div_euclid(f);
+    let (w, h) = ((x1 - x0 + 1) as usize, (y1 - y0 + 1) as usize);
+    let mut s = vec![0f32; w * h];
+    let mut n = vec![0u32; w * h];
+    for j in 0..r.h {
+        for i in 0..r.w {
+            let v = r.v[j * r.w + i];
+            if v.is_nan() {
+                continue;
+            }
+            let cx = (r.x0 + i as i64).div_euclid(f) - x0;
+            let cy = (r.y0 + j as i64).div_euclid(f) - y0;
+            let k = cy as usize * w + cx as usize;
+            s[k] += v;
+            n[k] += 1;
+        }
+    }
+    // At least a quarter of the children: a coarse cell of one fine cell is noise.
+    let need = ((f * f) / 4).max(1) as u32;
+    let v: Vec<f32> = s
+        .iter()
+        .zip(&n)
+        .map(|(&a, &c)| if c >= need { a / c as f32 } else { f32::NAN })
+        .collect();
+    let valid = v.iter().filter(|x| !x.is_nan()).count();
+    Raster {
+        x0,
+        y0,
+        w,
+        h,
+        v,
+        valid,
+    }
+}
+
+/// Masked NCC of `mv` shifted by (dx, dy) cells against `fx`; (ncc, overlap).
+fn ncc(mv: &Raster, fx: &Raster, dx: i64, dy: i64) -> (f64, usize) {
+    let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+    // Rows of the moving raster whose shifted row lies in the fixed one.
+    let ja = (fx.y0 - dy - mv.y0).max(0);
+    let jb = (fx.y0 + fx.h as i64 - dy - mv.y0).min(mv.h as i64);
+    let ia = (fx.x0 - dx - mv.x0).max(0);
+    let ib = (fx.x0 + fx.w as i64 - dx - mv.x0).min(mv.w as i64);
+    if ja >= jb || ia >= ib {
+        return (f64::NAN, 0);
+    }
+    for j in ja..jb {
+        let fj = (mv.y0 + j + dy - fx.y0) as usize;
+        let mrow = &mv.v[j as usize * mv.w..(j as usize + 1) * mv.w];
+        let frow = &fx.v[fj * fx.w..(fj + 1) * fx.w];
+        let off = mv.x0 + dx - fx.x0;
+        for i in ia..ib {
+            let a = mrow[i as usize];
+            let b = frow[(i + off) as usize];
+            if a.is_nan() || b.is_nan() {
+                continue;
+            }
+            let (a, b) = (f64::from(a), f64::from(b));
+            n += 1;
+            sa += a;
+            sb += b;
+            saa += a * a;
+            sbb += b * b;
+            sab += a * b;
+        }
+    }
+    if n < 16 {
+        return (f64::NAN, n);
+    }
+    let nf = n as f64;
+    let cov = sab - sa * sb / nf;
+    let va = saa - sa * sa / nf;
+    let vb = sbb - sb * sb / nf;
+    if va <= 0.0 || vb <= 0.0 {
+        return (f64::NAN, n);
+    }
+    (cov / (va * vb).sqrt(), n)
+}
+
+/// NCC over a square of shifts around `centre` (radius `r` cells); row-major in (dy, dx).
+fn surface(mv: &Raster, fx: &Raster, centre: (i64, i64), r: i64) -> Vec<(i64, i64, f64, usize)> {
+    let shifts: Vec<(i64, i64)> = (-r..=r)
+        .flat_map(|dy| (-r..=r).map(move |dx| (centre.0 + dx, centre.1 + dy)))
+        .collect();
+    shifts
+        .par_iter()
+        .map(|&(dx, dy)| {
+            let (c, n) = ncc(mv, fx, dx, dy);
+            (dx, dy, c, n)
+        })
+        .collect()
+}
+
+/// The best finite entry of a surface whose overlap is at least `min_n`.
+fn peak(s: &[(i64, i64, f64, usize)], min_n: usize) -> Option<(i64, i64, f64, usize)> {
+    s.iter()
+        .filter(|e| e.2.is_finite() && e.3 >= min_n)
+        .fold(None, |b: Option<(i64, i64, f64, usize)>, e| match b {
+            Some(b) if b.2 >= e.2 => Some(b),
+            _ => Some(*e),
+        })
+}
+
+/// Sub-cell offset of a parabola through (−1, a), (0, b), (1, c), within ±0.5.
+fn parabola(a: f64, b: f64, c: f64) -> f64 {
+    let d = a - 2.0 * b + c;
+    if !(d < 0.0) || !a.is_finite() || !c.is_finite() {
+        return 0.0;
+    }
+    (0.5 * (a - c) / d).clamp(-0.5, 0.5)
+}
+
+/// The texture's shift of `moving` (under `init`) onto `fixed` within ±`window_m`.
+pub fn register(
+    moving: &Cloud,
+    fixed: &Cloud,
+    init: &Isometry3<f64>,
+    window_m: f64,
+    p: &TextureParams,
+) -> TextureReport {
+    let cell = p.cell_m;
+    let (rm, rf) = rayon::join(
+        || raster(moving, &init.to_homogeneous(), cell, p),
+        || raster(fixed, &Matrix4::identity(), cell, p),
+    );
+    let (Some(rm), Some(rf)) = (rm, rf) else {
+        return TextureReport::rejected("no soil texture in view".into());
+    };
+    let min_n = ((p.min_overlap * rm.valid.min(rf.valid) as f64) as usize).max(64);
+    // Coarse level when the window is wider than the fine search.
+    let fine_r = FINE_RADIUS;
+    let window_cells = (window_m / cell).ceil() as i64;
+    let centre = if window_cells > fine_r - 2 {
+        const F: i64 = 4;
+        let (cm, cf) = (coarsen(&rm, F), coarsen(&rf, F));
+        let r = (window_m / (cell * F as f64)).ceil() as i64;
+        let min_c = ((p.min_overlap * cm.valid.min(cf.valid) as f64) as usize).max(16);
+        let s = surface(&cm, &cf, (0, 0), r);
+        match peak(&s, min_c) {
+            Some((dx, dy, _, _)) => (dx * F, dy * F),
+            None => {
+                return TextureReport::rejected(
+                    "the soil images do not overlap enough at any shift".into(),
+                );
+            }
+        }
+    } else {
+        (0, 0)
+    };
+    let s = surface(&rm, &rf, centre, fine_r);
+    let Some((dx, dy, p1, n1)) = peak(&s, min_n) else {
+        return TextureReport::rejected(format!(
+            "the soil images overlap on fewer than {min_n} cells"
+        ));
+    };
+    // Sidelobes: outside ±2 cells of the peak.
+    let side: Vec<f64> = s
+        .iter()
+        .filter(|e| e.2.is_finite() && ((e.0 - dx).abs() > 2 || (e.1 - dy).abs() > 2))
+        .map(|e| e.2)
+        .collect();
+    let psr = if side.len() >= 8 {
+        let mu = side.iter().sum::<f64>() / side.len() as f64;
+        let var = side.iter().map(|v| (v - mu) * (v - mu)).sum::<f64>() / side.len() as f64;
+        (p1 - mu) / var.sqrt().max(1e-9)
+    } else {
+        f64::NAN
+    };
+    let at = |x: i64, y: i64| {
+        s.iter()
+            .find(|e| e.0 == x && e.1 == y)
+            .map_or(f64::NAN, |e| e.2)
+    };
+    let fx = parabola(at(dx - 1, dy), p1, at(dx + 1, dy));
+    let fy = parabola(at(dx, dy - 1), p1, at(dx, dy + 1));
+    let shift = [(dx as f64 + fx) * cell, (dy as f64 + fy) * cell];
+    let mut report = TextureReport {
+        shift_m: shift,
+        sigma_m: [f64::INFINITY; 2],
+        peak: p1,
+        psr,
+        overlap_cells: n1,
+        ambiguous_along_rows: false,
+        accepted: false,
+        note: String::new(),
+    };
+    if !(psr >= p.min_psr) || (dx - centre.0).abs() >= fine_r || (dy - centre.1).abs() >= fine_r {
+        report.shift_m = [0.0; 2];
+        report.note = format!(
+            "no clear texture peak (PSR {psr:.1}, needs {:.1})",
+            p.min_psr
+        );
+        return report;
+    }
+    if shift[0].abs() > window_m + cell || shift[1].abs() > window_m + cell {
+        report.shift_m = [0.0; 2];
+        report.note = "the texture peak lies outside the search window".into();
+        return report;
+    }
+    let sigma = 0.5 * cell * (p.min_psr / psr).sqrt();
+    report.sigma_m = [sigma, sigma];
+    // A periodic field: the same correlation one plant spacing along the rows, inside the
+    // window, leaves y to the other sources.
+    let per = (p.period_m / cell).round() as i64;
+    if p.period_m > 0.0 && (p.period_m <= window_m + cell) {
+        // The period is rarely a whole number of cells: the best of the cells around it.
+        let alias = [dy - per, dy + per]
+            .iter()
+            .flat_map(|&y| (-2..=2).flat_map(move |e| (-1..=1).map(move |f| (dx + f, y + e))))
+            .map(|(x, y)| ncc(&rm, &rf, x, y).0)
+            .filter(|v| v.is_finite())
+            .fold(f64::NEG_INFINITY, f64::max);
+        if alias >= p.max_alias_ratio * p1 {
+            report.ambiguous_along_rows = true;
+            report.sigma_m[1] = f64::INFINITY;
+            report.shift_m[1] = 0.0;
+            report.note = format!(
+                "the texture repeats one plant spacing along the rows (NCC {alias:.2} against \
+                 {p1:.2}): along-row shift left to the other sources"
+            );
+        }
+    }
+    report.accepted = true;
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pipeline::rng::SplitMix64;
+
+    /// Flat soil with random clods: luminance a smooth random field of ~2 cm blobs, seen as a
+    /// cloud on a 3 mm grid over [x0, x0 + 2.4] × [y0, y0 + 1.2] in the soil's own frame.
+    fn soil(seed: u64, x0: f64, y0: f64) -> Cloud {
+        let mut rng = SplitMix64::new(seed);
+        let g = 0.02;
+        let (nx, ny) = (300usize, 200usize);
+        let blobs: Vec<f64> = (0..nx * ny).map(|_| rng.unit()).collect();
+        let lum = |x: f64, y: f64| {
+            // Bilinear value noise on a 2 cm lattice anchored at the soil's origin.
+            let (u, v) = (x / g + 100.0, y / g + 100.0);
+            let (i, j) = (u.floor() as usize, v.floor() as usize);
+            let (fu, fv) = (u - u.floor(), v - v.floor());
+            let b = |i: usize, j: usize| blobs[(j % ny) * nx + (i % nx)];
+            let top = b(i, j) * (1.0 - fu) + b(i + 1, j) * fu;
+            let bot = b(i, j + 1) * (1.0 - fu) + b(i + 1, j + 1) * fu;
+            top * (1.0 - fv) + bot * fv
+        };
+        let mut c = Cloud::default();
+        let mut yy = y0;
+        while yy < y0 + 1.2 {
+            let mut xx = x0;
+            while xx < x0 + 2.4 {
+                let l = (80.0 + 90.0 * lum(xx, yy)) as u8;
+                c.xyz.push([xx, yy, 0.0]);
+                c.rgb.push([l.saturating_add(20), l, l / 2]);
+                c.exgr.push(-0.3);
+                xx += 0.003;
+            }
+            yy += 0.003;
+        }
+        c
+    }
+
+    /// The same soil seen from a camera moved by (sx, sy): points in the new frame.
+    fn moved(c: &Cloud, sx: f64, sy: f64) -> Cloud {
+        let mut m = c.clone();
+        for q in &mut m.xyz {
+            q[0] -= sx;
+            q[1] -= sy;
+        }
+        m
+    }
+
+    #[test]
+    fn a_known_shift_is_found_to_millimetres_on_flat_textured_soil() {
+        let fixed = soil(3, -1.2, -0.6);
+        for &(sx, sy) in &[(0.0, 0.25), (0.031, -0.187), (-0.12, 0.41)] {
+            // "moving" is the soil seen from a camera at (sx, sy) of the fixed one's frame:
+            // its points map to fixed by + (sx, sy).
+            let mv = moved(&fixed, sx, sy);
+            let r = register(&mv, &fixed, &Isometry3::identity(), 0.5, &TextureParams::default());
+            assert!(r.accepted, "{r:?}");
+            assert!(
+                (r.shift_m[0] - sx).abs() < 0.004 && (r.shift_m[1] - sy).abs() < 0.004,
+                "shift {:?} for ({sx}, {sy}); {r:?}",
+                r.shift_m
+            );
+            assert!(r.psr > 7.0);
+        }
+    }
+
+    #[test]
+    fn texture_free_soil_gives_no_shift() {
+        let mut fixed = soil(3, -1.2, -0.6);
+        for c in &mut fixed.rgb {
+            *c = [120, 100, 50];
+        }
+        let mv = moved(&fixed, 0.0, 0.2);
+        let r = register(&mv, &fixed, &Isometry3::identity(), 0.5, &TextureParams::default());
+        assert!(!r.accepted);
+        assert_eq!(r.shift_m, [0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_texture_that_repeats_at_the_plant_spacing_leaves_y_open() {
+        // Random clods plus bright bands every 0.33 m along y (rows of plants' shadows,
+        // residue): y aliases one period away, x does not.
+        let mut fixed = soil(5, -1.2, -0.6);
+        for (q, c) in fixed.xyz.iter().zip(fixed.rgb.iter_mut()) {
+            let phase = (q[1] / 0.33).rem_euclid(1.0);
+            let band = if phase < 0.3 { 150.0 } else { 0.0 };
+            let l = (0.15 * f64::from(c[1]) + band) as u8;
+            *c = [l.saturating_add(20), l, l / 2];
+        }
+        let mv = moved(&fixed, 0.05, 0.1);
+        let r = register(&mv, &fixed, &Isometry3::identity(), 0.5, &TextureParams::default());
+        assert!(r.accepted, "{r:?}");
+        assert!(r.ambiguous_along_rows, "{r:?}");
+        assert!(r.sigma_m[1].is_infinite() && r.sigma_m[0].is_finite());
+        assert!((r.shift_m[0] - 0.05).abs() < 0.004, "{r:?}");
+    }
+}
