@@ -126,6 +126,18 @@ impl GroundPose {
         let (de, dn) = (e - self.east_m, n - self.north_m);
         [de * s - dn * c, de * c + dn * s]
     }
+
+    /// The transform taking this frame's ground coordinates to `other`'s: a rotation about z
+    /// by the yaw difference and the ENU offset expressed on `other`'s (x right, y forward).
+    /// Heights are kept (both frames are levelled on their own ground).
+    pub fn into_frame_of(&self, other: &GroundPose) -> nalgebra::Isometry3<f64> {
+        let [x, y] = other.from_en(self.east_m, self.north_m);
+        let rot = nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Vector3::z_axis(),
+            self.yaw_rad - other.yaw_rad,
+        );
+        nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(x, y, 0.0), rot)
+    }
 }
 
 #[cfg(test)]

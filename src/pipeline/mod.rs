@@ -24,14 +24,18 @@ pub mod align;
 pub mod cloud;
 pub mod colour;
 pub mod ground;
+pub mod guess;
 pub mod hull;
 pub mod keys;
+pub mod mask;
+pub mod observe;
 pub mod ply;
 pub mod resample;
 pub(crate) mod rng;
 pub mod segment;
 pub mod subtract;
 pub mod synthetic;
+pub mod texture;
 pub mod volume;
 
 use std::time::Instant;
@@ -41,6 +45,8 @@ use serde::{Deserialize, Serialize};
 
 pub use align::{AlignMask, AlignParams, IcpReport};
 pub use cloud::{Cloud, CloudParams, CloudStats};
+pub use mask::{MaskParams, PixelMask};
+pub use observe::{Observability, PosePrior, Source};
 pub use ground::{BandMeasure, GroundParams, GroundReport, Plane};
 pub use resample::{ColumnRule, GridCloud, ResampleParams};
 pub use segment::{Clusters, SegmentParams, Segmentation, cluster, segment, segment_clusters};
@@ -68,6 +74,10 @@ pub struct PipelineParams {
     pub segment: SegmentParams,
     /// Volume (3.4).
     pub volume: VolumeParams,
+    /// Static robot parts in view (not in the report).
+    pub mask: MaskParams,
+    /// Texture registration of the ground-projected images (not in the report).
+    pub texture: texture::TextureParams,
 }
 
 impl PipelineParams {
@@ -79,8 +89,15 @@ impl PipelineParams {
             return bad("cloud: need 0 < min_depth_m < max_depth_m");
         }
         let g = &self.ground;
-        if !(g.band_min_m.is_finite() && g.band_max_m > g.band_min_m) {
-            return bad("ground: need band_min_m < band_max_m");
+        match (g.band_min_m, g.band_max_m) {
+            (None, None) => {
+                let [lo, hi] = g.band_search_m;
+                if !(pos(g.band_half_width_m) && lo.is_finite() && hi > lo) {
+                    return bad("ground: need band_half_width_m > 0 and band_search_m [lo < hi]");
+                }
+            }
+            (Some(lo), Some(hi)) if lo.is_finite() && hi > lo => {}
+            _ => return bad("ground: set both band_min_m < band_max_m, or neither"),
         }
         if !pos(g.inlier_m) || g.iterations == 0 || g.score_points == 0 {
             return bad("ground: inlier_m, iterations and score_points must be positive");
@@ -126,8 +143,17 @@ fn ms_since(t: Instant) -> f64 {
 
 /// Sections 3.1–3.1.1: back-project, colour, fit the ground, move to the ground frame.
 pub fn prepare(frame: &Frame, p: &PipelineParams) -> Result<Prepared> {
+    prepare_masked(frame, None, p)
+}
+
+/// [`prepare`] without the pixels `mask` marks (static robot parts, [`mask`]).
+pub fn prepare_masked(
+    frame: &Frame,
+    mask: Option<&PixelMask>,
+    p: &PipelineParams,
+) -> Result<Prepared> {
     let t = Instant::now();
-    let (mut cloud, stats) = cloud::back_project(frame, &p.cloud)?;
+    let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, mask)?;
     let t_cloud = ms_since(t);
     let t = Instant::now();
     let ground = ground::fit_ground(&cloud, &p.ground)?;
@@ -170,11 +196,37 @@ pub struct Counts {
     pub segmented_points: usize,
 }
 
+/// What is known of where "before" lies on "after" before geometry: the initial transform,
+/// a prior per axis centred on it ([`observe`]), and whether to measure the horizontal shift
+/// from texture first ([`texture`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Guess {
+    /// before-ground → after-ground.
+    pub init: Isometry3<f64>,
+    /// What GNSS, heading and the ground planes say, per axis.
+    pub prior: PosePrior,
+    /// Correlate the ground-projected images before ICP.
+    pub texture: bool,
+}
+
+impl Guess {
+    /// `init` and nothing else: the report's ICP.
+    pub fn at(init: Isometry3<f64>) -> Self {
+        Guess {
+            init,
+            prior: PosePrior::none(),
+            texture: false,
+        }
+    }
+}
+
 /// What [`change_between`] gives besides the change cloud.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChangeDetail {
     /// Resampled point counts (before, after).
     pub resampled: (usize, usize),
+    /// The texture registration, when it ran.
+    pub texture: Option<texture::TextureReport>,
     /// Wall time per stage, ms.
     pub stages_ms: Vec<(String, f64)>,
 }
@@ -226,14 +278,30 @@ pub fn change_against(
     init_after_from_before: &Isometry3<f64>,
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    change_inner(
-        before,
-        after,
-        Some(fixed),
-        init_after_from_before,
-        fixed.mask,
-        p,
-    )
+    let guess = Guess::at(*init_after_from_before);
+    change_inner(before, after, Some(fixed), &guess, fixed.mask, p)
+}
+
+/// [`change_against`] from a [`Guess`]: texture first if asked, then ICP under its prior.
+pub fn change_against_guided(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: &FixedFrame,
+    guess: &Guess,
+    p: &PipelineParams,
+) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    change_inner(before, after, Some(fixed), guess, fixed.mask, p)
+}
+
+/// [`change_between`] from a [`Guess`].
+pub fn change_between_guided(
+    before: &Prepared,
+    after: &Prepared,
+    guess: &Guess,
+    mask: AlignMask,
+    p: &PipelineParams,
+) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    change_inner(before, after, None, guess, mask, p)
 }
 
 /// Sections 3.2.1–3.2.3: align `before` onto `after` from `init_after_from_before`, resample
@@ -245,30 +313,77 @@ pub fn change_between(
     mask: AlignMask,
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    change_inner(before, after, None, init_after_from_before, mask, p)
+    let guess = Guess::at(*init_after_from_before);
+    change_inner(before, after, None, &guess, mask, p)
+}
+
+/// The texture's horizontal shift fused into the guess (information adds, per axis).
+fn with_texture(
+    guess: &Guess,
+    before: &Prepared,
+    after: &Prepared,
+    p: &PipelineParams,
+) -> (Guess, texture::TextureReport) {
+    let xy = guess.prior.axes[0].sigma.max(guess.prior.axes[1].sigma);
+    let window = (3.0 * xy).min(p.align.coarse_search_m);
+    let tr = texture::register(&before.cloud, &after.cloud, &guess.init, window, &p.texture);
+    let mut g = *guess;
+    if tr.accepted {
+        let info = guess.prior.information();
+        let mut shift = [0.0; 2];
+        for k in 0..2 {
+            let s = tr.sigma_m[k];
+            if !s.is_finite() {
+                continue;
+            }
+            let m = 1.0 / (s * s);
+            let w = m / (info[k] + m);
+            shift[k] = w * tr.shift_m[k];
+            g.prior.axes[k] = observe::AxisPrior {
+                sigma: (1.0 / (info[k] + m)).sqrt(),
+                source: if m >= info[k] {
+                    Source::Texture
+                } else {
+                    guess.prior.axes[k].source
+                },
+            };
+        }
+        g.init = nalgebra::Translation3::new(shift[0], shift[1], 0.0) * guess.init;
+    }
+    (g, tr)
 }
 
 fn change_inner(
     before: &Prepared,
     after: &Prepared,
     fixed: Option<&FixedFrame>,
-    init_after_from_before: &Isometry3<f64>,
+    guess: &Guess,
     mask: AlignMask,
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    let t = Instant::now();
+    let (guess, texture) = if guess.texture {
+        let (g, tr) = with_texture(guess, before, after, p);
+        (g, Some(tr))
+    } else {
+        (*guess, None)
+    };
+    let t_texture = ms_since(t);
     let t = Instant::now();
     let icp = match fixed {
         Some(f) => align::align_onto(
             &before.cloud,
             &f.voxels,
-            init_after_from_before,
+            &guess.init,
+            &guess.prior,
             mask,
             &p.align,
         ),
         None => align::align(
             &before.cloud,
             &after.cloud,
-            init_after_from_before,
+            &guess.init,
+            &guess.prior,
             mask,
             &p.align,
         ),
@@ -335,7 +450,9 @@ fn change_inner(
         icp,
         ChangeDetail {
             resampled,
+            texture,
             stages_ms: vec![
+                ("texture".into(), t_texture),
                 ("align".into(), t_align),
                 ("resample".into(), t_resample),
                 ("subtract".into(), t_subtract),
@@ -361,13 +478,22 @@ pub struct PairResult {
     pub ground_after: GroundReport,
     /// Point counts.
     pub counts: Counts,
+    /// The texture registration, when it ran.
+    pub texture: Option<texture::TextureReport>,
+    /// Pixels left out as static robot parts ([`mask`]).
+    pub static_mask_px: usize,
+    /// What the initial transform came from ([`guess`]).
+    pub guess_note: String,
     /// Wall time per stage, ms (prepare stages summed over both frames, which run in
     /// parallel).
     pub stages_ms: Vec<(String, f64)>,
 }
 
-/// Sample mode: the whole pipeline on a before/after pair, from the identity, the centre
-/// ignored (section 3.2.1).
+/// Sample mode: the whole pipeline on a before/after pair, the centre ignored (section
+/// 3.2.1). *Decision*: the report starts its ICP at the identity; here static robot parts are
+/// masked first ([`mask`]), the frames' GNSS gives the initial transform and a prior
+/// ([`guess`]), texture measures the horizontal shift ([`texture`]), then ICP under that
+/// prior. A pair without GNSS, texture or parameters for them is the report's.
 pub fn run_pair(before: &Frame, after: &Frame, p: &PipelineParams) -> Result<PairResult> {
     run_pair_full(before, after, p).map(|r| r.0)
 }
@@ -380,13 +506,19 @@ pub fn run_pair_full(
 ) -> Result<(PairResult, Prepared, Prepared)> {
     p.validate()?;
     let t0 = Instant::now();
-    let (b, a) = rayon::join(|| prepare(before, p), || prepare(after, p));
+    let statics = mask::static_pixels(&[before, after], &p.mask);
+    let t_mask = ms_since(t0);
+    let (b, a) = rayon::join(
+        || prepare_masked(before, statics.as_ref(), p),
+        || prepare_masked(after, statics.as_ref(), p),
+    );
     let (b, a) = (b?, a?);
     let t_prepare = ms_since(t0);
     let mask = AlignMask::ExcludeCentre {
         radius_m: p.align.sample_centre_radius_m,
     };
-    let (change, icp, detail) = change_between(&b, &a, &Isometry3::identity(), mask, p)?;
+    let (guess, guess_note) = guess::pair_guess(before, after, p.texture.pairs);
+    let (change, icp, detail) = change_between_guided(&b, &a, &guess, mask, p)?;
     let t = Instant::now();
     let segmentation = segment(&change, &p.segment);
     let t_segment = ms_since(t);
@@ -400,6 +532,7 @@ pub fn run_pair_full(
         .zip(&a.stages_ms)
         .map(|(x, y)| (x.0.clone(), x.1 + y.1))
         .collect();
+    stages_ms.push(("mask".into(), t_mask));
     stages_ms.push(("prepare (wall, both frames)".into(), t_prepare));
     stages_ms.extend(detail.stages_ms.iter().cloned());
     stages_ms.push(("segment".into(), t_segment));
@@ -424,6 +557,9 @@ pub fn run_pair_full(
         ground_before: b.ground.clone(),
         ground_after: a.ground.clone(),
         counts,
+        texture: detail.texture,
+        static_mask_px: statics.as_ref().map_or(0, PixelMask::count),
+        guess_note,
         stages_ms,
     };
     Ok((result, b, a))
@@ -436,7 +572,9 @@ mod tests {
     #[test]
     fn defaults_match_report() {
         let p = PipelineParams::default();
-        assert_eq!((p.ground.band_min_m, p.ground.band_max_m), (1.6, 1.8)); // 3.1.1
+        // 3.1.1's 1.6–1.8 m around the 1.7 m mount, found in the data (ground.rs tests).
+        assert_eq!((p.ground.band_min_m, p.ground.band_max_m), (None, None));
+        assert_eq!(p.ground.band_half_width_m, 0.1);
         assert_eq!(p.ground.soil_exgr_below, 0.0); // 3.1.1, Eq. 6
         assert_eq!(p.align.voxel_m, 0.027); // 3.2.1
         assert_eq!(2.0 * p.align.sample_centre_radius_m, 1.5); // 3.2.1
