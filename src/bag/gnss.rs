@@ -236,6 +236,24 @@ impl Track {
         best
     }
 
+    /// The first track point at least `min_baseline_m` from `en`, walking from `start` in
+    /// direction `step`, within `max_baseline_m`.
+    fn first_beyond(&self, en: [f64; 2], start: isize, step: isize) -> Option<&TrackPoint> {
+        let mut i = start;
+        while i >= 0 && (i as usize) < self.points.len() {
+            let p = &self.points[i as usize];
+            let d = (p.en[0] - en[0]).hypot(p.en[1] - en[1]);
+            if d > self.params.max_baseline_m {
+                return None;
+            }
+            if d >= self.params.min_baseline_m {
+                return Some(p);
+            }
+            i += step;
+        }
+        None
+    }
+
     /// The direction of travel at `t_ns` (see the module docs); `None` if the track does
     /// not cover `t_ns` at all.
     pub fn heading_at(&self, t_ns: i64) -> Option<Heading> {
@@ -274,9 +292,29 @@ impl Track {
                         quality,
                     }
                 } else {
-                    let sigma = (sa * sa + sigma_here * sigma_here).sqrt() / da;
+                    // A turn on one side of the stop: the straight side is the row the robot
+                    // stands in (arriving after a turn at a bed end, the departure runs along
+                    // the bed; leaving into one, the arrival does). A bent side is the turn.
+                    let bend = |step: isize, far: [f64; 2]| {
+                        let start = if step < 0 { i as isize - 1 } else { i as isize };
+                        self.first_beyond(en, start, step).map_or(f64::INFINITY, |near| {
+                            let (dn, df) = if step < 0 {
+                                (dir(near.en, en), dir(far, en))
+                            } else {
+                                (dir(en, near.en), dir(en, far))
+                            };
+                            wrap(dn - df).abs()
+                        })
+                    };
+                    let (bend_a, bend_b) = (bend(-1, a.en), bend(1, b.en));
+                    let (yaw, s_end, d_end) = if bend_b < bend_a {
+                        (depart, sb, (b.en[0] - en[0]).hypot(b.en[1] - en[1]))
+                    } else {
+                        (arrive, sa, da)
+                    };
+                    let sigma = (s_end * s_end + sigma_here * sigma_here).sqrt() / d_end;
                     Heading {
-                        yaw_rad: arrive,
+                        yaw_rad: yaw,
                         sigma_rad: sigma.max(0.5 * turn),
                         quality: HeadingQuality::Poor,
                     }
@@ -412,6 +450,45 @@ mod tests {
         assert_eq!(h.quality, HeadingQuality::Poor);
         assert!(wrap(h.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
         assert!(h.sigma_rad >= 0.5 * std::f64::consts::FRAC_PI_4);
+    }
+
+    #[test]
+    fn after_a_turn_the_straight_departure_gives_the_heading() {
+        let o = origin();
+        let mut v = Vec::new();
+        // South down a bed to (0, 0), a U-turn of radius 0.75 m to (1.5, 0), then 0.8 m north
+        // into the next bed, stop, and north along it.
+        let mut t = 0i64;
+        for k in 0..=20 {
+            v.push(fix(&o, t, 0.0, 2.0 - k as f64 * 0.1, 0));
+            t += S / 5;
+        }
+        for k in 1..=24 {
+            let a = std::f64::consts::PI - k as f64 * std::f64::consts::PI / 24.0;
+            v.push(fix(&o, t, 0.75 + 0.75 * a.cos(), -0.75 * a.sin(), 0));
+            t += S / 5;
+        }
+        for k in 1..=8 {
+            v.push(fix(&o, t, 1.5, k as f64 * 0.1, 0));
+            t += S / 5;
+        }
+        let stop = t;
+        for _ in 0..10 {
+            v.push(fix(&o, t, 1.5, 0.8, 0));
+            t += S / 5;
+        }
+        for k in 1..=25 {
+            v.push(fix(&o, t, 1.5, 0.8 + k as f64 * 0.1, 0));
+            t += S / 5;
+        }
+        let tr = Track::new(&v, TrackParams::default()).unwrap();
+        let h = tr.heading_at(stop + S).unwrap();
+        assert_eq!(h.quality, HeadingQuality::Poor);
+        assert!(
+            wrap(h.yaw_rad - std::f64::consts::FRAC_PI_2).abs() < 0.02,
+            "{}°: the arrival through the turn would point elsewhere",
+            h.yaw_rad.to_degrees()
+        );
     }
 
     #[test]
