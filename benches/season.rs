@@ -169,6 +169,7 @@ fn main() {
                 })
                 .collect(),
             sampled: vec![],
+            row_axis: None,
         })
         .collect();
     let load = |j: &FrameJob| -> haulm::Result<Frame> {

@@ -475,6 +475,7 @@ fn measure_stand(
                         reference: None,
                         frames: vec![],
                         sampled,
+                        row_axis: None,
                     };
                     let out = estimate_prepared(
                         &engine,

@@ -36,6 +36,11 @@ pub struct EstimateArgs {
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// How season pairs are registered: `fused` (GNSS, heading and soil geometry, each
+    /// where it observes; the default) or `icp-gated` (the earlier ICP-only method with
+    /// trust gates and a GNSS fallback, for comparison).
+    #[arg(long, value_name = "METHOD", default_value = "fused", value_parser = ["fused", "icp-gated"])]
+    pub registration: String,
 }
 
 /// The calibration in force: the model, and the pipeline its volumes were measured with.
@@ -205,6 +210,16 @@ pub fn estimate_due(
     archive: &Archive,
     plot: Option<&str>,
 ) -> Result<EstimateSummary> {
+    estimate_due_with(ctx, archive, plot, &SeasonParams::default())
+}
+
+/// [`estimate_due`] with season parameters of the caller's.
+pub fn estimate_due_with(
+    ctx: &Context,
+    archive: &Archive,
+    plot: Option<&str>,
+    season: &SeasonParams,
+) -> Result<EstimateSummary> {
     let cal = calibration_in_force(archive)?.ok_or_else(|| Error::Archive {
         path: archive.db_path(),
         reason: "no calibration yet: import destructive samples (`haulm samples import`) and \
@@ -214,7 +229,7 @@ pub fn estimate_due(
     ctx.info(format!("calibration {}: {}", cal.version(), cal.model_note));
     let pipeline = cal.pipeline.clone();
     pipeline.validate()?;
-    let season = SeasonParams::default();
+    let season = season.clone();
     let mut prov = Provenance::new(
         &RunParams {
             pipeline: &pipeline,
@@ -290,7 +305,11 @@ pub fn summary_lines(s: &EstimateSummary) -> Vec<String> {
 /// Run `haulm estimate`.
 pub fn run(ctx: &Context, args: EstimateArgs) -> Result<Outcome> {
     let archive = Archive::open(&ctx.archive_dir)?;
-    let s = estimate_due(ctx, &archive, args.plot.as_deref())?;
+    let mut season = SeasonParams::default();
+    if args.registration == "icp-gated" {
+        season.estimate.registration = crate::season::estimate::Registration::IcpGated;
+    }
+    let s = estimate_due_with(ctx, &archive, args.plot.as_deref(), &season)?;
     if args.json {
         let text = serde_json::to_string_pretty(&s)
             .map_err(|e| Error::Other(format!("cannot encode the summary: {e}")))?;

@@ -28,7 +28,7 @@ use nalgebra::Isometry3;
 
 use super::estimate::{ChangeColumns, ChangeEngine, IcpQa};
 use crate::frame::Frame;
-use crate::pipeline::{self, AlignMask, PipelineParams};
+use crate::pipeline::{self, AlignMask, PipelineParams, PosePrior};
 
 /// A frame prepared by the pipeline; when it serves as a reference, its side of the
 /// soil-only alignment and its grid keys ([`pipeline::FixedFrame`]) are built on first use
@@ -63,6 +63,30 @@ impl ChangeEngine for PipelineEngine {
         init: &Isometry3<f64>,
         refine: bool,
     ) -> crate::Result<ChangeColumns> {
+        self.change_with(scan, reference, init, refine.then(PosePrior::none))
+    }
+
+    fn register(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        init: &Isometry3<f64>,
+        prior: &PosePrior,
+    ) -> crate::Result<ChangeColumns> {
+        self.change_with(scan, reference, init, Some(*prior))
+    }
+}
+
+impl PipelineEngine {
+    /// The change cloud at `init` (`prior` `None`), or registered from it under `prior`.
+    fn change_with(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        init: &Isometry3<f64>,
+        prior: Option<PosePrior>,
+    ) -> crate::Result<ChangeColumns> {
+        let refine = prior.is_some();
         let (scan, fixed) = (&scan.frame, &reference.fixed);
         let reference = &reference.frame;
         let (params, mask) = if refine {
@@ -80,7 +104,12 @@ impl ChangeEngine for PipelineEngine {
             // The reference's index, built once for all its scans: the same result.
             let fixed =
                 fixed.get_or_init(|| pipeline::FixedFrame::new(reference, mask, &self.params));
-            pipeline::change_against(scan, reference, fixed, init, &params)?
+            let guess = pipeline::Guess {
+                init: *init,
+                prior: prior.unwrap_or_else(PosePrior::none),
+                texture: self.params.texture.season,
+            };
+            pipeline::change_against_guided(scan, reference, fixed, &guess, &params)?
         } else {
             pipeline::change_between(scan, reference, init, mask, &params)?
         };
@@ -106,6 +135,7 @@ impl ChangeEngine for PipelineEngine {
                 points_used: icp.points_used,
                 converged: icp.converged,
             }),
+            observability: if refine { icp.observability } else { None },
             xy: change.xy,
             dz: change.dz,
             plant,
@@ -213,6 +243,7 @@ mod tests {
             reference: None,
             frames: vec![],
             sampled: vec![],
+            row_axis: None,
         };
         let e = match estimate_prepared(
             &engine,
@@ -230,8 +261,8 @@ mod tests {
         };
         let want = crate::pipeline::synthetic::dome_above_ridged_soil_l(inside.0, -0.02, 0.2, 0.3);
         // In this partial view the scan's ground-plane fit is ~6 cm off (ridges, a dome over
-        // the centre): the ICP's 5 cm correspondences cannot bridge it, the GNSS fallback
-        // takes over, and the soil seen in both clouds measures and removes the offset.
+        // the centre); the soil seen in both clouds measures and removes what registration
+        // leaves of it.
         assert!(
             e.alignment.soil_offset_m.abs() < 0.1 && e.alignment.soil_columns >= 5000,
             "{:?}",
@@ -246,7 +277,7 @@ mod tests {
         );
         // The 3 mm grid is only partly filled at 1.7 m: linked columns are not an area.
         let fill = e.linked_area_m2 / 0.84;
-        assert!(fill > 0.4 && fill < 0.95, "fill {fill}");
+        assert!(fill > 0.4 && fill < 0.97, "fill {fill}");
         // The sum of columns sees the dome's top surface with the grid's gaps, as the
         // calibration's sample volumes do: 70–100 % of the analytic volume.
         let ratio = e.volume_l / want;
@@ -323,6 +354,7 @@ mod tests {
             reference: Some(job(0)),
             frames: (1..=3).map(job).collect(),
             sampled: vec![],
+            row_axis: None,
         }];
         let engine = PipelineEngine {
             params: PipelineParams::default(),

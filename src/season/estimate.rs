@@ -6,17 +6,21 @@
 //! 1. **Gates before any work**: the plot must have a reference; the frame needs enough
 //!    valid depth ([`EstimateParams::min_valid_depth_fraction`]) and a GNSS position and
 //!    heading (the initial transform, [`super::register`]).
-//! 2. **Alignment** (section 3.2.1): the pipeline's ICP on *soil points only* (the canopy
-//!    changes every week, the soil does not), moving = scan, fixed = reference, started from
-//!    the GNSS transform. The ICP is trusted when its fitness, inlier RMSE and
-//!    soil points are within the gates and it did not move the GNSS guess implausibly far
-//!    (whether it stopped on its iteration limit is recorded, not gated). Late in
-//!    the season little soil stays visible; then the estimate **falls back to the GNSS
-//!    transform** when the GNSS is good enough for it (heading quality good, horizontal σ
-//!    within [`EstimateParams::max_gnss_sigma_m`]) — both clouds are levelled on their own
-//!    ground plane (section 3.1.1), so a pure xy/yaw error of a few cm moves little volume —
-//!    and records that it did and why (`alignment = "gnss"`, `alignment_note`). Otherwise
-//!    the frame is rejected with the ICP's figures in the reason.
+//! 2. **Registration** (section 3.2.1, fused with what else is known): moving = scan,
+//!    fixed = reference, from the GNSS transform. Each source is used where it observes
+//!    (`crate::pipeline::observe`): the two RTK fixes give x and y (σ the fixes' combined
+//!    covariance), the heading gives yaw — the track's when it is good, else the plot's row
+//!    direction (the circular mean of the good headings over the plot, modulo 180°) with the
+//!    branch the track points to, never the bearing of a turn — and the levelled ground
+//!    planes give z, roll and pitch loosely. Point-to-plane ICP on *soil points only* (the
+//!    canopy changes every week, the soil does not) then minimises the MAP cost, so it
+//!    refines height, tilt and, on ridges, the cross-row position and yaw, while along the
+//!    ridges, where soil geometry is blind, the GNSS holds. A frame is rejected only when no
+//!    source fixed an axis the volume depends on, and the reason names it. When the ICP
+//!    cannot run at all (no soil in view under a closed canopy) the GNSS transform is used
+//!    alone if the GNSS is good enough for it (`alignment = "gnss"`).
+//!    [`Registration::IcpGated`] is the earlier method, kept for comparison: ICP alone,
+//!    trusted through gates, with a GNSS fallback.
 //! 3. **Plot restriction**: the plot polygon (ENU) is mapped into the reference's ground
 //!    frame, where the change cloud lives; columns outside it, or inside a footprint sampled
 //!    on or before the frame's date, are dropped.
@@ -53,12 +57,26 @@ use serde::{Deserialize, Serialize};
 use super::register::{self, bounds, contains};
 use crate::frame::{Frame, HeadingQuality};
 use crate::geo::{GroundPose, LocalFrame};
+use crate::pipeline::observe::{Observability, PosePrior, Source};
+
+/// How a season pair is registered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Registration {
+    /// GNSS, heading and soil geometry fused by what each observes (the default).
+    Fused,
+    /// ICP alone from the GNSS guess, distrusted through the `*_icp_*` gates, with a GNSS
+    /// fallback (the method before the fused one; for comparison).
+    IcpGated,
+}
 
 /// Per-frame QA gates and the alignment fallback. The report gives none of these (its
 /// pairs were all usable); each default says where it comes from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EstimateParams {
+    /// The registration method. Default [`Registration::Fused`].
+    pub registration: Registration,
     /// Smallest fraction of pixels with valid depth. Default 0.5: below half the image the
     /// S21's matcher has failed (glare, rain on the lens, motion blur), not the canopy.
     pub min_valid_depth_fraction: f64,
@@ -125,6 +143,7 @@ pub struct EstimateParams {
 impl Default for EstimateParams {
     fn default() -> Self {
         EstimateParams {
+            registration: Registration::Fused,
             min_valid_depth_fraction: 0.5,
             min_icp_fitness: 0.5,
             max_icp_rmse_m: 0.02,
@@ -250,6 +269,8 @@ pub struct ChangeColumns {
     pub reference_from_scan: Isometry3<f64>,
     /// The ICP's figures (`None` when the ICP was not run).
     pub icp: Option<IcpQa>,
+    /// What fixed each axis (`None` when the registration did not report it).
+    pub observability: Option<Observability>,
 }
 
 /// The difference/volume pipeline as the season uses it. The production implementation
@@ -274,6 +295,22 @@ pub trait ChangeEngine: Sync {
         init: &Isometry3<f64>,
         refine: bool,
     ) -> crate::Result<ChangeColumns>;
+    /// The change cloud of `scan` against `reference` registered from `init` under `prior`
+    /// (what GNSS, heading and the ground planes say per axis). The default ignores the
+    /// prior: ICP alone, as [`ChangeEngine::change`] with `refine`.
+    ///
+    /// # Errors
+    /// When the pipeline cannot produce a change cloud.
+    fn register(
+        &self,
+        scan: &Self::Prepared,
+        reference: &Self::Prepared,
+        init: &Isometry3<f64>,
+        prior: &PosePrior,
+    ) -> crate::Result<ChangeColumns> {
+        let _ = prior;
+        self.change(scan, reference, init, true)
+    }
 }
 
 /// A calibration's prediction for a plot.
@@ -336,14 +373,73 @@ pub struct PlotWork {
     pub frames: Vec<FrameJob>,
     /// Sampled footprints.
     pub sampled: Vec<SampledArea>,
+    /// The plot's row direction in ENU, radians CCW from east modulo π, and the spread of
+    /// the good track headings about it (σ, radians); `None` when too few good headings.
+    pub row_axis: Option<RowAxis>,
+}
+
+/// A plot's row direction, from the good track headings over it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RowAxis {
+    /// Direction modulo π, radians CCW from east.
+    pub axis_rad: f64,
+    /// Spread of single headings about it, radians (the robot's steering, not the mean's σ).
+    pub sigma_rad: f64,
+    /// Headings it was computed from.
+    pub headings: usize,
+}
+
+impl RowAxis {
+    /// The axial mean of `headings` (radians; any branch) when at least three agree to
+    /// within `max_sigma_rad`.
+    pub fn from_headings(headings: &[f64], max_sigma_rad: f64) -> Option<RowAxis> {
+        let finite: Vec<f64> = headings.iter().copied().filter(|h| h.is_finite()).collect();
+        if finite.len() < 3 {
+            return None;
+        }
+        let (c, s) = finite
+            .iter()
+            .fold((0.0, 0.0), |(c, s), h| (c + (2.0 * h).cos(), s + (2.0 * h).sin()));
+        let n = finite.len() as f64;
+        let r = (c.hypot(s) / n).min(1.0);
+        // Circular σ of the doubled angle, halved.
+        let sigma = if r > 0.0 {
+            (-2.0 * r.ln()).max(0.0).sqrt() / 2.0
+        } else {
+            f64::INFINITY
+        };
+        (sigma <= max_sigma_rad).then(|| RowAxis {
+            axis_rad: s.atan2(c) / 2.0,
+            sigma_rad: sigma,
+            headings: finite.len(),
+        })
+    }
+
+    /// The branch of the axis (θ or θ + π) nearest `yaw_rad`.
+    pub fn branch_near(&self, yaw_rad: f64) -> f64 {
+        let d = wrap(yaw_rad - self.axis_rad);
+        if d.abs() <= std::f64::consts::FRAC_PI_2 {
+            self.axis_rad
+        } else {
+            wrap(self.axis_rad + std::f64::consts::PI)
+        }
+    }
+}
+
+/// An angle in (−π, π].
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let r = a.rem_euclid(t);
+    if r > std::f64::consts::PI { r - t } else { r }
 }
 
 /// Alignment QA of an accepted estimate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AlignmentQa {
-    /// `icp` or `gnss`.
+    /// `icp` (geometry refined the GNSS guess, under its prior with the fused registration)
+    /// or `gnss` (geometry could not run: GNSS position and heading alone).
     pub method: String,
-    /// Why the GNSS fallback was used (empty for ICP).
+    /// What fixed each axis, and why the GNSS alone was used if it was.
     pub note: String,
     /// The ICP's figures, if it ran.
     pub icp: Option<IcpQa>,
@@ -355,6 +451,16 @@ pub struct AlignmentQa {
     pub soil_offset_m: f64,
     /// Soil columns in its ±10 mm window.
     pub soil_columns: usize,
+    /// What fixed each axis (the fused registration).
+    #[serde(default)]
+    pub observability: Option<Observability>,
+    /// The transform used, reference_from_scan, row-major homogeneous.
+    #[serde(default)]
+    pub transform: Option<[[f64; 4]; 4]>,
+    /// Where the heading came from: `track` or `rows` (the plot's row direction, the
+    /// track choosing the branch).
+    #[serde(default)]
+    pub heading_from: String,
 }
 
 /// An accepted frame estimate.
@@ -399,13 +505,29 @@ pub enum FrameOutcome {
     Rejected(Rejection),
 }
 
-/// The georeference of a frame: ground pose and whether the GNSS is good enough to align on
-/// alone.
+/// The georeference of a frame.
+#[derive(Debug, Clone, Copy)]
+struct Georeference {
+    pose: GroundPose,
+    /// Good enough to align on alone.
+    gnss_good: bool,
+    /// Horizontal σ of the fix, metres (NaN: unknown).
+    sigma_m: f64,
+    /// σ of the yaw used, radians.
+    yaw_sigma_rad: f64,
+    /// The heading came from the rows, not the track.
+    from_rows: bool,
+}
+
+/// Ground pose, σ and source of a frame's georeference. A heading that is only `poor`
+/// (a turn before the stop, one side of the track) is replaced by the plot's row
+/// direction on the branch it points to, when the plot has one.
 fn georeference(
     frame: &Frame,
     field: &LocalFrame,
+    rows: Option<&RowAxis>,
     params: &EstimateParams,
-) -> Result<(GroundPose, bool), Rejection> {
+) -> Result<Georeference, Rejection> {
     let pos = frame.position.ok_or(Rejection::NoGeoreference {
         what: "GNSS position".into(),
     })?;
@@ -415,22 +537,57 @@ fn georeference(
         .ok_or(Rejection::NoGeoreference {
             what: "heading (the GNSS track did not move)".into(),
         })?;
-    let pose = register::ground_pose(
-        field,
-        pos.lat_deg,
-        pos.lon_deg,
-        heading.yaw_rad,
-        params.mount_yaw_rad,
-    )
-    .ok_or(Rejection::NoGeoreference {
-        what: "finite GNSS position and heading".into(),
-    })?;
+    let snap = heading.quality == HeadingQuality::Poor && params.registration == Registration::Fused;
+    let (yaw, yaw_sigma, from_rows) = match rows.filter(|_| snap) {
+        // The robot drives along the rows; its steering spread about them is the σ.
+        Some(r) => (
+            r.branch_near(heading.yaw_rad),
+            r.sigma_rad.max(MIN_ROW_SIGMA_RAD),
+            true,
+        ),
+        None => (heading.yaw_rad, heading.sigma_rad, false),
+    };
+    let pose = register::ground_pose(field, pos.lat_deg, pos.lon_deg, yaw, params.mount_yaw_rad)
+        .ok_or(Rejection::NoGeoreference {
+            what: "finite GNSS position and heading".into(),
+        })?;
     let heading_ok = heading.quality == HeadingQuality::Good
+        || from_rows
         || (params.fallback_accepts_poor_heading && heading.quality == HeadingQuality::Poor);
     let gnss_good = heading_ok
         && pos.horizontal_sigma_m.is_finite()
         && pos.horizontal_sigma_m <= params.max_gnss_sigma_m;
-    Ok((pose, gnss_good))
+    Ok(Georeference {
+        pose,
+        gnss_good,
+        sigma_m: pos.horizontal_sigma_m,
+        yaw_sigma_rad: yaw_sigma,
+        from_rows,
+    })
+}
+
+/// Floor of a row-direction heading's σ, radians (0.5°: digitised rows and the robot's
+/// own steering are never better).
+const MIN_ROW_SIGMA_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+
+/// The prior of a season pair: the two fixes' σ combined in x and y, the two headings' in
+/// yaw, the ground planes in z, roll and pitch.
+fn season_prior(scan: &Georeference, reference: &Georeference) -> PosePrior {
+    let mut prior = PosePrior::levelled();
+    let xy = scan.sigma_m.hypot(reference.sigma_m);
+    if xy.is_finite() && xy > 0.0 {
+        prior = prior.with_xy(xy, Source::Gnss);
+    }
+    let yaw = scan.yaw_sigma_rad.hypot(reference.yaw_sigma_rad);
+    if yaw.is_finite() && yaw > 0.0 {
+        let src = if scan.from_rows || reference.from_rows {
+            Source::Rows
+        } else {
+            Source::Gnss
+        };
+        prior = prior.with_yaw(yaw, src);
+    }
+    prior
 }
 
 /// `v < min`, NaN counting as failing the gate.
@@ -514,6 +671,167 @@ fn icp_distrust(
         ));
     }
     (!why.is_empty()).then(|| format!("ICP on soil {}", why.join(", ")))
+}
+
+/// The fused registration (module docs, step 2).
+#[allow(clippy::too_many_arguments)]
+fn register_fused<E: ChangeEngine>(
+    engine: &E,
+    scan: &E::Prepared,
+    reference: &E::Prepared,
+    init: &Isometry3<f64>,
+    prior: &PosePrior,
+    scan_geo: &Georeference,
+    ref_geo: &Georeference,
+    params: &EstimateParams,
+) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
+    match engine.register(scan, reference, init, prior) {
+        Ok(c) => {
+            if let Some(o) = &c.observability
+                && !o.is_constrained()
+            {
+                return Err(Rejection::AlignmentFailed {
+                    detail: format!(
+                        "no source fixed {} ({}); a GNSS fix with a covariance, a good \
+                         heading or the plot's row direction, or more soil in view would",
+                        o.unconstrained.join(", "),
+                        o.summary()
+                    ),
+                });
+            }
+            let correction = (c.reference_from_scan.translation.vector
+                - init.translation.vector)
+                .norm();
+            let mut note = c
+                .observability
+                .as_ref()
+                .map_or_else(String::new, Observability::summary);
+            if let Some(o) = &c.observability {
+                let far: Vec<String> = observe_far(o);
+                if !far.is_empty() {
+                    note.push_str(&format!("; geometry moved the prior by {}", far.join(", ")));
+                }
+            }
+            let qa = AlignmentQa {
+                method: "icp".into(),
+                note,
+                icp: c.icp,
+                correction_m: correction,
+                soil_offset_m: f64::NAN,
+                soil_columns: 0,
+                observability: c.observability.clone(),
+                transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
+                heading_from: String::new(),
+            };
+            Ok((c, qa))
+        }
+        Err(e) => {
+            // No geometry at all (a closed canopy hides the soil): GNSS and heading alone.
+            if !(scan_geo.gnss_good && ref_geo.gnss_good) {
+                return Err(Rejection::AlignmentFailed {
+                    detail: format!(
+                        "ICP on soil could not run ({e}), and the GNSS is not good enough to \
+                         align on alone (needs σ ≤ {:.0} mm and a good heading or the plot's \
+                         row direction, for scan and reference)",
+                        1e3 * params.max_gnss_sigma_m
+                    ),
+                });
+            }
+            let c = engine
+                .change(scan, reference, init, false)
+                .map_err(|e| Rejection::Pipeline {
+                    message: e.to_string(),
+                })?;
+            let qa = AlignmentQa {
+                method: "gnss".into(),
+                note: format!("ICP on soil could not run ({e}); GNSS position and heading alone"),
+                icp: None,
+                correction_m: f64::NAN,
+                soil_offset_m: f64::NAN,
+                soil_columns: 0,
+                observability: None,
+                transform: Some(crate::pipeline::align::to_rows(init)),
+                heading_from: String::new(),
+            };
+            Ok((c, qa))
+        }
+    }
+}
+
+/// Axes where the result lies more than 4 prior σ from the prior's centre, in words.
+fn observe_far(o: &Observability) -> Vec<String> {
+    crate::pipeline::observe::AXES
+        .iter()
+        .zip(&o.axes)
+        .filter(|(_, a)| a.moved_sigmas > 4.0)
+        .map(|(n, a)| format!("{:.1} σ in {n}", a.moved_sigmas))
+        .collect()
+}
+
+/// The earlier registration (for comparison): ICP alone, gated, with a GNSS fallback.
+fn register_gated<E: ChangeEngine>(
+    engine: &E,
+    scan: &E::Prepared,
+    reference: &E::Prepared,
+    init: &Isometry3<f64>,
+    gnss_sigma_m: f64,
+    gnss_good: bool,
+    params: &EstimateParams,
+) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
+    let trusted = match engine.change(scan, reference, init, true) {
+        Ok(c) => match icp_distrust(&c, init, gnss_sigma_m, params) {
+            None => Ok(c),
+            Some(why) => Err((why, c.icp)),
+        },
+        Err(e) => Err((format!("ICP on soil failed ({e})"), None)),
+    };
+    match trusted {
+        Ok(c) => {
+            let correction = (c.reference_from_scan.translation.vector
+                - init.translation.vector)
+                .norm();
+            let qa = AlignmentQa {
+                method: "icp".into(),
+                note: String::new(),
+                icp: c.icp,
+                correction_m: correction,
+                soil_offset_m: f64::NAN,
+                soil_columns: 0,
+                observability: c.observability.clone(),
+                transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
+                heading_from: String::new(),
+            };
+            Ok((c, qa))
+        }
+        Err((why, icp)) => {
+            if !gnss_good {
+                return Err(Rejection::AlignmentFailed {
+                    detail: format!(
+                        "{why}, and the GNSS is not good enough to align on alone (needs a \
+                         good heading and σ ≤ {:.0} mm for scan and reference)",
+                        1e3 * params.max_gnss_sigma_m
+                    ),
+                });
+            }
+            let c = engine
+                .change(scan, reference, init, false)
+                .map_err(|e| Rejection::Pipeline {
+                    message: e.to_string(),
+                })?;
+            let qa = AlignmentQa {
+                method: "gnss".into(),
+                note: format!("{why}; aligned on GNSS position and heading"),
+                icp,
+                correction_m: f64::NAN,
+                soil_offset_m: f64::NAN,
+                soil_columns: 0,
+                observability: None,
+                transform: Some(crate::pipeline::align::to_rows(init)),
+                heading_from: String::new(),
+            };
+            Ok((c, qa))
+        }
+    }
 }
 
 /// Bin of the soil-level histogram, metres: a few times the depth noise's σ/√n at a bin.
@@ -665,61 +983,33 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     reference_frame: &Frame,
     reference: &E::Prepared,
 ) -> Result<FrameEstimate, Rejection> {
-    let (scan_pose, scan_gnss_good) = georeference(scan_frame, field, params)?;
-    let (ref_pose, ref_gnss_good) = georeference(reference_frame, field, params)?;
-    let sigma = |f: &Frame| f.position.map_or(f64::NAN, |p| p.horizontal_sigma_m);
-    let gnss_sigma_m = sigma(scan_frame).hypot(sigma(reference_frame));
+    let rows = plot.row_axis.as_ref();
+    let scan_geo = georeference(scan_frame, field, rows, params)?;
+    let ref_geo = georeference(reference_frame, field, rows, params)?;
+    let (scan_pose, ref_pose) = (scan_geo.pose, ref_geo.pose);
+    let gnss_sigma_m = scan_geo.sigma_m.hypot(ref_geo.sigma_m);
     let init = register::reference_from_scan(&scan_pose, &ref_pose);
-    let pipeline_err = |e: crate::Error| Rejection::Pipeline {
-        message: e.to_string(),
+    let heading_from = if scan_geo.from_rows || ref_geo.from_rows {
+        "rows"
+    } else {
+        "track"
     };
-
-    // Alignment: ICP on soil, or the GNSS transform when the ICP cannot be trusted.
-    let trusted = match engine.change(scan, reference, &init, true) {
-        Ok(c) => match icp_distrust(&c, &init, gnss_sigma_m, params) {
-            None => Ok(c),
-            Some(why) => Err((why, c.icp)),
-        },
-        Err(e) => Err((format!("ICP on soil failed ({e})"), None)),
-    };
-    let (columns, mut alignment) = match trusted {
-        Ok(c) => {
-            let correction =
-                (c.reference_from_scan.translation.vector - init.translation.vector).norm();
-            let qa = AlignmentQa {
-                method: "icp".into(),
-                note: String::new(),
-                icp: c.icp,
-                correction_m: correction,
-                soil_offset_m: f64::NAN,
-                soil_columns: 0,
-            };
-            (c, qa)
+    let (columns, mut alignment) = match params.registration {
+        Registration::Fused => {
+            let prior = season_prior(&scan_geo, &ref_geo);
+            register_fused(engine, scan, reference, &init, &prior, &scan_geo, &ref_geo, params)?
         }
-        Err((why, icp)) => {
-            if !(scan_gnss_good && ref_gnss_good) {
-                return Err(Rejection::AlignmentFailed {
-                    detail: format!(
-                        "{why}, and the GNSS is not good enough to align on alone (needs a \
-                         good heading and σ ≤ {:.0} mm for scan and reference)",
-                        1e3 * params.max_gnss_sigma_m
-                    ),
-                });
-            }
-            let c = engine
-                .change(scan, reference, &init, false)
-                .map_err(pipeline_err)?;
-            let qa = AlignmentQa {
-                method: "gnss".into(),
-                note: format!("{why}; aligned on GNSS position and heading"),
-                icp,
-                correction_m: f64::NAN,
-                soil_offset_m: f64::NAN,
-                soil_columns: 0,
-            };
-            (c, qa)
-        }
+        Registration::IcpGated => register_gated(
+            engine,
+            scan,
+            reference,
+            &init,
+            gnss_sigma_m,
+            scan_geo.gnss_good && ref_geo.gnss_good,
+            params,
+        )?,
     };
+    alignment.heading_from = heading_from.into();
 
     // Soil level: both clouds stand on their own ground-plane fit (section 3.1.1), which a
     // canopy hiding most of the soil, or ridges, can bias by centimetres — a bias every plant
@@ -926,6 +1216,8 @@ mod tests {
         /// A tilt (about x, radians) the ICP adds to the true transform.
         icp_tilt_rad: f64,
         calls: Mutex<usize>,
+        /// What the mock's registration reports as observed (`None`: nothing).
+        observability: Option<Observability>,
     }
 
     /// Half the view, m (a 3 m × 1.6 m footprint: the S21 at 1.7 m).
@@ -959,6 +1251,7 @@ mod tests {
             let scan_from_reference = used.inverse();
             let (rect, h) = self.plants.get(scan).copied().unwrap_or(([0.0; 4], 0.0));
             let mut c = ChangeColumns {
+                observability: if refine { self.observability.clone() } else { None },
                 cell_m: CELL,
                 xy: vec![],
                 dz: vec![],
@@ -1078,6 +1371,7 @@ mod tests {
             soil_bias_m: 0.0,
             icp_tilt_rad: 0.0,
             calls: Mutex::new(0),
+            observability: None,
         };
         let plot = PlotWork {
             plot_id: "P1".into(),
@@ -1085,6 +1379,7 @@ mod tests {
             reference: None,
             frames: vec![],
             sampled: vec![],
+            row_axis: None,
         };
         let gnss_scan = GroundPose {
             east_m: truth_scan.east_m + gnss_error_m,
@@ -1128,6 +1423,15 @@ mod tests {
         )
     }
 
+    /// The earlier registration: ICP alone, gated, with the GNSS fallback.
+    fn run_gated(scene: &Scene, plot: &PlotWork, scan: &Frame, reference: &Frame) -> FrameOutcome {
+        let p = EstimateParams {
+            registration: Registration::IcpGated,
+            ..EstimateParams::default()
+        };
+        run_with(scene, plot, scan, reference, &p)
+    }
+
     fn accepted(o: FrameOutcome) -> FrameEstimate {
         match o {
             FrameOutcome::Accepted(e) => e,
@@ -1141,7 +1445,7 @@ mod tests {
         // the 1 cm grid's edge cells (±1 cell on a 0.5 × 0.4 m box: ~4.5 %, here well under).
         let (scene, plot, mut scan, reference) = setup(good_icp(), 0.15);
         // A fix claiming σ = 20 mm cannot be 0.15 m off: the ICP is distrusted.
-        let e = accepted(run(&scene, &plot, &scan, &reference));
+        let e = accepted(run_gated(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "gnss");
         assert!(
             e.alignment
@@ -1154,7 +1458,7 @@ mod tests {
         if let Some(p) = scan.position.as_mut() {
             p.horizontal_sigma_m = 0.05;
         }
-        let e = accepted(run(&scene, &plot, &scan, &reference));
+        let e = accepted(run_gated(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "icp");
         assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
         assert!((e.alignment.correction_m - 0.15).abs() < 1e-6);
@@ -1175,6 +1479,85 @@ mod tests {
         assert!((e.dm_g - want).abs() < 1e-6);
         assert!((e.dm_low_g - 0.9 * want).abs() < 1e-6);
         assert!((e.dm_g_m2() - want / 2.8).abs() < 1e-9);
+    }
+
+    /// An observability whose axes in `free` nothing fixed (the rest: geometry).
+    fn observed(free: &[&str]) -> Observability {
+        use crate::pipeline::observe::{AxisObservation, AXES};
+        let axes = std::array::from_fn(|k| AxisObservation {
+            sigma_prior: 0.02,
+            sigma_geometry: if free.contains(&AXES[k]) { f64::INFINITY } else { 0.002 },
+            sigma: if free.contains(&AXES[k]) { 0.5 } else { 0.002 },
+            source: if free.contains(&AXES[k]) { Source::None } else { Source::Geometry },
+            moved_sigmas: 0.0,
+        });
+        Observability {
+            axes,
+            residual_m: 0.003,
+            effective_points: 100.0,
+            unconstrained: free.iter().map(|s| s.to_string()).collect(),
+        }
+    }
+
+    #[test]
+    fn fused_registration_accepts_what_the_gates_distrusted_and_says_what_fixed_it() {
+        // The GNSS claims σ 20 mm but the ICP moves it 0.15 m: the gated method falls back
+        // to the GNSS; the fused one takes the registration, which fixed every axis.
+        let (mut scene, plot, scan, reference) = setup(good_icp(), 0.15);
+        scene.observability = Some(observed(&[]));
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.method, "icp");
+        assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
+        assert!(e.alignment.note.contains("x: geometry 2 mm"), "{}", e.alignment.note);
+        assert_eq!(e.alignment.heading_from, "track");
+        let t = e.alignment.transform.expect("the transform is kept");
+        assert!((t[0][3] - 0.1).abs() < 1e-9 && (t[1][3] - 0.2).abs() < 1e-9, "{t:?}");
+    }
+
+    #[test]
+    fn fused_registration_rejects_only_what_no_source_fixed_and_names_it() {
+        let (mut scene, plot, scan, reference) = setup(good_icp(), 0.0);
+        scene.observability = Some(observed(&["y", "yaw"]));
+        match run(&scene, &plot, &scan, &reference) {
+            FrameOutcome::Rejected(r @ Rejection::AlignmentFailed { .. }) => {
+                let why = r.reason();
+                assert!(why.contains("no source fixed y, yaw"), "{why}");
+                assert!(why.contains("y: none"), "{why}");
+            }
+            o => panic!("{o:?}"),
+        }
+        // No soil for the ICP at all (closed canopy): GNSS and heading alone, when good.
+        let (mut scene, plot, scan, reference) = setup(good_icp(), 0.0);
+        scene.icp_errors = true;
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.method, "gnss");
+        assert!(e.alignment.note.contains("could not run"), "{}", e.alignment.note);
+        assert!((e.volume_l - 50.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn a_poor_heading_takes_the_rows_on_the_branch_the_track_points_to() {
+        let rows = RowAxis::from_headings(&[0.02, 0.02 + std::f64::consts::PI, 0.019, 0.021], 0.1)
+            .expect("an axis");
+        assert!((rows.branch_near(0.3) - 0.02).abs() < 1e-3);
+        assert!((rows.branch_near(2.0) - (0.02 + std::f64::consts::PI - std::f64::consts::TAU)).abs() < 1e-3
+            || (rows.branch_near(2.0) - (0.02 + std::f64::consts::PI)).abs() < 1e-3);
+        assert!(RowAxis::from_headings(&[0.0, 1.0, 2.0], 0.1).is_none(), "no common axis");
+        // The scan's heading comes from a turn: 80° off. With the plot's rows it is right.
+        let (mut scene, mut plot, mut scan, reference) = setup(good_icp(), 0.0);
+        scene.observability = Some(observed(&[]));
+        if let Some(h) = scan.heading.as_mut() {
+            h.yaw_rad += 80f64.to_radians();
+            h.quality = HeadingQuality::Poor;
+        }
+        plot.row_axis = Some(RowAxis {
+            axis_rad: 0.02,
+            sigma_rad: 0.01,
+            headings: 10,
+        });
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert_eq!(e.alignment.heading_from, "rows");
+        assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
     }
 
     #[test]
@@ -1213,7 +1596,7 @@ mod tests {
             converged: true,
         });
         let (scene, plot, scan, reference) = setup(poor, 0.0);
-        let e = accepted(run(&scene, &plot, &scan, &reference));
+        let e = accepted(run_gated(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "gnss");
         assert!(
             e.alignment.note.contains("40 soil points"),
@@ -1237,7 +1620,7 @@ mod tests {
         if let Some(h) = scan.heading.as_mut() {
             h.quality = HeadingQuality::Poor;
         }
-        match run(&scene, &plot, &scan, &reference) {
+        match run_gated(&scene, &plot, &scan, &reference) {
             FrameOutcome::Rejected(r @ Rejection::AlignmentFailed { .. }) => {
                 let why = r.reason();
                 assert!(why.contains("3 soil points"), "{why}");
@@ -1247,7 +1630,7 @@ mod tests {
         }
         // An ICP that slid 0.6 m along a row is distrusted too.
         let (scene, plot, scan, reference) = setup(good_icp(), 0.6);
-        let e = accepted(run(&scene, &plot, &scan, &reference));
+        let e = accepted(run_gated(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "gnss");
         assert!(
             e.alignment.note.contains("moved the GNSS guess 0.60 m"),
@@ -1260,7 +1643,7 @@ mod tests {
     fn an_icp_that_tilts_or_turns_the_levelled_scan_is_distrusted() {
         let (mut scene, plot, scan, reference) = setup(good_icp(), 0.0);
         scene.icp_tilt_rad = 0.4;
-        let e = accepted(run(&scene, &plot, &scan, &reference));
+        let e = accepted(run_gated(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "gnss");
         assert!(
             e.alignment
@@ -1273,7 +1656,7 @@ mod tests {
         // A few degrees (ridges seen from two places) are the ICP's to correct.
         scene.icp_tilt_rad = 0.05;
         assert_eq!(
-            accepted(run(&scene, &plot, &scan, &reference))
+            accepted(run_gated(&scene, &plot, &scan, &reference))
                 .alignment
                 .method,
             "icp"

@@ -23,7 +23,8 @@ use serde::Serialize;
 
 use super::engine::PipelineEngine;
 use super::estimate::{
-    DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, SampledArea, estimate_plots,
+    DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, RowAxis, SampledArea,
+    estimate_plots,
 };
 use super::store::{self, EstimateRecord, Provenance};
 use super::{SeasonParams, SeasonRow, season_table};
@@ -66,6 +67,23 @@ fn job(r: &FrameRecord) -> FrameJob {
         bag_path: r.bag_path.clone(),
         valid_depth_fraction: Some(r.valid_depth_fraction),
     }
+}
+
+/// Largest spread of a plot's good headings about their axis for it to count as the row
+/// direction, radians (5°: a robot driving the rows holds them to about a degree; more
+/// spread means the plot is driven in several directions).
+const MAX_ROW_SPREAD_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
+
+/// The plot's row direction from the good track headings of all its frames (every week and
+/// the reference: a robot drives the rows, in either direction).
+fn row_axis(frames: &[FrameRecord], reference: Option<&FrameRecord>) -> Option<RowAxis> {
+    let good: Vec<f64> = frames
+        .iter()
+        .chain(reference)
+        .filter(|f| f.heading_quality == "good")
+        .filter_map(|f| f.heading_rad)
+        .collect();
+    RowAxis::from_headings(&good, MAX_ROW_SPREAD_RAD)
 }
 
 /// The frames of `plot_filter` (all plots if `None`) with no row under `prov`.
@@ -119,6 +137,7 @@ pub fn plan(
             reference: reference.as_ref().map(job),
             frames: todo,
             sampled: sampled.get(&plot.id).cloned().unwrap_or_default(),
+            row_axis: row_axis(&frames, reference.as_ref()),
         });
     }
     Ok(Plan { work, already_done })

@@ -26,7 +26,7 @@
 //! A frame without a GNSS position or heading has no initial transform
 //! ([`ground_pose`] returns `None`); the estimate rejects it with that reason.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::Isometry3;
 
 use crate::geo::{GroundPose, LocalFrame};
 
@@ -53,15 +53,7 @@ pub fn ground_pose(
 
 /// `reference_from_scan`: maps scan ground-frame points into the reference's ground frame.
 pub fn reference_from_scan(scan: &GroundPose, reference: &GroundPose) -> Isometry3<f64> {
-    let (de, dn) = (
-        scan.east_m - reference.east_m,
-        scan.north_m - reference.north_m,
-    );
-    // R(π/2 − ψ_r)·(de, dn): the ENU offset expressed on the reference's (x right, y forward).
-    let (s, c) = reference.yaw_rad.sin_cos();
-    let t = Vector3::new(de * s - dn * c, de * c + dn * s, 0.0);
-    let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), scan.yaw_rad - reference.yaw_rad);
-    Isometry3::from_parts(Translation3::from(t), rot)
+    scan.into_frame_of(reference)
 }
 
 /// A polygon (ENU, metres) in a frame's ground frame.
@@ -120,7 +112,7 @@ pub fn bounds(polygon: &[[f64; 2]]) -> [f64; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Point3;
+    use nalgebra::{Point3, Vector3};
     use std::f64::consts::{FRAC_PI_2, PI};
 
     #[test]
