@@ -4,6 +4,7 @@ mod common;
 
 mod archive;
 mod bag;
+mod bonirob;
 mod calibration;
 mod cli;
 mod pipeline;

@@ -136,6 +136,9 @@ fn pair_json(i: usize, j: usize, r: &PairResult) -> serde_json::Value {
         "convex_hull_l": r.volumes.convex_hull_l,
         "unsegmented_sum_of_columns_l": r.volumes.unsegmented_sum_of_columns_l,
         "icp": r.icp,
+        "texture": r.texture,
+        "static_mask_px": r.static_mask_px,
+        "initial_transform": r.guess_note,
         "ground_before": r.ground_before,
         "ground_after": r.ground_after,
         "counts": r.counts,
@@ -165,6 +168,32 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
     for (i, fb) in &before {
         for (j, fa) in &after {
             match pipeline::run_pair_full(fb, fa, &p) {
+                // A degenerate problem's answer (often the identity) is no registration: say
+                // which axes nothing fixed instead of reporting a volume.
+                Ok((r, _, _))
+                    if r
+                        .icp
+                        .observability
+                        .as_ref()
+                        .is_some_and(|o| !o.is_constrained()) =>
+                {
+                    failed += 1;
+                    let o = r.icp.observability.as_ref().map(|o| (o.unconstrained.join(", "), o.summary()));
+                    let (axes, summary) = o.unwrap_or_default();
+                    eprintln!(
+                        "error: {} frame {i} × {} frame {j}: not registered: no source fixed \
+                         {axes} ({summary}; {}; texture: {}). GNSS fixes in the bags, soil \
+                         texture in view, or `align.coarse` with a plant in view would",
+                        args.before.display(),
+                        args.after.display(),
+                        r.guess_note,
+                        r.texture.as_ref().map_or("not run".to_string(), |t| if t.accepted {
+                            "used".to_string()
+                        } else {
+                            t.note.clone()
+                        }),
+                    );
+                }
                 Ok((r, b, a)) => {
                     if let Some(dir) = &args.dump {
                         dump(dir, *i, *j, &r, &b, &a)?;
@@ -239,6 +268,15 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
                 r.icp.fitness,
                 1e3 * r.icp.inlier_rmse_m
             );
+            if let Some(o) = &r.icp.observability {
+                let t = r.icp.isometry().translation.vector;
+                ctx.info(format!(
+                    "       moved ({:+.3}, {:+.3}) m; fixed by {}",
+                    t.x,
+                    t.y,
+                    o.summary()
+                ));
+            }
         }
         println!(
             "median of {} pair{}: sum of columns {soc:.3} L, convex hull {hull:.3} L, unsegmented {unseg:.3} L",
