@@ -1,0 +1,273 @@
+//! Registration against the simulator's true poses, per season and per condition: a
+//! measurement run, not a test (`cargo bench --bench registration -- [OPTIONS]`).
+//!
+//! For each simulator preset and seed it runs the real binary end to end — `simulate`,
+//! `plots import`, `ingest` (reference and weekly bags), `samples import`, `calibrate`,
+//! `estimate` — once with the fused registration and once with the earlier ICP-only one
+//! (`--registration icp-gated`), then reads every weekly frame's outcome from the archive
+//! and compares each accepted frame's transform (scan ground frame → reference ground frame)
+//! with the one the true camera poses give: the error at the scan camera's nadir (metres)
+//! and in yaw (degrees). It prints one line per season and method, and, for the fused
+//! method, one per condition (heading from the track or from the rows).
+//!
+//! Options: `--preset NAME` (repeatable; default: the simulator's default season),
+//! `--seeds 1,2,3`, `--plots N`, `--weeks N`, `--keep DIR` (keep the simulated seasons).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use haulm::geo::GroundPose;
+use haulm::sim::truth::{FrameTruth, Truth};
+
+fn haulm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_haulm"))
+}
+
+fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
+    let mut c = haulm();
+    if let Some(a) = archive {
+        c.arg("--archive").arg(a);
+    }
+    let o = c.args(args).output().expect("spawn haulm");
+    // `estimate` exits 1 (or 3) when some frames were rejected: that is what is measured.
+    if !o.status.success() && args[0] != "estimate" {
+        panic!(
+            "haulm {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    o
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+#[derive(Default)]
+struct Stats {
+    frames: usize,
+    accepted: usize,
+    err_m: Vec<f64>,
+    err_deg: Vec<f64>,
+    reasons: std::collections::BTreeMap<String, usize>,
+}
+
+fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+impl Stats {
+    fn line(&self, what: &str) -> String {
+        let max = self.err_m.iter().copied().fold(f64::NAN, f64::max);
+        format!(
+            "{what:<44} {:>4}/{:<4} {:>6.1} %  err median {:>5.1} mm  max {:>6.1} mm  yaw median {:.2}°",
+            self.accepted,
+            self.frames,
+            100.0 * self.accepted as f64 / self.frames.max(1) as f64,
+            1e3 * median(&self.err_m),
+            1e3 * max,
+            median(&self.err_deg),
+        )
+    }
+}
+
+fn pose(t: &FrameTruth) -> GroundPose {
+    GroundPose {
+        east_m: t.east_m,
+        north_m: t.north_m,
+        yaw_rad: t.yaw_rad,
+    }
+}
+
+/// Outcomes of every weekly frame: (stamp, reference stamp, outcome JSON).
+fn outcomes(archive: &Path) -> Vec<(i64, i64, serde_json::Value)> {
+    let db = rusqlite::Connection::open(archive.join("haulm.sqlite")).expect("open archive");
+    let mut st = db
+        .prepare(
+            "SELECT f.stamp_ns, r.stamp_ns, e.outcome_json FROM season_estimate e \
+             JOIN frame f ON f.id = e.frame_id JOIN frame r ON r.id = e.reference_frame_id",
+        )
+        .expect("query");
+    st.query_map([], |row| {
+        Ok((
+            row.get::<_, i64>(0)?,
+            row.get::<_, i64>(1)?,
+            row.get::<_, String>(2)?,
+        ))
+    })
+    .expect("rows")
+    .map(|r| {
+        let (a, b, j) = r.expect("row");
+        (a, b, serde_json::from_str(&j).expect("outcome json"))
+    })
+    .collect()
+}
+
+fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
+    let by_stamp: std::collections::HashMap<i64, &FrameTruth> = truth
+        .weeks
+        .iter()
+        .flat_map(|w| &w.frames)
+        .chain(&truth.reference.frames)
+        .map(|f| (f.stamp_ns, f))
+        .collect();
+    let mut all = Stats::default();
+    let mut cond: std::collections::BTreeMap<String, Stats> = Default::default();
+    for (stamp, ref_stamp, o) in outcomes(archive) {
+        all.frames += 1;
+        let accepted = o["status"] == "accepted";
+        let heading = o["alignment"]["heading_from"]
+            .as_str()
+            .filter(|h| !h.is_empty())
+            .unwrap_or("rejected")
+            .to_string();
+        let c = cond.entry(format!("  heading from {heading}")).or_default();
+        c.frames += 1;
+        if !accepted {
+            let why = o["kind"].as_str().unwrap_or("?").to_string();
+            *all.reasons.entry(why).or_default() += 1;
+            continue;
+        }
+        all.accepted += 1;
+        c.accepted += 1;
+        let (Some(ts), Some(tr)) = (by_stamp.get(&stamp), by_stamp.get(&ref_stamp)) else {
+            continue;
+        };
+        let want = pose(ts).into_frame_of(&pose(tr));
+        let Some(m) = o["alignment"]["transform"].as_array() else {
+            continue;
+        };
+        let g = |i: usize, j: usize| m[i][j].as_f64().unwrap_or(f64::NAN);
+        let (ex, ey) = (g(0, 3) - want.translation.x, g(1, 3) - want.translation.y);
+        let yaw_est = g(1, 0).atan2(g(0, 0));
+        let yaw_true = want.rotation.euler_angles().2;
+        let dyaw = (yaw_est - yaw_true + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        for st in [&mut all, c] {
+            st.err_m.push(ex.hypot(ey));
+            st.err_deg.push(dyaw.to_degrees().abs());
+        }
+    }
+    (all, cond.into_iter().collect())
+}
+
+/// Each destructive sample through `haulm volume`: the unsegmented removed volume against
+/// the simulator's truth, per sample, and the median and largest |error| per kind of pair.
+fn samples(name: &str, sim: &Path, truth: &Truth) {
+    let mut errs: std::collections::BTreeMap<&str, Vec<f64>> = Default::default();
+    for smp in &truth.samples {
+        let o = run(
+            &[
+                "volume".into(),
+                s(&sim.join(&smp.before_scan)),
+                s(&sim.join(&smp.after_scan)),
+                "--json".into(),
+            ],
+            None,
+        );
+        let kind = if smp.moving { "moving" } else { "standing" };
+        let v: Option<serde_json::Value> = serde_json::from_slice(&o.stdout).ok();
+        let got = v
+            .as_ref()
+            .and_then(|v| v["unsegmented_sum_of_columns_l"].as_f64());
+        let e = got.map_or(f64::INFINITY, |g| g / smp.removed_volume_l - 1.0);
+        println!(
+            "  sample {} ({kind}): truth {:.2} L, unsegmented {} ({:+.1} %)",
+            smp.sample_id,
+            smp.removed_volume_l,
+            got.map_or("refused".into(), |g| format!("{g:.2} L")),
+            100.0 * e
+        );
+        errs.entry(kind).or_default().push(e.abs());
+    }
+    for (kind, e) in errs {
+        let max = e.iter().copied().fold(0.0, f64::max);
+        println!(
+            "{:<44} {} samples, unsegmented |error| median {:.1} %, max {:.1} %",
+            format!("{name} {kind} sample pairs"),
+            e.len(),
+            100.0 * median(&e),
+            100.0 * max
+        );
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
+    let mut presets: Vec<Option<String>> = Vec::new();
+    let mut seeds: Vec<u64> = vec![1];
+    let mut extra: Vec<String> = Vec::new();
+    let mut keep: Option<PathBuf> = None;
+    let mut i = 0;
+    while i < args.len() {
+        let v = args.get(i + 1).cloned().unwrap_or_default();
+        match args[i].as_str() {
+            "--preset" => presets.push(Some(v)),
+            "--seeds" => seeds = v.split(',').map(|x| x.parse().expect("seed")).collect(),
+            "--plots" | "--weeks" => extra.extend([args[i].clone(), v]),
+            "--keep" => keep = Some(PathBuf::from(v)),
+            other => panic!("unknown option {other}"),
+        }
+        i += 2;
+    }
+    if presets.is_empty() {
+        presets.push(None);
+    }
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let root = keep.unwrap_or_else(|| tmp.path().to_path_buf());
+    for preset in &presets {
+        for &seed in &seeds {
+            let name = format!("{}-seed{seed}", preset.as_deref().unwrap_or("default"));
+            let dir = root.join(&name);
+            let sim = dir.join("sim");
+            let mut a = vec!["simulate".to_string(), "--out".into(), s(&sim)];
+            a.extend(["--seed".into(), seed.to_string()]);
+            if let Some(p) = preset {
+                a.extend(["--preset".into(), p.clone()]);
+            }
+            a.extend(extra.iter().cloned());
+            let t0 = std::time::Instant::now();
+            run(&a, None);
+            let truth = Truth::load(&sim.join("truth.json")).expect("truth");
+            for (method, flag) in [("fused", "fused"), ("icp-only (gated)", "icp-gated")] {
+                let arch = dir.join(format!("archive-{flag}"));
+                let ar = Some(arch.as_path());
+                run(&["plots".into(), "import".into(), s(&sim.join("plots.geojson"))], ar);
+                run(
+                    &["ingest".into(), "--reference".into(), s(&sim.join(&truth.reference.bag))],
+                    ar,
+                );
+                let mut ing = vec!["ingest".to_string()];
+                ing.extend(truth.weeks.iter().map(|w| s(&sim.join(&w.bag))));
+                run(&ing, ar);
+                run(
+                    &["samples".into(), "import".into(), s(&sim.join("samples/samples.csv"))],
+                    ar,
+                );
+                run(&["calibrate".into()], ar);
+                run(
+                    &["estimate".into(), "--registration".into(), flag.into()],
+                    ar,
+                );
+                let (all, cond) = evaluate(&truth, &arch);
+                println!("{}", all.line(&format!("{name} {method}")));
+                if flag == "fused" {
+                    for (c, st) in &cond {
+                        println!("{}", st.line(c));
+                    }
+                }
+                if !all.reasons.is_empty() {
+                    println!("  rejected: {:?}", all.reasons);
+                }
+            }
+            samples(&name, &sim, &truth);
+            eprintln!("{name}: {:.0} s", t0.elapsed().as_secs_f64());
+        }
+    }
+}
