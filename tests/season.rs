@@ -210,6 +210,9 @@ fn season_archive(dir: &Path) -> PathBuf {
                         correction_m: 0.03,
                         soil_offset_m: 0.001,
                         soil_columns: 40_000,
+                        observability: None,
+                        transform: None,
+                        heading_from: String::new(),
                     },
                 })
             };
