@@ -7,8 +7,13 @@
 //!   and `d₅₀`. From `d_sen` the haulm senesces: leaves yellow, then brown, and DM falls
 //!   (leaves are shed) by up to [`GrowthParams::senescence_loss`]. A blighted plant grows at
 //!   [`GrowthParams::blight_growth_factor`] of its healthy rate after onset, while an
-//!   infected fraction `b(d) = 1 − exp(−(d − d_b)/τ_b)` of its leaves browns and part of it
-//!   dies and drops.
+//!   infected fraction `b(d) = 1 − exp(−(d − d_b)/τ_b)` of its leaves is affected according to
+//!   the [`BlightKind`]: *browning* (lesions brown the leaves, a share `blight_loss·b²` of DM
+//!   dies and drops: the demo's blight), *wilting* (leaves lose turgor and droop: the canopy
+//!   lowers by up to [`GrowthParams::wilt_height_loss`], leaves hang steeper and dull, little
+//!   DM is lost, `wilt_dm_loss·b²`), *defoliation* (leaves fall early, `defoliation_loss·b`
+//!   of DM, in patches as whole compound leaves drop, while the canopy keeps its spread, so
+//!   gaps open in it; few lesions).
 //! - **Canopy shape** scales with DM as a dome: horizontal radius and height grow as
 //!   `(DM/100 g)^(1/3)` from 0.275 m / 0.45 m at 100 g (so a 100 g plant is ≈ 0.55 m across
 //!   along the row and 0.45 m tall, issue 2), wider across the rows (0.34 m: plants crowded
@@ -25,7 +30,7 @@
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-use super::rng::Rng;
+use super::rng::{Rng, fbm};
 
 /// Growth-curve parameters. Defaults give plants of 30–160 g DM in August, the range of the
 /// report's samples (section 2.1, Figure 2).
@@ -54,6 +59,15 @@ pub struct GrowthParams {
     pub blight_tau_days: f64,
     /// Fraction of the infected leaves' DM lost (dead, dropped). Default 0.5.
     pub blight_loss: f64,
+    /// Share of a wilting plant's canopy height lost at full infection. Default 0.45 (a
+    /// wilted potato haulm slumps to about half its height; not from the report).
+    pub wilt_height_loss: f64,
+    /// Fraction of a wilting plant's DM lost at full infection (`·b²`). Default 0.15: wilting
+    /// loses water, not much dry matter (not from the report).
+    pub wilt_dm_loss: f64,
+    /// Fraction of a defoliating plant's DM lost at full infection (`·b`, leaves drop as soon
+    /// as they are hit). Default 0.7: leaves are ~60–70 % of haulm DM (not from the report).
+    pub defoliation_loss: f64,
     /// Leaves per gram of DM. Default 7 (≈ 0.013 m² leaf area per g with 5–8 cm leaflets, a specific leaf area of ~0.02 m²/g on the ~60 % of haulm DM that is leaf).
     pub leaves_per_g: f64,
 }
@@ -72,6 +86,9 @@ impl Default for GrowthParams {
             blight_growth_factor: 0.3,
             blight_tau_days: 12.0,
             blight_loss: 0.5,
+            wilt_height_loss: 0.45,
+            wilt_dm_loss: 0.15,
+            defoliation_loss: 0.7,
             leaves_per_g: 7.0,
         }
     }
@@ -102,6 +119,30 @@ impl PlantTraits {
     }
 }
 
+/// How blight shows on a plant (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BlightKind {
+    /// Lesions brown the leaves; part of the DM dies and drops (the demo's blight).
+    #[default]
+    Browning,
+    /// Leaves droop: the canopy lowers, colour dulls, little DM is lost.
+    Wilting,
+    /// Leaves fall: gaps open in the canopy, DM drops fast.
+    Defoliation,
+}
+
+impl BlightKind {
+    /// The name used in configuration and truth files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BlightKind::Browning => "browning",
+            BlightKind::Wilting => "wilting",
+            BlightKind::Defoliation => "defoliation",
+        }
+    }
+}
+
 /// What a plant is like on a given day.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantState {
@@ -112,8 +153,10 @@ pub struct PlantState {
     pub extent_dm_g: f64,
     /// Senescence progress 0..1 (share of leaves yellow or brown).
     pub senescence: f64,
-    /// Blight infection 0..1 (share of leaves with lesions).
+    /// Blight infection 0..1 (share of leaves affected).
     pub blight: f64,
+    /// How the infection shows (irrelevant while `blight` is 0).
+    pub blight_kind: BlightKind,
 }
 
 impl PlantState {
@@ -124,11 +167,28 @@ impl PlantState {
             extent_dm_g: dm_g,
             senescence: 0.0,
             blight: 0.0,
+            blight_kind: BlightKind::Browning,
         }
     }
 
-    /// The state on `day` (after planting), blighted from `blight_day` if given.
+    /// The state on `day` (after planting), blighted (browning) from `blight_day` if given.
     pub fn on_day(p: &GrowthParams, t: &PlantTraits, day: f64, blight_day: Option<f64>) -> Self {
+        Self::on_day_with(p, t, day, blight_day, BlightKind::Browning)
+    }
+
+    /// [`Self::on_day`] with blight of `kind`.
+    pub fn on_day_with(
+        p: &GrowthParams,
+        t: &PlantTraits,
+        day: f64,
+        blight_day: Option<f64>,
+        kind: BlightKind,
+    ) -> Self {
+        let loss = |b: f64| match kind {
+            BlightKind::Browning => p.blight_loss * b * b,
+            BlightKind::Wilting => p.wilt_dm_loss * b * b,
+            BlightKind::Defoliation => p.defoliation_loss * b,
+        };
         let logistic = |d: f64| t.dm_max_g / (1.0 + (-(d - t.d50_days) / p.scale_days).exp());
         let sen = |d: f64| ((d - p.senescence_day) / p.senescence_days).clamp(0.0, 1.0);
         let dm_at = |d: f64| {
@@ -138,7 +198,7 @@ impl PlantState {
                 let base = logistic(db);
                 dm = base + (dm - base) * p.blight_growth_factor;
                 b = 1.0 - (-(d - db) / p.blight_tau_days).exp();
-                dm *= 1.0 - p.blight_loss * b * b;
+                dm *= 1.0 - loss(b);
             }
             dm *= 1.0 - p.senescence_loss * sen(d);
             (dm.max(0.0), b)
@@ -156,6 +216,7 @@ impl PlantState {
             extent_dm_g: peak,
             senescence: sen(day).powf(1.3),
             blight,
+            blight_kind: kind,
         }
     }
 }
@@ -209,6 +270,8 @@ impl Leaf {
 const GREEN: [f32; 3] = [0.13, 0.30, 0.07];
 const YELLOW: [f32; 3] = [0.46, 0.42, 0.12];
 const BROWN: [f32; 3] = [0.26, 0.18, 0.10];
+/// Wilted leaves: a dull, darker olive (turgor lost, leaf surface turned away from the sun).
+const WILTED: [f32; 3] = [0.14, 0.19, 0.07];
 
 fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
     [
@@ -244,12 +307,41 @@ pub fn leaves(
     let grow = (state.extent_dm_g.max(0.0) / 100.0).cbrt();
     let r_along = 0.275 * grow;
     let r_across = 0.34 * grow;
-    let height = (0.45 * grow).min(0.60);
+    let wilt = if state.blight_kind == BlightKind::Wilting {
+        state.blight.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let height = (0.45 * grow).min(0.60) * (1.0 - p.wilt_height_loss * wilt);
     // Leaves present: proportional to DM; extra leaves exist while the canopy has its peak
     // extent but some have been shed (dead leaves dropped).
     let n_alive = (p.leaves_per_g * state.dm_g).round() as usize;
     let n_total = (p.leaves_per_g * state.extent_dm_g).round() as usize;
     let leaf_scale = 0.75 + 0.25 * grow.min(1.3);
+    // Defoliation drops whole compound leaves, so the gaps come in patches: a leaf falls
+    // when a value-noise field (~12 cm) over the plant is low there, and exactly the
+    // leaves DM accounts for stay (the `n_alive` with the highest field).
+    let patch = |i: usize| {
+        let mut r = Rng::fork(traits.seed, &[i as u64]);
+        let rho = r.unit().powf(0.45);
+        let phi = r.uniform(0.0, std::f64::consts::TAU);
+        fbm(
+            traits.seed,
+            7,
+            rho * phi.cos() * r_along,
+            rho * phi.sin() * r_across,
+            0.12,
+            2,
+        ) + 1e-9 * i as f64
+    };
+    let fall_below = if state.blight_kind == BlightKind::Defoliation && n_alive < n_total {
+        let mut v: Vec<f64> = (0..n_total).map(patch).collect();
+        let k = n_total - n_alive;
+        let (_, t, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+        Some(*t)
+    } else {
+        None
+    };
     for i in 0..n_total {
         let mut r = Rng::fork(traits.seed, &[i as u64]);
         // Draw every number for leaf i in a fixed order so growth is coherent.
@@ -269,8 +361,17 @@ pub fn leaves(
         let tex = r.next_u64() as u32;
         let (w1, w2, w3, w4) = (r.normal(), r.normal(), r.normal(), r.normal());
         // Shedding: of the leaves beyond n_alive, drop the most senesced/blighted first.
-        if i >= n_alive && shed_key < 0.9 {
-            continue;
+        match fall_below {
+            Some(t) => {
+                if patch(i) < t {
+                    continue;
+                }
+            }
+            None => {
+                if i >= n_alive && shed_key < 0.9 {
+                    continue;
+                }
+            }
         }
         // Most leaves shingle the canopy envelope (a dome), lying roughly along it; a quarter
         // fill the inside. A shingled top is what a real closed potato canopy looks like,
@@ -314,6 +415,8 @@ pub fn leaves(
         } else {
             1.0
         };
+        // Wilting leaves lose turgor and hang steeper.
+        let tilt = (tilt + 0.5 * wilt).min(1.25);
         let (mut tilt, mut tilt_az, mut spin) = (tilt, tilt_az, spin);
         if let Some(w) = wind {
             let mut wr = Rng::fork(w.seed, &[plant as u64, i as u64]);
@@ -352,9 +455,22 @@ pub fn leaves(
                 mix(YELLOW, BROWN, s - 1.0)
             };
         }
-        if blight_key < state.blight {
-            let s = ((state.blight - blight_key) * 6.0).clamp(0.3, 1.0) as f32;
-            albedo = mix(albedo, BROWN, s);
+        match state.blight_kind {
+            BlightKind::Browning => {
+                if blight_key < state.blight {
+                    let s = ((state.blight - blight_key) * 6.0).clamp(0.3, 1.0) as f32;
+                    albedo = mix(albedo, BROWN, s);
+                }
+            }
+            BlightKind::Wilting => albedo = mix(albedo, WILTED, 0.6 * wilt as f32),
+            BlightKind::Defoliation => {
+                // The leaves that are left carry a few lesions.
+                let b = 0.3 * state.blight;
+                if blight_key < b {
+                    let s = ((b - blight_key) * 6.0).clamp(0.3, 1.0) as f32;
+                    albedo = mix(albedo, BROWN, s);
+                }
+            }
         }
         let exposure = (0.35 + 0.65 * frac_height.powf(0.6)) as f32;
         out.push(Leaf {
