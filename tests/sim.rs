@@ -402,3 +402,321 @@ fn simulate_is_deterministic_for_a_seed() {
         std::fs::read(c.join("truth.json")).expect("truth")
     );
 }
+
+/// Simulate a small season of `preset` into `dir/name` through the real binary.
+fn simulate_preset(dir: &std::path::Path, name: &str, extra: &[&str]) -> std::path::PathBuf {
+    let out = dir.join(name);
+    let mut args = vec![
+        "simulate",
+        "--out",
+        out.to_str().expect("utf-8 temp path"),
+        "--preset",
+        name,
+        "-q",
+    ];
+    args.extend_from_slice(extra);
+    let o = crate::common::run(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+/// The centre (east, north) of a plot polygon.
+fn centre(p: &haulm::sim::truth::PlotTruth) -> [f64; 2] {
+    let n = p.polygon_en.len() as f64;
+    [
+        p.polygon_en.iter().map(|c| c[0]).sum::<f64>() / n,
+        p.polygon_en.iter().map(|c| c[1]).sum::<f64>() / n,
+    ]
+}
+
+/// `ridged-rtk` in small: sampling plots apart from the monitored ones (in the GeoJSON,
+/// never in a drive), sheets per date without the `plants` column, stop-and-go frames off
+/// the plot centres placed by a Gauss–Markov RTK track, blight kinds, moving samples.
+#[test]
+fn ridged_rtk_preset_writes_its_conditions() {
+    use haulm::bag::read::{ReadOptions, inspect};
+    use haulm::geo::LocalFrame;
+    use haulm::sim::Truth;
+    use haulm::sim::plant::BlightKind;
+
+    let dir = crate::common::tempdir();
+    let out = simulate_preset(
+        dir.path(),
+        "ridged-rtk",
+        &[
+            "--plots",
+            "3",
+            "--weeks",
+            "2",
+            "--samples-per-date",
+            "1",
+            "--seed",
+            "5",
+        ],
+    );
+    let truth = Truth::load(&out.join("truth.json")).expect("truth.json");
+    let lf = LocalFrame::new(
+        truth.origin.lat0_deg,
+        truth.origin.lon0_deg,
+        truth.origin.alt0_m,
+    );
+    crate::common::assert_close(truth.row_azimuth_rad.to_degrees(), 31.5, 1e-9, "azimuth");
+
+    // Plots: P01–P03 monitored, X01–X04 sampling, both in the GeoJSON; only the sampling
+    // ones carry a role.
+    let roles: Vec<(&str, &str)> = truth
+        .plots
+        .iter()
+        .map(|p| (p.plot_id.as_str(), p.role.as_str()))
+        .collect();
+    assert_eq!(
+        roles,
+        [
+            ("P01", "plot"),
+            ("P02", "plot"),
+            ("P03", "plot"),
+            ("X01", "sampling"),
+            ("X02", "sampling"),
+            ("X03", "sampling"),
+            ("X04", "sampling"),
+        ]
+    );
+    let gj: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("plots.geojson")).expect("geojson"))
+            .expect("valid JSON");
+    for f in gj["features"].as_array().expect("features") {
+        let id = f["properties"]["plot_id"].as_str().expect("id");
+        let role = f["properties"]["role"].as_str();
+        assert_eq!(role, id.starts_with('X').then_some("sampling"), "{id}");
+    }
+    // haulm's own reader sees the roles.
+    let gj_path = out.join("plots.geojson");
+    let parsed = haulm::geo::geojson::parse_plots(
+        &gj_path,
+        &std::fs::read_to_string(&gj_path).expect("geojson"),
+        "plot_id",
+    )
+    .expect("plots parse");
+    for p in &parsed {
+        let want = if p.id.starts_with('X') {
+            "sampling"
+        } else {
+            "plot"
+        };
+        assert_eq!(p.role, want, "{}", p.id);
+    }
+
+    // Blight: two of three plots (one stays healthy), browning then wilting, onsets apart.
+    let kinds: Vec<BlightKind> = truth.blight.iter().map(|b| b.kind).collect();
+    assert_eq!(kinds, [BlightKind::Browning, BlightKind::Wilting]);
+    for b in &truth.blight {
+        let p = truth
+            .plots
+            .iter()
+            .find(|p| p.plot_id == b.plot_id)
+            .expect("plot");
+        assert_eq!(p.blight_kind, Some(b.kind));
+        assert_eq!(p.blight_onset.as_deref(), Some(b.onset_date.as_str()));
+    }
+
+    // Drives stop only at monitored plots, each frame within ±0.35 m along the row of the
+    // plot centre, on the bed centre line; the bag places it by GNSS within 5σ of the
+    // Gauss–Markov σ (1.5 cm per axis).
+    let along = [truth.row_azimuth_rad.cos(), truth.row_azimuth_rad.sin()];
+    let mut n_frames = 0;
+    let drives = std::iter::once((&truth.reference.bag, &truth.reference.frames))
+        .chain(truth.weeks.iter().map(|w| (&w.bag, &w.frames)));
+    for (bag, frames) in drives {
+        let info = inspect(&out.join(bag), &ReadOptions::default()).expect("bag reads");
+        // No heading (or IMU, odometry) topic: the heading must come from the GNSS track.
+        let mut topics: Vec<&str> = info.topics.iter().map(|t| t.schema.as_str()).collect();
+        topics.sort_unstable();
+        topics.dedup();
+        assert_eq!(
+            topics,
+            [
+                "sensor_msgs/msg/CameraInfo",
+                "sensor_msgs/msg/Image",
+                "sensor_msgs/msg/NavSatFix"
+            ],
+            "{bag}"
+        );
+        assert_eq!(info.frames.len(), frames.len());
+        for (f, t) in info.frames.iter().zip(frames) {
+            let id = t.plot_id.as_deref().expect("plot");
+            assert!(id.starts_with('P'), "{bag}: frame at {id}");
+            let p = truth.plots.iter().find(|p| p.plot_id == id).expect("plot");
+            let c = centre(p);
+            let d = [t.east_m - c[0], t.north_m - c[1]];
+            let a = d[0] * along[0] + d[1] * along[1];
+            let x = -d[0] * along[1] + d[1] * along[0];
+            assert!(
+                a.abs() <= 0.35 + 1e-6,
+                "{bag}: {a} m along from {id}'s centre"
+            );
+            assert!(x.abs() < 0.05, "{bag}: {x} m across from {id}'s centre");
+            let pos = f.position.expect("position");
+            let en = lf.to_en(pos.lat_deg, pos.lon_deg);
+            let err = (en[0] - t.east_m).hypot(en[1] - t.north_m);
+            assert!(err < 0.075, "{bag}: GNSS {err} m off");
+            crate::common::assert_close(pos.horizontal_sigma_m, 0.015, 1e-6, "fix σ");
+            n_frames += 1;
+        }
+    }
+    assert!(n_frames >= 3 * 3);
+
+    // Samples: on the sampling plots, four dates, a sheet per date (the report's columns
+    // only) that haulm's reader accepts, bags included.
+    assert_eq!(truth.sampling_dates.len(), 4);
+    assert_eq!(truth.samples.len(), 4);
+    assert_eq!(truth.sample_sheets.len(), 4);
+    let header = "sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan,split";
+    let all = std::fs::read_to_string(out.join("samples/samples.csv")).expect("csv");
+    assert_eq!(all.lines().next(), Some(header));
+    for (sheet, s) in truth.sample_sheets.iter().zip(&truth.samples) {
+        assert_eq!(sheet, &format!("samples/samples-{}.csv", s.date));
+        let rows = haulm::calibration::samples::read(&out.join(sheet)).expect("sheet reads");
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0].sample_id, s.sample_id);
+        assert!(
+            s.plot_id.starts_with('X'),
+            "{} on {}",
+            s.sample_id,
+            s.plot_id
+        );
+        assert!((1..=2).contains(&s.plants_removed));
+        assert!(s.removed_dm_g > 0.0 && s.removed_volume_l > 0.0);
+        // Moving samples (the second and fourth date) move up to ±0.5 m, at least 0.15 m.
+        let step = (s.after.east_m - s.before.east_m).hypot(s.after.north_m - s.before.north_m);
+        if s.moving {
+            assert!(
+                (0.12..0.56).contains(&step),
+                "{}: moved {step} m",
+                s.sample_id
+            );
+        } else {
+            assert!(step < 0.01, "{}: moved {step} m", s.sample_id);
+        }
+    }
+    let moving: Vec<bool> = truth.samples.iter().map(|s| s.moving).collect();
+    assert_eq!(moving, [false, true, false, true]);
+}
+
+/// `rows-97`: rows nearly north–south, `rgb8` colour and 16-bit millimetre depth read back
+/// the right way round, the camera 1.4 m over the soil.
+#[test]
+fn rows_97_preset_writes_rgb8_and_millimetre_depth_from_1_4_m() {
+    use haulm::bag::read::{ReadOptions, for_each_frame};
+    use haulm::frame::DepthEncoding;
+    use haulm::sim::Truth;
+
+    let dir = crate::common::tempdir();
+    let out = simulate_preset(
+        dir.path(),
+        "rows-97",
+        &["--plots", "1", "--weeks", "1", "--samples-per-date", "0"],
+    );
+    let truth = Truth::load(&out.join("truth.json")).expect("truth.json");
+    crate::common::assert_close(truth.camera_height_m, 1.4, 1e-12, "camera height");
+    let p = &truth.plots[0].polygon_en;
+    let az = (p[1][1] - p[0][1]).atan2(p[1][0] - p[0][0]).to_degrees();
+    crate::common::assert_close(az, 97.0, 1e-6, "row azimuth from the polygon");
+    let mut n = 0;
+    let info = for_each_frame(
+        &out.join(&truth.reference.bag),
+        &ReadOptions::default(),
+        |f| {
+            assert_eq!(f.depth_encoding, DepthEncoding::U16Millimetres);
+            // Bare soil is brown: red above blue, unless the channels were swapped.
+            let (mut r, mut b) = (0u64, 0u64);
+            for px in f.color.rgb.chunks(3) {
+                r += px[0] as u64;
+                b += px[2] as u64;
+            }
+            assert!(r as f64 > 1.4 * b as f64, "R {r} B {b}");
+            let mut d: Vec<f32> = f
+                .depth
+                .metres
+                .iter()
+                .copied()
+                .filter(|z| z.is_finite())
+                .collect();
+            let k = d.len() / 2;
+            let (_, med, _) = d.select_nth_unstable_by(k, f32::total_cmp);
+            crate::common::assert_close(*med as f64, 1.4, 0.03, "soil depth median");
+            n += 1;
+            Ok(())
+        },
+    )
+    .expect("reference reads");
+    assert_eq!(n, info.frames.len());
+    assert!(n >= 1);
+}
+
+/// `robot-in-view`: the robot part is the same pixels, colour and depth in every frame of
+/// every bag, ~0.55 m nearer than the soil; the rest of the image changes.
+#[test]
+fn robot_part_is_identical_in_every_frame() {
+    use haulm::bag::read::{ReadOptions, for_each_frame};
+    use haulm::sim::Truth;
+
+    let dir = crate::common::tempdir();
+    let out = simulate_preset(
+        dir.path(),
+        "robot-in-view",
+        &["--plots", "2", "--weeks", "1", "--samples-per-date", "0"],
+    );
+    let truth = Truth::load(&out.join("truth.json")).expect("truth.json");
+    let part = truth.robot_part.clone().expect("robot part in the truth");
+    crate::common::assert_close(truth.camera_height_m, 2.0, 1e-12, "camera height");
+    let mut frames = Vec::new();
+    for bag in [&truth.reference.bag, &truth.weeks[0].bag] {
+        for_each_frame(&out.join(bag), &ReadOptions::default(), |f| {
+            frames.push(f);
+            Ok(())
+        })
+        .expect("bag reads");
+    }
+    assert!(frames.len() >= 3);
+    let w = frames[0].color.width;
+    let (mut on, mut near) = (Vec::new(), 0usize);
+    for i in 0..(w * frames[0].color.height) {
+        let (c, r) = (i % w, i / w);
+        if let Some(z) = part.depth_at(c, r) {
+            on.push(i as usize);
+            let d = frames[0].depth.metres[i as usize];
+            if d.is_finite() {
+                crate::common::assert_close(d as f64, z, 1e-3, "part depth");
+                near += 1;
+            }
+        }
+    }
+    assert!(
+        on.len() > 30_000 && near > 20_000,
+        "{} part pixels, {near} with depth",
+        on.len()
+    );
+    for f in &frames[1..] {
+        for &i in &on {
+            assert_eq!(
+                f.color.rgb[3 * i..3 * i + 3],
+                frames[0].color.rgb[3 * i..3 * i + 3]
+            );
+            assert_eq!(
+                f.depth.metres[i].to_bits(),
+                frames[0].depth.metres[i].to_bits()
+            );
+        }
+        assert_ne!(f.color.rgb, frames[0].color.rgb);
+    }
+    // Above the part the soil is at the camera height.
+    let mut soil: Vec<f32> = (0..(w * 200) as usize)
+        .map(|i| frames[0].depth.metres[i])
+        .filter(|z| z.is_finite())
+        .collect();
+    let k = soil.len() / 2;
+    let (_, med, _) = soil.select_nth_unstable_by(k, f32::total_cmp);
+    crate::common::assert_close(*med as f64, 2.0, 0.04, "soil median depth");
+    let part_z = part.boxes[0].depth_m;
+    assert!((0.4..0.8).contains(&(2.0 - part_z)), "part {part_z} m");
+}

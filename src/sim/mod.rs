@@ -14,21 +14,34 @@
 //! | [`plant`] | growth, senescence and blight of dry matter; leaves |
 //! | [`render`] | pinhole rendering, stereo errors, orthographic truth volumes |
 //! | [`season`] | drives, weeks, samples; writes a season directory |
+//! | [`preset`] | named field variants (`haulm simulate --preset`), TOML configuration |
 //! | [`truth`] | the `truth.json` layout |
+//!
+//! The default [`SimConfig`] is the demo season. The validation variants (see [`preset`])
+//! add, each as an option: dedicated sampling plots never in the reference drive, several
+//! sampling dates with a sheet each and sheets without the `plants` column; Gauss–Markov
+//! RTK noise and stop-and-go drives with frames off the plot centre; short headlands, so
+//! plots sit next to the U-turns; ridge height, row azimuth and camera height (1.1–2.0 m);
+//! larger moves between a moving sample's frames; browning, wilting and defoliating
+//! blight; and a static robot part in view ([`RobotPart`]).
 //!
 //! Everything is deterministic for a seed: each plant, leaf, frame and drive draws from its
 //! own stream ([`rng::Rng::fork`]), so results do not depend on the thread count.
 
 pub mod field;
 pub mod plant;
+pub mod preset;
 pub mod render;
 pub mod rng;
 pub mod season;
 pub mod truth;
 
 use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
 
-use crate::frame::{DepthEncoding, Frame, GeoPosition, Heading, HeadingQuality, Intrinsics};
+use crate::frame::{
+    ColorImage, DepthEncoding, DepthImage, Frame, GeoPosition, Heading, HeadingQuality, Intrinsics,
+};
 use crate::geo::LocalFrame;
 use field::{FieldLayout, PlantSite, Soil};
 use plant::{GrowthParams, Leaf, PlantState, PlantTraits, Wind};
@@ -71,6 +84,102 @@ pub const TRUTH_CELL_M: f64 = 0.001;
 /// than 2 cm between leaves are seen by neither the matcher nor, at 1.7 m, the camera's
 /// oblique rays. See [`render::OrthoTop::closed`].
 pub const TRUTH_CLOSING_M: f64 = 0.010;
+
+/// A static part of the robot in view: rectangles of pixels fixed to the camera (a frame
+/// member across the image bottom, a wheel in its lower-left corner), as field robots'
+/// downward cameras see their own chassis (the BoniRob Kinect frames in the project's test
+/// data have the robot frame at the image bottom, ~0.26 m nearer than the soil).
+///
+/// The part is flat, facing the camera, painted a dark grey with a fixed texture (the same
+/// pixels in every frame of every bag); its depth is exact (a near, textured surface
+/// matches well), except where the right camera cannot see it (`col < f·B/z`), as for the
+/// rest of the image.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotPart {
+    /// The rectangles, later ones painted over earlier.
+    pub boxes: Vec<RobotBox>,
+    /// 8-bit sRGB base colour.
+    pub color: [u8; 3],
+}
+
+/// One rectangle of a [`RobotPart`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RobotBox {
+    /// Columns `[c0, c1)`.
+    pub cols: [u32; 2],
+    /// Rows `[r0, r1)`.
+    pub rows: [u32; 2],
+    /// Depth (optical-axis z), metres.
+    pub depth_m: f64,
+}
+
+impl RobotPart {
+    /// The part for an image of `k` from a camera `camera_h` above the soil: a beam over the
+    /// bottom 7 % of the rows 0.55 m nearer than the soil, and a wheel (14 % of the width,
+    /// the bottom 22 % of the rows) 0.75 m nearer.
+    pub fn for_camera(k: &Intrinsics, camera_h: f64) -> RobotPart {
+        let (w, h) = (k.width as f64, k.height as f64);
+        let px = |f: f64, n: f64| (f * n).round() as u32;
+        RobotPart {
+            boxes: vec![
+                RobotBox {
+                    cols: [0, k.width],
+                    rows: [px(0.93, h), k.height],
+                    depth_m: (camera_h - 0.55).max(0.4),
+                },
+                RobotBox {
+                    cols: [px(0.06, w), px(0.20, w)],
+                    rows: [px(0.78, h), k.height],
+                    depth_m: (camera_h - 0.75).max(0.35),
+                },
+            ],
+            color: [38, 38, 42],
+        }
+    }
+
+    /// Whether pixel (col, row) is on the part, and its depth.
+    pub fn depth_at(&self, col: u32, row: u32) -> Option<f64> {
+        self.boxes
+            .iter()
+            .rev()
+            .find(|b| {
+                (b.cols[0]..b.cols[1]).contains(&col) && (b.rows[0]..b.rows[1]).contains(&row)
+            })
+            .map(|b| b.depth_m)
+    }
+
+    /// Paint the part into a rendered frame; `baseline_m` sets the band the right camera
+    /// does not see.
+    pub fn paint(
+        &self,
+        color: &mut ColorImage,
+        depth: &mut DepthImage,
+        k: &Intrinsics,
+        baseline_m: f64,
+    ) {
+        let w = color.width;
+        for row in 0..color.height {
+            for col in 0..w {
+                let Some(z) = self.depth_at(col, row) else {
+                    continue;
+                };
+                let i = (row * w + col) as usize;
+                // Fixed texture: scratches and dirt, ±6 DN, the same in every frame.
+                let t = (rng::hash_unit(0x0B07, col as u64 / 3, row as u64 / 3) - 0.5) * 12.0;
+                for c in 0..3 {
+                    color.rgb[3 * i + c] =
+                        (self.color[c] as f64 + t).round().clamp(0.0, 255.0) as u8;
+                }
+                let disparity = k.fx * baseline_m / z;
+                depth.metres[i] = if (col as f64) < disparity {
+                    f32::NAN
+                } else {
+                    z as f32
+                };
+            }
+        }
+    }
+}
 
 /// Leaves of the plants `sites` (with `states`), standing on `soil`, optionally in wind.
 fn scene_leaves(

@@ -12,22 +12,39 @@
 //!   "camera": { "fx", "fy", "cx", "cy", "width", "height", "baseline_m" },
 //!   "plots":  [ { "plot_id": "P01", "bed": 0, "area_m2", "plants",
 //!                 "polygon_en": [[e, n] ×4], "polygon_lonlat": [[lon, lat] ×4],
-//!                 "blight_onset": "2021-07-16" | null } ],
-//!   "blight": [ { "plot_id", "onset_date", "onset_week" } ],
+//!                 "blight_onset": "2021-07-16" | null,
+//!                 "role": "plot" | "sampling", "blight_kind": "browning" | … | null } ],
+//!   "blight": [ { "plot_id", "onset_date", "onset_week",
+//!                 "kind": "browning" | "wilting" | "defoliation" } ],
 //!   "reference": { "date", "bag", "frames": [Frame] },   // bare soil
 //!   "weeks": [ { "index", "date", "day_after_planting", "bag", "exposure",
 //!                "plots": [ { "plot_id", "dm_g", "dm_g_m2", "net_area_m2", "canopy_volume_l", "plants",
-//!                             "senescence", "blight" } ],
+//!                             "senescence", "blight", "canopy_height_m", "canopy_cover" } ],
 //!                "frames": [Frame] } ],
 //!   "samples": [ { "sample_id", "plot_id", "date", "split", "moving", "plants_removed",
 //!                  "removed_dm_g", "removed_fresh_g", "removed_volume_l",
-//!                  "before_scan", "after_scan", "before": Frame, "after": Frame } ] }
+//!                  "before_scan", "after_scan", "before": Frame, "after": Frame } ],
+//!   "camera_height_m": 1.7,                              // nominal, above mean soil
+//!   "sampling_dates": ["2021-08-11", …],
+//!   "sample_sheets": ["samples/samples-2021-08-11.csv", …] | [],   // per-date sheets
+//!   "gnss": { "model": "white" | "gauss-markov", "sigma_m", "tau_s" },
+//!   "robot_part": null | { "boxes": [ { "cols": [c0, c1], "rows": [r0, r1], "depth_m" } ],
+//!                          "color": [r, g, b] } }
 //!
 //! Frame = { "stamp_ns", "plot_id" | null, "east_m", "north_m", "up_m", "lat_deg",
 //!           "lon_deg", "alt_m", "yaw_rad", "roll_rad", "pitch_rad",
 //!           "enu_from_camera": [[r00, r01, r02], [r10, …], [r20, …]] }
 //! ```
 //!
+//! - Fields after the first layout (`camera_height_m`, `sampling_dates`, `sample_sheets`,
+//!   `gnss`, `robot_part`, a plot's `role` and `blight_kind`, a blight's `kind`, a plot-week's
+//!   `canopy_height_m` and `canopy_cover`) have defaults, so older truth files still load
+//!   (as the demo season: 1.7 m camera, white GNSS noise, browning blight, no robot part).
+//! - Sampling plots (`role: "sampling"`, ids `X01`, …) are in `plots` but in no drive and in
+//!   no week's `plots`: they are only ever scanned by their samples.
+//! - `canopy_height_m` is the 95th percentile of the top surface's height above the soil
+//!   over the plot cells the canopy covers; `canopy_cover` the share of plot cells whose top
+//!   is more than 2 cm above the soil (defoliation opens gaps: cover falls).
 //! - `dm_g` is the plot's plants' haulm dry matter that day (sampled plants are gone from
 //!   the plot after their sampling date); `dm_g_m2` divides by `net_area_m2`, the polygon's
 //!   area less the sampled plants' shares (each planted plant owns `1/N` of the polygon).
@@ -45,6 +62,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::RobotPart;
+use super::plant::BlightKind;
+use super::season::GnssNoise;
 use crate::frame::Intrinsics;
 use crate::geo::LocalFrame;
 use crate::{Error, Result};
@@ -74,6 +94,30 @@ pub struct Truth {
     pub weeks: Vec<WeekTruth>,
     /// The destructive samples.
     pub samples: Vec<SampleTruth>,
+    /// Nominal camera height above the mean soil level, m.
+    #[serde(default = "default_camera_height")]
+    pub camera_height_m: f64,
+    /// The sampling dates planned (a date may have no sample if the plots ran out).
+    #[serde(default)]
+    pub sampling_dates: Vec<String>,
+    /// Per-date sample sheets written besides `samples/samples.csv`, relative to the season
+    /// directory.
+    #[serde(default)]
+    pub sample_sheets: Vec<String>,
+    /// The GNSS noise the fixes carry.
+    #[serde(default)]
+    pub gnss: GnssNoise,
+    /// The static robot part painted into every frame, if any.
+    #[serde(default)]
+    pub robot_part: Option<RobotPart>,
+}
+
+fn default_camera_height() -> f64 {
+    super::CAMERA_HEIGHT_M
+}
+
+fn default_role() -> String {
+    "plot".to_string()
 }
 
 /// One plot.
@@ -93,6 +137,12 @@ pub struct PlotTruth {
     pub polygon_lonlat: Vec<[f64; 2]>,
     /// First day of blight, if the plot gets it.
     pub blight_onset: Option<String>,
+    /// `plot` (monitored) or `sampling` (destructive samples only; never in a drive).
+    #[serde(default = "default_role")]
+    pub role: String,
+    /// How its blight shows, if it gets it.
+    #[serde(default)]
+    pub blight_kind: Option<BlightKind>,
 }
 
 /// A blighted plot.
@@ -104,6 +154,9 @@ pub struct BlightTruth {
     pub onset_date: String,
     /// Index into `weeks` of the first weekly drive after onset.
     pub onset_week: usize,
+    /// How it shows.
+    #[serde(default)]
+    pub kind: BlightKind,
 }
 
 /// A drive (one bag) and its frames.
@@ -158,6 +211,12 @@ pub struct PlotWeekTruth {
     pub senescence: f64,
     /// Mean blight infection of its plants, 0..1.
     pub blight: f64,
+    /// 95th percentile of the canopy's height above the soil over the covered cells, m.
+    #[serde(default)]
+    pub canopy_height_m: f64,
+    /// Share of the polygon's cells with canopy more than 2 cm above the soil, 0..1.
+    #[serde(default)]
+    pub canopy_cover: f64,
 }
 
 /// A destructive sample.
