@@ -15,6 +15,13 @@
 //!   depth of the first frame: flat soil is "static" in depth alone, and soil a stationary
 //!   camera sees is static in everything).
 //!
+//! Those pixels are the seeds: a part that reaches the ground (a wheel's tyre) is unchanged
+//! down to the soil, so the mask then grows from the seeds through every adjacent unchanged
+//! pixel, whatever its height (4-connected: pixels of moved soil that happen to look alike
+//! are scattered, and at the share they occur they do not join up). If the grown mask covers
+//! more than [`MAX_GROWN_SHARE`] of the image, the camera stood still and only the seeds are
+//! kept.
+//!
 //! A camera that stood still (the report's stationary pairs) sees its neighbouring plants
 //! unchanged too: they are masked alike, which costs nothing — they are not what changed,
 //! and the soil remains for the alignment — while the removed plant, changed by definition,
@@ -151,9 +158,10 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
     let ground = median_depth(&first.depth.metres)?;
     let near = ground - p.min_above_ground_m;
     let mut mask = PixelMask::empty(w, h);
-    for (i, m) in mask.ignore.iter_mut().enumerate() {
+    let mut same = vec![false; w * h];
+    for (i, m) in same.iter_mut().enumerate() {
         let d0 = first.depth.metres[i];
-        if !(d0.is_finite() && d0 > 0.0 && f64::from(d0) < near) {
+        if !(d0.is_finite() && d0 > 0.0) {
             continue;
         }
         let c0 = &first.color.rgb[3 * i..3 * i + 3];
@@ -170,12 +178,47 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
             d.is_finite() && f64::from((d - d0).abs()) <= tol && dc <= p.colour_tolerance
         });
     }
-    if mask.count() == 0 {
+    let mut queue: Vec<usize> = Vec::new();
+    for (i, m) in mask.ignore.iter_mut().enumerate() {
+        if same[i] && f64::from(first.depth.metres[i]) < near {
+            *m = true;
+            queue.push(i);
+        }
+    }
+    if queue.is_empty() {
         return None;
+    }
+    let seeds = mask.clone();
+    while let Some(i) = queue.pop() {
+        let (u, v) = (i % w, i / w);
+        let mut visit = |j: usize| {
+            if same[j] && !mask.ignore[j] {
+                mask.ignore[j] = true;
+                queue.push(j);
+            }
+        };
+        if u > 0 {
+            visit(i - 1);
+        }
+        if u + 1 < w {
+            visit(i + 1);
+        }
+        if v > 0 {
+            visit(i - w);
+        }
+        if v + 1 < h {
+            visit(i + w);
+        }
+    }
+    if mask.count() as f64 > MAX_GROWN_SHARE * (w * h) as f64 {
+        mask = seeds;
     }
     mask.dilate(p.dilate_px);
     Some(mask)
 }
+
+/// A grown mask covering more of the image than this means the camera stood still.
+pub const MAX_GROWN_SHARE: f64 = 0.5;
 
 /// Median of the finite, positive depths.
 fn median_depth(d: &[f32]) -> Option<f64> {
@@ -208,6 +251,11 @@ mod tests {
                 if bar && v >= h - 6 {
                     metres[v * w + u] = 0.8;
                     rgb[3 * (v * w + u)..3 * (v * w + u) + 3].copy_from_slice(&[40, 40, 40]);
+                }
+                // A tyre at the left edge: 0.3 m up at the top, on the ground at the bottom.
+                if bar && u < 4 {
+                    metres[v * w + u] = 0.9 + 0.3 * v as f32 / h as f32;
+                    rgb[3 * (v * w + u)..3 * (v * w + u) + 3].copy_from_slice(&[30, 30, 30]);
                 }
             }
         }
@@ -248,15 +296,24 @@ mod tests {
         let m = static_pixels(&[&a, &b], &p).expect("a mask");
         for v in 0..48 {
             for u in 0..64 {
-                assert_eq!(m.ignore[v * 64 + u], v >= 42, "pixel ({u}, {v})");
+                // The tyre's lower half is within 0.15 m of the ground: grown, not seeded.
+                assert_eq!(m.ignore[v * 64 + u], v >= 42 || u < 4, "pixel ({u}, {v})");
             }
         }
-        // Dilated by 2: two more rows above the bar.
-        let p = MaskParams {
+        // Dilated by 2: two more rows above the bar, two more columns beside the tyre.
+        let p2 = MaskParams {
             dilate_px: 2,
             ..MaskParams::default()
         };
-        assert_eq!(static_pixels(&[&a, &b], &p).unwrap().count(), 8 * 64);
+        assert_eq!(
+            static_pixels(&[&a, &b], &p2).unwrap().count(),
+            8 * 64 + 6 * 40
+        );
+        // A camera that stood still: everything is unchanged, so only the seeds (the bar and
+        // the tyre's upper part) are masked, not the soil.
+        let m = static_pixels(&[&a, &a.clone()], &p).expect("a mask");
+        assert!(m.count() < 6 * 64 + 4 * 48, "{}", m.count());
+        assert!(m.ignore[47 * 64 + 30] && !m.ignore[20 * 64 + 30]);
     }
 
     #[test]

@@ -476,6 +476,11 @@ mod tests {
     /// Flat soil with random clods: luminance a smooth random field of ~2 cm blobs, seen as a
     /// cloud on a 3 mm grid over [x0, x0 + 2.4] × [y0, y0 + 1.2] in the soil's own frame.
     fn soil(seed: u64, x0: f64, y0: f64) -> Cloud {
+        soil_periodic(seed, x0, y0, None)
+    }
+
+    /// [`soil`] whose texture repeats every `period` metres along y, if given.
+    fn soil_periodic(seed: u64, x0: f64, y0: f64, period: Option<f64>) -> Cloud {
         let mut rng = SplitMix64::new(seed);
         let g = 0.02;
         let (nx, ny) = (300usize, 200usize);
@@ -495,7 +500,8 @@ mod tests {
         while yy < y0 + 1.2 {
             let mut xx = x0;
             while xx < x0 + 2.4 {
-                let l = (80.0 + 90.0 * lum(xx, yy)) as u8;
+                let ly = period.map_or(yy, |p| yy.rem_euclid(p));
+                let l = (80.0 + 90.0 * lum(xx, ly)) as u8;
                 c.xyz.push([xx, yy, 0.0]);
                 c.rgb.push([l.saturating_add(20), l, l / 2]);
                 c.exgr.push(-0.3);
@@ -548,20 +554,18 @@ mod tests {
 
     #[test]
     fn a_texture_that_repeats_at_the_plant_spacing_leaves_y_open() {
-        // Random clods plus bright bands every 0.33 m along y (rows of plants' shadows,
-        // residue): y aliases one period away, x does not.
-        let mut fixed = soil(5, -1.2, -0.6);
-        for (q, c) in fixed.xyz.iter().zip(fixed.rgb.iter_mut()) {
-            let phase = (q[1] / 0.33).rem_euclid(1.0);
-            let band = if phase < 0.3 { 150.0 } else { 0.0 };
-            let l = (0.15 * f64::from(c[1]) + band) as u8;
-            *c = [l.saturating_add(20), l, l / 2];
-        }
+        // The field repeats every 0.33 m along the rows (a planted field seen at one phase):
+        // y aliases one period away, x does not.
+        let fixed = soil_periodic(5, -1.2, -0.6, Some(0.33));
         let mv = moved(&fixed, 0.05, 0.1);
         let r = register(&mv, &fixed, &Isometry3::identity(), 0.5, &TextureParams::default());
         assert!(r.accepted, "{r:?}");
         assert!(r.ambiguous_along_rows, "{r:?}");
         assert!(r.sigma_m[1].is_infinite() && r.sigma_m[0].is_finite());
         assert!((r.shift_m[0] - 0.05).abs() < 0.004, "{r:?}");
+        // Within a window narrower than the period (a GNSS prior) nothing aliases.
+        let r = register(&mv, &fixed, &Isometry3::identity(), 0.15, &TextureParams::default());
+        assert!(r.accepted && !r.ambiguous_along_rows, "{r:?}");
+        assert!((r.shift_m[1] - 0.1).abs() < 0.004, "{r:?}");
     }
 }
