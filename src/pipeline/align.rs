@@ -55,6 +55,11 @@ use super::keys::{KeyMap, cell, key_map};
 use super::observe::{self, Limits, Observability, PosePrior};
 use crate::{Error, Result};
 
+/// Highest a soil point of a season pair may stand above its ground plane, metres: potato
+/// ridges stand 10–20 cm crest to furrow, so crests reach ~10 cm over the mean plane, and a
+/// plane fitted to furrows under a closed canopy sinks by up to half the ridge height more.
+pub const SOIL_MAX_HEIGHT_M: f64 = 0.2;
+
 /// Which points take part in the alignment.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -77,7 +82,9 @@ impl AlignMask {
             AlignMask::ExcludeCentre { radius_m } => {
                 p[0] * p[0] + p[1] * p[1] >= radius_m * radius_m
             }
-            AlignMask::SoilOnly => exgr < 0.0,
+            // Soil-coloured points above any ridge crest are leaves in shade or browned by
+            // blight: they move between scans, and would pull the fit along the rows.
+            AlignMask::SoilOnly => exgr < 0.0 && p[2] <= SOIL_MAX_HEIGHT_M,
             AlignMask::All => true,
         }
     }
@@ -132,9 +139,12 @@ pub struct AlignParams {
     /// An axis whose fused σ exceeds this is unconstrained, metres. Default 0.05 (a sixth of
     /// the 0.33 m plant spacing: beyond it plants move in or out of a plot window).
     pub observable_sigma_m: f64,
-    /// An axis whose fused σ exceeds this is unconstrained, degrees. Default 2 (5 cm at the
+    /// A yaw whose fused σ exceeds this is unconstrained, degrees. Default 2 (5 cm at the
     /// 1.5 m edge of the view).
     pub observable_sigma_deg: f64,
+    /// A roll or pitch whose fused σ exceeds this is unconstrained, degrees. Default 5 (the
+    /// ground planes alone hold them to about 3°).
+    pub observable_tilt_deg: f64,
 }
 
 impl Default for AlignParams {
@@ -154,6 +164,7 @@ impl Default for AlignParams {
             min_residual_m: 0.002,
             observable_sigma_m: 0.05,
             observable_sigma_deg: 2.0,
+            observable_tilt_deg: 5.0,
         }
     }
 }
@@ -212,6 +223,77 @@ pub(crate) fn to_rows(iso: &Isometry3<f64>) -> [[f64; 4]; 4] {
     t
 }
 
+/// Cell of the plant-buffer grid, metres.
+const BUFFER_CELL_M: f64 = 0.01;
+/// Soil points within this many buffer cells (xy) of a plant point are left out.
+const BUFFER_CELLS: i64 = 3;
+
+/// The soil points of a season pair ([`AlignMask::SoilOnly`]) that are not within 3 cm (in
+/// xy) of a plant point: stereo matching fattens leaf edges onto the soil beside them, and
+/// leaves in shade or browned by blight next to green ones read as soil by colour. Both move
+/// between scans and would pull the fit along the rows.
+fn soil_away_from_plants(cloud: &Cloud) -> Cloud {
+    let cell = |v: f64| (v / BUFFER_CELL_M).floor() as i64;
+    let green: Vec<(i64, i64)> = cloud
+        .xyz
+        .iter()
+        .zip(&cloud.exgr)
+        .filter(|(_, e)| **e >= 0.0)
+        .map(|(p, _)| (cell(p[0]), cell(p[1])))
+        .collect();
+    let soil = |p: &[f64; 3], e: f32| AlignMask::SoilOnly.keeps(*p, e);
+    let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+    for &(x, y) in &green {
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    let r = BUFFER_CELLS;
+    let (w, h) = ((x1 - x0 + 1 + 2 * r).max(0) as u64, (y1 - y0 + 1 + 2 * r).max(0) as u64);
+    // A buffer grid only where plants are, and of a sane size (outliers far away: no buffer).
+    let buffer = (!green.is_empty() && w.saturating_mul(h) <= 1 << 24).then(|| {
+        let (w, h) = (w as usize, h as usize);
+        let mut on = vec![false; w * h];
+        for &(x, y) in &green {
+            on[(y - y0 + r) as usize * w + (x - x0 + r) as usize] = true;
+        }
+        // Separable square dilation by r cells.
+        let mut rows = vec![false; w * h];
+        for j in 0..h {
+            for i in 0..w {
+                if on[j * w + i] {
+                    let (a, b) = (i.saturating_sub(r as usize), (i + r as usize + 1).min(w));
+                    rows[j * w + a..j * w + b].fill(true);
+                }
+            }
+        }
+        let mut out = vec![false; w * h];
+        for j in 0..h {
+            for i in 0..w {
+                if rows[j * w + i] {
+                    for jj in j.saturating_sub(r as usize)..(j + r as usize + 1).min(h) {
+                        out[jj * w + i] = true;
+                    }
+                }
+            }
+        }
+        (out, w, h)
+    });
+    let near_plant = |p: &[f64; 3]| {
+        buffer.as_ref().is_some_and(|(b, w, h)| {
+            let (i, j) = (cell(p[0]) - x0 + r, cell(p[1]) - y0 + r);
+            i >= 0 && j >= 0 && (i as usize) < *w && (j as usize) < *h && b[j as usize * w + i as usize]
+        })
+    };
+    let mut out = Cloud::default();
+    for ((p, c), &e) in cloud.xyz.iter().zip(&cloud.rgb).zip(&cloud.exgr) {
+        if soil(p, e) && !near_plant(p) {
+            out.xyz.push(*p);
+            out.rgb.push(*c);
+            out.exgr.push(e);
+        }
+    }
+    out
+}
+
 /// Centroids of the occupied `voxel`-sized cells of the masked points, in key order
 /// (x, then y, then z).
 ///
@@ -221,6 +303,9 @@ pub(crate) fn to_rows(iso: &Isometry3<f64>) -> [[f64; 4]; 4] {
 /// that (outliers far away) fall back to hash maps. Each voxel's sum runs over its points
 /// in cloud order, whatever the thread count.
 pub fn voxel_average(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]> {
+    if mask == AlignMask::SoilOnly {
+        return voxel_average(&soil_away_from_plants(cloud), AlignMask::All, voxel);
+    }
     const NONE: u32 = u32::MAX;
     // Key bounds from the coordinate bounds (floor is monotone); min/max are exact in any
     // reduction order.
@@ -1041,9 +1126,43 @@ fn icp_onto(
             Limits {
                 translation_m: p.observable_sigma_m,
                 rotation_rad: p.observable_sigma_deg.to_radians(),
+                tilt_rad: p.observable_tilt_deg.to_radians(),
             },
         )
     });
+    // Geometry that moved x, y or yaw far beyond what the prior allows fitted something that
+    // changed, not the soil: solve again with those axes held to the prior, and say so.
+    if with_prior && let Some(o) = &observability {
+        let far: Vec<usize> = [0usize, 1, 5]
+            .into_iter()
+            .filter(|&k| {
+                prior.axes[k].sigma.is_finite()
+                    && o.axes[k].moved_sigmas > observe::MAX_DISAGREEMENT_SIGMAS
+            })
+            .collect();
+        if !far.is_empty() {
+            let mut held = *prior;
+            for &k in &far {
+                held.axes[k].sigma = prior.axes[k].sigma * 1e-4;
+            }
+            let mut r = icp_onto(mv, fixed, init, &held, p)?;
+            if let Some(ro) = r.observability.as_mut() {
+                for &k in &far {
+                    ro.axes[k] = observe::AxisObservation {
+                        sigma_prior: prior.axes[k].sigma,
+                        sigma: prior.axes[k].sigma,
+                        source: prior.axes[k].source,
+                        moved_sigmas: o.axes[k].moved_sigmas,
+                        ..ro.axes[k]
+                    };
+                    ro.overruled.push(observe::AXES[k].to_string());
+                }
+                ro.unconstrained.retain(|a| !ro.overruled.contains(a));
+            }
+            r.coarse_shift_m = coarse_shift_m;
+            return Ok(r);
+        }
+    }
     // An identity (or any result) found by a degenerate problem is not a converged
     // registration, whatever the update sizes said.
     let converged = converged && observability.as_ref().is_none_or(|o| o.is_constrained());

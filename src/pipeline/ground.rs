@@ -348,11 +348,22 @@ fn soil_band(cloud: &Cloud, p: &GroundParams, dist_of: impl Fn(&[f64; 3]) -> f64
             .map(|&c| u64::from(c))
             .sum()
     };
-    // The first bin of the highest smoothed count: deterministic on ties.
-    let mode_bin = (0..bins).fold((0usize, 0u64), |best, i| {
-        let c = smooth(i);
-        if c > best.1 { (i, c) } else { best }
-    });
+    // The soil is the farthest large surface: under a closed canopy, leaves in shade or
+    // browned read as soil by colour and can outnumber it, but they stand nearer. So the mode
+    // is the farthest local peak of the smoothed histogram holding at least a quarter of the
+    // highest one's count (outliers far beyond the soil are a few points, not a peak).
+    let counts: Vec<u64> = (0..bins).map(smooth).collect();
+    let top = counts.iter().copied().max().unwrap_or(0);
+    let peak = |i: usize| {
+        counts[i] * 4 >= top
+            && counts[i] > 0
+            && (i == 0 || counts[i] >= counts[i - 1])
+            && (i + 1 == bins || counts[i] >= counts[i + 1])
+    };
+    let mode_bin = (0..bins)
+        .rev()
+        .find(|&i| peak(i))
+        .map_or((0, 0), |i| (i, counts[i]));
     if mode_bin.1 < p.min_points.max(3) as u64 {
         return Err(Error::Pipeline(format!(
             "ground: only {} soil-coloured points {lo}–{hi} m from the camera, too few to find \
@@ -623,6 +634,19 @@ mod tests {
             "{:?}",
             g.band_m
         );
+    }
+
+    #[test]
+    fn the_band_is_the_soil_under_a_canopy_that_reads_as_soil() {
+        // Half the view is shaded leaves 0.4 m above the soil, with a soil colour: more of
+        // them than of soil, but the soil lies farther.
+        let mut c = soil_at(1.7);
+        let n = c.xyz.len();
+        for k in 0..(6 * n / 10) {
+            c.xyz[k][2] = 1.3 + 0.001 * (k % 7) as f64;
+        }
+        let g = fit_ground(&c, &GroundParams::default()).unwrap();
+        assert!((g.camera_height_m - 1.708).abs() < 0.005, "{g:?}");
     }
 
     #[test]

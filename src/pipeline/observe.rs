@@ -184,7 +184,16 @@ pub struct Observability {
     pub effective_points: f64,
     /// Names of the axes no source fixed.
     pub unconstrained: Vec<String>,
+    /// Axes where geometry moved the result more than [`MAX_DISAGREEMENT_SIGMAS`] prior σ
+    /// and the prior was kept: the geometry there fitted something that changed between the
+    /// scans (leaves taken for soil, a crust), not the soil's shape.
+    #[serde(default)]
+    pub overruled: Vec<String>,
 }
+
+/// Geometry moving an axis more than this many prior σ disagrees with the prior; the prior
+/// is kept (a χ² test with one degree of freedom at about 0.3 %).
+pub const MAX_DISAGREEMENT_SIGMAS: f64 = 3.0;
 
 impl Observability {
     /// Whether every axis was fixed by some source.
@@ -216,8 +225,11 @@ impl Observability {
 pub struct Limits {
     /// Translation σ, metres.
     pub translation_m: f64,
-    /// Rotation σ, radians.
+    /// Yaw σ, radians.
     pub rotation_rad: f64,
+    /// Roll and pitch σ, radians: a tilt about the view's centre raises one side as much as
+    /// it lowers the other, so a volume depends on it far less than on yaw's plot window.
+    pub tilt_rad: f64,
 }
 
 /// Fuse geometry information `h` (named-axis order, already divided by σ²) with `prior`;
@@ -247,10 +259,10 @@ pub fn observe(
         } else {
             Source::None
         };
-        let limit = if k < 3 {
-            limits.translation_m
-        } else {
-            limits.rotation_rad
+        let limit = match k {
+            0..3 => limits.translation_m,
+            5 => limits.rotation_rad,
+            _ => limits.tilt_rad,
         };
         if !(fused[k] <= limit) {
             unconstrained.push(AXES[k].to_string());
@@ -276,6 +288,7 @@ pub fn observe(
         residual_m,
         effective_points,
         unconstrained,
+        overruled: Vec::new(),
     }
 }
 
@@ -367,6 +380,7 @@ mod tests {
     const LIM: Limits = Limits {
         translation_m: 0.05,
         rotation_rad: 0.035,
+        tilt_rad: 0.035,
     };
 
     #[test]

@@ -707,9 +707,17 @@ fn register_fused<E: ChangeEngine>(
                 .as_ref()
                 .map_or_else(String::new, Observability::summary);
             if let Some(o) = &c.observability {
-                let far: Vec<String> = observe_far(o);
-                if !far.is_empty() {
-                    note.push_str(&format!("; geometry moved the prior by {}", far.join(", ")));
+                if !o.overruled.is_empty() {
+                    note.push_str(&format!(
+                        "; geometry disagreed with the prior in {} ({}): the prior was kept",
+                        o.overruled.join(", "),
+                        observe_far(o).join(", ")
+                    ));
+                } else {
+                    let far: Vec<String> = observe_far(o);
+                    if !far.is_empty() {
+                        note.push_str(&format!("; geometry moved the prior by {}", far.join(", ")));
+                    }
                 }
             }
             let qa = AlignmentQa {
@@ -763,7 +771,7 @@ fn observe_far(o: &Observability) -> Vec<String> {
     crate::pipeline::observe::AXES
         .iter()
         .zip(&o.axes)
-        .filter(|(_, a)| a.moved_sigmas > 4.0)
+        .filter(|(_, a)| a.moved_sigmas > crate::pipeline::observe::MAX_DISAGREEMENT_SIGMAS)
         .map(|(n, a)| format!("{:.1} σ in {n}", a.moved_sigmas))
         .collect()
 }
@@ -1496,6 +1504,7 @@ mod tests {
             residual_m: 0.003,
             effective_points: 100.0,
             unconstrained: free.iter().map(|s| s.to_string()).collect(),
+            overruled: vec![],
         }
     }
 
