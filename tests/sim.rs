@@ -633,7 +633,8 @@ fn rows_97_preset_writes_rgb8_and_millimetre_depth_from_1_4_m() {
                 r += px[0] as u64;
                 b += px[2] as u64;
             }
-            assert!(r as f64 > 1.4 * b as f64, "R {r} B {b}");
+            // Soil albedo gives R/B ≈ (0.33/0.17)^(1/2.2) ≈ 1.35; swapped it would be ≈ 0.74.
+            assert!(r as f64 > 1.2 * b as f64, "R {r} B {b}");
             let mut d: Vec<f32> = f
                 .depth
                 .metres

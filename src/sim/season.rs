@@ -255,8 +255,9 @@ pub struct SamplingParams {
     pub sampling_plots: usize,
     /// Sampling dates. 2 (default) = the report's design: one date at ~70 % of the season,
     /// stationary (`train`), and five days later moving (`test`). Otherwise the dates are
-    /// the days after weekly drives spread from ~30 % to ~90 % of the season, alternately
-    /// `train` (stationary) and `test` (moving).
+    /// the days after weekly drives spread from ~30 % to ~90 % of the season (at least two
+    /// days apart when the season is shorter than that), alternately `train` (stationary)
+    /// and `test` (moving).
     pub dates: usize,
     /// Also write one sheet per date, `samples/samples-<date>.csv`, besides the combined
     /// `samples/samples.csv`. Default false.
@@ -909,16 +910,24 @@ fn sampling_dates(cfg: &SimConfig, week_date: &dyn Fn(usize) -> NaiveDate) -> Ve
             week_date(w) + Duration::days(6),
         ];
     }
-    (0..k)
-        .map(|i| {
-            let f = if k > 1 {
-                0.3 + 0.6 * i as f64 / (k - 1) as f64
-            } else {
-                0.7
-            };
-            week_date(((f * cfg.weeks as f64).round() as usize).min(last)) + Duration::days(1)
-        })
-        .collect()
+    let mut out: Vec<NaiveDate> = Vec::with_capacity(k);
+    for i in 0..k {
+        let f = if k > 1 {
+            0.3 + 0.6 * i as f64 / (k - 1) as f64
+        } else {
+            0.7
+        };
+        let mut d =
+            week_date(((f * cfg.weeks as f64).round() as usize).min(last)) + Duration::days(1);
+        // A short season has fewer weeks than dates: two days apart at least.
+        if let Some(&prev) = out.last()
+            && d < prev + Duration::days(2)
+        {
+            d = prev + Duration::days(2);
+        }
+        out.push(d);
+    }
+    out
 }
 
 /// The season's world for `cfg` with its blight plan (drawn from `rng`).
