@@ -15,6 +15,11 @@
 //! | `robot-in-view` | a static robot part (beam and wheel) in the bottom of every image, camera at 2.0 m |
 //! | `camera-low` | camera at 1.1 m above the soil (the BoniRob's Kinect height) |
 //!
+//! Cost (measured with `/usr/bin/time -v haulm simulate --preset NAME --out DIR`, release,
+//! on a 2-core machine shared with other builds): 48–78 s of CPU per preset at the default
+//! size (demo 59 s, `ridged-rtk` 78 s), 1:40–2:41 wall at a ~50 % CPU share, 0.27–0.34 GB
+//! of bags, 139–176 frames, < 0.3 GB resident.
+//!
 //! A TOML file (`--config FILE.toml`) holds any subset of [`SimConfig`]'s fields, nested
 //! tables for its sub-structs (`[layout]`, `[drive]`, `[gnss]`, `[sampling]`, `[growth]`);
 //! it is applied over the preset field by field, then the flags over both. Unknown keys
