@@ -95,6 +95,11 @@ pub struct GroundParams {
     pub min_inlier_ratio: f64,
     /// Level the residual tilt (see the module docs). Default true.
     pub level: bool,
+    /// Steepest plane accepted, degrees between its normal and the optical axis. Default 15:
+    /// the camera is mounted looking down (the S21 within a few degrees of nadir), so a
+    /// steeper plane through the band's points is a canopy's flank or a ridge's side seen
+    /// through gaps in a closed canopy, not the ground. Not in the report.
+    pub max_tilt_deg: f64,
     /// Seed of the hypothesis sampling. Default 0.
     pub seed: u64,
 }
@@ -114,6 +119,7 @@ impl Default for GroundParams {
             min_points: 200,
             min_inlier_ratio: 0.2,
             level: true,
+            max_tilt_deg: 15.0,
             seed: 0,
         }
     }
@@ -238,6 +244,7 @@ pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
         return None;
     }
     let t2 = p.inlier_m * p.inlier_m;
+    let min_nz = p.max_tilt_deg.to_radians().cos();
     let step = (pts.len() / p.score_points.max(1)).max(1);
     let score: Vec<[f64; 3]> = pts.iter().step_by(step).copied().collect();
     // The hypotheses first (the generator's sequence is the same as drawing them one by
@@ -253,7 +260,7 @@ pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
             if i == j || j == k || i == k {
                 return None;
             }
-            plane_through(pts[i], pts[j], pts[k])
+            plane_through(pts[i], pts[j], pts[k]).filter(|h| h.normal[2].abs() >= min_nz)
         })
         .collect();
     // Torr & Zisserman's MSAC cost: inliers pay e², outliers a constant t². A partial sum
@@ -647,6 +654,32 @@ mod tests {
         }
         let g = fit_ground(&c, &GroundParams::default()).unwrap();
         assert!((g.camera_height_m - 1.708).abs() < 0.005, "{g:?}");
+    }
+
+    #[test]
+    fn a_steep_plane_with_more_points_is_not_the_ground() {
+        // 50 000 band points on a 30° slope (a canopy's flank), 10 000 on level ground at
+        // 1.75 m: the level plane is the ground.
+        let mut pts = Vec::new();
+        for i in 0..250 {
+            for j in 0..200 {
+                let x = i as f64 * 0.002 - 0.25;
+                pts.push([x, j as f64 * 0.005 - 0.5, 1.7 + x * 30f64.to_radians().tan()]);
+            }
+        }
+        for i in 0..100 {
+            for j in 0..100 {
+                pts.push([i as f64 * 0.02 - 1.0, j as f64 * 0.01 - 0.5, 1.75]);
+            }
+        }
+        let p = GroundParams {
+            band_min_m: Some(1.55),
+            band_max_m: Some(1.85),
+            min_inlier_ratio: 0.1,
+            ..GroundParams::default()
+        };
+        let g = fit_ground(&soil_cloud(pts), &p).unwrap();
+        assert!(g.tilt_deg < 1.0 && (g.camera_height_m - 1.75).abs() < 0.002, "{g:?}");
     }
 
     #[test]
