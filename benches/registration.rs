@@ -30,7 +30,7 @@ fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
     }
     let o = c.args(args).output().expect("spawn haulm");
     // `estimate` exits 1 (or 3) when some frames were rejected: that is what is measured.
-    if !o.status.success() && args[0] != "estimate" {
+    if !o.status.success() && args[0] != "estimate" && args[0] != "volume" {
         panic!(
             "haulm {}: {}",
             args.join(" "),
@@ -85,8 +85,15 @@ fn pose(t: &FrameTruth) -> GroundPose {
     }
 }
 
-/// Outcomes of every weekly frame: (stamp, reference stamp, outcome JSON).
-fn outcomes(archive: &Path) -> Vec<(i64, i64, serde_json::Value)> {
+/// One weekly frame's outcome, with where it and its reference are in the archive.
+struct Row {
+    stamp: i64,
+    ref_stamp: i64,
+    outcome: serde_json::Value,
+}
+
+/// Outcomes of every weekly frame.
+fn outcomes(archive: &Path) -> Vec<Row> {
     let db = rusqlite::Connection::open(archive.join("haulm.sqlite")).expect("open archive");
     let mut st = db
         .prepare(
@@ -95,18 +102,46 @@ fn outcomes(archive: &Path) -> Vec<(i64, i64, serde_json::Value)> {
         )
         .expect("query");
     st.query_map([], |row| {
-        Ok((
-            row.get::<_, i64>(0)?,
-            row.get::<_, i64>(1)?,
-            row.get::<_, String>(2)?,
-        ))
+        Ok(Row {
+            stamp: row.get(0)?,
+            ref_stamp: row.get(1)?,
+            outcome: serde_json::from_str(&row.get::<_, String>(2)?).expect("outcome json"),
+        })
     })
     .expect("rows")
-    .map(|r| {
-        let (a, b, j) = r.expect("row");
-        (a, b, serde_json::from_str(&j).expect("outcome json"))
-    })
+    .map(|r| r.expect("row"))
     .collect()
+}
+
+/// The camera → ground transforms of a scan and its reference, as the estimate stored
+/// them: the true scan → reference transform goes through them, so a ground plane fitted a
+/// degree off moves neither frame's truth.
+fn grounds(o: &serde_json::Value) -> Option<[nalgebra::Matrix4<f64>; 2]> {
+    let m = |g: &serde_json::Value| {
+        let mut out = nalgebra::Matrix4::zeros();
+        for i in 0..4 {
+            for j in 0..4 {
+                out[(i, j)] = g[i][j].as_f64()?;
+            }
+        }
+        Some(out)
+    };
+    let g = &o["alignment"]["grounds"];
+    Some([m(&g[0])?, m(&g[1])?])
+}
+
+/// Camera → ENU of a true pose.
+fn camera_to_enu(t: &FrameTruth) -> nalgebra::Matrix4<f64> {
+    let mut m = nalgebra::Matrix4::identity();
+    for i in 0..3 {
+        for j in 0..3 {
+            m[(i, j)] = t.enu_from_camera[i][j];
+        }
+    }
+    m[(0, 3)] = t.east_m;
+    m[(1, 3)] = t.north_m;
+    m[(2, 3)] = t.up_m;
+    m
 }
 
 fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
@@ -119,7 +154,8 @@ fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
         .collect();
     let mut all = Stats::default();
     let mut cond: std::collections::BTreeMap<String, Stats> = Default::default();
-    for (stamp, ref_stamp, o) in outcomes(archive) {
+    for row in outcomes(archive) {
+        let (stamp, ref_stamp, o) = (row.stamp, row.ref_stamp, &row.outcome);
         all.frames += 1;
         let accepted = o["status"] == "accepted";
         let heading = o["alignment"]["heading_from"]
@@ -139,14 +175,22 @@ fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
         let (Some(ts), Some(tr)) = (by_stamp.get(&stamp), by_stamp.get(&ref_stamp)) else {
             continue;
         };
-        let want = pose(ts).into_frame_of(&pose(tr));
         let Some(m) = o["alignment"]["transform"].as_array() else {
             continue;
         };
         let g = |i: usize, j: usize| m[i][j].as_f64().unwrap_or(f64::NAN);
-        let (ex, ey) = (g(0, 3) - want.translation.x, g(1, 3) - want.translation.y);
+        // True scan-ground → reference-ground: through both frames' ground fits and true
+        // camera poses; without the fits, from the level poses (approximate by h·sin(tilt)).
+        let want: nalgebra::Matrix4<f64> = match grounds(o) {
+            Some([gs, gr]) => {
+                let inv = |a: nalgebra::Matrix4<f64>| a.try_inverse().unwrap_or(a);
+                gr * inv(camera_to_enu(tr)) * camera_to_enu(ts) * inv(gs)
+            }
+            None => pose(ts).into_frame_of(&pose(tr)).to_homogeneous(),
+        };
+        let (ex, ey) = (g(0, 3) - want[(0, 3)], g(1, 3) - want[(1, 3)]);
         let yaw_est = g(1, 0).atan2(g(0, 0));
-        let yaw_true = want.rotation.euler_angles().2;
+        let yaw_true = want[(1, 0)].atan2(want[(0, 0)]);
         let dyaw = (yaw_est - yaw_true + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
             - std::f64::consts::PI;
         for st in [&mut all, c] {

@@ -136,6 +136,7 @@ impl PipelineEngine {
                 converged: icp.converged,
             }),
             observability: if refine { icp.observability } else { None },
+            grounds: Some([scan.ground.transform, reference.ground.transform]),
             xy: change.xy,
             dz: change.dz,
             plant,

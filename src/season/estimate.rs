@@ -271,6 +271,9 @@ pub struct ChangeColumns {
     pub icp: Option<IcpQa>,
     /// What fixed each axis (`None` when the registration did not report it).
     pub observability: Option<Observability>,
+    /// The scan's and the reference's camera → ground transforms (their ground-plane fits),
+    /// row-major homogeneous, when the engine has them.
+    pub grounds: Option<[[[f64; 4]; 4]; 2]>,
 }
 
 /// The difference/volume pipeline as the season uses it. The production implementation
@@ -461,6 +464,10 @@ pub struct AlignmentQa {
     /// track choosing the branch).
     #[serde(default)]
     pub heading_from: String,
+    /// The scan's and the reference's camera → ground transforms (what the transform
+    /// relates), row-major homogeneous.
+    #[serde(default)]
+    pub grounds: Option<[[[f64; 4]; 4]; 2]>,
 }
 
 /// An accepted frame estimate.
@@ -730,6 +737,7 @@ fn register_fused<E: ChangeEngine>(
                 observability: c.observability.clone(),
                 transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
                 heading_from: String::new(),
+                grounds: None,
             };
             Ok((c, qa))
         }
@@ -760,6 +768,7 @@ fn register_fused<E: ChangeEngine>(
                 observability: None,
                 transform: Some(crate::pipeline::align::to_rows(init)),
                 heading_from: String::new(),
+                grounds: None,
             };
             Ok((c, qa))
         }
@@ -808,6 +817,7 @@ fn register_gated<E: ChangeEngine>(
                 observability: c.observability.clone(),
                 transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
                 heading_from: String::new(),
+                grounds: None,
             };
             Ok((c, qa))
         }
@@ -836,6 +846,7 @@ fn register_gated<E: ChangeEngine>(
                 observability: None,
                 transform: Some(crate::pipeline::align::to_rows(init)),
                 heading_from: String::new(),
+                grounds: None,
             };
             Ok((c, qa))
         }
@@ -1018,6 +1029,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         )?,
     };
     alignment.heading_from = heading_from.into();
+    alignment.grounds = columns.grounds;
 
     // Soil level: both clouds stand on their own ground-plane fit (section 3.1.1), which a
     // canopy hiding most of the soil, or ridges, can bias by centimetres — a bias every plant
@@ -1260,6 +1272,7 @@ mod tests {
             let (rect, h) = self.plants.get(scan).copied().unwrap_or(([0.0; 4], 0.0));
             let mut c = ChangeColumns {
                 observability: if refine { self.observability.clone() } else { None },
+                grounds: None,
                 cell_m: CELL,
                 xy: vec![],
                 dz: vec![],

@@ -299,6 +299,7 @@ mod tests {
                 observability: None,
                 transform: None,
                 heading_from: String::new(),
+                grounds: None,
             },
         })
     }
