@@ -31,6 +31,7 @@
 //! ([`super::cloud::CloudParams::ignore_px`]) are added at back-projection for what the
 //! statistics cannot see (a moving arm, a single frame).
 
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::frame::Frame;
@@ -159,10 +160,10 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
     let near = ground - p.min_above_ground_m;
     let mut mask = PixelMask::empty(w, h);
     let mut same = vec![false; w * h];
-    for (i, m) in same.iter_mut().enumerate() {
+    same.par_iter_mut().enumerate().with_min_len(8192).for_each(|(i, m)| {
         let d0 = first.depth.metres[i];
         if !(d0.is_finite() && d0 > 0.0) {
-            continue;
+            return;
         }
         let c0 = &first.color.rgb[3 * i..3 * i + 3];
         *m = frames[1..].iter().all(|f| {
@@ -177,7 +178,7 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
                 / 3.0;
             d.is_finite() && f64::from((d - d0).abs()) <= tol && dc <= p.colour_tolerance
         });
-    }
+    });
     let mut queue: Vec<usize> = Vec::new();
     for (i, m) in mask.ignore.iter_mut().enumerate() {
         if same[i] && f64::from(first.depth.metres[i]) < near {

@@ -15,11 +15,13 @@
 //!    flat, texture stays.
 //! 3. **Masked normalised cross-correlation** (Lewis 1995; masked as Padfield 2012: only
 //!    cells valid in both count, so holes from plants and missing depth make no false edges)
-//!    for every integer shift within the search window, on the coarse raster first, then on
-//!    the fine one within ±[`FINE_RADIUS`] cells of the coarse peak; a parabola through the
-//!    peak and its neighbours gives the sub-cell shift.
-//! 4. **Is the peak real?** The peak-to-sidelobe ratio `PSR = (p₁ − μ)/σ` of the fine
-//!    surface outside ±2 cells of the peak (Bolme et al. 2010: below 7 a correlation tracker
+//!    for every integer shift within the search window — on the coarse raster first when the
+//!    window is wider than ±[`FINE_RADIUS`] fine cells, then on the fine one within ±4 cells
+//!    of the coarse peak; a parabola through the peak and its neighbours gives the sub-cell
+//!    shift.
+//! 4. **Is the peak real?** The peak-to-sidelobe ratio `PSR = (p₁ − μ)/σ` of the surface
+//!    that spans the window (the coarse one when it ran) outside ±2 cells of the peak
+//!    (Bolme et al. 2010: below 7 a correlation tracker
 //!    has lost its target) must reach [`TextureParams::min_psr`], and the shifted images must
 //!    overlap on [`TextureParams::min_overlap`] of the smaller one. Where the window holds the
 //!    peak ± one plant spacing along the rows and the correlation there is nearly as high
@@ -345,6 +347,22 @@ fn peak(s: &[(i64, i64, f64, usize)], min_n: usize) -> Option<(i64, i64, f64, us
         })
 }
 
+/// Peak-to-sidelobe ratio of a surface whose peak `p1` is at (dx, dy): sidelobes outside
+/// ±2 cells of it.
+fn psr_of(s: &[(i64, i64, f64, usize)], dx: i64, dy: i64, p1: f64) -> f64 {
+    let side: Vec<f64> = s
+        .iter()
+        .filter(|e| e.2.is_finite() && ((e.0 - dx).abs() > 2 || (e.1 - dy).abs() > 2))
+        .map(|e| e.2)
+        .collect();
+    if side.len() < 8 {
+        return f64::NAN;
+    }
+    let mu = side.iter().sum::<f64>() / side.len() as f64;
+    let var = side.iter().map(|v| (v - mu) * (v - mu)).sum::<f64>() / side.len() as f64;
+    (p1 - mu) / var.sqrt().max(1e-9)
+}
+
 /// Sub-cell offset of a parabola through (−1, a), (0, b), (1, c), within ±0.5.
 fn parabola(a: f64, b: f64, c: f64) -> f64 {
     let d = a - 2.0 * b + c;
@@ -371,17 +389,18 @@ pub fn register(
         return TextureReport::rejected("no soil texture in view".into());
     };
     let min_n = ((p.min_overlap * rm.valid.min(rf.valid) as f64) as usize).max(64);
-    // Coarse level when the window is wider than the fine search.
-    let fine_r = FINE_RADIUS;
+    // A window wider than the fine search is searched on the coarse raster first; its surface
+    // then gives the PSR (it spans the window), and the fine search only refines the peak.
     let window_cells = (window_m / cell).ceil() as i64;
-    let centre = if window_cells > fine_r - 2 {
+    let coarse = window_cells > FINE_RADIUS - 2;
+    let (centre, coarse_psr) = if coarse {
         const F: i64 = 4;
         let (cm, cf) = (coarsen(&rm, F), coarsen(&rf, F));
         let r = (window_m / (cell * F as f64)).ceil() as i64;
         let min_c = ((p.min_overlap * cm.valid.min(cf.valid) as f64) as usize).max(16);
         let s = surface(&cm, &cf, (0, 0), r);
         match peak(&s, min_c) {
-            Some((dx, dy, _, _)) => (dx * F, dy * F),
+            Some((dx, dy, p1, _)) => ((dx * F, dy * F), psr_of(&s, dx, dy, p1)),
             None => {
                 return TextureReport::rejected(
                     "the soil images do not overlap enough at any shift".into(),
@@ -389,26 +408,20 @@ pub fn register(
             }
         }
     } else {
-        (0, 0)
+        ((0, 0), f64::NAN)
     };
+    // The coarse peak is within half a coarse cell (2 fine cells) of the fine one.
+    let fine_r = if coarse { 4 } else { FINE_RADIUS };
     let s = surface(&rm, &rf, centre, fine_r);
     let Some((dx, dy, p1, n1)) = peak(&s, min_n) else {
         return TextureReport::rejected(format!(
             "the soil images overlap on fewer than {min_n} cells"
         ));
     };
-    // Sidelobes: outside ±2 cells of the peak.
-    let side: Vec<f64> = s
-        .iter()
-        .filter(|e| e.2.is_finite() && ((e.0 - dx).abs() > 2 || (e.1 - dy).abs() > 2))
-        .map(|e| e.2)
-        .collect();
-    let psr = if side.len() >= 8 {
-        let mu = side.iter().sum::<f64>() / side.len() as f64;
-        let var = side.iter().map(|v| (v - mu) * (v - mu)).sum::<f64>() / side.len() as f64;
-        (p1 - mu) / var.sqrt().max(1e-9)
+    let psr = if coarse {
+        coarse_psr
     } else {
-        f64::NAN
+        psr_of(&s, dx, dy, p1)
     };
     let at = |x: i64, y: i64| {
         s.iter()
