@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use haulm::geo::GroundPose;
-use haulm::sim::truth::{FrameTruth, Truth};
+use haulm::sim::truth::{FrameTruth, Truth, true_reference_from_scan};
 
 fn haulm() -> Command {
     Command::new(env!("CARGO_BIN_EXE_haulm"))
@@ -116,32 +116,8 @@ fn outcomes(archive: &Path) -> Vec<Row> {
 /// The camera → ground transforms of a scan and its reference, as the estimate stored
 /// them: the true scan → reference transform goes through them, so a ground plane fitted a
 /// degree off moves neither frame's truth.
-fn grounds(o: &serde_json::Value) -> Option<[nalgebra::Matrix4<f64>; 2]> {
-    let m = |g: &serde_json::Value| {
-        let mut out = nalgebra::Matrix4::zeros();
-        for i in 0..4 {
-            for j in 0..4 {
-                out[(i, j)] = g[i][j].as_f64()?;
-            }
-        }
-        Some(out)
-    };
-    let g = &o["alignment"]["grounds"];
-    Some([m(&g[0])?, m(&g[1])?])
-}
-
-/// Camera → ENU of a true pose.
-fn camera_to_enu(t: &FrameTruth) -> nalgebra::Matrix4<f64> {
-    let mut m = nalgebra::Matrix4::identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            m[(i, j)] = t.enu_from_camera[i][j];
-        }
-    }
-    m[(0, 3)] = t.east_m;
-    m[(1, 3)] = t.north_m;
-    m[(2, 3)] = t.up_m;
-    m
+fn grounds(o: &serde_json::Value) -> Option<[[[f64; 4]; 4]; 2]> {
+    serde_json::from_value(o["alignment"]["grounds"].clone()).ok()
 }
 
 fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
@@ -182,10 +158,7 @@ fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
         // True scan-ground → reference-ground: through both frames' ground fits and true
         // camera poses; without the fits, from the level poses (approximate by h·sin(tilt)).
         let want: nalgebra::Matrix4<f64> = match grounds(o) {
-            Some([gs, gr]) => {
-                let inv = |a: nalgebra::Matrix4<f64>| a.try_inverse().unwrap_or(a);
-                gr * inv(camera_to_enu(tr)) * camera_to_enu(ts) * inv(gs)
-            }
+            Some(g) => true_reference_from_scan(ts, tr, &g),
             None => pose(ts).into_frame_of(&pose(tr)).to_homogeneous(),
         };
         let (ex, ey) = (g(0, 3) - want[(0, 3)], g(1, 3) - want[(1, 3)]);

@@ -213,6 +213,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                         observability: None,
                         transform: None,
                         heading_from: String::new(),
+                    grounds: None,
                     },
                 })
             };
@@ -591,4 +592,68 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
             }
         }
     }
+}
+
+/// The fused registration on a field it was not tuned on: 16 cm ridges along the rows (where
+/// soil-only ICP slides), Gauss–Markov RTK, stop-and-go frames off the plot centres, short
+/// headlands. Every weekly frame over a plot is accepted, and each registration lies within
+/// centimetres of what the simulator's true poses give (through each frame's own ground fit).
+#[test]
+fn ridged_rtk_season_registers_every_frame_to_centimetres() {
+    let d = tempdir();
+    let sim = d.path().join("sim");
+    let arch = d.path().join("archive");
+    let o = haulm()
+        .args(["simulate", "--preset", "ridged-rtk", "--seed", "11", "--out"])
+        .arg(&sim)
+        .args(["--plots", "3", "--weeks", "3", "-q"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let truth = haulm::sim::truth::Truth::load(&sim.join("truth.json")).unwrap();
+    let path = |p: PathBuf| p.display().to_string();
+    let ok = |args: Vec<String>| {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = on(&arch, &a);
+        assert!(o.status.success(), "{a:?}: {}", text(&o.stderr));
+    };
+    ok(vec!["plots".into(), "import".into(), path(sim.join("plots.geojson"))]);
+    ok(vec!["ingest".into(), "--reference".into(), path(sim.join(&truth.reference.bag))]);
+    let mut weekly = vec!["ingest".to_string()];
+    weekly.extend(truth.weeks.iter().map(|w| path(sim.join(&w.bag))));
+    ok(weekly);
+    ok(vec!["samples".into(), "import".into(), path(sim.join("samples/samples.csv"))]);
+    ok(vec!["calibrate".into()]);
+    let o = on(&arch, &["estimate", "--json"]);
+    assert!(matches!(o.status.code(), Some(0 | 1 | 3)), "{}", text(&o.stderr));
+
+    let db = rusqlite::Connection::open(arch.join("haulm.sqlite")).unwrap();
+    let mut st = db
+        .prepare(
+            "SELECT f.stamp_ns, r.stamp_ns, e.outcome_json FROM season_estimate e \
+             JOIN frame f ON f.id = e.frame_id JOIN frame r ON r.id = e.reference_frame_id",
+        )
+        .unwrap();
+    let rows: Vec<(i64, i64, String)> = st
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+        .unwrap()
+        .map(|r| r.unwrap())
+        .collect();
+    assert!(rows.len() >= 12, "{} weekly frames", rows.len());
+    let mut errors = Vec::new();
+    for (scan, reference, json) in &rows {
+        let o: serde_json::Value = serde_json::from_str(json).unwrap();
+        assert_eq!(o["status"], "accepted", "frame at {scan}: {o}");
+        let (ts, tr) = (truth.frame(*scan).unwrap(), truth.frame(*reference).unwrap());
+        let g: [[[f64; 4]; 4]; 2] =
+            serde_json::from_value(o["alignment"]["grounds"].clone()).expect("ground fits");
+        let want = haulm::sim::truth::true_reference_from_scan(ts, tr, &g);
+        let t = &o["alignment"]["transform"];
+        let (x, y) = (t[0][3].as_f64().unwrap(), t[1][3].as_f64().unwrap());
+        errors.push((x - want[(0, 3)]).hypot(y - want[(1, 3)]));
+    }
+    errors.sort_by(f64::total_cmp);
+    let (median, max) = (errors[errors.len() / 2], errors[errors.len() - 1]);
+    eprintln!("registration error: median {median:.4} m, max {max:.4} m over {}", errors.len());
+    assert!(median < 0.02 && max < 0.05, "median {median} m, max {max} m");
 }

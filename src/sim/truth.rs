@@ -299,4 +299,43 @@ impl Truth {
             .map_err(|e| Error::Other(format!("serialising truth: {e}")))?;
         std::fs::write(path, text).map_err(|e| Error::io(path, e))
     }
+
+    /// The true pose of the frame stamped `stamp_ns` (weekly, reference or sample frames).
+    pub fn frame(&self, stamp_ns: i64) -> Option<&FrameTruth> {
+        self.weeks
+            .iter()
+            .flat_map(|w| &w.frames)
+            .chain(&self.reference.frames)
+            .chain(self.samples.iter().flat_map(|s| [&s.before, &s.after]))
+            .find(|f| f.stamp_ns == stamp_ns)
+    }
+}
+
+impl FrameTruth {
+    /// Camera → ENU (the truth's origin), homogeneous.
+    pub fn camera_to_enu(&self) -> nalgebra::Matrix4<f64> {
+        let mut m = nalgebra::Matrix4::identity();
+        for i in 0..3 {
+            for j in 0..3 {
+                m[(i, j)] = self.enu_from_camera[i][j];
+            }
+        }
+        m[(0, 3)] = self.east_m;
+        m[(1, 3)] = self.north_m;
+        m[(2, 3)] = self.up_m;
+        m
+    }
+}
+
+/// The true transform from `scan`'s ground frame to `reference`'s, given each frame's
+/// camera → ground transform as the pipeline fitted it (row-major homogeneous): what a
+/// perfect registration returns, whatever the ground planes' own errors.
+pub fn true_reference_from_scan(
+    scan: &FrameTruth,
+    reference: &FrameTruth,
+    grounds: &[[[f64; 4]; 4]; 2],
+) -> nalgebra::Matrix4<f64> {
+    let m = |g: &[[f64; 4]; 4]| nalgebra::Matrix4::from_fn(|i, j| g[i][j]);
+    let inv = |a: nalgebra::Matrix4<f64>| a.try_inverse().unwrap_or(a);
+    m(&grounds[1]) * inv(reference.camera_to_enu()) * scan.camera_to_enu() * inv(m(&grounds[0]))
 }
