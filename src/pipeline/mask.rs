@@ -19,14 +19,10 @@
 //! down to the soil, so the mask then grows from the seeds through every adjacent unchanged
 //! pixel, whatever its height (4-connected: pixels of moved soil that happen to look alike
 //! are scattered, and at the share they occur they do not join up). If the grown mask covers
-//! more than [`MAX_GROWN_SHARE`] of the image, the camera stood still and only the seeds are
-//! kept.
-//!
-//! A camera that stood still (the report's stationary pairs) sees its neighbouring plants
-//! unchanged too: they are masked alike, which costs nothing — they are not what changed,
-//! and the soil remains for the alignment — while the removed plant, changed by definition,
-//! stays. (Whether the camera moved cannot be told from pixel differences alone: low-contrast
-//! soil shifted by a few centimetres looks unchanged pixel by pixel.) The mask is dilated by
+//! more than [`MAX_GROWN_SHARE`] of the image, the camera stood still (the report's
+//! stationary pairs): its neighbouring plants and soil are unchanged too, a robot part in
+//! view then sits where the field's alignment puts it anyway, and the neighbours are what the
+//! alignment holds on to — nothing is masked. The mask is dilated by
 //! [`MaskParams::dilate_px`] because stereo fattens depth edges. A user's rectangles
 //! ([`super::cloud::CloudParams::ignore_px`]) are added at back-projection for what the
 //! statistics cannot see (a moving arm, a single frame).
@@ -189,7 +185,6 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
     if queue.is_empty() {
         return None;
     }
-    let seeds = mask.clone();
     while let Some(i) = queue.pop() {
         let (u, v) = (i % w, i / w);
         let mut visit = |j: usize| {
@@ -212,7 +207,7 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
         }
     }
     if mask.count() as f64 > MAX_GROWN_SHARE * (w * h) as f64 {
-        mask = seeds;
+        return None;
     }
     mask.dilate(p.dilate_px);
     Some(mask)
@@ -310,11 +305,9 @@ mod tests {
             static_pixels(&[&a, &b], &p2).unwrap().count(),
             8 * 64 + 6 * 40
         );
-        // A camera that stood still: everything is unchanged, so only the seeds (the bar and
-        // the tyre's upper part) are masked, not the soil.
-        let m = static_pixels(&[&a, &a.clone()], &p).expect("a mask");
-        assert!(m.count() < 6 * 64 + 4 * 48, "{}", m.count());
-        assert!(m.ignore[47 * 64 + 30] && !m.ignore[20 * 64 + 30]);
+        // A camera that stood still: everything is unchanged, nothing is masked (the
+        // neighbours are what a stationary pair aligns on).
+        assert!(static_pixels(&[&a, &a.clone()], &p).is_none());
     }
 
     #[test]
