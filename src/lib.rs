@@ -26,6 +26,7 @@
 //! | [`sim`] | the synthetic field, plants, stereo rendering, simulated seasons | writes bags |
 //! | [`pipeline`] | report sections 3.1–3.4, one module per stage | **no** |
 //! | [`archive`] | the SQLite archive, migrations, plots, ingest | yes |
+//! | [`canopy`] | a cut's share of the standing canopy from its own scans; plants a cut took | no |
 //! | [`calibration`] | samples, LOOCV hyper-parameter search, versioned fits | via archive |
 //! | [`season`] | weekly estimates, growth rates, deceleration flags | via archive |
 //! | [`report`] | HTML reports, charts, CSV/GeoJSON exports | writes files |
@@ -37,6 +38,7 @@
 pub mod archive;
 pub mod bag;
 pub mod calibration;
+pub mod canopy;
 pub mod cli;
 pub mod commands;
 pub mod error;

@@ -35,6 +35,10 @@ pub const MIGRATIONS: &[Migration] = &[
         "0004_sample_plants",
         include_str!("../../schema/0004_sample_plants.sql"),
     ),
+    (
+        "0005_sample_plants_in_sheet",
+        include_str!("../../schema/0005_sample_plants_in_sheet.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.

@@ -33,6 +33,9 @@ pub struct SampleCloud {
     pub unsegmented_l: f64,
     /// ICP inlier RMSE, metres (QA; shown with `-v`).
     pub icp_rmse_m: f64,
+    /// The before scan from above in the same frame: the canopy cover a share needs when
+    /// the sample's plot has no bare-soil reference ([`crate::canopy`]).
+    pub top: crate::canopy::TopView,
 }
 
 /// Run the report's pipeline up to the change cloud on a before/after sample pair
@@ -53,10 +56,12 @@ pub fn change_cloud(before: &Frame, after: &Frame, p: &PipelineParams) -> Result
     let (change, icp, _) =
         pipeline::change_between(&b, &a, &nalgebra::Isometry3::identity(), mask, p)?;
     let unsegmented_l = pipeline::sum_of_columns_l(&change, 0..change.len());
+    let top = crate::canopy::TopView::new(&b.cloud, &icp.isometry());
     Ok(SampleCloud {
         change,
         unsegmented_l,
         icp_rmse_m: icp.inlier_rmse_m,
+        top,
     })
 }
 

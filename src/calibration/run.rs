@@ -31,11 +31,14 @@ use serde::{Deserialize, Serialize};
 use super::measure::{self, SampleCloud};
 use super::model::{self, Observation, Role};
 use super::search::{self, SearchParams};
-use super::stand::{StandCalibration, StandSample, cell, owned_area_m2};
+use super::stand::{
+    ShareMethod, ShareSource, StandCalibration, StandParams, StandSample, cell, owned_area_m2,
+};
 use super::store::{self, Footprint, StoredSample};
 use super::{CalibrationVersion, Excluded};
 use crate::archive::Archive;
 use crate::bag::read::{ReadOptions, read_frames_at};
+use crate::canopy::{self, PlantSpacing};
 use crate::frame::{Frame, GeoPosition, Heading};
 use crate::geo::polygon;
 use crate::pipeline::{self, PipelineParams};
@@ -82,6 +85,8 @@ pub struct CalibrateOptions {
     pub pipeline: PipelineParams,
     /// The search grid.
     pub search: SearchParams,
+    /// The stand model's measurement and the field's plant spacing.
+    pub stand: StandParams,
 }
 
 /// Wall time of the parts of a calibrate, seconds.
@@ -101,6 +106,27 @@ pub struct Timing {
 
 /// A footprint: ground-frame ring, area (m²), field-frame ring when the pose is known.
 type Ring = (Vec<[f64; 2]>, f64, Option<Vec<[f64; 2]>>);
+
+/// What a sample's cut tells the stand model besides its footprint.
+#[derive(Debug, Clone)]
+struct Cut {
+    /// Plants cut: the sheet's count, or inferred from the footprint.
+    plants: u32,
+    /// Whether `plants` was inferred.
+    plants_inferred: bool,
+    /// Its share from its own pair, or why there is none.
+    pair: std::result::Result<canopy::PairShare, String>,
+}
+
+/// The samples the stand model measures, in the version's order.
+struct StandInputs<'a> {
+    used: &'a [&'a StoredSample],
+    obs: &'a [Observation],
+    befores: &'a [(i64, PathBuf)],
+    rings: &'a [Ring],
+    cuts: &'a [Cut],
+    spacing: PlantSpacing,
+}
 
 /// A frame's GNSS pose, for the footprint in the field frame.
 #[derive(Debug, Clone, Copy)]
@@ -165,6 +191,7 @@ pub fn calibrate(
     let t0 = Instant::now();
     opts.pipeline.validate()?;
     opts.search.validate()?;
+    opts.stand.spacing.validate()?;
     let all = store::samples(archive.conn())?;
     for e in &opts.exclude {
         if !all.iter().any(|s| s.sample_id == e.sample_id) {
@@ -274,21 +301,49 @@ pub fn calibrate(
     // Footprints under the report's segmentation (section 3.3 defaults), not the chosen
     // candidate: LOOCV may pick a permissive ΔExGR_th/C_th that scores well on volume but
     // keeps change points all over the frame, and the footprint must outline the cut plants.
+    // The same segmentation gives each sample's plants count when the sheet has none, and
+    // its share from its own pair (the stand model's fallback without a reference).
     let field = archive.field_frame()?;
     let chosen = opts.pipeline.segment.clone();
-    let rings: Vec<Ring> = clouds
+    let spacing = opts.stand.spacing;
+    let (rings, cuts): (Vec<Ring>, Vec<Cut>) = clouds
         .par_iter()
         .zip(poses.par_iter())
-        .map(|(c, pose)| {
+        .zip(used.par_iter())
+        .map(|((c, pose), s)| {
             let seg = pipeline::segment(&c.change, &chosen);
             let (ring, area) = measure::footprint(&c.change, &seg);
             let local = measure::ring_in_field(&ring, pose.position, pose.heading, field.as_ref());
-            (ring, area, local)
+            let (plants, plants_inferred) = if s.plants_in_sheet {
+                (s.plants, false)
+            } else {
+                (canopy::infer_plants(&ring, &spacing), true)
+            };
+            let owned = owned_area_m2(plants, spacing.plants_per_m2());
+            let pair = canopy::pair_share(&c.change, &seg, &c.top, &ring, owned);
+            let cut = Cut {
+                plants,
+                plants_inferred,
+                pair,
+            };
+            ((ring, area, local), cut)
         })
-        .collect();
+        .unzip();
 
     let t = Instant::now();
-    let stand = measure_stand(archive, &used, &obs, &befores, &rings, opts, progress)?;
+    let stand = measure_stand(
+        archive,
+        &StandInputs {
+            used: &used,
+            obs: &obs,
+            befores: &befores,
+            rings: &rings,
+            cuts: &cuts,
+            spacing,
+        },
+        opts,
+        progress,
+    )?;
     let t_stand = t.elapsed().as_secs_f64();
 
     let pipeline_json = serde_json::to_value(&opts.pipeline)
@@ -358,13 +413,18 @@ impl DryMatterModel for Litres {
 /// and says why. Plots are processed in parallel, each reference prepared once.
 fn measure_stand(
     archive: &Archive,
-    used: &[&StoredSample],
-    obs: &[Observation],
-    befores: &[(i64, PathBuf)],
-    rings: &[Ring],
+    inputs: &StandInputs<'_>,
     opts: &CalibrateOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<StandCalibration> {
+    let StandInputs {
+        used,
+        obs,
+        befores,
+        rings,
+        cuts,
+        spacing,
+    } = inputs;
     let segment = opts.pipeline.segment.clone();
     let engine = PipelineEngine {
         params: opts.pipeline.clone(),
@@ -400,6 +460,7 @@ fn measure_stand(
     };
     let estimate_params = EstimateParams {
         fallback_accepts_poor_heading: true,
+        plants_per_m2: spacing.plants_per_m2(),
         ..EstimateParams::default()
     };
     let plots: Vec<(&str, &Vec<usize>)> = by_plot.iter().map(|(p, m)| (*p, m)).collect();
@@ -436,9 +497,9 @@ fn measure_stand(
                     };
                     // The cut plants' cell: the area they owned at the field's planting
                     // density, centred on their footprint, within the plot.
-                    let owned_m2 = owned_area_m2(used[i].plants, estimate_params.plants_per_m2);
-                    let Some(cell) =
-                        cell(ring, used[i].plants, estimate_params.plants_per_m2, polygon)
+                    let plants = cuts[i].plants;
+                    let owned_m2 = owned_area_m2(plants, estimate_params.plants_per_m2);
+                    let Some(cell) = cell(ring, plants, estimate_params.plants_per_m2, polygon)
                     else {
                         return (i, Err("its footprint lies outside its plot".into()));
                     };
@@ -519,22 +580,76 @@ fn measure_stand(
         .collect();
     let mut samples: Vec<StandSample> = used
         .iter()
-        .zip(obs)
-        .map(|(s, o)| StandSample {
+        .zip(obs.iter())
+        .zip(cuts.iter())
+        .map(|((s, o), c)| StandSample {
             sample_id: s.sample_id.clone(),
             role: o.role,
             dry_g: s.dry_weight_g,
             share_l: None,
             note: String::new(),
             predicted_g: None,
+            method: None,
+            reference_share_l: None,
+            pair_share_l: c.pair.as_ref().ok().map(|p| p.share_l),
+            plants: c.plants,
+            plants_inferred: c.plants_inferred,
         })
         .collect();
+    // The plot's reference where there is one (the measurement plots get); the sample's own
+    // pair otherwise.
     for (i, share) in shares.into_iter().flatten() {
-        match share {
-            Ok(v) if v > 0.0 => samples[i].share_l = Some(v),
-            Ok(v) => samples[i].note = format!("no canopy measured over the footprint ({v:.3} L)"),
-            Err(why) => samples[i].note = why,
+        let reference = match share {
+            Ok(v) if v > 0.0 => Ok(v),
+            Ok(v) => Err(format!("no canopy measured over the footprint ({v:.3} L)")),
+            Err(why) => Err(why),
+        };
+        let x = &mut samples[i];
+        x.reference_share_l = reference.as_ref().ok().copied();
+        let pair = match opts.stand.share {
+            ShareSource::Reference => Err("shares are measured against references only".into()),
+            _ => cuts[i].pair.clone(),
+        };
+        let reference = match opts.stand.share {
+            ShareSource::Pair => Err("shares are measured from the samples' pairs".into()),
+            _ => reference,
+        };
+        match (reference, &pair) {
+            (Ok(v), _) => {
+                x.share_l = Some(v);
+                x.method = Some(ShareMethod::Reference);
+            }
+            (Err(why), Ok(p)) if p.share_l > 0.0 => {
+                x.share_l = Some(p.share_l);
+                x.method = Some(ShareMethod::Pair);
+                x.note = why;
+                progress(&format!(
+                    "sample {}: canopy share {:.2} L from its own pair ({:.0} mm over the \
+                     exposed soil, {:.0} % cover of {:.3} m² for {} plant{}{}; no reference \
+                     share: {})",
+                    x.sample_id,
+                    p.share_l,
+                    1e3 * p.mean_height_m,
+                    1e2 * p.cover,
+                    p.owned_m2,
+                    x.plants,
+                    if x.plants == 1 { "" } else { "s" },
+                    if x.plants_inferred {
+                        ", inferred from the footprint"
+                    } else {
+                        ""
+                    },
+                    x.note
+                ));
+            }
+            (Err(why), Ok(p)) => {
+                x.note = format!(
+                    "{why}; its own pair measured no canopy ({:.3} L)",
+                    p.share_l
+                )
+            }
+            (Err(why), Err(pair)) => x.note = format!("{why}; from its own pair: {pair}"),
         }
     }
-    Ok(StandCalibration::new(segment, samples))
+    Ok(StandCalibration::new(segment, opts.stand, samples))
 }

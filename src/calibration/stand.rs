@@ -202,6 +202,69 @@ pub struct StandSample {
     pub note: String,
     /// The ratio's prediction of its dry weight, g.
     pub predicted_g: Option<f64>,
+    /// How `share_l` was measured (`None` when it was not, and in versions made before
+    /// samples could be measured from their own pair).
+    #[serde(default)]
+    pub method: Option<ShareMethod>,
+    /// The share against the plot's bare-soil reference, L, when there is one.
+    #[serde(default)]
+    pub reference_share_l: Option<f64>,
+    /// The share from the sample's own before/after pair ([`crate::canopy`]), L.
+    #[serde(default)]
+    pub pair_share_l: Option<f64>,
+    /// The plants count the share's cell was sized for (0 in older versions).
+    #[serde(default)]
+    pub plants: u32,
+    /// Whether that count was inferred from the footprint (the sheet gave none).
+    #[serde(default)]
+    pub plants_inferred: bool,
+}
+
+/// Which measurement gives a sample its canopy share.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShareSource {
+    /// The plot's bare-soil reference where there is one, the sample's own pair otherwise.
+    #[default]
+    Auto,
+    /// Always the sample's own pair (as on sampling plots without a reference).
+    Pair,
+    /// Only the reference (samples without one get no share).
+    Reference,
+}
+
+/// The stand model's parameters (`[stand]` in `haulm calibrate --params`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StandParams {
+    /// Which measurement gives a share. Default `auto`: the reference where there is one
+    /// (the measurement plots get), the pair otherwise.
+    pub share: ShareSource,
+    /// The field's plant spacing: the cell a cut's plants owned, and their count when the
+    /// sheet has none. Default the report's 0.33 m × 0.75 m (§2).
+    pub spacing: crate::canopy::PlantSpacing,
+}
+
+/// How a sample's canopy share was measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShareMethod {
+    /// The before scan against the plot's bare-soil reference, over the cut plants' cell,
+    /// through the season's estimate.
+    Reference,
+    /// The sample's own before/after pair: the canopy height over the soil the cut exposed,
+    /// times the cell's canopy cover and area ([`crate::canopy::pair_share`]).
+    Pair,
+}
+
+impl ShareMethod {
+    /// The word used on the terminal and in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ShareMethod::Reference => "against the plot's bare-soil reference",
+            ShareMethod::Pair => "from its own before/after pair",
+        }
+    }
 }
 
 /// The stand model of a calibration version, or why there is none.
@@ -213,6 +276,9 @@ pub struct StandCalibration {
     pub reason: Option<String>,
     /// The segmentation shares were measured with, and plots must be measured with.
     pub segment: SegmentParams,
+    /// How the shares were measured (the defaults in versions made before there was a choice).
+    #[serde(default)]
+    pub params: StandParams,
     /// Every sample's share, in the version's sample order.
     pub samples: Vec<StandSample>,
     /// Fit on the training shares.
@@ -223,7 +289,7 @@ pub struct StandCalibration {
 
 impl StandCalibration {
     /// Fit the ratio on the training shares of `samples` and evaluate it on both roles.
-    pub fn new(segment: SegmentParams, mut samples: Vec<StandSample>) -> Self {
+    pub fn new(segment: SegmentParams, params: StandParams, mut samples: Vec<StandSample>) -> Self {
         let pick = |role: Role, s: &[StandSample]| -> (Vec<f64>, Vec<f64>) {
             s.iter()
                 .filter(|s| s.role == role)
@@ -261,6 +327,7 @@ impl StandCalibration {
             fit,
             reason,
             segment,
+            params,
             samples,
             train,
             test,
@@ -378,6 +445,11 @@ mod tests {
     #[test]
     fn calibration_fits_on_train_and_tests_on_test() {
         let s = |id: &str, role, dry_g, share_l: Option<f64>| StandSample {
+            method: None,
+            reference_share_l: None,
+            pair_share_l: None,
+            plants: 1,
+            plants_inferred: false,
             sample_id: id.into(),
             role,
             dry_g,
@@ -387,6 +459,7 @@ mod tests {
         };
         let c = StandCalibration::new(
             SegmentParams::default(),
+            StandParams::default(),
             vec![
                 s("a", Role::Train, 30.0, Some(20.0)),
                 s("b", Role::Train, 61.0, Some(40.0)),
@@ -403,6 +476,7 @@ mod tests {
         assert_eq!(c.samples[3].predicted_g, None);
         let none = StandCalibration::new(
             SegmentParams::default(),
+            StandParams::default(),
             vec![s("a", Role::Train, 30.0, Some(20.0))],
         );
         assert!(none.fit.is_none() && none.reason.unwrap().contains("at least 3"));

@@ -39,8 +39,10 @@ pub struct StoredSample {
     pub split: Option<Role>,
     /// Free text.
     pub note: Option<String>,
-    /// Plants cut.
+    /// Plants cut (1 when the sheet gave no count).
     pub plants: u32,
+    /// Whether the sheet gave `plants` (otherwise calibrate infers it from the footprint).
+    pub plants_in_sheet: bool,
 }
 
 /// A sheet row ready to store: the row and its bags' hashes.
@@ -52,6 +54,8 @@ pub struct NewSample<'a> {
     pub before_sha256: String,
     /// SHA-256 of the after bag (archived).
     pub after_sha256: String,
+    /// Whether the sheet has a `plants` column.
+    pub plants_in_sheet: bool,
 }
 
 impl NewSample<'_> {
@@ -67,6 +71,7 @@ impl NewSample<'_> {
             split: self.row.split,
             note: self.row.note.clone(),
             plants: self.row.plants,
+            plants_in_sheet: self.plants_in_sheet,
         }
     }
 }
@@ -101,7 +106,7 @@ fn bad_data(what: &str, e: impl std::fmt::Display) -> rusqlite::Error {
 }
 
 const SAMPLE_SELECT: &str = "SELECT sample_id, plot_id, date, fresh_weight_g, dry_weight_g, \
-     before_bag_sha256, after_bag_sha256, split, note, plants FROM sample";
+     before_bag_sha256, after_bag_sha256, split, note, plants, plants_in_sheet FROM sample";
 
 fn sample_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<StoredSample> {
     let date: String = r.get(2)?;
@@ -116,6 +121,7 @@ fn sample_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<StoredSample> {
         split: role_from(r.get(7)?),
         note: r.get(8)?,
         plants: r.get(9)?,
+        plants_in_sheet: r.get(10)?,
     })
 }
 
@@ -189,8 +195,8 @@ pub fn insert_samples(
     let mut ins = conn.prepare_cached(
         "INSERT INTO sample (sample_id, plot_id, date, fresh_weight_g, dry_weight_g, \
          before_bag_sha256, after_bag_sha256, split, note, source_csv, source_line, \
-         imported_at_utc, run_id, plants) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, \
-         ?12, ?13, ?14)",
+         imported_at_utc, run_id, plants, plants_in_sheet) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, \
+         ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
     )?;
     for n in new {
         if let Some(old) = sample(conn, &n.row.sample_id)? {
@@ -219,6 +225,7 @@ pub fn insert_samples(
             now_utc,
             run_id,
             r.plants,
+            n.plants_in_sheet,
         ])?;
         counts.added += 1;
     }
@@ -402,6 +409,26 @@ pub fn current(archive: &crate::archive::Archive) -> Result<Option<CalibrationVe
     current_in(archive.conn())
 }
 
+/// Plants each sample cut, as the current calibration sized its cell: the count it inferred
+/// from the footprint when the sheet gave none, else the sheet's. The season masks the same
+/// cells from the plots' series.
+pub fn plants_cut(conn: &Connection) -> Result<std::collections::BTreeMap<String, u32>> {
+    let mut out: std::collections::BTreeMap<String, u32> = samples(conn)?
+        .into_iter()
+        .map(|s| (s.sample_id, s.plants))
+        .collect();
+    if let Some(stand) = current_in(conn)?.and_then(|v| v.stand) {
+        for s in stand
+            .samples
+            .iter()
+            .filter(|s| s.plants_inferred && s.plants > 0)
+        {
+            out.insert(s.sample_id.clone(), s.plants);
+        }
+    }
+    Ok(out)
+}
+
 /// The area a sample's removal left bare.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Footprint {
@@ -520,6 +547,7 @@ mod tests {
             row: r,
             before_sha256: "a".repeat(64),
             after_sha256: "b".repeat(64),
+            plants_in_sheet: true,
         }
     }
 

@@ -39,6 +39,7 @@ pub struct CalibrateArgs {
 struct ParamsFile {
     search: crate::calibration::SearchParams,
     pipeline: crate::pipeline::PipelineParams,
+    stand: crate::calibration::stand::StandParams,
 }
 
 fn load_params(path: &std::path::Path) -> Result<ParamsFile> {
@@ -76,6 +77,7 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
             .collect(),
         pipeline: file.pipeline,
         search: file.search,
+        stand: file.stand,
     };
     let mut archive = Archive::open(&ctx.archive_dir)?;
     let params = serde_json::json!({
@@ -83,6 +85,7 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
         "exclude": opts.exclude,
         "search": opts.search,
         "pipeline": opts.pipeline,
+        "stand": opts.stand,
     })
     .to_string();
     let run_id = archive.begin_run("calibrate", &params)?;

@@ -157,10 +157,7 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
 /// sample's dry matter to. A footprint without a field-frame ring (its sample bag had no
 /// GNSS pose) cannot be placed in the plot and is reported, not silently dropped.
 pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<SampledArea>>> {
-    let plants: BTreeMap<String, u32> = calibration::store::samples(archive.conn())?
-        .into_iter()
-        .map(|s| (s.sample_id, s.plants))
-        .collect();
+    let plants = calibration::store::plants_cut(archive.conn())?;
     let polygons: BTreeMap<String, Vec<[f64; 2]>> = archive
         .plots()?
         .into_iter()

@@ -67,16 +67,18 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
             }
         }
     }
+    let text = std::fs::read_to_string(file).map_err(|e| Error::io(file, e))?;
+    let col = |n: &str| samples::column_of(&text, n);
+    let plants_in_sheet = col("plants") > 0;
     let new: Vec<NewSample<'_>> = rows
         .iter()
         .map(|r| NewSample {
             row: r,
             before_sha256: sha[&r.before_scan].clone(),
             after_sha256: sha[&r.after_scan].clone(),
+            plants_in_sheet,
         })
         .collect();
-    let text = std::fs::read_to_string(file).map_err(|e| Error::io(file, e))?;
-    let col = |n: &str| samples::column_of(&text, n);
     let errors = store::conflicts(archive.conn(), &new, col(REQUIRED[0]), col(REQUIRED[1]))?;
     if !errors.is_empty() {
         return Err(Error::input(file, samples::format_errors(&errors)));

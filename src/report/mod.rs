@@ -871,6 +871,11 @@ pub(crate) mod tests {
         use crate::calibration::Role;
         use crate::calibration::stand::{StandCalibration, StandSample};
         let sample = |id: &str, role, share: Option<f64>, note: &str| StandSample {
+            method: share.map(|_| crate::calibration::stand::ShareMethod::Reference),
+            reference_share_l: share,
+            pair_share_l: None,
+            plants: 1,
+            plants_inferred: false,
             sample_id: id.into(),
             role,
             dry_g: 150.0,
@@ -880,6 +885,7 @@ pub(crate) mod tests {
         };
         let s = StandCalibration::new(
             crate::pipeline::SegmentParams::default(),
+            Default::default(),
             vec![
                 sample("S1", Role::Train, Some(100.0), ""),
                 sample("S2", Role::Train, Some(110.0), ""),

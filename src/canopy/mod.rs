@@ -1,0 +1,453 @@
+//! The standing canopy a destructive sample's plants held, measured from the sample's own
+//! before/after pair — no bare-soil reference needed — and the plants count a cut implies.
+//!
+//! This sits between the pipeline (change clouds, pure) and the calibration (which relates
+//! the measured canopy to dry weights); it does no I/O and knows nothing of seasons.
+//!
+//! # Why a pair is its own reference
+//!
+//! Dedicated sampling plots are never scanned in the bare-soil drive. But a cut exposes the
+//! soil where the plants stood: every column the segmentation keeps (green before, soil
+//! colour after, report §3.3) shows the *full* canopy height above the soil, Δz = z_before −
+//! z_soil, because the after scan sees the soil itself there. Uncovered neighbours' leaves are
+//! green in both scans and are not kept, so they do not pose as soil.
+//!
+//! # Method
+//!
+//! The plants' share of the standing canopy is the canopy over the area they owned, A (their
+//! count over the planting density): the mean canopy height there times the part of A the
+//! canopy covers,
+//!
+//! ```text
+//! share = ρ · c · A,   ρ = Σ δ²·Δz / A_exposed
+//! ```
+//!
+//! - `ρ`: the canopy's volume per area over the soil the cut exposed: Σ δ²·Δz of the
+//!   segmented columns inside the cell over the area they cover — their mean height `h̄`
+//!   times the share of the δ grid the scan fills, the same density a plot's measurement
+//!   sums (`season::estimate`, step 4);
+//! - `c`: the canopy cover of the cell *before* the cut — the share of the observed 1 cm
+//!   cells of the before scan whose top point is green (ExGR ≥ 0, Eq. 6), which is what the
+//!   season's measurement against a bare-soil reference counts as plant columns;
+//! - `A`: the owned area; the cell is the removed footprint scaled about its centroid to A
+//!   (as [`crate::calibration::stand::cell`] does in the field frame).
+//!
+//! Early in the season, plants stand apart: `c·A` is the plants' own footprint and the share
+//! their volume. Once the canopy closes, `c → 1` and the share is the canopy's density
+//! over the owned area — what a plot's measurement against its reference sums, so the ratio
+//! fitted on these shares applies to plots as it does to shares measured against a reference.
+//!
+//! What it cannot see: the exposed soil is the cut plants' core, where the canopy is at its
+//! tallest, so `ρ` runs a little above the cell's mean (on the demo season's six samples,
+//! which also have a reference, the pair share was 0.95–1.25 × the reference share, median
+//! 1.1); where the sampling plot has a reference, calibrate uses that.
+//!
+//! # Failure modes
+//!
+//! No segmented column in the cell, or no observed before point in it: `Err` with the reason
+//! in words (the caller stores it with the sample).
+
+use serde::{Deserialize, Serialize};
+
+use crate::geo::polygon;
+use crate::pipeline::{ChangeCloud, Cloud, Segmentation};
+
+/// Side of a [`TopView`] cell, metres: larger than the 3 mm resampling grid so that every
+/// cell of the canopy holds several points at 1.2–1.7 m (one pixel ≈ 2–3 mm), small against a
+/// plant (tens of cm).
+pub const TOP_CELL_M: f64 = 0.01;
+
+/// Cell of the exposed-area count, metres: the δ = 3 mm grid leaves about one column in
+/// twenty empty in a canopy at 1.2–1.7 m, so counting 5 mm cells with a column measures the
+/// area (not the fill), with a boundary overcount of half a cell along the perimeter (~2 %
+/// for a plant's footprint).
+pub const EXPOSED_CELL_M: f64 = 0.005;
+
+/// The plant spacing of a field (report §2: 0.33 m in the row, 0.75 m between rows).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantSpacing {
+    /// Distance between plants along a row, metres. Default 0.33 (report §2).
+    pub in_row_m: f64,
+    /// Distance between rows (ridges), metres. Default 0.75 (report §2).
+    pub between_rows_m: f64,
+}
+
+impl Default for PlantSpacing {
+    fn default() -> Self {
+        PlantSpacing {
+            in_row_m: 0.33,
+            between_rows_m: 0.75,
+        }
+    }
+}
+
+impl PlantSpacing {
+    /// Plants per m².
+    pub fn plants_per_m2(&self) -> f64 {
+        1.0 / (self.in_row_m * self.between_rows_m)
+    }
+    /// Rejects a spacing that is not a positive length.
+    ///
+    /// # Errors
+    /// [`crate::Error::Calibration`] naming the bad field.
+    pub fn validate(&self) -> crate::Result<()> {
+        for (name, v) in [
+            ("in_row_m", self.in_row_m),
+            ("between_rows_m", self.between_rows_m),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v < 10.0) {
+                return Err(crate::Error::Calibration(format!(
+                    "plant spacing {name} = {v} m: it must be a length between 0 and 10 m"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The before scan seen from above in the after scan's ground frame: per occupied
+/// [`TOP_CELL_M`] cell, whether its highest point is green.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TopView {
+    /// Occupied cells `(i, j)` (cell = floor(x / TOP_CELL_M), …) with the height and ExGR of
+    /// their highest point, sorted by cell.
+    cells: Vec<((i64, i64), f64, f32)>,
+}
+
+impl TopView {
+    /// The top view of `cloud` (ground frame) moved by `m` (after_from_before).
+    pub fn new(cloud: &Cloud, m: &nalgebra::Isometry3<f64>) -> Self {
+        let h = m.to_homogeneous();
+        let mut map: std::collections::HashMap<(i64, i64), (f64, f32)> = Default::default();
+        for (p, &e) in cloud.xyz.iter().zip(&cloud.exgr) {
+            let q = crate::pipeline::cloud::apply(&h, *p);
+            if !(q[0].is_finite() && q[1].is_finite() && q[2].is_finite()) {
+                continue;
+            }
+            let k = (
+                (q[0] / TOP_CELL_M).floor() as i64,
+                (q[1] / TOP_CELL_M).floor() as i64,
+            );
+            let slot = map.entry(k).or_insert((f64::NEG_INFINITY, 0.0));
+            if q[2] > slot.0 {
+                *slot = (q[2], e);
+            }
+        }
+        let mut cells: Vec<_> = map.into_iter().map(|(k, (z, e))| (k, z, e)).collect();
+        cells.sort_unstable_by_key(|c| c.0);
+        TopView { cells }
+    }
+
+    /// (observed cells, green-topped cells, Σ top height of the green ones) whose centre lies
+    /// in `ring` (closed, ground frame).
+    pub fn cover_counts(&self, ring: &[[f64; 2]]) -> (usize, usize, f64) {
+        let (mut seen, mut green, mut zsum) = (0, 0, 0.0);
+        let b = bounds(ring);
+        for &((i, j), z, e) in &self.cells {
+            let c = [(i as f64 + 0.5) * TOP_CELL_M, (j as f64 + 0.5) * TOP_CELL_M];
+            if c[0] < b[0] || c[1] < b[1] || c[0] > b[2] || c[1] > b[3] {
+                continue;
+            }
+            if polygon::contains(ring, c) {
+                seen += 1;
+                if e >= 0.0 {
+                    green += 1;
+                    zsum += z;
+                }
+            }
+        }
+        (seen, green, zsum)
+    }
+
+    /// Number of occupied cells.
+    pub fn len(&self) -> usize {
+        self.cells.len()
+    }
+
+    /// Whether no cell is occupied.
+    pub fn is_empty(&self) -> bool {
+        self.cells.is_empty()
+    }
+}
+
+fn bounds(ring: &[[f64; 2]]) -> [f64; 4] {
+    ring.iter().fold(
+        [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ],
+        |b, p| {
+            [
+                b[0].min(p[0]),
+                b[1].min(p[1]),
+                b[2].max(p[0]),
+                b[3].max(p[1]),
+            ]
+        },
+    )
+}
+
+/// A share measured from a sample's pair.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PairShare {
+    /// The share `h̄ · c · A`, L.
+    pub share_l: f64,
+    /// `h̄`, mean canopy height over the exposed soil, m.
+    pub mean_height_m: f64,
+    /// `Σ δ²·Δz / A_exposed` over the exposed soil, m: `h̄` times the share of the 3 mm grid
+    /// the before scan fills there, as a plot's volume counts it.
+    pub density_m: f64,
+    /// The exposed area, m² ([`EXPOSED_CELL_M`] cells holding a segmented column).
+    pub exposed_m2: f64,
+    /// `c`, canopy cover of the cell before the cut.
+    pub cover: f64,
+    /// `A`, the owned area, m².
+    pub owned_m2: f64,
+    /// Segmented columns inside the cell.
+    pub columns: usize,
+}
+
+/// The share of the plants that owned `owned_m2` round `footprint` (closed ring, the change
+/// cloud's ground frame) — see the module docs.
+///
+/// # Errors
+/// The reason in words when nothing was cut inside the cell or the before scan does not see it.
+pub fn pair_share(
+    change: &ChangeCloud,
+    seg: &Segmentation,
+    top: &TopView,
+    footprint: &[[f64; 2]],
+    owned_m2: f64,
+) -> Result<PairShare, String> {
+    if footprint.len() < 4 || polygon::area(footprint) <= 0.0 {
+        return Err("the cut left no footprint (no segmented change of 5 cm or more)".into());
+    }
+    let cell = polygon::scale_to_area(footprint, owned_m2);
+    let b = bounds(&cell);
+    let (mut n, mut sum) = (0usize, 0.0f64);
+    let mut exposed: std::collections::HashSet<(i64, i64)> = Default::default();
+    for &i in &seg.selected {
+        let [x, y] = change.xy[i];
+        if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !polygon::contains(&cell, [x, y]) {
+            continue;
+        }
+        if change.dz[i].is_finite() {
+            n += 1;
+            sum += change.dz[i];
+            exposed.insert((
+                (x / EXPOSED_CELL_M).floor() as i64,
+                (y / EXPOSED_CELL_M).floor() as i64,
+            ));
+        }
+    }
+    if n == 0 {
+        return Err("no segmented column inside the cut plants' cell".into());
+    }
+    let (seen, green, _) = top.cover_counts(&cell);
+    if seen == 0 {
+        return Err("the before scan does not see the cut plants' cell".into());
+    }
+    let mean_height_m = sum / n as f64;
+    let cover = green as f64 / seen as f64;
+    let d2 = change.delta_m * change.delta_m;
+    let exposed_m2 = exposed.len() as f64 * EXPOSED_CELL_M * EXPOSED_CELL_M;
+    let density_m = (d2 * sum / exposed_m2).max(0.0);
+    Ok(PairShare {
+        share_l: 1e3 * density_m * cover * owned_m2,
+        mean_height_m,
+        density_m,
+        exposed_m2,
+        cover,
+        owned_m2,
+        columns: n,
+    })
+}
+
+/// How many plants a cut of `footprint` (closed ring) took, from its shape: one plant leaves
+/// a roughly round hole of the plant's width `W`; each further adjacent plant of the row
+/// lengthens it by one in-row spacing. So `n = 1 + round((L − W) / in_row)`, with `L` and `W`
+/// the footprint's extents along and across its principal axis. At least 1.
+pub fn infer_plants(footprint: &[[f64; 2]], spacing: &PlantSpacing) -> u32 {
+    let (l, w) = extents(footprint);
+    if !(l.is_finite() && w.is_finite()) {
+        return 1;
+    }
+    let extra = ((l - w) / spacing.in_row_m).round();
+    (1.0 + extra.max(0.0)).min(1e6) as u32
+}
+
+/// The extents (along, across) of a ring's principal axes (from its vertices' spread), m.
+pub fn extents(ring: &[[f64; 2]]) -> (f64, f64) {
+    let pts: Vec<[f64; 2]> = polygon::dedup_ring(ring);
+    if pts.len() < 3 {
+        return (f64::NAN, f64::NAN);
+    }
+    // Principal direction of the filled polygon: second moments over a fine raster of it
+    // (vertices alone over-weight the ends where a hull has many).
+    let b = bounds(&pts);
+    let step = ((b[2] - b[0]).max(b[3] - b[1]) / 64.0).max(1e-4);
+    let (mut n, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
+    let mut inside = Vec::new();
+    let mut y = b[1] + 0.5 * step;
+    while y < b[3] {
+        let mut x = b[0] + 0.5 * step;
+        while x < b[2] {
+            if polygon::contains(ring, [x, y]) {
+                inside.push([x, y]);
+                n += 1.0;
+                sx += x;
+                sy += y;
+            }
+            x += step;
+        }
+        y += step;
+    }
+    if n < 3.0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let (mx, my) = (sx / n, sy / n);
+    let (mut cxx, mut cyy, mut cxy) = (0.0, 0.0, 0.0);
+    for p in &inside {
+        let (dx, dy) = (p[0] - mx, p[1] - my);
+        cxx += dx * dx;
+        cyy += dy * dy;
+        cxy += dx * dy;
+    }
+    let theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+    let (u, v) = ([theta.cos(), theta.sin()], [-theta.sin(), theta.cos()]);
+    let span = |a: [f64; 2]| {
+        let (lo, hi) = pts
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                let t = p[0] * a[0] + p[1] * a[1];
+                (lo.min(t), hi.max(t))
+            });
+        hi - lo
+    };
+    (span(u), span(v))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Vec<[f64; 2]> {
+        vec![[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
+    }
+
+    #[test]
+    fn plants_from_the_footprint_shape() {
+        let s = PlantSpacing::default();
+        // One plant: a 0.40 m round-ish hole.
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.40, 0.38), &s), 1);
+        // Two adjacent plants of a row: 0.40 + 0.33 long, 0.40 wide, at any heading.
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.73, 0.40), &s), 2);
+        let turn = |r: Vec<[f64; 2]>, a: f64| -> Vec<[f64; 2]> {
+            r.into_iter()
+                .map(|p| {
+                    [
+                        p[0] * a.cos() - p[1] * a.sin(),
+                        p[0] * a.sin() + p[1] * a.cos(),
+                    ]
+                })
+                .collect()
+        };
+        assert_eq!(infer_plants(&turn(rect(0.0, 0.0, 0.73, 0.40), 0.7), &s), 2);
+        assert_eq!(infer_plants(&turn(rect(0.0, 0.0, 1.06, 0.40), 2.0), &s), 3);
+        let (l, w) = extents(&rect(0.0, 0.0, 0.73, 0.40));
+        assert!(
+            (l - 0.73).abs() < 1e-9 && (w - 0.40).abs() < 1e-9,
+            "{l} {w}"
+        );
+        // Degenerate rings fall back to one plant.
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.0, 0.0), &s), 1);
+    }
+
+    /// A 0.2 m × 0.2 m cut 0.3 m tall; the cell of 0.16 m² around it is green-topped on
+    /// `green` of its width (x), soil beyond.
+    fn scene(green_to_x: f64) -> (ChangeCloud, Segmentation, TopView) {
+        let d = 0.003;
+        let mut c = ChangeCloud {
+            delta_m: d,
+            ..Default::default()
+        };
+        for i in 0..67 {
+            for j in 0..67 {
+                let (x, y) = (-0.1 + i as f64 * d, -0.1 + j as f64 * d);
+                c.xy.push([x, y]);
+                c.dz.push(0.3);
+                c.dexgr.push(0.5);
+                c.cell.push([i, j, 100]);
+            }
+        }
+        let seg = Segmentation {
+            selected: (0..c.len()).collect(),
+            cluster_of: vec![0; c.len()],
+            thresholded: c.len(),
+            clusters: 1,
+            large_clusters: 1,
+            small_added: 0,
+            hull: Vec::new(),
+        };
+        let mut cloud = Cloud::default();
+        for i in -30..30 {
+            for j in -30..30 {
+                let (x, y) = ((i as f64 + 0.5) * 0.01, (j as f64 + 0.5) * 0.01);
+                cloud.xyz.push([x, y, 0.3]);
+                cloud.rgb.push([0, 0, 0]);
+                cloud.exgr.push(if x < green_to_x { 0.4 } else { -0.2 });
+            }
+        }
+        let top = TopView::new(&cloud, &nalgebra::Isometry3::identity());
+        (c, seg, top)
+    }
+
+    #[test]
+    fn a_closed_canopy_share_is_its_height_times_the_owned_area() {
+        let (c, seg, top) = scene(1.0);
+        let fp = rect(-0.1, -0.1, 0.1, 0.1);
+        let s = pair_share(&c, &seg, &top, &fp, 0.16).unwrap();
+        assert!((s.mean_height_m - 0.3).abs() < 1e-12);
+        assert_eq!(s.cover, 1.0);
+        // 0.3 m × 0.16 m² = 48 L (the 67 × 3 mm columns span 0.201 m of 5 mm cells).
+        assert!((s.exposed_m2 - 0.04).abs() < 1e-12, "{s:?}");
+        assert!((s.share_l - 48.0).abs() < 0.5, "{s:?}");
+        // Every other column missing (a sparse scan): the density, and so the share, halves,
+        // as a plot's Σ δ²·Δz would.
+        let half: Vec<usize> = seg
+            .selected
+            .iter()
+            .copied()
+            .filter(|i| i % 2 == 0)
+            .collect();
+        let sparse = Segmentation {
+            selected: half,
+            ..seg.clone()
+        };
+        let h = pair_share(&c, &sparse, &top, &fp, 0.16).unwrap();
+        assert!((h.share_l / s.share_l - 0.5).abs() < 0.01, "{h:?}");
+        assert!((h.mean_height_m - 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_open_canopy_share_counts_only_its_cover() {
+        // Green on x < 0: half of the 0.4 m × 0.4 m cell (centred on 0).
+        let (c, seg, top) = scene(0.0);
+        let fp = rect(-0.1, -0.1, 0.1, 0.1);
+        let s = pair_share(&c, &seg, &top, &fp, 0.16).unwrap();
+        assert!((s.cover - 0.5).abs() < 0.03, "{s:?}");
+        assert!((s.share_l - 24.0).abs() < 1.5, "{s:?}");
+        // Nothing cut: the reason, not a zero.
+        let none = Segmentation {
+            selected: Vec::new(),
+            ..seg.clone()
+        };
+        let e = pair_share(&c, &none, &top, &fp, 0.16).unwrap_err();
+        assert!(e.contains("no segmented column"), "{e}");
+        let e = pair_share(&c, &seg, &top, &fp[..2], 0.16).unwrap_err();
+        assert!(e.contains("no footprint"), "{e}");
+    }
+}
