@@ -109,6 +109,13 @@ pub struct Calibration {
     pub samples: Vec<SampleFit>,
     /// Every candidate's score, in grid order.
     pub candidates: Vec<CandidateScore>,
+    /// Where the chosen candidate lies on the grid's edge, in words (empty: inside). The
+    /// LOOCV minimum may then lie beyond the grid; `calibrate` widens ΔExGR_th first.
+    #[serde(default)]
+    pub grid_edge: Vec<String>,
+    /// How the ΔExGR_th grid was widened to bring the choice inside (empty: not widened).
+    #[serde(default)]
+    pub widened: Vec<String>,
 }
 
 /// Search, fit and test. `table` holds the volumes of `obs` (same order) under the grid
@@ -219,6 +226,8 @@ pub fn calibrate(
         unsegmented,
         samples,
         candidates,
+        grid_edge: params.edges(&chosen),
+        widened: Vec::new(),
     })
 }
 

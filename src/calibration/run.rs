@@ -50,6 +50,9 @@ use crate::season::estimate::{
 use crate::season::job::load_frame;
 use crate::{Error, Result};
 
+/// How many times a search on the ΔExGR_th edge is widened (one step each).
+const MAX_WIDENINGS: usize = 4;
+
 /// Which samples are held out for testing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -289,13 +292,33 @@ pub fn calibrate(
             role: opts.test.role(s),
         })
         .collect();
-    let table = search::measure(
-        &opts.search,
-        clouds.len(),
-        measure::source(&clouds, &opts.pipeline, &opts.search),
-    )?;
     let unsegmented: Vec<f64> = clouds.iter().map(|c| c.unsegmented_l).collect();
-    let cal = model::calibrate(&obs, &table, &unsegmented, &opts.search)?;
+    // A choice on the ΔExGR_th edge of the grid is searched again on a grid one step wider
+    // there, until it is inside or the widening reaches its limit; what is left on an edge
+    // is stated with the version.
+    let mut grid = opts.search.clone();
+    let mut widened = Vec::new();
+    let mut cal = loop {
+        let table = search::measure(
+            &grid,
+            clouds.len(),
+            measure::source(&clouds, &opts.pipeline, &grid),
+        )?;
+        let cal = model::calibrate(&obs, &table, &unsegmented, &grid)?;
+        match grid.widened(&cal.params) {
+            Some(wider) if widened.len() < MAX_WIDENINGS => {
+                let note = format!(
+                    "ΔExGR_th = {} was on the grid's edge; searched again with {:?}",
+                    cal.params.exgr_th, wider.exgr_th
+                );
+                progress(&note);
+                widened.push(note);
+                grid = wider;
+            }
+            _ => break cal,
+        }
+    };
+    cal.widened = widened;
     let t_search = t.elapsed().as_secs_f64();
 
     // Footprints under the report's segmentation (section 3.3 defaults), not the chosen
@@ -355,7 +378,7 @@ pub fn calibrate(
         &tx,
         cal,
         excluded,
-        opts.search.clone(),
+        grid,
         pipeline_json,
         Some(stand),
         run_id,

@@ -104,6 +104,12 @@ impl SampleVolumes {
     }
 }
 
+/// The farthest ΔExGR_th a widened grid reaches. ExGR = 3g − 2.4r − b on chromaticities
+/// (Eq. 4–6) lies in [−2.4, 3], but a plant over soil changes it by well under 1; beyond
+/// ±0.6 a threshold drops most of any canopy (green leaves have ExGR ≈ 0.1–0.5), so a
+/// search that still runs to the edge there is refused, not widened.
+pub const EXGR_TH_LIMIT: f64 = 0.6;
+
 /// The search grid (report §4.1, figure 9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -171,6 +177,70 @@ impl SearchParams {
             }
         }
         out
+    }
+
+    /// Where `c` lies on the grid's edge, in words (empty when inside on every axis that has
+    /// more than one value). C_th at its smallest value is not an edge when that value is ≤ 1:
+    /// clusters of one point are the smallest there are.
+    pub fn edges(&self, c: &Candidate) -> Vec<String> {
+        let mut out = Vec::new();
+        let span = |v: &[f64]| {
+            v.iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+                    (lo.min(x), hi.max(x))
+                })
+        };
+        let (lo, hi) = span(&self.exgr_th);
+        if self.exgr_th.len() > 1 && (c.exgr_th == lo || c.exgr_th == hi) {
+            out.push(format!(
+                "ΔExGR_th = {} is the grid's {} value ({lo} … {hi})",
+                c.exgr_th,
+                if c.exgr_th == lo {
+                    "smallest"
+                } else {
+                    "largest"
+                }
+            ));
+        }
+        let (lo, hi) = span(&self.c_th);
+        if self.c_th.len() > 1 && (c.c_th == hi || (c.c_th == lo && lo > 1.0)) {
+            out.push(format!(
+                "C_th = {:.0} is the grid's {} value ({lo:.0} … {hi:.0})",
+                c.c_th,
+                if c.c_th == lo { "smallest" } else { "largest" }
+            ));
+        }
+        out
+    }
+
+    /// The grid widened by one step beyond the ΔExGR_th edge `c` lies on (the step of the
+    /// two outermost values there), or `None` when `c` is inside or the next value would
+    /// leave [`EXGR_TH_LIMIT`].
+    pub fn widened(&self, c: &Candidate) -> Option<SearchParams> {
+        if self.exgr_th.len() < 2 {
+            return None;
+        }
+        let mut v = self.exgr_th.clone();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let next = if c.exgr_th == v[n - 1] {
+            v[n - 1] + (v[n - 1] - v[n - 2])
+        } else if c.exgr_th == v[0] {
+            v[0] - (v[1] - v[0])
+        } else {
+            return None;
+        };
+        // Rounded to the grid's own precision (0.1 + 0.1 + 0.1 is not 0.3).
+        let next = (next * 1e9).round() / 1e9;
+        if !(next.abs() <= EXGR_TH_LIMIT) || v.contains(&next) {
+            return None;
+        }
+        v.push(next);
+        v.sort_by(f64::total_cmp);
+        Some(SearchParams {
+            exgr_th: v,
+            ..self.clone()
+        })
     }
 
     /// Rejects an empty or non-finite grid.
@@ -483,6 +553,38 @@ mod tests {
         assert_eq!(a.column(&c).unwrap(), vec![100_005.0, 100_006.0, 100_007.0]);
         let short = |_: usize, _: f64, _: &[Selection]| vec![SampleVolumes::default()];
         assert!(measure(&p, 3, short).is_err());
+    }
+
+    #[test]
+    fn edges_are_named_and_widened_one_step_within_the_limit() {
+        let p = SearchParams::default();
+        let at = |exgr_th: f64, c_th: f64| Candidate {
+            exgr_th,
+            c_th,
+            volume_method: VolumeMethod::SumOfColumns,
+            small_clusters: false,
+        };
+        assert!(p.edges(&at(0.1, 251.188_643_150_958)).is_empty());
+        // C_th = 1 is the smallest cluster size there is: not an edge.
+        assert!(p.edges(&at(0.0, 1.0)).is_empty());
+        let e = p.edges(&at(0.2, p.c_th[16]));
+        assert_eq!(e.len(), 2, "{e:?}");
+        assert!(
+            e[0].contains("ΔExGR_th = 0.2 is the grid's largest"),
+            "{e:?}"
+        );
+        assert!(e[1].contains("C_th = 1585 is the grid's largest"), "{e:?}");
+        let w = p.widened(&at(0.2, 10.0)).unwrap();
+        assert_eq!(w.exgr_th, vec![-0.2, -0.1, 0.0, 0.1, 0.2, 0.3]);
+        let w = p.widened(&at(-0.2, 10.0)).unwrap();
+        assert_eq!(w.exgr_th[0], -0.3);
+        assert!(p.widened(&at(0.1, 10.0)).is_none());
+        // Never beyond the limit.
+        let far = SearchParams {
+            exgr_th: vec![0.5, 0.6],
+            ..SearchParams::default()
+        };
+        assert!(far.widened(&at(0.6, 10.0)).is_none());
     }
 
     #[test]

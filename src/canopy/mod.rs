@@ -266,68 +266,34 @@ pub fn pair_share(
     })
 }
 
-/// How many plants a cut of `footprint` (closed ring) took, from its shape: one plant leaves
-/// a roughly round hole of the plant's width `W`; each further adjacent plant of the row
-/// lengthens it by one in-row spacing. So `n = 1 + round((L − W) / in_row)`, with `L` and `W`
-/// the footprint's extents along and across its principal axis. At least 1.
+/// Slack on the along-row extent, in spacings: leaves at the strip's ends lean a few cm into
+/// the neighbours' cells. On the demo season's six samples the exposed strip of one plant
+/// spanned 0.35–0.68 spacings and of two plants 1.41–1.71; 0.1 keeps both well inside.
+pub const ROW_EXTENT_SLACK: f64 = 0.1;
+
+/// How many adjacent plants of a row a cut of `footprint` (closed ring, the sample's ground
+/// frame, y forward) took, from its extent along the row.
+///
+/// The robot drives along the rows, so the ground frame's y axis is the row. In a canopy
+/// whose plants touch along the row, a cut exposes soil only where no neighbour overlapped:
+/// n adjacent plants leave a strip longer than n − 1 spacings (the inner plants' whole cells)
+/// and at most n spacings (the neighbours overlap the rest). Across the row there is nothing
+/// to overlap, so the strip spans the ridge whatever n is. So
+/// `n = ⌈L_row / in_row − slack⌉`, at least 1. Plants standing apart (early season) leave
+/// their own width, less than a spacing each: the same rule holds.
 pub fn infer_plants(footprint: &[[f64; 2]], spacing: &PlantSpacing) -> u32 {
-    let (l, w) = extents(footprint);
-    if !(l.is_finite() && w.is_finite()) {
+    let (lo, hi) = footprint
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p[1]), hi.max(p[1]))
+        });
+    let l = hi - lo;
+    if !(l.is_finite() && l > 0.0) {
         return 1;
     }
-    let extra = ((l - w) / spacing.in_row_m).round();
-    (1.0 + extra.max(0.0)).min(1e6) as u32
-}
-
-/// The extents (along, across) of a ring's principal axes (from its vertices' spread), m.
-pub fn extents(ring: &[[f64; 2]]) -> (f64, f64) {
-    let pts: Vec<[f64; 2]> = polygon::dedup_ring(ring);
-    if pts.len() < 3 {
-        return (f64::NAN, f64::NAN);
-    }
-    // Principal direction of the filled polygon: second moments over a fine raster of it
-    // (vertices alone over-weight the ends where a hull has many).
-    let b = bounds(&pts);
-    let step = ((b[2] - b[0]).max(b[3] - b[1]) / 64.0).max(1e-4);
-    let (mut n, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
-    let mut inside = Vec::new();
-    let mut y = b[1] + 0.5 * step;
-    while y < b[3] {
-        let mut x = b[0] + 0.5 * step;
-        while x < b[2] {
-            if polygon::contains(ring, [x, y]) {
-                inside.push([x, y]);
-                n += 1.0;
-                sx += x;
-                sy += y;
-            }
-            x += step;
-        }
-        y += step;
-    }
-    if n < 3.0 {
-        return (f64::NAN, f64::NAN);
-    }
-    let (mx, my) = (sx / n, sy / n);
-    let (mut cxx, mut cyy, mut cxy) = (0.0, 0.0, 0.0);
-    for p in &inside {
-        let (dx, dy) = (p[0] - mx, p[1] - my);
-        cxx += dx * dx;
-        cyy += dy * dy;
-        cxy += dx * dy;
-    }
-    let theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
-    let (u, v) = ([theta.cos(), theta.sin()], [-theta.sin(), theta.cos()]);
-    let span = |a: [f64; 2]| {
-        let (lo, hi) = pts
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-                let t = p[0] * a[0] + p[1] * a[1];
-                (lo.min(t), hi.max(t))
-            });
-        hi - lo
-    };
-    (span(u), span(v))
+    (l / spacing.in_row_m - ROW_EXTENT_SLACK)
+        .ceil()
+        .clamp(1.0, 1e6) as u32
 }
 
 #[cfg(test)]
@@ -339,31 +305,22 @@ mod tests {
     }
 
     #[test]
-    fn plants_from_the_footprint_shape() {
+    fn plants_from_the_strip_along_the_row() {
         let s = PlantSpacing::default();
-        // One plant: a 0.40 m round-ish hole.
-        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.40, 0.38), &s), 1);
-        // Two adjacent plants of a row: 0.40 + 0.33 long, 0.40 wide, at any heading.
-        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.73, 0.40), &s), 2);
-        let turn = |r: Vec<[f64; 2]>, a: f64| -> Vec<[f64; 2]> {
-            r.into_iter()
-                .map(|p| {
-                    [
-                        p[0] * a.cos() - p[1] * a.sin(),
-                        p[0] * a.sin() + p[1] * a.cos(),
-                    ]
-                })
-                .collect()
-        };
-        assert_eq!(infer_plants(&turn(rect(0.0, 0.0, 0.73, 0.40), 0.7), &s), 2);
-        assert_eq!(infer_plants(&turn(rect(0.0, 0.0, 1.06, 0.40), 2.0), &s), 3);
-        let (l, w) = extents(&rect(0.0, 0.0, 0.73, 0.40));
-        assert!(
-            (l - 0.73).abs() < 1e-9 && (w - 0.40).abs() < 1e-9,
-            "{l} {w}"
-        );
+        // One plant in a closed canopy: a strip across the ridge, 0.17 m along the row.
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.17), &s), 1);
+        // A plant standing alone, 0.30 m wide.
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.30, 0.30), &s), 1);
+        // Two adjacent plants: 0.47–0.66 m along the row.
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.47), &s), 2);
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.66), &s), 2);
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.95), &s), 3);
+        // A wider spacing makes the same strip fewer plants.
+        let wide = PlantSpacing { in_row_m: 0.5, ..s };
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.47), &wide), 1);
         // Degenerate rings fall back to one plant.
         assert_eq!(infer_plants(&rect(0.0, 0.0, 0.0, 0.0), &s), 1);
+        assert_eq!(infer_plants(&[], &s), 1);
     }
 
     /// A 0.2 m × 0.2 m cut 0.3 m tall; the cell of 0.16 m² around it is green-topped on

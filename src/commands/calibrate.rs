@@ -129,6 +129,14 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
         if c.params.small_clusters { "in" } else { "out" },
         c.loocv_rmse_g
     );
+    for w in &c.widened {
+        println!("  {w}");
+    }
+    for e in &c.grid_edge {
+        println!(
+            "  on the grid's edge: {e}; the best value may lie beyond it (widen the grid in --params)"
+        );
+    }
     println!(
         "DM [g] = {:.2} (± {:.2}) + {:.2} (± {:.2}) g/L · V [L], s = {:.2} g, fitted on V in \
          [{:.3}, {:.3}] L",
@@ -177,8 +185,25 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
                 s.reason.as_deref().unwrap_or("unknown")
             ),
         }
-        for x in s.samples.iter().filter(|x| x.share_l.is_none()) {
-            println!("no canopy share for {}: {}", x.sample_id, x.note);
+        for x in &s.samples {
+            let plants = format!(
+                "{} plant{}{}",
+                x.plants,
+                if x.plants == 1 { "" } else { "s" },
+                if x.plants_inferred {
+                    ", inferred from the footprint and the plant spacing"
+                } else {
+                    ""
+                }
+            );
+            match (x.share_l, x.method) {
+                (Some(v), Some(m)) => println!(
+                    "  {}: canopy share {v:.1} L {} ({plants})",
+                    x.sample_id,
+                    m.as_str()
+                ),
+                _ => println!("no canopy share for {}: {}", x.sample_id, x.note),
+            }
         }
     }
     for e in &v.excluded {
