@@ -472,6 +472,8 @@ fn calibration_view(archive: &Archive, v: &CalibrationVersion) -> Result<Calibra
         segmented,
         unsegmented,
         stand: v.stand.clone(),
+        grid_edge: c.grid_edge.clone(),
+        widened: c.widened.clone(),
     })
 }
 

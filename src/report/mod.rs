@@ -475,8 +475,10 @@ fn stand_section(stand: Option<&crate::calibration::stand::StandCalibration>) ->
                 b,
                 "<p>Plots are converted with <strong>{:.3} ± {:.3} g per litre</strong> of \
                  standing canopy, the ratio of the samples' dry matter to the canopy over the \
-                 cells their plants owned (before scan against the bare-soil reference; \
-                 ΔExGR_th = {:.2}, C_th = {}), fitted on {} samples. Training RMSE {} g; test \
+                 cells their plants owned (the before scan against the plot's bare-soil \
+                 reference, or, without one, the canopy over the soil the cut exposed times \
+                 the cell's cover; ΔExGR_th = {:.2}, C_th = {}), fitted on {} samples. \
+                 Training RMSE {} g; test \
                  RMSE {} g on {} samples.</p>",
                 f.ratio_g_per_l,
                 f.se_ratio_g_per_l,
@@ -506,6 +508,22 @@ fn stand_section(stand: Option<&crate::calibration::stand::StandCalibration>) ->
                 esc(&x.sample_id),
                 esc(x.role.as_str()),
                 num(fmt_opt(x.share_l, 1)),
+                match x.method {
+                    Some(crate::calibration::stand::ShareMethod::Reference) => {
+                        "bare-soil reference".into()
+                    }
+                    Some(crate::calibration::stand::ShareMethod::Pair) => {
+                        "its own before/after pair".into()
+                    }
+                    None => "–".into(),
+                },
+                if x.plants == 0 {
+                    "–".into()
+                } else if x.plants_inferred {
+                    format!("{} (from the footprint)", x.plants)
+                } else {
+                    x.plants.to_string()
+                },
                 num(format!("{:.1}", x.dry_g)),
                 num(fmt_opt(x.predicted_g, 1)),
                 if x.note.is_empty() {
@@ -521,6 +539,8 @@ fn stand_section(stand: Option<&crate::calibration::stand::StandCalibration>) ->
             "sample",
             "set",
             "canopy share L",
+            "measured against",
+            "plants",
             "observed g",
             "predicted g",
             "why no share",
@@ -563,6 +583,18 @@ fn calibration_page(m: &ReportModel) -> String {
                 stat(seg.train_r2, seg.train_rmse_g),
                 stat(seg.test_r2, seg.test_rmse_g)
             );
+            for w in &c.widened {
+                let _ = writeln!(b, "<p class=\"note\">{}.</p>", esc(w));
+            }
+            for e in &c.grid_edge {
+                let _ = writeln!(
+                    b,
+                    "<p class=\"note\">On the search grid's edge: {}. The best value may lie \
+                     beyond it; widen the grid (<code>haulm calibrate --params</code>, \
+                     <code>[search]</code>).</p>",
+                    esc(e)
+                );
+            }
             b.push_str("<h2>Hyper-parameter search (cf. report figure 9)</h2>\n");
             b.push_str(&figure(
                 "img/calibration-rmse.png",
@@ -901,6 +933,7 @@ pub(crate) mod tests {
         let html = stand_section(Some(&s));
         assert!(html.contains("1.500 ± "), "{html}");
         assert!(html.contains("S&lt;4&gt;") && html.contains("no bare-soil reference"));
+        assert!(html.contains("<td>bare-soil reference</td>"), "{html}");
         assert!(stand_section(None).contains("predates stand models"));
     }
 
@@ -1054,6 +1087,8 @@ pub(crate) mod tests {
             plots: vec![plot("A1", 0.0, 0.0), plot("B2", 4.0, 0.0), c],
             calibration: Some(CalibrationView {
                 stand: None,
+                grid_edge: vec!["ΔExGR_th = 0.2 is the grid's largest value (-0.2 … 0.2)".into()],
+                widened: Vec::new(),
                 current: current.clone(),
                 candidates: cands,
                 segmented: FitView {
@@ -1092,6 +1127,11 @@ pub(crate) mod tests {
         assert!(index.contains(crate::VERSION));
         assert!(index.contains("calibration v2"));
         assert!(index.contains("2026-07-02 08:00 UTC"));
+        let cal = std::fs::read_to_string(dir.path().join("calibration.html")).expect("cal");
+        assert!(
+            cal.contains("On the search grid's edge: ΔExGR_th = 0.2 is the grid's largest"),
+            "the edge note is missing"
+        );
         // The stress section comes before the map and names the alerted plot.
         let stress = index.find("Stress").expect("stress");
         assert!(stress < index.find("Field map").expect("map"));

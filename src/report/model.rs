@@ -432,6 +432,10 @@ pub struct CalibrationView {
     pub unsegmented: Option<FitView>,
     /// The stand model plots are converted with (`None` for versions made before it).
     pub stand: Option<crate::calibration::stand::StandCalibration>,
+    /// Where the chosen candidate lies on the search grid's edge, in words (empty: inside).
+    pub grid_edge: Vec<String>,
+    /// How the search grid was widened to bring the choice inside.
+    pub widened: Vec<String>,
 }
 
 /// What every page states.
