@@ -3,7 +3,10 @@
 //! # Method
 //!
 //! 1. Score every candidate of the grid by LOOCV RMSE on the training samples
-//!    ([`super::search`]); pick the best rising line.
+//!    ([`super::search`]); pick the best rising line. When the training samples span two
+//!    dates or more, pick instead the rising line with the lowest leave-one-date-out RMSE
+//!    ([`lodo_rmse`]): a model whose error is stable from date to date, which is what a
+//!    held-out test date asks of it.
 //! 2. Fit `DM = a + b·V` on all training samples with that candidate's volumes.
 //! 3. Predict the test samples (held-out dates) with 95 % prediction intervals.
 //! 4. Do the same fit on the unsegmented sum-of-columns volume (figure 11), for comparison.
@@ -116,6 +119,10 @@ pub struct Calibration {
     /// How the ΔExGR_th grid was widened to bring the choice inside (empty: not widened).
     #[serde(default)]
     pub widened: Vec<String>,
+    /// The chosen candidate's leave-one-date-out RMSE, g, when the training samples span two
+    /// dates or more: the choice is then the lowest of it, not of LOOCV.
+    #[serde(default)]
+    pub lodo_rmse_g: Option<f64>,
 }
 
 /// Search, fit and test. `table` holds the volumes of `obs` (same order) under the grid
@@ -155,7 +162,32 @@ pub fn calibrate(
     let dry_test = pick(&test, &dry);
 
     let candidates = search::score_candidates(params, table, &train, &dry_train);
-    let Some(best) = search::best(&candidates) else {
+    // With training samples from two dates or more, the choice is the candidate whose line
+    // carries best from dates to another date (leave-one-date-out); LOOCV mixes samples of
+    // the same date and drive into train and held-out, and rewards a segmentation tuned to
+    // one drive's light and alignment.
+    let n_dates = train
+        .iter()
+        .map(|&i| obs[i].date)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len();
+    let by_date = (n_dates >= 2)
+        .then(|| {
+            candidates
+                .iter()
+                .filter(|c| c.eligible)
+                .filter_map(|c| {
+                    let v = table.column(&c.candidate)?;
+                    lodo_rmse(&v, &train, obs).map(|r| (c, r))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+        })
+        .flatten();
+    let best = by_date
+        .map(|(c, _)| c)
+        .or_else(|| search::best(&candidates));
+    let lodo_rmse_g = by_date.map(|(_, r)| r);
+    let Some(best) = best else {
         let any_cv = candidates.iter().any(|c| c.loocv_rmse_g.is_some());
         return Err(Error::Calibration(if any_cv {
             "every candidate that may be chosen has a falling line (more volume, less dry \
@@ -228,7 +260,38 @@ pub fn calibrate(
         candidates,
         grid_edge: params.edges(&chosen),
         widened: Vec::new(),
+        lodo_rmse_g,
     })
+}
+
+/// Leave-one-date-out RMSE of the line on `volumes` over the training samples: each date's
+/// samples predicted by the line fitted on the other dates' (at least 3, with a rising line).
+/// `None` with fewer than two dates or when a fit cannot be made.
+pub fn lodo_rmse(volumes: &[f64], train: &[usize], obs: &[Observation]) -> Option<f64> {
+    let dates: std::collections::BTreeSet<NaiveDate> = train.iter().map(|&i| obs[i].date).collect();
+    if dates.len() < 2 {
+        return None;
+    }
+    let (mut sse, mut n) = (0.0, 0usize);
+    for d in dates {
+        let (fit_x, fit_y): (Vec<f64>, Vec<f64>) = train
+            .iter()
+            .filter(|&&i| obs[i].date != d)
+            .map(|&i| (volumes[i], obs[i].dry_g))
+            .unzip();
+        if fit_x.len() < 3 {
+            return None;
+        }
+        let f = LinearFit::fit(&fit_x, &fit_y).ok()?;
+        if !(f.slope > 0.0) {
+            return None;
+        }
+        for &i in train.iter().filter(|&&i| obs[i].date == d) {
+            sse += (f.predict(volumes[i]) - obs[i].dry_g).powi(2);
+            n += 1;
+        }
+    }
+    (n > 0).then(|| (sse / n as f64).sqrt())
 }
 
 #[cfg(test)]
@@ -297,6 +360,64 @@ mod tests {
         assert_eq!(c.samples.len(), 12);
         assert_eq!(c.samples[9].role, Role::Test);
         assert!(c.samples[9].low_g <= c.samples[9].predicted_g);
+    }
+
+    #[test]
+    fn with_two_training_dates_the_choice_carries_across_dates() {
+        // Two training dates of 6 samples, DM = 4 + 50·V. Candidate A (ΔExGR 0) reads each
+        // date with its own scale (1.4× on the second): exact within a date, off across
+        // dates. Candidate B (ΔExGR 0.1) has a little scatter but no date effect.
+        let truth: Vec<f64> = (0..12).map(|i| 0.3 + 0.15 * (i % 6) as f64).collect();
+        let mut o = obs(12, 12, |i| 4.0 + 50.0 * truth[i]);
+        for x in &mut o[6..] {
+            x.date = NaiveDate::from_ymd_opt(2021, 8, 16).unwrap();
+        }
+        let p = SearchParams {
+            exgr_th: vec![0.0, 0.1],
+            c_th: vec![1.0],
+            small_clusters: vec![false],
+            ..SearchParams::default()
+        };
+        let t = truth.clone();
+        let table = measure(&p, 12, move |i, e, sels: &[Selection]| {
+            sels.iter()
+                .map(|_| {
+                    let v = if e == 0.0 {
+                        t[i] * if i < 6 { 1.0 } else { 1.4 }
+                    } else {
+                        t[i] + 0.03 * [1.0, -1.0, 0.5][i % 3]
+                    };
+                    SampleVolumes {
+                        sum_of_columns_l: v,
+                        convex_hull_l: v,
+                    }
+                })
+                .collect()
+        })
+        .unwrap();
+        let unseg = truth.clone();
+        let c = calibrate(&o, &table, &unseg, &p).unwrap();
+        let train: Vec<usize> = (0..12).collect();
+        let lodo = |e: f64| {
+            let k = c
+                .candidates
+                .iter()
+                .find(|k| k.candidate.exgr_th == e && k.eligible)
+                .unwrap();
+            lodo_rmse(&table.column(&k.candidate).unwrap(), &train, &o).unwrap()
+        };
+        // A's date offset costs it across dates; B's scatter (50 g/L × ~0.025 L) is small.
+        assert!(lodo(0.0) > 3.0 * lodo(0.1), "{} {}", lodo(0.0), lodo(0.1));
+        assert_eq!(c.params.exgr_th, 0.1, "{:?}", c.lodo_rmse_g);
+        assert_eq!(c.lodo_rmse_g, Some(lodo(0.1)));
+        // One training date: no date-to-date score, LOOCV decides.
+        let single = obs(12, 12, |i| 4.0 + 50.0 * truth[i]);
+        assert!(
+            calibrate(&single, &table, &unseg, &p)
+                .unwrap()
+                .lodo_rmse_g
+                .is_none()
+        );
     }
 
     #[test]

@@ -373,7 +373,8 @@ mod tests {
         assert!((s.exposed_m2 - 0.04).abs() < 1e-12, "{s:?}");
         assert!((s.share_l - 48.0).abs() < 0.5, "{s:?}");
         // Every other column missing (a sparse scan): the density, and so the share, halves,
-        // as a plot's Σ δ²·Δz would.
+        // as a plot's Σ δ²·Δz would (a little less: a few 5 mm cells lose every column and
+        // drop out of the exposed area).
         let half: Vec<usize> = seg
             .selected
             .iter()
@@ -385,7 +386,8 @@ mod tests {
             ..seg.clone()
         };
         let h = pair_share(&c, &sparse, &top, &fp, 0.16).unwrap();
-        assert!((h.share_l / s.share_l - 0.5).abs() < 0.01, "{h:?}");
+        let ratio = h.share_l / s.share_l;
+        assert!((0.5..0.56).contains(&ratio), "{ratio} {h:?}");
         assert!((h.mean_height_m - 0.3).abs() < 1e-12);
     }
 

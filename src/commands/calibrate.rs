@@ -129,6 +129,12 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
         if c.params.small_clusters { "in" } else { "out" },
         c.loocv_rmse_g
     );
+    if let Some(r) = c.lodo_rmse_g {
+        println!(
+            "  chosen by its error on each training date predicted from the others \
+             (leave-one-date-out RMSE {r:.2} g), not the LOOCV minimum"
+        );
+    }
     for w in &c.widened {
         println!("  {w}");
     }
