@@ -51,7 +51,7 @@ use crate::season::job::load_frame;
 use crate::{Error, Result};
 
 /// How many times a search on the ΔExGR_th edge is widened (one step each).
-const MAX_WIDENINGS: usize = 4;
+const MAX_WIDENINGS: usize = 2;
 
 /// Which samples are held out for testing.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -298,12 +298,12 @@ pub fn calibrate(
     // is stated with the version.
     let mut grid = opts.search.clone();
     let mut widened = Vec::new();
+    let mut table = search::measure(
+        &grid,
+        clouds.len(),
+        measure::source(&clouds, &opts.pipeline, &grid),
+    )?;
     let mut cal = loop {
-        let table = search::measure(
-            &grid,
-            clouds.len(),
-            measure::source(&clouds, &opts.pipeline, &grid),
-        )?;
         let cal = model::calibrate(&obs, &table, &unsegmented, &grid)?;
         match grid.widened(&cal.params) {
             Some(wider) if widened.len() < MAX_WIDENINGS => {
@@ -313,6 +313,22 @@ pub fn calibrate(
                 );
                 progress(&note);
                 widened.push(note);
+                // Only the new threshold is measured; the others are on the table already.
+                let new_only = SearchParams {
+                    exgr_th: wider
+                        .exgr_th
+                        .iter()
+                        .copied()
+                        .filter(|e| !grid.exgr_th.contains(e))
+                        .collect(),
+                    ..wider.clone()
+                };
+                let more = search::measure(
+                    &new_only,
+                    clouds.len(),
+                    measure::source(&clouds, &opts.pipeline, &new_only),
+                )?;
+                table = table.joined(&more, &wider.exgr_th)?;
                 grid = wider;
             }
             _ => break cal,
@@ -617,6 +633,7 @@ fn measure_stand(
             pair_share_l: c.pair.as_ref().ok().map(|p| p.share_l),
             plants: c.plants,
             plants_inferred: c.plants_inferred,
+            screened: false,
         })
         .collect();
     // The plot's reference where there is one (the measurement plots get); the sample's own

@@ -283,6 +283,41 @@ pub struct VolumeTable {
 }
 
 impl VolumeTable {
+    /// This table and `other` (same selections and samples, other ΔExGR_th values) as one,
+    /// its ΔExGR_th in the order of `order` (every value must be in one of the two).
+    ///
+    /// # Errors
+    /// [`crate::Error::Calibration`] when the tables do not fit together.
+    pub fn joined(&self, other: &VolumeTable, order: &[f64]) -> crate::Result<VolumeTable> {
+        if self.selections != other.selections || self.n_samples != other.n_samples {
+            return Err(crate::Error::Calibration(
+                "volume tables of different selections or samples cannot be joined".into(),
+            ));
+        }
+        let (ns, n) = (self.selections.len(), self.n_samples);
+        let mut volumes = Vec::with_capacity(order.len() * ns * n);
+        for e in order {
+            let (t, k) = match self.exgr_th.iter().position(|v| v == e) {
+                Some(k) => (self, k),
+                None => match other.exgr_th.iter().position(|v| v == e) {
+                    Some(k) => (other, k),
+                    None => {
+                        return Err(crate::Error::Calibration(format!(
+                            "ΔExGR_th {e} is in neither volume table"
+                        )));
+                    }
+                },
+            };
+            volumes.extend_from_slice(&t.volumes[k * ns * n..(k + 1) * ns * n]);
+        }
+        Ok(VolumeTable {
+            exgr_th: order.to_vec(),
+            selections: self.selections.clone(),
+            n_samples: n,
+            volumes,
+        })
+    }
+
     /// The volumes of `sample` under ΔExGR_th index `e` and selection index `s`.
     pub fn get(&self, e: usize, s: usize, sample: usize) -> SampleVolumes {
         self.volumes[(e * self.selections.len() + s) * self.n_samples + sample]
@@ -553,6 +588,36 @@ mod tests {
         assert_eq!(a.column(&c).unwrap(), vec![100_005.0, 100_006.0, 100_007.0]);
         let short = |_: usize, _: f64, _: &[Selection]| vec![SampleVolumes::default()];
         assert!(measure(&p, 3, short).is_err());
+    }
+
+    #[test]
+    fn a_widened_table_joins_the_new_threshold_to_the_measured_ones() {
+        let p = SearchParams::default();
+        let src = |i: usize, e: f64, sels: &[Selection]| -> Vec<SampleVolumes> {
+            sels.iter()
+                .map(|s| SampleVolumes {
+                    sum_of_columns_l: i as f64 + 10.0 * e + s.c_th,
+                    convex_hull_l: 0.0,
+                })
+                .collect()
+        };
+        let a = measure(&p, 3, src).unwrap();
+        let w = p
+            .widened(&Candidate {
+                exgr_th: 0.2,
+                c_th: 1.0,
+                volume_method: VolumeMethod::SumOfColumns,
+                small_clusters: false,
+            })
+            .unwrap();
+        let only_new = SearchParams {
+            exgr_th: vec![0.3],
+            ..p.clone()
+        };
+        let b = measure(&only_new, 3, src).unwrap();
+        let joined = a.joined(&b, &w.exgr_th).unwrap();
+        assert_eq!(joined, measure(&w, 3, src).unwrap());
+        assert!(a.joined(&b, &[0.7]).is_err());
     }
 
     #[test]

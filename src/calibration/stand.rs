@@ -218,6 +218,57 @@ pub struct StandSample {
     /// Whether that count was inferred from the footprint (the sheet gave none).
     #[serde(default)]
     pub plants_inferred: bool,
+    /// Whether the share was left out of the ratio's fit as too far off it ([`screen`]).
+    #[serde(default)]
+    pub screened: bool,
+}
+
+/// How far off the ratio, in robust σ, a training share must be to be left out of the fit.
+/// 3.5 σ: a normal scatter puts one share in 2000 beyond it.
+pub const SCREEN_SIGMAS: f64 = 3.5;
+
+/// Which of the shares `v` (L) with dry weights `dm` (g) lie far off the ratio: the
+/// standardised residuals `(dm − r₀·v) / √v` of the model's variance (∝ V) about the median
+/// ratio `r₀`, against 1.4826 × their MAD. `Some(z)` (z in robust σ) beyond
+/// [`SCREEN_SIGMAS`]; never more than leaves [`MIN_SHARES`] in, nor with fewer than 5 shares
+/// (too few to tell an outlier).
+pub fn screen(v: &[f64], dm: &[f64]) -> Vec<Option<f64>> {
+    let n = v.len();
+    let mut out = vec![None; n];
+    if n < 5 || dm.len() != n || v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+        return out;
+    }
+    let median = |mut x: Vec<f64>| -> f64 {
+        x.sort_by(f64::total_cmp);
+        let m = x.len() / 2;
+        if x.len() % 2 == 1 {
+            x[m]
+        } else {
+            0.5 * (x[m - 1] + x[m])
+        }
+    };
+    let r0 = median(v.iter().zip(dm).map(|(a, b)| b / a).collect());
+    let e: Vec<f64> = v
+        .iter()
+        .zip(dm)
+        .map(|(a, b)| (b - r0 * a) / a.sqrt())
+        .collect();
+    let me = median(e.clone());
+    let s = 1.482_602_218_505_602 * median(e.iter().map(|x| (x - me).abs()).collect());
+    if !(s > 0.0) {
+        return out;
+    }
+    let mut far: Vec<(usize, f64)> = e
+        .iter()
+        .enumerate()
+        .map(|(i, x)| (i, (x - me).abs() / s))
+        .filter(|(_, z)| *z > SCREEN_SIGMAS)
+        .collect();
+    far.sort_by(|a, b| b.1.total_cmp(&a.1));
+    for (i, z) in far.into_iter().take(n.saturating_sub(MIN_SHARES)) {
+        out[i] = Some(z);
+    }
+    out
 }
 
 /// Which measurement gives a sample its canopy share.
@@ -290,13 +341,28 @@ pub struct StandCalibration {
 impl StandCalibration {
     /// Fit the ratio on the training shares of `samples` and evaluate it on both roles.
     pub fn new(segment: SegmentParams, params: StandParams, mut samples: Vec<StandSample>) -> Self {
-        let pick = |role: Role, s: &[StandSample]| -> (Vec<f64>, Vec<f64>) {
-            s.iter()
-                .filter(|s| s.role == role)
-                .filter_map(|s| s.share_l.map(|v| (v, s.dry_g)))
-                .unzip()
-        };
-        let (v, dm) = pick(Role::Train, &samples);
+        // Training shares far off the ratio are screened out of the fit (and say so).
+        let train: Vec<usize> = (0..samples.len())
+            .filter(|&i| samples[i].role == Role::Train && samples[i].share_l.is_some())
+            .collect();
+        let tv: Vec<f64> = train.iter().filter_map(|&i| samples[i].share_l).collect();
+        let tdm: Vec<f64> = train.iter().map(|&i| samples[i].dry_g).collect();
+        for (k, far) in screen(&tv, &tdm).into_iter().enumerate() {
+            if let Some(z) = far {
+                let x = &mut samples[train[k]];
+                x.screened = true;
+                x.note = format!(
+                    "left out of the ratio: its dry matter is {z:.1} robust σ from what its \
+                     green canopy holds at the other samples' ratio (a canopy gone brown, \
+                     senescent or blighted, which no green-canopy volume sees; or a bad pair)"
+                );
+            }
+        }
+        let (v, dm): (Vec<f64>, Vec<f64>) = samples
+            .iter()
+            .filter(|s| s.role == Role::Train && !s.screened)
+            .filter_map(|s| s.share_l.map(|v| (v, s.dry_g)))
+            .unzip();
         let fit = StandFit::fit(&v, &dm);
         let (fit, reason) = match fit {
             Ok(f) => (Some(f), None),
@@ -430,6 +496,46 @@ mod tests {
     }
 
     #[test]
+    fn a_share_far_off_the_ratio_is_screened_out_of_the_fit() {
+        // Eight shares on DM = 1.4·V with a few per cent of scatter, and a senesced sample:
+        // 9 L of green canopy holding 134 g.
+        let v = [180.0, 97.0, 109.0, 98.0, 193.0, 102.0, 207.0, 99.0, 9.0];
+        let dm = [
+            238.0, 136.0, 160.0, 134.0, 261.0, 150.0, 290.0, 141.0, 134.0,
+        ];
+        let z = screen(&v, &dm);
+        assert!(z[..8].iter().all(Option::is_none), "{z:?}");
+        assert!(z[8].is_some_and(|z| z > 10.0), "{z:?}");
+        // Too few to tell an outlier: nothing screened.
+        assert!(screen(&v[4..], &dm[4..]).iter().all(Option::is_none));
+        let samples: Vec<StandSample> = v
+            .iter()
+            .zip(&dm)
+            .enumerate()
+            .map(|(i, (&v, &dm))| StandSample {
+                sample_id: format!("S{i}"),
+                role: Role::Train,
+                dry_g: dm,
+                share_l: Some(v),
+                note: String::new(),
+                predicted_g: None,
+                method: Some(ShareMethod::Pair),
+                reference_share_l: None,
+                pair_share_l: Some(v),
+                plants: 1,
+                plants_inferred: false,
+                screened: false,
+            })
+            .collect();
+        let c = StandCalibration::new(SegmentParams::default(), StandParams::default(), samples);
+        let f = c.fit.unwrap();
+        assert_eq!(f.n, 8);
+        let r: f64 = dm[..8].iter().sum::<f64>() / v[..8].iter().sum::<f64>();
+        assert!((f.ratio_g_per_l - r).abs() < 1e-12);
+        assert!(c.samples[8].screened && c.samples[8].note.contains("left out of the ratio"));
+    }
+
+    #[test]
     fn too_few_or_bad_shares_are_refused_with_the_reason() {
         let e = StandFit::fit(&[1.0, 2.0], &[1.0, 2.0])
             .unwrap_err()
@@ -450,6 +556,7 @@ mod tests {
             pair_share_l: None,
             plants: 1,
             plants_inferred: false,
+            screened: false,
             sample_id: id.into(),
             role,
             dry_g,

@@ -266,21 +266,21 @@ pub fn pair_share(
     })
 }
 
-/// Slack on the along-row extent, in spacings: leaves at the strip's ends lean a few cm into
-/// the neighbours' cells. On the demo season's six samples the exposed strip of one plant
-/// spanned 0.35–0.68 spacings and of two plants 1.41–1.71; 0.1 keeps both well inside.
-pub const ROW_EXTENT_SLACK: f64 = 0.1;
+/// A single plant's exposed strip along the row, in in-row spacings: the middle of what the
+/// simulated seasons show (0.45–1.2 spacings: half a cell where neighbours overlap it,
+/// more than a cell where its leaves lay over theirs at the peak of the season).
+pub const SINGLE_STRIP_SPACINGS: f64 = 0.75;
 
 /// How many adjacent plants of a row a cut of `footprint` (closed ring, the sample's ground
 /// frame, y forward) took, from its extent along the row.
 ///
-/// The robot drives along the rows, so the ground frame's y axis is the row. In a canopy
-/// whose plants touch along the row, a cut exposes soil only where no neighbour overlapped:
-/// n adjacent plants leave a strip longer than n − 1 spacings (the inner plants' whole cells)
-/// and at most n spacings (the neighbours overlap the rest). Across the row there is nothing
-/// to overlap, so the strip spans the ridge whatever n is. So
-/// `n = ⌈L_row / in_row − slack⌉`, at least 1. Plants standing apart (early season) leave
-/// their own width, less than a spacing each: the same rule holds.
+/// The robot drives along the rows, so the ground frame's y axis is the row. A cut of n
+/// adjacent plants exposes the inner plants' whole cells plus the ends, so its strip along the
+/// row is `L ≈ (n − 1)·s + w₁`, with `w₁` a single plant's strip; across the row the strip
+/// spans the ridge whatever n is. So `n = 1 + round(L / s − w₁ / s)` with `w₁` =
+/// [`SINGLE_STRIP_SPACINGS`] spacings, at least 1. On the simulated seasons one plant left
+/// 0.45–1.2 spacings and two left 1.41–1.71, each side of the 1.25 this puts between them;
+/// a sheet's `plants` column is better where the technicians can give it.
 pub fn infer_plants(footprint: &[[f64; 2]], spacing: &PlantSpacing) -> u32 {
     let (lo, hi) = footprint
         .iter()
@@ -291,9 +291,7 @@ pub fn infer_plants(footprint: &[[f64; 2]], spacing: &PlantSpacing) -> u32 {
     if !(l.is_finite() && l > 0.0) {
         return 1;
     }
-    (l / spacing.in_row_m - ROW_EXTENT_SLACK)
-        .ceil()
-        .clamp(1.0, 1e6) as u32
+    (1.0 + (l / spacing.in_row_m - SINGLE_STRIP_SPACINGS).round()).clamp(1.0, 1e6) as u32
 }
 
 #[cfg(test)]
@@ -311,10 +309,12 @@ mod tests {
         assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.17), &s), 1);
         // A plant standing alone, 0.30 m wide.
         assert_eq!(infer_plants(&rect(0.0, 0.0, 0.30, 0.30), &s), 1);
+        // At the peak of the season one plant's leaves lie over its neighbours': 0.40 m.
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.40), &s), 1);
         // Two adjacent plants: 0.47–0.66 m along the row.
         assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.47), &s), 2);
         assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.66), &s), 2);
-        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.95), &s), 3);
+        assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.80), &s), 3);
         // A wider spacing makes the same strip fewer plants.
         let wide = PlantSpacing { in_row_m: 0.5, ..s };
         assert_eq!(infer_plants(&rect(0.0, 0.0, 0.70, 0.47), &wide), 1);

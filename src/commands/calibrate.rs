@@ -204,9 +204,14 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
             );
             match (x.share_l, x.method) {
                 (Some(v), Some(m)) => println!(
-                    "  {}: canopy share {v:.1} L {} ({plants})",
+                    "  {}: canopy share {v:.1} L {} ({plants}){}",
                     x.sample_id,
-                    m.as_str()
+                    m.as_str(),
+                    if x.screened {
+                        format!("; {}", x.note)
+                    } else {
+                        String::new()
+                    }
                 ),
                 _ => println!("no canopy share for {}: {}", x.sample_id, x.note),
             }

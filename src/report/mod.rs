@@ -908,6 +908,7 @@ pub(crate) mod tests {
             pair_share_l: None,
             plants: 1,
             plants_inferred: false,
+            screened: false,
             sample_id: id.into(),
             role,
             dry_g: 150.0,
