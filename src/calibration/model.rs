@@ -283,7 +283,7 @@ pub fn lodo_rmse(volumes: &[f64], train: &[usize], obs: &[Observation]) -> Optio
             return None;
         }
         let f = LinearFit::fit(&fit_x, &fit_y).ok()?;
-        if !(f.slope > 0.0) {
+        if f.slope.is_nan() || f.slope <= 0.0 {
             return None;
         }
         for &i in train.iter().filter(|&&i| obs[i].date == d) {

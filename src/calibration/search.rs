@@ -232,7 +232,7 @@ impl SearchParams {
         };
         // Rounded to the grid's own precision (0.1 + 0.1 + 0.1 is not 0.3).
         let next = (next * 1e9).round() / 1e9;
-        if !(next.abs() <= EXGR_TH_LIMIT) || v.contains(&next) {
+        if next.is_nan() || next.abs() > EXGR_TH_LIMIT || v.contains(&next) {
             return None;
         }
         v.push(next);

@@ -255,7 +255,7 @@ pub fn screen(v: &[f64], dm: &[f64]) -> Vec<Option<f64>> {
         .collect();
     let me = median(e.clone());
     let s = 1.482_602_218_505_602 * median(e.iter().map(|x| (x - me).abs()).collect());
-    if !(s > 0.0) {
+    if s.is_nan() || s <= 0.0 {
         return out;
     }
     let mut far: Vec<(usize, f64)> = e
