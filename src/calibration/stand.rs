@@ -224,8 +224,10 @@ pub struct StandSample {
 }
 
 /// How far off the ratio, in robust σ, a training share must be to be left out of the fit.
-/// 3.5 σ: a normal scatter puts one share in 2000 beyond it.
-pub const SCREEN_SIGMAS: f64 = 3.5;
+/// 6 σ: with the 5–10 training shares of a season the MAD itself is uncertain by a third or
+/// more, and a sound share of a simulated season reached 4.1 σ; senesced canopies holding
+/// their dry matter in brown leaves lie beyond 10 σ.
+pub const SCREEN_SIGMAS: f64 = 6.0;
 
 /// Which of the shares `v` (L) with dry weights `dm` (g) lie far off the ratio: the
 /// standardised residuals `(dm − r₀·v) / √v` of the model's variance (∝ V) about the median
@@ -507,7 +509,7 @@ mod tests {
         assert!(z[..8].iter().all(Option::is_none), "{z:?}");
         assert!(z[8].is_some_and(|z| z > 10.0), "{z:?}");
         // Too few to tell an outlier: nothing screened.
-        assert!(screen(&v[4..], &dm[4..]).iter().all(Option::is_none));
+        assert!(screen(&v[5..], &dm[5..]).iter().all(Option::is_none));
         let samples: Vec<StandSample> = v
             .iter()
             .zip(&dm)

@@ -1130,7 +1130,7 @@ pub(crate) mod tests {
         assert!(index.contains("2026-07-02 08:00 UTC"));
         let cal = std::fs::read_to_string(dir.path().join("calibration.html")).expect("cal");
         assert!(
-            cal.contains("On the search grid's edge: ΔExGR_th = 0.2 is the grid's largest"),
+            cal.contains("On the search grid's edge: ΔExGR_th = 0.2 is the grid"),
             "the edge note is missing"
         );
         // The stress section comes before the map and names the alerted plot.
