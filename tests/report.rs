@@ -150,6 +150,8 @@ fn season() -> ReportModel {
         plots,
         calibration: Some(CalibrationView {
             stand: None,
+            grid_edge: Vec::new(),
+            widened: Vec::new(),
             current: current.clone(),
             candidates,
             segmented: fit(2.1, 3.0, 1.0, (0.9, 16.0, 0.86, 18.5)),
