@@ -265,7 +265,13 @@ fn calibrate_fits_the_synthetic_samples_and_refits_add_versions() {
     }
     assert_eq!(v["train"]["n"], 4);
     assert_eq!(v["test"]["n"], 2);
-    assert_eq!(v["candidates"].as_array().unwrap().len(), 2 * 17 * 2 * 2);
+    // A choice on the ΔExGR_th edge widens the grid one value at a time, at most twice.
+    let widened = v["widened"].as_array().unwrap().len();
+    assert!(widened <= 2, "{}", v["widened"]);
+    assert_eq!(
+        v["candidates"].as_array().unwrap().len(),
+        (2 + widened) * 17 * 2 * 2
+    );
     assert_eq!(v["params"]["volume_method"], "sum_of_columns");
     assert!(
         v["candidates"][0]["loocv_rmse_g"].is_number()
