@@ -39,6 +39,7 @@ pub struct CalibrateArgs {
 struct ParamsFile {
     search: crate::calibration::SearchParams,
     pipeline: crate::pipeline::PipelineParams,
+    stand: crate::calibration::stand::StandParams,
 }
 
 fn load_params(path: &std::path::Path) -> Result<ParamsFile> {
@@ -76,6 +77,7 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
             .collect(),
         pipeline: file.pipeline,
         search: file.search,
+        stand: file.stand,
     };
     let mut archive = Archive::open(&ctx.archive_dir)?;
     let params = serde_json::json!({
@@ -83,6 +85,7 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
         "exclude": opts.exclude,
         "search": opts.search,
         "pipeline": opts.pipeline,
+        "stand": opts.stand,
     })
     .to_string();
     let run_id = archive.begin_run("calibrate", &params)?;
@@ -126,6 +129,20 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
         if c.params.small_clusters { "in" } else { "out" },
         c.loocv_rmse_g
     );
+    if let Some(r) = c.lodo_rmse_g {
+        println!(
+            "  chosen by its error on each training date predicted from the others \
+             (leave-one-date-out RMSE {r:.2} g), not the LOOCV minimum"
+        );
+    }
+    for w in &c.widened {
+        println!("  {w}");
+    }
+    for e in &c.grid_edge {
+        println!(
+            "  on the grid's edge: {e}; the best value may lie beyond it (widen the grid in --params)"
+        );
+    }
     println!(
         "DM [g] = {:.2} (± {:.2}) + {:.2} (± {:.2}) g/L · V [L], s = {:.2} g, fitted on V in \
          [{:.3}, {:.3}] L",
@@ -174,8 +191,30 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
                 s.reason.as_deref().unwrap_or("unknown")
             ),
         }
-        for x in s.samples.iter().filter(|x| x.share_l.is_none()) {
-            println!("no canopy share for {}: {}", x.sample_id, x.note);
+        for x in &s.samples {
+            let plants = format!(
+                "{} plant{}{}",
+                x.plants,
+                if x.plants == 1 { "" } else { "s" },
+                if x.plants_inferred {
+                    ", inferred from the footprint and the plant spacing"
+                } else {
+                    ""
+                }
+            );
+            match (x.share_l, x.method) {
+                (Some(v), Some(m)) => println!(
+                    "  {}: canopy share {v:.1} L {} ({plants}){}",
+                    x.sample_id,
+                    m.as_str(),
+                    if x.screened {
+                        format!("; {}", x.note)
+                    } else {
+                        String::new()
+                    }
+                ),
+                _ => println!("no canopy share for {}: {}", x.sample_id, x.note),
+            }
         }
     }
     for e in &v.excluded {
