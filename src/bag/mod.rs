@@ -5,7 +5,12 @@
 //! - [`topics`]: the driver's topic names, overridable.
 //! - [`gnss`]: the GNSS [`Track`]: positions and headings at a stamp.
 //! - [`raw`]: every record or message of any MCAP file (foreign bags, tests).
-//! - [`read`]: [`inspect`], [`for_each_frame`], [`read_frames_at`]: frames out of a bag.
+//! - [`rosbag2`]: rosbag2's sqlite3 storage (a folder of `*.db3` files), as ROS 2 Humble
+//!   records by default.
+//! - [`read`]: [`inspect`], [`for_each_frame`], [`read_frames_at`]: frames out of a bag,
+//!   MCAP or sqlite3.
+//! - [`convert`]: a sqlite3 bag rewritten as MCAP, message for message (what the archive
+//!   stores of one).
 //! - [`write`](mod@write): [`BagWriter`], what the simulator and tests write bags with.
 //!
 //! # Units
@@ -13,11 +18,17 @@
 //! Stamps are nanoseconds since the Unix epoch (`header.stamp`); depth is metres in a
 //! [`crate::frame::DepthImage`] and millimetres (`u16`, 0 = no data) on a 16-bit topic.
 
+/// The largest MCAP record the readers accept (a corrupt length fails instead of
+/// allocating): 1 GiB, far above one S21 image (a 1024 × 544 `32FC1` depth image is 2.2 MB).
+pub(crate) const RECORD_LIMIT: usize = 1 << 30;
+
 pub mod cdr;
+pub mod convert;
 pub mod gnss;
 pub mod raw;
 pub mod read;
 pub mod ros;
+pub mod rosbag2;
 pub mod topics;
 pub mod write;
 

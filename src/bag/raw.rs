@@ -19,10 +19,8 @@ use mcap::sans_io::{
     LinearReaderOptions, SummaryReadEvent, SummaryReader, SummaryReaderOptions,
 };
 
+use super::RECORD_LIMIT;
 use crate::{Error, Result};
-
-/// The largest record accepted (a corrupt length fails instead of allocating).
-const RECORD_LIMIT: usize = 1 << 30;
 
 /// One message with its channel and schema resolved.
 #[derive(Debug, Clone, PartialEq, Eq)]

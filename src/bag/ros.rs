@@ -98,6 +98,17 @@ pub const IMAGE_SCHEMA: &str = "sensor_msgs/msg/Image";
 pub const CAMERA_INFO_SCHEMA: &str = "sensor_msgs/msg/CameraInfo";
 /// See [`IMAGE_SCHEMA`].
 pub const NAVSATFIX_SCHEMA: &str = "sensor_msgs/msg/NavSatFix";
+/// See [`IMAGE_SCHEMA`]: what image_transport's `compressed` and `compressedDepth`
+/// plugins publish.
+pub const COMPRESSED_IMAGE_SCHEMA: &str = "sensor_msgs/msg/CompressedImage";
+
+/// `ros2msg` schema of `sensor_msgs/msg/CompressedImage`.
+pub const COMPRESSED_IMAGE_MSGDEF: &str = concat!(
+    "std_msgs/Header header\n",
+    "string format\n",
+    "uint8[] data\n",
+    header_deps!(),
+);
 
 /// `NavSatStatus.STATUS_NO_FIX`.
 pub const STATUS_NO_FIX: i8 = -1;
@@ -253,6 +264,40 @@ impl Image {
             step: v.step,
             data: v.data.to_vec(),
         })
+    }
+}
+
+/// `sensor_msgs/msg/CompressedImage`, its data borrowed from the message buffer.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CompressedImageView<'a> {
+    /// Stamp and frame.
+    pub header: Header,
+    /// What the data is, as image_transport writes it: `bgr8; jpeg compressed bgr8`,
+    /// `rgb8; png compressed rgb8`, `16UC1; compressedDepth png`, or (before Humble) a
+    /// bare `jpeg` / `png`.
+    pub format: String,
+    /// The compressed bytes.
+    pub data: &'a [u8],
+}
+
+impl<'a> CompressedImageView<'a> {
+    /// Decode without copying the data.
+    pub fn decode(cdr: &'a [u8]) -> Result<Self> {
+        let mut r = CdrReader::new(cdr)?;
+        Ok(CompressedImageView {
+            header: Header::read(&mut r)?,
+            format: r.string("format")?,
+            data: r.bytes("data")?,
+        })
+    }
+
+    /// CDR bytes (little-endian), header included.
+    pub fn encode(&self) -> Result<Vec<u8>> {
+        let mut w = CdrWriter::with_capacity(64 + self.data.len(), false);
+        self.header.write(&mut w)?;
+        w.string(&self.format)?;
+        w.bytes(self.data)?;
+        Ok(w.finish())
     }
 }
 

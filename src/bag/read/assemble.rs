@@ -1,0 +1,513 @@
+//! The colour/depth pairing state machine: message events in, frames out.
+//!
+//! The assembler sees each message as a `(channel, bytes)` event — the channel names the
+//! topic and type, the bytes are the CDR message — and knows nothing of the file the
+//! events come from, so the MCAP and the sqlite3 sources both feed it and the tests feed
+//! it directly. Colour and depth with equal `header.stamp` are paired in a small pending
+//! map ([`MAX_PENDING`] stamps; older unpaired images are reported and dropped). The
+//! intrinsics in force are those of the latest `camera_info` stamped at or before the
+//! frame; frames before the first one wait for it (at most [`MAX_HELD`]).
+//!
+//! Topics: colour is `topics.color` (`Image`), else `<color>/compressed`
+//! (`CompressedImage`, as image_transport publishes it), the raw one preferred when both
+//! are there. Depth is `topics.depth` (`32FC1`), else `topics.depth16`, else either's
+//! `/compressedDepth`.
+
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::path::Path;
+
+use super::super::gnss::Track;
+use super::super::ros::{self, CameraInfo, CompressedImageView, ImageView};
+use super::pixels::{
+    color_from_compressed, color_from_image, depth_from_compressed, depth_from_image,
+    intrinsics_from,
+};
+use super::{
+    BagInfo, BagStats, Chan, FrameInfo, IntrinsicsSource, Prescan, ReadOptions, TopicInfo,
+};
+use crate::frame::{ColorImage, DepthEncoding, DepthImage, Frame, Intrinsics};
+use crate::{Error, Result};
+
+/// Unpaired stamps kept while waiting for their partner image.
+pub const MAX_PENDING: usize = 8;
+/// Complete frames kept while waiting for the first `camera_info`.
+pub const MAX_HELD: usize = 4;
+
+/// The image topics a bag's frames come from, and how each is carried.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ImageTopics {
+    /// The colour topic.
+    pub color: String,
+    /// Whether colour is a `CompressedImage`.
+    pub color_compressed: bool,
+    /// The depth topic.
+    pub depth: String,
+    /// Whether depth is a `CompressedImage` (`compressedDepth`).
+    pub depth_compressed: bool,
+}
+
+impl ImageTopics {
+    /// Choose the topics among those present (see the module docs); `None` when colour
+    /// or depth is missing altogether.
+    pub fn choose(t: &super::super::Topics, has: impl Fn(&str) -> bool) -> Option<Self> {
+        let compressed = format!("{}/compressed", t.color);
+        let (color, color_compressed) = if has(&t.color) {
+            (t.color.clone(), false)
+        } else if has(&compressed) {
+            (compressed, true)
+        } else {
+            return None;
+        };
+        let cd = format!("{}/compressedDepth", t.depth);
+        let cd16 = format!("{}/compressedDepth", t.depth16);
+        let (depth, depth_compressed) = if has(&t.depth) {
+            (t.depth.clone(), false)
+        } else if has(&t.depth16) {
+            (t.depth16.clone(), false)
+        } else if has(&cd) {
+            (cd, true)
+        } else if has(&cd16) {
+            (cd16, true)
+        } else {
+            return None;
+        };
+        Some(ImageTopics {
+            color,
+            color_compressed,
+            depth,
+            depth_compressed,
+        })
+    }
+}
+
+/// A colour image and a depth image waiting for each other.
+#[derive(Default)]
+struct Pending {
+    color: Option<ColorImage>,
+    depth: Option<(DepthImage, DepthEncoding)>,
+}
+
+/// Turns a stream of messages into frames.
+pub(super) struct Assembler<'a> {
+    path: &'a Path,
+    opts: &'a ReadOptions,
+    track: Option<&'a Track>,
+    images: ImageTopics,
+    /// A colour image was JPEG (lossy).
+    lossy_color: bool,
+    /// camera_infos so far: (stamp, intrinsics), consecutive duplicates merged.
+    infos: Vec<(i64, Intrinsics)>,
+    baseline_m: Option<f64>,
+    pending: BTreeMap<i64, Pending>,
+    held: VecDeque<(i64, ColorImage, DepthImage, DepthEncoding)>,
+    wanted: Option<BTreeSet<i64>>,
+    frames: Vec<FrameInfo>,
+    unpaired: usize,
+    first_unpaired: Option<i64>,
+    late_info: bool,
+}
+
+fn topic_list(pre: &Prescan) -> String {
+    if pre.channels.is_empty() {
+        return "no topics at all".into();
+    }
+    pre.channels
+        .iter()
+        .map(|(t, (s, _))| format!("{t} ({s})"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn schema_is(found: &str, want: &str) -> bool {
+    found == want || found.replace("/msg/", "/") == want.replace("/msg/", "/")
+}
+
+impl<'a> Assembler<'a> {
+    pub(super) fn new(
+        path: &'a Path,
+        opts: &'a ReadOptions,
+        pre: &'a Prescan,
+        wanted: Option<BTreeSet<i64>>,
+    ) -> Result<Self> {
+        let t = &opts.topics;
+        let has = |topic: &str| pre.present.contains(topic);
+        let check_type = |topic: &str, want: &str| -> Result<()> {
+            if let Some((schema, enc)) = pre.channels.get(topic) {
+                if !schema_is(schema, want) {
+                    return Err(Error::bag(
+                        path,
+                        format!("topic {topic} carries {schema}, expected {want}"),
+                    ));
+                }
+                if enc != "cdr" {
+                    return Err(Error::bag(
+                        path,
+                        format!("topic {topic} is encoded as \"{enc}\", expected cdr"),
+                    ));
+                }
+            }
+            Ok(())
+        };
+        let Some(images) = ImageTopics::choose(t, has) else {
+            return Err(Error::bag(
+                path,
+                format!(
+                    "not a MultiSense S21 bag: expected colour on {} (or {}/compressed), depth on {} or {} (or their /compressedDepth), camera_info on {}, GNSS on {}; found {}",
+                    t.color,
+                    t.color,
+                    t.depth,
+                    t.depth16,
+                    t.camera_info,
+                    t.gnss,
+                    topic_list(pre)
+                ),
+            ));
+        };
+        for topic in [&images.color, &images.depth] {
+            let compressed = topic.ends_with("/compressed") || topic.ends_with("/compressedDepth");
+            let want = if compressed {
+                ros::COMPRESSED_IMAGE_SCHEMA
+            } else {
+                ros::IMAGE_SCHEMA
+            };
+            check_type(topic, want)?;
+        }
+        for topic in [&t.camera_info, &t.right_camera_info] {
+            check_type(topic, ros::CAMERA_INFO_SCHEMA)?;
+        }
+        check_type(&t.gnss, ros::NAVSATFIX_SCHEMA)?;
+        if opts.intrinsics == IntrinsicsSource::CameraInfo && !has(&t.camera_info) {
+            return Err(Error::bag(
+                path,
+                format!(
+                    "no camera_info on {}: intrinsics are never guessed (use --intrinsics report for the report's f = 556 px, ρ = [252, 498]); found {}",
+                    t.camera_info,
+                    topic_list(pre)
+                ),
+            ));
+        }
+        if opts.require_gnss && pre.track.is_none() {
+            let why = if !has(&t.gnss) {
+                format!("no GNSS fixes on {}; found {}", t.gnss, topic_list(pre))
+            } else {
+                format!(
+                    "no usable GNSS fix on {} ({} fixes, all NO_FIX, non-finite or at 0°, 0°): frames cannot be placed",
+                    t.gnss, pre.fixes
+                )
+            };
+            return Err(Error::bag(path, why));
+        }
+        Ok(Assembler {
+            path,
+            opts,
+            track: pre.track.as_ref(),
+            images,
+            lossy_color: false,
+            infos: Vec::new(),
+            baseline_m: None,
+            pending: BTreeMap::new(),
+            held: VecDeque::new(),
+            wanted,
+            frames: Vec::new(),
+            unpaired: 0,
+            first_unpaired: None,
+            late_info: false,
+        })
+    }
+
+    fn err(&self, topic: &str, stamp: i64, reason: impl std::fmt::Display) -> Error {
+        Error::bag(self.path, format!("{topic} at stamp {stamp} ns: {reason}"))
+    }
+
+    /// The topics the frames come from.
+    pub(super) fn image_topics(&self) -> &ImageTopics {
+        &self.images
+    }
+
+    /// One message: `data` is the CDR bytes of a message on `ch`. Messages on topics the
+    /// assembler does not use are ignored.
+    pub(super) fn message(
+        &mut self,
+        ch: &Chan,
+        data: &[u8],
+        out: &mut impl FnMut(Frame) -> Result<()>,
+    ) -> Result<()> {
+        let t = &self.opts.topics;
+        let is_color = ch.topic == self.images.color;
+        if is_color || ch.topic == self.images.depth {
+            self.release_held(out)?;
+            let undecodable =
+                |e: Error| Error::bag(self.path, format!("{} message undecodable: {e}", ch.topic));
+            let compressed = if is_color {
+                self.images.color_compressed
+            } else {
+                self.images.depth_compressed
+            };
+            let (stamp, raw, packed) = if compressed {
+                let v = CompressedImageView::decode(data).map_err(undecodable)?;
+                (v.header.stamp.to_ns(), None, Some(v))
+            } else {
+                let v = ImageView::decode(data).map_err(undecodable)?;
+                (v.header.stamp.to_ns(), Some(v), None)
+            };
+            if self.wanted.as_ref().is_some_and(|w| !w.contains(&stamp)) {
+                return Ok(());
+            }
+            let here = |e: String| self.err(&ch.topic, stamp, e);
+            if is_color {
+                let c = match (&raw, &packed) {
+                    (Some(v), _) => color_from_image(v).map_err(here)?,
+                    (_, Some(v)) => {
+                        let d = color_from_compressed(v).map_err(here)?;
+                        self.lossy_color |= d.lossy;
+                        d.image
+                    }
+                    _ => unreachable!("one of the two views is decoded"),
+                };
+                self.pending.entry(stamp).or_default().color = Some(c);
+            } else {
+                let d = match (&raw, &packed) {
+                    (Some(v), _) => depth_from_image(v).map_err(here)?,
+                    (_, Some(v)) => depth_from_compressed(v).map_err(here)?,
+                    _ => unreachable!("one of the two views is decoded"),
+                };
+                self.pending.entry(stamp).or_default().depth = Some(d);
+            }
+            let paired = self
+                .pending
+                .get(&stamp)
+                .is_some_and(|p| p.color.is_some() && p.depth.is_some());
+            if paired
+                && let Some(Pending {
+                    color: Some(c),
+                    depth: Some((d, enc)),
+                }) = self.pending.remove(&stamp)
+            {
+                self.complete(stamp, c, d, enc, out)?;
+            }
+            while self.pending.len() > MAX_PENDING {
+                if let Some((s, _)) = self.pending.pop_first() {
+                    self.unpaired += 1;
+                    self.first_unpaired.get_or_insert(s);
+                }
+            }
+        } else if ch.topic == t.camera_info || ch.topic == t.right_camera_info {
+            let ci = CameraInfo::decode(data).map_err(|e| {
+                Error::bag(self.path, format!("{} message undecodable: {e}", ch.topic))
+            })?;
+            if ch.topic == t.right_camera_info {
+                let b = -ci.p[3] / ci.p[0];
+                if b.is_finite() && b > 0.0 {
+                    self.baseline_m = Some(b);
+                }
+                return Ok(());
+            }
+            let stamp = ci.header.stamp.to_ns();
+            let k = intrinsics_from(&ci).map_err(|e| self.err(&ch.topic, stamp, e))?;
+            if self.infos.last().is_none_or(|(_, last)| *last != k) {
+                self.infos.push((stamp, k));
+                if self.infos.len() > 64 {
+                    self.infos.remove(0);
+                }
+            }
+            for h in &self.held {
+                self.late_info |= stamp > h.0;
+            }
+        }
+        Ok(())
+    }
+
+    /// Emit the frames that waited for the first camera_info, once it is there. Called on
+    /// the next image after it (so a right camera_info sent with it is in too) and at the end.
+    fn release_held(&mut self, out: &mut impl FnMut(Frame) -> Result<()>) -> Result<()> {
+        if self.infos.is_empty() {
+            return Ok(());
+        }
+        while let Some((s, c, d, enc)) = self.held.pop_front() {
+            self.emit(s, c, d, enc, out)?;
+        }
+        Ok(())
+    }
+
+    fn complete(
+        &mut self,
+        stamp: i64,
+        c: ColorImage,
+        d: DepthImage,
+        enc: DepthEncoding,
+        out: &mut impl FnMut(Frame) -> Result<()>,
+    ) -> Result<()> {
+        if (c.width, c.height) != (d.width, d.height) {
+            return Err(self.err(
+                &self.images.color,
+                stamp,
+                format!(
+                    "colour is {}×{} but depth is {}×{}: they must be registered pixel for pixel",
+                    c.width, c.height, d.width, d.height
+                ),
+            ));
+        }
+        let need_info = self.opts.intrinsics == IntrinsicsSource::CameraInfo;
+        if need_info && self.infos.is_empty() {
+            if self.held.len() >= MAX_HELD {
+                return Err(self.err(
+                    &self.opts.topics.camera_info,
+                    stamp,
+                    format!("{} frames and still no camera_info", MAX_HELD + 1),
+                ));
+            }
+            self.held.push_back((stamp, c, d, enc));
+            return Ok(());
+        }
+        self.emit(stamp, c, d, enc, out)
+    }
+
+    fn emit(
+        &mut self,
+        stamp: i64,
+        c: ColorImage,
+        d: DepthImage,
+        enc: DepthEncoding,
+        out: &mut impl FnMut(Frame) -> Result<()>,
+    ) -> Result<()> {
+        let mut k = match self.opts.intrinsics {
+            IntrinsicsSource::Report => Intrinsics::report_s21(),
+            IntrinsicsSource::CameraInfo => {
+                let i = self.infos.partition_point(|(s, _)| *s <= stamp);
+                self.infos[i.saturating_sub(1)].1
+            }
+        };
+        if (k.width, k.height) != (c.width, c.height) {
+            return Err(self.err(
+                &self.opts.topics.camera_info,
+                stamp,
+                format!(
+                    "intrinsics are for {}×{} but the images are {}×{}",
+                    k.width, k.height, c.width, c.height
+                ),
+            ));
+        }
+        if k.baseline_m.is_none() {
+            k.baseline_m = self.baseline_m;
+        }
+        let position = self.track.and_then(|t| t.position_at(stamp));
+        let heading = position.and(self.track.and_then(|t| t.heading_at(stamp)));
+        let info = FrameInfo {
+            index: self.frames.len(),
+            stamp_ns: stamp,
+            position,
+            heading,
+            depth_encoding: enc,
+            valid_depth_fraction: d.valid_fraction(),
+            width: c.width,
+            height: c.height,
+        };
+        self.frames.push(info);
+        out(Frame {
+            stamp_ns: stamp,
+            color: c,
+            depth: d,
+            intrinsics: k,
+            depth_encoding: enc,
+            position,
+            heading,
+        })
+    }
+
+    pub(super) fn finish(&mut self, out: &mut impl FnMut(Frame) -> Result<()>) -> Result<()> {
+        self.release_held(out)?;
+        if let Some((s, ..)) = self.held.front() {
+            return Err(self.err(
+                &self.opts.topics.camera_info,
+                *s,
+                "no camera_info in the whole bag",
+            ));
+        }
+        let rest = std::mem::take(&mut self.pending);
+        for s in rest.into_keys() {
+            self.unpaired += 1;
+            self.first_unpaired.get_or_insert(s);
+        }
+        Ok(())
+    }
+
+    pub(super) fn info(&self, bag: &BagStats, pre: &Prescan) -> BagInfo {
+        let t = &self.opts.topics;
+        let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
+        for (topic, (schema, enc)) in &pre.channels {
+            topics.insert(
+                topic.clone(),
+                TopicInfo {
+                    topic: topic.clone(),
+                    schema: schema.clone(),
+                    message_encoding: enc.clone(),
+                    count: 0,
+                },
+            );
+        }
+        for ((topic, schema, enc), n) in &bag.counts {
+            let e = topics.entry(topic.clone()).or_insert_with(|| TopicInfo {
+                topic: topic.clone(),
+                schema: schema.clone(),
+                message_encoding: enc.clone(),
+                count: 0,
+            });
+            e.count += n;
+        }
+        let present = |x: &str| topics.get(x).is_some_and(|i| i.count > 0);
+        let mut missing = Vec::new();
+        if !present(&t.right_camera_info) {
+            missing.push(format!(
+                "right camera_info ({}): no stereo baseline",
+                t.right_camera_info
+            ));
+        }
+        if !present(&t.camera_info) {
+            missing.push(format!("camera_info ({})", t.camera_info));
+        }
+        if self.track.is_none() {
+            missing.push(format!(
+                "usable GNSS fixes ({}): frames have no position",
+                t.gnss
+            ));
+        }
+        let mut warnings = pre.warnings.clone();
+        if let Some(s) = self.first_unpaired {
+            warnings.push(format!(
+                "{} image stamps without a partner (colour without depth or the reverse), first at {s} ns",
+                self.unpaired
+            ));
+        }
+        if self.lossy_color {
+            warnings.push(format!(
+                "colour on {} is JPEG: lossy, its colours carry compression artefacts (record png, or the raw topic, for exact colour)",
+                self.images.color
+            ));
+        }
+        if self.late_info {
+            warnings.push(format!(
+                "the first camera_info on {} comes after the first frame; used for the frames before it",
+                t.camera_info
+            ));
+        }
+        let no_pos = self.frames.iter().filter(|f| f.position.is_none()).count();
+        if no_pos > 0 && self.track.is_some() {
+            warnings.push(format!(
+                "{no_pos} frames lie outside the GNSS track and have no position"
+            ));
+        }
+        BagInfo {
+            path: bag.path.clone(),
+            storage: bag.storage,
+            size_bytes: bag.size,
+            topics: topics.into_values().collect(),
+            start_ns: bag.start.map(|v| v as i64),
+            end_ns: bag.end.map(|v| v as i64),
+            color_topic: Some(self.images.color.clone()),
+            depth_topic: Some(self.images.depth.clone()),
+            frames: self.frames.clone(),
+            missing,
+            warnings,
+        }
+    }
+}

@@ -1,0 +1,371 @@
+//! The MCAP source: summary, streaming scan, and the chunk index for the GNSS pass and
+//! for random access.
+//!
+//! The file must be non-empty and start with the MCAP magic. Its summary (channels,
+//! statistics, chunk index) is read from the footer when there is one; a missing or
+//! damaged summary, or one that leans on the data section for its channels
+//! ([`super::super::raw::index_is_usable`]), only means the reader scans instead of seeking.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+use mcap::sans_io::indexed_reader::ReadOrder;
+use mcap::sans_io::{IndexedReaderOptions, LinearReaderOptions};
+
+use super::super::RECORD_LIMIT;
+use super::super::raw;
+use super::super::ros::CameraInfo;
+use super::assemble::Assembler;
+use super::prescan::FixCollector;
+use super::{BagStats, Chan, Msg, Prescan, ReadOptions, Storage, TopicInfo};
+use crate::frame::Frame;
+use crate::{Error, Result};
+
+pub(super) struct McapBag {
+    path: PathBuf,
+    file: File,
+    size: u64,
+    summary: Option<mcap::Summary>,
+    counts: BTreeMap<(String, String, String), u64>,
+    start: Option<u64>,
+    end: Option<u64>,
+    summary_warning: Option<String>,
+}
+
+fn mcap_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
+    Error::bag(path, format!("{what}: {e}"))
+}
+
+impl McapBag {
+    pub(super) fn open(path: &Path) -> Result<Self> {
+        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        if size == 0 {
+            return Err(Error::bag(path, "empty file (0 bytes), not an MCAP bag"));
+        }
+        let mut head = [0u8; 8];
+        let n = read_up_to(&mut file, &mut head).map_err(|e| Error::io(path, e))?;
+        if head[..n] != mcap::MAGIC[..n] || n < mcap::MAGIC.len() {
+            let shown: String = head[..n]
+                .iter()
+                .map(|&b| {
+                    if b.is_ascii_graphic() {
+                        (b as char).to_string()
+                    } else {
+                        format!("\\x{b:02x}")
+                    }
+                })
+                .collect();
+            return Err(Error::bag(
+                path,
+                format!("not an MCAP file (starts with \"{shown}\", not the MCAP magic)"),
+            ));
+        }
+        let (summary, summary_warning) = match raw::read_summary(&mut file, size) {
+            Ok(s) => (s, None),
+            Err(e) => (
+                None,
+                Some(format!(
+                    "summary not usable on its own ({e}); the bag was scanned instead"
+                )),
+            ),
+        };
+        Ok(McapBag {
+            path: path.to_path_buf(),
+            file,
+            size,
+            summary,
+            counts: BTreeMap::new(),
+            start: None,
+            end: None,
+            summary_warning,
+        })
+    }
+
+    fn indexable(&self) -> bool {
+        self.summary.as_ref().is_some_and(raw::index_is_usable)
+    }
+
+    /// Stream every message in file order.
+    pub(super) fn scan(&mut self, mut f: impl FnMut(&Chan, Msg) -> Result<()>) -> Result<()> {
+        self.file
+            .seek(SeekFrom::Start(0))
+            .map_err(|e| Error::io(&self.path, e))?;
+        let src = BufReader::with_capacity(1 << 20, &self.file);
+        let reader = mcap::io::MessageReader::new_with_options(
+            src,
+            LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
+        );
+        // (channel, count) by id while streaming; names are resolved once at the end
+        let mut chans: HashMap<u16, (Chan, u64)> = HashMap::new();
+        self.counts.clear();
+        self.start = None;
+        self.end = None;
+        for (seen, m) in reader.enumerate() {
+            let m = m.map_err(|e| {
+                mcap_err(
+                    &self.path,
+                    &format!("truncated or corrupt MCAP after {seen} messages"),
+                    e,
+                )
+            })?;
+            let (ch, n) = chans.entry(m.channel.id).or_insert_with(|| {
+                let ch = Chan {
+                    topic: m.channel.topic.clone(),
+                    schema: m
+                        .channel
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
+                    encoding: m.channel.message_encoding.clone(),
+                };
+                (ch, 0)
+            });
+            *n += 1;
+            self.start = Some(self.start.map_or(m.log_time, |s| s.min(m.log_time)));
+            self.end = Some(self.end.map_or(m.log_time, |s| s.max(m.log_time)));
+            f(
+                ch,
+                Msg {
+                    log_time: m.log_time,
+                    data: &m.data,
+                },
+            )?;
+        }
+        for (ch, n) in chans.into_values() {
+            *self
+                .counts
+                .entry((ch.topic, ch.schema, ch.encoding))
+                .or_insert(0) += n;
+        }
+        Ok(())
+    }
+
+    /// Messages of `topics` through the chunk index, in log-time order.
+    fn indexed(
+        &mut self,
+        options: IndexedReaderOptions,
+        mut f: impl FnMut(&Chan, Msg) -> Result<bool>,
+    ) -> Result<()> {
+        let Some(summary) = &self.summary else {
+            return Ok(());
+        };
+        let chans: HashMap<u16, Chan> = summary
+            .channels
+            .iter()
+            .map(|(id, c)| {
+                (
+                    *id,
+                    Chan {
+                        topic: c.topic.clone(),
+                        schema: c
+                            .schema
+                            .as_ref()
+                            .map(|s| s.name.clone())
+                            .unwrap_or_default(),
+                        encoding: c.message_encoding.clone(),
+                    },
+                )
+            })
+            .collect();
+        raw::indexed_messages(
+            &self.path,
+            &mut self.file,
+            self.size,
+            summary,
+            options,
+            |header, data| {
+                let Some(ch) = chans.get(&header.channel_id) else {
+                    return Err(Error::bag(
+                        &self.path,
+                        format!("message on unknown channel {}", header.channel_id),
+                    ));
+                };
+                f(
+                    ch,
+                    Msg {
+                        log_time: header.log_time,
+                        data,
+                    },
+                )
+            },
+        )
+    }
+
+    /// The channel list and the GNSS track.
+    pub(super) fn prescan(&mut self, opts: &ReadOptions) -> Result<Prescan> {
+        let mut fixes = FixCollector::new(&opts.topics.gnss);
+        let mut channels = BTreeMap::new();
+        let mut present = BTreeSet::new();
+        if self.indexable() {
+            let summary = self.summary.as_ref().expect("indexable implies summary");
+            let counts = summary.stats.as_ref().map(|s| &s.channel_message_counts);
+            for (id, c) in &summary.channels {
+                let schema = c
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default();
+                channels.insert(c.topic.clone(), (schema, c.message_encoding.clone()));
+                if counts.is_none_or(|m| m.get(id).copied().unwrap_or(0) > 0) {
+                    present.insert(c.topic.clone());
+                }
+            }
+            // include_topics with no matching channel would mean *all* topics
+            if summary
+                .channels
+                .values()
+                .any(|c| c.topic == opts.topics.gnss)
+            {
+                let o = IndexedReaderOptions::new()
+                    .include_topics([opts.topics.gnss.clone()])
+                    .with_order(ReadOrder::File)
+                    .with_record_length_limit(RECORD_LIMIT);
+                self.indexed(o, |ch, m| {
+                    fixes.take(&ch.topic, m.data);
+                    Ok(true)
+                })?;
+            }
+        } else {
+            let mut seen = BTreeMap::new();
+            self.scan(|ch, m| {
+                seen.entry(ch.topic.clone())
+                    .or_insert_with(|| (ch.schema.clone(), ch.encoding.clone()));
+                fixes.take(&ch.topic, m.data);
+                Ok(())
+            })?;
+            present = seen.keys().cloned().collect();
+            channels = seen;
+        }
+        Ok(fixes.finish(
+            channels,
+            present,
+            self.summary_warning.iter().cloned().collect(),
+            opts,
+        ))
+    }
+
+    /// Assemble the frames at `wanted` from the chunks around them. Returns false when the
+    /// bag has no index to do it with.
+    pub(super) fn indexed_window(
+        &mut self,
+        opts: &ReadOptions,
+        pre: &Prescan,
+        wanted: &BTreeSet<i64>,
+        keep: &mut impl FnMut(Frame) -> Result<()>,
+    ) -> Result<bool> {
+        if !self.indexable() {
+            return Ok(false);
+        }
+        let (Some(&lo), Some(&hi)) = (wanted.first(), wanted.last()) else {
+            return Ok(true);
+        };
+        let t = &opts.topics;
+        let have = |topic: &str| pre.channels.contains_key(topic);
+        // Recorders log a message shortly after its stamp; allow a generous window.
+        const BEFORE_NS: i64 = 1_000_000_000;
+        const AFTER_NS: i64 = 10_000_000_000;
+        let start = lo.saturating_sub(BEFORE_NS).max(0) as u64;
+        let end = hi.saturating_add(AFTER_NS).max(0) as u64;
+        let path = self.path.clone();
+        let mut asm = Assembler::new(&path, opts, pre, Some(wanted.clone()))?;
+        // The camera_infos in force: walk back from the window's end to the first one
+        // stamped at or before the earliest frame.
+        let infos: Vec<&String> = [&t.camera_info, &t.right_camera_info]
+            .into_iter()
+            .filter(|x| have(x))
+            .collect();
+        if !infos.is_empty() {
+            let mut got: Vec<(u64, Vec<u8>, Chan)> = Vec::new();
+            let o = IndexedReaderOptions::new()
+                .include_topics(infos.iter().map(|s| s.to_string()))
+                .with_order(ReadOrder::ReverseLogTime)
+                .ending_at(end)
+                .with_record_length_limit(RECORD_LIMIT);
+            let left = t.camera_info.clone();
+            let mut left_found = false;
+            self.indexed(o, |ch, m| {
+                got.push((m.log_time, m.data.to_vec(), ch.clone()));
+                if ch.topic == left
+                    && let Ok(ci) = CameraInfo::decode(m.data)
+                    && ci.header.stamp.to_ns() <= lo
+                {
+                    left_found = true;
+                }
+                Ok(!left_found)
+            })?;
+            for (_, data, ch) in got.iter().rev() {
+                asm.message(ch, data, keep)?;
+            }
+        }
+        let it = asm.image_topics();
+        let images: Vec<String> = [&it.color, &it.depth]
+            .into_iter()
+            .filter(|x| have(x))
+            .cloned()
+            .collect();
+        // include_topics with nothing in it would mean every topic
+        if images.is_empty() {
+            return Ok(true);
+        }
+        let o = IndexedReaderOptions::new()
+            .include_topics(images)
+            .with_order(ReadOrder::File)
+            .starting_at(start)
+            .ending_at(end)
+            .with_record_length_limit(RECORD_LIMIT);
+        self.indexed(o, |ch, m| {
+            asm.message(ch, m.data, keep)?;
+            Ok(true)
+        })?;
+        asm.finish(keep)?;
+        Ok(true)
+    }
+
+    /// What the scan learned, for [`BagInfo`](super::BagInfo).
+    pub(super) fn stats(&self) -> BagStats {
+        BagStats {
+            path: self.path.clone(),
+            storage: Storage::Mcap,
+            size: self.size,
+            counts: self.counts.clone(),
+            start: self.start,
+            end: self.end,
+        }
+    }
+
+    /// The topics from the summary statistics, when it has them.
+    pub(super) fn summary_topics(&self) -> Option<Vec<TopicInfo>> {
+        let summary = self.summary.as_ref()?;
+        let stats = summary.stats.as_ref()?;
+        let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
+        for (id, c) in &summary.channels {
+            let e = topics.entry(c.topic.clone()).or_insert_with(|| TopicInfo {
+                topic: c.topic.clone(),
+                schema: c
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default(),
+                message_encoding: c.message_encoding.clone(),
+                count: 0,
+            });
+            e.count += stats.channel_message_counts.get(id).copied().unwrap_or(0);
+        }
+        Some(topics.into_values().collect())
+    }
+}
+
+fn read_up_to(f: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match f.read(&mut buf[n..])? {
+            0 => break,
+            k => n += k,
+        }
+    }
+    Ok(n)
+}
