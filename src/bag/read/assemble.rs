@@ -511,3 +511,212 @@ impl<'a> Assembler<'a> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The state machine on hand-made events: no file involved.
+    use super::*;
+    use crate::bag::ros::{CompressedImageView, Header, Image};
+    use crate::bag::{Topics, metres_to_mm};
+    use image::ImageEncoder;
+
+    const W: u32 = 4;
+    const H: u32 = 2;
+
+    fn prescan(topics: &[(&str, &str)]) -> Prescan {
+        Prescan {
+            channels: topics
+                .iter()
+                .map(|(t, s)| (t.to_string(), (s.to_string(), "cdr".to_string())))
+                .collect(),
+            present: topics.iter().map(|(t, _)| t.to_string()).collect(),
+            track: None,
+            fixes: 0,
+            warnings: Vec::new(),
+        }
+    }
+
+    fn chan(topic: &str, schema: &str) -> Chan {
+        Chan {
+            topic: topic.into(),
+            schema: schema.into(),
+            encoding: "cdr".into(),
+        }
+    }
+
+    fn color(stamp: i64, value: u8) -> Vec<u8> {
+        Image {
+            header: Header::new(stamp, "left"),
+            height: H,
+            width: W,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: W * 3,
+            data: vec![value; (W * H * 3) as usize],
+        }
+        .encode()
+        .unwrap()
+    }
+
+    fn depth16(stamp: i64, metres: f32) -> Vec<u8> {
+        let mm = metres_to_mm(metres).to_le_bytes();
+        Image {
+            header: Header::new(stamp, "left"),
+            height: H,
+            width: W,
+            encoding: "16UC1".into(),
+            is_bigendian: 0,
+            step: W * 2,
+            data: mm.repeat((W * H) as usize),
+        }
+        .encode()
+        .unwrap()
+    }
+
+    fn info(stamp: i64, f: f64) -> Vec<u8> {
+        CameraInfo {
+            header: Header::new(stamp, "left"),
+            width: W,
+            height: H,
+            k: [f, 0.0, 2.0, 0.0, f, 1.0, 0.0, 0.0, 1.0],
+            ..CameraInfo::default()
+        }
+        .encode()
+        .unwrap()
+    }
+
+    fn opts() -> ReadOptions {
+        ReadOptions {
+            require_gnss: false,
+            ..ReadOptions::default()
+        }
+    }
+
+    #[test]
+    fn pairs_by_stamp_in_any_order_and_waits_for_the_first_camera_info() {
+        let t = Topics::default();
+        let pre = prescan(&[
+            (&t.color, ros::IMAGE_SCHEMA),
+            (&t.depth16, ros::IMAGE_SCHEMA),
+            (&t.camera_info, ros::CAMERA_INFO_SCHEMA),
+        ]);
+        let o = opts();
+        let path = Path::new("events");
+        let mut asm = Assembler::new(path, &o, &pre, None).unwrap();
+        let (c, d, i) = (
+            chan(&t.color, ros::IMAGE_SCHEMA),
+            chan(&t.depth16, ros::IMAGE_SCHEMA),
+            chan(&t.camera_info, ros::CAMERA_INFO_SCHEMA),
+        );
+        let mut frames: Vec<Frame> = Vec::new();
+        let mut out = |f: Frame| {
+            frames.push(f);
+            Ok(())
+        };
+        // frame 1 arrives depth first, before any camera_info: it is held
+        asm.message(&d, &depth16(1_000, 1.5), &mut out).unwrap();
+        asm.message(&c, &color(1_000, 10), &mut out).unwrap();
+        // a colour image that never gets its depth
+        asm.message(&c, &color(1_500, 99), &mut out).unwrap();
+        asm.message(&i, &info(2_000, 500.0), &mut out).unwrap();
+        // frame 2, colour first; a second camera_info changes f for frames after it
+        asm.message(&c, &color(3_000, 20), &mut out).unwrap();
+        asm.message(&i, &info(2_500, 600.0), &mut out).unwrap();
+        asm.message(&d, &depth16(3_000, 2.0), &mut out).unwrap();
+        asm.finish(&mut out).unwrap();
+        let stamps: Vec<i64> = frames.iter().map(|f| f.stamp_ns).collect();
+        assert_eq!(stamps, vec![1_000, 3_000]);
+        assert_eq!(frames[0].color.rgb[0], 10);
+        assert_eq!(frames[0].depth.metres[0], 1.5);
+        assert_eq!(frames[0].depth_encoding, DepthEncoding::U16Millimetres);
+        // held frame 1 took the first (later-stamped) camera_info; frame 2 the one in force
+        assert_eq!(frames[0].intrinsics.fx, 500.0);
+        assert_eq!(frames[1].intrinsics.fx, 600.0);
+        assert_eq!(frames[1].depth.metres[7], 2.0);
+        let bag = BagStats {
+            path: path.into(),
+            storage: super::super::Storage::Mcap,
+            size: 0,
+            counts: BTreeMap::new(),
+            start: None,
+            end: None,
+        };
+        let report = asm.info(&bag, &pre);
+        assert_eq!(report.frames.len(), 2);
+        let w = report.warnings.join("\n");
+        assert!(w.contains("1 image stamps without a partner"), "{w}");
+        assert!(w.contains("comes after the first frame"), "{w}");
+    }
+
+    #[test]
+    fn raw_colour_wins_over_compressed_and_compressed_alone_is_used() {
+        let t = Topics::default();
+        let compressed = format!("{}/compressed", t.color);
+        let both = prescan(&[
+            (&t.color, ros::IMAGE_SCHEMA),
+            (&compressed, ros::COMPRESSED_IMAGE_SCHEMA),
+            (&t.depth, ros::IMAGE_SCHEMA),
+        ]);
+        let it = ImageTopics::choose(&t, |x| both.present.contains(x)).unwrap();
+        assert_eq!(
+            (it.color.as_str(), it.color_compressed),
+            (t.color.as_str(), false)
+        );
+        let alone = prescan(&[
+            (&compressed, ros::COMPRESSED_IMAGE_SCHEMA),
+            (&t.depth16, ros::IMAGE_SCHEMA),
+            (&t.camera_info, ros::CAMERA_INFO_SCHEMA),
+        ]);
+        let o = opts();
+        let mut asm = Assembler::new(Path::new("events"), &o, &alone, None).unwrap();
+        assert!(asm.image_topics().color_compressed);
+        // a 4 × 2 PNG, pixel values 7
+        let mut png = Vec::new();
+        image::codecs::png::PngEncoder::new(&mut png)
+            .write_image(&[7u8; 24], W, H, image::ColorType::Rgb8)
+            .unwrap();
+        let msg = CompressedImageView {
+            header: Header::new(5_000, "left"),
+            format: "rgb8; png compressed rgb8".into(),
+            data: &png,
+        }
+        .encode()
+        .unwrap();
+        let mut frames = Vec::new();
+        let mut out = |f: Frame| {
+            frames.push(f);
+            Ok(())
+        };
+        let ci = chan(&t.camera_info, ros::CAMERA_INFO_SCHEMA);
+        asm.message(&ci, &info(0, 500.0), &mut out).unwrap();
+        asm.message(
+            &chan(&compressed, ros::COMPRESSED_IMAGE_SCHEMA),
+            &msg,
+            &mut out,
+        )
+        .unwrap();
+        asm.message(
+            &chan(&t.depth16, ros::IMAGE_SCHEMA),
+            &depth16(5_000, 1.0),
+            &mut out,
+        )
+        .unwrap();
+        asm.finish(&mut out).unwrap();
+        assert_eq!(frames.len(), 1);
+        assert_eq!(frames[0].color.rgb, vec![7u8; 24]);
+        // a wrongly typed compressed topic is refused by name
+        let wrong = prescan(&[
+            (&compressed, ros::IMAGE_SCHEMA),
+            (&t.depth16, ros::IMAGE_SCHEMA),
+            (&t.camera_info, ros::CAMERA_INFO_SCHEMA),
+        ]);
+        let e = Assembler::new(Path::new("events"), &o, &wrong, None)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("expected sensor_msgs/msg/CompressedImage"),
+            "{e}"
+        );
+    }
+}
