@@ -111,10 +111,25 @@ impl Archive {
         opts: &crate::bag::read::ReadOptions,
     ) -> Result<IngestReport> {
         let topics = serde_json::to_string(&opts.topics).unwrap_or_else(|_| "{}".into());
-        self.ingest_with(path, kind, &topics, |sink| {
+        let read = |sink: &mut dyn FnMut(FrameMeta) -> Result<()>| {
             crate::bag::read::for_each_frame(path, opts, |frame| sink(FrameMeta::of(&frame)))
                 .map(|_| ())
-        })
+        };
+        match crate::bag::rosbag2::resolve(path)? {
+            crate::bag::rosbag2::BagPath::Sqlite { bag, files } => {
+                let tmp_dir = self.tmp_dir();
+                std::fs::create_dir_all(&tmp_dir).map_err(|e| Error::io(&tmp_dir, e))?;
+                let mcap = tmp_dir.join(format!("converted-{}.mcap", std::process::id()));
+                let converted = crate::bag::convert::sqlite_to_mcap(&bag, &files, &mcap)
+                    .and_then(|_| self.ingest_stored_as(&mcap, path, kind, &topics, read));
+                let _ = std::fs::remove_file(&mcap);
+                converted
+            }
+            // a rosbag2 folder holding one MCAP file stores that file
+            crate::bag::rosbag2::BagPath::Mcap(file) => {
+                self.ingest_stored_as(&file, path, kind, &topics, read)
+            }
+        }
     }
 
     /// Ingest one bag whose frames `read` feeds to the sink it is given, in bag order.
@@ -130,9 +145,26 @@ impl Archive {
     where
         F: FnOnce(&mut dyn FnMut(FrameMeta) -> Result<()>) -> Result<()>,
     {
-        let (sha, size) = store::sha256_file(path)?;
+        self.ingest_stored_as(path, path, kind, topics_json, read)
+    }
+
+    /// [`Self::ingest_with`], storing the file `stored` for the bag the user named `path`
+    /// (the same file, or its MCAP conversion): `stored` is hashed and copied, `path` is
+    /// what errors and the bag's original name and path say.
+    fn ingest_stored_as<F>(
+        &mut self,
+        stored: &Path,
+        path: &Path,
+        kind: BagKind,
+        topics_json: &str,
+        read: F,
+    ) -> Result<IngestReport>
+    where
+        F: FnOnce(&mut dyn FnMut(FrameMeta) -> Result<()>) -> Result<()>,
+    {
+        let (sha, size) = store::sha256_file(stored)?;
         if self.has_bag(&sha)? {
-            self.restore_copy_if_missing(path, &sha)?;
+            self.restore_copy_if_missing(stored, &sha)?;
             return self.already(sha);
         }
         let field = self.field_frame()?;
@@ -151,7 +183,7 @@ impl Archive {
         let tmp_dir = self.tmp_dir();
         let mut rows: Vec<Row> = Vec::new();
         let (staged, decoded) = std::thread::scope(|s| {
-            let copier = s.spawn(|| store::stage(&tmp_dir, path, &sha));
+            let copier = s.spawn(|| store::stage(&tmp_dir, stored, &sha));
             let decoded = read(&mut |meta: FrameMeta| {
                 let en = match (field, meta.position) {
                     (Some(f), Some(p)) if p.lat_deg.is_finite() && p.lon_deg.is_finite() => {

@@ -1,5 +1,6 @@
-//! `haulm ingest [--reference] PATH...`: archive bags, files or directories (recursively,
-//! `*.mcap`). Each bag is one transaction; a failed bag is named on stderr, leaves nothing
+//! `haulm ingest [--reference] PATH...`: archive bags, files or directories (recursively:
+//! `*.mcap` files, `*.db3` files, and rosbag2 bag folders, each one bag however many
+//! storage files it holds). Each bag is one transaction; a failed bag is named on stderr, leaves nothing
 //! behind, and the others go on (exit 1 at the end if any failed).
 
 use std::collections::BTreeMap;
@@ -19,7 +20,8 @@ use crate::{Error, Result};
 #[derive(Debug, Args)]
 #[command(after_help = ARCHIVE_NOTE)]
 pub struct IngestArgs {
-    /// Bags, or directories searched recursively for `*.mcap`.
+    /// Bags (`.mcap`, `.db3`, rosbag2 bag folders), or directories searched recursively
+    /// for them.
     #[arg(required = true, value_name = "PATH")]
     pub paths: Vec<PathBuf>,
     /// These are bare-soil reference drives: each plot's best frame (most valid depth,
@@ -31,13 +33,17 @@ pub struct IngestArgs {
     pub bag: BagOptions,
 }
 
-/// Every `*.mcap` under `paths` (files as given, directories recursively, sorted), skipping
-/// the archive's own store. Paths that do not exist come back as errors.
+/// Every bag under `paths` (files as given, directories recursively, sorted), skipping
+/// the archive's own store: `*.mcap` and `*.db3` files, and rosbag2 bag folders (a folder
+/// with `metadata.yaml`, or with `*.db3` files, is one bag and is not searched further).
+/// Paths that do not exist come back as errors.
 pub fn collect_bags(paths: &[PathBuf], archive_dir: &Path) -> Vec<Result<PathBuf>> {
     let store = std::fs::canonicalize(archive_dir.join("bags")).ok();
     let mut out = Vec::new();
     for p in paths {
-        if p.is_dir() {
+        if p.is_dir() && crate::bag::rosbag2::is_bag_folder(p) {
+            out.push(Ok(p.clone()));
+        } else if p.is_dir() {
             let mut found = Vec::new();
             walk(p, store.as_deref(), &mut found, &mut out);
             found.sort();
@@ -70,12 +76,13 @@ fn walk(
     for entry in entries.flatten() {
         let path = entry.path();
         let Ok(ft) = entry.file_type() else { continue };
-        if ft.is_dir() {
+        if ft.is_dir() && crate::bag::rosbag2::is_bag_folder(&path) {
+            found.push(path);
+        } else if ft.is_dir() {
             walk(&path, skip, found, errs);
-        } else if path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
-        {
+        } else if path.extension().is_some_and(|e| {
+            e.eq_ignore_ascii_case("mcap") || e.eq_ignore_ascii_case("db3")
+        }) {
             found.push(path);
         }
     }
@@ -137,7 +144,7 @@ pub fn ingest_paths(
 ) -> IngestSummary {
     let bags = collect_bags(paths, archive.dir());
     if bags.is_empty() {
-        ctx.info("ingest: no *.mcap files under the given paths");
+        ctx.info("ingest: no bags (*.mcap, *.db3, rosbag2 folders) under the given paths");
     }
     let bar = ctx.progress(bags.len() as u64, "ingest");
     let mut sum = IngestSummary::default();

@@ -19,7 +19,7 @@ use crate::frame::{DepthEncoding, HeadingQuality};
 /// Arguments of `haulm inspect`.
 #[derive(Debug, Args)]
 pub struct InspectArgs {
-    /// The bag (.mcap).
+    /// The bag: an `.mcap` file, a rosbag2 folder (`metadata.yaml` + `*.db3`), or a `.db3`.
     #[arg(value_name = "BAG")]
     pub bag: PathBuf,
     /// Print JSON instead of the table.
@@ -81,6 +81,7 @@ fn time(ns: i64) -> String {
 pub fn render(info: &BagInfo) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "bag:      {}", info.path.display());
+    let _ = writeln!(s, "storage:  {}", info.storage);
     let _ = writeln!(s, "size:     {}", size(info.size_bytes));
     if let (Some(a), Some(b)) = (info.start_ns, info.end_ns) {
         let _ = writeln!(
@@ -94,6 +95,17 @@ pub fn render(info: &BagInfo) -> String {
     let total: u64 = info.topics.iter().map(|t| t.count).sum();
     let _ = writeln!(s, "messages: {total}");
     s.push_str(&render_topics(&info.topics));
+    if let Some(c) = &info.color_topic {
+        let lossy = if info.color_lossy {
+            " (JPEG: lossy, colours carry compression artefacts)"
+        } else {
+            ""
+        };
+        let _ = writeln!(s, "colour:   {c}{lossy}");
+    }
+    if let Some(d) = &info.depth_topic {
+        let _ = writeln!(s, "depth:    {d}");
+    }
     let _ = writeln!(s, "frames:   {}", info.frames.len());
     if !info.frames.is_empty() {
         let _ = writeln!(

@@ -505,6 +505,7 @@ impl<'a> Assembler<'a> {
             end_ns: bag.end.map(|v| v as i64),
             color_topic: Some(self.images.color.clone()),
             depth_topic: Some(self.images.depth.clone()),
+            color_lossy: self.lossy_color,
             frames: self.frames.clone(),
             missing,
             warnings,

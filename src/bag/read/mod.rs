@@ -170,6 +170,9 @@ pub struct BagInfo {
     pub color_topic: Option<String>,
     /// The topic the depth came from.
     pub depth_topic: Option<String>,
+    /// Whether the colour was JPEG: lossy, with compression artefacts in the colours the
+    /// plant segmentation reads.
+    pub color_lossy: bool,
     /// The frames, in bag order.
     pub frames: Vec<FrameInfo>,
     /// What an S21 bag could have and this one lacks (not fatal).
