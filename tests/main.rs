@@ -6,6 +6,7 @@ mod archive;
 mod bag;
 mod calibration;
 mod cli;
+mod formats;
 mod pipeline;
 mod report;
 mod season;

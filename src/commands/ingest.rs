@@ -80,9 +80,10 @@ fn walk(
             found.push(path);
         } else if ft.is_dir() {
             walk(&path, skip, found, errs);
-        } else if path.extension().is_some_and(|e| {
-            e.eq_ignore_ascii_case("mcap") || e.eq_ignore_ascii_case("db3")
-        }) {
+        } else if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap") || e.eq_ignore_ascii_case("db3"))
+        {
             found.push(path);
         }
     }
