@@ -245,3 +245,90 @@ fn compressed_colour_and_depth_from_the_official_mcap_writer() {
         }
     }
 }
+
+/// An archive with plot P1 and two bags beside `dir`'s sheets (before.mcap, after.mcap).
+fn sample_setup(d: &Path) -> Option<PathBuf> {
+    python(
+        "write.py",
+        &[d.join("before.mcap").to_str().unwrap(), "zstd", "d16"],
+    )?;
+    python(
+        "write.py",
+        &[d.join("after.mcap").to_str().unwrap(), "zstd", "d32"],
+    )?;
+    let arch = d.join("arch");
+    ok(on(
+        &arch,
+        &[
+            "plots",
+            "import",
+            plot_around_the_drive(d).to_str().unwrap(),
+        ],
+    ));
+    Some(arch)
+}
+
+fn samples_json(arch: &Path) -> Vec<serde_json::Value> {
+    let o = ok(on(arch, &["samples", "list", "--json"]));
+    serde_json::from_str::<serde_json::Value>(&out(&o))
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .clone()
+}
+
+#[test]
+fn an_xlsx_sheet_from_openpyxl_imports_with_its_date_cells() {
+    let d = tempdir();
+    let Some(arch) = sample_setup(d.path()) else {
+        return;
+    };
+    let bad = d.path().join("bad.xlsx");
+    python("write_xlsx.py", &[bad.to_str().unwrap(), "bad"]);
+    let o = on(&arch, &["samples", "import", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = err(&o);
+    assert!(e.contains("bad.xlsx"), "{e}");
+    assert!(
+        e.contains("row 4, column E (dry_weight_g): dry weight 900 g exceeds fresh weight 700 g"),
+        "{e}"
+    );
+    assert!(
+        samples_json(&arch).is_empty(),
+        "a bad sheet imports nothing"
+    );
+
+    let good = d.path().join("good.xlsx");
+    python("write_xlsx.py", &[good.to_str().unwrap(), "good"]);
+    let o = ok(on(&arch, &["samples", "import", good.to_str().unwrap()]));
+    assert!(out(&o).contains("2 samples added"), "{}", out(&o));
+    let s = samples_json(&arch);
+    assert_eq!(s.len(), 2);
+    assert_eq!(s[0]["sample_id"], "S01");
+    assert_eq!(s[0]["date"], "2021-08-11");
+    assert_eq!(s[0]["fresh_weight_g"], 612.5);
+    assert_eq!(s[0]["dry_weight_g"], 88.1);
+    assert_eq!(s[1]["date"], "2021-08-18");
+    assert_eq!(s[1]["dry_weight_g"], 101.25);
+}
+
+#[test]
+fn a_semicolon_csv_with_decimal_commas_and_a_bom_imports() {
+    let d = tempdir();
+    let Some(arch) = sample_setup(d.path()) else {
+        return;
+    };
+    let sheet = d.path().join("prøver.csv");
+    std::fs::write(
+        &sheet,
+        "\u{feff}sample_id;plot_id;date;fresh_weight_g;dry_weight_g;before_scan;after_scan\r\n\
+         S01;P1;11-08-2021;612,5;88,1;before.mcap;after.mcap\r\n",
+    )
+    .unwrap();
+    ok(on(&arch, &["samples", "import", sheet.to_str().unwrap()]));
+    let s = samples_json(&arch);
+    assert_eq!(s.len(), 1);
+    assert_eq!(s[0]["date"], "2021-08-11");
+    assert_eq!(s[0]["fresh_weight_g"], 612.5);
+    assert_eq!(s[0]["dry_weight_g"], 88.1);
+}

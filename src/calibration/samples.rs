@@ -1,4 +1,6 @@
-//! The technicians' sample sheet: a CSV of weighed destructive samples.
+//! The technicians' sample sheet: weighed destructive samples, as CSV (any of the
+//! separators spreadsheets write) or as an Excel (`.xlsx`, `.xls`) or OpenDocument
+//! (`.ods`) workbook.
 //!
 //! ```text
 //! sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan[,split][,note][,plants]
@@ -9,9 +11,23 @@
 //! decided at calibrate time), `note` and `plants` (the number of plants cut, 1 when absent
 //! or empty: the stand model relates the weight to the area those plants owned) are
 //! optional; any other column is an error, so a
-//! typo cannot silently drop data. Scan paths are relative to the CSV's directory. Fields
-//! follow RFC 4180 (quotes, doubled quotes, commas and line breaks inside quotes); a UTF-8 BOM
-//! and CRLF line ends are accepted.
+//! typo cannot silently drop data. Scan paths are relative to the sheet's directory.
+//!
+//! # CSV
+//!
+//! Fields follow RFC 4180 (quotes, doubled quotes, separators and line breaks inside
+//! quotes); a UTF-8 BOM and CRLF line ends are accepted. The separator is `,`, `;` or tab:
+//! the one that splits the header into the most known column names (`,` on a tie). A `;`
+//! sheet is what Excel writes where the comma is the decimal mark (Denmark, Germany, …), so
+//! there weights may have decimal commas (`612,5`; a `.` is then a thousands separator,
+//! `1.204,5`) and dates may also be day first (`11-08-2021`, `11.08.2021`, `11/08/2021`).
+//!
+//! # Workbooks
+//!
+//! The first worksheet is the sheet; its first non-empty row is the header. Numbers are
+//! numbers and dates are read as the workbook stores them (Excel's serial day numbers, ODF's
+//! ISO dates), so no locale is involved; a date typed as ISO text is accepted too. Errors
+//! name the row and the column letter.
 //!
 //! # Failure modes
 //!
@@ -106,8 +122,127 @@ impl std::fmt::Display for RowError {
     }
 }
 
+/// A sheet as records, whatever file it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Table {
+    /// Each record with its line (CSV) or row (workbook) number, 1-based.
+    pub records: Vec<(usize, Vec<String>)>,
+    /// Whether record numbers are workbook rows (errors say "row" and a column letter)
+    /// rather than text lines.
+    pub workbook: bool,
+    /// Weights may use a decimal comma and dates may be day first (a `;` CSV).
+    pub decimal_comma: bool,
+}
+
+/// The separator of a CSV: the one of `,`, `;`, tab whose split of the first line gives the
+/// most known column names (`,` on a tie).
+pub fn detect_separator(text: &str) -> char {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let first = text.lines().next().unwrap_or("");
+    let known = |sep: char| {
+        first
+            .split(sep)
+            .map(|f| f.trim().trim_matches('"'))
+            .filter(|f| REQUIRED.contains(f) || OPTIONAL.contains(f))
+            .count()
+    };
+    let mut best = (',', known(','));
+    for sep in [';', '\t'] {
+        let n = known(sep);
+        if n > best.1 {
+            best = (sep, n);
+        }
+    }
+    best.0
+}
+
+/// A CSV's records, its separator detected (see the module docs).
+pub fn table_from_text(text: &str) -> std::result::Result<Table, RowError> {
+    let sep = detect_separator(text);
+    Ok(Table {
+        records: records(text, sep)?,
+        workbook: false,
+        decimal_comma: sep == ';',
+    })
+}
+
+fn is_workbook(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| ["xlsx", "xlsm", "xls", "ods"].contains(&e.to_ascii_lowercase().as_str()))
+}
+
+/// A workbook cell as the text the row parser reads: numbers in Rust's shortest
+/// round-trip form, dates as `YYYY-MM-DD`.
+fn cell_text(c: &calamine::Data) -> String {
+    use calamine::{Data, DataType};
+    match c {
+        Data::Empty => String::new(),
+        Data::String(s) => s.clone(),
+        Data::Int(i) => i.to_string(),
+        Data::Float(f) => f.to_string(),
+        Data::Bool(b) => b.to_string(),
+        Data::DateTime(_) | Data::DateTimeIso(_) => c
+            .as_date()
+            .map(|d| d.format("%Y-%m-%d").to_string())
+            .unwrap_or_else(|| c.to_string()),
+        Data::DurationIso(s) => s.clone(),
+        Data::Error(e) => format!("#{e:?}"),
+    }
+}
+
+/// The first worksheet of a workbook as records (row numbers as the spreadsheet shows them).
+fn table_from_workbook(path: &Path) -> Result<Table> {
+    use calamine::Reader;
+    let mut wb = calamine::open_workbook_auto(path)
+        .map_err(|e| Error::input(path, format!("not a readable workbook: {e}")))?;
+    let Some(name) = wb.sheet_names().first().cloned() else {
+        return Err(Error::input(path, "the workbook has no worksheet"));
+    };
+    let range = wb
+        .worksheet_range(&name)
+        .map_err(|e| Error::input(path, format!("worksheet {name:?} unreadable: {e}")))?;
+    let (row0, col0) = range.start().unwrap_or((0, 0));
+    let mut records = Vec::new();
+    for (i, row) in range.rows().enumerate() {
+        // cells left of the used range are empty; keep the columns as the sheet shows them
+        let mut rec: Vec<String> = vec![String::new(); col0 as usize];
+        rec.extend(row.iter().map(cell_text));
+        while rec.last().is_some_and(|c| c.trim().is_empty()) {
+            rec.pop();
+        }
+        if rec.iter().all(|c| c.trim().is_empty()) {
+            continue;
+        }
+        records.push((row0 as usize + i + 1, rec));
+    }
+    Ok(Table {
+        records,
+        workbook: true,
+        decimal_comma: false,
+    })
+}
+
+/// The sheet at `path` as records: a workbook by its extension, else CSV text.
+pub fn load(path: &Path) -> Result<Table> {
+    if is_workbook(path) {
+        return table_from_workbook(path);
+    }
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        Error::input(
+            path,
+            format!(
+                "not UTF-8 text (byte {}); save the sheet as \"CSV UTF-8\", or as .xlsx",
+                e.utf8_error().valid_up_to()
+            ),
+        )
+    })?;
+    table_from_text(&text).map_err(|e| Error::input(path, format_errors(&[e])))
+}
+
 /// Split RFC 4180 text into records, each with the line it starts on.
-fn records(text: &str) -> std::result::Result<Vec<(usize, Vec<String>)>, RowError> {
+fn records(text: &str, sep: char) -> std::result::Result<Vec<(usize, Vec<String>)>, RowError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut out = Vec::new();
     let mut fields: Vec<String> = Vec::new();
@@ -158,7 +293,7 @@ fn records(text: &str) -> std::result::Result<Vec<(usize, Vec<String>)>, RowErro
                         .into(),
                 });
             }
-            ',' => {
+            c if c == sep => {
                 fields.push(std::mem::take(&mut field));
                 was_quoted = false;
             }
@@ -199,7 +334,8 @@ fn records(text: &str) -> std::result::Result<Vec<(usize, Vec<String>)>, RowErro
 /// # Errors
 /// Every problem found, in line order.
 pub fn parse(text: &str, base: &Path) -> std::result::Result<Vec<SampleRow>, Vec<RowError>> {
-    let (rows, errors) = parse_all(text, base);
+    let table = table_from_text(text).map_err(|e| vec![e])?;
+    let (rows, errors) = parse_all(&table, base);
     if errors.is_empty() {
         Ok(rows)
     } else {
@@ -209,19 +345,19 @@ pub fn parse(text: &str, base: &Path) -> std::result::Result<Vec<SampleRow>, Vec
 
 /// The rows that are valid and every problem found (so the caller can check more, such as
 /// bag files, on the valid rows and report everything at once).
-fn parse_all(text: &str, base: &Path) -> (Vec<SampleRow>, Vec<RowError>) {
-    match parse_records(text, base) {
+fn parse_all(table: &Table, base: &Path) -> (Vec<SampleRow>, Vec<RowError>) {
+    match parse_records(table, base) {
         Ok(x) => x,
         Err(e) => (Vec::new(), e),
     }
 }
 
 fn parse_records(
-    text: &str,
+    table: &Table,
     base: &Path,
 ) -> std::result::Result<(Vec<SampleRow>, Vec<RowError>), Vec<RowError>> {
-    let recs = records(text).map_err(|e| vec![e])?;
-    let Some(((_, header), body)) = recs.split_first() else {
+    let recs = &table.records;
+    let Some(((header_line, header), body)) = recs.split_first() else {
         return Err(vec![RowError {
             line: 1,
             column: None,
@@ -234,7 +370,7 @@ fn parse_records(
         let name = name.trim();
         if !(REQUIRED.contains(&name) || OPTIONAL.contains(&name)) {
             errors.push(RowError {
-                line: 1,
+                line: *header_line,
                 column: Some((i + 1, name.to_string())),
                 reason: format!(
                     "unknown column; the columns are {} and optionally {}",
@@ -244,7 +380,7 @@ fn parse_records(
             });
         } else if col.insert(name, i).is_some() {
             errors.push(RowError {
-                line: 1,
+                line: *header_line,
                 column: Some((i + 1, name.to_string())),
                 reason: "column appears twice".into(),
             });
@@ -253,7 +389,7 @@ fn parse_records(
     for name in REQUIRED {
         if !col.contains_key(name) {
             errors.push(RowError {
-                line: 1,
+                line: *header_line,
                 column: None,
                 reason: format!("missing column {name}"),
             });
@@ -267,6 +403,16 @@ fn parse_records(
     let mut first_seen: HashMap<String, usize> = HashMap::new();
     for (line, rec) in body {
         let line = *line;
+        // a workbook row's trailing empty cells are not written: pad them back
+        let padded;
+        let rec = if table.workbook && rec.len() < header.len() {
+            let mut r = rec.clone();
+            r.resize(header.len(), String::new());
+            padded = r;
+            &padded
+        } else {
+            rec
+        };
         if rec.len() != header.len() {
             errors.push(RowError {
                 line,
@@ -301,9 +447,21 @@ fn parse_records(
         let date = if date_s.is_empty() {
             None
         } else {
-            let d = NaiveDate::parse_from_str(&date_s, "%Y-%m-%d").ok();
+            let day_first: &[&str] = if table.decimal_comma {
+                &["%d-%m-%Y", "%d.%m.%Y", "%d/%m/%Y"]
+            } else {
+                &[]
+            };
+            let d = std::iter::once("%Y-%m-%d")
+                .chain(day_first.iter().copied())
+                .find_map(|f| NaiveDate::parse_from_str(&date_s, f).ok());
             if d.is_none() {
-                err("date", format!("{date_s:?} is not a date YYYY-MM-DD"));
+                let forms = if table.decimal_comma {
+                    "YYYY-MM-DD or DD-MM-YYYY"
+                } else {
+                    "YYYY-MM-DD"
+                };
+                err("date", format!("{date_s:?} is not a date {forms}"));
             }
             d
         };
@@ -311,6 +469,13 @@ fn parse_records(
             if s.is_empty() {
                 return None;
             }
+            let dotted;
+            let s = if table.decimal_comma && s.contains(',') {
+                dotted = s.replace('.', "").replace(',', ".");
+                dotted.as_str()
+            } else {
+                s
+            };
             match s.parse::<f64>() {
                 Ok(v) if v.is_finite() && v >= 0.0 => Some(v),
                 Ok(v) if v.is_finite() => {
@@ -407,16 +572,14 @@ fn parse_records(
 /// # Errors
 /// [`Error::Input`] naming the file and listing every problem with its line and column.
 pub fn read(path: &Path) -> Result<Vec<SampleRow>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let text = String::from_utf8(bytes).map_err(|e| {
-        Error::input(
-            path,
-            format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
-        )
-    })?;
+    let table = load(path)?;
     let base = path.parent().unwrap_or(Path::new(""));
-    let (rows, mut errors) = parse_all(&text, base);
-    let (bcol, acol) = column_numbers(&text);
+    let (rows, mut errors) = parse_all(&table, base);
+    let header = table_header(&table);
+    let (bcol, acol) = (
+        column_in(&header, "before_scan"),
+        column_in(&header, "after_scan"),
+    );
     for r in &rows {
         for (p, name, c) in [
             (&r.before_scan, "before_scan", bcol),
@@ -435,24 +598,71 @@ pub fn read(path: &Path) -> Result<Vec<SampleRow>> {
         return Ok(rows);
     }
     errors.sort_by_key(|e| e.line);
-    Err(Error::input(path, format_errors(&errors)))
+    let msg = if table.workbook {
+        format_workbook_errors(&errors)
+    } else {
+        format_errors(&errors)
+    };
+    Err(Error::input(path, msg))
 }
 
-/// The 1-based columns of before_scan and after_scan in a sheet that parsed.
-fn column_numbers(text: &str) -> (usize, usize) {
-    (
-        column_of(text, "before_scan"),
-        column_of(text, "after_scan"),
-    )
+fn table_header(t: &Table) -> Vec<String> {
+    t.records
+        .first()
+        .map(|(_, h)| h.clone())
+        .unwrap_or_default()
 }
 
-/// The 1-based column of `name` in the sheet's header (0 if absent).
-pub fn column_of(text: &str, name: &str) -> usize {
-    records(text)
-        .ok()
-        .and_then(|r| r.into_iter().next())
-        .and_then(|(_, h)| h.iter().position(|c| c.trim() == name))
+/// The header of the sheet at `path` (CSV or workbook).
+pub fn header(path: &Path) -> Result<Vec<String>> {
+    Ok(table_header(&load(path)?))
+}
+
+/// The 1-based column of `name` in a header (0 if absent).
+pub fn column_in(header: &[String], name: &str) -> usize {
+    header
+        .iter()
+        .position(|c| c.trim() == name)
         .map_or(0, |i| i + 1)
+}
+
+/// The 1-based column of `name` in a CSV sheet's header (0 if absent).
+pub fn column_of(text: &str, name: &str) -> usize {
+    table_from_text(text).map_or(0, |t| column_in(&table_header(&t), name))
+}
+
+/// A 1-based column number as a spreadsheet's letters (1 → A, 27 → AA).
+pub fn column_letters(mut n: usize) -> String {
+    let mut s = Vec::new();
+    while n > 0 {
+        let r = (n - 1) % 26;
+        s.push(b'A' + r as u8);
+        n = (n - 1) / 26;
+    }
+    s.reverse();
+    String::from_utf8(s).unwrap_or_default()
+}
+
+/// [`format_errors`] for a workbook: rows and column letters, as the spreadsheet shows them.
+pub fn format_workbook_errors(errors: &[RowError]) -> String {
+    let mut s = format!(
+        "{} problem{}, nothing imported:",
+        errors.len(),
+        if errors.len() == 1 { "" } else { "s" }
+    );
+    for e in errors {
+        s.push_str("\n  ");
+        match &e.column {
+            Some((c, name)) => s.push_str(&format!(
+                "row {}, column {} ({name}): {}",
+                e.line,
+                column_letters(*c),
+                e.reason
+            )),
+            None => s.push_str(&format!("row {}: {}", e.line, e.reason)),
+        }
+    }
+    s
 }
 
 /// Every error on its own line, after a count.
@@ -617,5 +827,39 @@ mod tests {
         assert_eq!(read(&csv).unwrap().len(), 1);
         std::fs::write(&csv, [0xff, 0xfe, 0x00]).unwrap();
         assert!(read(&csv).unwrap_err().to_string().contains("UTF-8"));
+    }
+
+    #[test]
+    fn a_danish_excel_csv_semicolons_decimal_commas_bom_day_first_dates() {
+        let text = "\u{feff}sample_id;plot_id;date;fresh_weight_g;dry_weight_g;before_scan;\
+                    after_scan;note\r\n\
+                    S1;P1;11-08-2021;1.204,5;88,25;b.mcap;a.mcap;\"to planter; én række\"\r\n\
+                    S2;P1;2021-08-12;600;80;b.mcap;a.mcap;\r\n";
+        assert_eq!(detect_separator(text), ';');
+        let rows = parse(text, Path::new(".")).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[0].fresh_weight_g, 1204.5);
+        assert_eq!(rows[0].dry_weight_g, 88.25);
+        assert_eq!(rows[0].date, NaiveDate::from_ymd_opt(2021, 8, 11).unwrap());
+        assert_eq!(rows[0].note.as_deref(), Some("to planter; én række"));
+        assert_eq!(rows[1].date, NaiveDate::from_ymd_opt(2021, 8, 12).unwrap());
+        // a comma sheet keeps ISO dates only, and a decimal comma there is no number
+        let e = parse(
+            &format!("{HEADER}\nS1,P1,11-08-2021,\"612,5\",80,b,a\n"),
+            Path::new("."),
+        )
+        .unwrap_err();
+        let msg = format_errors(&e);
+        assert!(msg.contains("line 2, column 3 (date)"), "{msg}");
+        assert!(
+            msg.contains("line 2, column 4 (fresh_weight_g): \"612,5\" is not a number"),
+            "{msg}"
+        );
+        // tabs are found too
+        let tsv = HEADER.replace(',', "\t") + "\nS1\tP1\t2021-08-11\t10\t5\tb\ta\n";
+        assert_eq!(parse(&tsv, Path::new(".")).unwrap().len(), 1);
+        assert_eq!(column_letters(1), "A");
+        assert_eq!(column_letters(4), "D");
+        assert_eq!(column_letters(28), "AB");
     }
 }

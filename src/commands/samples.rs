@@ -24,12 +24,13 @@ pub struct SamplesArgs {
 /// `haulm samples import|list`.
 #[derive(Debug, Subcommand)]
 pub enum SamplesAction {
-    /// Import a sample sheet (CSV): sample_id,plot_id,date,fresh_weight_g,dry_weight_g,
-    /// before_scan,after_scan[,split][,note]; scan paths relative to the CSV. The named
+    /// Import a sample sheet (CSV with `,` `;` or tab, or .xlsx/.xls/.ods): sample_id,
+    /// plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan[,split][,note]
+    /// [,plants]; scan paths relative to the sheet. The named
     /// bags are ingested (kind `sample`) if not archived yet. A sheet with any error imports
     /// nothing; re-importing the same rows changes nothing.
     Import {
-        /// The CSV file.
+        /// The sheet: CSV, .xlsx, .xls or .ods.
         file: PathBuf,
         /// Print the result as JSON.
         #[arg(long)]
@@ -75,8 +76,8 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
             after_sha256: sha[&r.after_scan].clone(),
         })
         .collect();
-    let text = std::fs::read_to_string(file).map_err(|e| Error::io(file, e))?;
-    let col = |n: &str| samples::column_of(&text, n);
+    let header = samples::header(file)?;
+    let col = |n: &str| samples::column_in(&header, n);
     let errors = store::conflicts(archive.conn(), &new, col(REQUIRED[0]), col(REQUIRED[1]))?;
     if !errors.is_empty() {
         return Err(Error::input(file, samples::format_errors(&errors)));
