@@ -332,3 +332,56 @@ fn a_semicolon_csv_with_decimal_commas_and_a_bom_imports() {
     assert_eq!(s[0]["fresh_weight_g"], 612.5);
     assert_eq!(s[0]["dry_weight_g"], 88.1);
 }
+
+#[test]
+fn qgis_multipolygons_of_one_part_import_and_multi_part_ones_are_named() {
+    let d = tempdir();
+    let f = haulm::geo::LocalFrame::new(55.3, 11.4, 0.0);
+    let ring = |e: f64| -> Vec<[f64; 2]> {
+        [
+            [e, 0.0],
+            [e + 3.0, 0.0],
+            [e + 3.0, 10.0],
+            [e, 10.0],
+            [e, 0.0],
+        ]
+        .iter()
+        .map(|c| {
+            let (lat, lon, _) = f.to_wgs84(c[0], c[1], 0.0);
+            [lon, lat]
+        })
+        .collect()
+    };
+    // as QGIS 3 exports a layer to GeoJSON: a name, a crs member, MultiPolygon geometries
+    let layer = |parts_of_b: usize| {
+        let b: Vec<_> = (0..parts_of_b)
+            .map(|k| vec![ring(10.0 + 5.0 * k as f64)])
+            .collect();
+        serde_json::json!({
+            "type": "FeatureCollection", "name": "plots",
+            "crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:OGC:1.3:CRS84"}},
+            "features": [
+                {"type": "Feature", "properties": {"plot_id": "A"},
+                 "geometry": {"type": "MultiPolygon", "coordinates": [[ring(0.0)]]}},
+                {"type": "Feature", "properties": {"plot_id": "B"},
+                 "geometry": {"type": "MultiPolygon", "coordinates": b}}]})
+        .to_string()
+    };
+    let arch = d.path().join("arch");
+    let bad = d.path().join("two_parts.geojson");
+    std::fs::write(&bad, layer(2)).unwrap();
+    let o = on(&arch, &["plots", "import", bad.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = err(&o);
+    assert!(
+        e.contains("two_parts.geojson") && e.contains("plot \"B\""),
+        "{e}"
+    );
+    assert!(e.contains("MultiPolygon of 2 parts"), "{e}");
+    let good = d.path().join("plots.geojson");
+    std::fs::write(&good, layer(1)).unwrap();
+    ok(on(&arch, &["plots", "import", good.to_str().unwrap()]));
+    let o = ok(on(&arch, &["status", "--json"]));
+    let js: serde_json::Value = serde_json::from_str(&out(&o)).unwrap();
+    assert_eq!(js["plots"].as_array().map(|a| a.len()), Some(2), "{js}");
+}

@@ -104,19 +104,35 @@ pub fn parse_plots(path: &Path, text: &str, id_property: &str) -> Result<Vec<Plo
             .get("geometry")
             .filter(|g| !g.is_null())
             .ok_or_else(|| where_("has no geometry".into()))?;
-        match geom.get("type").and_then(Value::as_str) {
-            Some("Polygon") => {}
+        let coords = geom.get("coordinates").and_then(Value::as_array);
+        // QGIS and ogr2ogr write plots as MultiPolygons of one part: that part is the plot.
+        let rings = match geom.get("type").and_then(Value::as_str) {
+            Some("Polygon") => {
+                coords.ok_or_else(|| where_("Polygon has no \"coordinates\" array".into()))?
+            }
+            Some("MultiPolygon") => {
+                let parts = coords
+                    .ok_or_else(|| where_("MultiPolygon has no \"coordinates\" array".into()))?;
+                match parts.as_slice() {
+                    [one] => one.as_array().ok_or_else(|| {
+                        where_("the MultiPolygon's part is not an array of rings".into())
+                    })?,
+                    _ => {
+                        return Err(where_(format!(
+                            "geometry is a MultiPolygon of {} parts; a plot must be one area \
+                             (split it into one feature per part, or dissolve the parts)",
+                            parts.len()
+                        )));
+                    }
+                }
+            }
             Some(t) => {
                 return Err(where_(format!(
-                    "geometry is a {t}; each plot must be one Polygon"
+                    "geometry is a {t}; each plot must be one Polygon (or a MultiPolygon of one part)"
                 )));
             }
             None => return Err(where_("geometry has no \"type\"".into())),
-        }
-        let rings = geom
-            .get("coordinates")
-            .and_then(Value::as_array)
-            .ok_or_else(|| where_("Polygon has no \"coordinates\" array".into()))?;
+        };
         match rings.len() {
             0 => return Err(where_("Polygon has no ring".into())),
             1 => {}
@@ -260,5 +276,27 @@ mod tests {
         let text = fc(&feat(r#"{"fid":"Z9"}"#, SQ));
         let p = parse_plots(Path::new("p"), &text, "fid").unwrap();
         assert_eq!(p[0].id, "Z9");
+    }
+
+    #[test]
+    fn a_one_part_multipolygon_is_its_polygon_and_more_parts_are_refused() {
+        let multi = |parts: &str| {
+            fc(&format!(
+                r#"{{"type":"Feature","properties":{{"plot_id":"Q7"}},"geometry":{{"type":"MultiPolygon","coordinates":[{parts}]}}}}"#
+            ))
+        };
+        let one = parse_plots(Path::new("p.geojson"), &multi(SQ), "plot_id").unwrap();
+        let plain = parse_plots(
+            Path::new("p.geojson"),
+            &fc(&feat(r#"{"plot_id":"Q7"}"#, SQ)),
+            "plot_id",
+        )
+        .unwrap();
+        assert_eq!(one, plain);
+        let e = err(&multi(&format!("{SQ},{SQ},{SQ}")));
+        assert!(
+            e.contains("plot \"Q7\"") && e.contains("MultiPolygon of 3 parts"),
+            "{e}"
+        );
     }
 }
