@@ -10,9 +10,19 @@ use clap::{Parser, Subcommand};
 
 use crate::commands::{self, Context, Outcome, Verbosity};
 
+/// The exit codes, for `--help` and the README: cron and systemd can tell them apart.
+pub const EXIT_CODES: &str = "Exit status:
+  0  all went well
+  1  an error: nothing was done (the message names the file or archive and the reason)
+  2  usage: unknown command, bad or missing arguments
+  3  done, but some inputs failed or frames were rejected (each named on stderr)
+
+With -q only routine lines and progress are silenced: errors (stderr) and, from run-weekly,
+the plots on watch or alert (stdout) are always printed.";
+
 /// Season-long potato growth monitoring from MultiSense S21 stereo scans.
 #[derive(Debug, Parser)]
-#[command(name = "haulm", version, about, propagate_version = true)]
+#[command(name = "haulm", version, about, propagate_version = true, after_help = EXIT_CODES)]
 pub struct Cli {
     /// Archive directory [default: $HAULM_ARCHIVE, else ./haulm-archive].
     #[arg(long, global = true, env = "HAULM_ARCHIVE", value_name = "DIR")]
@@ -20,7 +30,7 @@ pub struct Cli {
     /// Worker threads for parallel stages [default: all cores].
     #[arg(long, global = true, value_name = "N")]
     pub threads: Option<usize>,
-    /// Print only errors.
+    /// Quiet: no progress or routine lines; errors, and run-weekly's flagged plots, still print.
     #[arg(short, long, global = true, conflicts_with = "verbose")]
     pub quiet: bool,
     /// Print more detail (repeat for more).
@@ -101,7 +111,8 @@ pub fn main() -> ExitCode {
     }
     match dispatch(&ctx, cli.command) {
         Ok(Outcome::Success) => ExitCode::SUCCESS,
-        Ok(Outcome::SomeFailed) => ExitCode::from(1),
+        Ok(Outcome::SomeFailed) => ExitCode::from(3),
+        Ok(Outcome::AllFailed) => ExitCode::from(1),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(1)

@@ -235,9 +235,26 @@ fn an_archive_from_a_newer_haulm_is_refused_by_every_command() {
 }
 
 #[test]
-fn every_command_creates_the_archive_on_first_use() {
+fn only_commands_that_add_create_the_archive_the_others_name_the_missing_path() {
     let d = tempdir();
     let arch = d.path().join("deep/new/arch");
+    for args in [
+        &["status"][..],
+        &["season"],
+        &["report"],
+        &["export", "--format", "csv", "--out", "x.csv"],
+        &["calibrations"],
+    ] {
+        let o = on(&arch, args);
+        assert_eq!(o.status.code(), Some(1), "{args:?}");
+        let e = stderr(&o);
+        assert!(
+            e.contains("deep/new/arch") && e.contains("no such archive"),
+            "{args:?}: {e}"
+        );
+        assert!(!arch.exists(), "{args:?} created the archive");
+    }
+    ok(on(&arch, &["init"]));
     let o = ok(on(&arch, &["status", "--json"]));
     let js: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(
@@ -246,7 +263,9 @@ fn every_command_creates_the_archive_on_first_use() {
     );
     assert!(arch.join("haulm.sqlite").is_file() && arch.join("bags").is_dir());
     let help = stdout(&ok(haulm().args(["ingest", "--help"]).output().unwrap()));
-    assert!(help.contains("created on first use"), "{help}");
+    assert!(help.contains("created on first use by init"), "{help}");
+    let help = stdout(&ok(haulm().arg("--help").output().unwrap()));
+    assert!(help.contains("3  done, but some inputs failed"), "{help}");
 }
 
 #[test]
@@ -586,7 +605,12 @@ fn bad_bags_are_named_the_rest_is_ingested_and_nothing_of_them_remains() {
         w.finish().unwrap();
     }
     let o = on(&arch, &["ingest", dir.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "done, but some bags failed: {}",
+        stderr(&o)
+    );
     let e = stderr(&o);
     for bad in [
         "notabag.mcap",

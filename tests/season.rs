@@ -346,6 +346,7 @@ fn season_json_tells_the_blight_story_with_honest_fields() {
 fn season_of_an_unknown_plot_is_an_error_naming_it() {
     let d = tempdir();
     let arch = d.path().join("a");
+    assert!(on(&arch, &["init"]).status.success());
     let o = on(&arch, &["season", "--plot", "nope"]);
     assert_eq!(o.status.code(), Some(1));
     let e = text(&o.stderr);
@@ -362,6 +363,7 @@ fn season_of_an_unknown_plot_is_an_error_naming_it() {
 fn estimate_without_a_calibration_says_what_to_do() {
     let d = tempdir();
     let arch = d.path().join("a");
+    assert!(on(&arch, &["init"]).status.success());
     let o = on(&arch, &["estimate"]);
     assert_eq!(o.status.code(), Some(1));
     let e = text(&o.stderr);
@@ -372,18 +374,21 @@ fn estimate_without_a_calibration_says_what_to_do() {
 }
 
 #[test]
-fn run_weekly_names_failed_bags_and_exits_1() {
+fn run_weekly_names_failed_bags_on_stderr_and_exits_3() {
     let d = tempdir();
     let arch = d.path().join("a");
     let missing = d.path().join("missing.mcap");
     let o = on(&arch, &["-q", "run-weekly", missing.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(1));
-    let out = text(&o.stdout);
+    assert_eq!(o.status.code(), Some(3));
+    let err = text(&o.stderr);
     assert!(
-        out.contains("1 failed") && out.contains("missing.mcap"),
-        "{out}"
+        err.contains("ingest failed") && err.contains("missing.mcap"),
+        "{err}"
     );
-    assert!(out.contains("flags:"), "{out}");
+    // -q: no routine summary, and no plot is flagged in an empty archive
+    assert_eq!(text(&o.stdout), "");
+    let o = on(&arch, &["run-weekly", missing.to_str().unwrap()]);
+    assert!(text(&o.stdout).contains("1 failed"), "{}", text(&o.stdout));
 }
 
 fn json(o: &Output) -> serde_json::Value {
@@ -467,11 +472,11 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
         .unwrap();
     assert!(st.success());
 
-    // Exit 1 when any frame was rejected (each with its reason); a few may be.
+    // Exit 3 when any frame was rejected (each with its reason); a few may be.
     let estimate = |arch: &Path| -> serde_json::Value {
         let o = on(arch, &["estimate", "--json"]);
         assert!(
-            matches!(o.status.code(), Some(0 | 1)),
+            matches!(o.status.code(), Some(0 | 3)),
             "{}",
             text(&o.stderr)
         );
@@ -493,7 +498,7 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
     // One thread, on one plot: the same numbers as two threads.
     let mut one = on(&copy, &["--threads", "1", "estimate", "--plot", "P01"]);
     assert!(
-        matches!(one.status.code(), Some(0 | 1)),
+        matches!(one.status.code(), Some(0 | 3)),
         "{}",
         text(&one.stderr)
     );

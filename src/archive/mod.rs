@@ -178,8 +178,31 @@ const FRAME_SELECT: &str = "SELECT f.id, f.bag_sha256, b.kind, f.frame_index, f.
      f.plot_id, f.valid_depth_fraction FROM frame f JOIN bag b ON b.sha256 = f.bag_sha256";
 
 impl Archive {
+    /// Open the archive in `dir`, which must exist: for the commands that only read
+    /// (`status`, `season`, `report`, `export`, `calibrations`, …), where a mistyped
+    /// `--archive` must be an error, not an empty season in a new archive.
+    pub fn open_existing(dir: &Path) -> Result<Archive> {
+        if !dir.join(DB_NAME).is_file() {
+            return Err(Error::Archive {
+                path: dir.to_path_buf(),
+                reason: if dir.exists() {
+                    format!(
+                        "no archive here (no {DB_NAME}); create one with `haulm init` or `haulm plots import`"
+                    )
+                } else {
+                    "no such archive (the directory does not exist); check --archive / \
+                     $HAULM_ARCHIVE, or create one with `haulm init`"
+                        .to_string()
+                },
+            });
+        }
+        Self::open(dir)
+    }
+
     /// Open the archive in `dir`, creating it (directory, database, store) on first use and
     /// migrating it to this haulm's schema; clean temporary copies left by killed processes.
+    /// Only the commands that add to an archive (`init`, `plots import`, `ingest`,
+    /// `run-weekly`) create one; the others use [`Self::open_existing`].
     pub fn open(dir: &Path) -> Result<Archive> {
         let bags = dir.join("bags");
         std::fs::create_dir_all(bags.join("tmp")).map_err(|e| Error::io(&bags, e))?;

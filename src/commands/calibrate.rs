@@ -77,7 +77,7 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
         pipeline: file.pipeline,
         search: file.search,
     };
-    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let mut archive = Archive::open_existing(&ctx.archive_dir)?;
     let params = serde_json::json!({
         "test": opts.test,
         "exclude": opts.exclude,

@@ -289,7 +289,7 @@ pub fn summary_lines(s: &EstimateSummary) -> Vec<String> {
 
 /// Run `haulm estimate`.
 pub fn run(ctx: &Context, args: EstimateArgs) -> Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let s = estimate_due(ctx, &archive, args.plot.as_deref())?;
     if args.json {
         let text = serde_json::to_string_pretty(&s)

@@ -53,7 +53,7 @@ pub fn render(archive: &Archive, format: Format) -> Result<String> {
 
 /// Run `haulm export`.
 pub fn run(ctx: &Context, args: ExportArgs) -> Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let text = render(&archive, args.format)?;
     match &args.out {
         Some(path) => {

@@ -1,7 +1,7 @@
 //! `haulm ingest [--reference] PATH...`: archive bags, files or directories (recursively:
 //! `*.mcap` files, `*.db3` files, and rosbag2 bag folders, each one bag however many
 //! storage files it holds). Each bag is one transaction; a failed bag is named on stderr, leaves nothing
-//! behind, and the others go on (exit 1 at the end if any failed).
+//! behind, and the others go on (exit 3 at the end if any failed, 1 if all did).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,6 +28,9 @@ pub struct IngestArgs {
     /// closest to the plot centre) becomes its current reference (older ones are kept).
     #[arg(long)]
     pub reference: bool,
+    /// Print the summary as JSON on stdout (failures still go to stderr).
+    #[arg(long)]
+    pub json: bool,
     /// Topics and intrinsics source of the bags.
     #[command(flatten)]
     pub bag: BagOptions,
@@ -208,12 +211,20 @@ pub fn run(ctx: &Context, args: IngestArgs) -> Result<Outcome> {
     let run = archive.begin_run("ingest", &params.to_string())?;
     let sum = ingest_paths(ctx, &mut archive, &args.paths, kind, &opts);
     archive.finish_run(run, &sum.outcome())?;
-    ctx.info(sum.line());
-    for (plot, n) in &sum.frames_per_plot {
-        ctx.info(format!("  {plot}: {n} frames"));
+    if args.json {
+        let s = serde_json::to_string(&sum)
+            .map_err(|e| Error::Other(format!("cannot print JSON: {e}")))?;
+        println!("{s}");
+    } else {
+        ctx.info(sum.line());
+        for (plot, n) in &sum.frames_per_plot {
+            ctx.info(format!("  {plot}: {n} frames"));
+        }
     }
     Ok(if sum.failed == 0 {
         Outcome::Success
+    } else if sum.new + sum.already_archived == 0 {
+        Outcome::AllFailed
     } else {
         Outcome::SomeFailed
     })

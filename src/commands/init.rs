@@ -7,8 +7,9 @@ use crate::archive::{Archive, migrate};
 
 /// The archive behaviour every archive command shares, shown in their `--help`.
 pub const ARCHIVE_NOTE: &str = "The archive (--archive DIR, else $HAULM_ARCHIVE, else \
-./haulm-archive) is created on first use by every command, so a cron job needs no separate \
-`haulm init`; an archive made by a newer haulm is refused.";
+./haulm-archive) is created on first use by init, plots import, ingest and run-weekly, so a \
+cron job needs no separate `haulm init`; the other commands refuse a missing archive, naming \
+the path. An archive made by a newer haulm is refused.";
 
 /// Arguments of `haulm init`.
 #[derive(Debug, Args)]

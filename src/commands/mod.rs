@@ -89,6 +89,9 @@ impl Context {
 pub enum Outcome {
     /// Everything went well: exit 0.
     Success,
-    /// The command finished, but some input failed and was named on stderr: exit 1.
+    /// The command finished, but some input failed or frames were rejected, each named on
+    /// stderr: exit 3 (see [`crate::cli::EXIT_CODES`]).
     SomeFailed,
+    /// Every input failed (each already named on stderr), so nothing was done: exit 1.
+    AllFailed,
 }

@@ -104,7 +104,7 @@ fn import(ctx: &Context, a: ImportArgs) -> crate::Result<Outcome> {
 }
 
 fn list(ctx: &Context, a: ListArgs) -> crate::Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let plots = archive.plots()?;
     if a.json {
         let text = serde_json::to_string_pretty(&plots)

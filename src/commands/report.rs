@@ -36,7 +36,7 @@ pub fn print_summary(ctx: &Context, s: &RenderSummary) {
 
 /// Run `haulm report`.
 pub fn run(ctx: &Context, args: ReportArgs) -> crate::Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let out = args.out.unwrap_or_else(|| archive.dir().join("reports"));
     let s = report::render_all(&archive, &out)?;
     print_summary(ctx, &s);

@@ -2,10 +2,20 @@
 //! estimate every due frame, render the reports, and print a one-screen summary fit for an
 //! e-mail (which plots moved to watch or alert this week).
 //!
-//! The summary goes to stdout (with `-q`, only when something failed). Exit 0 when
-//! everything went well; 1 when any bag failed to ingest or any frame estimated
-//! in this run was rejected (all named in the summary). Running it twice on the same bags
-//! changes nothing: the bags are archived already and every frame has its estimate.
+//! Output, made for cron (which mails whatever is printed):
+//!
+//! - stdout: the summary (ingest, estimate, reports: routine lines, which `-q` silences)
+//!   and the plots on watch or alert in the latest week, which are always printed — that
+//!   is the message the job exists for;
+//! - stderr: every failure (`error: …`: a bag that did not ingest, an estimate or report
+//!   that failed, rejected frames), always printed.
+//!
+//! So `haulm -q run-weekly` is silent on a quiet week and speaks up when a plot is flagged
+//! or something failed. `--json` prints one JSON object on stdout instead of the summary
+//! (failures still go to stderr too). Exit 0 when everything went well; 3 when the job
+//! ran but a bag failed to ingest or a frame estimated in this run was rejected; 1 when it
+//! could not run at all. Running it twice on the same bags changes nothing: the bags are
+//! archived already and every frame has its estimate.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -26,12 +36,16 @@ use crate::season::{Flag, SeasonParams, SeasonRow};
 #[derive(Debug, Args)]
 #[command(after_help = ARCHIVE_NOTE)]
 pub struct RunWeeklyArgs {
-    /// The new weekly bags, or directories searched recursively for `*.mcap`.
+    /// The new weekly bags (`.mcap`, `.db3`, rosbag2 folders), or directories searched
+    /// recursively for them.
     #[arg(required = true, value_name = "PATH")]
     pub paths: Vec<PathBuf>,
     /// Where the reports go [default: <archive>/reports].
     #[arg(long, value_name = "DIR")]
     pub reports: Option<PathBuf>,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// Plots whose latest week is flagged, with whether the flag is new this week.
@@ -64,8 +78,9 @@ pub fn flag_changes(rows: &[SeasonRow]) -> Vec<(&SeasonRow, Flag, bool)> {
 /// Run `haulm run-weekly`.
 pub fn run(ctx: &Context, args: RunWeeklyArgs) -> Result<Outcome> {
     let mut archive = Archive::open(&ctx.archive_dir)?;
-    let mut failed = false;
+    // routine lines (stdout unless -q), flag lines (stdout always), failures (stderr always)
     let mut lines: Vec<String> = Vec::new();
+    let mut failures: Vec<String> = Vec::new();
 
     // 1. Ingest.
     let bags = collect_bags(&args.paths, archive.dir());
@@ -89,10 +104,7 @@ pub fn run(ctx: &Context, args: RunWeeklyArgs) -> Result<Outcome> {
         "ingest: {new} new bags ({frames} frames), {already} already archived, {} failed",
         bad.len()
     ));
-    for e in &bad {
-        lines.push(format!("  failed: {e}"));
-    }
-    failed |= !bad.is_empty();
+    failures.extend(bad.iter().map(|e| format!("ingest failed: {e}")));
     // The ingest run is this job's run; estimate records its own.
     archive.finish_run(
         run,
@@ -104,27 +116,32 @@ pub fn run(ctx: &Context, args: RunWeeklyArgs) -> Result<Outcome> {
     )?;
 
     // 2. Estimate.
+    let mut estimate = None;
     match estimate_due(ctx, &archive, None) {
         Ok(s) => {
-            failed |= s.rejected > 0;
+            if s.rejected > 0 {
+                failures.push(format!(
+                    "estimate: {} frames rejected this run (see `haulm season -v`)",
+                    s.rejected
+                ));
+            }
             lines.extend(summary_lines(&s));
+            estimate = Some(s);
         }
-        Err(e) => {
-            failed = true;
-            lines.push(format!("estimate failed: {e}"));
-        }
+        Err(e) => failures.push(format!("estimate failed: {e}")),
     }
 
     // 3. Flags of the latest week.
     let version = calibration_in_force(&archive)?.map(|c| c.version());
     let rows = season_rows(&archive, version.as_deref(), &SeasonParams::default(), None)?;
     let changes = flag_changes(&rows);
+    let mut flag_lines = Vec::new();
     if changes.is_empty() {
         lines.push("flags: no plot on watch or alert".into());
     } else {
-        lines.push("flags:".into());
+        flag_lines.push("flags:".to_string());
         for (r, prev, is_new) in &changes {
-            lines.push(format!(
+            flag_lines.push(format!(
                 "  {:<10} {:<5} {} ({}{}): {}",
                 r.plot_id,
                 r.flag,
@@ -141,27 +158,52 @@ pub fn run(ctx: &Context, args: RunWeeklyArgs) -> Result<Outcome> {
         .reports
         .clone()
         .unwrap_or_else(|| archive.dir().join("reports"));
-    lines.push(render_reports(&archive, &reports).unwrap_or_else(|e| {
-        failed = true;
-        format!("reports failed: {e}")
-    }));
+    let report_index = match crate::report::render_all(&archive, &reports) {
+        Ok(s) => {
+            lines.push(format!("reports: {}", s.index.display()));
+            Some(s.index)
+        }
+        Err(e) => {
+            failures.push(format!("reports failed: {e}"));
+            None
+        }
+    };
 
-    // The summary is the job's result (cron mails stdout); `-q` silences it only when all
-    // went well.
-    if failed || ctx.verbosity != Verbosity::Quiet {
-        for l in &lines {
+    for f in &failures {
+        eprintln!("error: {f}");
+    }
+    if args.json {
+        let flags: Vec<serde_json::Value> = changes
+            .iter()
+            .map(|(r, prev, is_new)| {
+                serde_json::json!({
+                    "plot_id": r.plot_id, "flag": r.flag, "week": r.week, "date": r.date,
+                    "new": is_new, "previous": prev, "reason": r.reason,
+                })
+            })
+            .collect();
+        let js = serde_json::json!({
+            "ingest": { "new": new, "already_archived": already, "failed": bad.len(),
+                        "frames": frames, "errors": bad },
+            "estimate": estimate,
+            "flags": flags,
+            "reports": report_index,
+            "failures": failures,
+        });
+        println!("{js}");
+    } else {
+        if ctx.verbosity != Verbosity::Quiet {
+            for l in &lines {
+                println!("{l}");
+            }
+        }
+        for l in &flag_lines {
             println!("{l}");
         }
     }
-    Ok(if failed {
-        Outcome::SomeFailed
-    } else {
+    Ok(if failures.is_empty() {
         Outcome::Success
+    } else {
+        Outcome::SomeFailed
     })
-}
-
-/// Render the HTML reports.
-fn render_reports(archive: &Archive, out: &std::path::Path) -> Result<String> {
-    let s = crate::report::render_all(archive, out)?;
-    Ok(format!("reports: {}", s.index.display()))
 }

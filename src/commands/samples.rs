@@ -55,7 +55,7 @@ pub fn run(ctx: &Context, args: SamplesArgs) -> Result<Outcome> {
 fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> {
     // 1. The sheet on its own: fields, duplicates, bag files.
     let rows = samples::read(file)?;
-    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let mut archive = Archive::open_existing(&ctx.archive_dir)?;
 
     // 2. Against the archive, before anything is written: plots, stored ids. The bags'
     //    hashes are needed to compare a re-imported row with the stored one.
@@ -149,7 +149,7 @@ fn ingest_sample_bag(
 }
 
 fn list(ctx: &Context, json: bool) -> Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let all = store::samples(archive.conn())?;
     if json {
         let s = serde_json::to_string_pretty(&all)

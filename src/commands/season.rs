@@ -81,7 +81,7 @@ pub fn table(rows: &[SeasonRow]) -> String {
 
 /// Run `haulm season`.
 pub fn run(ctx: &Context, args: SeasonArgs) -> Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     if let Some(id) = &args.plot
         && archive.plot(id)?.is_none()
     {

@@ -30,7 +30,7 @@ fn stamp(ns: i64) -> String {
 
 /// Run `haulm status`.
 pub fn run(ctx: &Context, args: StatusArgs) -> crate::Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let s = archive.status(args.runs)?;
     if args.json {
         let text = serde_json::to_string_pretty(&s)
