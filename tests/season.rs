@@ -593,4 +593,46 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
             }
         }
     }
+    // The weekly job as cron runs it: `-q` prints nothing routine, but every plot on watch
+    // or alert in the latest week (exit 0 on a clean week), and a bad bag on stderr (exit 3).
+    let mut latest: std::collections::BTreeMap<&str, &serde_json::Value> = Default::default();
+    for r in rows {
+        latest.insert(r["plot_id"].as_str().unwrap(), r);
+    }
+    let flagged: Vec<&str> = latest
+        .iter()
+        .filter(|(_, r)| r["flag"] != "none")
+        .map(|(id, _)| *id)
+        .collect();
+    assert!(
+        !flagged.is_empty(),
+        "the blighted plot is still flagged at the end"
+    );
+    let incoming = d.path().join("incoming");
+    std::fs::create_dir_all(&incoming).unwrap();
+    let o = on(&arch, &["-q", "run-weekly", incoming.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    let printed: Vec<&str> = out
+        .lines()
+        .skip_while(|l| *l != "flags:")
+        .skip(1)
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    let mut printed_sorted = printed.clone();
+    printed_sorted.sort();
+    assert_eq!(printed_sorted, flagged, "{out}");
+    assert!(
+        !out.contains("ingest:") && !out.contains("reports:"),
+        "{out}"
+    );
+    std::fs::write(incoming.join("truncated.mcap"), b"\x89MCAP0\r\n").unwrap();
+    let o = on(&arch, &["-q", "run-weekly", incoming.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("truncated.mcap"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(text(&o.stdout).contains(flagged[0]), "{}", text(&o.stdout));
 }

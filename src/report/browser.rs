@@ -66,6 +66,22 @@ pub struct Shot {
     pub dom: String,
 }
 
+/// The `file://` URL of an absolute path, percent-encoded (RFC 3986: every byte outside
+/// the unreserved set and `/`), so a path with `#`, `%`, `?` or spaces names that file and
+/// not a fragment or a query of another.
+pub fn file_url(path: &Path) -> String {
+    use std::fmt::Write as _;
+    let mut url = String::from("file://");
+    for &b in path.to_string_lossy().as_bytes() {
+        if b.is_ascii_alphanumeric() || b"-._~/".contains(&b) {
+            url.push(b as char);
+        } else {
+            let _ = write!(url, "%{b:02X}");
+        }
+    }
+    url
+}
+
 /// Open `page` in headless Chromium at `width`×`height` CSS px, return its console messages
 /// and a screenshot with the empty page background below the content cropped off.
 pub fn screenshot(chromium: &Path, page: &Path, width: u32, height: u32) -> Result<Shot> {
@@ -73,7 +89,7 @@ pub fn screenshot(chromium: &Path, page: &Path, width: u32, height: u32) -> Resu
     let scratch = Scratch::new()?;
     let shot = scratch.0.join("shot.png");
     let profile = scratch.0.join("profile");
-    let url = format!("file://{}", page.display());
+    let url = file_url(&page);
     let mut child = Command::new(chromium)
         .args([
             "--headless",
@@ -294,5 +310,13 @@ mod tests {
         std::fs::write(dir.path().join("gone.png"), b"not a png").expect("write");
         let e = check_images(&page).expect_err("undecodable");
         assert!(e.to_string().contains("does not decode"), "{e}");
+    }
+
+    #[test]
+    fn file_urls_are_percent_encoded() {
+        assert_eq!(
+            file_url(Path::new("/tmp/a b/#1 100%/ø.html")),
+            "file:///tmp/a%20b/%231%20100%25/%C3%B8.html"
+        );
     }
 }

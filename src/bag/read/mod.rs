@@ -328,14 +328,15 @@ struct BagStats {
 
 /// A bag, whichever its storage.
 enum Source {
-    Mcap(McapBag),
+    // boxed: the MCAP source holds its parsed summary inline, 3.5 times the sqlite one
+    Mcap(Box<McapBag>),
     Sqlite(SqliteSource),
 }
 
 impl Source {
     fn open(path: &Path) -> Result<Self> {
         Ok(match rosbag2::resolve(path)? {
-            BagPath::Mcap(p) => Source::Mcap(McapBag::open(&p)?),
+            BagPath::Mcap(p) => Source::Mcap(Box::new(McapBag::open(&p)?)),
             BagPath::Sqlite { bag, files } => Source::Sqlite(SqliteSource::open(&bag, &files)?),
         })
     }
