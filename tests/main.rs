@@ -7,6 +7,7 @@ mod bag;
 mod bonirob;
 mod calibration;
 mod cli;
+mod formats;
 mod pipeline;
 mod report;
 mod season;

@@ -350,6 +350,7 @@ fn season_json_tells_the_blight_story_with_honest_fields() {
 fn season_of_an_unknown_plot_is_an_error_naming_it() {
     let d = tempdir();
     let arch = d.path().join("a");
+    assert!(on(&arch, &["init"]).status.success());
     let o = on(&arch, &["season", "--plot", "nope"]);
     assert_eq!(o.status.code(), Some(1));
     let e = text(&o.stderr);
@@ -366,6 +367,7 @@ fn season_of_an_unknown_plot_is_an_error_naming_it() {
 fn estimate_without_a_calibration_says_what_to_do() {
     let d = tempdir();
     let arch = d.path().join("a");
+    assert!(on(&arch, &["init"]).status.success());
     let o = on(&arch, &["estimate"]);
     assert_eq!(o.status.code(), Some(1));
     let e = text(&o.stderr);
@@ -376,18 +378,21 @@ fn estimate_without_a_calibration_says_what_to_do() {
 }
 
 #[test]
-fn run_weekly_names_failed_bags_and_exits_1() {
+fn run_weekly_names_failed_bags_on_stderr_and_exits_3() {
     let d = tempdir();
     let arch = d.path().join("a");
     let missing = d.path().join("missing.mcap");
     let o = on(&arch, &["-q", "run-weekly", missing.to_str().unwrap()]);
-    assert_eq!(o.status.code(), Some(1));
-    let out = text(&o.stdout);
+    assert_eq!(o.status.code(), Some(3));
+    let err = text(&o.stderr);
     assert!(
-        out.contains("1 failed") && out.contains("missing.mcap"),
-        "{out}"
+        err.contains("ingest failed") && err.contains("missing.mcap"),
+        "{err}"
     );
-    assert!(out.contains("flags:"), "{out}");
+    // -q: no routine summary, and no plot is flagged in an empty archive
+    assert_eq!(text(&o.stdout), "");
+    let o = on(&arch, &["run-weekly", missing.to_str().unwrap()]);
+    assert!(text(&o.stdout).contains("1 failed"), "{}", text(&o.stdout));
 }
 
 fn json(o: &Output) -> serde_json::Value {
@@ -471,11 +476,11 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
         .unwrap();
     assert!(st.success());
 
-    // Exit 1 when any frame was rejected (each with its reason); a few may be.
+    // Exit 3 when any frame was rejected (each with its reason); a few may be.
     let estimate = |arch: &Path| -> serde_json::Value {
         let o = on(arch, &["estimate", "--json"]);
         assert!(
-            matches!(o.status.code(), Some(0 | 1)),
+            matches!(o.status.code(), Some(0 | 3)),
             "{}",
             text(&o.stderr)
         );
@@ -497,7 +502,7 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
     // One thread, on one plot: the same numbers as two threads.
     let mut one = on(&copy, &["--threads", "1", "estimate", "--plot", "P01"]);
     assert!(
-        matches!(one.status.code(), Some(0 | 1)),
+        matches!(one.status.code(), Some(0 | 3)),
         "{}",
         text(&one.stderr)
     );
@@ -592,6 +597,48 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
             }
         }
     }
+    // The weekly job as cron runs it: `-q` prints nothing routine, but every plot on watch
+    // or alert in the latest week (exit 0 on a clean week), and a bad bag on stderr (exit 3).
+    let mut latest: std::collections::BTreeMap<&str, &serde_json::Value> = Default::default();
+    for r in rows {
+        latest.insert(r["plot_id"].as_str().unwrap(), r);
+    }
+    let flagged: Vec<&str> = latest
+        .iter()
+        .filter(|(_, r)| r["flag"] != "none")
+        .map(|(id, _)| *id)
+        .collect();
+    assert!(
+        !flagged.is_empty(),
+        "the blighted plot is still flagged at the end"
+    );
+    let incoming = d.path().join("incoming");
+    std::fs::create_dir_all(&incoming).unwrap();
+    let o = on(&arch, &["-q", "run-weekly", incoming.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o.stderr));
+    let out = text(&o.stdout);
+    let printed: Vec<&str> = out
+        .lines()
+        .skip_while(|l| *l != "flags:")
+        .skip(1)
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    let mut printed_sorted = printed.clone();
+    printed_sorted.sort();
+    assert_eq!(printed_sorted, flagged, "{out}");
+    assert!(
+        !out.contains("ingest:") && !out.contains("reports:"),
+        "{out}"
+    );
+    std::fs::write(incoming.join("truncated.mcap"), b"\x89MCAP0\r\n").unwrap();
+    let o = on(&arch, &["-q", "run-weekly", incoming.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("truncated.mcap"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(text(&o.stdout).contains(flagged[0]), "{}", text(&o.stdout));
 }
 
 /// The fused registration on a field it was not tuned on: 16 cm ridges along the rows (where

@@ -79,7 +79,7 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
         search: file.search,
         stand: file.stand,
     };
-    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let mut archive = Archive::open_existing(&ctx.archive_dir)?;
     let params = serde_json::json!({
         "test": opts.test,
         "exclude": opts.exclude,

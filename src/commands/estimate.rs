@@ -301,7 +301,7 @@ pub fn summary_lines(s: &EstimateSummary) -> Vec<String> {
 
 /// Run `haulm estimate`.
 pub fn run(ctx: &Context, args: EstimateArgs) -> Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let mut season = SeasonParams::default();
     if args.registration == "icp-gated" {
         season.estimate.registration = crate::season::estimate::Registration::IcpGated;

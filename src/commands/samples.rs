@@ -24,12 +24,13 @@ pub struct SamplesArgs {
 /// `haulm samples import|list`.
 #[derive(Debug, Subcommand)]
 pub enum SamplesAction {
-    /// Import a sample sheet (CSV): sample_id,plot_id,date,fresh_weight_g,dry_weight_g,
-    /// before_scan,after_scan[,split][,note]; scan paths relative to the CSV. The named
+    /// Import a sample sheet (CSV with `,` `;` or tab, or .xlsx/.xls/.ods): sample_id,
+    /// plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan[,split][,note]
+    /// [,plants]; scan paths relative to the sheet. The named
     /// bags are ingested (kind `sample`) if not archived yet. A sheet with any error imports
     /// nothing; re-importing the same rows changes nothing.
     Import {
-        /// The CSV file.
+        /// The sheet: CSV, .xlsx, .xls or .ods.
         file: PathBuf,
         /// Print the result as JSON.
         #[arg(long)]
@@ -54,7 +55,7 @@ pub fn run(ctx: &Context, args: SamplesArgs) -> Result<Outcome> {
 fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> {
     // 1. The sheet on its own: fields, duplicates, bag files.
     let rows = samples::read(file)?;
-    let mut archive = Archive::open(&ctx.archive_dir)?;
+    let mut archive = Archive::open_existing(&ctx.archive_dir)?;
 
     // 2. Against the archive, before anything is written: plots, stored ids. The bags'
     //    hashes are needed to compare a re-imported row with the stored one.
@@ -67,8 +68,8 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
             }
         }
     }
-    let text = std::fs::read_to_string(file).map_err(|e| Error::io(file, e))?;
-    let col = |n: &str| samples::column_of(&text, n);
+    let header = samples::header(file)?;
+    let col = |n: &str| samples::column_in(&header, n);
     let plants_in_sheet = col("plants") > 0;
     let new: Vec<NewSample<'_>> = rows
         .iter()
@@ -150,7 +151,7 @@ fn ingest_sample_bag(
 }
 
 fn list(ctx: &Context, json: bool) -> Result<Outcome> {
-    let archive = Archive::open(&ctx.archive_dir)?;
+    let archive = Archive::open_existing(&ctx.archive_dir)?;
     let all = store::samples(archive.conn())?;
     if json {
         let s = serde_json::to_string_pretty(&all)
