@@ -216,7 +216,10 @@ fn samples(name: &str, sim: &Path, truth: &Truth) {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
     let mut presets: Vec<Option<String>> = Vec::new();
     let mut seeds: Vec<u64> = vec![1];
     let mut extra: Vec<String> = Vec::new();
@@ -255,16 +258,31 @@ fn main() {
             for (method, flag) in [("fused", "fused"), ("icp-only (gated)", "icp-gated")] {
                 let arch = dir.join(format!("archive-{flag}"));
                 let ar = Some(arch.as_path());
-                run(&["plots".into(), "import".into(), s(&sim.join("plots.geojson"))], ar);
                 run(
-                    &["ingest".into(), "--reference".into(), s(&sim.join(&truth.reference.bag))],
+                    &[
+                        "plots".into(),
+                        "import".into(),
+                        s(&sim.join("plots.geojson")),
+                    ],
+                    ar,
+                );
+                run(
+                    &[
+                        "ingest".into(),
+                        "--reference".into(),
+                        s(&sim.join(&truth.reference.bag)),
+                    ],
                     ar,
                 );
                 let mut ing = vec!["ingest".to_string()];
                 ing.extend(truth.weeks.iter().map(|w| s(&sim.join(&w.bag))));
                 run(&ing, ar);
                 run(
-                    &["samples".into(), "import".into(), s(&sim.join("samples/samples.csv"))],
+                    &[
+                        "samples".into(),
+                        "import".into(),
+                        s(&sim.join("samples/samples.csv")),
+                    ],
                     ar,
                 );
                 run(&["calibrate".into()], ar);

@@ -100,8 +100,8 @@ fn main() {
                     pipeline::align::align(&b.cloud, &a.cloud, &id, &none, mask, &p.align).ok(),
                 );
             });
-            let icp =
-                pipeline::align::align(&b.cloud, &a.cloud, &id, &none, mask, &p.align).expect("align");
+            let icp = pipeline::align::align(&b.cloud, &a.cloud, &id, &none, mask, &p.align)
+                .expect("align");
             let m = icp.isometry().to_homogeneous();
             let d = p.resample.delta_m;
             time("resample::key_cloud (one cloud)", reps, &mut || {

@@ -31,7 +31,9 @@ fn leica(dir: &Path) -> Vec<(f64, f64, f64)> {
 /// equirectangular metres: fine over a metre).
 fn rtk_distance(fixes: &[(f64, f64, f64)], a: f64, b: f64) -> f64 {
     let at = |t: f64| {
-        let i = fixes.partition_point(|f| f.0 <= t).clamp(1, fixes.len() - 1);
+        let i = fixes
+            .partition_point(|f| f.0 <= t)
+            .clamp(1, fixes.len() - 1);
         let (f0, f1) = (fixes[i - 1], fixes[i]);
         let w = (t - f0.0) / (f1.0 - f0.0);
         (f0.1 + w * (f1.1 - f0.1), f0.2 + w * (f1.2 - f0.2))
@@ -57,7 +59,13 @@ fn volume(bag: &Path, i: usize, j: usize) -> (i32, Option<serde_json::Value>, St
         .arg("volume")
         .arg(bag)
         .arg(bag)
-        .args(["--before-frame", &i.to_string(), "--after-frame", &j.to_string(), "--json"])
+        .args([
+            "--before-frame",
+            &i.to_string(),
+            "--after-frame",
+            &j.to_string(),
+            "--json",
+        ])
         .output()
         .expect("spawn haulm");
     (
@@ -93,7 +101,10 @@ fn bonirob_kinect_pairs_register_to_rtk_without_params() {
             let what = format!("{mode} {i}→{j} (RTK {want:.3} m)");
             if j - i == 2 && code != 0 {
                 // 0.49 m apart: refusing is allowed, with the axes nothing fixed.
-                assert!(err.contains("not registered: no source fixed"), "{what}: {err}");
+                assert!(
+                    err.contains("not registered: no source fixed"),
+                    "{what}: {err}"
+                );
                 continue;
             }
             assert_eq!(code, 0, "{what}: {err}");
@@ -110,7 +121,11 @@ fn bonirob_kinect_pairs_register_to_rtk_without_params() {
                 p["initial_transform"]
             );
             let obs = &p["icp"]["observability"];
-            assert_eq!(obs["unconstrained"].as_array().map(Vec::len), Some(0), "{what}");
+            assert_eq!(
+                obs["unconstrained"].as_array().map(Vec::len),
+                Some(0),
+                "{what}"
+            );
             let soc = v["sum_of_columns_l"].as_f64().unwrap();
             assert!(soc < 0.5, "{what}: segmented volume {soc} L of seedlings");
         }

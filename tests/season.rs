@@ -213,7 +213,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                         observability: None,
                         transform: None,
                         heading_from: String::new(),
-                    grounds: None,
+                        grounds: None,
                     },
                 })
             };
@@ -651,7 +651,14 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
     let sim = d.path().join("sim");
     let arch = d.path().join("archive");
     let o = haulm()
-        .args(["simulate", "--preset", "ridged-rtk", "--seed", "11", "--out"])
+        .args([
+            "simulate",
+            "--preset",
+            "ridged-rtk",
+            "--seed",
+            "11",
+            "--out",
+        ])
         .arg(&sim)
         .args(["--plots", "3", "--weeks", "3", "-q"])
         .output()
@@ -664,15 +671,31 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
         let o = on(&arch, &a);
         assert!(o.status.success(), "{a:?}: {}", text(&o.stderr));
     };
-    ok(vec!["plots".into(), "import".into(), path(sim.join("plots.geojson"))]);
-    ok(vec!["ingest".into(), "--reference".into(), path(sim.join(&truth.reference.bag))]);
+    ok(vec![
+        "plots".into(),
+        "import".into(),
+        path(sim.join("plots.geojson")),
+    ]);
+    ok(vec![
+        "ingest".into(),
+        "--reference".into(),
+        path(sim.join(&truth.reference.bag)),
+    ]);
     let mut weekly = vec!["ingest".to_string()];
     weekly.extend(truth.weeks.iter().map(|w| path(sim.join(&w.bag))));
     ok(weekly);
-    ok(vec!["samples".into(), "import".into(), path(sim.join("samples/samples.csv"))]);
+    ok(vec![
+        "samples".into(),
+        "import".into(),
+        path(sim.join("samples/samples.csv")),
+    ]);
     ok(vec!["calibrate".into()]);
     let o = on(&arch, &["estimate", "--json"]);
-    assert!(matches!(o.status.code(), Some(0 | 1 | 3)), "{}", text(&o.stderr));
+    assert!(
+        matches!(o.status.code(), Some(0 | 1 | 3)),
+        "{}",
+        text(&o.stderr)
+    );
 
     let db = rusqlite::Connection::open(arch.join("haulm.sqlite")).unwrap();
     let mut st = db
@@ -691,7 +714,10 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
     for (scan, reference, json) in &rows {
         let o: serde_json::Value = serde_json::from_str(json).unwrap();
         assert_eq!(o["status"], "accepted", "frame at {scan}: {o}");
-        let (ts, tr) = (truth.frame(*scan).unwrap(), truth.frame(*reference).unwrap());
+        let (ts, tr) = (
+            truth.frame(*scan).unwrap(),
+            truth.frame(*reference).unwrap(),
+        );
         let g: [[[f64; 4]; 4]; 2] =
             serde_json::from_value(o["alignment"]["grounds"].clone()).expect("ground fits");
         let want = haulm::sim::truth::true_reference_from_scan(ts, tr, &g);
@@ -701,6 +727,12 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
     }
     errors.sort_by(f64::total_cmp);
     let (median, max) = (errors[errors.len() / 2], errors[errors.len() - 1]);
-    eprintln!("registration error: median {median:.4} m, max {max:.4} m over {}", errors.len());
-    assert!(median < 0.02 && max < 0.05, "median {median} m, max {max} m");
+    eprintln!(
+        "registration error: median {median:.4} m, max {max:.4} m over {}",
+        errors.len()
+    );
+    assert!(
+        median < 0.02 && max < 0.05,
+        "median {median} m, max {max} m"
+    );
 }

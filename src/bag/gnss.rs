@@ -297,14 +297,15 @@ impl Track {
                     // the bed; leaving into one, the arrival does). A bent side is the turn.
                     let bend = |step: isize, far: [f64; 2]| {
                         let start = if step < 0 { i as isize - 1 } else { i as isize };
-                        self.first_beyond(en, start, step).map_or(f64::INFINITY, |near| {
-                            let (dn, df) = if step < 0 {
-                                (dir(near.en, en), dir(far, en))
-                            } else {
-                                (dir(en, near.en), dir(en, far))
-                            };
-                            wrap(dn - df).abs()
-                        })
+                        self.first_beyond(en, start, step)
+                            .map_or(f64::INFINITY, |near| {
+                                let (dn, df) = if step < 0 {
+                                    (dir(near.en, en), dir(far, en))
+                                } else {
+                                    (dir(en, near.en), dir(en, far))
+                                };
+                                wrap(dn - df).abs()
+                            })
                     };
                     let (bend_a, bend_b) = (bend(-1, a.en), bend(1, b.en));
                     let (yaw, s_end, d_end) = if bend_b < bend_a {

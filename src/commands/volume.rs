@@ -171,14 +171,17 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
                 // A degenerate problem's answer (often the identity) is no registration: say
                 // which axes nothing fixed instead of reporting a volume.
                 Ok((r, _, _))
-                    if r
-                        .icp
+                    if r.icp
                         .observability
                         .as_ref()
                         .is_some_and(|o| !o.is_constrained()) =>
                 {
                     failed += 1;
-                    let o = r.icp.observability.as_ref().map(|o| (o.unconstrained.join(", "), o.summary()));
+                    let o = r
+                        .icp
+                        .observability
+                        .as_ref()
+                        .map(|o| (o.unconstrained.join(", "), o.summary()));
                     let (axes, summary) = o.unwrap_or_default();
                     eprintln!(
                         "error: {} frame {i} × {} frame {j}: not registered: no source fixed \
@@ -187,11 +190,13 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
                         args.before.display(),
                         args.after.display(),
                         r.guess_note,
-                        r.texture.as_ref().map_or("not run".to_string(), |t| if t.accepted {
-                            "used".to_string()
-                        } else {
-                            t.note.clone()
-                        }),
+                        r.texture
+                            .as_ref()
+                            .map_or("not run".to_string(), |t| if t.accepted {
+                                "used".to_string()
+                            } else {
+                                t.note.clone()
+                            }),
                     );
                 }
                 Ok((r, b, a)) => {

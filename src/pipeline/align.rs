@@ -247,7 +247,10 @@ fn soil_away_from_plants(cloud: &Cloud) -> Cloud {
         (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
     }
     let r = BUFFER_CELLS;
-    let (w, h) = ((x1 - x0 + 1 + 2 * r).max(0) as u64, (y1 - y0 + 1 + 2 * r).max(0) as u64);
+    let (w, h) = (
+        (x1 - x0 + 1 + 2 * r).max(0) as u64,
+        (y1 - y0 + 1 + 2 * r).max(0) as u64,
+    );
     // A buffer grid only where plants are, and of a sane size (outliers far away: no buffer).
     let buffer = (!green.is_empty() && w.saturating_mul(h) <= 1 << 24).then(|| {
         let (w, h) = (w as usize, h as usize);
@@ -280,7 +283,11 @@ fn soil_away_from_plants(cloud: &Cloud) -> Cloud {
     let near_plant = |p: &[f64; 3]| {
         buffer.as_ref().is_some_and(|(b, w, h)| {
             let (i, j) = (cell(p[0]) - x0 + r, cell(p[1]) - y0 + r);
-            i >= 0 && j >= 0 && (i as usize) < *w && (j as usize) < *h && b[j as usize * w + i as usize]
+            i >= 0
+                && j >= 0
+                && (i as usize) < *w
+                && (j as usize) < *h
+                && b[j as usize * w + i as usize]
         })
     };
     let mut out = Cloud::default();
@@ -972,7 +979,13 @@ pub fn align_onto(
             "align: the fixed cloud was indexed with another mask or parameters".into(),
         ));
     }
-    icp_onto(&voxel_average(moving, mask, p.voxel_m), fixed, init, prior, p)
+    icp_onto(
+        &voxel_average(moving, mask, p.voxel_m),
+        fixed,
+        init,
+        prior,
+        p,
+    )
 }
 
 /// ICP of voxel centroids `mv` onto `fx` from `init` (coarse search first if enabled).
@@ -1121,7 +1134,11 @@ fn icp_onto(
             &h,
             prior,
             &observe::named_deviation(&(best.1 * init.inverse())),
-            if at.rmse.is_finite() { residual } else { f64::NAN },
+            if at.rmse.is_finite() {
+                residual
+            } else {
+                f64::NAN
+            },
             at.pairs.len() as f64 / inflation,
             Limits {
                 translation_m: p.observable_sigma_m,

@@ -333,7 +333,11 @@ const BAND_SMOOTH_BINS: usize = 4;
 
 /// The soil band found in the data (module docs, step 1): the mode of the soil-coloured
 /// points' distances, refined to their median within ± the half-width, ± the half-width.
-fn soil_band(cloud: &Cloud, p: &GroundParams, dist_of: impl Fn(&[f64; 3]) -> f64) -> Result<[f64; 2]> {
+fn soil_band(
+    cloud: &Cloud,
+    p: &GroundParams,
+    dist_of: impl Fn(&[f64; 3]) -> f64,
+) -> Result<[f64; 2]> {
     let [lo, hi] = p.band_search_m;
     let bins = ((hi - lo) / BAND_BIN_M).ceil().max(1.0) as usize;
     let mut hist = vec![0u32; bins];
@@ -381,7 +385,10 @@ fn soil_band(cloud: &Cloud, p: &GroundParams, dist_of: impl Fn(&[f64; 3]) -> f64
     }
     let mode = lo + (mode_bin.0 as f64 + 0.5) * BAND_BIN_M;
     let h = p.band_half_width_m;
-    let mut near: Vec<f64> = dists.into_iter().filter(|d| (d - mode).abs() <= h).collect();
+    let mut near: Vec<f64> = dists
+        .into_iter()
+        .filter(|d| (d - mode).abs() <= h)
+        .collect();
     let mid = near.len() / 2;
     let (_, centre, _) = near.select_nth_unstable_by(mid, f64::total_cmp);
     Ok([*centre - h, *centre + h])
@@ -599,14 +606,20 @@ mod tests {
     fn too_few_band_points_is_an_error_naming_the_count() {
         let cloud = soil_cloud(vec![[0.0, 0.0, 1.7]; 10]);
         let e = fit_ground(&cloud, &GroundParams::default()).unwrap_err();
-        assert!(e.to_string().contains("only 10 soil-coloured points"), "{e}");
+        assert!(
+            e.to_string().contains("only 10 soil-coloured points"),
+            "{e}"
+        );
         let fixed = GroundParams {
             band_min_m: Some(1.6),
             band_max_m: Some(1.8),
             ..GroundParams::default()
         };
         let e = fit_ground(&cloud, &fixed).unwrap_err();
-        assert!(e.to_string().contains("only 10 soil points 1.60–1.80 m"), "{e}");
+        assert!(
+            e.to_string().contains("only 10 soil points 1.60–1.80 m"),
+            "{e}"
+        );
     }
 
     /// Flat soil `h` m below a nadir camera, with a robot part 0.35 m above it in a strip.
@@ -615,7 +628,11 @@ mod tests {
         for i in 0..200 {
             for j in 0..100 {
                 let (x, y) = (i as f64 * 0.01 - 1.0, j as f64 * 0.01 - 0.5);
-                let z = if j < 10 { h - 0.35 } else { h + 0.004 * ((i * 7 + j * 3) % 5) as f64 };
+                let z = if j < 10 {
+                    h - 0.35
+                } else {
+                    h + 0.004 * ((i * 7 + j * 3) % 5) as f64
+                };
                 pts.push([x, y, z]);
             }
         }
@@ -627,7 +644,10 @@ mod tests {
         for h in [1.1, 1.13, 1.4, 1.7, 2.0] {
             let g = fit_ground(&soil_at(h), &GroundParams::default()).unwrap();
             // The soil's relief is 0–16 mm below the nominal height, 8 mm on average.
-            assert!((g.camera_height_m - h - 0.008).abs() < 0.003, "h {h}: {g:?}");
+            assert!(
+                (g.camera_height_m - h - 0.008).abs() < 0.003,
+                "h {h}: {g:?}"
+            );
             assert!(
                 (g.band_m[0] - (h - 0.1)).abs() < 0.02 && (g.band_m[1] - (h + 0.1)).abs() < 0.02,
                 "h {h}: band {:?}",
@@ -664,7 +684,11 @@ mod tests {
         for i in 0..250 {
             for j in 0..200 {
                 let x = i as f64 * 0.002 - 0.25;
-                pts.push([x, j as f64 * 0.005 - 0.5, 1.7 + x * 30f64.to_radians().tan()]);
+                pts.push([
+                    x,
+                    j as f64 * 0.005 - 0.5,
+                    1.7 + x * 30f64.to_radians().tan(),
+                ]);
             }
         }
         for i in 0..100 {
@@ -679,7 +703,10 @@ mod tests {
             ..GroundParams::default()
         };
         let g = fit_ground(&soil_cloud(pts), &p).unwrap();
-        assert!(g.tilt_deg < 1.0 && (g.camera_height_m - 1.75).abs() < 0.002, "{g:?}");
+        assert!(
+            g.tilt_deg < 1.0 && (g.camera_height_m - 1.75).abs() < 0.002,
+            "{g:?}"
+        );
     }
 
     #[test]

@@ -156,25 +156,28 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
     let near = ground - p.min_above_ground_m;
     let mut mask = PixelMask::empty(w, h);
     let mut same = vec![false; w * h];
-    same.par_iter_mut().enumerate().with_min_len(8192).for_each(|(i, m)| {
-        let d0 = first.depth.metres[i];
-        if !(d0.is_finite() && d0 > 0.0) {
-            return;
-        }
-        let c0 = &first.color.rgb[3 * i..3 * i + 3];
-        *m = frames[1..].iter().all(|f| {
-            let d = f.depth.metres[i];
-            let tol = (p.depth_tolerance * f64::from(d0)).max(0.01);
-            let c = &f.color.rgb[3 * i..3 * i + 3];
-            let dc = c0
-                .iter()
-                .zip(c)
-                .map(|(&a, &b)| f64::from(a.abs_diff(b)))
-                .sum::<f64>()
-                / 3.0;
-            d.is_finite() && f64::from((d - d0).abs()) <= tol && dc <= p.colour_tolerance
+    same.par_iter_mut()
+        .enumerate()
+        .with_min_len(8192)
+        .for_each(|(i, m)| {
+            let d0 = first.depth.metres[i];
+            if !(d0.is_finite() && d0 > 0.0) {
+                return;
+            }
+            let c0 = &first.color.rgb[3 * i..3 * i + 3];
+            *m = frames[1..].iter().all(|f| {
+                let d = f.depth.metres[i];
+                let tol = (p.depth_tolerance * f64::from(d0)).max(0.01);
+                let c = &f.color.rgb[3 * i..3 * i + 3];
+                let dc = c0
+                    .iter()
+                    .zip(c)
+                    .map(|(&a, &b)| f64::from(a.abs_diff(b)))
+                    .sum::<f64>()
+                    / 3.0;
+                d.is_finite() && f64::from((d - d0).abs()) <= tol && dc <= p.colour_tolerance
+            });
         });
-    });
     let mut queue: Vec<usize> = Vec::new();
     for (i, m) in mask.ignore.iter_mut().enumerate() {
         if same[i] && f64::from(first.depth.metres[i]) < near {
@@ -218,7 +221,11 @@ pub const MAX_GROWN_SHARE: f64 = 0.5;
 
 /// Median of the finite, positive depths.
 fn median_depth(d: &[f32]) -> Option<f64> {
-    let mut v: Vec<f32> = d.iter().copied().filter(|x| x.is_finite() && *x > 0.0).collect();
+    let mut v: Vec<f32> = d
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite() && *x > 0.0)
+        .collect();
     if v.is_empty() {
         return None;
     }

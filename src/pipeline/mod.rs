@@ -45,9 +45,9 @@ use serde::{Deserialize, Serialize};
 
 pub use align::{AlignMask, AlignParams, IcpReport};
 pub use cloud::{Cloud, CloudParams, CloudStats};
+pub use ground::{BandMeasure, GroundParams, GroundReport, Plane};
 pub use mask::{MaskParams, PixelMask};
 pub use observe::{Observability, PosePrior, Source};
-pub use ground::{BandMeasure, GroundParams, GroundReport, Plane};
 pub use resample::{ColumnRule, GridCloud, ResampleParams};
 pub use segment::{Clusters, SegmentParams, Segmentation, cluster, segment, segment_clusters};
 pub use subtract::{ChangeCloud, SubtractParams};

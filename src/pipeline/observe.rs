@@ -264,7 +264,7 @@ pub fn observe(
             5 => limits.rotation_rad,
             _ => limits.tilt_rad,
         };
-        if !(fused[k] <= limit) {
+        if fused[k].is_nan() || fused[k] > limit {
             unconstrained.push(AXES[k].to_string());
         }
         AxisObservation {

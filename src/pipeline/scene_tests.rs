@@ -246,7 +246,11 @@ fn moving_robot_is_bridged_by_the_coarse_search_and_results_are_thread_independe
     // The after camera is 0.3 m further along +y: before points move by −0.3 m (no GNSS in
     // these frames: texture or the coarse search finds it, then ICP).
     let t = r1.icp.isometry().translation.vector;
-    assert!((t.y + 0.3).abs() < 0.01 && t.x.abs() < 0.01, "moved {t:?}; {:?}", r1.texture);
+    assert!(
+        (t.y + 0.3).abs() < 0.01 && t.x.abs() < 0.01,
+        "moved {t:?}; {:?}",
+        r1.texture
+    );
     let e = rel(r1.volumes.unsegmented_sum_of_columns_l, truth);
     assert!(
         e.abs() < 0.1,

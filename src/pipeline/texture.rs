@@ -152,7 +152,11 @@ fn raster(cloud: &Cloud, m: &Matrix4<f64>, cell: f64, p: &TextureParams) -> Opti
         .map(|((q, c), _)| {
             let r = apply(m, *q);
             let l = 0.299 * f32::from(c[0]) + 0.587 * f32::from(c[1]) + 0.114 * f32::from(c[2]);
-            ((r[0] / cell).floor() as i64, (r[1] / cell).floor() as i64, l)
+            (
+                (r[0] / cell).floor() as i64,
+                (r[1] / cell).floor() as i64,
+                l,
+            )
         })
         .collect();
     let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
@@ -339,12 +343,13 @@ fn surface(mv: &Raster, fx: &Raster, centre: (i64, i64), r: i64) -> Vec<(i64, i6
 
 /// The best finite entry of a surface whose overlap is at least `min_n`.
 fn peak(s: &[(i64, i64, f64, usize)], min_n: usize) -> Option<(i64, i64, f64, usize)> {
-    s.iter()
-        .filter(|e| e.2.is_finite() && e.3 >= min_n)
-        .fold(None, |b: Option<(i64, i64, f64, usize)>, e| match b {
+    s.iter().filter(|e| e.2.is_finite() && e.3 >= min_n).fold(
+        None,
+        |b: Option<(i64, i64, f64, usize)>, e| match b {
             Some(b) if b.2 >= e.2 => Some(b),
             _ => Some(*e),
-        })
+        },
+    )
 }
 
 /// Peak-to-sidelobe ratio of a surface whose peak `p1` is at (dx, dy): sidelobes outside
@@ -366,7 +371,7 @@ fn psr_of(s: &[(i64, i64, f64, usize)], dx: i64, dy: i64, p1: f64) -> f64 {
 /// Sub-cell offset of a parabola through (−1, a), (0, b), (1, c), within ±0.5.
 fn parabola(a: f64, b: f64, c: f64) -> f64 {
     let d = a - 2.0 * b + c;
-    if !(d < 0.0) || !a.is_finite() || !c.is_finite() {
+    if d.is_nan() || d >= 0.0 || !a.is_finite() || !c.is_finite() {
         return 0.0;
     }
     (0.5 * (a - c) / d).clamp(-0.5, 0.5)
@@ -441,7 +446,11 @@ pub fn register(
         accepted: false,
         note: String::new(),
     };
-    if !(psr >= p.min_psr) || (dx - centre.0).abs() >= fine_r || (dy - centre.1).abs() >= fine_r {
+    if psr.is_nan()
+        || psr < p.min_psr
+        || (dx - centre.0).abs() >= fine_r
+        || (dy - centre.1).abs() >= fine_r
+    {
         report.shift_m = [0.0; 2];
         report.note = format!(
             "no clear texture peak (PSR {psr:.1}, needs {:.1})",
@@ -542,7 +551,13 @@ mod tests {
             // "moving" is the soil seen from a camera at (sx, sy) of the fixed one's frame:
             // its points map to fixed by + (sx, sy).
             let mv = moved(&fixed, sx, sy);
-            let r = register(&mv, &fixed, &Isometry3::identity(), 0.5, &TextureParams::default());
+            let r = register(
+                &mv,
+                &fixed,
+                &Isometry3::identity(),
+                0.5,
+                &TextureParams::default(),
+            );
             assert!(r.accepted, "{r:?}");
             assert!(
                 (r.shift_m[0] - sx).abs() < 0.004 && (r.shift_m[1] - sy).abs() < 0.004,
@@ -560,7 +575,13 @@ mod tests {
             *c = [120, 100, 50];
         }
         let mv = moved(&fixed, 0.0, 0.2);
-        let r = register(&mv, &fixed, &Isometry3::identity(), 0.5, &TextureParams::default());
+        let r = register(
+            &mv,
+            &fixed,
+            &Isometry3::identity(),
+            0.5,
+            &TextureParams::default(),
+        );
         assert!(!r.accepted);
         assert_eq!(r.shift_m, [0.0, 0.0]);
     }
@@ -571,13 +592,25 @@ mod tests {
         // y aliases one period away, x does not.
         let fixed = soil_periodic(5, -1.2, -0.6, Some(0.33));
         let mv = moved(&fixed, 0.05, 0.1);
-        let r = register(&mv, &fixed, &Isometry3::identity(), 0.5, &TextureParams::default());
+        let r = register(
+            &mv,
+            &fixed,
+            &Isometry3::identity(),
+            0.5,
+            &TextureParams::default(),
+        );
         assert!(r.accepted, "{r:?}");
         assert!(r.ambiguous_along_rows, "{r:?}");
         assert!(r.sigma_m[1].is_infinite() && r.sigma_m[0].is_finite());
         assert!((r.shift_m[0] - 0.05).abs() < 0.004, "{r:?}");
         // Within a window narrower than the period (a GNSS prior) nothing aliases.
-        let r = register(&mv, &fixed, &Isometry3::identity(), 0.15, &TextureParams::default());
+        let r = register(
+            &mv,
+            &fixed,
+            &Isometry3::identity(),
+            0.15,
+            &TextureParams::default(),
+        );
         assert!(r.accepted && !r.ambiguous_along_rows, "{r:?}");
         assert!((r.shift_m[1] - 0.1).abs() < 0.004, "{r:?}");
     }

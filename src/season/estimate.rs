@@ -400,9 +400,9 @@ impl RowAxis {
         if finite.len() < 3 {
             return None;
         }
-        let (c, s) = finite
-            .iter()
-            .fold((0.0, 0.0), |(c, s), h| (c + (2.0 * h).cos(), s + (2.0 * h).sin()));
+        let (c, s) = finite.iter().fold((0.0, 0.0), |(c, s), h| {
+            (c + (2.0 * h).cos(), s + (2.0 * h).sin())
+        });
         let n = finite.len() as f64;
         let r = (c.hypot(s) / n).min(1.0);
         // Circular σ of the doubled angle, halved.
@@ -505,6 +505,9 @@ impl FrameEstimate {
 /// What became of one frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "status", rename_all = "snake_case")]
+// One outcome per frame, stored and serialised, never in a hot loop: boxing the accepted
+// estimate would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 pub enum FrameOutcome {
     /// Entered the series.
     Accepted(FrameEstimate),
@@ -544,7 +547,8 @@ fn georeference(
         .ok_or(Rejection::NoGeoreference {
             what: "heading (the GNSS track did not move)".into(),
         })?;
-    let snap = heading.quality == HeadingQuality::Poor && params.registration == Registration::Fused;
+    let snap =
+        heading.quality == HeadingQuality::Poor && params.registration == Registration::Fused;
     let (yaw, yaw_sigma, from_rows) = match rows.filter(|_| snap) {
         // The robot drives along the rows; its steering spread about them is the σ.
         Some(r) => (
@@ -706,9 +710,8 @@ fn register_fused<E: ChangeEngine>(
                     ),
                 });
             }
-            let correction = (c.reference_from_scan.translation.vector
-                - init.translation.vector)
-                .norm();
+            let correction =
+                (c.reference_from_scan.translation.vector - init.translation.vector).norm();
             let mut note = c
                 .observability
                 .as_ref()
@@ -753,11 +756,12 @@ fn register_fused<E: ChangeEngine>(
                     ),
                 });
             }
-            let c = engine
-                .change(scan, reference, init, false)
-                .map_err(|e| Rejection::Pipeline {
-                    message: e.to_string(),
-                })?;
+            let c =
+                engine
+                    .change(scan, reference, init, false)
+                    .map_err(|e| Rejection::Pipeline {
+                        message: e.to_string(),
+                    })?;
             let qa = AlignmentQa {
                 method: "gnss".into(),
                 note: format!("ICP on soil could not run ({e}); GNSS position and heading alone"),
@@ -804,9 +808,8 @@ fn register_gated<E: ChangeEngine>(
     };
     match trusted {
         Ok(c) => {
-            let correction = (c.reference_from_scan.translation.vector
-                - init.translation.vector)
-                .norm();
+            let correction =
+                (c.reference_from_scan.translation.vector - init.translation.vector).norm();
             let qa = AlignmentQa {
                 method: "icp".into(),
                 note: String::new(),
@@ -831,11 +834,12 @@ fn register_gated<E: ChangeEngine>(
                     ),
                 });
             }
-            let c = engine
-                .change(scan, reference, init, false)
-                .map_err(|e| Rejection::Pipeline {
-                    message: e.to_string(),
-                })?;
+            let c =
+                engine
+                    .change(scan, reference, init, false)
+                    .map_err(|e| Rejection::Pipeline {
+                        message: e.to_string(),
+                    })?;
             let qa = AlignmentQa {
                 method: "gnss".into(),
                 note: format!("{why}; aligned on GNSS position and heading"),
@@ -1016,7 +1020,9 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     let (columns, mut alignment) = match params.registration {
         Registration::Fused => {
             let prior = season_prior(&scan_geo, &ref_geo);
-            register_fused(engine, scan, reference, &init, &prior, &scan_geo, &ref_geo, params)?
+            register_fused(
+                engine, scan, reference, &init, &prior, &scan_geo, &ref_geo, params,
+            )?
         }
         Registration::IcpGated => register_gated(
             engine,
@@ -1271,7 +1277,11 @@ mod tests {
             let scan_from_reference = used.inverse();
             let (rect, h) = self.plants.get(scan).copied().unwrap_or(([0.0; 4], 0.0));
             let mut c = ChangeColumns {
-                observability: if refine { self.observability.clone() } else { None },
+                observability: if refine {
+                    self.observability.clone()
+                } else {
+                    None
+                },
                 grounds: None,
                 cell_m: CELL,
                 xy: vec![],
@@ -1504,12 +1514,20 @@ mod tests {
 
     /// An observability whose axes in `free` nothing fixed (the rest: geometry).
     fn observed(free: &[&str]) -> Observability {
-        use crate::pipeline::observe::{AxisObservation, AXES};
+        use crate::pipeline::observe::{AXES, AxisObservation};
         let axes = std::array::from_fn(|k| AxisObservation {
             sigma_prior: 0.02,
-            sigma_geometry: if free.contains(&AXES[k]) { f64::INFINITY } else { 0.002 },
+            sigma_geometry: if free.contains(&AXES[k]) {
+                f64::INFINITY
+            } else {
+                0.002
+            },
             sigma: if free.contains(&AXES[k]) { 0.5 } else { 0.002 },
-            source: if free.contains(&AXES[k]) { Source::None } else { Source::Geometry },
+            source: if free.contains(&AXES[k]) {
+                Source::None
+            } else {
+                Source::Geometry
+            },
             moved_sigmas: 0.0,
         });
         Observability {
@@ -1530,10 +1548,17 @@ mod tests {
         let e = accepted(run(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "icp");
         assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
-        assert!(e.alignment.note.contains("x: geometry 2 mm"), "{}", e.alignment.note);
+        assert!(
+            e.alignment.note.contains("x: geometry 2 mm"),
+            "{}",
+            e.alignment.note
+        );
         assert_eq!(e.alignment.heading_from, "track");
         let t = e.alignment.transform.expect("the transform is kept");
-        assert!((t[0][3] - 0.1).abs() < 1e-9 && (t[1][3] - 0.2).abs() < 1e-9, "{t:?}");
+        assert!(
+            (t[0][3] - 0.1).abs() < 1e-9 && (t[1][3] - 0.2).abs() < 1e-9,
+            "{t:?}"
+        );
     }
 
     #[test]
@@ -1553,7 +1578,11 @@ mod tests {
         scene.icp_errors = true;
         let e = accepted(run(&scene, &plot, &scan, &reference));
         assert_eq!(e.alignment.method, "gnss");
-        assert!(e.alignment.note.contains("could not run"), "{}", e.alignment.note);
+        assert!(
+            e.alignment.note.contains("could not run"),
+            "{}",
+            e.alignment.note
+        );
         assert!((e.volume_l - 50.0).abs() < 1.0);
     }
 
@@ -1562,9 +1591,15 @@ mod tests {
         let rows = RowAxis::from_headings(&[0.02, 0.02 + std::f64::consts::PI, 0.019, 0.021], 0.1)
             .expect("an axis");
         assert!((rows.branch_near(0.3) - 0.02).abs() < 1e-3);
-        assert!((rows.branch_near(2.0) - (0.02 + std::f64::consts::PI - std::f64::consts::TAU)).abs() < 1e-3
-            || (rows.branch_near(2.0) - (0.02 + std::f64::consts::PI)).abs() < 1e-3);
-        assert!(RowAxis::from_headings(&[0.0, 1.0, 2.0], 0.1).is_none(), "no common axis");
+        assert!(
+            (rows.branch_near(2.0) - (0.02 + std::f64::consts::PI - std::f64::consts::TAU)).abs()
+                < 1e-3
+                || (rows.branch_near(2.0) - (0.02 + std::f64::consts::PI)).abs() < 1e-3
+        );
+        assert!(
+            RowAxis::from_headings(&[0.0, 1.0, 2.0], 0.1).is_none(),
+            "no common axis"
+        );
         // The scan's heading comes from a turn: 80° off. With the plot's rows it is right.
         let (mut scene, mut plot, mut scan, reference) = setup(good_icp(), 0.0);
         scene.observability = Some(observed(&[]));
