@@ -48,8 +48,10 @@ pub struct TextureParams {
     /// Use texture for sample pairs (`run_pair`). Default true.
     pub pairs: bool,
     /// Use texture for season pairs (scan against its bare-soil reference, weeks apart).
-    /// Default false: rain, crusting and the canopy's shade change the soil's texture between
-    /// weeks, while RTK already holds the along-row position to about 2 cm.
+    /// Default true: along the ridges soil geometry is blind and two RTK fixes leave about
+    /// 2 cm (σ) there, a plot window's worth at the 5 cm tail; the soil's clods and stones fix
+    /// it where they survived the weeks. Rain, crusting and shade change them: the PSR test
+    /// then refuses the peak and the GNSS holds, and the search never leaves the GNSS's 3σ.
     pub season: bool,
     /// Fine raster cell, metres. Default 0.012 (four pixels at 1.7 m: clods and stones are
     /// centimetres across).
@@ -77,7 +79,7 @@ impl Default for TextureParams {
     fn default() -> Self {
         TextureParams {
             pairs: true,
-            season: false,
+            season: true,
             cell_m: 0.012,
             highpass_m: 0.05,
             max_height_m: 0.1,
