@@ -107,7 +107,8 @@ impl PipelineEngine {
             let guess = pipeline::Guess {
                 init: *init,
                 prior: prior.unwrap_or_else(PosePrior::none),
-                texture: self.params.texture.season,
+                // The earlier ICP-alone method (no prior) stays as it was: no texture.
+                texture: self.params.texture.season && prior.is_some_and(|p| !p.is_none()),
             };
             pipeline::change_against_guided(scan, reference, fixed, &guess, &params)?
         } else {
