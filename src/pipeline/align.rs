@@ -1240,7 +1240,11 @@ mod tests {
         let v = voxel_average(&c, AlignMask::All, 0.027);
         assert_eq!(v.len(), 2);
         assert!((v[0][0] - 0.002).abs() < 1e-15 && (v[0][1] - 0.003).abs() < 1e-15);
-        assert_eq!(voxel_average(&c, AlignMask::SoilOnly, 0.027).len(), 2);
+        // Soil: the point beside the plant point is left out (within 3 cm of it).
+        assert_eq!(
+            voxel_average(&c, AlignMask::SoilOnly, 0.027),
+            vec![[0.1, 0.1, 0.1]]
+        );
         let centre = AlignMask::ExcludeCentre { radius_m: 0.05 };
         assert_eq!(voxel_average(&c, centre, 0.027), vec![[0.1, 0.1, 0.1]]);
     }

@@ -16,12 +16,11 @@
 //! 3. **Masked normalised cross-correlation** (Lewis 1995; masked as Padfield 2012: only
 //!    cells valid in both count, so holes from plants and missing depth make no false edges)
 //!    for every integer shift within the search window — on the coarse raster first when the
-//!    window is wider than ±[`FINE_RADIUS`] fine cells, then on the fine one within ±4 cells
-//!    of the coarse peak; a parabola through the peak and its neighbours gives the sub-cell
-//!    shift.
-//! 4. **Is the peak real?** The peak-to-sidelobe ratio `PSR = (p₁ − μ)/σ` of the surface
-//!    that spans the window (the coarse one when it ran) outside ±2 cells of the peak
-//!    (Bolme et al. 2010: below 7 a correlation tracker
+//!    window is wider than ±[`FINE_RADIUS`] fine cells, then on the fine one within
+//!    ±[`FINE_RADIUS`] cells of the coarse peak; a parabola through the peak and its
+//!    neighbours gives the sub-cell shift.
+//! 4. **Is the peak real?** The peak-to-sidelobe ratio `PSR = (p₁ − μ)/σ` of the fine
+//!    surface outside ±2 cells of the peak (Bolme et al. 2010: below 7 a correlation tracker
 //!    has lost its target) must reach [`TextureParams::min_psr`], and the shifted images must
 //!    overlap on [`TextureParams::min_overlap`] of the smaller one. Where the window holds the
 //!    peak ± one plant spacing along the rows and the correlation there is nearly as high
@@ -396,18 +395,18 @@ pub fn register(
         return TextureReport::rejected("no soil texture in view".into());
     };
     let min_n = ((p.min_overlap * rm.valid.min(rf.valid) as f64) as usize).max(64);
-    // A window wider than the fine search is searched on the coarse raster first; its surface
-    // then gives the PSR (it spans the window), and the fine search only refines the peak.
+    // A window wider than the fine search is searched on the coarse raster first, then
+    // refined on the fine one.
     let window_cells = (window_m / cell).ceil() as i64;
     let coarse = window_cells > FINE_RADIUS - 2;
-    let (centre, coarse_psr) = if coarse {
+    let centre = if coarse {
         const F: i64 = 4;
         let (cm, cf) = (coarsen(&rm, F), coarsen(&rf, F));
         let r = (window_m / (cell * F as f64)).ceil() as i64;
         let min_c = ((p.min_overlap * cm.valid.min(cf.valid) as f64) as usize).max(16);
         let s = surface(&cm, &cf, (0, 0), r);
         match peak(&s, min_c) {
-            Some((dx, dy, p1, _)) => ((dx * F, dy * F), psr_of(&s, dx, dy, p1)),
+            Some((dx, dy, _, _)) => (dx * F, dy * F),
             None => {
                 return TextureReport::rejected(
                     "the soil images do not overlap enough at any shift".into(),
@@ -415,21 +414,18 @@ pub fn register(
             }
         }
     } else {
-        ((0, 0), f64::NAN)
+        (0, 0)
     };
-    // The coarse peak is within half a coarse cell (2 fine cells) of the fine one.
-    let fine_r = if coarse { 4 } else { FINE_RADIUS };
+    // The fine surface around the peak gives the PSR: the coarse raster averages the
+    // centimetre texture away, so its peak is too blunt to judge.
+    let fine_r = FINE_RADIUS;
     let s = surface(&rm, &rf, centre, fine_r);
     let Some((dx, dy, p1, n1)) = peak(&s, min_n) else {
         return TextureReport::rejected(format!(
             "the soil images overlap on fewer than {min_n} cells"
         ));
     };
-    let psr = if coarse {
-        coarse_psr
-    } else {
-        psr_of(&s, dx, dy, p1)
-    };
+    let psr = psr_of(&s, dx, dy, p1);
     let at = |x: i64, y: i64| {
         s.iter()
             .find(|e| e.0 == x && e.1 == y)
@@ -471,12 +467,29 @@ pub fn register(
     // window, leaves y to the other sources.
     let per = (p.period_m / cell).round() as i64;
     if p.period_m > 0.0 && (p.period_m <= window_m + cell) {
-        // The period is rarely a whole number of cells: the best of the cells around it.
+        // The period is rarely a whole number of cells: the best cell around it, its height
+        // between cells from a parabola in each axis (the main peak sits on its own cell).
+        let at = |x: i64, y: i64| ncc(&rm, &rf, x, y).0;
         let alias = [dy - per, dy + per]
             .iter()
-            .flat_map(|&y| (-2..=2).flat_map(move |e| (-1..=1).map(move |f| (dx + f, y + e))))
-            .map(|(x, y)| ncc(&rm, &rf, x, y).0)
-            .filter(|v| v.is_finite())
+            .filter_map(|&y| {
+                let cells = (-2..=2).flat_map(move |e| (-1..=1).map(move |f| (dx + f, y + e)));
+                cells
+                    .map(|(x, y)| (x, y, at(x, y)))
+                    .filter(|c| c.2.is_finite())
+                    .max_by(|a, b| a.2.total_cmp(&b.2))
+            })
+            .map(|(x, y, b)| {
+                let lift = |a: f64, c: f64| {
+                    let d = a - 2.0 * b + c;
+                    if d < 0.0 && a.is_finite() && c.is_finite() {
+                        -(a - c) * (a - c) / (8.0 * d)
+                    } else {
+                        0.0
+                    }
+                };
+                b + lift(at(x, y - 1), at(x, y + 1)) + lift(at(x - 1, y), at(x + 1, y))
+            })
             .fold(f64::NEG_INFINITY, f64::max);
         if alias >= p.max_alias_ratio * p1 {
             report.ambiguous_along_rows = true;
