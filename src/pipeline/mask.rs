@@ -36,7 +36,11 @@ use crate::frame::Frame;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MaskParams {
-    /// Find static pixels in the frames of a pair. Default true.
+    /// Find static pixels in the frames of a pair. Default false: on the BoniRob pairs it
+    /// keeps the robot's frame from pinning a texture-only registration to the identity, but
+    /// on the simulator's sample pairs it cost up to half the removed volume (a standing pair
+    /// whose neighbours' canopy it masked), which is not understood yet; opt in with
+    /// `[mask] detect_static = true`.
     pub detect_static: bool,
     /// Depth agreement of a static pixel, as a fraction of its depth (at least 1 cm).
     /// Default 0.01.
@@ -54,7 +58,7 @@ pub struct MaskParams {
 impl Default for MaskParams {
     fn default() -> Self {
         MaskParams {
-            detect_static: true,
+            detect_static: false,
             depth_tolerance: 0.01,
             colour_tolerance: 12.0,
             min_above_ground_m: 0.15,
@@ -293,6 +297,7 @@ mod tests {
     fn a_robot_bar_that_stays_put_is_masked_and_nothing_else() {
         let (a, b) = (frame(0, true), frame(9, true));
         let p = MaskParams {
+            detect_static: true,
             dilate_px: 0,
             ..MaskParams::default()
         };
@@ -305,6 +310,7 @@ mod tests {
         }
         // Dilated by 2: two more rows above the bar, two more columns beside the tyre.
         let p2 = MaskParams {
+            detect_static: true,
             dilate_px: 2,
             ..MaskParams::default()
         };
@@ -319,9 +325,16 @@ mod tests {
 
     #[test]
     fn no_mask_when_no_part_is_in_view() {
+        let on = MaskParams {
+            detect_static: true,
+            ..MaskParams::default()
+        };
         let (a, b) = (frame(0, false), frame(9, false));
+        assert!(static_pixels(&[&a, &b], &on).is_none());
+        assert!(static_pixels(&[&a], &on).is_none());
+        // Off by default.
+        let (a, b) = (frame(0, true), frame(9, true));
         assert!(static_pixels(&[&a, &b], &MaskParams::default()).is_none());
-        assert!(static_pixels(&[&a], &MaskParams::default()).is_none());
     }
 
     #[test]
