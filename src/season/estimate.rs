@@ -470,6 +470,42 @@ pub struct AlignmentQa {
     pub grounds: Option<[[[f64; 4]; 4]; 2]>,
 }
 
+impl AlignmentQa {
+    /// Geometry refined `init` into `c`'s transform (the soil level, heading source and
+    /// ground fits are filled in by the caller).
+    fn registered(c: &ChangeColumns, init: &Isometry3<f64>, note: String) -> Self {
+        AlignmentQa {
+            method: "icp".into(),
+            note,
+            icp: c.icp,
+            correction_m: (c.reference_from_scan.translation.vector - init.translation.vector)
+                .norm(),
+            soil_offset_m: f64::NAN,
+            soil_columns: 0,
+            observability: c.observability.clone(),
+            transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
+            heading_from: String::new(),
+            grounds: None,
+        }
+    }
+
+    /// The GNSS transform `init` used as it is, saying why, with the ICP's figures if it ran.
+    fn gnss_only(init: &Isometry3<f64>, note: String, icp: Option<IcpQa>) -> Self {
+        AlignmentQa {
+            method: "gnss".into(),
+            note,
+            icp,
+            correction_m: f64::NAN,
+            soil_offset_m: f64::NAN,
+            soil_columns: 0,
+            observability: None,
+            transform: Some(crate::pipeline::align::to_rows(init)),
+            heading_from: String::new(),
+            grounds: None,
+        }
+    }
+}
+
 /// An accepted frame estimate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FrameEstimate {
@@ -710,8 +746,6 @@ fn register_fused<E: ChangeEngine>(
                     ),
                 });
             }
-            let correction =
-                (c.reference_from_scan.translation.vector - init.translation.vector).norm();
             let mut note = c
                 .observability
                 .as_ref()
@@ -730,18 +764,7 @@ fn register_fused<E: ChangeEngine>(
                     }
                 }
             }
-            let qa = AlignmentQa {
-                method: "icp".into(),
-                note,
-                icp: c.icp,
-                correction_m: correction,
-                soil_offset_m: f64::NAN,
-                soil_columns: 0,
-                observability: c.observability.clone(),
-                transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
-                heading_from: String::new(),
-                grounds: None,
-            };
+            let qa = AlignmentQa::registered(&c, init, note);
             Ok((c, qa))
         }
         Err(e) => {
@@ -762,18 +785,8 @@ fn register_fused<E: ChangeEngine>(
                     .map_err(|e| Rejection::Pipeline {
                         message: e.to_string(),
                     })?;
-            let qa = AlignmentQa {
-                method: "gnss".into(),
-                note: format!("ICP on soil could not run ({e}); GNSS position and heading alone"),
-                icp: None,
-                correction_m: f64::NAN,
-                soil_offset_m: f64::NAN,
-                soil_columns: 0,
-                observability: None,
-                transform: Some(crate::pipeline::align::to_rows(init)),
-                heading_from: String::new(),
-                grounds: None,
-            };
+            let note = format!("ICP on soil could not run ({e}); GNSS position and heading alone");
+            let qa = AlignmentQa::gnss_only(init, note, None);
             Ok((c, qa))
         }
     }
@@ -808,20 +821,7 @@ fn register_gated<E: ChangeEngine>(
     };
     match trusted {
         Ok(c) => {
-            let correction =
-                (c.reference_from_scan.translation.vector - init.translation.vector).norm();
-            let qa = AlignmentQa {
-                method: "icp".into(),
-                note: String::new(),
-                icp: c.icp,
-                correction_m: correction,
-                soil_offset_m: f64::NAN,
-                soil_columns: 0,
-                observability: c.observability.clone(),
-                transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
-                heading_from: String::new(),
-                grounds: None,
-            };
+            let qa = AlignmentQa::registered(&c, init, String::new());
             Ok((c, qa))
         }
         Err((why, icp)) => {
@@ -840,18 +840,8 @@ fn register_gated<E: ChangeEngine>(
                     .map_err(|e| Rejection::Pipeline {
                         message: e.to_string(),
                     })?;
-            let qa = AlignmentQa {
-                method: "gnss".into(),
-                note: format!("{why}; aligned on GNSS position and heading"),
-                icp,
-                correction_m: f64::NAN,
-                soil_offset_m: f64::NAN,
-                soil_columns: 0,
-                observability: None,
-                transform: Some(crate::pipeline::align::to_rows(init)),
-                heading_from: String::new(),
-                grounds: None,
-            };
+            let note = format!("{why}; aligned on GNSS position and heading");
+            let qa = AlignmentQa::gnss_only(init, note, icp);
             Ok((c, qa))
         }
     }
