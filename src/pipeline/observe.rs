@@ -139,23 +139,6 @@ impl PosePrior {
             }
         })
     }
-
-    /// Fuse an independent measurement of x and y (σ `sigma_m`, from `source`) into this
-    /// prior: information adds. Returns the weights (prior's, measurement's) of the fused
-    /// mean, which the caller applies to the two means.
-    pub fn fuse_xy(&mut self, sigma_m: f64, source: Source) -> (f64, f64) {
-        let m = 1.0 / (sigma_m * sigma_m);
-        let p = self.information()[0].min(self.information()[1]);
-        let fused = (1.0 / (p + m)).sqrt();
-        let src = if m >= p { source } else { self.axes[0].source };
-        for a in &mut self.axes[..2] {
-            *a = AxisPrior {
-                sigma: fused,
-                source: src,
-            };
-        }
-        (p / (p + m), m / (p + m))
-    }
 }
 
 /// One axis of a registration's result.
@@ -414,18 +397,5 @@ mod tests {
         }
         let o = observe(&h, &PosePrior::none(), &Vector6::zeros(), 0.003, 1e3, LIM);
         assert_eq!(o.unconstrained, vec!["x".to_string(), "yaw".to_string()]);
-    }
-
-    #[test]
-    fn fusing_two_measurements_adds_information() {
-        let mut p = PosePrior::levelled().with_xy(0.02, Source::Gnss);
-        let (wp, wm) = p.fuse_xy(0.01, Source::Texture);
-        assert!((wp - 0.2).abs() < 1e-12 && (wm - 0.8).abs() < 1e-12);
-        assert!((p.axes[0].sigma - (1.0f64 / (2500.0 + 10000.0)).sqrt()).abs() < 1e-12);
-        assert_eq!(p.axes[1].source, Source::Texture);
-        let mut none = PosePrior::none();
-        let (wp, wm) = none.fuse_xy(0.01, Source::Texture);
-        assert_eq!((wp, wm), (0.0, 1.0));
-        assert_eq!(none.axes[0].sigma, 0.01);
     }
 }
