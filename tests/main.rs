@@ -9,6 +9,7 @@ mod calibration;
 mod cli;
 mod formats;
 mod pipeline;
+mod refit;
 mod report;
 mod season;
 mod sim;

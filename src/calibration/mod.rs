@@ -32,6 +32,7 @@ pub mod loocv;
 pub mod measure;
 pub mod model;
 pub mod ols;
+pub mod refit;
 pub mod run;
 pub mod samples;
 pub mod search;

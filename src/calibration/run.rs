@@ -77,8 +77,10 @@ impl TestRule {
     }
 }
 
-/// What `calibrate` is asked to do.
-#[derive(Debug, Clone, Default, PartialEq)]
+/// What `calibrate` is asked to do. Recorded as the calibrate run's parameters, so a refit
+/// can repeat the user's last choice ([`super::refit`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct CalibrateOptions {
     /// The train/test rule.
     pub test: TestRule,

@@ -80,14 +80,9 @@ pub fn run(ctx: &Context, args: CalibrateArgs) -> Result<Outcome> {
         stand: file.stand,
     };
     let mut archive = Archive::open_existing(&ctx.archive_dir)?;
-    let params = serde_json::json!({
-        "test": opts.test,
-        "exclude": opts.exclude,
-        "search": opts.search,
-        "pipeline": opts.pipeline,
-        "stand": opts.stand,
-    })
-    .to_string();
+    // The options themselves, so a refit (`run-weekly` with a new sheet) can repeat them.
+    let params = serde_json::to_string(&opts)
+        .map_err(|e| Error::Other(format!("cannot record the options: {e}")))?;
     let run_id = archive.begin_run("calibrate", &params)?;
     let detail = |m: &str| ctx.detail(m);
     let result = run::calibrate(&mut archive, &opts, &detail);

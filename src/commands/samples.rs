@@ -52,10 +52,47 @@ pub fn run(ctx: &Context, args: SamplesArgs) -> Result<Outcome> {
     }
 }
 
+/// What importing one sheet did.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct SheetImport {
+    /// The sheet.
+    pub file: String,
+    /// Samples new to the archive.
+    pub added: usize,
+    /// Rows already stored with the same values.
+    pub unchanged: usize,
+    /// Bags the sheet named that were not archived yet.
+    pub bags_ingested: usize,
+}
+
 fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> {
+    let mut archive = Archive::open_existing(&ctx.archive_dir)?;
+    let r = import_sheet(ctx, &mut archive, file)?;
+    if json {
+        let out = serde_json::to_string(&r)
+            .map_err(|e| Error::Other(format!("cannot write JSON: {e}")))?;
+        println!("{out}");
+    } else {
+        println!(
+            "{}: {} samples added, {} unchanged, {} bags ingested",
+            r.file, r.added, r.unchanged, r.bags_ingested
+        );
+    }
+    Ok(Outcome::Success)
+}
+
+/// Import one sheet into `archive`: all its rows or, on any error, nothing (the error names
+/// the file and each bad line). Used by `samples import` and `run-weekly`.
+///
+/// # Errors
+/// The sheet's errors, conflicts with stored samples, bags that do not read, storage.
+pub fn import_sheet(
+    ctx: &Context,
+    archive: &mut Archive,
+    file: &std::path::Path,
+) -> Result<SheetImport> {
     // 1. The sheet on its own: fields, duplicates, bag files.
     let rows = samples::read(file)?;
-    let mut archive = Archive::open_existing(&ctx.archive_dir)?;
 
     // 2. Against the archive, before anything is written: plots, stored ids. The bags'
     //    hashes are needed to compare a re-imported row with the stored one.
@@ -95,7 +132,7 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
             if archive.has_bag(expected)? {
                 continue;
             }
-            let rep = ingest_sample_bag(&mut archive, path)?;
+            let rep = ingest_sample_bag(archive, path)?;
             ctx.detail(format!(
                 "ingested {} ({} frames)",
                 path.display(),
@@ -113,24 +150,12 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
     let outcome = if result.is_ok() { "success" } else { "error" };
     archive.finish_run(run_id, outcome)?;
     let (counts, bags) = result?;
-    if json {
-        let out = serde_json::json!({
-            "file": file.display().to_string(),
-            "added": counts.added,
-            "unchanged": counts.unchanged,
-            "bags_ingested": bags,
-        });
-        println!("{out}");
-    } else {
-        println!(
-            "{}: {} samples added, {} unchanged, {} bags ingested",
-            file.display(),
-            counts.added,
-            counts.unchanged,
-            bags
-        );
-    }
-    Ok(Outcome::Success)
+    Ok(SheetImport {
+        file: file.display().to_string(),
+        added: counts.added,
+        unchanged: counts.unchanged,
+        bags_ingested: bags,
+    })
 }
 
 /// Ingest a sample bag. Sample drives may lack GNSS (the robot often stands still while the

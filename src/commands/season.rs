@@ -28,6 +28,10 @@ pub struct SeasonArgs {
     /// Print a JSON list of plot-weeks instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// The series as an older calibration version estimated it (`v1` or `1`; see
+    /// `haulm calibrations`) [default: the version in force].
+    #[arg(long, value_name = "VERSION")]
+    pub calibration: Option<String>,
 }
 
 fn num(v: Option<f64>, prec: usize) -> String {
@@ -90,7 +94,21 @@ pub fn run(ctx: &Context, args: SeasonArgs) -> Result<Outcome> {
             reason: format!("no plot {id:?} (see `haulm status`)"),
         });
     }
-    let version = calibration_in_force(&archive)?.map(|c| c.version());
+    let version = match &args.calibration {
+        Some(v) => {
+            let n: i64 = v.trim_start_matches('v').parse().map_err(|_| {
+                Error::Other(format!("--calibration {v}: expected a version such as v2"))
+            })?;
+            if crate::calibration::store::version(archive.conn(), n)?.is_none() {
+                return Err(Error::Archive {
+                    path: archive.db_path(),
+                    reason: format!("no calibration version v{n} (see `haulm calibrations`)"),
+                });
+            }
+            Some(format!("v{n}"))
+        }
+        None => calibration_in_force(&archive)?.map(|c| c.version()),
+    };
     let rows = season_rows(
         &archive,
         version.as_deref(),

@@ -1,0 +1,303 @@
+//! The season on a trial layout, against the simulator's truth: a measurement run, not a
+//! test (`cargo bench --bench trial -- [OPTIONS]`).
+//!
+//! For each preset and seed it simulates a season and runs the real binary as a user's
+//! weeks would: `plots import`, the bare-soil reference, then one `run-weekly` per drive in
+//! date order with the sample sheets of the sampling dates reached so far among its paths
+//! (so the calibration is refitted as samples arrive), and finally `season --json`. Then it
+//! prints, per season:
+//!
+//! - the weekly dry matter's median |error| over the monitored plots, per week, and the
+//!   median of those from the third week on;
+//! - plot-weeks with a frame over the plot against plot-weeks with a value;
+//! - for each blighted plot (kind and onset), the scan at which it was first flagged
+//!   (`watch` or `alert`), counted from the first scan on or after the onset;
+//! - for each healthy plot, its `watch` weeks and any `alert` before senescence;
+//! - the calibration versions made and the current one's test RMSE.
+//!
+//! Options: `--preset NAME` (repeatable), `--seeds 11,12`, `--plots N`, `--weeks N`,
+//! `--keep DIR` (keep the seasons and archives).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use haulm::sim::truth::Truth;
+
+fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_haulm"));
+    if let Some(a) = archive {
+        c.arg("--archive").arg(a);
+    }
+    let o = c.args(args).output().expect("spawn haulm");
+    // Exit 3 is "done, some frames rejected": that is measured, not fatal.
+    if !matches!(o.status.code(), Some(0) | Some(3)) {
+        panic!(
+            "haulm {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    o
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn median(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
+}
+
+/// One season row of `haulm season --json`, as far as this run reads it.
+struct Row {
+    dm_g_m2: f64,
+    flag: String,
+}
+
+fn season_rows(archive: &Path) -> BTreeMap<(String, String), Row> {
+    let o = run(&["season".into(), "--json".into()], Some(archive));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("season json");
+    v.as_array()
+        .expect("season rows")
+        .iter()
+        .map(|r| {
+            let key = (
+                r["plot_id"].as_str().unwrap_or("").to_string(),
+                r["date"].as_str().unwrap_or("").to_string(),
+            );
+            let row = Row {
+                dm_g_m2: r["dm_g_m2"].as_f64().unwrap_or(f64::NAN),
+                flag: r["flag"].as_str().unwrap_or("").to_string(),
+            };
+            (key, row)
+        })
+        .collect()
+}
+
+/// A sheet's sampling date, from the simulator's per-date file name `samples-YYYY-MM-DD.csv`.
+fn sheet_date(sheet: &str) -> Option<&str> {
+    let stem = Path::new(sheet).file_stem()?.to_str()?;
+    stem.strip_prefix("samples-")
+}
+
+fn season(name: &str, sim: &Path, arch: &Path) {
+    let truth = Truth::load(&sim.join("truth.json")).expect("truth");
+    let ar = Some(arch);
+    run(
+        &[
+            "plots".into(),
+            "import".into(),
+            s(&sim.join("plots.geojson")),
+        ],
+        ar,
+    );
+    run(
+        &[
+            "ingest".into(),
+            "--reference".into(),
+            s(&sim.join(&truth.reference.bag)),
+        ],
+        ar,
+    );
+    // Sheets arrive from the lab after their sampling date: each drive's run takes the
+    // sheets dated up to it that were not given before.
+    let mut given: BTreeSet<String> = BTreeSet::new();
+    let sheets: Vec<String> = if truth.sample_sheets.is_empty() {
+        vec!["samples/samples.csv".into()]
+    } else {
+        truth.sample_sheets.clone()
+    };
+    for (i, w) in truth.weeks.iter().enumerate() {
+        let last = i + 1 == truth.weeks.len();
+        let mut paths = vec![s(&sim.join(&w.bag))];
+        for sh in &sheets {
+            let due = match sheet_date(sh) {
+                Some(d) => d <= w.date.as_str(),
+                None => last,
+            };
+            if due && given.insert(sh.clone()) {
+                paths.push(s(&sim.join(sh)));
+            }
+        }
+        let mut a = vec!["run-weekly".to_string(), "-q".into()];
+        a.extend(paths);
+        run(&a, ar);
+    }
+    let rows = season_rows(arch);
+
+    // Dry matter per week over the monitored plots (sampling plots are in no week's plots).
+    let mut weekly = Vec::new();
+    let (mut with_frame, mut with_value) = (0usize, 0usize);
+    let mut missing = Vec::new();
+    for w in &truth.weeks {
+        let scanned: BTreeSet<&str> = w.frames.iter().filter_map(|f| f.plot_id.as_deref()).collect();
+        let mut ape = Vec::new();
+        for p in &w.plots {
+            let r = rows.get(&(p.plot_id.clone(), w.date.clone()));
+            let value = r.map(|r| r.dm_g_m2).filter(|v| v.is_finite());
+            if scanned.contains(p.plot_id.as_str()) {
+                with_frame += 1;
+                if value.is_some() {
+                    with_value += 1;
+                } else {
+                    missing.push(format!("{} {}", p.plot_id, w.date));
+                }
+            }
+            if let Some(v) = value.filter(|_| p.dm_g_m2 > 0.0) {
+                ape.push(100.0 * (v - p.dm_g_m2).abs() / p.dm_g_m2);
+            }
+        }
+        weekly.push(median(&ape));
+    }
+    let from3: Vec<f64> = weekly.iter().skip(2).copied().filter(|v| v.is_finite()).collect();
+    println!(
+        "{name}: weekly DM median |error| {} ; from week 3: median {:.1} %, max {:.1} %",
+        weekly
+            .iter()
+            .map(|e| format!("{e:.1}"))
+            .collect::<Vec<_>>()
+            .join(" "),
+        median(&from3),
+        from3.iter().copied().fold(f64::NAN, f64::max)
+    );
+    println!(
+        "{name}: plot-weeks with a frame {with_frame}, with a value {with_value}{}",
+        if missing.is_empty() {
+            String::new()
+        } else {
+            format!(" (missing: {})", missing.join(", "))
+        }
+    );
+
+    // Blight: the scan (1 = first on or after onset) of the first watch/alert.
+    let flag_of = |plot: &str, date: &str| {
+        rows.get(&(plot.to_string(), date.to_string()))
+            .map_or("-", |r| r.flag.as_str())
+            .to_string()
+    };
+    let blighted: BTreeSet<&str> = truth.blight.iter().map(|b| b.plot_id.as_str()).collect();
+    for b in &truth.blight {
+        let after: Vec<&str> = truth
+            .weeks
+            .iter()
+            .filter(|w| w.date >= b.onset_date)
+            .map(|w| w.date.as_str())
+            .collect();
+        let first = after
+            .iter()
+            .position(|d| matches!(flag_of(&b.plot_id, d).as_str(), "watch" | "alert"));
+        let series: Vec<String> = after.iter().map(|d| flag_of(&b.plot_id, d)).collect();
+        println!(
+            "{name}: blighted {} ({:?}, onset {}): {} [{}]",
+            b.plot_id,
+            b.kind,
+            b.onset_date,
+            first.map_or("never flagged".into(), |k| format!("flagged at scan {}", k + 1)),
+            series.join(" ")
+        );
+    }
+    let mut healthy_watch = 0;
+    let mut healthy_alert = Vec::new();
+    let mut max_watch = 0;
+    for p in truth.plots.iter().filter(|p| p.role != "sampling") {
+        if blighted.contains(p.plot_id.as_str()) {
+            continue;
+        }
+        let mut watches = 0;
+        for w in &truth.weeks {
+            let senescent = w
+                .plots
+                .iter()
+                .find(|q| q.plot_id == p.plot_id)
+                .is_some_and(|q| q.senescence > 0.0);
+            match flag_of(&p.plot_id, &w.date).as_str() {
+                "watch" => watches += 1,
+                "alert" if !senescent => healthy_alert.push(format!("{} {}", p.plot_id, w.date)),
+                _ => {}
+            }
+        }
+        healthy_watch += watches;
+        max_watch = max_watch.max(watches);
+    }
+    println!(
+        "{name}: healthy plots: {healthy_watch} watch weeks (at most {max_watch} on one plot), alerts before senescence: {}",
+        if healthy_alert.is_empty() {
+            "none".to_string()
+        } else {
+            healthy_alert.join(", ")
+        }
+    );
+    let o = run(&["calibrations".into(), "--json".into()], ar);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
+    let versions = v.as_array().map_or(0, |a| a.len());
+    let current = v
+        .as_array()
+        .and_then(|a| a.iter().find(|c| c["current"] == true).or(a.last()))
+        .cloned()
+        .unwrap_or_default();
+    println!(
+        "{name}: calibration versions {versions}; current test RMSE {} g",
+        current["test"]["rmse_g"]
+            .as_f64()
+            .map_or("–".into(), |x| format!("{x:.1}"))
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
+    let mut presets: Vec<String> = Vec::new();
+    let mut seeds: Vec<u64> = vec![11];
+    let mut extra: Vec<String> = Vec::new();
+    let mut keep: Option<PathBuf> = None;
+    let mut i = 0;
+    while i < args.len() {
+        let v = args.get(i + 1).cloned().unwrap_or_default();
+        match args[i].as_str() {
+            "--preset" => presets.push(v),
+            "--seeds" => seeds = v.split(',').map(|x| x.parse().expect("seed")).collect(),
+            "--plots" | "--weeks" => extra.extend([args[i].clone(), v]),
+            "--keep" => keep = Some(PathBuf::from(v)),
+            other => panic!("unknown option {other}"),
+        }
+        i += 2;
+    }
+    if presets.is_empty() {
+        presets.push("sampling-plots".into());
+    }
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let root = keep.unwrap_or_else(|| tmp.path().to_path_buf());
+    for preset in &presets {
+        for &seed in &seeds {
+            let name = format!("{preset}-seed{seed}");
+            let dir = root.join(&name);
+            let sim = dir.join("sim");
+            let t0 = std::time::Instant::now();
+            if !sim.join("truth.json").exists() {
+                let mut a = vec!["simulate".to_string(), "--out".into(), s(&sim)];
+                a.extend(["--seed".into(), seed.to_string(), "--preset".into(), preset.clone()]);
+                a.extend(extra.iter().cloned());
+                run(&a, None);
+            }
+            let arch = dir.join("archive");
+            if arch.exists() {
+                std::fs::remove_dir_all(&arch).expect("clear the previous archive");
+            }
+            season(&name, &sim, &arch);
+            eprintln!("{name}: {:.0} s", t0.elapsed().as_secs_f64());
+        }
+    }
+}
