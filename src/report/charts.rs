@@ -81,7 +81,7 @@ pub fn encode_png(w: u32, h: u32, rgb: &[u8], what: &str) -> Result<Vec<u8>> {
     use image::ImageEncoder;
     let mut out = Vec::new();
     image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(rgb, w, h, image::ColorType::Rgb8)
+        .write_image(rgb, w, h, image::ExtendedColorType::Rgb8)
         .map_err(|e| Error::Other(format!("encoding {what} as PNG: {e}")))?;
     Ok(out)
 }

@@ -674,7 +674,7 @@ mod tests {
         // a 4 × 2 PNG, pixel values 7
         let mut png = Vec::new();
         image::codecs::png::PngEncoder::new(&mut png)
-            .write_image(&[7u8; 24], W, H, image::ColorType::Rgb8)
+            .write_image(&[7u8; 24], W, H, image::ExtendedColorType::Rgb8)
             .unwrap();
         let msg = CompressedImageView {
             header: Header::new(5_000, "left"),

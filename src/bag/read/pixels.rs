@@ -395,7 +395,7 @@ mod tests {
         }
         let mut out = Vec::new();
         image::codecs::png::PngEncoder::new(&mut out)
-            .write_image(&bytes, w, h, image::ColorType::L16)
+            .write_image(&bytes, w, h, image::ExtendedColorType::L16)
             .unwrap();
         out
     }
@@ -443,7 +443,7 @@ mod tests {
         let rgb = [10u8, 20, 30, 200, 100, 0];
         let mut png = Vec::new();
         image::codecs::png::PngEncoder::new(&mut png)
-            .write_image(&rgb, 2, 1, image::ColorType::Rgb8)
+            .write_image(&rgb, 2, 1, image::ExtendedColorType::Rgb8)
             .unwrap();
         let c = color_from_compressed(&compressed("bgr8; png compressed bgr8", &png)).unwrap();
         assert!(!c.lossy);
