@@ -385,3 +385,74 @@ fn qgis_multipolygons_of_one_part_import_and_multi_part_ones_are_named() {
     let js: serde_json::Value = serde_json::from_str(&out(&o)).unwrap();
     assert_eq!(js["plots"].as_array().map(|a| a.len()), Some(2), "{js}");
 }
+
+#[test]
+fn a_sample_sheet_names_sqlite3_bags_as_a_folder_and_as_a_db3() {
+    let d = tempdir();
+    let before = d.path().join("before_bag");
+    let after = d.path().join("after_bag");
+    if python(
+        "write_rosbag2.py",
+        &[before.to_str().unwrap(), "d16", "one"],
+    )
+    .is_none()
+    {
+        return;
+    }
+    python("write_rosbag2.py", &[after.to_str().unwrap(), "d32", "one"]);
+    let arch = d.path().join("arch");
+    ok(on(
+        &arch,
+        &[
+            "plots",
+            "import",
+            plot_around_the_drive(d.path()).to_str().unwrap(),
+        ],
+    ));
+    let sheet = d.path().join("samples.csv");
+    std::fs::write(
+        &sheet,
+        "sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan\n\
+         S01,P1,2021-08-11,612.5,88.1,before_bag,after_bag/bag_0.db3\n",
+    )
+    .unwrap();
+    let o = ok(on(&arch, &["samples", "import", sheet.to_str().unwrap()]));
+    assert!(
+        out(&o).contains("1 samples added, 0 unchanged, 2 bags ingested"),
+        "{}",
+        out(&o)
+    );
+    let s = samples_json(&arch);
+    assert_eq!(s.len(), 1);
+    // Both are stored as MCAP conversions under their own hashes, as ingest stores them.
+    for key in ["before_bag_sha256", "after_bag_sha256"] {
+        let sha = s[0][key].as_str().unwrap();
+        let stored = arch.join("bags").join(format!("{sha}.mcap"));
+        let bytes = std::fs::read(&stored).unwrap_or_else(|e| panic!("{key}: {e}"));
+        assert!(bytes.starts_with(b"\x89MCAP0\r\n"), "{key} is not MCAP");
+        assert_eq!(frames(&stored).len(), 3, "{key}: write.py's three frames");
+    }
+    assert_ne!(s[0]["before_bag_sha256"], s[0]["after_bag_sha256"]);
+    // The same sheet again finds its (converted) bags archived: nothing changes.
+    let o = ok(on(&arch, &["samples", "import", sheet.to_str().unwrap()]));
+    assert!(
+        out(&o).contains("0 samples added, 1 unchanged, 0 bags ingested"),
+        "{}",
+        out(&o)
+    );
+    // A folder that is no bag is named as missing, with its row and column.
+    std::fs::create_dir_all(d.path().join("empty_dir")).unwrap();
+    std::fs::write(
+        &sheet,
+        "sample_id,plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan\n\
+         S02,P1,2021-08-11,612.5,88.1,empty_dir,after_bag\n",
+    )
+    .unwrap();
+    let o = on(&arch, &["samples", "import", sheet.to_str().unwrap()]);
+    assert!(!o.status.success());
+    assert!(
+        err(&o).contains("line 2") && err(&o).contains("empty_dir not found"),
+        "{}",
+        err(&o)
+    );
+}

@@ -11,7 +11,8 @@
 //! decided at calibrate time), `note` and `plants` (the number of plants cut, 1 when absent
 //! or empty: the stand model relates the weight to the area those plants owned) are
 //! optional; any other column is an error, so a
-//! typo cannot silently drop data. Scan paths are relative to the sheet's directory.
+//! typo cannot silently drop data. Scan paths are relative to the sheet's directory; each
+//! names an MCAP file, a rosbag2 sqlite3 `.db3` or a rosbag2 bag folder.
 //!
 //! # CSV
 //!
@@ -585,7 +586,8 @@ pub fn read(path: &Path) -> Result<Vec<SampleRow>> {
             (&r.before_scan, "before_scan", bcol),
             (&r.after_scan, "after_scan", acol),
         ] {
-            if !p.is_file() {
+            // a rosbag2 sqlite3 bag may be a folder
+            if !(p.is_file() || crate::bag::rosbag2::is_bag_folder(p)) {
                 errors.push(RowError {
                     line: r.line,
                     column: Some((c, name.into())),

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use clap::{Args, Subcommand};
 
 use super::{Context, Outcome};
-use crate::archive::ingest::FrameMeta;
 use crate::archive::{Archive, BagKind};
-use crate::bag::read::{ReadOptions, for_each_frame};
+use crate::bag::read::ReadOptions;
+use crate::bag::rosbag2::{self, BagPath};
 use crate::calibration::samples::{self, REQUIRED};
 use crate::calibration::store::{self, NewSample};
 use crate::{Error, Result};
@@ -26,7 +26,8 @@ pub struct SamplesArgs {
 pub enum SamplesAction {
     /// Import a sample sheet (CSV with `,` `;` or tab, or .xlsx/.xls/.ods): sample_id,
     /// plot_id,date,fresh_weight_g,dry_weight_g,before_scan,after_scan[,split][,note]
-    /// [,plants]; scan paths relative to the sheet. The named
+    /// [,plants]; scan paths relative to the sheet, each an `.mcap`, a `.db3` or a rosbag2
+    /// bag folder (stored as MCAP, as ingest does). The named
     /// bags are ingested (kind `sample`) if not archived yet. A sheet with any error imports
     /// nothing; re-importing the same rows changes nothing.
     Import {
@@ -63,8 +64,7 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
     for r in &rows {
         for p in [&r.before_scan, &r.after_scan] {
             if !sha.contains_key(p) {
-                let (h, _) = crate::archive::store::sha256_file(p)?;
-                sha.insert(p.clone(), h);
+                sha.insert(p.clone(), stored_sha256(&archive, p)?);
             }
         }
     }
@@ -133,8 +133,27 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
     Ok(Outcome::Success)
 }
 
-/// Ingest a sample bag. Sample drives may lack GNSS (the robot often stands still while the
-/// plants are cut), so frames without a fix are kept rather than refused.
+/// The SHA-256 the archive stores the bag at `path` under: the file's own for MCAP, its
+/// MCAP conversion's for a rosbag2 sqlite3 bag (the conversion is deterministic, so a
+/// re-imported sheet finds its bags stored).
+fn stored_sha256(archive: &Archive, path: &std::path::Path) -> Result<String> {
+    match rosbag2::resolve(path)? {
+        BagPath::Mcap(file) => Ok(crate::archive::store::sha256_file(&file)?.0),
+        BagPath::Sqlite { bag, files } => {
+            let dir = archive.tmp_dir();
+            std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+            let mcap = dir.join(format!("hash-{}.mcap", std::process::id()));
+            let sha = crate::bag::convert::sqlite_to_mcap(&bag, &files, &mcap)
+                .and_then(|_| crate::archive::store::sha256_file(&mcap));
+            let _ = std::fs::remove_file(&mcap);
+            Ok(sha?.0)
+        }
+    }
+}
+
+/// Ingest a sample bag through ingest's own path (MCAP as is, sqlite3 converted). Sample
+/// drives may lack GNSS (the robot often stands still while the plants are cut), so frames
+/// without a fix are kept rather than refused.
 fn ingest_sample_bag(
     archive: &mut Archive,
     path: &std::path::Path,
@@ -143,11 +162,7 @@ fn ingest_sample_bag(
         require_gnss: false,
         ..ReadOptions::default()
     };
-    let topics = serde_json::to_string(&opts.topics)
-        .map_err(|e| Error::Other(format!("cannot record the topics: {e}")))?;
-    archive.ingest_with(path, BagKind::Sample, &topics, |sink| {
-        for_each_frame(path, &opts, |f| sink(FrameMeta::of(&f))).map(|_| ())
-    })
+    archive.ingest(path, BagKind::Sample, &opts)
 }
 
 fn list(ctx: &Context, json: bool) -> Result<Outcome> {
