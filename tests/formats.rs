@@ -456,3 +456,264 @@ fn a_sample_sheet_names_sqlite3_bags_as_a_folder_and_as_a_db3() {
         err(&o)
     );
 }
+
+/// `ogrinfo -so -al`: each layer's name with its summary block.
+fn ogr_layers(text: &str) -> std::collections::BTreeMap<String, String> {
+    text.split("Layer name: ")
+        .skip(1)
+        .filter_map(|b| {
+            let (name, rest) = b.split_once('\n')?;
+            Some((name.trim().to_string(), rest.to_string()))
+        })
+        .collect()
+}
+
+fn feature_count(block: &str) -> Option<usize> {
+    block
+        .lines()
+        .find_map(|l| l.strip_prefix("Feature Count: "))
+        .and_then(|n| n.trim().parse().ok())
+}
+
+/// A small simulated season through the binary, exported as a GeoPackage: GDAL's
+/// `ogrinfo` lists every layer with the feature count the archive's own commands give.
+#[test]
+fn a_geopackage_export_reads_in_ogr_with_every_layer_and_its_count() {
+    let d = tempdir();
+    let sim = d.path().join("sim");
+    let arch = d.path().join("arch");
+    ok(haulm()
+        .args(["simulate", "--out"])
+        .arg(&sim)
+        .args(["--plots", "3", "--weeks", "4", "-q"])
+        .output()
+        .unwrap());
+    let truth = haulm::sim::truth::Truth::load(&sim.join("truth.json")).unwrap();
+    let p = |x: PathBuf| x.to_str().unwrap().to_string();
+    let run = |args: &[String]| {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        on(&arch, &a)
+    };
+    ok(run(&[
+        "plots".into(),
+        "import".into(),
+        p(sim.join("plots.geojson")),
+    ]));
+    ok(run(&[
+        "ingest".into(),
+        "--reference".into(),
+        p(sim.join(&truth.reference.bag)),
+    ]));
+    let mut weekly = vec!["ingest".to_string()];
+    weekly.extend(truth.weeks.iter().map(|w| p(sim.join(&w.bag))));
+    ok(run(&weekly));
+    ok(run(&[
+        "samples".into(),
+        "import".into(),
+        p(sim.join("samples/samples.csv")),
+    ]));
+    ok(run(&["calibrate".into()]));
+    let o = on(&arch, &["estimate", "--json"]);
+    assert!(matches!(o.status.code(), Some(0 | 3)), "{}", err(&o));
+    let est: serde_json::Value = serde_json::from_str(&out(&o)).unwrap();
+
+    let json = |args: &[&str]| -> serde_json::Value {
+        serde_json::from_str(&out(&ok(on(&arch, args)))).unwrap()
+    };
+    let status = json(&["status", "--json"]);
+    let rows = json(&["season", "--json"]);
+    let rows = rows.as_array().unwrap();
+    let mut latest: std::collections::BTreeMap<&str, &str> = Default::default();
+    for r in rows {
+        latest.insert(r["plot_id"].as_str().unwrap(), r["flag"].as_str().unwrap());
+    }
+    let want = [
+        ("plots", status["plots"].as_array().unwrap().len()),
+        ("plot_weeks", rows.len()),
+        ("samples", samples_json(&arch).len()),
+        ("frames", status["frames"].as_u64().unwrap() as usize),
+        (
+            "scouting_points",
+            latest.values().filter(|f| **f != "none").count(),
+        ),
+    ];
+    assert!(
+        want.iter().all(|(l, n)| *l == "scouting_points" || *n > 0),
+        "{want:?}"
+    );
+
+    let gpkg = d.path().join("out/season.gpkg");
+    std::fs::create_dir_all(gpkg.parent().unwrap()).unwrap();
+    std::fs::write(&gpkg, b"last week's export, replaced").unwrap();
+    let o = ok(on(
+        &arch,
+        &[
+            "export",
+            "--format",
+            "gpkg",
+            "--out",
+            gpkg.to_str().unwrap(),
+        ],
+    ));
+    for (layer, n) in want {
+        assert!(
+            err(&o).contains(&format!("{layer} {n}")),
+            "{layer}: {}",
+            err(&o)
+        );
+    }
+    let left: Vec<_> = std::fs::read_dir(gpkg.parent().unwrap())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert_eq!(left.len(), 1, "only the GeoPackage: {left:?}");
+
+    let db =
+        rusqlite::Connection::open_with_flags(&gpkg, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .unwrap();
+    let one = |sql: &str| -> i64 { db.query_row(sql, [], |r| r.get(0)).unwrap() };
+    assert_eq!(one("PRAGMA application_id").to_be_bytes()[4..], *b"GPKG");
+    assert_eq!(one("PRAGMA user_version"), 10300);
+    // the frames' verdicts are the estimate's
+    assert_eq!(
+        one("SELECT count(*) FROM frames WHERE status = 'accepted'"),
+        est["accepted"].as_i64().unwrap()
+    );
+    assert_eq!(
+        one("SELECT count(*) FROM frames WHERE status = 'rejected'"),
+        est["rejected"].as_i64().unwrap()
+    );
+    drop(db);
+
+    let ogr = std::process::Command::new("ogrinfo")
+        .arg("--version")
+        .output();
+    if !ogr.as_ref().is_ok_and(|o| o.status.success()) {
+        assert!(!common::under_ci(), "ogrinfo missing under CI");
+        eprintln!("skipping the ogrinfo part: ogrinfo (gdal-bin) is not installed");
+        return;
+    }
+    let o = std::process::Command::new("ogrinfo")
+        .args(["-ro", "-so", "-al"])
+        .arg(&gpkg)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "ogrinfo: {}", err(&o));
+    assert!(!err(&o).contains("ERROR"), "{}", err(&o));
+    let layers = ogr_layers(&out(&o));
+    assert_eq!(layers.len(), 5, "{}", out(&o));
+    for (layer, n) in want {
+        let block = layers
+            .get(layer)
+            .unwrap_or_else(|| panic!("no layer {layer}: {}", out(&o)));
+        assert_eq!(feature_count(block), Some(n), "{layer}: {block}");
+        assert!(block.contains("WGS 84"), "{layer}: {block}");
+    }
+    assert!(
+        layers["plots"].contains("Geometry: Polygon"),
+        "{}",
+        layers["plots"]
+    );
+    assert!(
+        layers["frames"].contains("Geometry: Point"),
+        "{}",
+        layers["frames"]
+    );
+    let weeks = &layers["plot_weeks"];
+    assert!(
+        weeks.contains("date: Date") && weeks.contains("date_end: Date"),
+        "{weeks}"
+    );
+    assert!(
+        weeks.contains("dm_g_m2: Real") && weeks.contains("flag: String"),
+        "{weeks}"
+    );
+    assert!(
+        layers["frames"].contains("time: DateTime"),
+        "{}",
+        layers["frames"]
+    );
+    // Every geometry decodes: GDAL prints the features as WKT.
+    let o = std::process::Command::new("ogrinfo")
+        .args(["-ro", "-al", "-q"])
+        .arg(&gpkg)
+        .args(["plots", "frames"])
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success() && !err(&o).contains("ERROR"),
+        "{}",
+        err(&o)
+    );
+    assert_eq!(
+        out(&o).matches("POLYGON ((").count(),
+        want[0].1,
+        "{}",
+        out(&o)
+    );
+    assert!(out(&o).contains("POINT ("), "{}", out(&o));
+}
+
+#[test]
+fn a_geopackage_needs_a_file_and_names_one_it_cannot_write() {
+    let d = tempdir();
+    let arch = d.path().join("arch");
+    ok(on(
+        &arch,
+        &[
+            "plots",
+            "import",
+            plot_around_the_drive(d.path()).to_str().unwrap(),
+        ],
+    ));
+    let o = on(&arch, &["export", "--format", "gpkg"]);
+    assert_eq!(o.status.code(), Some(2), "usage: {}", err(&o));
+    assert!(err(&o).contains("--out"), "{}", err(&o));
+    let dir = d.path().join("a_dir.gpkg");
+    std::fs::create_dir_all(&dir).unwrap();
+    let o = on(
+        &arch,
+        &["export", "--format", "gpkg", "--out", dir.to_str().unwrap()],
+    );
+    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
+    assert!(
+        err(&o).contains("a_dir.gpkg") && err(&o).contains("is a directory"),
+        "{}",
+        err(&o)
+    );
+    // Plots only, no season yet: every layer is still there.
+    let gpkg = d.path().join("plots.gpkg");
+    ok(on(
+        &arch,
+        &[
+            "export",
+            "--format",
+            "gpkg",
+            "--out",
+            gpkg.to_str().unwrap(),
+        ],
+    ));
+    let db = rusqlite::Connection::open(&gpkg).unwrap();
+    let names: Vec<String> = db
+        .prepare("SELECT table_name FROM gpkg_contents ORDER BY table_name")
+        .unwrap()
+        .query_map([], |r| r.get(0))
+        .unwrap()
+        .map(|r| r.unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "frames",
+            "plot_weeks",
+            "plots",
+            "samples",
+            "scouting_points"
+        ]
+    );
+    let n: i64 = db
+        .query_row("SELECT count(*) FROM plots", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(n, 1);
+}

@@ -1,8 +1,11 @@
-//! `haulm export --format csv|geojson [--out FILE]`: the season for spreadsheets and GIS.
+//! `haulm export --format csv|geojson|gpkg [--out FILE]`: the season for spreadsheets and
+//! GIS.
 //!
 //! CSV is long format, one row per plot-week and trait; GeoJSON is the plot polygons with
-//! their latest values and flag (see [`crate::report::export`]). Without `--out` the export
-//! goes to stdout.
+//! their latest values and flag (see [`crate::report::export`]); a GeoPackage holds the
+//! plots, plot-weeks, samples, frames and scouting points as layers
+//! ([`crate::report::gpkg`]). Without `--out` CSV and GeoJSON go to stdout; a GeoPackage
+//! is a database file and needs `--out`.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -12,8 +15,11 @@ use clap::{Args, ValueEnum};
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
 use crate::archive::Archive;
-use crate::report::{export, load};
+use crate::report::{export, gpkg, load};
 use crate::{Error, Result};
+
+/// Why a GeoPackage cannot go to stdout.
+const NEEDS_OUT: &str = "a GeoPackage is a database file, not text: give --out FILE.gpkg";
 
 /// Export formats.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -23,6 +29,9 @@ pub enum Format {
     Csv,
     /// GeoJSON FeatureCollection of the plots (WGS84) with their latest values.
     Geojson,
+    /// OGC GeoPackage (needs --out): layers plots, plot_weeks (dated, for QGIS's temporal
+    /// controller), samples, frames and scouting_points, in WGS84.
+    Gpkg,
 }
 
 /// Arguments of `haulm export`.
@@ -32,8 +41,8 @@ pub struct ExportArgs {
     /// What to write.
     #[arg(long, value_enum)]
     pub format: Format,
-    /// Output file [default: stdout].
-    #[arg(long, value_name = "FILE")]
+    /// Output file [default: stdout; required for gpkg]. An existing file is replaced.
+    #[arg(long, value_name = "FILE", required_if_eq("format", "gpkg"))]
     pub out: Option<PathBuf>,
 }
 
@@ -48,12 +57,26 @@ pub fn render(archive: &Archive, format: Format) -> Result<String> {
             s.push('\n');
             s
         }
+        Format::Gpkg => {
+            return Err(Error::Other(NEEDS_OUT.into()));
+        }
     })
 }
 
 /// Run `haulm export`.
 pub fn run(ctx: &Context, args: ExportArgs) -> Result<Outcome> {
     let archive = Archive::open_existing(&ctx.archive_dir)?;
+    if args.format == Format::Gpkg {
+        let path = args
+            .out
+            .as_deref()
+            .ok_or_else(|| Error::Other(NEEDS_OUT.into()))?;
+        let model = load::load(&archive)?;
+        let w = gpkg::export(&archive, &model, path)?;
+        let counts: Vec<String> = w.layers.iter().map(|(l, n)| format!("{l} {n}")).collect();
+        ctx.info(format!("wrote {} ({})", path.display(), counts.join(", ")));
+        return Ok(Outcome::Success);
+    }
     let text = render(&archive, args.format)?;
     match &args.out {
         Some(path) => {

@@ -18,6 +18,7 @@
 //! heading; a mount that differs is a fixed yaw offset (`mount_yaw_rad`).
 
 pub mod geojson;
+pub mod gpkg;
 pub mod polygon;
 
 use serde::{Deserialize, Serialize};

@@ -92,7 +92,7 @@ pub fn csv(model: &ReportModel) -> String {
 }
 
 /// A closed ring, counter-clockwise (RFC 7946 §3.1.6 right-hand rule).
-fn ccw_closed(ring: &[[f64; 2]]) -> Vec<[f64; 2]> {
+pub(crate) fn ccw_closed(ring: &[[f64; 2]]) -> Vec<[f64; 2]> {
     let mut r: Vec<[f64; 2]> = ring.to_vec();
     if r.len() > 1 && r.first() == r.last() {
         r.pop();
@@ -119,7 +119,8 @@ fn opt(v: Option<f64>) -> Value {
     }
 }
 
-fn properties(model: &ReportModel, p: &PlotView) -> Map<String, Value> {
+/// A plot's GeoJSON properties (also the GeoPackage `plots` layer's attributes).
+pub(crate) fn properties(model: &ReportModel, p: &PlotView) -> Map<String, Value> {
     let mut m = Map::new();
     m.insert("plot_id".into(), json!(p.id));
     m.insert("name".into(), json!(p.name));

@@ -24,6 +24,7 @@ pub mod browser;
 pub mod charts;
 pub mod export;
 pub mod font;
+pub mod gpkg;
 pub mod html;
 pub mod load;
 pub mod map;
@@ -108,7 +109,9 @@ pub fn weakest_quarter(cm: &ChangeMap) -> Option<&'static str> {
     })
 }
 
-fn centroid(ring: &[[f64; 2]]) -> Option<[f64; 2]> {
+/// The mean of a ring's positions: where the stress section (and the GeoPackage's
+/// scouting points) send a scout.
+pub(crate) fn centroid(ring: &[[f64; 2]]) -> Option<[f64; 2]> {
     if ring.is_empty() {
         return None;
     }

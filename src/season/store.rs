@@ -241,6 +241,46 @@ pub fn latest_fingerprint(
     })
 }
 
+/// How the latest estimate of one frame ended, under one provenance.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct FrameStatus {
+    /// The frame's row id.
+    pub frame_id: i64,
+    /// Whether it entered the season (else a quality gate rejected it).
+    pub accepted: bool,
+    /// The row's words: why it was rejected, or an accepted frame's alignment note
+    /// (mostly empty).
+    pub reason: String,
+}
+
+/// The status of every frame estimated under one provenance (its latest row, as in
+/// [`frame_values`]), by frame id. Frames never estimated (references, sample drives,
+/// frames over no plot) are absent.
+///
+/// # Errors
+/// SQLite errors.
+pub fn frame_statuses(
+    conn: &Connection,
+    params_fingerprint: &str,
+    calibration_version: &str,
+) -> crate::Result<Vec<FrameStatus>> {
+    let mut stmt = conn.prepare_cached(
+        "SELECT frame_id, status, reason FROM season_estimate s \
+         WHERE params_fingerprint = ?1 AND calibration_version = ?2 \
+         AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
+                   AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
+         ORDER BY frame_id",
+    )?;
+    let rows = stmt.query_map(params![params_fingerprint, calibration_version], |r| {
+        Ok(FrameStatus {
+            frame_id: r.get(0)?,
+            accepted: r.get::<_, String>(1)? == "accepted",
+            reason: r.get(2)?,
+        })
+    })?;
+    Ok(rows.collect::<Result<_, _>>()?)
+}
+
 /// Net-area bookkeeping shared with `estimate`: re-exported for callers of the store.
 pub fn net_area_m2(polygon_en: &[[f64; 2]], sampled: &[SampledArea], stamp_ns: i64) -> f64 {
     super::estimate::net_area_m2(polygon_en, sampled, stamp_ns)
@@ -379,6 +419,27 @@ mod tests {
             Some((p.params_fingerprint.clone(), "cal-1".into()))
         );
         assert_eq!(latest_fingerprint(&c, Some("cal-9")).unwrap(), None);
+    }
+
+    #[test]
+    fn frame_statuses_take_the_latest_row_per_frame_with_its_reason() {
+        let c = db();
+        let p = Provenance::new(&"x", "cal-1").unwrap();
+        let rejected = || FrameOutcome::Rejected(Rejection::NoReference);
+        insert(
+            &c,
+            &p,
+            &[rec(1, None, 100, rejected()), rec(2, None, 200, rejected())],
+        )
+        .unwrap();
+        insert(&c, &p, &[rec(1, Some(5), 100, accepted(600.0))]).unwrap();
+        let other = Provenance::new(&"y", "cal-1").unwrap();
+        insert(&c, &other, &[rec(3, None, 300, rejected())]).unwrap();
+        let v = frame_statuses(&c, &p.params_fingerprint, "cal-1").unwrap();
+        assert_eq!(v.len(), 2, "{v:?}");
+        assert_eq!((v[0].frame_id, v[0].accepted), (1, true));
+        assert_eq!((v[1].frame_id, v[1].accepted), (2, false));
+        assert!(v[1].reason.contains("no bare-soil reference"), "{v:?}");
     }
 
     #[test]
