@@ -74,7 +74,7 @@ pub enum Command {
     RunWeekly(commands::run_weekly::RunWeeklyArgs),
     /// Render the HTML reports.
     Report(commands::report::ReportArgs),
-    /// Export the season as CSV or GeoJSON.
+    /// Export the season as CSV, GeoJSON or a GeoPackage.
     Export(commands::export::ExportArgs),
     /// Simulate a season and run it end to end, with a report to open.
     Demo(commands::demo::DemoArgs),
