@@ -91,8 +91,19 @@ pub struct GroundParams {
     pub score_points: usize,
     /// Fewest band soil points for a fit. Default 200.
     pub min_points: usize,
-    /// Smallest inlier fraction of the band accepted. Default 0.2.
+    /// Inlier fraction of the band that accepts a plane on its own. Default 0.2. A plane
+    /// with less is still the ground when it is the band's lowest surface (see
+    /// [`GroundParams::max_below_ratio`]).
     pub min_inlier_ratio: f64,
+    /// Largest fraction of the band's points more than three inlier distances *beyond* the
+    /// plane (farther from the camera) for a plane under [`GroundParams::min_inlier_ratio`]
+    /// to count as the ground. Default 0.05. Soil is the lowest surface a camera looking down
+    /// sees: what else passes the colour test in the band — browned and senescent leaves,
+    /// ridge flanks, clods — lies above it. So on a field browned by blight or senescence, or
+    /// on ridges that take most of the band off a 1 cm plane, the plane under everything is
+    /// still the ground, while a plane through a canopy layer has the soil beyond it. Not in
+    /// the report.
+    pub max_below_ratio: f64,
     /// Level the residual tilt (see the module docs). Default true.
     pub level: bool,
     /// Steepest plane accepted, degrees between its normal and the optical axis. Default 15:
@@ -118,6 +129,7 @@ impl Default for GroundParams {
             score_points: 4096,
             min_points: 200,
             min_inlier_ratio: 0.2,
+            max_below_ratio: 0.05,
             level: true,
             max_tilt_deg: 15.0,
             seed: 0,
@@ -436,20 +448,30 @@ pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
         .map(|(q, _)| plane.distance(*q))
         .collect();
     let inlier_ratio = inl.len() as f64 / band.len() as f64;
-    if inlier_ratio < p.min_inlier_ratio {
-        return Err(Error::Pipeline(format!(
-            "ground: plane fits only {:.0} % of {} band soil points (need {:.0} %)",
-            100.0 * inlier_ratio,
-            band.len(),
-            100.0 * p.min_inlier_ratio
-        )));
-    }
-    let residual_rms_m = (inl.iter().map(|e| e * e).sum::<f64>() / inl.len() as f64).sqrt();
-    // Orient the normal toward the camera (the origin), so the offset is its height.
+    // Orient the normal toward the camera (the origin), so the offset is its height and a
+    // negative distance lies beyond the plane.
     if plane.offset < 0.0 {
         plane.normal = plane.normal.map(|x| -x);
         plane.offset = -plane.offset;
     }
+    let beyond = band
+        .iter()
+        .filter(|q| plane.distance(**q) < -3.0 * p.inlier_m)
+        .count() as f64
+        / band.len() as f64;
+    let lowest = inl.len() >= p.min_points && beyond <= p.max_below_ratio;
+    if inlier_ratio < p.min_inlier_ratio && !lowest {
+        return Err(Error::Pipeline(format!(
+            "ground: plane fits only {:.0} % of {} band soil points (need {:.0} %, or a plane \
+             with {:.0} % of them beyond it, not {:.0} %)",
+            100.0 * inlier_ratio,
+            band.len(),
+            100.0 * p.min_inlier_ratio,
+            100.0 * p.max_below_ratio,
+            100.0 * beyond
+        )));
+    }
+    let residual_rms_m = (inl.iter().map(|e| e * e).sum::<f64>() / inl.len() as f64).sqrt();
     let n = Vector3::from(plane.normal);
     let tilt_deg = n
         .dot(&Vector3::new(0.0, 0.0, -1.0))
@@ -707,6 +729,44 @@ mod tests {
             g.tilt_deg < 1.0 && (g.camera_height_m - 1.75).abs() < 0.002,
             "{g:?}"
         );
+    }
+
+    /// Soil at 1.7 m under a browned canopy: `soil` of the band's points on the plane, the
+    /// rest soil-coloured leaves 2–18 cm above it (and, for `below`, that share 10–18 cm
+    /// beyond it instead).
+    fn browned(soil: f64, below: f64) -> Vec<[f64; 3]> {
+        let mut rng = SplitMix64::new(3);
+        (0..20_000)
+            .map(|_| {
+                let (x, y) = (rng.unit() * 3.0 - 1.5, rng.unit() * 1.6 - 0.8);
+                let u = rng.unit();
+                let z = if u < soil {
+                    1.7 + 0.002 * rng.normal()
+                } else if u < soil + below {
+                    1.8 + 0.08 * rng.unit()
+                } else {
+                    1.68 - 0.16 * rng.unit()
+                };
+                [x, y, z]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn soil_under_browned_leaves_is_the_ground_though_it_holds_few_of_the_band() {
+        let p = GroundParams {
+            band_min_m: Some(1.5),
+            band_max_m: Some(1.9),
+            ..GroundParams::default()
+        };
+        let g = fit_ground(&soil_cloud(browned(0.12, 0.0)), &p).unwrap();
+        assert!(g.inlier_ratio < p.min_inlier_ratio, "{}", g.inlier_ratio);
+        assert!((g.camera_height_m - 1.7).abs() < 0.003, "{g:?}");
+        // With a tenth of the band beyond it, the same plane is a layer, not the ground.
+        let e = fit_ground(&soil_cloud(browned(0.12, 0.1)), &p)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("beyond it"), "{e}");
     }
 
     #[test]

@@ -74,16 +74,42 @@ fn job(r: &FrameRecord) -> FrameJob {
 /// spread means the plot is driven in several directions).
 const MAX_ROW_SPREAD_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
 
-/// The plot's row direction from the good track headings of all its frames (every week and
-/// the reference: a robot drives the rows, in either direction).
-fn row_axis(frames: &[FrameRecord], reference: Option<&FrameRecord>) -> Option<RowAxis> {
+/// The row direction from the good track headings of `frames` (every week and the
+/// reference: a robot drives the rows, in either direction).
+fn axis_of<'a>(frames: impl IntoIterator<Item = &'a FrameRecord>) -> Option<RowAxis> {
     let good: Vec<f64> = frames
-        .iter()
-        .chain(reference)
+        .into_iter()
         .filter(|f| f.heading_quality == "good")
         .filter_map(|f| f.heading_rad)
         .collect();
     RowAxis::from_headings(&good, MAX_ROW_SPREAD_RAD)
+}
+
+/// Whether a side of `ring` runs along `axis_rad` (either way, within the row spread).
+fn has_side_along(ring: &[[f64; 2]], axis_rad: f64) -> bool {
+    ring.windows(2).any(|w| {
+        let (dx, dy) = (w[1][0] - w[0][0], w[1][1] - w[0][1]);
+        if dx.hypot(dy) < 1e-6 {
+            return false;
+        }
+        // Axial difference, folded into [0, π/2].
+        let d = (dy.atan2(dx) - axis_rad).rem_euclid(std::f64::consts::PI);
+        d.min(std::f64::consts::PI - d) <= MAX_ROW_SPREAD_RAD
+    })
+}
+
+/// The plot's row direction: from its own frames' good headings; else the field's, for a
+/// plot with a side along it. The first plot after a turn and the last of a bed may never
+/// see a good heading of their own, but a trial's plots are laid out along the rows they
+/// share, which the polygon confirms.
+fn row_axis(
+    frames: &[FrameRecord],
+    reference: Option<&FrameRecord>,
+    field: Option<&RowAxis>,
+    ring: &[[f64; 2]],
+) -> Option<RowAxis> {
+    axis_of(frames.iter().chain(reference))
+        .or_else(|| field.filter(|f| has_side_along(ring, f.axis_rad)).copied())
 }
 
 /// The frames of `plot_filter` (all plots if `None`) with no row under `prov`.
@@ -107,6 +133,15 @@ pub fn plan(
             reason: format!("no plot {id:?} (see `haulm status`)"),
         });
     }
+    // The field's rows, from every weekly frame and reference of every plot.
+    let mut all = archive.frames(&FrameFilter {
+        plot_id: None,
+        kind: Some(BagKind::Weekly),
+    })?;
+    for plot in &plots {
+        all.extend(archive.current_reference(&plot.id)?);
+    }
+    let field_axis = axis_of(all.iter().filter(|f| f.plot_id.is_some()));
     let mut work = Vec::new();
     let mut already_done = 0;
     for plot in plots
@@ -137,7 +172,12 @@ pub fn plan(
             reference: reference.as_ref().map(job),
             frames: todo,
             sampled: sampled.get(&plot.id).cloned().unwrap_or_default(),
-            row_axis: row_axis(&frames, reference.as_ref()),
+            row_axis: row_axis(
+                &frames,
+                reference.as_ref(),
+                field_axis.as_ref(),
+                &plot.polygon_local,
+            ),
         });
     }
     Ok(Plan { work, already_done })
@@ -336,4 +376,35 @@ pub fn season_rows(
         rows.retain(|r| r.plot_id == id);
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 1 × 1.5 m plot turned to `deg`, as the simulator and a trial lay them out.
+    fn plot_ring(deg: f64) -> Vec<[f64; 2]> {
+        let (c, s) = (deg.to_radians().cos(), deg.to_radians().sin());
+        [[0.0, 0.0], [1.0, 0.0], [1.0, 1.5], [0.0, 1.5], [0.0, 0.0]]
+            .iter()
+            .map(|[x, y]| [c * x - s * y, s * x + c * y])
+            .collect()
+    }
+
+    #[test]
+    fn a_plot_without_good_headings_takes_the_field_rows_its_sides_run_along() {
+        let field = RowAxis {
+            axis_rad: 31.5_f64.to_radians(),
+            sigma_rad: 0.01,
+            headings: 40,
+        };
+        // Either side may be the one along the rows (plots are often wider than long).
+        for deg in [31.5, 31.5 + 90.0, 31.5 - 180.0, 34.0] {
+            let got = row_axis(&[], None, Some(&field), &plot_ring(deg));
+            assert_eq!(got, Some(field), "plot at {deg}°");
+        }
+        // A plot laid out at another angle is not assumed to share the field's rows.
+        assert_eq!(row_axis(&[], None, Some(&field), &plot_ring(50.0)), None);
+        assert_eq!(row_axis(&[], None, None, &plot_ring(31.5)), None);
+    }
 }
