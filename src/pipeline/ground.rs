@@ -137,6 +137,10 @@ impl Default for GroundParams {
     }
 }
 
+/// Refits below a weakly supported plane before the lowest one is taken (each goes one
+/// layer down: a canopy's top, its lower leaves, the soil).
+const MAX_DESCENTS: usize = 3;
+
 /// A plane `n·p + d = 0` with unit `n`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Plane {
@@ -435,12 +439,39 @@ pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
             p.min_points
         )));
     }
-    let (mut plane, mask) = msac(&band, p).ok_or_else(|| {
+    let (mut plane, mut mask) = msac(&band, p).ok_or_else(|| {
         Error::Pipeline(format!(
             "ground: no plane through the {} band soil points",
             band.len()
         ))
     })?;
+    // A weakly supported plane with much of the band beyond it is a layer above the soil: a
+    // senescent or browned canopy's leaves, flat and soil-coloured, can outnumber the soil
+    // between them. Fit again on what lies beyond, down to the lowest supported plane.
+    let support = |pl: &Plane| band.iter().filter(|q| pl.distance(**q).abs() < p.inlier_m).count();
+    if (support(&plane) as f64) < p.min_inlier_ratio * band.len() as f64 {
+        for _ in 0..MAX_DESCENTS {
+            let toward = plane.offset.signum();
+            let beyond: Vec<[f64; 3]> = band
+                .iter()
+                .filter(|q| toward * plane.distance(**q) < -3.0 * p.inlier_m)
+                .copied()
+                .collect();
+            if (beyond.len() as f64) <= p.max_below_ratio * band.len() as f64
+                || beyond.len() < p.min_points
+            {
+                break;
+            }
+            match msac(&beyond, p) {
+                Some((lower, _)) if support(&lower) >= p.min_points => plane = lower,
+                _ => break,
+            }
+        }
+        mask = band
+            .iter()
+            .map(|q| plane.distance(*q).abs() < p.inlier_m)
+            .collect();
+    }
     let inl: Vec<f64> = band
         .iter()
         .zip(&mask)
@@ -767,6 +798,35 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("beyond it"), "{e}");
+    }
+
+    #[test]
+    fn a_flat_senescent_leaf_layer_above_the_soil_is_not_taken_for_it() {
+        // 45 % of the band a flat layer of yellowed leaves 8 cm above the soil, 15 % soil
+        // beneath, the rest leaves in between: MSAC alone finds the layer.
+        let mut rng = SplitMix64::new(5);
+        let pts: Vec<[f64; 3]> = (0..20_000)
+            .map(|_| {
+                let (x, y) = (rng.unit() * 3.0 - 1.5, rng.unit() * 1.6 - 0.8);
+                let u = rng.unit();
+                let z = if u < 0.45 {
+                    1.62 + 0.002 * rng.normal()
+                } else if u < 0.6 {
+                    1.7 + 0.002 * rng.normal()
+                } else {
+                    1.63 + 0.06 * rng.unit()
+                };
+                [x, y, z]
+            })
+            .collect();
+        let p = GroundParams {
+            band_min_m: Some(1.5),
+            band_max_m: Some(1.9),
+            min_inlier_ratio: 0.5,
+            ..GroundParams::default()
+        };
+        let g = fit_ground(&soil_cloud(pts), &p).unwrap();
+        assert!((g.camera_height_m - 1.7).abs() < 0.003, "{g:?}");
     }
 
     #[test]
