@@ -215,6 +215,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                         heading_from: String::new(),
                         grounds: None,
                     },
+                    change_map: None,
                 })
             };
             EstimateRecord {
@@ -227,7 +228,7 @@ fn season_archive(dir: &Path) -> PathBuf {
         })
         .collect();
     assert_eq!(
-        insert(archive.conn(), &prov, &records).unwrap(),
+        insert(&archive, &prov, &records).unwrap(),
         records.len()
     );
     arch

@@ -39,6 +39,10 @@ pub const MIGRATIONS: &[Migration] = &[
         "0005_sample_plants_in_sheet",
         include_str!("../../schema/0005_sample_plants_in_sheet.sql"),
     ),
+    (
+        "0006_season_change_map",
+        include_str!("../../schema/0006_season_change_map.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.

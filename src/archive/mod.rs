@@ -266,12 +266,12 @@ impl Archive {
     }
 
     /// The connection (for other modules' queries).
-    pub fn conn(&self) -> &rusqlite::Connection {
+    pub(crate) fn conn(&self) -> &rusqlite::Connection {
         &self.conn
     }
 
     /// The connection, mutably (for transactions).
-    pub fn conn_mut(&mut self) -> &mut rusqlite::Connection {
+    pub(crate) fn conn_mut(&mut self) -> &mut rusqlite::Connection {
         &mut self.conn
     }
 
@@ -291,6 +291,46 @@ impl Archive {
             .query_row("SELECT 1 FROM bag WHERE sha256 = ?1", [sha256], |_| Ok(()))
             .optional()?
             .is_some())
+    }
+
+    /// The topics a bag was ingested with (the defaults when it recorded none, `{}`, or
+    /// the bag is unknown: such a bag was read with them).
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub fn bag_topics(&self, sha256: &str) -> Result<crate::bag::Topics> {
+        let json: Option<String> = self
+            .conn
+            .query_row(
+                "SELECT topics_json FROM bag WHERE sha256 = ?1",
+                [sha256],
+                |r| r.get(0),
+            )
+            .optional()?;
+        Ok(json
+            .as_deref()
+            .and_then(|j| serde_json::from_str(j).ok())
+            .unwrap_or_default())
+    }
+
+    /// The stamps (frame order) and field positions (`[east, north]` m, `None` without a
+    /// fix) of a bag's frames.
+    ///
+    /// # Errors
+    /// SQLite errors.
+    pub fn bag_frame_positions(&self, sha256: &str) -> Result<Vec<(i64, Option<[f64; 2]>)>> {
+        let mut st = self.conn.prepare_cached(
+            "SELECT stamp_ns, east_m, north_m FROM frame WHERE bag_sha256 = ?1 \
+             ORDER BY frame_index",
+        )?;
+        let rows = st
+            .query_map([sha256], |r| {
+                let e: Option<f64> = r.get(1)?;
+                let n: Option<f64> = r.get(2)?;
+                Ok((r.get(0)?, e.zip(n).map(|(e, n)| [e, n])))
+            })?
+            .collect::<rusqlite::Result<_>>()?;
+        Ok(rows)
     }
 
     /// The field's local metric frame, once plots have been imported.

@@ -25,7 +25,6 @@ use std::time::Instant;
 
 use chrono::NaiveDate;
 use rayon::prelude::*;
-use rusqlite::params;
 use serde::{Deserialize, Serialize};
 
 use super::measure::{self, SampleCloud};
@@ -138,25 +137,10 @@ struct Pose {
     heading: Option<Heading>,
 }
 
-/// The stamps (frame order) and field positions of a bag's frames.
-fn bag_frames(archive: &Archive, sha: &str) -> Result<Vec<(i64, Option<[f64; 2]>)>> {
-    let mut st = archive.conn().prepare_cached(
-        "SELECT stamp_ns, east_m, north_m FROM frame WHERE bag_sha256 = ?1 ORDER BY frame_index",
-    )?;
-    let rows = st
-        .query_map(params![sha], |r| {
-            let e: Option<f64> = r.get(1)?;
-            let n: Option<f64> = r.get(2)?;
-            Ok((r.get(0)?, e.zip(n).map(|(e, n)| [e, n])))
-        })?
-        .collect::<rusqlite::Result<_>>()?;
-    Ok(rows)
-}
-
 /// The before bag's first frame and the after bag's frame closest to it.
 fn pick_stamps(archive: &Archive, s: &StoredSample) -> Result<(i64, i64)> {
-    let before = bag_frames(archive, &s.before_bag_sha256)?;
-    let after = bag_frames(archive, &s.after_bag_sha256)?;
+    let before = archive.bag_frame_positions(&s.before_bag_sha256)?;
+    let after = archive.bag_frame_positions(&s.after_bag_sha256)?;
     let no_frames = |sha: &str| {
         Error::bag(
             archive.bag_path(sha),
@@ -195,7 +179,7 @@ pub fn calibrate(
     opts.pipeline.validate()?;
     opts.search.validate()?;
     opts.stand.spacing.validate()?;
-    let all = store::samples(archive.conn())?;
+    let all = store::samples(archive)?;
     for e in &opts.exclude {
         if !all.iter().any(|s| s.sample_id == e.sample_id) {
             return Err(Error::Calibration(format!(
@@ -389,33 +373,33 @@ pub fn calibrate(
         .map_err(|e| Error::Calibration(format!("cannot record the pipeline parameters: {e}")))?;
     let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
     let run_id = archive.current_run();
-    let tx = archive.conn_mut().transaction()?;
-    let version = store::insert_version(
-        &tx,
-        cal,
-        excluded,
-        grid,
-        pipeline_json,
-        Some(stand),
-        run_id,
+    let footprints = used
+        .iter()
+        .zip(rings)
+        .map(|(s, (ring, area, local))| Footprint {
+            sample_id: s.sample_id.clone(),
+            plot_id: s.plot_id.clone(),
+            date: s.date,
+            area_m2: area,
+            ring_local: local,
+            ring_ground: ring,
+            // Set to the new version's number when stored.
+            version: 0,
+        })
+        .collect();
+    let version = store::save_version(
+        archive,
+        store::NewVersion {
+            calibration: cal,
+            excluded,
+            search: grid,
+            pipeline: pipeline_json,
+            stand: Some(stand),
+            run_id,
+        },
+        footprints,
         &now,
     )?;
-    for (s, (ring, area, local)) in used.iter().zip(rings) {
-        store::upsert_footprint(
-            &tx,
-            &Footprint {
-                sample_id: s.sample_id.clone(),
-                plot_id: s.plot_id.clone(),
-                date: s.date,
-                area_m2: area,
-                ring_local: local,
-                ring_ground: ring,
-                version: version.version,
-            },
-            &now,
-        )?;
-    }
-    tx.commit()?;
     let timing = Timing {
         samples: clouds.len(),
         pipeline_s: t_pipeline,

@@ -1,8 +1,9 @@
 //! Samples, calibration versions and sample footprints in the archive (`schema/0002`).
 //!
-//! Functions take a `rusqlite::Connection` (a `Transaction` derefs to one) so that callers
-//! choose the transaction: a sample sheet is inserted in one transaction or not at all, and a
-//! version, its sample rows and the footprints it measured are one transaction too.
+//! The public functions take the [`Archive`]; each write is one transaction: a sample sheet
+//! is inserted whole or not at all, and a version, its sample rows and the footprints it
+//! measured are one transaction too. The `*_in` helpers take the connection (or a
+//! transaction, which derefs to one) and stay private.
 //!
 //! The newest version is the current one: a refit adds a version and so becomes current,
 //! older versions stay, and estimates keep pointing at the version they used.
@@ -16,6 +17,7 @@ use super::ols::LinearFit;
 use super::samples::{RowError, SampleRow};
 use super::search::SearchParams;
 use super::{CalibrationVersion, Excluded};
+use crate::archive::Archive;
 use crate::{Error, Result};
 
 /// A sample as stored.
@@ -126,7 +128,7 @@ fn sample_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<StoredSample> {
 }
 
 /// Every stored sample, by date then id.
-pub fn samples(conn: &Connection) -> Result<Vec<StoredSample>> {
+fn samples_in(conn: &Connection) -> Result<Vec<StoredSample>> {
     let mut st = conn.prepare_cached(&format!("{SAMPLE_SELECT} ORDER BY date, sample_id"))?;
     let rows = st
         .query_map([], sample_from_row)?
@@ -135,14 +137,14 @@ pub fn samples(conn: &Connection) -> Result<Vec<StoredSample>> {
 }
 
 /// One stored sample.
-pub fn sample(conn: &Connection, id: &str) -> Result<Option<StoredSample>> {
+fn sample_in(conn: &Connection, id: &str) -> Result<Option<StoredSample>> {
     let mut st = conn.prepare_cached(&format!("{SAMPLE_SELECT} WHERE sample_id = ?1"))?;
     Ok(st.query_row([id], sample_from_row).optional()?)
 }
 
 /// Rows that conflict with what is stored: an id already stored with different values, or a
 /// plot the archive does not know. `plot_col`/`id_col` are the sheet's 1-based columns.
-pub fn conflicts(
+fn conflicts_in(
     conn: &Connection,
     new: &[NewSample<'_>],
     id_col: usize,
@@ -165,7 +167,7 @@ pub fn conflicts(
                 ),
             });
         }
-        if let Some(old) = sample(conn, &n.row.sample_id)?
+        if let Some(old) = sample_in(conn, &n.row.sample_id)?
             && old != n.as_stored()
         {
             errors.push(RowError {
@@ -184,7 +186,7 @@ pub fn conflicts(
 
 /// Store the samples not yet stored (callers check [`conflicts`] first, in the same
 /// transaction).
-pub fn insert_samples(
+fn insert_samples_in(
     conn: &Connection,
     new: &[NewSample<'_>],
     source_csv: &str,
@@ -199,7 +201,7 @@ pub fn insert_samples(
          ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15)",
     )?;
     for n in new {
-        if let Some(old) = sample(conn, &n.row.sample_id)? {
+        if let Some(old) = sample_in(conn, &n.row.sample_id)? {
             if old == n.as_stored() {
                 counts.unchanged += 1;
                 continue;
@@ -235,7 +237,7 @@ pub fn insert_samples(
 /// Add `cal` as the next version (and so the current one), with its sample rows. Returns the
 /// stored version.
 #[allow(clippy::too_many_arguments)]
-pub fn insert_version(
+fn insert_version_in(
     conn: &Connection,
     cal: Calibration,
     excluded: Vec<Excluded>,
@@ -378,7 +380,7 @@ fn newest(conn: &Connection) -> Result<Option<i64>> {
 }
 
 /// Every version, oldest first; the newest has `current = true`.
-pub fn versions(conn: &Connection) -> Result<Vec<CalibrationVersion>> {
+fn versions_in(conn: &Connection) -> Result<Vec<CalibrationVersion>> {
     let mut st = conn.prepare_cached(&format!("SELECT {FIT_COLUMNS} ORDER BY version"))?;
     let rows: Vec<(i64, String, LinearFit)> = st
         .query_map([], version_from_row)?
@@ -388,7 +390,7 @@ pub fn versions(conn: &Connection) -> Result<Vec<CalibrationVersion>> {
 }
 
 /// One version by number.
-pub fn version(conn: &Connection, number: i64) -> Result<Option<CalibrationVersion>> {
+fn version_in(conn: &Connection, number: i64) -> Result<Option<CalibrationVersion>> {
     let newest = newest(conn)?.unwrap_or(0);
     let mut st = conn.prepare_cached(&format!("SELECT {FIT_COLUMNS} WHERE version = ?1"))?;
     let row = st.query_row([number], version_from_row).optional()?;
@@ -396,24 +398,24 @@ pub fn version(conn: &Connection, number: i64) -> Result<Option<CalibrationVersi
 }
 
 /// The current (newest) version, if any calibration has been made.
-pub fn current_in(conn: &Connection) -> Result<Option<CalibrationVersion>> {
+fn current_in(conn: &Connection) -> Result<Option<CalibrationVersion>> {
     match newest(conn)? {
-        Some(n) => version(conn, n),
+        Some(n) => version_in(conn, n),
         None => Ok(None),
     }
 }
 
 /// The current calibration version of `archive`, if any calibration has been made — what
 /// season estimates apply (with [`super::predict_plot`]) and record the number of.
-pub fn current(archive: &crate::archive::Archive) -> Result<Option<CalibrationVersion>> {
+pub fn current(archive: &Archive) -> Result<Option<CalibrationVersion>> {
     current_in(archive.conn())
 }
 
 /// Plants each sample cut, as the current calibration sized its cell: the count it inferred
 /// from the footprint when the sheet gave none, else the sheet's. The season masks the same
 /// cells from the plots' series.
-pub fn plants_cut(conn: &Connection) -> Result<std::collections::BTreeMap<String, u32>> {
-    let mut out: std::collections::BTreeMap<String, u32> = samples(conn)?
+fn plants_cut_in(conn: &Connection) -> Result<std::collections::BTreeMap<String, u32>> {
+    let mut out: std::collections::BTreeMap<String, u32> = samples_in(conn)?
         .into_iter()
         .map(|s| (s.sample_id, s.plants))
         .collect();
@@ -449,7 +451,7 @@ pub struct Footprint {
 }
 
 /// Store (or replace, for a later version) a sample's footprint.
-pub fn upsert_footprint(conn: &Connection, f: &Footprint, now_utc: &str) -> Result<()> {
+fn upsert_footprint_in(conn: &Connection, f: &Footprint, now_utc: &str) -> Result<()> {
     let json = |v: &Vec<[f64; 2]>| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
     conn.execute(
         "INSERT INTO sample_footprint (sample_id, plot_id, date, area_m2, ring_local_json, \
@@ -473,7 +475,7 @@ pub fn upsert_footprint(conn: &Connection, f: &Footprint, now_utc: &str) -> Resu
 }
 
 /// The sampled footprints, of one plot or all, by date.
-pub fn footprints(conn: &Connection, plot_id: Option<&str>) -> Result<Vec<Footprint>> {
+fn footprints_in(conn: &Connection, plot_id: Option<&str>) -> Result<Vec<Footprint>> {
     let mut st = conn.prepare_cached(
         "SELECT sample_id, plot_id, date, area_m2, ring_local_json, ring_ground_json, version \
          FROM sample_footprint WHERE ?1 IS NULL OR plot_id = ?1 ORDER BY date, sample_id",
@@ -496,6 +498,153 @@ pub fn footprints(conn: &Connection, plot_id: Option<&str>) -> Result<Vec<Footpr
                 ring_ground: serde_json::from_str(&ground)
                     .map_err(|e| bad_data("ring_ground_json", e))?,
                 version: r.get(6)?,
+            })
+        })?
+        .collect::<rusqlite::Result<_>>()?;
+    Ok(rows)
+}
+
+/// Every stored sample, by date then id.
+///
+/// # Errors
+/// SQLite errors; a row that does not parse.
+pub fn samples(archive: &Archive) -> Result<Vec<StoredSample>> {
+    samples_in(archive.conn())
+}
+
+/// Rows of a sheet that conflict with what is stored: an id already stored with different
+/// values, or a plot the archive does not know. `id_col`/`plot_col` are the sheet's 1-based
+/// columns.
+///
+/// # Errors
+/// SQLite errors.
+pub fn conflicts(
+    archive: &Archive,
+    new: &[NewSample<'_>],
+    id_col: usize,
+    plot_col: usize,
+) -> Result<Vec<RowError>> {
+    conflicts_in(archive.conn(), new, id_col, plot_col)
+}
+
+/// Store the samples not yet stored, in one transaction (callers check [`conflicts`]
+/// first).
+///
+/// # Errors
+/// SQLite errors; a sample stored meanwhile with different values (nothing is stored).
+pub fn import_samples(
+    archive: &mut Archive,
+    new: &[NewSample<'_>],
+    source_csv: &str,
+    run_id: Option<i64>,
+    now_utc: &str,
+) -> Result<SampleCounts> {
+    let tx = archive.conn_mut().transaction()?;
+    let counts = insert_samples_in(&tx, new, source_csv, run_id, now_utc)?;
+    tx.commit()?;
+    Ok(counts)
+}
+
+/// A fitted calibration to store as the next version, with what it was made from.
+pub struct NewVersion {
+    /// The fit.
+    pub calibration: Calibration,
+    /// Samples left out, with the reason.
+    pub excluded: Vec<Excluded>,
+    /// The hyper-parameter grid searched.
+    pub search: SearchParams,
+    /// The pipeline parameters, JSON.
+    pub pipeline: serde_json::Value,
+    /// The stand calibration, if made.
+    pub stand: Option<super::stand::StandCalibration>,
+    /// The archive run.
+    pub run_id: Option<i64>,
+}
+
+/// Add `new` as the next (and so current) version with its sample rows, and store the
+/// footprints it measured (their `version` set to the new number), in one transaction.
+///
+/// # Errors
+/// SQLite errors (nothing is stored).
+pub fn save_version(
+    archive: &mut Archive,
+    new: NewVersion,
+    footprints: Vec<Footprint>,
+    now_utc: &str,
+) -> Result<CalibrationVersion> {
+    let tx = archive.conn_mut().transaction()?;
+    let v = insert_version_in(
+        &tx,
+        new.calibration,
+        new.excluded,
+        new.search,
+        new.pipeline,
+        new.stand,
+        new.run_id,
+        now_utc,
+    )?;
+    for mut f in footprints {
+        f.version = v.version;
+        upsert_footprint_in(&tx, &f, now_utc)?;
+    }
+    tx.commit()?;
+    Ok(v)
+}
+
+/// Every version, oldest first; the newest has `current = true`.
+///
+/// # Errors
+/// SQLite errors; an unreadable version.
+pub fn versions(archive: &Archive) -> Result<Vec<CalibrationVersion>> {
+    versions_in(archive.conn())
+}
+
+/// Plants each sample cut, as the current calibration sized its cell (see
+/// `plants_cut_in`).
+///
+/// # Errors
+/// SQLite errors.
+pub fn plants_cut(archive: &Archive) -> Result<std::collections::BTreeMap<String, u32>> {
+    plants_cut_in(archive.conn())
+}
+
+/// The sampled footprints, of one plot or all, by date.
+///
+/// # Errors
+/// SQLite errors; a ring that does not parse.
+pub fn footprints(archive: &Archive, plot_id: Option<&str>) -> Result<Vec<Footprint>> {
+    footprints_in(archive.conn(), plot_id)
+}
+
+/// A sample a version left out, as stored with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExcludedSample {
+    /// The sample.
+    pub sample_id: String,
+    /// Why, if recorded.
+    pub reason: Option<String>,
+    /// Its measured volume, litres, if it got that far.
+    pub volume_l: Option<f64>,
+    /// The fit's prediction for it, g.
+    pub predicted_g: Option<f64>,
+}
+
+/// The samples version `version` excluded, by id.
+///
+/// # Errors
+/// SQLite errors.
+pub fn excluded_samples(archive: &Archive, version: i64) -> Result<Vec<ExcludedSample>> {
+    let mut st = archive.conn().prepare_cached(
+        "SELECT sample_id, reason, volume_l, predicted_g FROM calibration_sample \
+         WHERE version = ?1 AND role = 'excluded' ORDER BY sample_id",
+    )?;
+    let rows = st
+        .query_map([version], |r| {
+            Ok(ExcludedSample {
+                sample_id: r.get(0)?,
+                reason: r.get(1)?,
+                volume_l: r.get(2)?,
+                predicted_g: r.get(3)?,
             })
         })?
         .collect::<rusqlite::Result<_>>()?;
@@ -556,22 +705,22 @@ mod tests {
         let c = db();
         let rows = [row("S1", "P1", 50.0, 2), row("S2", "P1", 60.0, 3)];
         let new_rows: Vec<_> = rows.iter().map(new).collect();
-        assert!(conflicts(&c, &new_rows, 1, 2).unwrap().is_empty());
-        let n = insert_samples(&c, &new_rows, "s.csv", None, "now").unwrap();
+        assert!(conflicts_in(&c, &new_rows, 1, 2).unwrap().is_empty());
+        let n = insert_samples_in(&c, &new_rows, "s.csv", None, "now").unwrap();
         assert_eq!((n.added, n.unchanged), (2, 0));
-        let again = insert_samples(&c, &new_rows, "s.csv", None, "now").unwrap();
+        let again = insert_samples_in(&c, &new_rows, "s.csv", None, "now").unwrap();
         assert_eq!((again.added, again.unchanged), (0, 2));
-        assert_eq!(samples(&c).unwrap().len(), 2);
-        assert_eq!(sample(&c, "S2").unwrap().unwrap().dry_weight_g, 60.0);
+        assert_eq!(samples_in(&c).unwrap().len(), 2);
+        assert_eq!(sample_in(&c, "S2").unwrap().unwrap().dry_weight_g, 60.0);
 
         let changed = row("S1", "P1", 51.0, 7);
         let unknown = row("S9", "P404", 5.0, 8);
-        let e = conflicts(&c, &[new(&changed), new(&unknown)], 1, 2).unwrap();
+        let e = conflicts_in(&c, &[new(&changed), new(&unknown)], 1, 2).unwrap();
         let shown: Vec<String> = e.iter().map(|e| e.to_string()).collect();
         assert_eq!(shown.len(), 2, "{shown:?}");
         assert!(shown[0].starts_with("line 7, column 1 (sample_id): sample S1 is already"));
         assert!(shown[1].starts_with("line 8, column 2 (plot_id): unknown plot \"P404\""));
-        assert!(insert_samples(&c, &[new(&changed)], "s.csv", None, "now").is_err());
+        assert!(insert_samples_in(&c, &[new(&changed)], "s.csv", None, "now").is_err());
     }
 
     fn a_calibration(c: &Connection, offset: f64) -> Calibration {
@@ -586,7 +735,7 @@ mod tests {
             })
             .collect();
         let new_rows: Vec<_> = rows.iter().map(new).collect();
-        insert_samples(c, &new_rows, "s.csv", None, "now").unwrap();
+        insert_samples_in(c, &new_rows, "s.csv", None, "now").unwrap();
         let obs: Vec<Observation> = rows
             .iter()
             .map(|r| Observation {
@@ -624,7 +773,7 @@ mod tests {
             sample_id: "S4".into(),
             reason: "lab spilled it".into(),
         }];
-        let v1 = insert_version(
+        let v1 = insert_version_in(
             &c,
             cal.clone(),
             vec![],
@@ -638,7 +787,7 @@ mod tests {
         assert_eq!(v1.version, 1);
         let mut cal2 = cal.clone();
         cal2.samples.retain(|s| s.sample_id != "S4");
-        let v2 = insert_version(
+        let v2 = insert_version_in(
             &c,
             cal2,
             excluded.clone(),
@@ -650,7 +799,7 @@ mod tests {
         )
         .unwrap();
         assert_eq!(v2.version, 2);
-        let all = versions(&c).unwrap();
+        let all = versions_in(&c).unwrap();
         assert_eq!(all.len(), 2);
         assert!(!all[0].current && all[1].current);
         // Round trip: the line is stored to the bit; the rest through JSON to ~1 ulp.
@@ -662,8 +811,8 @@ mod tests {
         assert_eq!(all[1].excluded, excluded);
         let cur = current_in(&c).unwrap().unwrap();
         assert_eq!(cur.version, 2);
-        assert_eq!(version(&c, 1).unwrap().unwrap().pipeline["k"], 1);
-        assert!(version(&c, 3).unwrap().is_none());
+        assert_eq!(version_in(&c, 1).unwrap().unwrap().pipeline["k"], 1);
+        assert!(version_in(&c, 3).unwrap().is_none());
         let (role, reason): (String, String) = c
             .query_row(
                 "SELECT role, reason FROM calibration_sample WHERE version = 2 AND sample_id = 'S4'",
@@ -690,7 +839,7 @@ mod tests {
         let c = db();
         let cal = a_calibration(&c, 0.0);
         for t in ["t1", "t2"] {
-            insert_version(
+            insert_version_in(
                 &c,
                 cal.clone(),
                 vec![],
@@ -711,14 +860,14 @@ mod tests {
             ring_ground: vec![[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 0.0]],
             version: 1,
         };
-        upsert_footprint(&c, &f, "now").unwrap();
+        upsert_footprint_in(&c, &f, "now").unwrap();
         f.version = 2;
         f.area_m2 = 0.2;
         f.ring_local = Some(vec![[5.0, 5.0], [6.0, 5.0], [5.0, 6.0], [5.0, 5.0]]);
-        upsert_footprint(&c, &f, "now").unwrap();
-        let got = footprints(&c, Some("P1")).unwrap();
+        upsert_footprint_in(&c, &f, "now").unwrap();
+        let got = footprints_in(&c, Some("P1")).unwrap();
         assert_eq!(got, vec![f]);
-        assert!(footprints(&c, Some("P2")).unwrap().is_empty());
-        assert_eq!(footprints(&c, None).unwrap().len(), 1);
+        assert!(footprints_in(&c, Some("P2")).unwrap().is_empty());
+        assert_eq!(footprints_in(&c, None).unwrap().len(), 1);
     }
 }

@@ -22,7 +22,7 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 /// Run `haulm calibrations`.
 pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
     let archive = Archive::open_existing(&ctx.archive_dir)?;
-    let versions = store::versions(archive.conn())?;
+    let versions = store::versions(&archive)?;
     if args.json {
         let s = serde_json::to_string(&versions)
             .map_err(|e| Error::Other(format!("cannot write JSON: {e}")))?;

@@ -162,7 +162,7 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
 /// sample's dry matter to. A footprint without a field-frame ring (its sample bag had no
 /// GNSS pose) cannot be placed in the plot and is reported, not silently dropped.
 pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<SampledArea>>> {
-    let plants = calibration::store::plants_cut(archive.conn())?;
+    let plants = calibration::store::plants_cut(archive)?;
     let polygons: BTreeMap<String, Vec<[f64; 2]>> = archive
         .plots()?
         .into_iter()
@@ -170,7 +170,7 @@ pub fn sampled_footprints(archive: &Archive) -> Result<BTreeMap<String, Vec<Samp
         .collect();
     let density = EstimateParams::default().plants_per_m2;
     let mut out: BTreeMap<String, Vec<SampledArea>> = BTreeMap::new();
-    for f in calibration::footprints(archive.conn(), None)? {
+    for f in calibration::footprints(archive, None)? {
         let Some(ring) = f.ring_local else {
             eprintln!(
                 "warning: sample {} of plot {} has no georeferenced footprint; it is not \

@@ -80,7 +80,7 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
             plants_in_sheet,
         })
         .collect();
-    let errors = store::conflicts(archive.conn(), &new, col(REQUIRED[0]), col(REQUIRED[1]))?;
+    let errors = store::conflicts(&archive, &new, col(REQUIRED[0]), col(REQUIRED[1]))?;
     if !errors.is_empty() {
         return Err(Error::input(file, samples::format_errors(&errors)));
     }
@@ -104,10 +104,13 @@ fn import(ctx: &Context, file: &std::path::Path, json: bool) -> Result<Outcome> 
             ingested += 1;
         }
         let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
-        let tx = archive.conn_mut().transaction()?;
-        let counts =
-            store::insert_samples(&tx, &new, &file.display().to_string(), Some(run_id), &now)?;
-        tx.commit()?;
+        let counts = store::import_samples(
+            &mut archive,
+            &new,
+            &file.display().to_string(),
+            Some(run_id),
+            &now,
+        )?;
         Ok((counts, ingested))
     })();
     let outcome = if result.is_ok() { "success" } else { "error" };
@@ -152,7 +155,7 @@ fn ingest_sample_bag(
 
 fn list(ctx: &Context, json: bool) -> Result<Outcome> {
     let archive = Archive::open_existing(&ctx.archive_dir)?;
-    let all = store::samples(archive.conn())?;
+    let all = store::samples(&archive)?;
     if json {
         let s = serde_json::to_string_pretty(&all)
             .map_err(|e| Error::Other(format!("cannot write JSON: {e}")))?;

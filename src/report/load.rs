@@ -1,6 +1,7 @@
 //! Filling the [`ReportModel`] from an archive: plots from the archive, the weekly series
 //! from the season store, the current calibration and its history from the calibration
-//! store, and for each plot's latest accepted frame its change map and colour thumbnail.
+//! store, for each plot's latest accepted frame the change map its estimate stored, and the
+//! latest frame's colour thumbnail (the only bag read: pixels, no algorithm).
 //!
 //! Only reads; the archive is not changed. A season not yet estimated or a calibration not
 //! yet fitted leaves the corresponding parts empty, and the pages say so.
@@ -9,23 +10,17 @@ use std::collections::BTreeMap;
 
 use chrono::{DateTime, NaiveDate, Utc};
 use rayon::prelude::*;
-use rusqlite::{OptionalExtension, params};
 
 use super::model::{
     CalibrationView, Candidate, ChangeMap, FitPoint, FitView, Flag, Interval, Meta, PlotView, Qa,
     Rejection, ReportModel, Thumbnail, VersionView, WeekView, median,
 };
 use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
-use crate::bag::{ReadOptions, Topics};
+use crate::bag::ReadOptions;
 use crate::calibration::{self, CalibrationVersion, Role};
-use crate::geo::LocalFrame;
-use crate::season::estimate::ChangeEngine;
-use crate::season::{self, SeasonParams, WeekKey, engine::PipelineEngine, register};
+use crate::season::store::EstimateRow;
+use crate::season::{self, SeasonParams, WeekKey};
 use crate::{Error, Result};
-
-/// Change maps are drawn at this cell size (the pipeline's 3 mm columns averaged): fine
-/// enough to see single plants, small enough for a page.
-const CHANGE_CELL_M: f64 = 0.01;
 
 /// Two-sided 95 % normal quantile: growth uncertainties are stored as one sigma.
 const Z95: f64 = 1.959_963_984_540_054;
@@ -60,7 +55,7 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
         .collect();
     let mut plots: Vec<PlotView> = plots;
     let mut notes = Vec::new();
-    let versions = calibration::store::versions(archive.conn())?;
+    let versions = calibration::store::versions(archive)?;
     let current = versions
         .iter()
         .rev()
@@ -69,17 +64,20 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
     let method = current
         .map(|c| c.calibration.params.volume_method.as_str().to_string())
         .unwrap_or_default();
-    for s in calibration::store::samples(archive.conn())? {
+    for s in calibration::store::samples(archive)? {
         if let Some(p) = plots.iter_mut().find(|p| p.id == s.plot_id)
             && !p.samplings.contains(&s.date)
         {
             p.samplings.push(s.date);
         }
     }
-    let latest = series(archive, &mut plots, &method)?;
+    let provenance = season::store::latest_fingerprint(archive, None)?;
+    if let Some((fp, cal)) = &provenance {
+        series(archive, &mut plots, &method, fp, cal)?;
+    }
     thumbnails(archive, &mut plots, &mut notes)?;
-    if let Some(field) = archive.field_frame()? {
-        change_maps(archive, &field, &mut plots, &latest, &mut notes);
+    if let Some((fp, cal)) = &provenance {
+        change_maps(archive, fp, cal, &mut plots, &mut notes)?;
     }
     let calibration = match current {
         Some(c) => Some(calibration_view(archive, c)?),
@@ -101,48 +99,6 @@ pub fn load(archive: &Archive) -> Result<ReportModel> {
     })
 }
 
-/// One `season_estimate` row as the report needs it.
-struct EstimateRow {
-    plot_id: String,
-    stamp_ns: i64,
-    accepted: bool,
-    reason: String,
-    volume_l: Option<f64>,
-    icp_fitness: Option<f64>,
-    icp_rmse_m: Option<f64>,
-    valid_depth_fraction: f64,
-    frame_id: i64,
-    reference_frame_id: Option<i64>,
-}
-
-/// The latest estimate of each frame under one provenance, by plot and stamp.
-fn estimate_rows(archive: &Archive, fp: &str, cal: &str) -> Result<Vec<EstimateRow>> {
-    let mut st = archive.conn().prepare(
-        "SELECT s.plot_id, s.stamp_ns, s.status, s.reason, s.volume_l, s.icp_fitness, \
-         s.icp_rmse_m, f.valid_depth_fraction, s.frame_id, s.reference_frame_id \
-         FROM season_estimate s JOIN frame f ON f.id = s.frame_id \
-         WHERE s.params_fingerprint = ?1 AND s.calibration_version = ?2 \
-         AND s.id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
-                     AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
-         ORDER BY s.plot_id, s.stamp_ns, s.frame_id",
-    )?;
-    let rows = st.query_map(params![fp, cal], |r| {
-        Ok(EstimateRow {
-            plot_id: r.get(0)?,
-            stamp_ns: r.get(1)?,
-            accepted: r.get::<_, String>(2)? == "accepted",
-            reason: r.get(3)?,
-            volume_l: r.get(4)?,
-            icp_fitness: r.get(5)?,
-            icp_rmse_m: r.get(6)?,
-            valid_depth_fraction: r.get(7)?,
-            frame_id: r.get(8)?,
-            reference_frame_id: r.get(9)?,
-        })
-    })?;
-    Ok(rows.collect::<rusqlite::Result<_>>()?)
-}
-
 fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
@@ -162,33 +118,26 @@ fn version_number(s: &str) -> Option<i64> {
 }
 
 /// Fill every plot's weekly series (the season table of the latest estimates, as `haulm
-/// season` shows it) with volumes and QA from the stored estimates. Returns, per plot, the
-/// latest accepted (frame, reference frame) for its change map.
+/// season` shows it) with volumes and QA from the stored estimates of provenance
+/// (`fp`, `cal`).
 fn series(
     archive: &Archive,
     plots: &mut [PlotView],
     method: &str,
-) -> Result<BTreeMap<String, (i64, i64)>> {
-    let mut latest = BTreeMap::new();
-    let Some((fp, cal)) = season::store::latest_fingerprint(archive.conn(), None)? else {
-        return Ok(latest);
-    };
-    let frames = season::store::frame_values(archive.conn(), &fp, &cal)?;
+    fp: &str,
+    cal: &str,
+) -> Result<()> {
+    let frames = season::store::frame_values(archive, fp, cal)?;
     let table = season::season_table(&frames, &SeasonParams::default());
     let mut by_week: BTreeMap<(String, String), Vec<EstimateRow>> = BTreeMap::new();
-    for r in estimate_rows(archive, &fp, &cal)? {
-        if r.accepted
-            && let Some(rf) = r.reference_frame_id
-        {
-            latest.insert(r.plot_id.clone(), (r.frame_id, rf));
-        }
+    for r in season::store::estimate_rows(archive, fp, cal)? {
         let week = WeekKey::of_stamp(r.stamp_ns).to_string();
         by_week
             .entry((r.plot_id.clone(), week))
             .or_default()
             .push(r);
     }
-    let cal_version = version_number(&cal);
+    let cal_version = version_number(cal);
     for p in plots.iter_mut() {
         let reference_date = archive
             .current_reference(&p.id)?
@@ -248,70 +197,43 @@ fn series(
             });
         }
     }
-    Ok(latest)
+    Ok(())
 }
 
-/// Each plot's latest change map: its latest accepted frame against its reference, through
-/// the season's pipeline engine again (the store keeps numbers, not clouds), columns placed
-/// in the field frame through the reference's GNSS pose. A plot whose map cannot be made
-/// gets a note.
+/// Each plot's latest change map: the Δz raster stored with its latest accepted estimate
+/// (what that estimate measured, at the transform it used). A plot whose estimate has no
+/// stored map (estimated before maps were stored) gets a note.
 fn change_maps(
     archive: &Archive,
-    field: &LocalFrame,
+    fp: &str,
+    cal: &str,
     plots: &mut [PlotView],
-    latest: &BTreeMap<String, (i64, i64)>,
     notes: &mut Vec<String>,
-) {
-    let mut jobs = Vec::new();
-    for (i, p) in plots.iter().enumerate() {
-        let Some(&(scan, reference)) = latest.get(&p.id) else {
+) -> Result<()> {
+    for m in season::store::latest_change_maps(archive, fp, cal)? {
+        let Some(p) = plots.iter_mut().find(|p| p.id == m.plot_id) else {
             continue;
         };
-        match (archive.frame(scan), archive.frame(reference)) {
-            (Ok(Some(s)), Ok(Some(r))) => {
-                let (so, ro) = (read_options(archive, &s), read_options(archive, &r));
-                jobs.push((i, (s, so), (r, ro)))
-            }
-            (Err(e), _) | (_, Err(e)) => notes.push(format!("plot {}: no change map: {e}", p.id)),
-            _ => notes.push(format!(
-                "plot {}: no change map: frame not in the archive",
-                p.id
+        match &m.raster {
+            Some(r) => p.change_map = Some(ChangeMap::from_raster(stamp_date(m.stamp_ns), r)),
+            None => notes.push(format!(
+                "plot {}: no change map: the estimate of frame {} was stored without one \
+                 (made by an older haulm, or its polygon could not be gridded)",
+                p.id, m.frame_id
             )),
         }
     }
-    let maps: Vec<(usize, Result<ChangeMap>)> = jobs
-        .par_iter()
-        .map(|(i, s, r)| (*i, change_map(field, &plots[*i], s, r)))
-        .collect();
-    for (i, m) in maps {
-        match m {
-            Ok(m) => plots[i].change_map = Some(m),
-            Err(e) => notes.push(format!("plot {}: no change map: {e}", plots[i].id)),
-        }
-    }
+    Ok(())
 }
 
-/// How to read a frame's bag again: the topics it was ingested with (`{}` or unknown: the
-/// defaults), GNSS not required (the frame's pose is in the archive).
-fn read_options(archive: &Archive, f: &FrameRecord) -> ReadOptions {
-    let topics_json: Option<String> = archive
-        .conn()
-        .query_row(
-            "SELECT topics_json FROM bag WHERE sha256 = ?1",
-            [&f.bag_sha256],
-            |r| r.get(0),
-        )
-        .optional()
-        .ok()
-        .flatten();
-    ReadOptions {
-        topics: topics_json
-            .as_deref()
-            .and_then(|j| serde_json::from_str::<Topics>(j).ok())
-            .unwrap_or_default(),
+/// How to read a frame's bag again: the topics it was ingested with, GNSS not required
+/// (the frame's pose is in the archive).
+fn read_options(archive: &Archive, f: &FrameRecord) -> Result<ReadOptions> {
+    Ok(ReadOptions {
+        topics: archive.bag_topics(&f.bag_sha256)?,
         require_gnss: false,
         ..ReadOptions::default()
-    }
+    })
 }
 
 /// One archived frame, read back from its bag.
@@ -320,49 +242,6 @@ fn read_frame(f: &FrameRecord, opts: &ReadOptions) -> Result<crate::frame::Frame
         .into_iter()
         .next()
         .ok_or_else(|| Error::bag(&f.bag_path, format!("no frame at stamp {}", f.stamp_ns)))
-}
-
-fn change_map(
-    field: &LocalFrame,
-    plot: &PlotView,
-    (scan, scan_opts): &(FrameRecord, ReadOptions),
-    (reference, ref_opts): &(FrameRecord, ReadOptions),
-) -> Result<ChangeMap> {
-    let pose = |f: &FrameRecord| {
-        f.heading_rad
-            .and_then(|h| register::ground_pose(field, f.lat_deg, f.lon_deg, h, 0.0))
-            .ok_or_else(|| Error::Other(format!("frame {} has no GNSS pose", f.id)))
-    };
-    let (scan_pose, ref_pose) = (pose(scan)?, pose(reference)?);
-    let engine = PipelineEngine {
-        params: crate::pipeline::PipelineParams::default(),
-    };
-    let s = engine.prepare(&read_frame(scan, scan_opts)?)?;
-    let r = engine.prepare(&read_frame(reference, ref_opts)?)?;
-    let init = register::reference_from_scan(&scan_pose, &ref_pose);
-    // Soil-only ICP as the estimate did; the GNSS transform when the canopy hides the soil.
-    let cols = engine
-        .change(&s, &r, &init, true)
-        .or_else(|_| engine.change(&s, &r, &init, false))?;
-    let xy: Vec<[f64; 2]> = cols.xy.iter().map(|p| ref_pose.to_en(p[0], p[1])).collect();
-    let (mut x0, mut x1, mut y0, mut y1) = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
-    for q in &plot.polygon_local {
-        (x0, x1, y0, y1) = (x0.min(q[0]), x1.max(q[0]), y0.min(q[1]), y1.max(q[1]));
-    }
-    let pad = 0.05 * (x1 - x0).max(y1 - y0);
-    ChangeMap::from_columns(
-        stamp_date(scan.stamp_ns),
-        &xy,
-        &cols.dz,
-        CHANGE_CELL_M,
-        [x0 - pad, x1 + pad, y0 - pad, y1 + pad],
-    )
-    .ok_or_else(|| Error::Other("the plot's extent cannot be gridded".into()))
 }
 
 fn version_view(v: &CalibrationVersion) -> VersionView {
@@ -399,32 +278,19 @@ fn calibration_view(archive: &Archive, v: &CalibrationVersion) -> Result<Calibra
             })
         })
         .collect();
-    let dry: BTreeMap<String, f64> = calibration::store::samples(archive.conn())?
+    let dry: BTreeMap<String, f64> = calibration::store::samples(archive)?
         .into_iter()
         .map(|s| (s.sample_id, s.dry_weight_g))
         .collect();
-    let mut st = archive.conn().prepare(
-        "SELECT sample_id, reason, volume_l, predicted_g FROM calibration_sample \
-         WHERE version = ?1 AND role = 'excluded' ORDER BY sample_id",
-    )?;
-    let excluded: Vec<FitPoint> = st
-        .query_map([v.version], |r| {
-            Ok((
-                r.get::<_, String>(0)?,
-                r.get::<_, Option<String>>(1)?,
-                r.get::<_, Option<f64>>(2)?,
-                r.get::<_, Option<f64>>(3)?,
-            ))
-        })?
-        .collect::<rusqlite::Result<Vec<_>>>()?
+    let excluded: Vec<FitPoint> = calibration::store::excluded_samples(archive, v.version)?
         .into_iter()
-        .map(|(id, reason, vol, pred)| FitPoint {
-            observed_g: dry.get(&id).copied().unwrap_or(f64::NAN),
-            sample_id: id,
-            volume_l: vol.unwrap_or(f64::NAN),
-            predicted_g: pred,
+        .map(|e| FitPoint {
+            observed_g: dry.get(&e.sample_id).copied().unwrap_or(f64::NAN),
+            sample_id: e.sample_id,
+            volume_l: e.volume_l.unwrap_or(f64::NAN),
+            predicted_g: e.predicted_g,
             test: false,
-            excluded: Some(reason.unwrap_or_else(|| "excluded".into())),
+            excluded: Some(e.reason.unwrap_or_else(|| "excluded".into())),
         })
         .collect();
     let point = |id: &str, vol: f64, obs: f64, pred: f64, role: Role| FitPoint {
@@ -486,7 +352,7 @@ fn thumbnails(archive: &Archive, plots: &mut [PlotView], notes: &mut Vec<String>
             kind: Some(BagKind::Weekly),
         })?;
         if let Some(f) = frames.into_iter().max_by_key(|f| f.stamp_ns) {
-            let opts = read_options(archive, &f);
+            let opts = read_options(archive, &f)?;
             jobs.push((i, f, opts));
         }
     }

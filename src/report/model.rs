@@ -204,64 +204,20 @@ pub struct ChangeMap {
 }
 
 impl ChangeMap {
-    /// Bin change-cloud columns (ENU `xy`, metres, with their `dz`, metres) into a grid of
-    /// `cell_m` covering `bounds` = `[x0, x1, y0, y1]`; a cell's Δz is the mean of its
-    /// columns, NaN without any. Columns outside `bounds` or not finite are skipped.
-    pub fn from_columns(
-        date: NaiveDate,
-        xy: &[[f64; 2]],
-        dz: &[f64],
-        cell_m: f64,
-        bounds: [f64; 4],
-    ) -> Option<ChangeMap> {
-        let [x0, x1, y0, y1] = bounds;
-        // Written so NaN bounds fail too.
-        let ok = cell_m > 0.0 && x1 > x0 && y1 > y0;
-        if !ok {
-            return None;
-        }
-        let nx = ((x1 - x0) / cell_m).ceil() as usize;
-        let ny = ((y1 - y0) / cell_m).ceil() as usize;
-        // Guard against a degenerate request (a huge plot at a tiny cell) eating memory.
-        if nx == 0 || ny == 0 || nx.saturating_mul(ny) > 4_000_000 {
-            return None;
-        }
-        let mut sum = vec![0f64; nx * ny];
-        let mut cnt = vec![0u32; nx * ny];
-        for (p, &z) in xy.iter().zip(dz) {
-            if !(p[0].is_finite() && p[1].is_finite() && z.is_finite()) {
-                continue;
-            }
-            let (fx, fy) = ((p[0] - x0) / cell_m, (p[1] - y0) / cell_m);
-            if fx < 0.0 || fy < 0.0 {
-                continue;
-            }
-            let (ix, iy) = (fx as usize, fy as usize);
-            if ix < nx && iy < ny {
-                sum[iy * nx + ix] += z;
-                cnt[iy * nx + ix] += 1;
-            }
-        }
-        let dz_m = sum
-            .iter()
-            .zip(&cnt)
-            .map(|(s, &n)| {
-                if n > 0 {
-                    (*s / f64::from(n)) as f32
-                } else {
-                    f32::NAN
-                }
-            })
-            .collect();
-        Some(ChangeMap {
+    /// The map of a stored raster (the estimate's), for the week of `date`.
+    pub fn from_raster(date: NaiveDate, r: &crate::season::change_map::DzRaster) -> ChangeMap {
+        ChangeMap {
             date,
-            x0_m: x0,
-            y0_m: y0,
-            cell_m,
-            nx,
-            ny,
-            dz_m,
-        })
+            x0_m: r.x0_mm as f64 / 1e3,
+            y0_m: r.y0_mm as f64 / 1e3,
+            cell_m: r.cell_mm as f64 / 1e3,
+            nx: r.nx,
+            ny: r.ny,
+            dz_m: (0..r.ny)
+                .flat_map(|iy| (0..r.nx).map(move |ix| (ix, iy)))
+                .map(|(ix, iy)| r.get_m(ix, iy).map_or(f32::NAN, |v| v as f32))
+                .collect(),
+        }
     }
 
     /// Δz of cell (ix, iy), or `None` when empty or out of range.
@@ -599,29 +555,20 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn change_map_bins_columns_by_mean() {
-        let xy = [
-            [0.005, 0.005],
-            [0.006, 0.004],
-            [0.015, 0.005],
-            [5.0, 5.0],
-            [f64::NAN, 0.0],
-        ];
-        let dz = [0.10, 0.20, 0.30, 9.0, 1.0];
-        let cm = ChangeMap::from_columns(d("2026-06-01"), &xy, &dz, 0.01, [0.0, 0.03, 0.0, 0.02])
-            .expect("map");
-        assert_eq!((cm.nx, cm.ny), (3, 2));
+    fn change_maps_are_the_stored_raster_in_metres() {
+        let r = crate::season::change_map::DzRaster::from_columns(
+            &[[0.005, 0.005], [0.006, 0.004], [0.015, 0.005], [5.0, 5.0]],
+            &[0.10, 0.20, 0.30, 9.0],
+            0.01,
+            [0.0, 0.03, 0.0, 0.02],
+        )
+        .expect("raster");
+        let cm = ChangeMap::from_raster(d("2026-06-01"), &r);
+        assert_eq!((cm.nx, cm.ny, cm.x0_m, cm.cell_m), (3, 2, 0.0, 0.01));
         assert!((cm.get(0, 0).expect("c") - 0.15).abs() < 1e-6);
         assert!((cm.get(1, 0).expect("c") - 0.30).abs() < 1e-6);
         assert_eq!(cm.get(2, 0), None, "empty cell");
         assert_eq!(cm.get(0, 1), None);
-        assert!(
-            ChangeMap::from_columns(d("2026-06-01"), &xy, &dz, 0.0, [0.0, 1.0, 0.0, 1.0]).is_none()
-        );
-        assert!(
-            ChangeMap::from_columns(d("2026-06-01"), &xy, &dz, 1e-4, [0.0, 1e3, 0.0, 1e3])
-                .is_none()
-        );
     }
 
     #[test]

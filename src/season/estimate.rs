@@ -54,6 +54,7 @@ use nalgebra::Isometry3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::change_map::DzRaster;
 use super::register::{self, bounds, contains};
 use crate::frame::{Frame, HeadingQuality};
 use crate::geo::{GroundPose, LocalFrame};
@@ -529,6 +530,10 @@ pub struct FrameEstimate {
     pub extrapolated: bool,
     /// Alignment QA.
     pub alignment: AlignmentQa,
+    /// The Δz raster the volume was summed from, in the field frame (stored in its own
+    /// table, not in the outcome JSON; `None` when read back from JSON or not griddable).
+    #[serde(skip)]
+    pub change_map: Option<DzRaster>,
 }
 
 impl FrameEstimate {
@@ -1109,7 +1114,15 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         .map_err(|e| Rejection::Calibration {
             message: e.to_string(),
         })?;
+    let change_map = DzRaster::of_plot(
+        &plot.polygon_en,
+        &ref_pose,
+        &columns.xy,
+        &columns.dz,
+        level,
+    );
     Ok(FrameEstimate {
+        change_map,
         volume_l,
         linked_area_m2: linked_area,
         plot_volume_l,

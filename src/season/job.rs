@@ -29,7 +29,6 @@ use super::estimate::{
 use super::store::{self, EstimateRecord, Provenance};
 use super::{SeasonParams, SeasonRow, season_table};
 use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
-use crate::bag::Topics;
 use crate::bag::read::{ReadOptions, read_frames_at};
 use crate::frame::Frame;
 use crate::pipeline::PipelineParams;
@@ -97,7 +96,7 @@ pub fn plan(
     plot_filter: Option<&str>,
     sampled: &BTreeMap<String, Vec<SampledArea>>,
 ) -> Result<Plan> {
-    let done: HashSet<(i64, Option<i64>)> = store::done(archive.conn(), prov)?;
+    let done: HashSet<(i64, Option<i64>)> = store::done(archive, prov)?;
     let plots = archive.plots()?;
     if let Some(id) = plot_filter
         && !plots.iter().any(|p| p.id == id)
@@ -161,21 +160,8 @@ fn read_options(archive: &Archive, job: &FrameJob) -> Result<ReadOptions> {
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or_default();
-    let topics_json: Option<String> = archive
-        .conn()
-        .query_row(
-            "SELECT topics_json FROM bag WHERE sha256 = ?1",
-            [sha],
-            |r| r.get(0),
-        )
-        .ok();
-    // `{}` (or a bag from before topics were recorded) means the default topics.
-    let topics: Topics = topics_json
-        .as_deref()
-        .and_then(|j| serde_json::from_str(j).ok())
-        .unwrap_or_default();
     Ok(ReadOptions {
-        topics,
+        topics: archive.bag_topics(sha)?,
         ..ReadOptions::default()
     })
 }
@@ -303,7 +289,7 @@ pub fn run_estimates<M: DryMatterModel>(
                 }
             })
             .collect();
-        store::insert(archive.conn(), prov, &rows)?;
+        store::insert(archive, prov, &rows)?;
     }
     Ok(summary)
 }
@@ -326,10 +312,10 @@ pub fn season_rows(
     params: &SeasonParams,
     plot_filter: Option<&str>,
 ) -> Result<Vec<SeasonRow>> {
-    let Some((fp, cal)) = store::latest_fingerprint(archive.conn(), calibration_version)? else {
+    let Some((fp, cal)) = store::latest_fingerprint(archive, calibration_version)? else {
         return Ok(Vec::new());
     };
-    let frames = store::frame_values(archive.conn(), &fp, &cal)?;
+    let frames = store::frame_values(archive, &fp, &cal)?;
     // Flags compare plots with the field, so the whole field is computed before filtering.
     let mut rows = season_table(&frames, params);
     if let Some(id) = plot_filter {

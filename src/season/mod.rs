@@ -16,7 +16,8 @@
 //! | one week | [`weekly`] | several frames → median, spread, 95 % interval |
 //! | growth | [`growth`] | rate and delta with exact uncertainty propagation |
 //! | flags | [`flags`] | `none` / `watch` / `alert` with a reason in words |
-//! | storage | [`store`] | the `season_estimate` table (schema `0003_season.sql`) |
+//! | change map | [`change_map`] | the Δz raster an accepted estimate measured, compressed for the archive |
+//! | storage | [`store`] | the `season_estimate` and `season_change_map` tables |
 //!
 //! # Frames and units
 //!
@@ -24,6 +25,7 @@
 //! see [`crate::geo`]) for clouds. Dry matter in g per plot and g/m² of net plot area; growth
 //! in g/m²/day; times as days since the Unix epoch.
 
+pub mod change_map;
 pub mod engine;
 pub mod estimate;
 pub mod flags;

@@ -12,11 +12,13 @@
 
 use std::collections::HashSet;
 
-use rusqlite::{Connection, params};
+use rusqlite::{OptionalExtension, params};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use super::estimate::{FrameOutcome, SampledArea};
+use super::change_map::{self, DzRaster};
+use super::estimate::{FrameEstimate, FrameOutcome, SampledArea};
+use crate::archive::Archive;
 use super::weekly::FrameValue;
 
 /// What produced a batch of estimates.
@@ -74,17 +76,13 @@ pub struct EstimateRecord {
     pub outcome: FrameOutcome,
 }
 
-/// Insert a batch in one transaction; rows whose key exists are left alone. Returns the
-/// rows inserted.
+/// Insert a batch in one transaction; rows whose key exists are left alone. An accepted
+/// row's change map goes into `season_change_map` with it. Returns the rows inserted.
 ///
 /// # Errors
 /// SQLite errors.
-pub fn insert(
-    conn: &Connection,
-    prov: &Provenance,
-    rows: &[EstimateRecord],
-) -> crate::Result<usize> {
-    let tx = conn.unchecked_transaction()?;
+pub fn insert(archive: &Archive, prov: &Provenance, rows: &[EstimateRecord]) -> crate::Result<usize> {
+    let tx = archive.conn().unchecked_transaction()?;
     let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
     let mut n = 0;
     {
@@ -97,73 +95,73 @@ pub fn insert(
              (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, \
              ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26, ?27)",
         )?;
+        let mut map_stmt = tx.prepare_cached(
+            "INSERT INTO season_change_map (estimate_id, x0_mm, y0_mm, cell_mm, nx, ny, \
+             encoding, dz, transform_json) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+        )?;
         for r in rows {
             let json = serde_json::to_string(&r.outcome)
                 .map_err(|e| crate::Error::Other(format!("frame {}: {e}", r.frame_id)))?;
-            let finite = |v: f64| v.is_finite().then_some(v);
-            n += match &r.outcome {
-                FrameOutcome::Accepted(e) => {
-                    let icp = e.alignment.icp;
-                    stmt.execute(params![
-                        r.frame_id,
-                        r.reference_frame_id,
-                        r.plot_id,
-                        r.stamp_ns,
-                        prov.params_fingerprint,
-                        prov.params_json,
-                        prov.calibration_version,
-                        prov.haulm_version,
-                        now,
-                        prov.run_id,
-                        "accepted",
-                        e.alignment.note,
-                        finite(e.volume_l),
-                        finite(e.observed_area_m2),
-                        finite(e.net_area_m2),
-                        finite(e.dm_g),
-                        finite(e.dm_low_g),
-                        finite(e.dm_high_g),
-                        e.extrapolated,
-                        e.alignment.method,
-                        e.alignment.note,
-                        icp.map(|q| q.fitness).and_then(finite),
-                        icp.map(|q| q.inlier_rmse_m).and_then(finite),
-                        icp.map(|q| q.points_used as i64),
-                        icp.map(|q| q.converged),
-                        finite(e.alignment.correction_m),
-                        json,
-                    ])?
-                }
-                FrameOutcome::Rejected(why) => stmt.execute(params![
-                    r.frame_id,
-                    r.reference_frame_id,
-                    r.plot_id,
-                    r.stamp_ns,
-                    prov.params_fingerprint,
-                    prov.params_json,
-                    prov.calibration_version,
-                    prov.haulm_version,
-                    now,
-                    prov.run_id,
-                    "rejected",
-                    why.reason(),
-                    None::<f64>,
-                    None::<f64>,
-                    None::<f64>,
-                    None::<f64>,
-                    None::<f64>,
-                    None::<f64>,
-                    None::<bool>,
-                    None::<String>,
-                    None::<String>,
-                    None::<f64>,
-                    None::<f64>,
-                    None::<i64>,
-                    None::<bool>,
-                    None::<f64>,
-                    json,
-                ])?,
+            // A rejected row leaves every measured column NULL.
+            let (status, reason, est) = match &r.outcome {
+                FrameOutcome::Accepted(e) => ("accepted", e.alignment.note.clone(), Some(e)),
+                FrameOutcome::Rejected(why) => ("rejected", why.reason(), None),
             };
+            let finite = |v: f64| v.is_finite().then_some(v);
+            let num = |f: fn(&FrameEstimate) -> f64| est.map(f).and_then(finite);
+            let icp = est.and_then(|e| e.alignment.icp);
+            let inserted = stmt.execute(params![
+                r.frame_id,
+                r.reference_frame_id,
+                r.plot_id,
+                r.stamp_ns,
+                prov.params_fingerprint,
+                prov.params_json,
+                prov.calibration_version,
+                prov.haulm_version,
+                now,
+                prov.run_id,
+                status,
+                reason,
+                num(|e| e.volume_l),
+                num(|e| e.observed_area_m2),
+                num(|e| e.net_area_m2),
+                num(|e| e.dm_g),
+                num(|e| e.dm_low_g),
+                num(|e| e.dm_high_g),
+                est.map(|e| e.extrapolated),
+                est.map(|e| e.alignment.method.as_str()),
+                est.map(|e| e.alignment.note.as_str()),
+                icp.map(|q| q.fitness).and_then(finite),
+                icp.map(|q| q.inlier_rmse_m).and_then(finite),
+                icp.map(|q| q.points_used as i64),
+                icp.map(|q| q.converged),
+                num(|e| e.alignment.correction_m),
+                json,
+            ])?;
+            if inserted == 1
+                && let Some(e) = est
+                && let Some(m) = &e.change_map
+            {
+                let transform = e
+                    .alignment
+                    .transform
+                    .map(|t| serde_json::to_string(&t))
+                    .transpose()
+                    .map_err(|err| crate::Error::Other(format!("frame {}: {err}", r.frame_id)))?;
+                map_stmt.execute(params![
+                    tx.last_insert_rowid(),
+                    m.x0_mm,
+                    m.y0_mm,
+                    m.cell_mm,
+                    m.nx as i64,
+                    m.ny as i64,
+                    change_map::ENCODING,
+                    m.encode()?,
+                    transform,
+                ])?;
+            }
+            n += inserted;
         }
     }
     tx.commit()?;
@@ -174,8 +172,8 @@ pub fn insert(
 ///
 /// # Errors
 /// SQLite errors.
-pub fn done(conn: &Connection, prov: &Provenance) -> crate::Result<HashSet<(i64, Option<i64>)>> {
-    let mut stmt = conn.prepare_cached(
+pub fn done(archive: &Archive, prov: &Provenance) -> crate::Result<HashSet<(i64, Option<i64>)>> {
+    let mut stmt = archive.conn().prepare_cached(
         "SELECT frame_id, reference_frame_id FROM season_estimate \
          WHERE params_fingerprint = ?1 AND calibration_version = ?2",
     )?;
@@ -193,11 +191,11 @@ pub fn done(conn: &Connection, prov: &Provenance) -> crate::Result<HashSet<(i64,
 /// # Errors
 /// SQLite errors.
 pub fn frame_values(
-    conn: &Connection,
+    archive: &Archive,
     params_fingerprint: &str,
     calibration_version: &str,
 ) -> crate::Result<Vec<FrameValue>> {
-    let mut stmt = conn.prepare_cached(
+    let mut stmt = archive.conn().prepare_cached(
         "SELECT plot_id, stamp_ns, status, dm_g, dm_low_g, dm_high_g, net_area_m2 \
          FROM season_estimate s WHERE params_fingerprint = ?1 AND calibration_version = ?2 \
          AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
@@ -227,10 +225,10 @@ pub fn frame_values(
 /// # Errors
 /// SQLite errors.
 pub fn latest_fingerprint(
-    conn: &Connection,
+    archive: &Archive,
     calibration_version: Option<&str>,
 ) -> crate::Result<Option<(String, String)>> {
-    let mut stmt = conn.prepare_cached(
+    let mut stmt = archive.conn().prepare_cached(
         "SELECT params_fingerprint, calibration_version FROM season_estimate \
          WHERE ?1 IS NULL OR calibration_version = ?1 ORDER BY id DESC LIMIT 1",
     )?;
@@ -239,6 +237,161 @@ pub fn latest_fingerprint(
         Some(r) => Some((r.get(0)?, r.get(1)?)),
         None => None,
     })
+}
+
+/// One stored estimate as a report needs it: its figures and QA, not the outcome JSON.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimateRow {
+    /// The plot.
+    pub plot_id: String,
+    /// The frame's stamp, ns.
+    pub stamp_ns: i64,
+    /// Accepted (else rejected).
+    pub accepted: bool,
+    /// The rejection reason, or the alignment note of an accepted row.
+    pub reason: String,
+    /// Plant volume in the plot, litres.
+    pub volume_l: Option<f64>,
+    /// ICP fitness, if it ran.
+    pub icp_fitness: Option<f64>,
+    /// ICP inlier RMSE, metres.
+    pub icp_rmse_m: Option<f64>,
+    /// The frame's valid depth fraction (from ingest).
+    pub valid_depth_fraction: f64,
+    /// The frame.
+    pub frame_id: i64,
+    /// Its reference.
+    pub reference_frame_id: Option<i64>,
+}
+
+/// The latest row of each frame under one provenance, by plot and stamp.
+///
+/// # Errors
+/// SQLite errors.
+pub fn estimate_rows(
+    archive: &Archive,
+    params_fingerprint: &str,
+    calibration_version: &str,
+) -> crate::Result<Vec<EstimateRow>> {
+    let mut st = archive.conn().prepare_cached(
+        "SELECT s.plot_id, s.stamp_ns, s.status, s.reason, s.volume_l, s.icp_fitness, \
+         s.icp_rmse_m, f.valid_depth_fraction, s.frame_id, s.reference_frame_id \
+         FROM season_estimate s JOIN frame f ON f.id = s.frame_id \
+         WHERE s.params_fingerprint = ?1 AND s.calibration_version = ?2 \
+         AND s.id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
+                     AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
+         ORDER BY s.plot_id, s.stamp_ns, s.frame_id",
+    )?;
+    let rows = st.query_map(params![params_fingerprint, calibration_version], |r| {
+        Ok(EstimateRow {
+            plot_id: r.get(0)?,
+            stamp_ns: r.get(1)?,
+            accepted: r.get::<_, String>(2)? == "accepted",
+            reason: r.get(3)?,
+            volume_l: r.get(4)?,
+            icp_fitness: r.get(5)?,
+            icp_rmse_m: r.get(6)?,
+            valid_depth_fraction: r.get(7)?,
+            frame_id: r.get(8)?,
+            reference_frame_id: r.get(9)?,
+        })
+    })?;
+    Ok(rows.collect::<Result<_, _>>()?)
+}
+
+/// A plot's latest accepted estimate and the change map stored with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredChangeMap {
+    /// The plot.
+    pub plot_id: String,
+    /// The estimate's frame.
+    pub frame_id: i64,
+    /// Its stamp, ns.
+    pub stamp_ns: i64,
+    /// The raster (`None`: the row was written before change maps were stored, or its
+    /// polygon could not be gridded).
+    pub raster: Option<DzRaster>,
+    /// reference_from_scan the change was measured at, row-major homogeneous.
+    pub transform: Option<[[f64; 4]; 4]>,
+}
+
+/// Per plot (by id), its latest accepted frame under one provenance with its change map.
+///
+/// # Errors
+/// SQLite errors; a stored raster that does not decode is an error naming its row.
+pub fn latest_change_maps(
+    archive: &Archive,
+    params_fingerprint: &str,
+    calibration_version: &str,
+) -> crate::Result<Vec<StoredChangeMap>> {
+    // The latest accepted row of the latest frame per plot, by stamp then frame id (the
+    // order the series uses), among each frame's latest rows.
+    let mut st = archive.conn().prepare_cached(
+        "SELECT s.plot_id, s.frame_id, s.stamp_ns, s.id FROM season_estimate s \
+         WHERE s.params_fingerprint = ?1 AND s.calibration_version = ?2 \
+         AND s.status = 'accepted' AND s.reference_frame_id IS NOT NULL \
+         AND s.id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
+                     AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
+         ORDER BY s.plot_id, s.stamp_ns, s.frame_id",
+    )?;
+    let rows = st
+        .query_map(params![params_fingerprint, calibration_version], |r| {
+            Ok((
+                r.get::<_, String>(0)?,
+                r.get::<_, i64>(1)?,
+                r.get::<_, i64>(2)?,
+                r.get::<_, i64>(3)?,
+            ))
+        })?
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut latest: std::collections::BTreeMap<String, (i64, i64, i64)> = Default::default();
+    for (plot, frame, stamp, id) in rows {
+        latest.insert(plot, (frame, stamp, id));
+    }
+    let mut map_st = archive.conn().prepare_cached(
+        "SELECT x0_mm, y0_mm, cell_mm, nx, ny, encoding, dz, transform_json \
+         FROM season_change_map WHERE estimate_id = ?1",
+    )?;
+    let mut out = Vec::with_capacity(latest.len());
+    for (plot_id, (frame_id, stamp_ns, id)) in latest {
+        let row = map_st
+            .query_row([id], |r| {
+                Ok((
+                    [r.get::<_, i64>(0)?, r.get(1)?, r.get(2)?],
+                    r.get::<_, i64>(3)?,
+                    r.get::<_, i64>(4)?,
+                    r.get::<_, String>(5)?,
+                    r.get::<_, Vec<u8>>(6)?,
+                    r.get::<_, Option<String>>(7)?,
+                ))
+            })
+            .optional()?;
+        let (raster, transform) = match row {
+            None => (None, None),
+            Some((geom, nx, ny, encoding, blob, transform)) => {
+                let bad = |why: String| crate::Error::Archive {
+                    path: archive.db_path(),
+                    reason: format!("season_change_map row {id}: {why}"),
+                };
+                let dim = |v: i64| usize::try_from(v).map_err(|_| bad(format!("size {v}")));
+                let raster = DzRaster::decode(geom, dim(nx)?, dim(ny)?, &encoding, &blob)
+                    .map_err(|e| bad(e.to_string()))?;
+                let transform = transform
+                    .map(|t| serde_json::from_str(&t))
+                    .transpose()
+                    .map_err(|e| bad(format!("transform: {e}")))?;
+                (Some(raster), transform)
+            }
+        };
+        out.push(StoredChangeMap {
+            plot_id,
+            frame_id,
+            stamp_ns,
+            raster,
+            transform,
+        });
+    }
+    Ok(out)
 }
 
 /// Net-area bookkeeping shared with `estimate`: re-exported for callers of the store.
@@ -251,11 +404,12 @@ mod tests {
     use super::*;
     use crate::season::estimate::{AlignmentQa, FrameEstimate, IcpQa, Rejection};
 
-    /// The archive's whole schema with one plot `P1` and frames 1–9 behind the estimates
-    /// (the bundled SQLite enforces foreign keys).
-    fn db() -> Connection {
-        let mut c = Connection::open_in_memory().unwrap();
-        crate::archive::migrate::migrate(&mut c, std::path::Path::new(":memory:")).unwrap();
+    /// An archive with one plot `P1` and frames 1–9 behind the estimates (the bundled
+    /// SQLite enforces foreign keys).
+    fn db() -> (tempfile::TempDir, Archive) {
+        let dir = tempfile::tempdir().unwrap();
+        let a = Archive::open(dir.path()).unwrap();
+        let c = a.conn();
         let sha = "a".repeat(64);
         c.execute_batch(&format!(
             "INSERT INTO plot VALUES ('P1', 'P1', 'plot', '{{}}', '[]', 6.0, 0, 0, 'now');
@@ -270,7 +424,7 @@ mod tests {
             )
             .unwrap();
         }
-        c
+        (dir, a)
     }
 
     fn accepted(dm_g: f64) -> FrameOutcome {
@@ -301,6 +455,7 @@ mod tests {
                 heading_from: String::new(),
                 grounds: None,
             },
+            change_map: None,
         })
     }
 
@@ -321,7 +476,8 @@ mod tests {
 
     #[test]
     fn insert_is_idempotent_and_calibration_versions_coexist() {
-        let c = db();
+        let (_d, a) = db();
+        let c = &a;
         let p1 = Provenance::new(&("params", 1), "cal-1").unwrap();
         let rows = vec![
             rec(1, Some(9), 100, accepted(600.0)),
@@ -340,10 +496,12 @@ mod tests {
         assert!(super::done(&c, &p2).unwrap().is_empty());
         assert_eq!(insert(&c, &p2, &rows[..1]).unwrap(), 1);
         let total: i64 = c
+            .conn()
             .query_row("SELECT count(*) FROM season_estimate", [], |r| r.get(0))
             .unwrap();
         assert_eq!(total, 3, "old estimates stay");
         let reason: String = c
+            .conn()
             .query_row(
                 "SELECT reason FROM season_estimate WHERE frame_id = 2",
                 [],
@@ -355,7 +513,8 @@ mod tests {
 
     #[test]
     fn frame_values_take_the_latest_row_per_frame() {
-        let c = db();
+        let (_d, a) = db();
+        let c = &a;
         let p = Provenance::new(&"x", "cal-1").unwrap();
         insert(
             &c,
@@ -379,6 +538,46 @@ mod tests {
             Some((p.params_fingerprint.clone(), "cal-1".into()))
         );
         assert_eq!(latest_fingerprint(&c, Some("cal-9")).unwrap(), None);
+    }
+
+    #[test]
+    fn change_maps_are_stored_with_their_estimate() {
+        let (_d, a) = db();
+        let p = Provenance::new(&"x", "cal-1").unwrap();
+        let raster = DzRaster::from_columns(
+            &[[0.0, 0.0], [0.025, 0.011]],
+            &[0.1, -0.004],
+            0.01,
+            [0.0, 0.03, 0.0, 0.02],
+        )
+        .unwrap();
+        let with_map = |dm: f64| match accepted(dm) {
+            FrameOutcome::Accepted(mut e) => {
+                e.change_map = Some(raster.clone());
+                e.alignment.transform = Some([[1.0, 0.0, 0.0, 0.5], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
+                FrameOutcome::Accepted(e)
+            }
+            o => o,
+        };
+        // Frame 1 has a map; frame 2 (later) was written without one; frame 3 (latest) is
+        // rejected and so is not the plot's latest accepted frame.
+        let rows = [
+            rec(1, Some(9), 100, with_map(600.0)),
+            rec(2, Some(9), 200, accepted(600.0)),
+            rec(3, Some(9), 300, FrameOutcome::Rejected(Rejection::NoReference)),
+        ];
+        insert(&a, &p, &rows).unwrap();
+        let maps = latest_change_maps(&a, &p.params_fingerprint, "cal-1").unwrap();
+        assert_eq!(maps.len(), 1);
+        assert_eq!((maps[0].frame_id, maps[0].raster.as_ref()), (2, None));
+        // A later run under the same provenance does not duplicate a map.
+        assert_eq!(insert(&a, &p, &rows[..1]).unwrap(), 0);
+        let p2 = Provenance::new(&"x", "cal-2").unwrap();
+        insert(&a, &p2, &rows[..1]).unwrap();
+        let maps = latest_change_maps(&a, &p2.params_fingerprint, "cal-2").unwrap();
+        assert_eq!(maps[0].raster.as_ref(), Some(&raster));
+        assert_eq!(maps[0].transform.map(|t| t[0][3]), Some(0.5));
+        assert_eq!(maps[0].stamp_ns, 100);
     }
 
     #[test]
