@@ -18,19 +18,22 @@
 //!                 └──────────────► report (HTML + charts), export (CSV, GeoJSON)
 //! ```
 //!
-//! | module | owns | may do I/O |
+//! The layers, bottom to top; a module uses only those below it (`tests/layers.rs` checks):
+//!
+//! | module | job | may do I/O |
 //! |---|---|---|
+//! | [`geo`] | WGS84 ↔ local metres, polygons (area, containment, clipping), camera ground pose | no |
 //! | [`frame`] | the `Frame` every stage consumes | no |
-//! | [`geo`] | WGS84 ↔ local metres, plot polygons, camera ground pose | no |
-//! | [`bag`] | ROS 2 CDR messages, MCAP reading/writing, frame assembly | yes (bags) |
+//! | [`stats`] | the small statistics every layer shares (median) | no |
+//! | [`bag`] | ROS 2 CDR messages, MCAP and rosbag2 reading/writing, frame assembly | yes (bags) |
 //! | [`sim`] | the synthetic field, plants, stereo rendering, simulated seasons | writes bags |
 //! | [`pipeline`] | report sections 3.1–3.4, one module per stage | **no** |
-//! | [`archive`] | the SQLite archive, migrations, plots, ingest | yes |
-//! | [`canopy`] | a cut's share of the standing canopy from its own scans; plants a cut took | no |
-//! | [`calibration`] | samples, LOOCV hyper-parameter search, versioned fits | via archive |
-//! | [`season`] | weekly estimates, growth rates, deceleration flags | via archive |
-//! | [`report`] | HTML reports, charts, CSV/GeoJSON exports | writes files |
-//! | [`commands`] | one file per CLI verb | yes |
+//! | [`canopy`] | standing canopy measured: a frame against its bare-soil reference (register → level → plot → volume → predict), a cut's share from its own scans | no |
+//! | [`archive`] | the SQLite archive: migrations, plots, bags, frames, runs | yes |
+//! | [`calibration`] | samples, LOOCV hyper-parameter search, versioned fits, their store | via archive |
+//! | [`season`] | weekly estimates, growth rates, deceleration flags, their store | via archive |
+//! | [`report`] | HTML reports, charts, CSV/GeoJSON exports, drawn from the stores | writes files |
+//! | [`commands`], [`cli`] | one file per CLI verb: parse, call the library, print | yes |
 //!
 //! Exit codes: 0 all went well; 1 an error, or some input failed (each named on stderr);
 //! 2 usage error.
@@ -48,6 +51,7 @@ pub mod pipeline;
 pub mod report;
 pub mod season;
 pub mod sim;
+pub mod stats;
 
 pub use error::{Error, Result};
 

@@ -4,18 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use crate::common::{haulm, tempdir};
+use crate::common::{haulm, on, tempdir};
 
-/// Run haulm on archive `arch` with `args`.
-fn on(arch: &Path, args: &[&str]) -> Output {
-    haulm()
-        .arg("--archive")
-        .arg(arch)
-        .args(args)
-        .env_remove("HAULM_ARCHIVE")
-        .output()
-        .expect("spawn haulm")
-}
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
@@ -875,10 +865,10 @@ fn sigkill_mid_ingest_leaves_all_or_nothing_and_a_rerun_completes() {
     assert_sound(&arch);
 }
 
-/// Not a check: writes the bags behind the closing note's figures. Run by hand:
+/// Not a check: writes bags to time ingest on (large frames, many of them). Run by hand:
 /// `HAULM_FIGURES_DIR=/tmp/haulm-fig HAULM_FIGURES_BIG_FRAMES=450 cargo test --release
 /// --test integration -- --ignored archive::write_figure_bags`, then time `haulm ingest` on
-/// them (see the closing note).
+/// them.
 #[test]
 #[ignore = "writes ~2 GB of bags for the figures; run by hand"]
 fn write_figure_bags() {

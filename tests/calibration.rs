@@ -14,7 +14,7 @@ use haulm::bag::write::{BagWriter, ColorEncoding, Fix};
 use haulm::frame::Frame;
 use haulm::pipeline::synthetic::{self, Camera, GREEN, Noise, Scene, Solid, Terrain};
 
-use crate::common::{haulm, tempdir};
+use crate::common::{on, tempdir};
 
 /// Truth of the synthetic sheet: dry matter = A + B · true volume.
 const TRUE_INTERCEPT_G: f64 = 6.0;
@@ -22,15 +22,6 @@ const TRUE_SLOPE_G_PER_L: f64 = 4.0;
 const LAT0: f64 = 55.3264;
 const LON0: f64 = 11.3916;
 
-fn on(arch: &Path, args: &[&str]) -> Output {
-    haulm()
-        .arg("--archive")
-        .arg(arch)
-        .args(args)
-        .env_remove("HAULM_ARCHIVE")
-        .output()
-        .expect("spawn haulm")
-}
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -239,7 +230,7 @@ fn calibrate_fits_the_synthetic_samples_and_refits_add_versions() {
     );
 
     // A smaller grid than the report's 340 candidates keeps the test fast; the code path is
-    // the same (the full grid is pinned by unit tests and timed in the note).
+    // the same (the full grid is pinned by unit tests).
     let params = fx.root.join("grid.toml");
     std::fs::write(&params, "[search]\nexgr_th = [0.1, 0.2]\n").unwrap();
     let params = params.to_str().unwrap();

@@ -8,17 +8,8 @@ use std::process::Output;
 use haulm::bag::read::{ReadOptions, for_each_frame};
 use haulm::frame::Frame;
 
-use crate::common::{self, haulm, tempdir};
+use crate::common::{haulm, on, self, tempdir};
 
-fn on(arch: &Path, args: &[&str]) -> Output {
-    haulm()
-        .arg("--archive")
-        .arg(arch)
-        .args(args)
-        .env_remove("HAULM_ARCHIVE")
-        .output()
-        .expect("spawn haulm")
-}
 
 fn out(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()

@@ -8,6 +8,7 @@ mod bonirob;
 mod calibration;
 mod cli;
 mod formats;
+mod layers;
 mod pipeline;
 mod report;
 mod season;

@@ -388,22 +388,6 @@ print(json.dumps(res))
     }
 }
 
-/// Run haulm on archive `arch` with `args`, asserting success.
-fn on(arch: &Path, args: &[&str]) -> std::process::Output {
-    let o = common::haulm()
-        .arg("--archive")
-        .arg(arch)
-        .args(args)
-        .env_remove("HAULM_ARCHIVE")
-        .output()
-        .expect("spawn haulm");
-    assert!(
-        o.status.success(),
-        "haulm {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    o
-}
 
 #[test]
 fn report_and_export_commands_on_an_archive_with_plots_only() {
@@ -427,9 +411,9 @@ fn report_and_export_commands_on_an_archive_with_plots_only() {
     ]});
     let plots = d.path().join("plots.geojson");
     std::fs::write(&plots, fc.to_string()).expect("write");
-    on(&arch, &["plots", "import", plots.to_str().expect("utf-8")]);
+    common::on_ok(&arch, &["plots", "import", plots.to_str().expect("utf-8")]);
 
-    let o = on(&arch, &["report"]);
+    let o = common::on_ok(&arch, &["report"]);
     let index = std::path::PathBuf::from(String::from_utf8_lossy(&o.stdout).trim());
     assert_eq!(
         index,
@@ -470,7 +454,7 @@ fn report_and_export_commands_on_an_archive_with_plots_only() {
     common::assert_close(c0[0].as_f64().expect("lon"), r0[0], 1e-9, "lon");
     common::assert_close(c0[1].as_f64().expect("lat"), r0[1], 1e-9, "lat");
 
-    let o = on(&arch, &["export", "--format", "csv"]);
+    let o = common::on_ok(&arch, &["export", "--format", "csv"]);
     assert_eq!(
         String::from_utf8_lossy(&o.stdout),
         format!("{}\r\n", export::CSV_HEADER.join(","))

@@ -9,20 +9,13 @@ use haulm::archive::ingest::FrameMeta;
 use haulm::archive::{Archive, BagKind};
 use haulm::frame::{GeoPosition, Heading, HeadingQuality};
 use haulm::geo::LocalFrame;
-use haulm::season::estimate::{AlignmentQa, FrameEstimate, FrameOutcome, IcpQa, Rejection};
+use haulm::season::estimate::{
+    AlignMethod, AlignmentQa, FrameEstimate, FrameOutcome, HeadingSource, IcpQa, Rejection,
+};
 use haulm::season::store::{EstimateRecord, Provenance, insert};
 
-use crate::common::{haulm, tempdir};
+use crate::common::{haulm, on, tempdir};
 
-fn on(arch: &Path, args: &[&str]) -> Output {
-    haulm()
-        .arg("--archive")
-        .arg(arch)
-        .args(args)
-        .env_remove("HAULM_ARCHIVE")
-        .output()
-        .expect("spawn haulm")
-}
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -199,7 +192,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                     dm_high_g: 1.2 * dm,
                     extrapolated: false,
                     alignment: AlignmentQa {
-                        method: "icp".into(),
+                        method: AlignMethod::Icp,
                         note: String::new(),
                         icp: Some(IcpQa {
                             fitness: 0.9,
@@ -212,7 +205,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                         soil_columns: 40_000,
                         observability: None,
                         transform: None,
-                        heading_from: String::new(),
+                        heading_from: HeadingSource::Unset,
                         grounds: None,
                     },
                     change_map: None,
@@ -400,12 +393,12 @@ fn json(o: &Output) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", text(&o.stdout)))
 }
 
-/// The check on a simulated season, all through the real binary: simulate 5 plots ×
+/// The season end to end on a simulated season, all through the real binary: simulate 5 plots ×
 /// 8 weekly drives with one blighted plot and 3 destructive samples on each of two dates;
 /// plots import, ingest the reference and the weeks, import the samples, calibrate (the first
 /// date trains, the second tests), estimate, season. The weekly dry matter per plot is
 /// compared with the simulator's truth (the median absolute percentage error per week is
-/// printed; from the third week on it must stay under the 15 %), the blighted plot
+/// printed; from the third week on it must stay under 15 %, the accuracy a weekly series needs to show growth), the blighted plot
 /// must be flagged within two scans of its onset, no healthy plot may reach alert before
 /// senescence, a second estimate does nothing, and one thread gives the same numbers as two.
 #[test]

@@ -313,6 +313,25 @@ impl Archive {
             .unwrap_or_default())
     }
 
+    /// The frame at `stamp_ns` of the archived bag `bag_path`, read with the topics the bag
+    /// was ingested with.
+    ///
+    /// # Errors
+    /// The bag's errors (naming the file); no frame at that stamp.
+    pub fn read_frame(&self, bag_path: &Path, stamp_ns: i64) -> Result<crate::frame::Frame> {
+        let sha = bag_path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or_default();
+        let opts = crate::bag::read::ReadOptions {
+            topics: self.bag_topics(sha)?,
+            ..Default::default()
+        };
+        crate::bag::read::read_frames_at(bag_path, &opts, &[stamp_ns])?
+            .pop()
+            .ok_or_else(|| Error::bag(bag_path, format!("no frame at stamp {stamp_ns}")))
+    }
+
     /// The stamps (frame order) and field positions (`[east, north]` m, `None` without a
     /// fix) of a bag's frames.
     ///

@@ -1,5 +1,5 @@
 //! The topic names haulm reads and writes, defaulting to the Carnegie Robotics ROS 2
-//! driver's names under the `/multisense` namespace (issue 2 §2).
+//! driver's names under the `/multisense` namespace (what the robot's S21 publishes).
 
 use serde::{Deserialize, Serialize};
 

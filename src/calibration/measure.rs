@@ -394,25 +394,11 @@ pub fn footprint(cloud: &ChangeCloud, seg: &Segmentation) -> (Vec<[f64; 2]>, f64
         .into_iter()
         .map(|k| [k[0] as f64 * d, k[1] as f64 * d])
         .collect();
-    let area = shoelace(&ring);
+    let area = crate::geo::polygon::area(&ring);
     if let Some(&first) = ring.first() {
         ring.push(first);
     }
     (ring, area)
-}
-
-/// Area of a simple polygon (open or closed ring), m².
-pub fn shoelace(ring: &[[f64; 2]]) -> f64 {
-    let n = ring.len();
-    if n < 3 {
-        return 0.0;
-    }
-    let mut s = 0.0;
-    for i in 0..n {
-        let (a, b) = (ring[i], ring[(i + 1) % n]);
-        s += a[0] * b[1] - b[0] * a[1];
-    }
-    (0.5 * s).abs()
 }
 
 /// A ground-frame ring in the field frame, when the frame has a GNSS position and heading.
@@ -607,7 +593,10 @@ mod tests {
         // Cell centres span 29 × 19 cells.
         assert!((area - 29.0 * 19.0 * d * d).abs() < 1e-12, "{area}");
         assert_eq!(ring.first(), ring.last());
-        assert!((shoelace(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]) - 2.0).abs() < 1e-15);
+        assert!(
+            (crate::geo::polygon::area(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]) - 2.0).abs()
+                < 1e-15
+        );
     }
 
     #[test]

@@ -28,6 +28,7 @@
 #![deny(clippy::print_stdout, clippy::print_stderr)]
 
 pub mod apply;
+pub mod in_force;
 pub mod loocv;
 pub mod measure;
 pub mod model;
@@ -44,6 +45,7 @@ use serde::{Deserialize, Serialize};
 pub use apply::{Prediction, predict_plot};
 pub use model::{Calibration, Observation, Role};
 pub use search::{Candidate, SearchParams, VolumeMethod};
+pub use in_force::{CalibrationInForce, calibration_in_force};
 pub use store::{current, footprints};
 
 /// A sample left out of a calibration, and why (never silently dropped).

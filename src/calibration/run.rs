@@ -41,12 +41,11 @@ use crate::canopy::{self, PlantSpacing};
 use crate::frame::{Frame, GeoPosition, Heading};
 use crate::geo::polygon;
 use crate::pipeline::{self, PipelineParams};
-use crate::season::engine::PipelineEngine;
-use crate::season::estimate::{
-    ChangeEngine, DmPrediction, DryMatterModel, EstimateParams, FrameJob, FrameOutcome, PlotWork,
+use crate::canopy::engine::PipelineEngine;
+use crate::canopy::estimate::{
+    ChangeEngine, DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork,
     SampledArea, estimate_prepared,
 };
-use crate::season::job::load_frame;
 use crate::{Error, Result};
 
 /// How many times a search on the ΔExGR_th edge is widened (one step each).
@@ -466,15 +465,7 @@ fn measure_stand(
     let mut references: Vec<Option<Result<Frame>>> = Vec::new();
     for plot in by_plot.keys() {
         references.push(archive.current_reference(plot)?.map(|r| {
-            load_frame(
-                archive,
-                &FrameJob {
-                    frame_id: r.id,
-                    stamp_ns: r.stamp_ns,
-                    bag_path: r.bag_path.clone(),
-                    valid_depth_fraction: Some(r.valid_depth_fraction),
-                },
-            )
+            archive.read_frame(&r.bag_path, r.stamp_ns)
         }));
     }
     let read_opts = ReadOptions {

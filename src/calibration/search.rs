@@ -118,8 +118,8 @@ pub struct SearchParams {
     /// names −0.1, 0.1 and 0.2). Default: −0.2, −0.1, 0, 0.1, 0.2.
     pub exgr_th: Vec<f64>,
     /// C_th values (§4.1: "logarithmic spaced values … ranging from 1 to 1585").
-    /// Default: 10^(k/5), k = 0…16, as issue 5 specifies (the report's optimum 282 lies
-    /// between 10^(12/5) ≈ 251 and 10^(13/5) ≈ 398).
+    /// Default: 10^(k/5), k = 0…16: 17 log-spaced values over the report's range (its
+    /// optimum 282 lies between 10^(12/5) ≈ 251 and 10^(13/5) ≈ 398).
     pub c_th: Vec<f64>,
     /// Volume methods compared (§3.4, figure 9a/9b). Default: both.
     pub volume_methods: Vec<VolumeMethod>,
@@ -128,8 +128,7 @@ pub struct SearchParams {
     /// Volume methods the chosen model may use. Default: sum of columns only — the report
     /// scores both (figure 9) but fits its model on sum of columns (§4.2) because the convex
     /// hull is "very sensitive to outliers" and overestimates concave plants (§4.1). Its
-    /// LOOCV score on one date does not reveal that fragility (see issue 5's note: on the
-    /// simulator it wins LOOCV on the training date and fails the test date), so the
+    /// LOOCV score on one date does not reveal that fragility (on the simulator it wins LOOCV on the training date and fails the test date), so the
     /// hull candidates are scored and reported, and chosen only if listed here.
     pub choose_from: Vec<VolumeMethod>,
 }

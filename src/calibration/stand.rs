@@ -1,4 +1,5 @@
-//! The stand model: dry matter per litre of *standing* canopy, for plots (issue 6).
+//! The stand model: dry matter per litre of *standing* canopy, for plots (a plot is
+//! standing canopy, not a cut, so the cut-based fit does not apply to it as is).
 //!
 //! # Why the per-removal line does not carry over to a plot
 //!
@@ -240,15 +241,7 @@ pub fn screen(v: &[f64], dm: &[f64]) -> Vec<Option<f64>> {
     if n < 5 || dm.len() != n || v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
         return out;
     }
-    let median = |mut x: Vec<f64>| -> f64 {
-        x.sort_by(f64::total_cmp);
-        let m = x.len() / 2;
-        if x.len() % 2 == 1 {
-            x[m]
-        } else {
-            0.5 * (x[m - 1] + x[m])
-        }
-    };
+    let median = |x: Vec<f64>| crate::stats::median(&x);
     let r0 = median(v.iter().zip(dm).map(|(a, b)| b / a).collect());
     let e: Vec<f64> = v
         .iter()

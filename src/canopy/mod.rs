@@ -1,5 +1,8 @@
-//! The standing canopy a destructive sample's plants held, measured from the sample's own
-//! before/after pair — no bare-soil reference needed — and the plants count a cut implies.
+//! Measuring standing canopy, what the calibration and the season both need: a frame's
+//! plot canopy against a bare-soil reference ([`estimate`], through the pipeline in
+//! [`engine`], georeferenced by [`register`], its Δz kept as a [`change_map`]), and the
+//! canopy a destructive sample's plants held, measured from the sample's own before/after
+//! pair — no bare-soil reference needed — with the plants count a cut implies (this file).
 //!
 //! This sits between the pipeline (change clouds, pure) and the calibration (which relates
 //! the measured canopy to dry weights); it does no I/O and knows nothing of seasons.
@@ -25,7 +28,7 @@
 //! - `ρ`: the canopy's volume per area over the soil the cut exposed: Σ δ²·Δz of the
 //!   segmented columns inside the cell over the area they cover — their mean height `h̄`
 //!   times the share of the δ grid the scan fills, the same density a plot's measurement
-//!   sums (`season::estimate`, step 4);
+//!   sums ([`estimate`], step 4);
 //! - `c`: the canopy cover of the cell *before* the cut — the share of the observed 1 cm
 //!   cells of the before scan whose top point is green (ExGR ≥ 0, Eq. 6), which is what the
 //!   season's measurement against a bare-soil reference counts as plant columns;
@@ -46,6 +49,11 @@
 //!
 //! No segmented column in the cell, or no observed before point in it: `Err` with the reason
 //! in words (the caller stores it with the sample).
+
+pub mod change_map;
+pub mod engine;
+pub mod estimate;
+pub mod register;
 
 use serde::{Deserialize, Serialize};
 
@@ -143,7 +151,7 @@ impl TopView {
     /// in `ring` (closed, ground frame).
     pub fn cover_counts(&self, ring: &[[f64; 2]]) -> (usize, usize, f64) {
         let (mut seen, mut green, mut zsum) = (0, 0, 0.0);
-        let b = bounds(ring);
+        let b = polygon::bounds(ring);
         for &((i, j), z, e) in &self.cells {
             let c = [(i as f64 + 0.5) * TOP_CELL_M, (j as f64 + 0.5) * TOP_CELL_M];
             if c[0] < b[0] || c[1] < b[1] || c[0] > b[2] || c[1] > b[3] {
@@ -169,25 +177,6 @@ impl TopView {
     pub fn is_empty(&self) -> bool {
         self.cells.is_empty()
     }
-}
-
-fn bounds(ring: &[[f64; 2]]) -> [f64; 4] {
-    ring.iter().fold(
-        [
-            f64::INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NEG_INFINITY,
-        ],
-        |b, p| {
-            [
-                b[0].min(p[0]),
-                b[1].min(p[1]),
-                b[2].max(p[0]),
-                b[3].max(p[1]),
-            ]
-        },
-    )
 }
 
 /// A share measured from a sample's pair.
@@ -226,7 +215,7 @@ pub fn pair_share(
         return Err("the cut left no footprint (no segmented change of 5 cm or more)".into());
     }
     let cell = polygon::scale_to_area(footprint, owned_m2);
-    let b = bounds(&cell);
+    let b = polygon::bounds(&cell);
     let (mut n, mut sum) = (0usize, 0.0f64);
     let mut exposed: std::collections::HashSet<(i64, i64)> = Default::default();
     for &i in &seg.selected {

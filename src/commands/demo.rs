@@ -210,7 +210,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
     let cal = &version.calibration;
 
     step(8, "estimating every weekly frame");
-    let est = super::estimate::estimate_due(ctx, &archive, None)?;
+    let est = crate::season::due::estimate_due(ctx, &archive, None)?;
     ctx.detail(format!(
         "  {} frames: {} accepted, {} rejected",
         est.estimated, est.accepted, est.rejected
@@ -227,7 +227,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
         .weeks
         .iter()
         .map(|w| {
-            let mut ape: Vec<f64> = w
+            let ape: Vec<f64> = w
                 .plots
                 .iter()
                 .filter_map(|p| {
@@ -238,14 +238,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
                         .then(|| 100.0 * (r.dm_g_m2 - p.dm_g_m2).abs() / p.dm_g_m2)
                 })
                 .collect();
-            ape.sort_by(f64::total_cmp);
-            let mid = ape.len() / 2;
-            let mdape = match ape.len() {
-                0 => f64::NAN,
-                n if n % 2 == 1 => ape[mid],
-                _ => 0.5 * (ape[mid - 1] + ape[mid]),
-            };
-            (w.date.clone(), mdape)
+            (w.date.clone(), crate::stats::median(&ape))
         })
         .collect();
 

@@ -44,6 +44,27 @@ pub struct Context {
     pub verbosity: Verbosity,
 }
 
+/// The CLI's side of an estimate run: lines on stderr by verbosity, a bar on a terminal.
+impl crate::season::due::Report for Context {
+    fn info(&self, line: &str) {
+        Context::info(self, line);
+    }
+    fn warn(&self, line: &str) {
+        eprintln!("{line}");
+    }
+    fn frames(&self, n: u64, what: &str) -> Box<dyn Fn() + Sync + '_> {
+        /// Clears the bar when the run drops its tick.
+        struct Clear(ProgressBar);
+        impl Drop for Clear {
+            fn drop(&mut self) {
+                self.0.finish_and_clear();
+            }
+        }
+        let bar = Clear(self.progress(n, what));
+        Box::new(move || bar.0.inc(1))
+    }
+}
+
 impl Context {
     /// A context for tests and library callers: quiet, archive in `dir`.
     pub fn quiet(dir: impl Into<PathBuf>) -> Self {

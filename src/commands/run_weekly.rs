@@ -22,7 +22,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::estimate::{calibration_in_force, estimate_due, summary_lines};
+use crate::calibration::calibration_in_force;
+use crate::season::due::{estimate_due, summary_lines};
 use super::ingest::{collect_bags, ingest_file};
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome, Verbosity};

@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 
 use clap::Args;
 
-use super::estimate::calibration_in_force;
+use crate::calibration::calibration_in_force;
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
 use crate::archive::Archive;

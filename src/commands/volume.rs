@@ -74,17 +74,6 @@ fn frames(path: &Path, only: Option<usize>) -> Result<Vec<(usize, Frame)>> {
     Ok(out)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        f64::NAN
-    } else if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
 
 fn write(path: &Path, bytes: Result<Vec<u8>>) -> Result<()> {
     std::fs::write(path, bytes?).map_err(|e| Error::io(path, e))
@@ -225,7 +214,9 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
             args.after.display()
         )));
     }
-    let med = |f: fn(&PairResult) -> f64| median(done.iter().map(|d| f(&d.2)).collect());
+    let med = |f: fn(&PairResult) -> f64| {
+        crate::stats::median(&done.iter().map(|d| f(&d.2)).collect::<Vec<_>>())
+    };
     let soc = med(|r| r.volumes.sum_of_columns_l);
     let hull = med(|r| r.volumes.convex_hull_l);
     let unseg = med(|r| r.volumes.unsegmented_sum_of_columns_l);

@@ -62,17 +62,38 @@ pub fn validate_ring(ring: &[Point]) -> Result<(), String> {
     Ok(())
 }
 
-/// Shoelace signed area of a closed ring: positive counter-clockwise.
+/// Shoelace signed area of a ring, open or closed (a closing vertex adds an exact zero):
+/// positive counter-clockwise; 0 below three vertices.
 pub fn signed_area(ring: &[Point]) -> f64 {
-    0.5 * ring
-        .windows(2)
-        .map(|w| w[0][0] * w[1][1] - w[1][0] * w[0][1])
-        .sum::<f64>()
+    let n = ring.len();
+    if n < 3 {
+        return 0.0;
+    }
+    let mut a = 0.0;
+    for i in 0..n {
+        let ([x0, y0], [x1, y1]) = (ring[i], ring[(i + 1) % n]);
+        a += x0 * y1 - x1 * y0;
+    }
+    0.5 * a
 }
 
-/// Area of a closed ring (absolute shoelace).
+/// Area of a ring, open or closed (absolute shoelace), m² for metric rings.
 pub fn area(ring: &[Point]) -> f64 {
     signed_area(ring).abs()
+}
+
+/// Axis-aligned bounds (min x, min y, max x, max y), for a quick reject before
+/// [`contains`].
+pub fn bounds(ring: &[Point]) -> [f64; 4] {
+    ring.iter().fold(
+        [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ],
+        |b, &[x, y]| [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)],
+    )
 }
 
 /// Area centroid of a closed, non-degenerate ring.
@@ -91,18 +112,23 @@ pub fn centroid(ring: &[Point]) -> Point {
     [o[0] + cx / (3.0 * a2), o[1] + cy / (3.0 * a2)]
 }
 
-/// Whether `p` lies inside the closed ring (even–odd rule; points exactly on an edge may go
-/// either way, which for GNSS positions with centimetre noise does not matter).
+/// Whether `p` lies inside the ring, open or closed (even–odd rule; a closing vertex is a
+/// degenerate edge that never counts). Points exactly on an edge may go either way, which
+/// for GNSS positions and 3 mm columns does not matter.
 pub fn contains(ring: &[Point], p: Point) -> bool {
+    let n = ring.len();
+    if n < 3 {
+        return false;
+    }
+    let [x, y] = p;
     let mut inside = false;
-    for w in ring.windows(2) {
-        let (a, b) = (w[0], w[1]);
-        if (a[1] > p[1]) != (b[1] > p[1]) {
-            let x = a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0]);
-            if p[0] < x {
-                inside = !inside;
-            }
+    let mut j = n - 1;
+    for i in 0..n {
+        let ([xi, yi], [xj, yj]) = (ring[i], ring[j]);
+        if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
+            inside = !inside;
         }
+        j = i;
     }
     inside
 }

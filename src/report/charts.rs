@@ -365,7 +365,7 @@ pub fn growth_rate(plot: &PlotView, origin: NaiveDate) -> Result<Vec<u8>> {
 pub fn rmse_axis_top(rmse: impl Iterator<Item = f64>) -> f64 {
     let v: Vec<f64> = rmse.filter(|v| v.is_finite()).collect();
     let hi = v.iter().copied().fold(0.0_f64, f64::max);
-    match super::model::median(v) {
+    match crate::stats::finite_median(v) {
         Some(m) => (hi.min(3.0 * m) * 1.1).max(1.0),
         None => 1.0,
     }

@@ -12,13 +12,14 @@ use chrono::{DateTime, NaiveDate, Utc};
 use rayon::prelude::*;
 
 use super::model::{
-    CalibrationView, Candidate, ChangeMap, FitPoint, FitView, Flag, Interval, Meta, PlotView, Qa,
-    Rejection, ReportModel, Thumbnail, VersionView, WeekView, median,
+    CalibrationView, Candidate, ChangeMap, FitPoint, FitView, Interval, Meta, PlotView, Qa,
+    Rejection, ReportModel, Thumbnail, VersionView, WeekView,
 };
 use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
 use crate::bag::ReadOptions;
 use crate::calibration::{self, CalibrationVersion, Role};
 use crate::season::store::EstimateRow;
+use crate::stats::finite_median as median;
 use crate::season::{self, SeasonParams, WeekKey};
 use crate::{Error, Result};
 
@@ -149,7 +150,7 @@ fn series(
                 .unwrap_or(&[]);
             let acc: Vec<&EstimateRow> = est.iter().filter(|e| e.accepted).collect();
             let vols: Vec<f64> = acc.iter().filter_map(|e| e.volume_l).collect();
-            let volume_l = median(vols.clone()).map(|m| {
+            let volume_l = median(vols.iter().copied()).map(|m| {
                 let lo = vols.iter().copied().fold(f64::INFINITY, f64::min);
                 let hi = vols.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 Interval::new(m, lo, hi)
@@ -174,7 +175,7 @@ fn series(
                 volume_l,
                 growth_rate: normal95(row.growth_rate_g_m2_day, row.growth_rate_sigma_g_m2_day),
                 growth_delta: normal95(row.growth_delta_g_m2_day, row.growth_delta_sigma_g_m2_day),
-                flag: Flag::parse(row.flag.as_str()).unwrap_or_default(),
+                flag: row.flag,
                 reason: row.reason.clone(),
                 method: method.to_string(),
                 calibration_version: cal_version,
@@ -188,11 +189,9 @@ fn series(
                             count,
                         })
                         .collect(),
-                    valid_depth_fraction: median(
-                        est.iter().map(|e| e.valid_depth_fraction).collect(),
-                    ),
-                    icp_fitness: median(acc.iter().filter_map(|e| e.icp_fitness).collect()),
-                    icp_rmse_m: median(acc.iter().filter_map(|e| e.icp_rmse_m).collect()),
+                    valid_depth_fraction: median(est.iter().map(|e| e.valid_depth_fraction)),
+                    icp_fitness: median(acc.iter().filter_map(|e| e.icp_fitness)),
+                    icp_rmse_m: median(acc.iter().filter_map(|e| e.icp_rmse_m)),
                 },
             });
         }

@@ -11,39 +11,8 @@
 use chrono::NaiveDate;
 use serde::Serialize;
 
-/// A plot's deceleration flag (issue 6): `none`, `watch` or `alert`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Default)]
-#[serde(rename_all = "lowercase")]
-pub enum Flag {
-    /// Growth as expected.
-    #[default]
-    None,
-    /// Growth slowed by more than its uncertainty explains; look again next week.
-    Watch,
-    /// Growth slowed markedly and persistently; scout the plot.
-    Alert,
-}
-
-impl Flag {
-    /// The word used in tables, CSV and GeoJSON.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Flag::None => "none",
-            Flag::Watch => "watch",
-            Flag::Alert => "alert",
-        }
-    }
-
-    /// Parse the season store's word; anything unknown is an error for the caller to name.
-    pub fn parse(s: &str) -> Option<Flag> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "none" | "" | "ok" => Some(Flag::None),
-            "watch" => Some(Flag::Watch),
-            "alert" => Some(Flag::Alert),
-            _ => None,
-        }
-    }
-}
+/// A plot's deceleration flag: the season's own, drawn as it decided it.
+pub use crate::season::Flag;
 
 /// A data-quality badge for one plot-week, from its QA figures (see [`Qa::badge`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
@@ -437,7 +406,7 @@ impl ReportModel {
         }
         by_date
             .into_iter()
-            .filter_map(|(d, v)| median(v).map(|m| (d, m)))
+            .filter_map(|(d, v)| crate::stats::finite_median(v).map(|m| (d, m)))
             .collect()
     }
 
@@ -453,20 +422,6 @@ impl ReportModel {
     }
 }
 
-/// The median of finite values (mean of the middle two for an even count).
-pub fn median(mut v: Vec<f64>) -> Option<f64> {
-    v.retain(|x| x.is_finite());
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    })
-}
 
 #[cfg(test)]
 pub(crate) mod tests {
@@ -493,14 +448,6 @@ pub(crate) mod tests {
                 ..Qa::default()
             },
         }
-    }
-
-    #[test]
-    fn median_odd_even_and_nan() {
-        assert_eq!(median(vec![3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median(vec![4.0, 1.0, 2.0, 3.0]), Some(2.5));
-        assert_eq!(median(vec![f64::NAN, 5.0]), Some(5.0));
-        assert_eq!(median(vec![]), None);
     }
 
     #[test]
@@ -571,12 +518,4 @@ pub(crate) mod tests {
         assert_eq!(cm.get(0, 1), None);
     }
 
-    #[test]
-    fn flag_words_round_trip() {
-        for f in [Flag::None, Flag::Watch, Flag::Alert] {
-            assert_eq!(Flag::parse(f.as_str()), Some(f));
-        }
-        assert_eq!(Flag::parse("ALERT"), Some(Flag::Alert));
-        assert_eq!(Flag::parse("sprayed"), None);
-    }
 }

@@ -56,7 +56,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::growth::{LinComb, rate_combinations};
-use super::weekly::{WeekKey, WeeklyValue, median};
+use super::weekly::{WeekKey, WeeklyValue};
+use crate::stats::median;
 
 /// √(π/2): the median's standard error relative to the mean's, for normal data.
 const MEDIAN_SE_FACTOR: f64 = 1.253_314_137_315_500_3;
@@ -89,10 +90,13 @@ impl Default for FlagParams {
 }
 
 /// The flag levels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Flag {
     /// Nothing beyond what the uncertainty explains.
+    #[default]
     None,
     /// Slowed more than expected; look again next week.
     Watch,

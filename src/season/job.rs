@@ -147,11 +147,7 @@ pub fn plan(
 /// # Errors
 /// The bag's errors (naming the file).
 pub fn load_frame(archive: &Archive, job: &FrameJob) -> Result<Frame> {
-    let opts = read_options(archive, job)?;
-    let mut frames = read_frames_at(&job.bag_path, &opts, &[job.stamp_ns])?;
-    frames
-        .pop()
-        .ok_or_else(|| Error::bag(&job.bag_path, format!("no frame at stamp {}", job.stamp_ns)))
+    archive.read_frame(&job.bag_path, job.stamp_ns)
 }
 
 fn read_options(archive: &Archive, job: &FrameJob) -> Result<ReadOptions> {

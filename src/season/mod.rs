@@ -25,15 +25,16 @@
 //! see [`crate::geo`]) for clouds. Dry matter in g per plot and g/m² of net plot area; growth
 //! in g/m²/day; times as days since the Unix epoch.
 
-pub mod change_map;
-pub mod engine;
-pub mod estimate;
+pub mod due;
 pub mod flags;
 pub mod growth;
 pub mod job;
-pub mod register;
 pub mod store;
 pub mod weekly;
+
+// The measurement of one frame against its reference lives below the calibration, which
+// measures canopy shares with it too; the season's paths to it stay.
+pub use crate::canopy::{change_map, engine, estimate, register};
 
 use serde::{Deserialize, Serialize};
 

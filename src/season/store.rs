@@ -402,7 +402,9 @@ pub fn net_area_m2(polygon_en: &[[f64; 2]], sampled: &[SampledArea], stamp_ns: i
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::season::estimate::{AlignmentQa, FrameEstimate, IcpQa, Rejection};
+    use crate::season::estimate::{
+        AlignMethod, AlignmentQa, FrameEstimate, HeadingSource, IcpQa, Rejection,
+    };
 
     /// An archive with one plot `P1` and frames 1–9 behind the estimates (the bundled
     /// SQLite enforces foreign keys).
@@ -439,7 +441,7 @@ mod tests {
             dm_high_g: dm_g + 60.0,
             extrapolated: false,
             alignment: AlignmentQa {
-                method: "icp".into(),
+                method: AlignMethod::Icp,
                 note: String::new(),
                 icp: Some(IcpQa {
                     fitness: 0.9,
@@ -452,7 +454,7 @@ mod tests {
                 soil_columns: 40_000,
                 observability: None,
                 transform: None,
-                heading_from: String::new(),
+                heading_from: HeadingSource::Unset,
                 grounds: None,
             },
             change_map: None,

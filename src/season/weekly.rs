@@ -40,6 +40,8 @@ use std::collections::BTreeMap;
 use chrono::{DateTime, Datelike, NaiveDate};
 use serde::{Deserialize, Serialize};
 
+use crate::stats::median;
+
 /// 1.96: two-sided 95 % normal quantile, used for every interval in the season.
 pub const Z95: f64 = 1.959_963_984_540_054;
 /// Consistency factor of the MAD for a normal distribution.
@@ -157,21 +159,6 @@ impl WeeklyValue {
     /// Whether there is a value at all.
     pub fn has_value(&self) -> bool {
         self.frames_used > 0 && self.dm_g_m2.is_finite()
-    }
-}
-
-/// The median of a non-empty slice (sorted copy; NaN-free input).
-pub(crate) fn median(values: &[f64]) -> f64 {
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        return f64::NAN;
-    }
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
 

@@ -16,7 +16,7 @@
 //!   gaps open in it; few lesions).
 //! - **Canopy shape** scales with DM as a dome: horizontal radius and height grow as
 //!   `(DM/100 g)^(1/3)` from 0.275 m / 0.45 m at 100 g (so a 100 g plant is ≈ 0.55 m across
-//!   along the row and 0.45 m tall, issue 2), wider across the rows (0.34 m: plants crowded
+//!   along the row and 0.45 m tall, the size of a mid-season plant), wider across the rows (0.34 m: plants crowded
 //!   in the row lean into the furrow), so the canopy closes over the 0.75 m rows from
 //!   ~130 g a plant, mid-season.
 //! - **Leaves** are small flat ellipses (leaflets 4–7 cm long); their number is proportional

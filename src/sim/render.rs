@@ -116,7 +116,7 @@ impl CameraPose {
 
 /// The stereo sensor: its noise, its missing-depth mechanisms, and the exposure. None of
 /// these is in the report (it measured nothing about the S21's errors); defaults are the
-/// S21 data sheet's baseline and noise that gives σ_z ≈ 5 mm at 1.7 m (issue 2: 3–10 mm).
+/// S21 data sheet's baseline and noise that gives σ_z ≈ 5 mm at 1.7 m (within the S21's 3–10 mm there).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Sensor {

@@ -197,8 +197,8 @@ pub struct PlotWeekTruth {
     /// Haulm dry matter of the plot's standing plants, g.
     pub dm_g: f64,
     /// `dm_g` per m² of the plot's unsampled area: each planted plant owns `1/N` of the
-    /// polygon, and a sampled plant's share leaves the area with it (issue 6: a harvest must
-    /// not read as a collapse). Before any sampling this is `dm_g` over the polygon's area.
+    /// polygon, and a sampled plant's share leaves the area with it (so a harvest does not
+    /// read as a collapse). Before any sampling this is `dm_g` over the polygon's area.
     pub dm_g_m2: f64,
     /// The unsampled area `dm_g_m2` divides by, m².
     #[serde(default)]

@@ -15,6 +15,29 @@ pub fn run(args: &[&str]) -> Output {
     haulm().args(args).output().expect("spawn haulm")
 }
 
+/// Run `haulm` on archive `arch` (whatever `$HAULM_ARCHIVE` says) with `args`, returning
+/// its output whatever its exit status.
+pub fn on(arch: &Path, args: &[&str]) -> Output {
+    haulm()
+        .arg("--archive")
+        .arg(arch)
+        .args(args)
+        .env_remove("HAULM_ARCHIVE")
+        .output()
+        .expect("spawn haulm")
+}
+
+/// [`on`], asserting that it succeeded (the message carries its stderr).
+pub fn on_ok(arch: &Path, args: &[&str]) -> Output {
+    let o = on(arch, args);
+    assert!(
+        o.status.success(),
+        "haulm {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
 /// Whether we run under CI, where missing external tools or data are failures.
 pub fn under_ci() -> bool {
     std::env::var("CI")

@@ -153,7 +153,7 @@ mod tests {
     use crate::pipeline::synthetic::{
         Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
     };
-    use crate::season::estimate::{
+    use crate::canopy::estimate::{
         DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork, estimate_prepared,
     };
 
@@ -302,7 +302,7 @@ mod tests {
 
     #[test]
     fn estimates_are_identical_with_one_and_two_threads() {
-        use crate::season::estimate::{EstimateContext, FrameJob, estimate_plots};
+        use crate::canopy::estimate::{EstimateContext, FrameJob, estimate_plots};
         let field = LocalFrame::new(55.3264, 11.3916, 40.0);
         let noise = Noise {
             depth_sigma_m: 0.003,

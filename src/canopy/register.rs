@@ -64,51 +64,6 @@ pub fn polygon_in_ground(polygon_en: &[[f64; 2]], pose: &GroundPose) -> Vec<[f64
         .collect()
 }
 
-/// Whether (x, y) lies inside a simple polygon (even–odd rule; closing vertex optional).
-pub fn contains(polygon: &[[f64; 2]], x: f64, y: f64) -> bool {
-    let n = polygon.len();
-    if n < 3 {
-        return false;
-    }
-    let mut inside = false;
-    let mut j = n - 1;
-    for i in 0..n {
-        let ([xi, yi], [xj, yj]) = (polygon[i], polygon[j]);
-        if (yi > y) != (yj > y) && x < (xj - xi) * (y - yi) / (yj - yi) + xi {
-            inside = !inside;
-        }
-        j = i;
-    }
-    inside
-}
-
-/// Area of a simple polygon, m² (shoelace; orientation-free).
-pub fn area(polygon: &[[f64; 2]]) -> f64 {
-    let n = polygon.len();
-    if n < 3 {
-        return 0.0;
-    }
-    let mut a = 0.0;
-    for i in 0..n {
-        let ([x0, y0], [x1, y1]) = (polygon[i], polygon[(i + 1) % n]);
-        a += x0 * y1 - x1 * y0;
-    }
-    0.5 * a.abs()
-}
-
-/// Axis-aligned bounds (min x, min y, max x, max y) for a quick reject before [`contains`].
-pub fn bounds(polygon: &[[f64; 2]]) -> [f64; 4] {
-    polygon.iter().fold(
-        [
-            f64::INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NEG_INFINITY,
-        ],
-        |b, &[x, y]| [b[0].min(x), b[1].min(y), b[2].max(x), b[3].max(y)],
-    )
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -178,6 +133,8 @@ mod tests {
             north_m: 20.0,
             yaw_rad: yaw,
         };
+        use crate::geo::polygon::{area, bounds};
+        let contains = |g: &[[f64; 2]], x, y| crate::geo::polygon::contains(g, [x, y]);
         let corners = [[-1.0, -1.5], [1.0, -1.5], [1.0, 1.5], [-1.0, 1.5]];
         let en: Vec<[f64; 2]> = corners.iter().map(|&[x, y]| pose.to_en(x, y)).collect();
         assert!((area(&en) - 6.0).abs() < 1e-9);

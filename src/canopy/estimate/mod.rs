@@ -48,6 +48,12 @@
 //! Nothing here returns an error for a bad frame: every failure becomes a [`Rejection`] with
 //! its reason in words, stored like an estimate. Errors are for the caller's I/O.
 
+mod level;
+mod plot;
+mod predict;
+mod qa;
+mod registration;
+
 use std::path::PathBuf;
 
 use nalgebra::Isometry3;
@@ -55,10 +61,14 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::change_map::DzRaster;
-use super::register::{self, bounds, contains};
-use crate::frame::{Frame, HeadingQuality};
-use crate::geo::{GroundPose, LocalFrame};
-use crate::pipeline::observe::{Observability, PosePrior, Source};
+use crate::frame::Frame;
+use crate::geo::LocalFrame;
+use crate::pipeline::observe::{Observability, PosePrior};
+
+pub use plot::net_area_m2;
+pub use predict::{DmPrediction, DryMatterModel};
+pub use qa::{AlignMethod, AlignmentQa, HeadingSource, IcpQa};
+pub use registration::RowAxis;
 
 /// How a season pair is registered.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -84,7 +94,7 @@ pub struct EstimateParams {
     /// Smallest ICP fitness (fraction of soil points matched) to trust the ICP. Default 0.5.
     pub min_icp_fitness: f64,
     /// Largest ICP inlier RMSE to trust it, metres. Default 0.02: twice the S21's depth
-    /// noise at 1.7 m (~3–10 mm, DESIGN).
+    /// noise at 1.7 m (~3–10 mm).
     pub max_icp_rmse_m: f64,
     /// Fewest soil points the ICP must have used, on the 27 mm averaging grid (section
     /// 3.2.1). Default 300 (about 0.2 m² of visible soil).
@@ -119,7 +129,7 @@ pub struct EstimateParams {
     /// Smallest fraction of the plot's net area in view and linked. Default 0.15.
     pub min_plot_coverage: f64,
     /// Yaw of the camera's image-up direction from the direction of travel, radians.
-    /// Default 0 (the S21 on Robotti, DESIGN / `geo`).
+    /// Default 0 (the S21 on Robotti looks along the direction of travel; see `geo`).
     pub mount_yaw_rad: f64,
     /// Plants per m²: the report's section 2 spacing, 0.75 m rows × 0.33 m, = 4.04.
     pub plants_per_m2: f64,
@@ -239,19 +249,6 @@ impl Rejection {
     }
 }
 
-/// How the ICP went, as the pipeline reports it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct IcpQa {
-    /// Fraction of moving soil points with a fixed neighbour within the ICP's distance.
-    pub fitness: f64,
-    /// RMSE of the inlier pairs, metres.
-    pub inlier_rmse_m: f64,
-    /// Soil points the ICP used.
-    pub points_used: usize,
-    /// Whether it converged within its iteration budget.
-    pub converged: bool,
-}
-
 /// A change cloud in the reference's ground frame, as the season needs it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChangeColumns {
@@ -317,31 +314,6 @@ pub trait ChangeEngine: Sync {
     }
 }
 
-/// A calibration's prediction for a plot.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct DmPrediction {
-    /// Dry matter, g.
-    pub dm_g: f64,
-    /// Lower end of the 95 % prediction interval, g.
-    pub low_g: f64,
-    /// Upper end, g.
-    pub high_g: f64,
-    /// Whether the volume lies outside the calibration's range.
-    pub extrapolated: bool,
-}
-
-/// Volume → dry matter, versioned. The production implementation wraps
-/// `crate::calibration`.
-pub trait DryMatterModel: Sync {
-    /// The version recorded with each estimate.
-    fn version(&self) -> String;
-    /// Dry matter of `plants` plants whose summed columns volume is `volume_l` litres.
-    ///
-    /// # Errors
-    /// When the calibration cannot be applied (e.g. a non-finite volume).
-    fn predict(&self, volume_l: f64, plants: f64) -> crate::Result<DmPrediction>;
-}
-
 /// An area sampled destructively: masked from the given date on.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SampledArea {
@@ -380,131 +352,6 @@ pub struct PlotWork {
     /// The plot's row direction in ENU, radians CCW from east modulo π, and the spread of
     /// the good track headings about it (σ, radians); `None` when too few good headings.
     pub row_axis: Option<RowAxis>,
-}
-
-/// A plot's row direction, from the good track headings over it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct RowAxis {
-    /// Direction modulo π, radians CCW from east.
-    pub axis_rad: f64,
-    /// Spread of single headings about it, radians (the robot's steering, not the mean's σ).
-    pub sigma_rad: f64,
-    /// Headings it was computed from.
-    pub headings: usize,
-}
-
-impl RowAxis {
-    /// The axial mean of `headings` (radians; any branch) when at least three agree to
-    /// within `max_sigma_rad`.
-    pub fn from_headings(headings: &[f64], max_sigma_rad: f64) -> Option<RowAxis> {
-        let finite: Vec<f64> = headings.iter().copied().filter(|h| h.is_finite()).collect();
-        if finite.len() < 3 {
-            return None;
-        }
-        let (c, s) = finite.iter().fold((0.0, 0.0), |(c, s), h| {
-            (c + (2.0 * h).cos(), s + (2.0 * h).sin())
-        });
-        let n = finite.len() as f64;
-        let r = (c.hypot(s) / n).min(1.0);
-        // Circular σ of the doubled angle, halved.
-        let sigma = if r > 0.0 {
-            (-2.0 * r.ln()).max(0.0).sqrt() / 2.0
-        } else {
-            f64::INFINITY
-        };
-        (sigma <= max_sigma_rad).then(|| RowAxis {
-            axis_rad: s.atan2(c) / 2.0,
-            sigma_rad: sigma,
-            headings: finite.len(),
-        })
-    }
-
-    /// The branch of the axis (θ or θ + π) nearest `yaw_rad`.
-    pub fn branch_near(&self, yaw_rad: f64) -> f64 {
-        let d = wrap(yaw_rad - self.axis_rad);
-        if d.abs() <= std::f64::consts::FRAC_PI_2 {
-            self.axis_rad
-        } else {
-            wrap(self.axis_rad + std::f64::consts::PI)
-        }
-    }
-}
-
-/// An angle in (−π, π].
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let r = a.rem_euclid(t);
-    if r > std::f64::consts::PI { r - t } else { r }
-}
-
-/// Alignment QA of an accepted estimate.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct AlignmentQa {
-    /// `icp` (geometry refined the GNSS guess, under its prior with the fused registration)
-    /// or `gnss` (geometry could not run: GNSS position and heading alone).
-    pub method: String,
-    /// What fixed each axis, and why the GNSS alone was used if it was.
-    pub note: String,
-    /// The ICP's figures, if it ran.
-    pub icp: Option<IcpQa>,
-    /// How far the ICP moved the GNSS guess, metres (`NaN` without ICP).
-    pub correction_m: f64,
-    /// The soil level (Δz where the soil columns pile up), metres, subtracted from the plant
-    /// columns (`NaN` when too little soil was visible to measure it; then nothing is
-    /// subtracted).
-    pub soil_offset_m: f64,
-    /// Soil columns in its ±10 mm window.
-    pub soil_columns: usize,
-    /// What fixed each axis (the fused registration).
-    #[serde(default)]
-    pub observability: Option<Observability>,
-    /// The transform used, reference_from_scan, row-major homogeneous.
-    #[serde(default)]
-    pub transform: Option<[[f64; 4]; 4]>,
-    /// Where the heading came from: `track` or `rows` (the plot's row direction, the
-    /// track choosing the branch).
-    #[serde(default)]
-    pub heading_from: String,
-    /// The scan's and the reference's camera → ground transforms (what the transform
-    /// relates), row-major homogeneous.
-    #[serde(default)]
-    pub grounds: Option<[[[f64; 4]; 4]; 2]>,
-}
-
-impl AlignmentQa {
-    /// Geometry refined `init` into `c`'s transform (the soil level, heading source and
-    /// ground fits are filled in by the caller).
-    fn registered(c: &ChangeColumns, init: &Isometry3<f64>, note: String) -> Self {
-        AlignmentQa {
-            method: "icp".into(),
-            note,
-            icp: c.icp,
-            correction_m: (c.reference_from_scan.translation.vector - init.translation.vector)
-                .norm(),
-            soil_offset_m: f64::NAN,
-            soil_columns: 0,
-            observability: c.observability.clone(),
-            transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
-            heading_from: String::new(),
-            grounds: None,
-        }
-    }
-
-    /// The GNSS transform `init` used as it is, saying why, with the ICP's figures if it ran.
-    fn gnss_only(init: &Isometry3<f64>, note: String, icp: Option<IcpQa>) -> Self {
-        AlignmentQa {
-            method: "gnss".into(),
-            note,
-            icp,
-            correction_m: f64::NAN,
-            soil_offset_m: f64::NAN,
-            soil_columns: 0,
-            observability: None,
-            transform: Some(crate::pipeline::align::to_rows(init)),
-            heading_from: String::new(),
-            grounds: None,
-        }
-    }
 }
 
 /// An accepted frame estimate.
@@ -556,92 +403,6 @@ pub enum FrameOutcome {
     Rejected(Rejection),
 }
 
-/// The georeference of a frame.
-#[derive(Debug, Clone, Copy)]
-struct Georeference {
-    pose: GroundPose,
-    /// Good enough to align on alone.
-    gnss_good: bool,
-    /// Horizontal σ of the fix, metres (NaN: unknown).
-    sigma_m: f64,
-    /// σ of the yaw used, radians.
-    yaw_sigma_rad: f64,
-    /// The heading came from the rows, not the track.
-    from_rows: bool,
-}
-
-/// Ground pose, σ and source of a frame's georeference. A heading that is only `poor`
-/// (a turn before the stop, one side of the track) is replaced by the plot's row
-/// direction on the branch it points to, when the plot has one.
-fn georeference(
-    frame: &Frame,
-    field: &LocalFrame,
-    rows: Option<&RowAxis>,
-    params: &EstimateParams,
-) -> Result<Georeference, Rejection> {
-    let pos = frame.position.ok_or(Rejection::NoGeoreference {
-        what: "GNSS position".into(),
-    })?;
-    let heading = frame
-        .heading
-        .filter(|h| h.quality != HeadingQuality::Unknown)
-        .ok_or(Rejection::NoGeoreference {
-            what: "heading (the GNSS track did not move)".into(),
-        })?;
-    let snap =
-        heading.quality == HeadingQuality::Poor && params.registration == Registration::Fused;
-    let (yaw, yaw_sigma, from_rows) = match rows.filter(|_| snap) {
-        // The robot drives along the rows; its steering spread about them is the σ.
-        Some(r) => (
-            r.branch_near(heading.yaw_rad),
-            r.sigma_rad.max(MIN_ROW_SIGMA_RAD),
-            true,
-        ),
-        None => (heading.yaw_rad, heading.sigma_rad, false),
-    };
-    let pose = register::ground_pose(field, pos.lat_deg, pos.lon_deg, yaw, params.mount_yaw_rad)
-        .ok_or(Rejection::NoGeoreference {
-            what: "finite GNSS position and heading".into(),
-        })?;
-    let heading_ok = heading.quality == HeadingQuality::Good
-        || from_rows
-        || (params.fallback_accepts_poor_heading && heading.quality == HeadingQuality::Poor);
-    let gnss_good = heading_ok
-        && pos.horizontal_sigma_m.is_finite()
-        && pos.horizontal_sigma_m <= params.max_gnss_sigma_m;
-    Ok(Georeference {
-        pose,
-        gnss_good,
-        sigma_m: pos.horizontal_sigma_m,
-        yaw_sigma_rad: yaw_sigma,
-        from_rows,
-    })
-}
-
-/// Floor of a row-direction heading's σ, radians (0.5°: digitised rows and the robot's
-/// own steering are never better).
-const MIN_ROW_SIGMA_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
-
-/// The prior of a season pair: the two fixes' σ combined in x and y, the two headings' in
-/// yaw, the ground planes in z, roll and pitch.
-fn season_prior(scan: &Georeference, reference: &Georeference) -> PosePrior {
-    let mut prior = PosePrior::levelled();
-    let xy = scan.sigma_m.hypot(reference.sigma_m);
-    if xy.is_finite() && xy > 0.0 {
-        prior = prior.with_xy(xy, Source::Gnss);
-    }
-    let yaw = scan.yaw_sigma_rad.hypot(reference.yaw_sigma_rad);
-    if yaw.is_finite() && yaw > 0.0 {
-        let src = if scan.from_rows || reference.from_rows {
-            Source::Rows
-        } else {
-            Source::Gnss
-        };
-        prior = prior.with_yaw(yaw, src);
-    }
-    prior
-}
-
 /// `v < min`, NaN counting as failing the gate.
 fn below(v: f64, min: f64) -> bool {
     v.is_nan() || v < min
@@ -650,314 +411,6 @@ fn below(v: f64, min: f64) -> bool {
 /// `v > max`, NaN counting as failing the gate.
 fn above(v: f64, max: f64) -> bool {
     v.is_nan() || v > max
-}
-
-/// Why the ICP result is not trusted (`None`: it is).
-/// How far the ICP may move the GNSS guess, given the combined GNSS σ (`NaN`: unknown, then
-/// the fixed cap).
-fn correction_gate(gnss_sigma_m: f64, params: &EstimateParams) -> f64 {
-    if gnss_sigma_m.is_finite() {
-        (params.icp_correction_sigmas * gnss_sigma_m)
-            .max(params.min_icp_correction_gate_m)
-            .min(params.max_icp_correction_m)
-    } else {
-        params.max_icp_correction_m
-    }
-}
-
-fn icp_distrust(
-    c: &ChangeColumns,
-    init: &Isometry3<f64>,
-    gnss_sigma_m: f64,
-    params: &EstimateParams,
-) -> Option<String> {
-    let Some(q) = c.icp else {
-        return Some("the ICP did not run".into());
-    };
-    let correction = (c.reference_from_scan.translation.vector - init.translation.vector).norm();
-    // `converged` is not a gate: ICP that stops on its iteration limit with a good fitness
-    // and RMSE is aligned (its last updates are sub-millimetre); it is kept in the QA.
-    let mut why = Vec::new();
-    if q.points_used < params.min_icp_soil_points {
-        why.push(format!(
-            "{} soil points (needs {})",
-            q.points_used, params.min_icp_soil_points
-        ));
-    }
-    if below(q.fitness, params.min_icp_fitness) {
-        why.push(format!(
-            "fitness {:.2} (needs {:.2})",
-            q.fitness, params.min_icp_fitness
-        ));
-    }
-    if above(q.inlier_rmse_m, params.max_icp_rmse_m) {
-        why.push(format!(
-            "RMSE {:.1} mm (max {:.1})",
-            1e3 * q.inlier_rmse_m,
-            1e3 * params.max_icp_rmse_m
-        ));
-    }
-    let delta = init.inverse() * c.reference_from_scan;
-    let z = delta.rotation * nalgebra::Vector3::z();
-    let tilt_deg = z.z.clamp(-1.0, 1.0).acos().to_degrees();
-    let yaw_deg = delta.rotation.euler_angles().2.to_degrees();
-    if above(tilt_deg, params.max_icp_tilt_deg) {
-        why.push(format!(
-            "tilted the levelled scan {tilt_deg:.1}° (max {:.1})",
-            params.max_icp_tilt_deg
-        ));
-    }
-    if above(yaw_deg.abs(), params.max_icp_yaw_deg) {
-        why.push(format!(
-            "turned the GNSS heading {yaw_deg:+.1}° (max {:.1})",
-            params.max_icp_yaw_deg
-        ));
-    }
-    let gate = correction_gate(gnss_sigma_m, params);
-    if above(correction, gate) {
-        why.push(format!(
-            "moved the GNSS guess {:.2} m (max {:.2} for GNSS σ {:.0} mm)",
-            correction,
-            gate,
-            1e3 * gnss_sigma_m
-        ));
-    }
-    (!why.is_empty()).then(|| format!("ICP on soil {}", why.join(", ")))
-}
-
-/// The fused registration (module docs, step 2).
-#[allow(clippy::too_many_arguments)]
-fn register_fused<E: ChangeEngine>(
-    engine: &E,
-    scan: &E::Prepared,
-    reference: &E::Prepared,
-    init: &Isometry3<f64>,
-    prior: &PosePrior,
-    scan_geo: &Georeference,
-    ref_geo: &Georeference,
-    params: &EstimateParams,
-) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
-    match engine.register(scan, reference, init, prior) {
-        Ok(c) => {
-            if let Some(o) = &c.observability
-                && !o.is_constrained()
-            {
-                return Err(Rejection::AlignmentFailed {
-                    detail: format!(
-                        "no source fixed {} ({}); a GNSS fix with a covariance, a good \
-                         heading or the plot's row direction, or more soil in view would",
-                        o.unconstrained.join(", "),
-                        o.summary()
-                    ),
-                });
-            }
-            let mut note = c
-                .observability
-                .as_ref()
-                .map_or_else(String::new, Observability::summary);
-            if let Some(o) = &c.observability {
-                if !o.overruled.is_empty() {
-                    note.push_str(&format!(
-                        "; geometry disagreed with the prior in {} ({}): the prior was kept",
-                        o.overruled.join(", "),
-                        observe_far(o).join(", ")
-                    ));
-                } else {
-                    let far: Vec<String> = observe_far(o);
-                    if !far.is_empty() {
-                        note.push_str(&format!("; geometry moved the prior by {}", far.join(", ")));
-                    }
-                }
-            }
-            let qa = AlignmentQa::registered(&c, init, note);
-            Ok((c, qa))
-        }
-        Err(e) => {
-            // No geometry at all (a closed canopy hides the soil): GNSS and heading alone.
-            if !(scan_geo.gnss_good && ref_geo.gnss_good) {
-                return Err(Rejection::AlignmentFailed {
-                    detail: format!(
-                        "ICP on soil could not run ({e}), and the GNSS is not good enough to \
-                         align on alone (needs σ ≤ {:.0} mm and a good heading or the plot's \
-                         row direction, for scan and reference)",
-                        1e3 * params.max_gnss_sigma_m
-                    ),
-                });
-            }
-            let c =
-                engine
-                    .change(scan, reference, init, false)
-                    .map_err(|e| Rejection::Pipeline {
-                        message: e.to_string(),
-                    })?;
-            let note = format!("ICP on soil could not run ({e}); GNSS position and heading alone");
-            let qa = AlignmentQa::gnss_only(init, note, None);
-            Ok((c, qa))
-        }
-    }
-}
-
-/// Axes where the result lies more than 4 prior σ from the prior's centre, in words.
-fn observe_far(o: &Observability) -> Vec<String> {
-    crate::pipeline::observe::AXES
-        .iter()
-        .zip(&o.axes)
-        .filter(|(_, a)| a.moved_sigmas > crate::pipeline::observe::MAX_DISAGREEMENT_SIGMAS)
-        .map(|(n, a)| format!("{:.1} σ in {n}", a.moved_sigmas))
-        .collect()
-}
-
-/// The earlier registration (for comparison): ICP alone, gated, with a GNSS fallback.
-fn register_gated<E: ChangeEngine>(
-    engine: &E,
-    scan: &E::Prepared,
-    reference: &E::Prepared,
-    init: &Isometry3<f64>,
-    gnss_sigma_m: f64,
-    gnss_good: bool,
-    params: &EstimateParams,
-) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
-    let trusted = match engine.change(scan, reference, init, true) {
-        Ok(c) => match icp_distrust(&c, init, gnss_sigma_m, params) {
-            None => Ok(c),
-            Some(why) => Err((why, c.icp)),
-        },
-        Err(e) => Err((format!("ICP on soil failed ({e})"), None)),
-    };
-    match trusted {
-        Ok(c) => {
-            let qa = AlignmentQa::registered(&c, init, String::new());
-            Ok((c, qa))
-        }
-        Err((why, icp)) => {
-            if !gnss_good {
-                return Err(Rejection::AlignmentFailed {
-                    detail: format!(
-                        "{why}, and the GNSS is not good enough to align on alone (needs a \
-                         good heading and σ ≤ {:.0} mm for scan and reference)",
-                        1e3 * params.max_gnss_sigma_m
-                    ),
-                });
-            }
-            let c =
-                engine
-                    .change(scan, reference, init, false)
-                    .map_err(|e| Rejection::Pipeline {
-                        message: e.to_string(),
-                    })?;
-            let note = format!("{why}; aligned on GNSS position and heading");
-            let qa = AlignmentQa::gnss_only(init, note, icp);
-            Ok((c, qa))
-        }
-    }
-}
-
-/// Bin of the soil-level histogram, metres: a few times the depth noise's σ/√n at a bin.
-const SOIL_BIN_M: f64 = 0.005;
-
-/// The soil level of a change cloud: the Δz where the soil-labelled columns pile up.
-///
-/// "Soil" columns (ΔExGR ≈ 0, not segmented) are mostly soil seen in both clouds, but
-/// shadowed leaves with a soil-like colour join them late in the season, when they can
-/// outnumber the visible soil; their Δz spreads over the canopy's heights, while the soil's
-/// sits in one narrow peak. So the level is the peak of a 5 mm histogram over
-/// ±`max_soil_offset_m`, refined as the median of the columns within ±2 bins of it. Returns
-/// (level, columns in the peak window); the level is `NaN` when that window holds fewer
-/// than `min_soil_columns`.
-fn soil_level(c: &ChangeColumns, params: &EstimateParams) -> (f64, usize) {
-    let half = params.max_soil_offset_m;
-    let bins = (2.0 * half / SOIL_BIN_M).ceil().max(1.0) as usize;
-    let mut hist = vec![0usize; bins];
-    let bin_of = |d: f64| -> Option<usize> {
-        let b = ((d + half) / SOIL_BIN_M).floor();
-        (b >= 0.0 && (b as usize) < bins).then_some(b as usize)
-    };
-    for (&d, &s) in c.dz.iter().zip(&c.soil) {
-        if s && d.is_finite()
-            && let Some(b) = bin_of(d)
-        {
-            hist[b] += 1;
-        }
-    }
-    // The peak; ties to the bin nearest zero (deterministic).
-    let centre = bins / 2;
-    let Some(peak) = (0..bins).max_by(|&a, &b| {
-        hist[a]
-            .cmp(&hist[b])
-            .then(centre.abs_diff(b).cmp(&centre.abs_diff(a)))
-    }) else {
-        return (f64::NAN, 0);
-    };
-    let lo = -half + (peak as f64 - 2.0) * SOIL_BIN_M;
-    let hi = -half + (peak as f64 + 3.0) * SOIL_BIN_M;
-    let mut near: Vec<f64> =
-        c.dz.iter()
-            .zip(&c.soil)
-            .filter(|&(&d, &s)| s && d >= lo && d < hi)
-            .map(|(&d, _)| d)
-            .collect();
-    let n = near.len();
-    if n < params.min_soil_columns {
-        return (f64::NAN, n);
-    }
-    let mid = n / 2;
-    let (_, m, _) = near.select_nth_unstable_by(mid, f64::total_cmp);
-    (*m, n)
-}
-
-/// Sub-points per side of an occupancy cell for its share inside the plot.
-const COVERAGE_SUBSAMPLES: usize = 8;
-
-/// The observed area: each occupied coverage cell counts with the share of it that lies in
-/// the polygon and outside the masks (an 8 × 8 point test). Counting boundary cells whole
-/// would add about half a cell times the perimeter — 8 % of a 1.5 m² plot at 5 cm cells,
-/// 20 % of a single plant's footprint — and the volume scaled by net / observed area would
-/// lose as much.
-fn observed_area_m2(
-    occupied: &std::collections::HashSet<(i64, i64)>,
-    cell_m: f64,
-    polygon: &[[f64; 2]],
-    masks: &[Vec<[f64; 2]>],
-) -> f64 {
-    let n = COVERAGE_SUBSAMPLES;
-    let step = cell_m / n as f64;
-    let mut cells: Vec<&(i64, i64)> = occupied.iter().collect();
-    // A fixed order keeps the float sum, and so every estimate, bit-identical run to run.
-    cells.sort_unstable();
-    let mut area = 0.0;
-    for &&(i, j) in &cells {
-        let mut inside = 0usize;
-        for a in 0..n {
-            for b in 0..n {
-                let x = (i as f64 + (a as f64 + 0.5) / n as f64) * cell_m;
-                let y = (j as f64 + (b as f64 + 0.5) / n as f64) * cell_m;
-                if contains(polygon, x, y) && !masks.iter().any(|m| contains(m, x, y)) {
-                    inside += 1;
-                }
-            }
-        }
-        area += inside as f64 * step * step;
-    }
-    area
-}
-
-/// Net area of the plot at `stamp_ns`: the polygon less the footprints sampled by then
-/// (clipped to nothing more than the plot's own area).
-pub fn net_area_m2(polygon_en: &[[f64; 2]], sampled: &[SampledArea], stamp_ns: i64) -> f64 {
-    // Only the part of a footprint inside the plot reduces it (a cut at the plot's edge
-    // leaves its neighbour's area alone); a concave plot counts footprints whole.
-    let masked: f64 = sampled
-        .iter()
-        .filter(|s| s.from_stamp_ns <= stamp_ns)
-        .map(
-            |s| match crate::geo::polygon::clip_to_convex(&s.polygon_en, polygon_en) {
-                Some(inside) if inside.is_empty() => 0.0,
-                Some(inside) => register::area(&inside),
-                None => register::area(&s.polygon_en),
-            },
-        )
-        .sum();
-    (register::area(polygon_en) - masked).max(0.0)
 }
 
 /// Estimate one prepared frame against its prepared reference.
@@ -989,6 +442,7 @@ pub fn estimate_prepared<E: ChangeEngine, M: DryMatterModel>(
     }
 }
 
+/// The named steps: register → level → restrict to the plot → plot volume → predict.
 #[allow(clippy::too_many_arguments)]
 fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     engine: &E,
@@ -1001,133 +455,35 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     reference_frame: &Frame,
     reference: &E::Prepared,
 ) -> Result<FrameEstimate, Rejection> {
-    let rows = plot.row_axis.as_ref();
-    let scan_geo = georeference(scan_frame, field, rows, params)?;
-    let ref_geo = georeference(reference_frame, field, rows, params)?;
-    let (scan_pose, ref_pose) = (scan_geo.pose, ref_geo.pose);
-    let gnss_sigma_m = scan_geo.sigma_m.hypot(ref_geo.sigma_m);
-    let init = register::reference_from_scan(&scan_pose, &ref_pose);
-    let heading_from = if scan_geo.from_rows || ref_geo.from_rows {
-        "rows"
-    } else {
-        "track"
+    let pair = registration::FramePair {
+        scan_frame,
+        scan,
+        reference_frame,
+        reference,
     };
-    let (columns, mut alignment) = match params.registration {
-        Registration::Fused => {
-            let prior = season_prior(&scan_geo, &ref_geo);
-            register_fused(
-                engine, scan, reference, &init, &prior, &scan_geo, &ref_geo, params,
-            )?
-        }
-        Registration::IcpGated => register_gated(
-            engine,
-            scan,
-            reference,
-            &init,
-            gnss_sigma_m,
-            scan_geo.gnss_good && ref_geo.gnss_good,
-            params,
-        )?,
-    };
-    alignment.heading_from = heading_from.into();
-    alignment.grounds = columns.grounds;
-
-    // Soil level: both clouds stand on their own ground-plane fit (section 3.1.1), which a
-    // canopy hiding most of the soil, or ridges, can bias by centimetres — a bias every plant
-    // column would carry. Soil seen in both clouds measures it; it is subtracted, or the frame
-    // rejected when it is implausibly large.
-    let (soil_offset, soil_columns) = soil_level(&columns, params);
-    alignment.soil_columns = soil_columns;
-    if soil_offset.is_finite() && soil_offset.abs() >= params.max_soil_offset_m - SOIL_BIN_M {
-        return Err(Rejection::AlignmentFailed {
-            detail: format!(
-                "the soil of scan and reference differs by {:.0} mm or more in height (max \
-                 {:.0}): a ground plane was fitted to something else",
-                1e3 * soil_offset.abs(),
-                1e3 * params.max_soil_offset_m
-            ),
-        });
-    }
-    alignment.soil_offset_m = soil_offset;
-    if soil_offset.is_nan() {
-        let note = format!(
-            "too little soil in view to check the soil level ({} of {} columns)",
-            alignment.soil_columns, params.min_soil_columns
-        );
-        alignment.note = if alignment.note.is_empty() {
-            note
-        } else {
-            format!("{}; {note}", alignment.note)
-        };
-    }
-    let level = if soil_offset.is_finite() {
-        soil_offset
-    } else {
-        0.0
-    };
-
-    // Plot restriction in the reference's ground frame, less the sampled footprints.
-    let poly = register::polygon_in_ground(&plot.polygon_en, &ref_pose);
-    let masks: Vec<Vec<[f64; 2]>> = plot
-        .sampled
-        .iter()
-        .filter(|s| s.from_stamp_ns <= scan_frame.stamp_ns)
-        .map(|s| register::polygon_in_ground(&s.polygon_en, &ref_pose))
-        .collect();
-    let net_area = net_area_m2(&plot.polygon_en, &plot.sampled, scan_frame.stamp_ns);
-    let b = bounds(&poly);
-    let cell2 = columns.cell_m * columns.cell_m;
-    let (mut linked, mut volume_m3) = (0usize, 0.0f64);
-    let cc = params.coverage_cell_m;
-    let mut occupied: std::collections::HashSet<(i64, i64)> = Default::default();
-    for ((&[x, y], &dz), &plant) in columns.xy.iter().zip(&columns.dz).zip(&columns.plant) {
-        if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !contains(&poly, x, y) {
-            continue;
-        }
-        if masks.iter().any(|m| contains(m, x, y)) {
-            continue;
-        }
-        linked += 1;
-        occupied.insert(((x / cc).floor() as i64, (y / cc).floor() as i64));
-        if plant && dz.is_finite() {
-            // Section 3.4: v_col = δ²·Δz, summed over the segmented columns.
-            volume_m3 += cell2 * (dz - level);
-        }
-    }
-    let observed = observed_area_m2(&occupied, cc, &poly, &masks);
-    let linked_area = linked as f64 * cell2;
-    let coverage = if net_area > 0.0 {
-        observed / net_area
-    } else {
-        0.0
-    };
-    if below(coverage, params.min_plot_coverage) {
-        return Err(Rejection::PlotNotInView {
-            coverage,
-            min: params.min_plot_coverage,
-        });
-    }
-    let volume_l = 1e3 * volume_m3;
-    let plot_volume_l = volume_l / observed * net_area;
-    let p = model
-        .predict(plot_volume_l, params.plants_per_m2 * net_area)
-        .map_err(|e| Rejection::Calibration {
-            message: e.to_string(),
-        })?;
+    let registration::Registered {
+        columns,
+        mut alignment,
+        reference_pose,
+    } = registration::register(engine, params, field, plot.row_axis.as_ref(), &pair)?;
+    let soil = level::level(&columns, params, &mut alignment)?;
+    let region = plot::PlotRegion::in_reference(plot, &reference_pose, scan_frame.stamp_ns);
+    let volume = plot::plot_volume(&region, &columns, soil.correction(), params)?;
+    let p = predict::predict(model, &volume, params)?;
     let change_map = DzRaster::of_plot(
         &plot.polygon_en,
-        &ref_pose,
+        &reference_pose,
         &columns.xy,
         &columns.dz,
-        level,
+        soil.correction(),
     );
     Ok(FrameEstimate {
         change_map,
-        volume_l,
-        linked_area_m2: linked_area,
-        plot_volume_l,
-        observed_area_m2: observed,
-        net_area_m2: net_area,
+        volume_l: volume.volume_l,
+        linked_area_m2: volume.linked_area_m2,
+        plot_volume_l: volume.plot_volume_l,
+        observed_area_m2: volume.observed_area_m2,
+        net_area_m2: volume.net_area_m2,
         dm_g: p.dm_g,
         dm_low_g: p.low_g,
         dm_high_g: p.high_g,
@@ -1227,7 +583,12 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::{ColorImage, DepthEncoding, DepthImage, GeoPosition, Heading, Intrinsics};
+    use crate::frame::{
+        ColorImage, DepthEncoding, DepthImage, GeoPosition, Heading, HeadingQuality, Intrinsics,
+    };
+    use crate::geo::GroundPose;
+    use crate::pipeline::observe::Source;
+    use crate::canopy::register;
     use std::collections::HashMap;
     use std::sync::Mutex;
 
@@ -1556,7 +917,7 @@ mod tests {
             "{}",
             e.alignment.note
         );
-        assert_eq!(e.alignment.heading_from, "track");
+        assert_eq!(e.alignment.heading_from, HeadingSource::Track);
         let t = e.alignment.transform.expect("the transform is kept");
         assert!(
             (t[0][3] - 0.1).abs() < 1e-9 && (t[1][3] - 0.2).abs() < 1e-9,
@@ -1616,7 +977,7 @@ mod tests {
             headings: 10,
         });
         let e = accepted(run(&scene, &plot, &scan, &reference));
-        assert_eq!(e.alignment.heading_from, "rows");
+        assert_eq!(e.alignment.heading_from, HeadingSource::Rows);
         assert!((e.volume_l - 50.0).abs() < 1.0, "volume {}", e.volume_l);
     }
 

@@ -1,0 +1,422 @@
+//! Registration, the first step of an estimate (module docs of [`super`], step 2): the
+//! frames' georeferences, the prior they give, and the fused or the ICP-gated registration
+//! with its GNSS fallback.
+
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+use super::qa::{AlignmentQa, HeadingSource};
+use super::{ChangeColumns, ChangeEngine, EstimateParams, Registration, Rejection, above, below};
+use crate::frame::{Frame, HeadingQuality};
+use crate::geo::{GroundPose, LocalFrame};
+use crate::pipeline::observe::{Observability, PosePrior, Source};
+use crate::canopy::register;
+
+/// A plot's row direction, from the good track headings over it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RowAxis {
+    /// Direction modulo π, radians CCW from east.
+    pub axis_rad: f64,
+    /// Spread of single headings about it, radians (the robot's steering, not the mean's σ).
+    pub sigma_rad: f64,
+    /// Headings it was computed from.
+    pub headings: usize,
+}
+
+impl RowAxis {
+    /// The axial mean of `headings` (radians; any branch) when at least three agree to
+    /// within `max_sigma_rad`.
+    pub fn from_headings(headings: &[f64], max_sigma_rad: f64) -> Option<RowAxis> {
+        let finite: Vec<f64> = headings.iter().copied().filter(|h| h.is_finite()).collect();
+        if finite.len() < 3 {
+            return None;
+        }
+        let (c, s) = finite.iter().fold((0.0, 0.0), |(c, s), h| {
+            (c + (2.0 * h).cos(), s + (2.0 * h).sin())
+        });
+        let n = finite.len() as f64;
+        let r = (c.hypot(s) / n).min(1.0);
+        // Circular σ of the doubled angle, halved.
+        let sigma = if r > 0.0 {
+            (-2.0 * r.ln()).max(0.0).sqrt() / 2.0
+        } else {
+            f64::INFINITY
+        };
+        (sigma <= max_sigma_rad).then(|| RowAxis {
+            axis_rad: s.atan2(c) / 2.0,
+            sigma_rad: sigma,
+            headings: finite.len(),
+        })
+    }
+
+    /// The branch of the axis (θ or θ + π) nearest `yaw_rad`.
+    pub fn branch_near(&self, yaw_rad: f64) -> f64 {
+        let d = wrap(yaw_rad - self.axis_rad);
+        if d.abs() <= std::f64::consts::FRAC_PI_2 {
+            self.axis_rad
+        } else {
+            wrap(self.axis_rad + std::f64::consts::PI)
+        }
+    }
+}
+
+/// An angle in (−π, π].
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let r = a.rem_euclid(t);
+    if r > std::f64::consts::PI { r - t } else { r }
+}
+
+/// The georeference of a frame.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Georeference {
+    pub(super) pose: GroundPose,
+    /// Good enough to align on alone.
+    pub(super) gnss_good: bool,
+    /// Horizontal σ of the fix, metres (NaN: unknown).
+    pub(super) sigma_m: f64,
+    /// σ of the yaw used, radians.
+    pub(super) yaw_sigma_rad: f64,
+    /// The heading came from the rows, not the track.
+    pub(super) from_rows: bool,
+}
+
+/// Ground pose, σ and source of a frame's georeference. A heading that is only `poor`
+/// (a turn before the stop, one side of the track) is replaced by the plot's row
+/// direction on the branch it points to, when the plot has one.
+fn georeference(
+    frame: &Frame,
+    field: &LocalFrame,
+    rows: Option<&RowAxis>,
+    params: &EstimateParams,
+) -> Result<Georeference, Rejection> {
+    let pos = frame.position.ok_or(Rejection::NoGeoreference {
+        what: "GNSS position".into(),
+    })?;
+    let heading = frame
+        .heading
+        .filter(|h| h.quality != HeadingQuality::Unknown)
+        .ok_or(Rejection::NoGeoreference {
+            what: "heading (the GNSS track did not move)".into(),
+        })?;
+    let snap =
+        heading.quality == HeadingQuality::Poor && params.registration == Registration::Fused;
+    let (yaw, yaw_sigma, from_rows) = match rows.filter(|_| snap) {
+        // The robot drives along the rows; its steering spread about them is the σ.
+        Some(r) => (
+            r.branch_near(heading.yaw_rad),
+            r.sigma_rad.max(MIN_ROW_SIGMA_RAD),
+            true,
+        ),
+        None => (heading.yaw_rad, heading.sigma_rad, false),
+    };
+    let pose = register::ground_pose(field, pos.lat_deg, pos.lon_deg, yaw, params.mount_yaw_rad)
+        .ok_or(Rejection::NoGeoreference {
+            what: "finite GNSS position and heading".into(),
+        })?;
+    let heading_ok = heading.quality == HeadingQuality::Good
+        || from_rows
+        || (params.fallback_accepts_poor_heading && heading.quality == HeadingQuality::Poor);
+    let gnss_good = heading_ok
+        && pos.horizontal_sigma_m.is_finite()
+        && pos.horizontal_sigma_m <= params.max_gnss_sigma_m;
+    Ok(Georeference {
+        pose,
+        gnss_good,
+        sigma_m: pos.horizontal_sigma_m,
+        yaw_sigma_rad: yaw_sigma,
+        from_rows,
+    })
+}
+
+/// Floor of a row-direction heading's σ, radians (0.5°: digitised rows and the robot's
+/// own steering are never better).
+const MIN_ROW_SIGMA_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+
+/// The prior of a season pair: the two fixes' σ combined in x and y, the two headings' in
+/// yaw, the ground planes in z, roll and pitch.
+fn season_prior(scan: &Georeference, reference: &Georeference) -> PosePrior {
+    let mut prior = PosePrior::levelled();
+    let xy = scan.sigma_m.hypot(reference.sigma_m);
+    if xy.is_finite() && xy > 0.0 {
+        prior = prior.with_xy(xy, Source::Gnss);
+    }
+    let yaw = scan.yaw_sigma_rad.hypot(reference.yaw_sigma_rad);
+    if yaw.is_finite() && yaw > 0.0 {
+        let src = if scan.from_rows || reference.from_rows {
+            Source::Rows
+        } else {
+            Source::Gnss
+        };
+        prior = prior.with_yaw(yaw, src);
+    }
+    prior
+}
+
+/// How far the ICP may move the GNSS guess, given the combined GNSS σ (`NaN`: unknown, then
+/// the fixed cap).
+fn correction_gate(gnss_sigma_m: f64, params: &EstimateParams) -> f64 {
+    if gnss_sigma_m.is_finite() {
+        (params.icp_correction_sigmas * gnss_sigma_m)
+            .max(params.min_icp_correction_gate_m)
+            .min(params.max_icp_correction_m)
+    } else {
+        params.max_icp_correction_m
+    }
+}
+
+/// Why the ICP result is not trusted (`None`: it is).
+fn icp_distrust(
+    c: &ChangeColumns,
+    init: &Isometry3<f64>,
+    gnss_sigma_m: f64,
+    params: &EstimateParams,
+) -> Option<String> {
+    let Some(q) = c.icp else {
+        return Some("the ICP did not run".into());
+    };
+    let correction = (c.reference_from_scan.translation.vector - init.translation.vector).norm();
+    // `converged` is not a gate: ICP that stops on its iteration limit with a good fitness
+    // and RMSE is aligned (its last updates are sub-millimetre); it is kept in the QA.
+    let mut why = Vec::new();
+    if q.points_used < params.min_icp_soil_points {
+        why.push(format!(
+            "{} soil points (needs {})",
+            q.points_used, params.min_icp_soil_points
+        ));
+    }
+    if below(q.fitness, params.min_icp_fitness) {
+        why.push(format!(
+            "fitness {:.2} (needs {:.2})",
+            q.fitness, params.min_icp_fitness
+        ));
+    }
+    if above(q.inlier_rmse_m, params.max_icp_rmse_m) {
+        why.push(format!(
+            "RMSE {:.1} mm (max {:.1})",
+            1e3 * q.inlier_rmse_m,
+            1e3 * params.max_icp_rmse_m
+        ));
+    }
+    let delta = init.inverse() * c.reference_from_scan;
+    let z = delta.rotation * nalgebra::Vector3::z();
+    let tilt_deg = z.z.clamp(-1.0, 1.0).acos().to_degrees();
+    let yaw_deg = delta.rotation.euler_angles().2.to_degrees();
+    if above(tilt_deg, params.max_icp_tilt_deg) {
+        why.push(format!(
+            "tilted the levelled scan {tilt_deg:.1}° (max {:.1})",
+            params.max_icp_tilt_deg
+        ));
+    }
+    if above(yaw_deg.abs(), params.max_icp_yaw_deg) {
+        why.push(format!(
+            "turned the GNSS heading {yaw_deg:+.1}° (max {:.1})",
+            params.max_icp_yaw_deg
+        ));
+    }
+    let gate = correction_gate(gnss_sigma_m, params);
+    if above(correction, gate) {
+        why.push(format!(
+            "moved the GNSS guess {:.2} m (max {:.2} for GNSS σ {:.0} mm)",
+            correction,
+            gate,
+            1e3 * gnss_sigma_m
+        ));
+    }
+    (!why.is_empty()).then(|| format!("ICP on soil {}", why.join(", ")))
+}
+
+/// The fused registration (module docs, step 2).
+#[allow(clippy::too_many_arguments)]
+fn register_fused<E: ChangeEngine>(
+    engine: &E,
+    scan: &E::Prepared,
+    reference: &E::Prepared,
+    init: &Isometry3<f64>,
+    prior: &PosePrior,
+    scan_geo: &Georeference,
+    ref_geo: &Georeference,
+    params: &EstimateParams,
+) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
+    match engine.register(scan, reference, init, prior) {
+        Ok(c) => {
+            if let Some(o) = &c.observability
+                && !o.is_constrained()
+            {
+                return Err(Rejection::AlignmentFailed {
+                    detail: format!(
+                        "no source fixed {} ({}); a GNSS fix with a covariance, a good \
+                         heading or the plot's row direction, or more soil in view would",
+                        o.unconstrained.join(", "),
+                        o.summary()
+                    ),
+                });
+            }
+            let mut note = c
+                .observability
+                .as_ref()
+                .map_or_else(String::new, Observability::summary);
+            if let Some(o) = &c.observability {
+                if !o.overruled.is_empty() {
+                    note.push_str(&format!(
+                        "; geometry disagreed with the prior in {} ({}): the prior was kept",
+                        o.overruled.join(", "),
+                        observe_far(o).join(", ")
+                    ));
+                } else {
+                    let far: Vec<String> = observe_far(o);
+                    if !far.is_empty() {
+                        note.push_str(&format!("; geometry moved the prior by {}", far.join(", ")));
+                    }
+                }
+            }
+            let qa = AlignmentQa::registered(&c, init, note);
+            Ok((c, qa))
+        }
+        Err(e) => {
+            // No geometry at all (a closed canopy hides the soil): GNSS and heading alone.
+            if !(scan_geo.gnss_good && ref_geo.gnss_good) {
+                return Err(Rejection::AlignmentFailed {
+                    detail: format!(
+                        "ICP on soil could not run ({e}), and the GNSS is not good enough to \
+                         align on alone (needs σ ≤ {:.0} mm and a good heading or the plot's \
+                         row direction, for scan and reference)",
+                        1e3 * params.max_gnss_sigma_m
+                    ),
+                });
+            }
+            let c =
+                engine
+                    .change(scan, reference, init, false)
+                    .map_err(|e| Rejection::Pipeline {
+                        message: e.to_string(),
+                    })?;
+            let note = format!("ICP on soil could not run ({e}); GNSS position and heading alone");
+            let qa = AlignmentQa::gnss_only(init, note, None);
+            Ok((c, qa))
+        }
+    }
+}
+
+/// Axes where the result lies more than 4 prior σ from the prior's centre, in words.
+fn observe_far(o: &Observability) -> Vec<String> {
+    crate::pipeline::observe::AXES
+        .iter()
+        .zip(&o.axes)
+        .filter(|(_, a)| a.moved_sigmas > crate::pipeline::observe::MAX_DISAGREEMENT_SIGMAS)
+        .map(|(n, a)| format!("{:.1} σ in {n}", a.moved_sigmas))
+        .collect()
+}
+
+/// The earlier registration (for comparison): ICP alone, gated, with a GNSS fallback.
+fn register_gated<E: ChangeEngine>(
+    engine: &E,
+    scan: &E::Prepared,
+    reference: &E::Prepared,
+    init: &Isometry3<f64>,
+    gnss_sigma_m: f64,
+    gnss_good: bool,
+    params: &EstimateParams,
+) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
+    let trusted = match engine.change(scan, reference, init, true) {
+        Ok(c) => match icp_distrust(&c, init, gnss_sigma_m, params) {
+            None => Ok(c),
+            Some(why) => Err((why, c.icp)),
+        },
+        Err(e) => Err((format!("ICP on soil failed ({e})"), None)),
+    };
+    match trusted {
+        Ok(c) => {
+            let qa = AlignmentQa::registered(&c, init, String::new());
+            Ok((c, qa))
+        }
+        Err((why, icp)) => {
+            if !gnss_good {
+                return Err(Rejection::AlignmentFailed {
+                    detail: format!(
+                        "{why}, and the GNSS is not good enough to align on alone (needs a \
+                         good heading and σ ≤ {:.0} mm for scan and reference)",
+                        1e3 * params.max_gnss_sigma_m
+                    ),
+                });
+            }
+            let c =
+                engine
+                    .change(scan, reference, init, false)
+                    .map_err(|e| Rejection::Pipeline {
+                        message: e.to_string(),
+                    })?;
+            let note = format!("{why}; aligned on GNSS position and heading");
+            let qa = AlignmentQa::gnss_only(init, note, icp);
+            Ok((c, qa))
+        }
+    }
+}
+
+/// A frame pair the registration works on: the frames (for their GNSS) and their prepared
+/// forms.
+pub(super) struct FramePair<'a, P> {
+    /// The weekly scan.
+    pub scan_frame: &'a Frame,
+    /// It, prepared.
+    pub scan: &'a P,
+    /// The plot's reference.
+    pub reference_frame: &'a Frame,
+    /// It, prepared.
+    pub reference: &'a P,
+}
+
+/// What registration gives the later steps.
+pub(super) struct Registered {
+    /// The change cloud at the transform used.
+    pub columns: ChangeColumns,
+    /// How it was found (soil level still to fill in).
+    pub alignment: AlignmentQa,
+    /// The reference's ground pose in the field: where the change cloud lives.
+    pub reference_pose: GroundPose,
+}
+
+/// Step 1: georeference both frames, then register by `params.registration`.
+pub(super) fn register<E: ChangeEngine>(
+    engine: &E,
+    params: &EstimateParams,
+    field: &LocalFrame,
+    rows: Option<&RowAxis>,
+    pair: &FramePair<'_, E::Prepared>,
+) -> Result<Registered, Rejection> {
+    let scan_geo = georeference(pair.scan_frame, field, rows, params)?;
+    let ref_geo = georeference(pair.reference_frame, field, rows, params)?;
+    let (scan_pose, ref_pose) = (scan_geo.pose, ref_geo.pose);
+    let gnss_sigma_m = scan_geo.sigma_m.hypot(ref_geo.sigma_m);
+    let init = register::reference_from_scan(&scan_pose, &ref_pose);
+    let heading_from = if scan_geo.from_rows || ref_geo.from_rows {
+        HeadingSource::Rows
+    } else {
+        HeadingSource::Track
+    };
+    let (scan, reference) = (pair.scan, pair.reference);
+    let (columns, mut alignment) = match params.registration {
+        Registration::Fused => {
+            let prior = season_prior(&scan_geo, &ref_geo);
+            register_fused(
+                engine, scan, reference, &init, &prior, &scan_geo, &ref_geo, params,
+            )?
+        }
+        Registration::IcpGated => register_gated(
+            engine,
+            scan,
+            reference,
+            &init,
+            gnss_sigma_m,
+            scan_geo.gnss_good && ref_geo.gnss_good,
+            params,
+        )?,
+    };
+    alignment.heading_from = heading_from;
+    alignment.grounds = columns.grounds;
+    Ok(Registered {
+        columns,
+        alignment,
+        reference_pose: ref_pose,
+    })
+}
