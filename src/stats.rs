@@ -30,7 +30,10 @@ mod tests {
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
         assert!(median(&[]).is_nan());
-        assert_eq!(finite_median([f64::NAN, 1.0, f64::INFINITY, 3.0]), Some(2.0));
+        assert_eq!(
+            finite_median([f64::NAN, 1.0, f64::INFINITY, 3.0]),
+            Some(2.0)
+        );
         assert_eq!(finite_median([f64::NAN]), None);
     }
 }

@@ -6,7 +6,6 @@ use std::process::Output;
 
 use crate::common::{haulm, on, tempdir};
 
-
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }

@@ -22,7 +22,6 @@ const TRUE_SLOPE_G_PER_L: f64 = 4.0;
 const LAT0: f64 = 55.3264;
 const LON0: f64 = 11.3916;
 
-
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }

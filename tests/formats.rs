@@ -8,8 +8,7 @@ use std::process::Output;
 use haulm::bag::read::{ReadOptions, for_each_frame};
 use haulm::frame::Frame;
 
-use crate::common::{haulm, on, self, tempdir};
-
+use crate::common::{self, haulm, on, tempdir};
 
 fn out(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()

@@ -158,13 +158,16 @@ fn no_module_imports_a_layer_above_it() {
         checked += 1;
         let text = std::fs::read_to_string(f).expect("read");
         for used in crate_uses(&code(&text)) {
-            if used != top && !may.contains(&used.as_str()) && !SHARED.contains(&used.as_str())
-            {
+            if used != top && !may.contains(&used.as_str()) && !SHARED.contains(&used.as_str()) {
                 violations.push(format!("{} uses crate::{used}", rel.display()));
             }
         }
     }
-    assert!(checked > 50, "read only {checked} files under {}", src.display());
+    assert!(
+        checked > 50,
+        "read only {checked} files under {}",
+        src.display()
+    );
     violations.dedup();
     assert!(
         violations.is_empty(),

@@ -388,7 +388,6 @@ print(json.dumps(res))
     }
 }
 
-
 #[test]
 fn report_and_export_commands_on_an_archive_with_plots_only() {
     let d = common::tempdir();

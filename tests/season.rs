@@ -16,7 +16,6 @@ use haulm::season::store::{EstimateRecord, Provenance, insert};
 
 use crate::common::{haulm, on, tempdir};
 
-
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
@@ -220,10 +219,7 @@ fn season_archive(dir: &Path) -> PathBuf {
             }
         })
         .collect();
-    assert_eq!(
-        insert(&archive, &prov, &records).unwrap(),
-        records.len()
-    );
+    assert_eq!(insert(&archive, &prov, &records).unwrap(), records.len());
     arch
 }
 

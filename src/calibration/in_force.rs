@@ -126,4 +126,3 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
         ),
     }))
 }
-

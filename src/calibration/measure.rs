@@ -594,7 +594,8 @@ mod tests {
         assert!((area - 29.0 * 19.0 * d * d).abs() < 1e-12, "{area}");
         assert_eq!(ring.first(), ring.last());
         assert!(
-            (crate::geo::polygon::area(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]) - 2.0).abs()
+            (crate::geo::polygon::area(&[[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]]) - 2.0)
+                .abs()
                 < 1e-15
         );
     }

@@ -43,9 +43,9 @@ pub mod store;
 use serde::{Deserialize, Serialize};
 
 pub use apply::{Prediction, predict_plot};
+pub use in_force::{CalibrationInForce, calibration_in_force};
 pub use model::{Calibration, Observation, Role};
 pub use search::{Candidate, SearchParams, VolumeMethod};
-pub use in_force::{CalibrationInForce, calibration_in_force};
 pub use store::{current, footprints};
 
 /// A sample left out of a calibration, and why (never silently dropped).

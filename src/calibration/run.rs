@@ -37,15 +37,15 @@ use super::store::{self, Footprint, StoredSample};
 use super::{CalibrationVersion, Excluded};
 use crate::archive::Archive;
 use crate::bag::read::{ReadOptions, read_frames_at};
-use crate::canopy::{self, PlantSpacing};
-use crate::frame::{Frame, GeoPosition, Heading};
-use crate::geo::polygon;
-use crate::pipeline::{self, PipelineParams};
 use crate::canopy::engine::PipelineEngine;
 use crate::canopy::estimate::{
     ChangeEngine, DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork,
     SampledArea, estimate_prepared,
 };
+use crate::canopy::{self, PlantSpacing};
+use crate::frame::{Frame, GeoPosition, Heading};
+use crate::geo::polygon;
+use crate::pipeline::{self, PipelineParams};
 use crate::{Error, Result};
 
 /// How many times a search on the ΔExGR_th edge is widened (one step each).
@@ -464,9 +464,11 @@ fn measure_stand(
     // The archive's connection is not shared between threads: references are read first.
     let mut references: Vec<Option<Result<Frame>>> = Vec::new();
     for plot in by_plot.keys() {
-        references.push(archive.current_reference(plot)?.map(|r| {
-            archive.read_frame(&r.bag_path, r.stamp_ns)
-        }));
+        references.push(
+            archive
+                .current_reference(plot)?
+                .map(|r| archive.read_frame(&r.bag_path, r.stamp_ns)),
+        );
     }
     let read_opts = ReadOptions {
         require_gnss: false,

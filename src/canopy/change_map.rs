@@ -214,7 +214,12 @@ mod tests {
 
     #[test]
     fn columns_are_averaged_into_cells() {
-        let xy = [[0.005, 0.005], [0.006, 0.004], [0.025, 0.015], [f64::NAN, 0.0]];
+        let xy = [
+            [0.005, 0.005],
+            [0.006, 0.004],
+            [0.025, 0.015],
+            [f64::NAN, 0.0],
+        ];
         let dz = [0.10, 0.20, 0.05, 1.0];
         let r = DzRaster::from_columns(&xy, &dz, 0.01, [0.0, 0.03, 0.0, 0.02]).expect("grid");
         assert_eq!((r.nx, r.ny), (3, 2));

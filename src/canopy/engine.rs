@@ -149,12 +149,12 @@ impl PipelineEngine {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::canopy::estimate::{
+        DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork, estimate_prepared,
+    };
     use crate::geo::LocalFrame;
     use crate::pipeline::synthetic::{
         Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
-    };
-    use crate::canopy::estimate::{
-        DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork, estimate_prepared,
     };
 
     /// The S21 at 1.7 m, cropped to the central 512 × 272 pixels: the same 3 mm pixel

@@ -22,13 +22,13 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::calibration::calibration_in_force;
-use crate::season::due::{estimate_due, summary_lines};
 use super::ingest::{collect_bags, ingest_file};
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome, Verbosity};
 use crate::Result;
 use crate::archive::{Archive, BagKind};
+use crate::calibration::calibration_in_force;
+use crate::season::due::{estimate_due, summary_lines};
 use crate::season::estimate::DryMatterModel as _;
 use crate::season::job::season_rows;
 use crate::season::{Flag, SeasonParams, SeasonRow};

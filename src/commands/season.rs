@@ -9,10 +9,10 @@ use std::fmt::Write as _;
 
 use clap::Args;
 
-use crate::calibration::calibration_in_force;
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
 use crate::archive::Archive;
+use crate::calibration::calibration_in_force;
 use crate::season::estimate::DryMatterModel as _;
 use crate::season::job::season_rows;
 use crate::season::{SeasonParams, SeasonRow};

@@ -74,7 +74,6 @@ fn frames(path: &Path, only: Option<usize>) -> Result<Vec<(usize, Frame)>> {
     Ok(out)
 }
 
-
 fn write(path: &Path, bytes: Result<Vec<u8>>) -> Result<()> {
     std::fs::write(path, bytes?).map_err(|e| Error::io(path, e))
 }

@@ -19,8 +19,8 @@ use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
 use crate::bag::ReadOptions;
 use crate::calibration::{self, CalibrationVersion, Role};
 use crate::season::store::EstimateRow;
-use crate::stats::finite_median as median;
 use crate::season::{self, SeasonParams, WeekKey};
+use crate::stats::finite_median as median;
 use crate::{Error, Result};
 
 /// Two-sided 95 % normal quantile: growth uncertainties are stored as one sigma.

@@ -422,7 +422,6 @@ impl ReportModel {
     }
 }
 
-
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -517,5 +516,4 @@ pub(crate) mod tests {
         assert_eq!(cm.get(2, 0), None, "empty cell");
         assert_eq!(cm.get(0, 1), None);
     }
-
 }

@@ -100,7 +100,11 @@ pub fn estimate_due_with(
                  run `haulm calibrate` first"
             .into(),
     })?;
-    report.info(&format!("calibration {}: {}", cal.version(), cal.model_note));
+    report.info(&format!(
+        "calibration {}: {}",
+        cal.version(),
+        cal.model_note
+    ));
     let pipeline = cal.pipeline.clone();
     pipeline.validate()?;
     let season = season.clone();
@@ -174,4 +178,3 @@ pub fn summary_lines(s: &EstimateSummary) -> Vec<String> {
     }
     out
 }
-

@@ -18,8 +18,8 @@ use sha2::{Digest, Sha256};
 
 use super::change_map::{self, DzRaster};
 use super::estimate::{FrameEstimate, FrameOutcome, SampledArea};
-use crate::archive::Archive;
 use super::weekly::FrameValue;
+use crate::archive::Archive;
 
 /// What produced a batch of estimates.
 #[derive(Debug, Clone, PartialEq)]
@@ -81,7 +81,11 @@ pub struct EstimateRecord {
 ///
 /// # Errors
 /// SQLite errors.
-pub fn insert(archive: &Archive, prov: &Provenance, rows: &[EstimateRecord]) -> crate::Result<usize> {
+pub fn insert(
+    archive: &Archive,
+    prov: &Provenance,
+    rows: &[EstimateRecord],
+) -> crate::Result<usize> {
     let tx = archive.conn().unchecked_transaction()?;
     let now = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Millis, true);
     let mut n = 0;
@@ -556,7 +560,12 @@ mod tests {
         let with_map = |dm: f64| match accepted(dm) {
             FrameOutcome::Accepted(mut e) => {
                 e.change_map = Some(raster.clone());
-                e.alignment.transform = Some([[1.0, 0.0, 0.0, 0.5], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
+                e.alignment.transform = Some([
+                    [1.0, 0.0, 0.0, 0.5],
+                    [0.0, 1.0, 0.0, 0.0],
+                    [0.0, 0.0, 1.0, 0.0],
+                    [0.0, 0.0, 0.0, 1.0],
+                ]);
                 FrameOutcome::Accepted(e)
             }
             o => o,
@@ -566,7 +575,12 @@ mod tests {
         let rows = [
             rec(1, Some(9), 100, with_map(600.0)),
             rec(2, Some(9), 200, accepted(600.0)),
-            rec(3, Some(9), 300, FrameOutcome::Rejected(Rejection::NoReference)),
+            rec(
+                3,
+                Some(9),
+                300,
+                FrameOutcome::Rejected(Rejection::NoReference),
+            ),
         ];
         insert(&a, &p, &rows).unwrap();
         let maps = latest_change_maps(&a, &p.params_fingerprint, "cal-1").unwrap();

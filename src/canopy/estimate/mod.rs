@@ -583,12 +583,12 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::canopy::register;
     use crate::frame::{
         ColorImage, DepthEncoding, DepthImage, GeoPosition, Heading, HeadingQuality, Intrinsics,
     };
     use crate::geo::GroundPose;
     use crate::pipeline::observe::Source;
-    use crate::canopy::register;
     use std::collections::HashMap;
     use std::sync::Mutex;
 

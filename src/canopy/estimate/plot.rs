@@ -5,9 +5,9 @@
 use std::collections::HashSet;
 
 use super::{ChangeColumns, EstimateParams, PlotWork, Rejection, SampledArea, below};
+use crate::canopy::register;
 use crate::geo::GroundPose;
 use crate::geo::polygon::{self, bounds};
-use crate::canopy::register;
 
 /// Sub-points per side of an occupancy cell for its share inside the plot.
 const COVERAGE_SUBSAMPLES: usize = 8;
@@ -35,7 +35,9 @@ pub(super) fn observed_area_m2(
             for b in 0..n {
                 let x = (i as f64 + (a as f64 + 0.5) / n as f64) * cell_m;
                 let y = (j as f64 + (b as f64 + 0.5) / n as f64) * cell_m;
-                if polygon::contains(polygon, [x, y]) && !masks.iter().any(|m| polygon::contains(m, [x, y])) {
+                if polygon::contains(polygon, [x, y])
+                    && !masks.iter().any(|m| polygon::contains(m, [x, y]))
+                {
                     inside += 1;
                 }
             }

@@ -39,7 +39,10 @@ pub(super) fn predict<M: DryMatterModel>(
     params: &EstimateParams,
 ) -> Result<DmPrediction, Rejection> {
     model
-        .predict(volume.plot_volume_l, params.plants_per_m2 * volume.net_area_m2)
+        .predict(
+            volume.plot_volume_l,
+            params.plants_per_m2 * volume.net_area_m2,
+        )
         .map_err(|e| Rejection::Calibration {
             message: e.to_string(),
         })

@@ -7,10 +7,10 @@ use serde::{Deserialize, Serialize};
 
 use super::qa::{AlignmentQa, HeadingSource};
 use super::{ChangeColumns, ChangeEngine, EstimateParams, Registration, Rejection, above, below};
+use crate::canopy::register;
 use crate::frame::{Frame, HeadingQuality};
 use crate::geo::{GroundPose, LocalFrame};
 use crate::pipeline::observe::{Observability, PosePrior, Source};
-use crate::canopy::register;
 
 /// A plot's row direction, from the good track headings over it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
