@@ -459,3 +459,44 @@ fn report_and_export_commands_on_an_archive_with_plots_only() {
         format!("{}\r\n", export::CSV_HEADER.join(","))
     );
 }
+
+/// How long rendering a realistic season takes (printed, not asserted): 50 plots with a
+/// 300×800-cell change map and a 480×255 thumbnail each. Run with
+/// `cargo test --release --test integration report::render_fifty_plots -- --ignored
+/// --nocapture`.
+#[test]
+#[ignore = "a measurement, not a check"]
+fn render_fifty_plots() {
+    let mut m = season();
+    let base = m.plots[0].clone();
+    m.plots = (0..50)
+        .map(|k| {
+            let mut p = base.clone();
+            p.id = format!("P{k:02}");
+            if let Some(cm) = &mut p.change_map {
+                (cm.nx, cm.ny) = (300, 800);
+                cm.dz_m = (0..300 * 800).map(|i| (i % 300) as f32 * 0.001).collect();
+            }
+            p.thumbnail = Some(Thumbnail {
+                date: p.weeks[0].date,
+                width: 480,
+                height: 255,
+                rgb: vec![100; 480 * 255 * 3],
+            });
+            for q in &mut p.polygon_local {
+                q[0] += 4.0 * k as f64;
+            }
+            p
+        })
+        .collect();
+    let dir = common::tempdir();
+    let t = std::time::Instant::now();
+    let s = render(&m, dir.path()).expect("render");
+    eprintln!(
+        "rendered {} plots: {} pages, {} images in {:.2?}",
+        m.plots.len(),
+        s.pages.len(),
+        s.images.len(),
+        t.elapsed()
+    );
+}

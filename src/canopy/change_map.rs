@@ -208,6 +208,39 @@ impl DzRaster {
     }
 }
 
+/// Which quarter of an `nx` × `ny` Δz grid (`get`: metres, `None` for an empty cell)
+/// changed least, in words: the quarter with the lowest mean Δz among those holding at
+/// least 5 % of the cells (fewer is a footprint's edge and says nothing). `None` without
+/// data.
+pub fn weakest_quarter(
+    nx: usize,
+    ny: usize,
+    get: impl Fn(usize, usize) -> Option<f64>,
+) -> Option<&'static str> {
+    let mut sum = [0f64; 4];
+    let mut cnt = [0u32; 4];
+    for iy in 0..ny {
+        for ix in 0..nx {
+            if let Some(v) = get(ix, iy) {
+                let q = usize::from(ix * 2 >= nx) + 2 * usize::from(iy * 2 >= ny);
+                sum[q] += v;
+                cnt[q] += 1;
+            }
+        }
+    }
+    let total: u32 = cnt.iter().sum();
+    let (q, _) = (0..4)
+        .filter(|&q| cnt[q] > 0 && f64::from(cnt[q]) >= 0.05 * f64::from(total))
+        .map(|q| (q, sum[q] / f64::from(cnt[q])))
+        .min_by(|a, b| a.1.total_cmp(&b.1))?;
+    Some(match q {
+        0 => "south-west quarter",
+        1 => "south-east quarter",
+        2 => "north-west quarter",
+        _ => "north-east quarter",
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

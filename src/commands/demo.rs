@@ -189,17 +189,16 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
     bar.finish_and_clear();
 
     step(6, "importing the destructive samples");
-    drop(archive);
-    super::samples::run(
-        &sub,
-        super::samples::SamplesArgs {
-            action: super::samples::SamplesAction::Import {
-                file: season_dir.join("samples").join("samples.csv"),
-                json: false,
-            },
-        },
-    )?;
-    let mut archive = Archive::open(&archive_dir)?;
+    let detail = |m: &str| sub.detail(m);
+    let sheet = season_dir.join("samples").join("samples.csv");
+    let r = crate::calibration::import::import_sheet(&mut archive, &sheet, &detail)?;
+    ctx.detail(format!(
+        "  {}: {} samples added, {} unchanged, {} bags ingested",
+        sheet.display(),
+        r.added,
+        r.unchanged,
+        r.bags_ingested
+    ));
 
     step(7, "calibrating (hyper-parameter search, fit, test)");
     let run_id = archive.begin_run("calibrate", "{\"by\":\"demo\"}")?;

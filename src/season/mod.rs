@@ -136,3 +136,15 @@ pub fn season_table(frames: &[FrameValue], params: &SeasonParams) -> Vec<SeasonR
     }
     rows
 }
+
+/// Each value's rank among the values present (1 = the largest; ties share a rank), `None`
+/// where there is no value: how a plot compares with the field on one date.
+pub fn ranks_descending(values: &[Option<f64>]) -> Vec<Option<usize>> {
+    values
+        .iter()
+        .map(|v| {
+            let v = (*v)?;
+            Some(1 + values.iter().flatten().filter(|&&o| o > v).count())
+        })
+        .collect()
+}
