@@ -430,7 +430,7 @@ fn report_and_export_commands_on_an_archive_with_plots_only() {
     assert_eq!(plots_dir.len(), 2);
 
     let out = d.path().join("x/plots.geojson");
-    on(
+    common::on_ok(
         &arch,
         &[
             "export",

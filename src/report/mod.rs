@@ -43,7 +43,12 @@ pub fn weakest_quarter(cm: &ChangeMap) -> Option<&'static str> {
 
 #[cfg(test)]
 pub(crate) mod tests {
+    use chrono::{Duration, NaiveDate};
+
     use super::model::*;
+    use super::pages::calibration::stand_section;
+    use super::pages::index::latest_ranks;
+    use super::render::stems;
     use super::*;
 
     #[test]

@@ -482,8 +482,7 @@ mod tests {
 
     #[test]
     fn insert_is_idempotent_and_calibration_versions_coexist() {
-        let (_d, a) = db();
-        let c = &a;
+        let (_d, c) = db();
         let p1 = Provenance::new(&("params", 1), "cal-1").unwrap();
         let rows = vec![
             rec(1, Some(9), 100, accepted(600.0)),
@@ -519,8 +518,7 @@ mod tests {
 
     #[test]
     fn frame_values_take_the_latest_row_per_frame() {
-        let (_d, a) = db();
-        let c = &a;
+        let (_d, c) = db();
         let p = Provenance::new(&"x", "cal-1").unwrap();
         insert(
             &c,
