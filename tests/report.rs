@@ -388,23 +388,6 @@ print(json.dumps(res))
     }
 }
 
-/// Run haulm on archive `arch` with `args`, asserting success.
-fn on(arch: &Path, args: &[&str]) -> std::process::Output {
-    let o = common::haulm()
-        .arg("--archive")
-        .arg(arch)
-        .args(args)
-        .env_remove("HAULM_ARCHIVE")
-        .output()
-        .expect("spawn haulm");
-    assert!(
-        o.status.success(),
-        "haulm {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    o
-}
-
 #[test]
 fn report_and_export_commands_on_an_archive_with_plots_only() {
     let d = common::tempdir();
@@ -427,9 +410,9 @@ fn report_and_export_commands_on_an_archive_with_plots_only() {
     ]});
     let plots = d.path().join("plots.geojson");
     std::fs::write(&plots, fc.to_string()).expect("write");
-    on(&arch, &["plots", "import", plots.to_str().expect("utf-8")]);
+    common::on_ok(&arch, &["plots", "import", plots.to_str().expect("utf-8")]);
 
-    let o = on(&arch, &["report"]);
+    let o = common::on_ok(&arch, &["report"]);
     let index = std::path::PathBuf::from(String::from_utf8_lossy(&o.stdout).trim());
     assert_eq!(
         index,
@@ -447,7 +430,7 @@ fn report_and_export_commands_on_an_archive_with_plots_only() {
     assert_eq!(plots_dir.len(), 2);
 
     let out = d.path().join("x/plots.geojson");
-    on(
+    common::on_ok(
         &arch,
         &[
             "export",
@@ -470,9 +453,50 @@ fn report_and_export_commands_on_an_archive_with_plots_only() {
     common::assert_close(c0[0].as_f64().expect("lon"), r0[0], 1e-9, "lon");
     common::assert_close(c0[1].as_f64().expect("lat"), r0[1], 1e-9, "lat");
 
-    let o = on(&arch, &["export", "--format", "csv"]);
+    let o = common::on_ok(&arch, &["export", "--format", "csv"]);
     assert_eq!(
         String::from_utf8_lossy(&o.stdout),
         format!("{}\r\n", export::CSV_HEADER.join(","))
+    );
+}
+
+/// How long rendering a realistic season takes (printed, not asserted): 50 plots with a
+/// 300×800-cell change map and a 480×255 thumbnail each. Run with
+/// `cargo test --release --test integration report::render_fifty_plots -- --ignored
+/// --nocapture`.
+#[test]
+#[ignore = "a measurement, not a check"]
+fn render_fifty_plots() {
+    let mut m = season();
+    let base = m.plots[0].clone();
+    m.plots = (0..50)
+        .map(|k| {
+            let mut p = base.clone();
+            p.id = format!("P{k:02}");
+            if let Some(cm) = &mut p.change_map {
+                (cm.nx, cm.ny) = (300, 800);
+                cm.dz_m = (0..300 * 800).map(|i| (i % 300) as f32 * 0.001).collect();
+            }
+            p.thumbnail = Some(Thumbnail {
+                date: p.weeks[0].date,
+                width: 480,
+                height: 255,
+                rgb: vec![100; 480 * 255 * 3],
+            });
+            for q in &mut p.polygon_local {
+                q[0] += 4.0 * k as f64;
+            }
+            p
+        })
+        .collect();
+    let dir = common::tempdir();
+    let t = std::time::Instant::now();
+    let s = render(&m, dir.path()).expect("render");
+    eprintln!(
+        "rendered {} plots: {} pages, {} images in {:.2?}",
+        m.plots.len(),
+        s.pages.len(),
+        s.images.len(),
+        t.elapsed()
     );
 }

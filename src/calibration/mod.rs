@@ -28,6 +28,8 @@
 #![deny(clippy::print_stdout, clippy::print_stderr)]
 
 pub mod apply;
+pub mod import;
+pub mod in_force;
 pub mod loocv;
 pub mod measure;
 pub mod model;
@@ -42,6 +44,7 @@ pub mod store;
 use serde::{Deserialize, Serialize};
 
 pub use apply::{Prediction, predict_plot};
+pub use in_force::{CalibrationInForce, calibration_in_force};
 pub use model::{Calibration, Observation, Role};
 pub use search::{Candidate, SearchParams, VolumeMethod};
 pub use store::{current, footprints};

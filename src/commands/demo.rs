@@ -189,17 +189,16 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
     bar.finish_and_clear();
 
     step(6, "importing the destructive samples");
-    drop(archive);
-    super::samples::run(
-        &sub,
-        super::samples::SamplesArgs {
-            action: super::samples::SamplesAction::Import {
-                file: season_dir.join("samples").join("samples.csv"),
-                json: false,
-            },
-        },
-    )?;
-    let mut archive = Archive::open(&archive_dir)?;
+    let detail = |m: &str| sub.detail(m);
+    let sheet = season_dir.join("samples").join("samples.csv");
+    let r = crate::calibration::import::import_sheet(&mut archive, &sheet, &detail)?;
+    ctx.detail(format!(
+        "  {}: {} samples added, {} unchanged, {} bags ingested",
+        sheet.display(),
+        r.added,
+        r.unchanged,
+        r.bags_ingested
+    ));
 
     step(7, "calibrating (hyper-parameter search, fit, test)");
     let run_id = archive.begin_run("calibrate", "{\"by\":\"demo\"}")?;
@@ -210,7 +209,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
     let cal = &version.calibration;
 
     step(8, "estimating every weekly frame");
-    let est = super::estimate::estimate_due(ctx, &archive, None)?;
+    let est = crate::season::due::estimate_due(ctx, &archive, None)?;
     ctx.detail(format!(
         "  {} frames: {} accepted, {} rejected",
         est.estimated, est.accepted, est.rejected
@@ -227,7 +226,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
         .weeks
         .iter()
         .map(|w| {
-            let mut ape: Vec<f64> = w
+            let ape: Vec<f64> = w
                 .plots
                 .iter()
                 .filter_map(|p| {
@@ -238,14 +237,7 @@ pub fn demo(ctx: &Context, args: &DemoArgs) -> Result<DemoSummary> {
                         .then(|| 100.0 * (r.dm_g_m2 - p.dm_g_m2).abs() / p.dm_g_m2)
                 })
                 .collect();
-            ape.sort_by(f64::total_cmp);
-            let mid = ape.len() / 2;
-            let mdape = match ape.len() {
-                0 => f64::NAN,
-                n if n % 2 == 1 => ape[mid],
-                _ => 0.5 * (ape[mid - 1] + ape[mid]),
-            };
-            (w.date.clone(), mdape)
+            (w.date.clone(), crate::stats::median(&ape))
         })
         .collect();
 

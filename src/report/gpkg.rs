@@ -445,7 +445,7 @@ pub fn scouting_layer(model: &ReportModel) -> Layer {
         .map(|p| {
             let start_in = p.change_map.as_ref().and_then(super::weakest_quarter);
             Feature {
-                geometry: super::centroid(&p.polygon_wgs84).map(Geometry::Point),
+                geometry: super::pages::centroid(&p.polygon_wgs84).map(Geometry::Point),
                 values: vec![
                     text(p.id.as_str()),
                     text(p.name.as_str()),
@@ -482,13 +482,12 @@ pub fn scouting_layer(model: &ReportModel) -> Layer {
 /// Every layer of the export: the model's plots and weeks, and the archive's samples and
 /// frames, read through their stores.
 pub fn layers(archive: &Archive, model: &ReportModel) -> Result<Vec<Layer>> {
-    let conn = archive.conn();
-    let samples = crate::calibration::store::samples(conn)?;
-    let footprints = crate::calibration::store::footprints(conn, None)?;
+    let samples = crate::calibration::store::samples(archive)?;
+    let footprints = crate::calibration::store::footprints(archive, None)?;
     let field = archive.field_frame()?;
     let frames = archive.frames(&FrameFilter::default())?;
-    let statuses = match crate::season::store::latest_fingerprint(conn, None)? {
-        Some((fp, cal)) => crate::season::store::frame_statuses(conn, &fp, &cal)?,
+    let statuses = match crate::season::store::latest_fingerprint(archive, None)? {
+        Some((fp, cal)) => crate::season::store::frame_statuses(archive, &fp, &cal)?,
         None => Vec::new(),
     };
     Ok(vec![
