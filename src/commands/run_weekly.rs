@@ -30,14 +30,14 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
-use super::estimate::{calibration_in_force, estimate_due, summary_lines};
 use super::ingest::{collect_bags, ingest_file};
 use super::init::ARCHIVE_NOTE;
-use super::samples::{SheetImport, import_sheet};
+use crate::calibration::import::{SheetImport, import_sheet};
 use super::{Context, Outcome, Verbosity};
 use crate::Result;
 use crate::archive::{Archive, BagKind};
-use crate::calibration::{self, refit};
+use crate::calibration::{self, calibration_in_force, refit};
+use crate::season::due::{estimate_due, summary_lines};
 use crate::season::estimate::DryMatterModel as _;
 use crate::season::job::season_rows;
 use crate::season::{Flag, SeasonParams, SeasonRow};
@@ -183,15 +183,15 @@ fn samples_and_refit(
     archive: &mut Archive,
     sheets: &[PathBuf],
     failures: &mut Vec<String>,
-) -> Result<(Vec<SheetImport>, Option<(RefitChange, Vec<SeasonRow>)>)> {
+) -> Result<(Vec<(String, SheetImport)>, Option<(RefitChange, Vec<SeasonRow>)>)> {
     let mut imports = Vec::new();
     for sh in sheets {
-        match import_sheet(ctx, archive, sh) {
-            Ok(r) => imports.push(r),
+        match import_sheet(archive, sh, &|m| ctx.detail(m)) {
+            Ok(r) => imports.push((sh.display().to_string(), r)),
             Err(e) => failures.push(format!("sample sheet failed: {e}")),
         }
     }
-    let stored = calibration::store::samples(archive.conn())?;
+    let stored = calibration::store::samples(archive)?;
     let current = calibration::current(archive)?;
     if !refit::training_changed(current.as_ref(), &stored) {
         return Ok((imports, None));
@@ -278,11 +278,11 @@ pub fn run(ctx: &Context, args: RunWeeklyArgs) -> Result<Outcome> {
     // 2. Samples, and a refit when they changed the training set.
     let (imports, refit) = samples_and_refit(ctx, &mut archive, &sheets, &mut failures)?;
     if !imports.is_empty() {
-        let added: usize = imports.iter().map(|r| r.added).sum();
+        let added: usize = imports.iter().map(|(_, r)| r.added).sum();
         lines.push(format!(
             "samples: {} sheets, {added} samples added, {} unchanged",
             imports.len(),
-            imports.iter().map(|r| r.unchanged).sum::<usize>()
+            imports.iter().map(|(_, r)| r.unchanged).sum::<usize>()
         ));
     }
 
@@ -376,7 +376,10 @@ pub fn run(ctx: &Context, args: RunWeeklyArgs) -> Result<Outcome> {
         let js = serde_json::json!({
             "ingest": { "new": new, "already_archived": already, "failed": bad.len(),
                         "frames": frames, "errors": bad },
-            "samples": imports,
+            "samples": imports.iter().map(|(file, r)| serde_json::json!({
+                "file": file, "added": r.added, "unchanged": r.unchanged,
+                "bags_ingested": r.bags_ingested,
+            })).collect::<Vec<_>>(),
             "calibration_refit": refit,
             "estimate": estimate,
             "flags": flags,

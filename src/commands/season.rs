@@ -9,10 +9,10 @@ use std::fmt::Write as _;
 
 use clap::Args;
 
-use super::estimate::calibration_in_force;
 use super::init::ARCHIVE_NOTE;
 use super::{Context, Outcome};
 use crate::archive::Archive;
+use crate::calibration::calibration_in_force;
 use crate::season::estimate::DryMatterModel as _;
 use crate::season::job::season_rows;
 use crate::season::{SeasonParams, SeasonRow};
@@ -99,7 +99,10 @@ pub fn run(ctx: &Context, args: SeasonArgs) -> Result<Outcome> {
             let n: i64 = v.trim_start_matches('v').parse().map_err(|_| {
                 Error::Other(format!("--calibration {v}: expected a version such as v2"))
             })?;
-            if crate::calibration::store::version(archive.conn(), n)?.is_none() {
+            if !crate::calibration::store::versions(&archive)?
+                .iter()
+                .any(|c| c.version == n)
+            {
                 return Err(Error::Archive {
                     path: archive.db_path(),
                     reason: format!("no calibration version v{n} (see `haulm calibrations`)"),

@@ -16,7 +16,8 @@
 //! | one week | [`weekly`] | several frames → median, spread, 95 % interval |
 //! | growth | [`growth`] | rate and delta with exact uncertainty propagation |
 //! | flags | [`flags`] | `none` / `watch` / `alert` with a reason in words |
-//! | storage | [`store`] | the `season_estimate` table (schema `0003_season.sql`) |
+//! | change map | [`change_map`] | the Δz raster an accepted estimate measured, compressed for the archive |
+//! | storage | [`store`] | the `season_estimate` and `season_change_map` tables |
 //!
 //! # Frames and units
 //!
@@ -24,14 +25,16 @@
 //! see [`crate::geo`]) for clouds. Dry matter in g per plot and g/m² of net plot area; growth
 //! in g/m²/day; times as days since the Unix epoch.
 
-pub mod engine;
-pub mod estimate;
+pub mod due;
 pub mod flags;
 pub mod growth;
 pub mod job;
-pub mod register;
 pub mod store;
 pub mod weekly;
+
+// The measurement of one frame against its reference lives below the calibration, which
+// measures canopy shares with it too; the season's paths to it stay.
+pub use crate::canopy::{change_map, engine, estimate, register};
 
 use serde::{Deserialize, Serialize};
 
@@ -132,4 +135,16 @@ pub fn season_table(frames: &[FrameValue], params: &SeasonParams) -> Vec<SeasonR
         }
     }
     rows
+}
+
+/// Each value's rank among the values present (1 = the largest; ties share a rank), `None`
+/// where there is no value: how a plot compares with the field on one date.
+pub fn ranks_descending(values: &[Option<f64>]) -> Vec<Option<usize>> {
+    values
+        .iter()
+        .map(|v| {
+            let v = (*v)?;
+            Some(1 + values.iter().flatten().filter(|&&o| o > v).count())
+        })
+        .collect()
 }

@@ -149,12 +149,12 @@ impl PipelineEngine {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::canopy::estimate::{
+        DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork, estimate_prepared,
+    };
     use crate::geo::LocalFrame;
     use crate::pipeline::synthetic::{
         Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
-    };
-    use crate::season::estimate::{
-        DmPrediction, DryMatterModel, EstimateParams, FrameOutcome, PlotWork, estimate_prepared,
     };
 
     /// The S21 at 1.7 m, cropped to the central 512 × 272 pixels: the same 3 mm pixel
@@ -302,7 +302,7 @@ mod tests {
 
     #[test]
     fn estimates_are_identical_with_one_and_two_threads() {
-        use crate::season::estimate::{EstimateContext, FrameJob, estimate_plots};
+        use crate::canopy::estimate::{EstimateContext, FrameJob, estimate_plots};
         let field = LocalFrame::new(55.3264, 11.3916, 40.0);
         let noise = Noise {
             depth_sigma_m: 0.003,
