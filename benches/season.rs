@@ -245,11 +245,12 @@ fn main() {
     time("prepare reference", &mut || {
         rp = haulm::pipeline::prepare(r, p).ok()
     });
+    let mut scan_times = haulm::pipeline::StageTimes::new();
     time("prepare scan", &mut || {
-        sp = haulm::pipeline::prepare(s, p).ok()
+        sp = haulm::pipeline::prepare_timed(s, None, p, &mut scan_times).ok()
     });
     let (rp, sp) = (rp.expect("reference prepares"), sp.expect("scan prepares"));
-    for (k, v) in &sp.stages_ms {
+    for (k, v) in scan_times.iter() {
         println!("    {k:<26} {v:7.1} ms");
     }
     let init = nalgebra::Isometry3::identity();
@@ -260,11 +261,20 @@ fn main() {
     });
     let fixed = fixed.expect("fixed");
     let mut change = None;
+    let mut change_times = haulm::pipeline::StageTimes::new();
     time("change (align+resample+sub)", &mut || {
-        change = haulm::pipeline::change_against(&sp, &rp, &fixed, &init, p).ok()
+        change = haulm::pipeline::change_against_timed(
+            &sp,
+            &rp,
+            &fixed,
+            &haulm::pipeline::Guess::at(init),
+            p,
+            &mut change_times,
+        )
+        .ok()
     });
-    let (change, _, detail) = change.expect("change");
-    for (k, v) in &detail.stages_ms {
+    let (change, _, _) = change.expect("change");
+    for (k, v) in change_times.iter() {
         println!("    {k:<26} {v:7.1} ms");
     }
     let mut clusters = None;

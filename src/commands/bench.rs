@@ -143,9 +143,12 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
             }
             // The previous result is dropped first: one pair's memory at a time.
             drop(last.take());
-            let r = pool.install(|| pipeline::run_pair(&before, &after, &p))?;
+            let mut times = pipeline::StageTimes::new();
+            let r = pool
+                .install(|| pipeline::run_pair_timed(&before, &after, &p, &mut times))?
+                .0;
             if i > 0 {
-                runs.push(r.stages_ms.clone());
+                runs.push(times.iter().map(|(k, v)| (k.to_string(), v)).collect());
             }
             last = Some(r);
         }

@@ -15,7 +15,7 @@ use super::{Context, Outcome};
 use crate::bag::read::{ReadOptions, for_each_frame};
 use crate::frame::Frame;
 use crate::pipeline::ply::{change_ply, cloud_ply};
-use crate::pipeline::{self, PairResult, PipelineParams, Prepared};
+use crate::pipeline::{self, PairResult, PipelineParams, Prepared, StageTimes};
 use crate::{Error, Result};
 
 /// Arguments of `haulm volume`.
@@ -128,7 +128,11 @@ fn dump(dir: &Path, i: usize, j: usize, r: &PairResult, b: &Prepared, a: &Prepar
     )
 }
 
-fn pair_json(i: usize, j: usize, r: &PairResult) -> serde_json::Value {
+fn stages_json(t: &StageTimes) -> serde_json::Value {
+    serde_json::Value::Object(t.iter().map(|(k, v)| (k.to_string(), json!(v))).collect())
+}
+
+fn pair_json(i: usize, j: usize, r: &PairResult, t: &StageTimes) -> serde_json::Value {
     json!({
         "before_frame": i,
         "after_frame": j,
@@ -148,26 +152,34 @@ fn pair_json(i: usize, j: usize, r: &PairResult) -> serde_json::Value {
             "large_clusters": r.segmentation.large_clusters,
             "small_added": r.segmentation.small_added,
         },
-        "stages_ms": r.stages_ms.iter().map(|(k, v)| (k.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
+        "stages_ms": stages_json(t),
     })
 }
 
 /// Run `haulm volume`.
 pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
     let p: PipelineParams = read_params(args.params.as_ref())?;
+    // Bag decoding and frame assembly, outside the pipeline's `total` (the peer's `load`).
+    let t = std::time::Instant::now();
     let before = frames(&args.before, args.before_frame)?;
     let after = frames(&args.after, args.after_frame)?;
+    let read_ms = t.elapsed().as_secs_f64() * 1e3;
     ctx.info(format!(
         "{} before × {} after frames",
         before.len(),
         after.len()
     ));
     let bar = ctx.progress((before.len() * after.len()) as u64, "pairs");
-    let mut done: Vec<(usize, usize, PairResult)> = Vec::new();
+    let mut done: Vec<(usize, usize, PairResult, StageTimes)> = Vec::new();
+    // Stage times summed over every pair run (failed ones too: they were waited for).
+    let mut stages = StageTimes::new();
     let mut failed = 0;
     for (i, fb) in &before {
         for (j, fa) in &after {
-            match pipeline::run_pair_full(fb, fa, &p) {
+            let mut times = StageTimes::new();
+            let r = pipeline::run_pair_timed(fb, fa, &p, &mut times);
+            stages.absorb(&times);
+            match r {
                 // A degenerate problem's answer (often the identity) is no registration: say
                 // which axes nothing fixed instead of reporting a volume.
                 Ok((r, _, _))
@@ -203,7 +215,7 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
                     if let Some(dir) = &args.dump {
                         dump(dir, *i, *j, &r, &b, &a)?;
                     }
-                    done.push((*i, *j, r));
+                    done.push((*i, *j, r, times));
                 }
                 Err(e) => {
                     failed += 1;
@@ -229,18 +241,6 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
     let soc = med(|r| r.volumes.sum_of_columns_l);
     let hull = med(|r| r.volumes.convex_hull_l);
     let unseg = med(|r| r.volumes.unsegmented_sum_of_columns_l);
-    // Stage times summed over the pairs, in pipeline order.
-    let mut stages: Vec<(String, f64)> = done[0]
-        .2
-        .stages_ms
-        .iter()
-        .map(|(k, _)| (k.clone(), 0.0))
-        .collect();
-    for d in &done {
-        for (s, (_, v)) in stages.iter_mut().zip(&d.2.stages_ms) {
-            s.1 += v;
-        }
-    }
     if args.json {
         let out = json!({
             "before": args.before,
@@ -248,10 +248,11 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
             "sum_of_columns_l": soc,
             "convex_hull_l": hull,
             "unsegmented_sum_of_columns_l": unseg,
-            "pairs": done.iter().map(|(i, j, r)| pair_json(*i, *j, r)).collect::<Vec<_>>(),
+            "pairs": done.iter().map(|(i, j, r, t)| pair_json(*i, *j, r, t)).collect::<Vec<_>>(),
             "failed_pairs": failed,
+            "read_ms": read_ms,
             "params": p,
-            "stages_ms": stages.iter().map(|(k, v)| (k.clone(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "stages_ms": stages_json(&stages),
         });
         println!(
             "{}",
@@ -262,7 +263,7 @@ pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
             "{:>6} {:>6} {:>12} {:>12} {:>12} {:>8} {:>9}",
             "before", "after", "columns_L", "hull_L", "unseg_L", "icp_fit", "icp_mm"
         );
-        for (i, j, r) in &done {
+        for (i, j, r, _) in &done {
             println!(
                 "{:>6} {:>6} {:>12.3} {:>12.3} {:>12.3} {:>8.3} {:>9.2}",
                 i,

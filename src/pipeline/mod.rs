@@ -34,11 +34,13 @@ pub mod resample;
 pub(crate) mod rng;
 pub mod segment;
 pub mod subtract;
+// The analytic test scene of `haulm bench`, the benches and the tests; not part of the
+// library's API (public only because the benches are a separate crate).
+#[doc(hidden)]
 pub mod synthetic;
 pub mod texture;
+pub mod timing;
 pub mod volume;
-
-use std::time::Instant;
 
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
@@ -51,6 +53,7 @@ pub use observe::{Observability, PosePrior, Source};
 pub use resample::{ColumnRule, GridCloud, ResampleParams};
 pub use segment::{Clusters, SegmentParams, Segmentation, cluster, segment, segment_clusters};
 pub use subtract::{ChangeCloud, SubtractParams};
+pub use timing::StageTimes;
 pub use volume::{VolumeParams, Volumes, convex_hull_volume_l, sum_of_columns_l, volumes};
 
 use crate::frame::Frame;
@@ -133,12 +136,6 @@ pub struct Prepared {
     pub ground: GroundReport,
     /// What back-projection kept.
     pub stats: CloudStats,
-    /// Wall time of back-projection and ground fit, ms.
-    pub stages_ms: Vec<(String, f64)>,
-}
-
-fn ms_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 /// Sections 3.1–3.1.1: back-project, colour, fit the ground, move to the ground frame.
@@ -152,24 +149,25 @@ pub fn prepare_masked(
     mask: Option<&PixelMask>,
     p: &PipelineParams,
 ) -> Result<Prepared> {
-    let t = Instant::now();
-    let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, mask)?;
-    let t_cloud = ms_since(t);
-    let t = Instant::now();
-    let ground = ground::fit_ground(&cloud, &p.ground)?;
-    let t_ground = ms_since(t);
-    let t = Instant::now();
-    cloud.transform(&ground.isometry());
-    let t_level = ms_since(t);
+    prepare_timed(frame, mask, p, &mut StageTimes::new())
+}
+
+/// [`prepare_masked`], adding the wall time of its stages (cloud, ground, level) to `times`.
+pub fn prepare_timed(
+    frame: &Frame,
+    mask: Option<&PixelMask>,
+    p: &PipelineParams,
+    times: &mut StageTimes,
+) -> Result<Prepared> {
+    let (mut cloud, stats) = times.time("cloud", || {
+        cloud::back_project_masked(frame, &p.cloud, mask)
+    })?;
+    let ground = times.time("ground", || ground::fit_ground(&cloud, &p.ground))?;
+    times.time("level", || cloud.transform(&ground.isometry()));
     Ok(Prepared {
         cloud,
         ground,
         stats,
-        stages_ms: vec![
-            ("cloud".into(), t_cloud),
-            ("ground".into(), t_ground),
-            ("level".into(), t_level),
-        ],
     })
 }
 
@@ -227,8 +225,6 @@ pub struct ChangeDetail {
     pub resampled: (usize, usize),
     /// The texture registration, when it ran.
     pub texture: Option<texture::TextureReport>,
-    /// Wall time per stage, ms.
-    pub stages_ms: Vec<(String, f64)>,
 }
 
 /// Both clouds on the δ grid: column arrays (the fast path) or grid clouds (the general one).
@@ -279,7 +275,7 @@ pub fn change_against(
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
     let guess = Guess::at(*init_after_from_before);
-    change_inner(before, after, Some(fixed), &guess, fixed.mask, p)
+    change_against_guided(before, after, fixed, &guess, p)
 }
 
 /// [`change_against`] from a [`Guess`]: texture first if asked, then ICP under its prior.
@@ -290,7 +286,20 @@ pub fn change_against_guided(
     guess: &Guess,
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    change_inner(before, after, Some(fixed), guess, fixed.mask, p)
+    change_against_timed(before, after, fixed, guess, p, &mut StageTimes::new())
+}
+
+/// [`change_against_guided`], adding the wall time of its stages (texture, align, resample,
+/// subtract) to `times`.
+pub fn change_against_timed(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: &FixedFrame,
+    guess: &Guess,
+    p: &PipelineParams,
+    times: &mut StageTimes,
+) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    change_inner(before, after, Some(fixed), guess, fixed.mask, p, times)
 }
 
 /// [`change_between`] from a [`Guess`].
@@ -301,7 +310,7 @@ pub fn change_between_guided(
     mask: AlignMask,
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    change_inner(before, after, None, guess, mask, p)
+    change_inner(before, after, None, guess, mask, p, &mut StageTimes::new())
 }
 
 /// Sections 3.2.1–3.2.3: align `before` onto `after` from `init_after_from_before`, resample
@@ -314,7 +323,7 @@ pub fn change_between(
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
     let guess = Guess::at(*init_after_from_before);
-    change_inner(before, after, None, &guess, mask, p)
+    change_between_guided(before, after, &guess, mask, p)
 }
 
 /// The texture's horizontal shift fused into the guess (information adds, per axis).
@@ -360,17 +369,17 @@ fn change_inner(
     guess: &Guess,
     mask: AlignMask,
     p: &PipelineParams,
+    times: &mut StageTimes,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    let t = Instant::now();
-    let (guess, texture) = if guess.texture {
-        let (g, tr) = with_texture(guess, before, after, p);
-        (g, Some(tr))
-    } else {
-        (*guess, None)
-    };
-    let t_texture = ms_since(t);
-    let t = Instant::now();
-    let icp = match fixed {
+    let (guess, texture) = times.time("texture", || {
+        if guess.texture {
+            let (g, tr) = with_texture(guess, before, after, p);
+            (g, Some(tr))
+        } else {
+            (*guess, None)
+        }
+    });
+    let icp = times.time("align", || match fixed {
         Some(f) => align::align_onto(
             &before.cloud,
             &f.voxels,
@@ -387,10 +396,9 @@ fn change_inner(
             mask,
             &p.align,
         ),
-    }?;
-    let t_align = ms_since(t);
+    })?;
 
-    let t = Instant::now();
+    let t = timing::Mark::now();
     let d = p.resample.delta_m;
     let m = icp.isometry().to_homogeneous();
     // The fixed frame's keys, when built for this δ.
@@ -431,10 +439,9 @@ fn change_inner(
             Resampled::Grids(gb, ga)
         }
     };
-    let t_resample = ms_since(t);
+    times.since("resample", t);
 
-    let t = Instant::now();
-    let (change, resampled) = match &grids {
+    let (change, resampled) = times.time("subtract", || match &grids {
         Resampled::Columns(gb, ga) => (
             subtract::subtract_columns(gb, ga, &p.subtract),
             (gb.len(), ga.len()),
@@ -443,22 +450,8 @@ fn change_inner(
             subtract::subtract(gb, ga, &p.subtract),
             (gb.len(), ga.len()),
         ),
-    };
-    let t_subtract = ms_since(t);
-    Ok((
-        change,
-        icp,
-        ChangeDetail {
-            resampled,
-            texture,
-            stages_ms: vec![
-                ("texture".into(), t_texture),
-                ("align".into(), t_align),
-                ("resample".into(), t_resample),
-                ("subtract".into(), t_subtract),
-            ],
-        },
-    ))
+    });
+    Ok((change, icp, ChangeDetail { resampled, texture }))
 }
 
 /// A sample pair through the whole pipeline.
@@ -484,9 +477,6 @@ pub struct PairResult {
     pub static_mask_px: usize,
     /// What the initial transform came from ([`guess`]).
     pub guess_note: String,
-    /// Wall time per stage, ms (prepare stages summed over both frames, which run in
-    /// parallel).
-    pub stages_ms: Vec<(String, f64)>,
 }
 
 /// Sample mode: the whole pipeline on a before/after pair, the centre ignored (section
@@ -504,40 +494,40 @@ pub fn run_pair_full(
     after: &Frame,
     p: &PipelineParams,
 ) -> Result<(PairResult, Prepared, Prepared)> {
+    run_pair_timed(before, after, p, &mut StageTimes::new())
+}
+
+/// [`run_pair_full`], adding the wall time of every stage to `times`: the per-frame stages
+/// (cloud, ground, level) summed over both frames, which run in parallel; then "prepare
+/// (wall, both frames)", the later stages, and "total".
+pub fn run_pair_timed(
+    before: &Frame,
+    after: &Frame,
+    p: &PipelineParams,
+    times: &mut StageTimes,
+) -> Result<(PairResult, Prepared, Prepared)> {
     p.validate()?;
-    let t0 = Instant::now();
+    let t0 = timing::Mark::now();
     let statics = mask::static_pixels(&[before, after], &p.mask);
-    let t_mask = ms_since(t0);
+    let t_mask = t0.ms();
+    let (mut tb, mut ta) = (StageTimes::new(), StageTimes::new());
     let (b, a) = rayon::join(
-        || prepare_masked(before, statics.as_ref(), p),
-        || prepare_masked(after, statics.as_ref(), p),
+        || prepare_timed(before, statics.as_ref(), p, &mut tb),
+        || prepare_timed(after, statics.as_ref(), p, &mut ta),
     );
     let (b, a) = (b?, a?);
-    let t_prepare = ms_since(t0);
+    times.absorb(&tb);
+    times.absorb(&ta);
+    times.add("mask", t_mask);
+    times.since("prepare (wall, both frames)", t0);
     let mask = AlignMask::ExcludeCentre {
         radius_m: p.align.sample_centre_radius_m,
     };
     let (guess, guess_note) = guess::pair_guess(before, after, p.texture.pairs);
-    let (change, icp, detail) = change_between_guided(&b, &a, &guess, mask, p)?;
-    let t = Instant::now();
-    let segmentation = segment(&change, &p.segment);
-    let t_segment = ms_since(t);
-    let t = Instant::now();
-    let volumes = volumes(&change, &segmentation, &p.volume);
-    let t_volume = ms_since(t);
-
-    let mut stages_ms: Vec<(String, f64)> = b
-        .stages_ms
-        .iter()
-        .zip(&a.stages_ms)
-        .map(|(x, y)| (x.0.clone(), x.1 + y.1))
-        .collect();
-    stages_ms.push(("mask".into(), t_mask));
-    stages_ms.push(("prepare (wall, both frames)".into(), t_prepare));
-    stages_ms.extend(detail.stages_ms.iter().cloned());
-    stages_ms.push(("segment".into(), t_segment));
-    stages_ms.push(("volume".into(), t_volume));
-    stages_ms.push(("total".into(), ms_since(t0)));
+    let (change, icp, detail) = change_inner(&b, &a, None, &guess, mask, p, times)?;
+    let segmentation = times.time("segment", || segment(&change, &p.segment));
+    let volumes = times.time("volume", || volumes(&change, &segmentation, &p.volume));
+    times.since("total", t0);
     let counts = Counts {
         before_points: b.stats.points,
         after_points: a.stats.points,
@@ -560,7 +550,6 @@ pub fn run_pair_full(
         texture: detail.texture,
         static_mask_px: statics.as_ref().map_or(0, PixelMask::count),
         guess_note,
-        stages_ms,
     };
     Ok((result, b, a))
 }
