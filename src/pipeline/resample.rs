@@ -29,13 +29,11 @@
 //! linear interpolation of z (and ExGR) between them — what space carving gives too: every
 //! ray passing over an unseen column bounds its top, and on the line between two seen
 //! neighbours that bound is their interpolation. A cloud's outline never grows (a gap needs
-//! points on both sides). Measured on the simulator's destructive samples (seeds 1–3, the
-//! stationary and the moving date, noise, missing depth and wind; `haulm bench
-//! --sim-samples 3 --params P`), the unsegmented sum of columns over the sample's region
-//! against the truth, median |error| (all six low): g = 0: 24.5 %, 2: 14.0 %, 4: 7.6 %,
-//! **6: 2.4 %** (the default; 18 mm, about the stereo matcher's window at canopy range),
-//! 8: 0.3 % — but over the whole change cloud 8 bridges more than 6 (6.7 % against 5.0 %).
-//! The cost: an occlusion shadow narrower than `g` cells beside a tall rigid object is
+//! points on both sides). The default, 6 cells (18 mm, about the stereo matcher's
+//! window at canopy range), was chosen on the simulator's destructive samples: wider gaps
+//! bring the sample's region closer to the truth but bridge more of the rest of the change
+//! cloud (`haulm bench --sim-samples 3 --params P` prints both errors for any `g`). The
+//! cost: an occlusion shadow narrower than `g` cells beside a tall rigid object is
 //! bridged (a wedge of volume; for the analytic box and dome scenes the sum of columns
 //! stays within 2–3 %). Applies to the [`ColumnRule::Highest`] rule on the dense index
 //! (every 544 × 1024 frame); 0 is the report's reading.
