@@ -1,0 +1,77 @@
+use super::coarse::{FixedRaster, coarse_shift_with};
+use super::*;
+
+#[test]
+fn kabsch_recovers_an_exact_transform() {
+    let a: Vec<[f64; 3]> = (0..50)
+        .map(|i| {
+            let t = i as f64;
+            [t.sin(), (1.3 * t).cos(), 0.1 * t]
+        })
+        .collect();
+    let truth = Isometry3::new(
+        Vector3::new(0.03, -0.02, 0.01),
+        Vector3::new(0.01, -0.02, 0.026),
+    );
+    let b: Vec<[f64; 3]> = a
+        .iter()
+        .map(|p| {
+            let q = truth * nalgebra::Point3::from(*p);
+            [q.x, q.y, q.z]
+        })
+        .collect();
+    let got = kabsch(&a, &b).unwrap();
+    assert!((got.translation.vector - truth.translation.vector).norm() < 1e-12);
+    assert!(got.rotation.angle_to(&truth.rotation) < 1e-12);
+}
+
+#[test]
+fn voxel_average_takes_centroids_per_cell() {
+    let c = Cloud {
+        xyz: vec![
+            [0.001, 0.001, 0.001],
+            [0.003, 0.005, 0.001],
+            [0.1, 0.1, 0.1],
+        ],
+        rgb: vec![[0; 3]; 3],
+        exgr: vec![0.5, -0.5, -0.5],
+    };
+    let v = voxel_average(&c, AlignMask::All, 0.027);
+    assert_eq!(v.len(), 2);
+    assert!((v[0][0] - 0.002).abs() < 1e-15 && (v[0][1] - 0.003).abs() < 1e-15);
+    // Soil: the point beside the plant point is left out (within 3 cm of it).
+    assert_eq!(
+        voxel_average(&c, AlignMask::SoilOnly, 0.027),
+        vec![[0.1, 0.1, 0.1]]
+    );
+    let centre = AlignMask::ExcludeCentre { radius_m: 0.05 };
+    assert_eq!(voxel_average(&c, centre, 0.027), vec![[0.1, 0.1, 0.1]]);
+}
+
+#[test]
+fn coarse_search_on_dense_rasters_equals_cell_lookups() {
+    let mut rng = crate::pipeline::rng::SplitMix64::new(3);
+    let bumpy = |rng: &mut crate::pipeline::rng::SplitMix64, n: usize, off: f64| {
+        (0..n)
+            .map(|_| {
+                let (x, y) = (1.2 * rng.unit() - 0.6, 0.8 * rng.unit() - 0.4);
+                let z = 0.05 * (8.0 * (x + off)).sin() * (5.0 * y).cos() + 0.01 * rng.unit();
+                [x, y, z]
+            })
+            .collect::<Vec<_>>()
+    };
+    let p = AlignParams {
+        coarse_search_m: 0.3,
+        ..Default::default()
+    };
+    for case in 0..4 {
+        let fx = bumpy(&mut rng, 3000, 0.0);
+        let mv = bumpy(&mut rng, 2000 + 500 * case, 0.05 * case as f64);
+        let raster = FixedRaster::new(&fx, p.voxel_m);
+        let m = Isometry3::translation(0.01 * case as f64, -0.02, 0.0).to_homogeneous();
+        let dense = coarse_shift_with(&mv, raster.as_ref(), &m, &p, true);
+        let cells = coarse_shift_with(&mv, raster.as_ref(), &m, &p, false);
+        assert!(dense.is_some());
+        assert_eq!(dense, cells, "case {case}");
+    }
+}
