@@ -141,7 +141,11 @@ fn season(name: &str, sim: &Path, arch: &Path) {
     let (mut with_frame, mut with_value) = (0usize, 0usize);
     let mut missing = Vec::new();
     for w in &truth.weeks {
-        let scanned: BTreeSet<&str> = w.frames.iter().filter_map(|f| f.plot_id.as_deref()).collect();
+        let scanned: BTreeSet<&str> = w
+            .frames
+            .iter()
+            .filter_map(|f| f.plot_id.as_deref())
+            .collect();
         let mut ape = Vec::new();
         for p in &w.plots {
             let r = rows.get(&(p.plot_id.clone(), w.date.clone()));
@@ -160,7 +164,12 @@ fn season(name: &str, sim: &Path, arch: &Path) {
         }
         weekly.push(median(&ape));
     }
-    let from3: Vec<f64> = weekly.iter().skip(2).copied().filter(|v| v.is_finite()).collect();
+    let from3: Vec<f64> = weekly
+        .iter()
+        .skip(2)
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
     println!(
         "{name}: weekly DM median |error| {} ; from week 3: median {:.1} %, max {:.1} %",
         weekly
@@ -203,7 +212,10 @@ fn season(name: &str, sim: &Path, arch: &Path) {
             b.plot_id,
             b.kind,
             b.onset_date,
-            first.map_or("never flagged".into(), |k| format!("flagged at scan {}", k + 1)),
+            first.map_or("never flagged".into(), |k| format!(
+                "flagged at scan {}",
+                k + 1
+            )),
             series.join(" ")
         );
     }
@@ -288,7 +300,12 @@ fn main() {
             let t0 = std::time::Instant::now();
             if !sim.join("truth.json").exists() {
                 let mut a = vec!["simulate".to_string(), "--out".into(), s(&sim)];
-                a.extend(["--seed".into(), seed.to_string(), "--preset".into(), preset.clone()]);
+                a.extend([
+                    "--seed".into(),
+                    seed.to_string(),
+                    "--preset".into(),
+                    preset.clone(),
+                ]);
                 a.extend(extra.iter().cloned());
                 run(&a, None);
             }

@@ -69,10 +69,17 @@ fn run_weekly_refits_when_a_new_sheet_arrives_and_keeps_the_old_version() {
         truth.sample_sheets
     );
     let p = |rel: &str| sim.join(rel).display().to_string();
-    ok(&arch, &["plots".into(), "import".into(), p("plots.geojson")]);
     ok(
         &arch,
-        &["ingest".into(), "--reference".into(), p(&truth.reference.bag)],
+        &["plots".into(), "import".into(), p("plots.geojson")],
+    );
+    ok(
+        &arch,
+        &[
+            "ingest".into(),
+            "--reference".into(),
+            p(&truth.reference.bag),
+        ],
     );
 
     // Weeks up to the second sheet's date, with the first two sheets.
@@ -86,7 +93,10 @@ fn run_weekly_refits_when_a_new_sheet_arrives_and_keeps_the_old_version() {
     };
     let cut = date(&truth.sample_sheets[1]);
     let (early, late): (Vec<_>, Vec<_>) = truth.weeks.iter().partition(|w| w.date < cut);
-    assert!(!early.is_empty() && !late.is_empty(), "weeks on both sides of {cut}");
+    assert!(
+        !early.is_empty() && !late.is_empty(),
+        "weeks on both sides of {cut}"
+    );
     let mut first = vec!["run-weekly".to_string(), "--json".into()];
     first.extend(early.iter().map(|w| p(&w.bag)));
     first.extend(truth.sample_sheets[..2].iter().map(|s| p(s)));
@@ -111,7 +121,12 @@ fn run_weekly_refits_when_a_new_sheet_arrives_and_keeps_the_old_version() {
     let refit = &r2["calibration_refit"];
     assert_eq!(refit["previous"], "v1", "{r2}");
     assert_eq!(refit["current"], "v2");
-    assert!(refit["previous_model"].as_str().unwrap().starts_with("v1: "));
+    assert!(
+        refit["previous_model"]
+            .as_str()
+            .unwrap()
+            .starts_with("v1: ")
+    );
     assert!(refit["current_model"].as_str().unwrap().starts_with("v2: "));
     let (plot, day, old, new) = (
         refit["largest_change"][0].as_str().unwrap(),

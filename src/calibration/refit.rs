@@ -117,7 +117,11 @@ mod tests {
         };
         let json = serde_json::to_string(&opts).unwrap();
         let runs = [
-            run("calibrate", "error", "{\"test\":\"sheet\",\"exclude\":[{\"sample_id\":\"S2\",\"reason\":\"x\"}]}"),
+            run(
+                "calibrate",
+                "error",
+                "{\"test\":\"sheet\",\"exclude\":[{\"sample_id\":\"S2\",\"reason\":\"x\"}]}",
+            ),
             run("ingest", "success", "{}"),
             run("calibrate", "success", &json),
         ];

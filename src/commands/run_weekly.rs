@@ -32,10 +32,10 @@ use clap::Args;
 
 use super::ingest::{collect_bags, ingest_file};
 use super::init::ARCHIVE_NOTE;
-use crate::calibration::import::{SheetImport, import_sheet};
 use super::{Context, Outcome, Verbosity};
 use crate::Result;
 use crate::archive::{Archive, BagKind};
+use crate::calibration::import::{SheetImport, import_sheet};
 use crate::calibration::{self, calibration_in_force, refit};
 use crate::season::due::{estimate_due, summary_lines};
 use crate::season::estimate::DryMatterModel as _;
@@ -87,9 +87,11 @@ pub fn flag_changes(rows: &[SeasonRow]) -> Vec<(&SeasonRow, Flag, bool)> {
 
 /// Whether `path` names a sample sheet by its extension.
 fn is_sheet_file(path: &Path) -> bool {
-    path.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| ["csv", "xlsx", "xls", "ods"].iter().any(|x| e.eq_ignore_ascii_case(x)))
+    path.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+        ["csv", "xlsx", "xls", "ods"]
+            .iter()
+            .any(|x| e.eq_ignore_ascii_case(x))
+    })
 }
 
 /// Sheets under `dir` (recursively, sorted, not inside the archive): files with a sheet's
@@ -176,6 +178,13 @@ fn largest_change(old: &[SeasonRow], new: &[SeasonRow]) -> Option<(String, Strin
         .map(|(id, (d, o, n))| (id.to_string(), d.to_string(), o, n))
 }
 
+/// The sheets imported (with their paths) and, when there was a refit, what it changed
+/// with the previous version's season table.
+type SamplesOutcome = (
+    Vec<(String, SheetImport)>,
+    Option<(RefitChange, Vec<SeasonRow>)>,
+);
+
 /// Import `sheets`, and refit when the archive's samples then differ from the current
 /// version's. Failures go to `failures`; the imports come back for the summary.
 fn samples_and_refit(
@@ -183,7 +192,7 @@ fn samples_and_refit(
     archive: &mut Archive,
     sheets: &[PathBuf],
     failures: &mut Vec<String>,
-) -> Result<(Vec<(String, SheetImport)>, Option<(RefitChange, Vec<SeasonRow>)>)> {
+) -> Result<SamplesOutcome> {
     let mut imports = Vec::new();
     for sh in sheets {
         match import_sheet(archive, sh, &|m| ctx.detail(m)) {
@@ -226,9 +235,7 @@ fn samples_and_refit(
             Ok((imports, Some((change, old_rows))))
         }
         Err(e) => {
-            failures.push(format!(
-                "refit failed, the calibration in force stays: {e}"
-            ));
+            failures.push(format!("refit failed, the calibration in force stays: {e}"));
             Ok((imports, None))
         }
     }

@@ -448,7 +448,11 @@ pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
     // A weakly supported plane with much of the band beyond it is a layer above the soil: a
     // senescent or browned canopy's leaves, flat and soil-coloured, can outnumber the soil
     // between them. Fit again on what lies beyond, down to the lowest supported plane.
-    let support = |pl: &Plane| band.iter().filter(|q| pl.distance(**q).abs() < p.inlier_m).count();
+    let support = |pl: &Plane| {
+        band.iter()
+            .filter(|q| pl.distance(**q).abs() < p.inlier_m)
+            .count()
+    };
     if (support(&plane) as f64) < p.min_inlier_ratio * band.len() as f64 {
         for _ in 0..MAX_DESCENTS {
             let toward = plane.offset.signum();
