@@ -466,8 +466,11 @@ pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
             {
                 break;
             }
+            // The lower plane must be a surface, not a scatter: it holds a good share of
+            // what lies beyond (soil under leaves does; stereo noise behind it does not).
+            let need = p.min_points.max(beyond.len() / 4);
             match msac(&beyond, p) {
-                Some((lower, _)) if support(&lower) >= p.min_points => plane = lower,
+                Some((lower, _)) if support(&lower) >= need => plane = lower,
                 _ => break,
             }
         }
@@ -767,8 +770,8 @@ mod tests {
     }
 
     /// Soil at 1.7 m under a browned canopy: `soil` of the band's points on the plane, the
-    /// rest soil-coloured leaves 2–18 cm above it (and, for `below`, that share 10–18 cm
-    /// beyond it instead).
+    /// rest soil-coloured leaves 2–18 cm above it (and, for `below`, that share scattered
+    /// 8–20 cm beyond it instead: no surface, so nothing to descend to).
     fn browned(soil: f64, below: f64) -> Vec<[f64; 3]> {
         let mut rng = SplitMix64::new(3);
         (0..20_000)
@@ -778,7 +781,7 @@ mod tests {
                 let z = if u < soil {
                     1.7 + 0.002 * rng.normal()
                 } else if u < soil + below {
-                    1.8 + 0.08 * rng.unit()
+                    1.78 + 0.12 * rng.unit()
                 } else {
                     1.68 - 0.16 * rng.unit()
                 };
