@@ -15,17 +15,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use haulm::stats::median;
 use serde_json::Value;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    match n {
-        0 => f64::NAN,
-        _ if n % 2 == 1 => v[n / 2],
-        _ => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
-}
 
 fn loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
@@ -94,8 +85,8 @@ fn stage_medians(runs: &[Value], key: &str) -> Vec<(String, f64)> {
     first
         .keys()
         .map(|k| {
-            let v = runs.iter().filter_map(|r| r[key][k].as_f64()).collect();
-            (k.clone(), median(v))
+            let v: Vec<f64> = runs.iter().filter_map(|r| r[key][k].as_f64()).collect();
+            (k.clone(), median(&v))
         })
         .collect()
 }
@@ -139,7 +130,12 @@ fn main() {
             }
         }
         let stages = stage_medians(&runs, "stages_ms");
-        let read = median(runs.iter().filter_map(|r| r["read_ms"].as_f64()).collect());
+        let read = median(
+            &runs
+                .iter()
+                .filter_map(|r| r["read_ms"].as_f64())
+                .collect::<Vec<_>>(),
+        );
         let total = stages
             .iter()
             .find(|s| s.0 == "total")

@@ -23,6 +23,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use haulm::sim::truth::Truth;
+use haulm::stats::median;
 
 fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
     let mut c = Command::new(env!("CARGO_BIN_EXE_haulm"));
@@ -43,20 +44,6 @@ fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
 
 fn s(p: &Path) -> String {
     p.display().to_string()
-}
-
-fn median(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    if v.len() % 2 == 1 {
-        v[m]
-    } else {
-        0.5 * (v[m - 1] + v[m])
-    }
 }
 
 /// One season row of `haulm season --json`, as far as this run reads it.

@@ -89,18 +89,6 @@ pub fn read_params(path: Option<&PathBuf>) -> Result<PipelineParams> {
     Ok(p)
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        f64::NAN
-    } else if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 /// Run `haulm bench`.
 pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
     let p = read_params(args.params.as_ref())?;
@@ -161,8 +149,8 @@ pub fn run(ctx: &Context, args: BenchArgs) -> Result<Outcome> {
             .iter()
             .enumerate()
             .map(|(k, n)| {
-                let mut v: Vec<f64> = runs.iter().map(|r| r[k].1).collect();
-                (n.clone(), median(&mut v))
+                let v: Vec<f64> = runs.iter().map(|r| r[k].1).collect();
+                (n.clone(), crate::stats::median(&v))
             })
             .collect();
         let peak_runs = if reset { peak_memory_mib() } else { None };
@@ -338,8 +326,8 @@ fn sim_samples(
     }
     let rel = |v: f64, t: f64| if t > 0.0 { (v - t) / t } else { f64::NAN };
     let med = |f: &dyn Fn(&SimSampleRow) -> f64| {
-        let mut v: Vec<f64> = rows.iter().map(|r| rel(f(r), r.truth_l).abs()).collect();
-        median(&mut v)
+        let v: Vec<f64> = rows.iter().map(|r| rel(f(r), r.truth_l).abs()).collect();
+        crate::stats::median(&v)
     };
     let summary = json!({
         "median_abs_rel_error": {
