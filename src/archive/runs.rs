@@ -53,25 +53,37 @@ impl Archive {
         Ok(())
     }
 
+    /// Every run of `command`, newest first (a refit reads the last calibrate's options).
+    pub fn runs_of(&self, command: &str) -> Result<Vec<RunRecord>> {
+        let mut st = self.conn().prepare_cached(
+            "SELECT id, command, haulm_version, params_json, started_at_utc, finished_at_utc, \
+             outcome FROM run WHERE command = ?1 ORDER BY id DESC",
+        )?;
+        let rows = st.query_map([command], run_row)?;
+        Ok(rows.collect::<rusqlite::Result<_>>()?)
+    }
+
     /// The last `n` runs, newest first.
     pub fn last_runs(&self, n: usize) -> Result<Vec<RunRecord>> {
         let mut st = self.conn().prepare_cached(
             "SELECT id, command, haulm_version, params_json, started_at_utc, finished_at_utc, \
              outcome FROM run ORDER BY id DESC LIMIT ?1",
         )?;
-        let rows = st.query_map([n as i64], |r| {
-            Ok(RunRecord {
-                id: r.get(0)?,
-                command: r.get(1)?,
-                haulm_version: r.get(2)?,
-                params_json: r.get(3)?,
-                started_at_utc: r.get(4)?,
-                finished_at_utc: r.get(5)?,
-                outcome: r.get(6)?,
-            })
-        })?;
+        let rows = st.query_map([n as i64], run_row)?;
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
+}
+
+fn run_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunRecord> {
+    Ok(RunRecord {
+        id: r.get(0)?,
+        command: r.get(1)?,
+        haulm_version: r.get(2)?,
+        params_json: r.get(3)?,
+        started_at_utc: r.get(4)?,
+        finished_at_utc: r.get(5)?,
+        outcome: r.get(6)?,
+    })
 }
 
 #[cfg(test)]

@@ -216,7 +216,7 @@ fn samples_and_refit(
         )?,
         None => Vec::new(),
     };
-    let opts = refit::options_from_runs(&archive.last_runs(1000)?, &stored);
+    let opts = refit::options_from_runs(&archive.runs_of("calibrate")?, &stored);
     let params = serde_json::to_string(&opts)
         .map_err(|e| crate::Error::Other(format!("cannot record the options: {e}")))?;
     let run_id = archive.begin_run("calibrate", &params)?;

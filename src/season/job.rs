@@ -132,27 +132,29 @@ pub fn plan(
             reason: format!("no plot {id:?} (see `haulm status`)"),
         });
     }
-    // The field's rows, from every weekly frame and reference of every plot.
-    let mut all = archive.frames(&FrameFilter {
-        plot_id: None,
-        kind: Some(BagKind::Weekly),
-    })?;
+    // Every plot's weekly frames and reference, read once: the field's rows come from all
+    // of them, the work from the plots asked for.
+    let mut per_plot = Vec::with_capacity(plots.len());
     for plot in &plots {
-        all.extend(archive.current_reference(&plot.id)?);
-    }
-    let field_axis = axis_of(all.iter().filter(|f| f.plot_id.is_some()));
-    let mut work = Vec::new();
-    let mut already_done = 0;
-    for plot in plots
-        .iter()
-        .filter(|p| plot_filter.is_none_or(|id| p.id == id))
-    {
         let reference = archive.current_reference(&plot.id)?;
-        let ref_id = reference.as_ref().map(|r| r.id);
         let frames = archive.frames(&FrameFilter {
             plot_id: Some(plot.id.clone()),
             kind: Some(BagKind::Weekly),
         })?;
+        per_plot.push((plot, reference, frames));
+    }
+    let field_axis = axis_of(
+        per_plot
+            .iter()
+            .flat_map(|(_, reference, frames)| frames.iter().chain(reference)),
+    );
+    let mut work = Vec::new();
+    let mut already_done = 0;
+    for (plot, reference, frames) in per_plot
+        .iter()
+        .filter(|(p, _, _)| plot_filter.is_none_or(|id| p.id == id))
+    {
+        let ref_id = reference.as_ref().map(|r| r.id);
         let todo: Vec<FrameJob> = frames
             .iter()
             .filter(|f| {
@@ -172,7 +174,7 @@ pub fn plan(
             frames: todo,
             sampled: sampled.get(&plot.id).cloned().unwrap_or_default(),
             row_axis: row_axis(
-                &frames,
+                frames,
                 reference.as_ref(),
                 field_axis.as_ref(),
                 &plot.polygon_local,

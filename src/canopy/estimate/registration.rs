@@ -275,27 +275,55 @@ fn register_fused<E: ChangeEngine>(
         }
         Err(e) => {
             // No geometry at all (a closed canopy hides the soil): GNSS and heading alone.
-            if !(scan_geo.gnss_good && ref_geo.gnss_good) {
-                return Err(Rejection::AlignmentFailed {
-                    detail: format!(
-                        "ICP on soil could not run ({e}), and the GNSS is not good enough to \
-                         align on alone (needs σ ≤ {:.0} mm and a good heading or the plot's \
-                         row direction, for scan and reference)",
-                        1e3 * params.max_gnss_sigma_m
-                    ),
-                });
-            }
-            let c =
-                engine
-                    .change(scan, reference, init, false)
-                    .map_err(|e| Rejection::Pipeline {
-                        message: e.to_string(),
-                    })?;
-            let note = format!("ICP on soil could not run ({e}); GNSS position and heading alone");
-            let qa = AlignmentQa::gnss_only(init, note, None);
-            Ok((c, qa))
+            let why = format!("ICP on soil could not run ({e})");
+            let needs = format!(
+                "σ ≤ {:.0} mm and a good heading or the plot's row direction, for scan and \
+                 reference",
+                1e3 * params.max_gnss_sigma_m
+            );
+            let note = format!("{why}; GNSS position and heading alone");
+            let gnss_good = scan_geo.gnss_good && ref_geo.gnss_good;
+            on_gnss_alone(
+                engine,
+                (scan, reference),
+                init,
+                gnss_good,
+                &why,
+                &needs,
+                note,
+                None,
+            )
         }
     }
+}
+
+/// The change on GNSS position and heading alone when the GNSS is good enough for it, else
+/// the rejection: `why` geometry could not be used and what the GNSS `needs`.
+#[allow(clippy::too_many_arguments)]
+fn on_gnss_alone<E: ChangeEngine>(
+    engine: &E,
+    (scan, reference): (&E::Prepared, &E::Prepared),
+    init: &Isometry3<f64>,
+    gnss_good: bool,
+    why: &str,
+    needs: &str,
+    note: String,
+    icp: Option<super::qa::IcpQa>,
+) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
+    if !gnss_good {
+        return Err(Rejection::AlignmentFailed {
+            detail: format!(
+                "{why}, and the GNSS is not good enough to align on alone (needs {needs})"
+            ),
+        });
+    }
+    let c = engine
+        .change(scan, reference, init, false)
+        .map_err(|e| Rejection::Pipeline {
+            message: e.to_string(),
+        })?;
+    let qa = AlignmentQa::gnss_only(init, note, icp);
+    Ok((c, qa))
 }
 
 /// Axes where the result lies more than 4 prior σ from the prior's centre, in words.
@@ -331,24 +359,21 @@ fn register_gated<E: ChangeEngine>(
             Ok((c, qa))
         }
         Err((why, icp)) => {
-            if !gnss_good {
-                return Err(Rejection::AlignmentFailed {
-                    detail: format!(
-                        "{why}, and the GNSS is not good enough to align on alone (needs a \
-                         good heading and σ ≤ {:.0} mm for scan and reference)",
-                        1e3 * params.max_gnss_sigma_m
-                    ),
-                });
-            }
-            let c =
-                engine
-                    .change(scan, reference, init, false)
-                    .map_err(|e| Rejection::Pipeline {
-                        message: e.to_string(),
-                    })?;
+            let needs = format!(
+                "a good heading and σ ≤ {:.0} mm for scan and reference",
+                1e3 * params.max_gnss_sigma_m
+            );
             let note = format!("{why}; aligned on GNSS position and heading");
-            let qa = AlignmentQa::gnss_only(init, note, icp);
-            Ok((c, qa))
+            on_gnss_alone(
+                engine,
+                (scan, reference),
+                init,
+                gnss_good,
+                &why,
+                &needs,
+                note,
+                icp,
+            )
         }
     }
 }
