@@ -20,7 +20,19 @@
 //!
 //! - **watch** — the drop is more than [`FlagParams::k_sigma`] (2) times its uncertainty and
 //!   at least [`FlagParams::min_drop_g_m2_day`] (1 g/m²/day = 10 kg/ha/day), for the first
-//!   time. Reads: *slowed more than the field; check next week.*
+//!   time; or the plot has *lost ground* over its last one or two scans (below). Reads:
+//!   *slowed more than the field; check next week.* The lost-ground test sees a plot whose
+//!   growth stopped or reversed at the first scan: it rests on one difference of weekly
+//!   values, where a change of pace rests on two.
+//!
+//!   Its σ is the modelled one (the four weekly values' σ) updated by the field's *measured*
+//!   scatter of the same statistic over the same weeks: 1.4826·MAD over the field's plots of
+//!   their shortfall against their own leave-one-out field, relative to their dry matter,
+//!   with the model weighted as [`FlagParams::model_weight_plots`] (2) plots, and kept only
+//!   where it narrows σ. The weekly σ carries a floor for what one drive shares (light,
+//!   wind, leaf posture); much of that is common to the field and cancels in a
+//!   field-relative difference, so the model is an upper bound there, and the field shows
+//!   how far healthy plots really stray from each other.
 //! - **alert** — the next scan confirms it: the plot was on watch (or alert) last week and
 //!   either its pace is still more than `k_sigma` σ (and the minimum drop) below the pace it
 //!   had before the drop, or it has *lost ground*: since the week before the drop it gained
@@ -56,7 +68,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::growth::{LinComb, rate_combinations};
-use super::weekly::{WeekKey, WeeklyValue};
+use super::weekly::{MAD_TO_SIGMA, WeekKey, WeeklyValue};
 use crate::stats::median;
 
 /// √(π/2): the median's standard error relative to the mean's, for normal data.
@@ -77,6 +89,13 @@ pub struct FlagParams {
     /// Other plots with a growth rate the same week needed for the field comparison.
     /// Default 3 (a median of fewer is one plot's noise).
     pub min_field_plots: usize,
+    /// Weight of the modelled uncertainty of a shortfall against the field's own scatter,
+    /// in plots' worth of evidence: σ² = (n·σ_field² + w·σ_model²) / (n + w), where the
+    /// field's scatter is measured on its n plots the same weeks. Default 2: six plots
+    /// outweigh the model three to one, three plots barely half, so a small field leans on
+    /// the model (a Bayesian update of the variance with the model as a prior of two
+    /// observations; not from the report).
+    pub model_weight_plots: f64,
 }
 
 impl Default for FlagParams {
@@ -85,6 +104,7 @@ impl Default for FlagParams {
             k_sigma: 2.0,
             min_drop_g_m2_day: 1.0,
             min_field_plots: 3,
+            model_weight_plots: 2.0,
         }
     }
 }
@@ -256,10 +276,68 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         if ds.is_empty() { f64::NAN } else { median(&ds) }
     };
 
+    let index: Vec<std::collections::HashMap<WeekKey, usize>> = ps
+        .iter()
+        .map(|s| {
+            s.series
+                .iter()
+                .enumerate()
+                .filter(|(_, w)| w.has_value())
+                .map(|(i, w)| (w.week, i))
+                .collect()
+        })
+        .collect();
+    // The field's own scatter of relative shortfalls between two weeks: every plot's gain
+    // less what its leave-one-out field predicts, over its dry matter at the earlier week;
+    // 1.4826·MAD, so one blighted plot does not widen it.
+    let scatter = |wi: WeekKey, wr: WeekKey| -> Option<FieldScatter> {
+        let x: Vec<f64> = ps
+            .iter()
+            .enumerate()
+            .filter_map(|(j, s)| {
+                let (&i, &r) = (index[j].get(&wi)?, index[j].get(&wr)?);
+                let sf = shortfall_model(s, i, r, &field(j, wi), &field(j, wr))?;
+                Some(sf.g_m2 / s.d[r])
+            })
+            .collect();
+        if x.len() <= params.min_field_plots {
+            return None;
+        }
+        let m = median(&x);
+        let dev: Vec<f64> = x.iter().map(|v| (v - m).abs()).collect();
+        Some(FieldScatter {
+            rel_sigma: MAD_TO_SIGMA * median(&dev),
+            plots: x.len(),
+        })
+    };
+
     ps.iter()
         .enumerate()
-        .map(|(p, s)| flag_plot(p, s, &field, &field_delta, params))
+        .map(|(p, s)| {
+            let ctx = FieldContext {
+                field: &field,
+                field_delta: &field_delta,
+                scatter: &scatter,
+            };
+            flag_plot(p, s, &ctx, params)
+        })
         .collect()
+}
+
+/// The field's measured scatter of relative shortfalls between two weeks.
+#[derive(Debug, Clone, Copy)]
+struct FieldScatter {
+    /// σ of a plot's shortfall over its dry matter at the earlier week.
+    rel_sigma: f64,
+    /// Plots it was measured on.
+    plots: usize,
+}
+
+/// What a plot's flags compare it with.
+struct FieldContext<'a> {
+    field: &'a dyn Fn(usize, WeekKey) -> FieldWeek,
+    field_delta: &'a dyn Fn(WeekKey) -> f64,
+    scatter: &'a dyn Fn(WeekKey, WeekKey) -> Option<FieldScatter>,
 }
 
 /// How far a plot fell behind the field since week `since`.
@@ -275,7 +353,8 @@ struct Shortfall {
     plots: usize,
 }
 
-fn shortfall(
+/// The shortfall with its σ from the weekly values' modelled uncertainties alone.
+fn shortfall_model(
     s: &PlotSeries,
     i: usize,
     r: usize,
@@ -306,13 +385,46 @@ fn shortfall(
     })
 }
 
+/// The shortfall of plot-week `i` since week `r`, its σ the modelled one updated by the
+/// field's measured scatter over the same weeks ([`FlagParams::model_weight_plots`]) where
+/// that narrows it.
+///
+/// Why measure: the weekly values' σ carries a week-to-week floor for what one drive
+/// shares (light, wind, leaf posture). Much of that is common to every plot of the drive
+/// and cancels against the field, so the modelled σ of a *field-relative* change is an
+/// upper bound; how far plots really scatter about the field is read off the field itself.
+fn shortfall(
+    s: &PlotSeries,
+    i: usize,
+    r: usize,
+    p: usize,
+    ctx: &FieldContext,
+    params: &FlagParams,
+) -> Option<Shortfall> {
+    let (wi, wr) = (s.series[i].week, s.series[r].week);
+    let mut sf = shortfall_model(s, i, r, &(ctx.field)(p, wi), &(ctx.field)(p, wr))?;
+    if let Some(sc) = (ctx.scatter)(wi, wr) {
+        let n = sc.plots as f64;
+        let w = params.model_weight_plots.max(0.0);
+        let field_var = (sc.rel_sigma * s.d[r]).powi(2);
+        let var = (n * field_var + w * sf.sigma * sf.sigma) / (n + w);
+        // Only ever narrower: a field scattered wider than the model is a field whose plots
+        // really differ (blight spreading through it), which is no reason to hear less.
+        if var > 0.0 && var < sf.sigma * sf.sigma {
+            sf.sigma = var.sqrt();
+            sf.z = sf.g_m2 / sf.sigma;
+        }
+    }
+    Some(sf)
+}
+
 fn flag_plot(
     p: usize,
     s: &PlotSeries,
-    field: &dyn Fn(usize, WeekKey) -> FieldWeek,
-    field_delta: &dyn Fn(WeekKey) -> f64,
+    ctx: &FieldContext,
     params: &FlagParams,
 ) -> Vec<FlagDecision> {
+    let (field, field_delta) = (ctx.field, ctx.field_delta);
     let mut out = Vec::with_capacity(s.series.len());
     // Weeks with a rate so far, and the locked reference week of an ongoing episode.
     let mut rated: Vec<usize> = Vec::new();
@@ -378,23 +490,43 @@ fn flag_plot(
         let significant = |k: f64| z <= -k && drop <= -params.min_drop_g_m2_day;
         let week_r = s.series[r].week;
         let sigma = drop / z;
+        let lost_ground =
+            |b: &Shortfall| b.z <= -params.k_sigma && b.g_m2 <= -params.min_drop_g_m2_day * b.days;
+        // Outside an episode, the dry matter the plot fell behind the field over the last one
+        // or two scans: a plot whose growth stopped or reversed shows it at the first scan,
+        // with half the noise of a change of pace (one difference of weekly values, not two).
+        let lost = if episode.is_none() {
+            refs.iter()
+                .filter_map(|&r| shortfall(s, i, r, p, ctx, params))
+                .filter(|b| b.z.is_finite())
+                .min_by(|a, b| a.z.total_cmp(&b.z))
+                .filter(lost_ground)
+        } else {
+            None
+        };
         // Confirmation by what the plot lost: on watch, the dry matter it has fallen behind
         // the field's trajectory since the pace before the drop.
         let behind = match (prev_flag >= Flag::Watch, episode) {
-            (true, Some(r0)) => shortfall(s, i, r0, &fw_i, &field(p, s.series[r0].week)),
+            (true, Some(r0)) => shortfall(s, i, r0, p, ctx, params),
             _ => None,
         };
-        let confirmed = behind.is_some_and(|b| {
-            b.z <= -params.k_sigma && b.g_m2 <= -params.min_drop_g_m2_day * b.days
-        });
-        let mut flag = if confirmed || (significant(params.k_sigma) && prev_flag >= Flag::Watch) {
+        let confirmed = behind.as_ref().is_some_and(lost_ground);
+        let slowed = significant(params.k_sigma) || lost.is_some();
+        let mut flag = if confirmed || (slowed && prev_flag >= Flag::Watch) {
             Flag::Alert
-        } else if significant(params.k_sigma) {
+        } else if slowed {
             Flag::Watch
         } else {
             Flag::None
         };
-        let reason = if let (true, Some(b)) = (confirmed, behind) {
+        let lost_only = lost.filter(|_| !significant(params.k_sigma));
+        let reason = if let (Flag::Watch, Some(b)) = (flag, lost_only) {
+            format!(
+                "gained {:.0} ± {:.0} g/m² less dry matter than the other {} plots' growth \
+                 since {} predicts ({:.1}σ) — check next week",
+                -b.g_m2, b.sigma, b.plots, s.series[b.since].week, b.z
+            )
+        } else if let (true, Some(b)) = (confirmed, behind) {
             format!(
                 "fell behind the field: {:.0} ± {:.0} g/m² less dry matter than the other {} \
                  plots' growth since {} predicts ({:.1}σ) — possible blight or local stress",
@@ -424,7 +556,9 @@ fn flag_plot(
                     let own_drop = own.value(&s.d);
                     let own_z = own_drop / own.variance(&s.sigma).sqrt();
                     let fd = field_delta(w.week);
-                    if own_z <= -params.k_sigma && fd < 0.0 {
+                    // Only a field that slowed at least half as much explains this plot's
+                    // slowing; otherwise the numbers say how far it is from significant.
+                    if own_z <= -params.k_sigma && fd < 0.0 && fd <= 0.5 * own_drop {
                         format!(
                             "slowed {:.1} g/m²/day since {week_r}, with the whole field (median \
                              change {fd:.1} g/m²/day): season, senescence or drought, not this \
@@ -465,8 +599,8 @@ fn flag_plot(
             _ => episode.or(refs.last().copied()),
         };
         prev_flag = flag;
-        let (drop, z, n_field) = match (confirmed, behind) {
-            (true, Some(b)) => (b.g_m2 / b.days, b.z, b.plots),
+        let (drop, z, n_field) = match (confirmed, behind, lost_only) {
+            (true, Some(b), _) | (false, _, Some(b)) => (b.g_m2 / b.days, b.z, b.plots),
             _ => (drop, z, n_field),
         };
         out.push(FlagDecision {
@@ -639,6 +773,44 @@ mod tests {
         assert!(f[1][5].reason.contains("own history"), "{}", f[1][5].reason);
         assert_eq!(f[1][5].field_plots, 0);
         assert!(f.iter().flatten().all(|d| d.flag != Flag::Alert));
+    }
+
+    #[test]
+    fn a_field_that_agrees_closely_hears_a_stop_the_wide_model_hides() {
+        // Weekly values carry a wide modelled σ (60 g/m², the drive floor), but the five
+        // healthy plots keep exactly in step with each other. Growth stops on B from week 4.
+        let mut rates = HEALTHY;
+        for r in rates.iter_mut().skip(4) {
+            *r = 0.0;
+        }
+        let mut plots: Vec<_> = [0.9, 1.0, 1.1, 1.05, 0.95]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| plot(&format!("P{k}"), &from_rates(&HEALTHY, v), 60.0))
+            .collect();
+        plots.push(plot("B", &from_rates(&rates, 1.0), 60.0));
+        let refs: Vec<&[WeeklyValue]> = plots.iter().map(|p| p.as_slice()).collect();
+        // The model alone (the field's scatter given no weight) sees nothing at the first
+        // scan: 133 g/m² lost against a σ of ~85.
+        let model_only = FlagParams {
+            model_weight_plots: 1e12,
+            ..FlagParams::default()
+        };
+        let f = flag_field(&refs, &model_only);
+        assert_eq!(f[5][5].flag, Flag::None, "{}", f[5][5].reason);
+        // Measured on the field, the same loss stands out at once, and is confirmed next scan.
+        let f = flag_field(&refs, &FlagParams::default());
+        assert_eq!(f[5][5].flag, Flag::Watch, "{}", f[5][5].reason);
+        assert!(
+            f[5][5].reason.contains("less dry matter"),
+            "{}",
+            f[5][5].reason
+        );
+        assert!(f[5][5].z < -2.0 && f[5][5].z > -6.0, "{}", f[5][5].z);
+        assert_eq!(f[5][6].flag, Flag::Alert, "{}", f[5][6].reason);
+        for (p, fp) in f.iter().take(5).enumerate() {
+            assert!(fp.iter().all(|d| d.flag == Flag::None), "healthy plot {p}");
+        }
     }
 
     #[test]
