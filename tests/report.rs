@@ -69,6 +69,7 @@ fn season() -> ReportModel {
                             valid_depth_fraction: Some(0.9),
                             icp_fitness: Some(0.75),
                             icp_rmse_m: Some(0.005),
+                            weak: None,
                         },
                     }
                 })

@@ -190,6 +190,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                     dm_low_g: 0.8 * dm,
                     dm_high_g: 1.2 * dm,
                     extrapolated: false,
+                    weak: None,
                     alignment: AlignmentQa {
                         method: AlignMethod::Icp,
                         note: String::new(),

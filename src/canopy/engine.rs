@@ -56,6 +56,13 @@ impl ChangeEngine for PipelineEngine {
         })
     }
 
+    fn prepare_like(&self, frame: &Frame, like: &PreparedFrame) -> crate::Result<PreparedFrame> {
+        Ok(PreparedFrame {
+            frame: pipeline::prepare_on_ground(frame, &like.frame.ground, &self.params)?,
+            fixed: OnceLock::new(),
+        })
+    }
+
     fn change(
         &self,
         scan: &PreparedFrame,

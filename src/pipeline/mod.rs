@@ -171,6 +171,30 @@ pub fn prepare_timed(
     })
 }
 
+/// [`prepare`] with the camera → ground transform of another frame from the same mount
+/// (`ground`, e.g. the plot's bare-soil reference) instead of the frame's own plane fit: for
+/// a frame whose soil the plane fit cannot find (a senescent canopy's soil-coloured leaves,
+/// ridges taking the band off any plane). The mount is rigid and the robot drives the same
+/// beds, so the borrowed levelling is off by the difference of the two drives' attitude, a few
+/// centimetres and a degree or two, which a registration that refines height and tilt on the
+/// soil takes out.
+///
+/// # Errors
+/// When the frame has no points to back-project.
+pub fn prepare_on_ground(
+    frame: &Frame,
+    ground: &GroundReport,
+    p: &PipelineParams,
+) -> Result<Prepared> {
+    let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, None)?;
+    cloud.transform(&ground.isometry());
+    Ok(Prepared {
+        cloud,
+        ground: ground.clone(),
+        stats,
+    })
+}
+
 /// Point counts along a pair's pipeline.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Counts {

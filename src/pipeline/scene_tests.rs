@@ -391,3 +391,37 @@ fn a_fixed_frame_indexed_once_gives_change_between_bit_for_bit() {
     other.align.voxel_m = 0.03;
     assert!(change_against(&rp, &rp, &centre, &Isometry3::identity(), &other).is_err());
 }
+
+#[test]
+fn a_frame_levelled_on_another_frames_ground_lands_where_that_ground_puts_it() {
+    // Two frames of the same ridged soil from the same mount: the second levelled on the
+    // first's ground lies on its own ground to within the two fits' difference (a few mm on
+    // a ridged field), and keeps every point it back-projected.
+    let scene = Scene {
+        terrain: Terrain::RIDGED,
+        solids: vec![],
+    };
+    let noise = |seed| Noise {
+        depth_sigma_m: 0.003,
+        missing: 0.0,
+        seed,
+    };
+    let (a, b) = (
+        render(&scene, &Camera::s21(), &noise(5)),
+        render(&scene, &Camera::s21(), &noise(6)),
+    );
+    let p = PipelineParams::default();
+    let (pa, pb) = (prepare(&a, &p).unwrap(), prepare(&b, &p).unwrap());
+    let borrowed = prepare_on_ground(&b, &pa.ground, &p).unwrap();
+    assert_eq!(borrowed.ground, pa.ground);
+    assert_eq!(borrowed.cloud.xyz.len(), pb.cloud.xyz.len());
+    let dz: Vec<f64> = borrowed
+        .cloud
+        .xyz
+        .iter()
+        .zip(&pb.cloud.xyz)
+        .map(|(u, v)| (u[2] - v[2]).abs())
+        .collect();
+    let worst = dz.iter().copied().fold(0.0, f64::max);
+    assert!(worst < 0.01, "heights differ by up to {worst} m");
+}

@@ -71,7 +71,7 @@ td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: now
 .flag { display: inline-block; padding: 0 .45rem; border-radius: .6rem; font-size: .8rem; font-weight: 600; color: #fff; }
 .flag-none { background: var(--none); } .flag-watch { background: var(--watch); color: #222; } .flag-alert { background: var(--alert); }
 .badge { display: inline-block; padding: 0 .4rem; border-radius: .25rem; font-size: .78rem; border: 1px solid var(--line); }
-.badge-good { background: #e7f4e8; } .badge-fair { background: #fff4d6; } .badge-poor { background: #fde3e3; }
+.badge-good { background: #e7f4e8; } .badge-fair { background: #fff4d6; } .badge-poor { background: #fde3e3; } .badge-weak { background: #fff4d6; border: 1px dashed #b08900; }
 .stress { border-left: 4px solid var(--alert); background: #fff; padding: .6rem 1rem; margin: .6rem 0; }
 .stress.watch { border-left-color: var(--watch); }
 .stress h3 { margin: 0 0 .3rem; font-size: 1rem; }

@@ -192,6 +192,10 @@ fn series(
                     valid_depth_fraction: median(est.iter().map(|e| e.valid_depth_fraction)),
                     icp_fitness: median(acc.iter().filter_map(|e| e.icp_fitness)),
                     icp_rmse_m: median(acc.iter().filter_map(|e| e.icp_rmse_m)),
+                    weak: row
+                        .weak
+                        .then(|| acc.iter().find_map(|e| e.weak.clone()))
+                        .flatten(),
                 },
             });
         }

@@ -132,6 +132,7 @@ pub(crate) mod tests {
                         valid_depth_fraction: Some(0.93),
                         icp_fitness: Some(0.8),
                         icp_rmse_m: Some(0.004),
+                        weak: None,
                     },
                 }
             })

@@ -22,6 +22,9 @@ pub enum Badge {
     Good,
     /// Usable, but one figure is marginal or a frame was rejected.
     Fair,
+    /// The value rests on a weak frame only (levelled on its reference's ground): a wider
+    /// interval, and the reason beside it.
+    Weak,
     /// No frame passed, or depth/alignment is poor: read the number with care.
     Poor,
 }
@@ -32,6 +35,7 @@ impl Badge {
         match self {
             Badge::Good => "good",
             Badge::Fair => "fair",
+            Badge::Weak => "weak",
             Badge::Poor => "poor",
         }
     }
@@ -72,11 +76,14 @@ pub struct Qa {
     pub icp_fitness: Option<f64>,
     /// ICP inlier RMSE, metres.
     pub icp_rmse_m: Option<f64>,
+    /// Why the week's value is weak, when it rests on weak frames only.
+    pub weak: Option<String>,
 }
 
 impl Qa {
     /// The badge: `poor` when no frame passed or a figure is below its poor threshold,
-    /// `fair` when a figure is marginal or any frame was rejected, else `good`.
+    /// `weak` when the value rests on weak frames only, `fair` when a figure is marginal or
+    /// any frame was rejected, else `good`.
     pub fn badge(&self) -> Badge {
         let vd = self.valid_depth_fraction;
         let fit = self.icp_fitness;
@@ -85,6 +92,8 @@ impl Qa {
             || fit.is_some_and(|f| f < QA_POOR_FITNESS)
         {
             Badge::Poor
+        } else if self.weak.is_some() {
+            Badge::Weak
         } else if self.frames_rejected > 0
             || vd.is_some_and(|v| v < QA_FAIR_VALID_DEPTH)
             || fit.is_some_and(|f| f < QA_FAIR_FITNESS)
@@ -483,6 +492,7 @@ pub(crate) mod tests {
             valid_depth_fraction: Some(0.95),
             icp_fitness: Some(0.9),
             icp_rmse_m: Some(0.004),
+            weak: None,
         };
         assert_eq!(q.badge(), Badge::Good);
         q.frames_rejected = 1;

@@ -640,6 +640,7 @@ mod tests {
                 low_g_m2: d - 2.0 * sigma,
                 high_g_m2: d + 2.0 * sigma,
                 net_area_m2: 6.0,
+                weak: false,
             })
             .collect()
     }
@@ -879,6 +880,7 @@ mod monte_carlo {
                 low_g_m2: d - 2.0 * sigma,
                 high_g_m2: d + 2.0 * sigma,
                 net_area_m2: 6.0,
+                weak: false,
             });
         }
         out

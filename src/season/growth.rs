@@ -182,6 +182,7 @@ mod tests {
                 low_g_m2: d - 2.0 * s,
                 high_g_m2: d + 2.0 * s,
                 net_area_m2: 6.0,
+                weak: false,
             })
             .collect()
     }

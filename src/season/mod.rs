@@ -90,6 +90,10 @@ pub struct SeasonRow {
     pub frames_rejected: usize,
     /// Net plot area, m².
     pub net_area_m2: f64,
+    /// The value rests on weak frames only (levelled on the reference's ground): its
+    /// interval is wider and its QA says so.
+    #[serde(default)]
+    pub weak: bool,
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -131,6 +135,7 @@ pub fn season_table(frames: &[FrameValue], params: &SeasonParams) -> Vec<SeasonR
                 frames_used: w.frames_used,
                 frames_rejected: w.frames_rejected,
                 net_area_m2: w.net_area_m2,
+                weak: w.weak,
             });
         }
     }

@@ -200,7 +200,8 @@ pub fn frame_values(
     calibration_version: &str,
 ) -> crate::Result<Vec<FrameValue>> {
     let mut stmt = archive.conn().prepare_cached(
-        "SELECT plot_id, stamp_ns, status, dm_g, dm_low_g, dm_high_g, net_area_m2 \
+        "SELECT plot_id, stamp_ns, status, dm_g, dm_low_g, dm_high_g, net_area_m2, \
+         json_extract(outcome_json, '$.weak') IS NOT NULL \
          FROM season_estimate s WHERE params_fingerprint = ?1 AND calibration_version = ?2 \
          AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
                    AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
@@ -218,6 +219,7 @@ pub fn frame_values(
             low_g_m2: per_m2(r.get(4)?),
             high_g_m2: per_m2(r.get(5)?),
             net_area_m2: area,
+            weak: accepted && r.get::<_, bool>(7)?,
         })
     })?;
     Ok(rows.collect::<Result<_, _>>()?)
@@ -262,6 +264,8 @@ pub struct EstimateRow {
     pub icp_rmse_m: Option<f64>,
     /// The frame's valid depth fraction (from ingest).
     pub valid_depth_fraction: f64,
+    /// Why an accepted estimate is weak (`None`: full quality, or rejected).
+    pub weak: Option<String>,
     /// The frame.
     pub frame_id: i64,
     /// Its reference.
@@ -279,7 +283,8 @@ pub fn estimate_rows(
 ) -> crate::Result<Vec<EstimateRow>> {
     let mut st = archive.conn().prepare_cached(
         "SELECT s.plot_id, s.stamp_ns, s.status, s.reason, s.volume_l, s.icp_fitness, \
-         s.icp_rmse_m, f.valid_depth_fraction, s.frame_id, s.reference_frame_id \
+         s.icp_rmse_m, f.valid_depth_fraction, s.frame_id, s.reference_frame_id, \
+         json_extract(s.outcome_json, '$.weak') \
          FROM season_estimate s JOIN frame f ON f.id = s.frame_id \
          WHERE s.params_fingerprint = ?1 AND s.calibration_version = ?2 \
          AND s.id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
@@ -298,6 +303,7 @@ pub fn estimate_rows(
             valid_depth_fraction: r.get(7)?,
             frame_id: r.get(8)?,
             reference_frame_id: r.get(9)?,
+            weak: r.get(10)?,
         })
     })?;
     Ok(rows.collect::<Result<_, _>>()?)
@@ -484,6 +490,7 @@ mod tests {
             dm_low_g: dm_g - 60.0,
             dm_high_g: dm_g + 60.0,
             extrapolated: false,
+            weak: None,
             alignment: AlignmentQa {
                 method: AlignMethod::Icp,
                 note: String::new(),

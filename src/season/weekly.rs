@@ -20,6 +20,11 @@
 //!   ([`WeeklyParams::week_rel_sigma_floor`] × value): frames of one drive share its light,
 //!   wind and leaf posture, so their spread misses what changes between drives. σ_r is what
 //!   varies independently from week to week.
+//! - a **weak** frame (accepted, but levelled on its reference's ground because its own
+//!   plane fit failed) enters a plot-week only when no full-quality frame does; such a week's
+//!   σ_r has [`WeeklyParams::weak_rel_sigma`] × value added in quadrature, and it says it is
+//!   weak ([`WeeklyValue::weak`]), so a week with one weak frame is a value with a wider
+//!   interval, not a hole in the series;
 //! - the **calibration interval** is the median frame's interval from the calibration
 //!   (volume → dry matter prediction interval, 95 %). It is combined with 1.96·σ_r in
 //!   quadrature on each side, keeping its asymmetry, into `low`/`high` (95 %).
@@ -64,6 +69,13 @@ pub struct WeeklyParams {
     /// simulated seasons two frames of one drive agree to ~1 %, while drives a week apart
     /// differ in exposure and leaf posture by several per cent.
     pub week_rel_sigma_floor: f64,
+    /// Added in quadrature (× value) to a week that rests on weak frames only. Default 0.15:
+    /// a frame levelled on its reference's ground starts its registration a few centimetres
+    /// and a degree or two off in height and tilt; the soil refines both, but where the
+    /// frame's own plane fit failed its soil is scarce or hidden, and 1–2 cm of height over
+    /// a 0.3–0.5 m canopy is 3–7 % of its volume (three times the floor, to be safe; not from
+    /// the report).
+    pub weak_rel_sigma: f64,
 }
 
 impl Default for WeeklyParams {
@@ -71,6 +83,7 @@ impl Default for WeeklyParams {
         WeeklyParams {
             frame_rel_sigma: 0.10,
             week_rel_sigma_floor: 0.05,
+            weak_rel_sigma: 0.15,
         }
     }
 }
@@ -92,6 +105,10 @@ pub struct FrameValue {
     pub high_g_m2: f64,
     /// The plot's net area at this frame's date (polygon less sampled footprints), m².
     pub net_area_m2: f64,
+    /// An accepted but weak estimate (levelled on the reference's ground): it fills a week
+    /// no full-quality frame does, with a wider interval.
+    #[serde(default)]
+    pub weak: bool,
 }
 
 /// ISO year and week of a stamp (UTC).
@@ -148,6 +165,10 @@ pub struct WeeklyValue {
     pub high_g_m2: f64,
     /// Net plot area used for `dm_g`, m².
     pub net_area_m2: f64,
+    /// The value rests on weak frames only ([`FrameValue::weak`]): its σ carries
+    /// [`WeeklyParams::weak_rel_sigma`] too.
+    #[serde(default)]
+    pub weak: bool,
 }
 
 impl WeeklyValue {
@@ -199,7 +220,7 @@ pub fn aggregate(frames: &[FrameValue], params: &WeeklyParams) -> Vec<WeeklyValu
     let rel: Vec<f64> = groups
         .values()
         .filter_map(|g| {
-            let v: Vec<f64> = accepted(g).map(|f| f.dm_g_m2).collect();
+            let v: Vec<f64> = accepted(g).filter(|f| !f.weak).map(|f| f.dm_g_m2).collect();
             let (s, m) = (spread(&v), median(&v));
             (s.is_finite() && m > 0.0).then(|| (s / m).powi(2))
         })
@@ -229,8 +250,11 @@ fn one_week(
     pooled_rel: f64,
     params: &WeeklyParams,
 ) -> WeeklyValue {
-    let used: Vec<&FrameValue> = accepted(g).collect();
-    let frames_rejected = g.len() - used.len();
+    let all: Vec<&FrameValue> = accepted(g).collect();
+    let frames_rejected = g.len() - all.len();
+    // Full-quality frames when there are any; weak ones only fill a week without them.
+    let weak = !all.is_empty() && all.iter().all(|f| f.weak);
+    let used: Vec<&FrameValue> = all.iter().copied().filter(|f| weak || !f.weak).collect();
     let n = used.len();
     let date_of = |f: &FrameValue| DateTime::from_timestamp_nanos(f.stamp_ns).date_naive();
     let date_frame = if n > 0 { used[(n - 1) / 2] } else { g[0] };
@@ -247,6 +271,7 @@ fn one_week(
         low_g_m2: f64::NAN,
         high_g_m2: f64::NAN,
         net_area_m2: g[g.len() - 1].net_area_m2,
+        weak,
     };
     if n == 0 {
         return w;
@@ -260,7 +285,10 @@ fn one_week(
         pooled_rel * value.abs()
     };
     let se = MEDIAN_SE_FACTOR * sigma / (n as f64).sqrt();
-    let sigma_r = se.hypot(params.week_rel_sigma_floor * value.abs());
+    let mut sigma_r = se.hypot(params.week_rel_sigma_floor * value.abs());
+    if weak {
+        sigma_r = sigma_r.hypot(params.weak_rel_sigma * value.abs());
+    }
     // The calibration's half-widths of the frame at the median (median of each side).
     let lo_hw = median(
         &used
@@ -307,7 +335,44 @@ mod tests {
             low_g_m2: dm - 10.0,
             high_g_m2: dm + 20.0,
             net_area_m2: 6.0,
+            weak: false,
         }
+    }
+
+    #[test]
+    fn a_weak_frame_fills_a_week_alone_with_a_wider_interval_and_never_joins_strong_ones() {
+        let p = WeeklyParams::default();
+        let weak = |stamp, dm| FrameValue {
+            weak: true,
+            ..fv("P1", stamp, dm)
+        };
+        // Week 1: one full-quality frame and a weak one far off: the weak one is left out.
+        // Week 2: only a weak frame: it is the value, flagged weak, with the weak σ added.
+        let w = aggregate(
+            &[
+                fv("P1", MONDAY, 100.0),
+                weak(MONDAY + HOUR, 300.0),
+                weak(MONDAY + 7 * 24 * HOUR, 200.0),
+            ],
+            &p,
+        );
+        assert_eq!(w.len(), 2);
+        assert!(!w[0].weak);
+        assert_eq!((w[0].frames_used, w[0].frames_rejected), (1, 0));
+        assert!((w[0].dm_g_m2 - 100.0).abs() < 1e-12);
+        assert!(w[1].weak && w[1].has_value());
+        assert!((w[1].dm_g_m2 - 200.0).abs() < 1e-12);
+        // One frame borrows the prior relative spread (no plot-week has two strong frames):
+        // σ_r² = (1.2533·0.10·200)² + (0.05·200)² + (0.15·200)².
+        let expect = (MEDIAN_SE_FACTOR * 0.10 * 200.0f64)
+            .hypot(0.05 * 200.0)
+            .hypot(0.15 * 200.0);
+        assert!((w[1].sigma_random_g_m2 - expect).abs() < 1e-9);
+        let strong_alone = aggregate(&[fv("P1", MONDAY, 200.0)], &p);
+        assert!(
+            w[1].high_g_m2 - w[1].low_g_m2
+                > 1.4 * (strong_alone[0].high_g_m2 - strong_alone[0].low_g_m2)
+        );
     }
 
     #[test]

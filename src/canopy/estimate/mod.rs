@@ -284,6 +284,12 @@ pub trait ChangeEngine: Sync {
     /// # Errors
     /// When the frame cannot be prepared (no ground plane, no points).
     fn prepare(&self, frame: &Frame) -> crate::Result<Self::Prepared>;
+    /// Prepare a frame levelled as `like` was (the same mount's camera → ground transform),
+    /// for a frame whose own ground fit failed.
+    ///
+    /// # Errors
+    /// When the frame cannot be prepared even so (no points).
+    fn prepare_like(&self, frame: &Frame, like: &Self::Prepared) -> crate::Result<Self::Prepared>;
     /// The change cloud of `scan` against `reference`, starting from `init`
     /// (reference_from_scan); with `refine`, ICP on soil points only refines it.
     ///
@@ -377,6 +383,10 @@ pub struct FrameEstimate {
     pub extrapolated: bool,
     /// Alignment QA.
     pub alignment: AlignmentQa,
+    /// Why the estimate is weak, when it is: it entered the series, with a wider interval
+    /// and its QA saying so (`None`: a full-quality estimate).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weak: Option<String>,
     /// The Δz raster the volume was summed from, in the field frame (stored in its own
     /// table, not in the outcome JSON; `None` when read back from JSON or not griddable).
     #[serde(skip)]
@@ -489,6 +499,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         dm_high_g: p.high_g,
         extrapolated: p.extrapolated,
         alignment,
+        weak: None,
     })
 }
 
@@ -569,15 +580,50 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
     }
     let prepared = match cx.engine.prepare(&frame) {
         Ok(p) => p,
-        Err(e) => {
-            return FrameOutcome::Rejected(Rejection::Pipeline {
-                message: e.to_string(),
-            });
-        }
+        Err(e) => return estimate_on_reference_ground(plot, &frame, ref_frame, ref_prep, cx, e),
     };
     estimate_prepared(
         cx.engine, cx.model, cx.params, cx.field, plot, &frame, &prepared, ref_frame, ref_prep,
     )
+}
+
+/// A frame whose own preparation failed (its ground plane: the only step of it that judges
+/// the scene) is levelled as its reference was and estimated as usual; the registration
+/// refines height and tilt on the soil from there (their prior is the ground planes' loose
+/// σ). What comes of it is weak: it fills the plot-week, with a wider interval and its QA
+/// saying why, rather than leaving a hole in the series.
+fn estimate_on_reference_ground<E: ChangeEngine, M: DryMatterModel>(
+    plot: &PlotWork,
+    frame: &Frame,
+    ref_frame: &Frame,
+    ref_prep: &E::Prepared,
+    cx: &EstimateContext<'_, E, M>,
+    own: crate::Error,
+) -> FrameOutcome {
+    let prepared = match cx.engine.prepare_like(frame, ref_prep) {
+        Ok(p) => p,
+        Err(_) => {
+            return FrameOutcome::Rejected(Rejection::Pipeline {
+                message: own.to_string(),
+            });
+        }
+    };
+    match estimate_prepared(
+        cx.engine, cx.model, cx.params, cx.field, plot, frame, &prepared, ref_frame, ref_prep,
+    ) {
+        FrameOutcome::Accepted(mut e) => {
+            e.weak = Some(format!(
+                "levelled on the reference's ground, its own failed ({own})"
+            ));
+            FrameOutcome::Accepted(e)
+        }
+        FrameOutcome::Rejected(r) => FrameOutcome::Rejected(Rejection::Pipeline {
+            message: format!(
+                "{own}; levelled on the reference's ground instead: {}",
+                r.reason()
+            ),
+        }),
+    }
 }
 
 #[cfg(test)]
@@ -608,6 +654,8 @@ mod tests {
         calls: Mutex<usize>,
         /// What the mock's registration reports as observed (`None`: nothing).
         observability: Option<Observability>,
+        /// Stamps whose own preparation fails as a ground fit does.
+        no_ground: Vec<i64>,
     }
 
     /// Half the view, m (a 3 m × 1.6 m footprint: the S21 at 1.7 m).
@@ -619,6 +667,14 @@ mod tests {
         type Prepared = i64;
         fn prepare(&self, frame: &Frame) -> crate::Result<i64> {
             *self.calls.lock().unwrap() += 1;
+            if self.no_ground.contains(&frame.stamp_ns) {
+                return Err(crate::Error::Pipeline(
+                    "ground: plane fits only 14 % of 80000 band soil points".into(),
+                ));
+            }
+            Ok(frame.stamp_ns)
+        }
+        fn prepare_like(&self, frame: &Frame, _like: &i64) -> crate::Result<i64> {
             Ok(frame.stamp_ns)
         }
         fn change(
@@ -767,6 +823,7 @@ mod tests {
             icp_tilt_rad: 0.0,
             calls: Mutex::new(0),
             observability: None,
+            no_ground: vec![],
         };
         let plot = PlotWork {
             plot_id: "P1".into(),
@@ -1138,6 +1195,67 @@ mod tests {
             }
             o => panic!("{o:?}"),
         }
+    }
+
+    #[test]
+    fn a_frame_whose_ground_fit_fails_is_levelled_as_its_reference_and_marked_weak() {
+        let (scene, mut plot, scan, reference) = setup(good_icp(), 0.05);
+        let mut strong = scan.clone();
+        strong.stamp_ns = WEEK + 1;
+        let scene = Scene {
+            no_ground: vec![WEEK],
+            truth: [(REF, scene.truth[&REF]), (WEEK, scene.truth[&WEEK])]
+                .into_iter()
+                .chain([(WEEK + 1, scene.truth[&WEEK])])
+                .collect(),
+            plants: [(WEEK, scene.plants[&WEEK]), (WEEK + 1, scene.plants[&WEEK])].into(),
+            ..scene
+        };
+        let job = |stamp: i64| FrameJob {
+            frame_id: stamp,
+            stamp_ns: stamp,
+            bag_path: "x.mcap".into(),
+            valid_depth_fraction: Some(0.9),
+        };
+        plot.reference = Some(job(REF));
+        plot.frames = vec![job(WEEK), job(WEEK + 1)];
+        let frames: HashMap<i64, Frame> =
+            [(REF, reference), (WEEK, scan), (WEEK + 1, strong)].into();
+        let load = |j: &FrameJob| -> crate::Result<Frame> {
+            frames
+                .get(&j.stamp_ns)
+                .cloned()
+                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
+        };
+        let (params, f) = (EstimateParams::default(), field());
+        let cx = EstimateContext {
+            engine: &scene,
+            model: &Linear,
+            params: &params,
+            field: &f,
+            load: &load,
+            tick: &|| {},
+        };
+        let out = estimate_plots(std::slice::from_ref(&plot), &cx);
+        // The frame without a ground of its own is measured all the same (the mock's
+        // levelling is exact, so its volume is the box's 50 L) and says why it is weak.
+        let weak = accepted(out[0][0].clone());
+        assert!(
+            (weak.volume_l - 50.0).abs() < 1.0,
+            "volume {}",
+            weak.volume_l
+        );
+        let why = weak.weak.as_deref().expect("a weak estimate");
+        assert!(
+            why.contains("reference's ground") && why.contains("plane fits only 14 %"),
+            "{why}"
+        );
+        // A frame that fitted its own ground is full quality.
+        assert_eq!(accepted(out[0][1].clone()).weak, None);
+        // The weak mark survives the outcome's JSON (the archive stores it there).
+        let json = serde_json::to_string(&out[0][0]).unwrap();
+        let back: FrameOutcome = serde_json::from_str(&json).unwrap();
+        assert_eq!(accepted(back).weak.as_deref(), Some(why));
     }
 
     #[test]

@@ -127,11 +127,14 @@ pub(crate) fn plot_page(m: &ReportModel, p: &PlotView, stem: &str) -> String {
         .weeks
         .iter()
         .map(|w| {
-            let why: Vec<String> =
+            let mut why: Vec<String> =
                 w.qa.rejections
                     .iter()
                     .map(|r| format!("{} × {}", r.count, esc(&r.reason)))
                     .collect();
+            if let Some(weak) = &w.qa.weak {
+                why.push(format!("weak value, wider interval: {}", esc(weak)));
+            }
             vec![
                 date(w.date),
                 num(w.qa.frames_used.to_string()),
@@ -153,7 +156,7 @@ pub(crate) fn plot_page(m: &ReportModel, p: &PlotView, stem: &str) -> String {
             "scan",
             "frames used",
             "rejected",
-            "why rejected",
+            "why rejected or weak",
             "valid depth %",
             "ICP fitness",
             "ICP RMSE mm",
