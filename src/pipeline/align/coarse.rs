@@ -65,67 +65,140 @@ impl FixedRaster {
 /// The coarse xy search: the shift (in whole cells) minimising the mean truncated squared
 /// height difference over overlapping raster cells, with at least a third of the moving
 /// raster overlapping. Returns (shift, cost) and the best cost within one cell of zero.
+///
+/// Each shift's cost is a walk over the moving and fixed rasters as dense arrays. The
+/// moving array covers only the cells that some shift within the radius can lay on the
+/// fixed raster (a far stereo outlier does not widen it), so it is never larger than the
+/// fixed raster grown by the radius; the test oracle looks every moving cell up instead.
 pub(super) fn coarse_shift(
     moving: &[[f64; 3]],
     fixed: Option<&FixedRaster>,
     init: &nalgebra::Matrix4<f64>,
     p: &AlignParams,
 ) -> Option<([f64; 2], f64, f64)> {
-    coarse_shift_with(moving, fixed, init, p, true)
+    let s = Search::new(moving, fixed, init, p)?;
+    let costs = dense_costs(&s);
+    s.best(&costs)
 }
 
-/// [`coarse_shift`], the moving raster dense (when small) or looked up cell by cell.
-pub(super) fn coarse_shift_with(
-    moving: &[[f64; 3]],
-    fixed: Option<&FixedRaster>,
-    init: &nalgebra::Matrix4<f64>,
-    p: &AlignParams,
-    dense_moving: bool,
-) -> Option<([f64; 2], f64, f64)> {
-    let cell_m = p.voxel_m;
-    let mv = raster(moving, init, cell_m);
-    let fixed = fixed?;
-    if mv.is_empty() {
-        return None;
-    }
-    let (x0, y0, w, h, dense) = (fixed.x0, fixed.y0, fixed.w, fixed.h, &fixed.dense);
-    let lookup = |x: i64, y: i64| -> Option<f64> {
-        let (i, j) = (x - x0, y - y0);
-        if i < 0 || j < 0 || i as usize >= w || j as usize >= h {
+/// One coarse search: the moving raster in key order against the fixed raster, the search
+/// radius in cells and the cost's constants.
+struct Search<'a> {
+    fixed: &'a FixedRaster,
+    mv: Vec<([i64; 2], f64)>,
+    r: i64,
+    trunc2: f64,
+    min_overlap: usize,
+    cell_m: f64,
+}
+
+impl<'a> Search<'a> {
+    /// `None` without a fixed raster or with an empty moving one (no coarse search then).
+    fn new(
+        moving: &[[f64; 3]],
+        fixed: Option<&'a FixedRaster>,
+        init: &nalgebra::Matrix4<f64>,
+        p: &AlignParams,
+    ) -> Option<Self> {
+        let cell_m = p.voxel_m;
+        let mv = raster(moving, init, cell_m);
+        let fixed = fixed?;
+        if mv.is_empty() {
             return None;
         }
-        let z = dense[i as usize * h + j as usize];
-        (!z.is_nan()).then_some(z)
-    };
-    let mut mv: Vec<([i64; 2], f64)> = mv.into_iter().collect();
-    mv.sort_unstable_by_key(|c| c.0);
-    // The moving raster as a dense x-major array too, when small: each shift's cost is then
-    // a walk over two overlapping rectangles — the same terms in the same (key) order as
-    // looking every moving cell up, so the same sums.
+        let mut mv: Vec<([i64; 2], f64)> = mv.into_iter().collect();
+        mv.sort_unstable_by_key(|c| c.0);
+        let r = (p.coarse_search_m / cell_m).ceil() as i64;
+        let trunc2 = (4.0 * p.max_correspondence_m).powi(2);
+        let min_overlap = mv.len() / 3;
+        Some(Search {
+            fixed,
+            mv,
+            r,
+            trunc2,
+            min_overlap,
+            cell_m,
+        })
+    }
+
+    /// The shifts searched, x-major: `(dx, dy)` for `dx, dy` in `−r..=r`.
+    fn shifts(&self) -> Vec<(i64, i64)> {
+        let r = self.r;
+        (-r..=r)
+            .flat_map(|dx| (-r..=r).map(move |dy| (dx, dy)))
+            .collect()
+    }
+
+    /// A shift's cost from its sum and count of overlapping cells: `None` below the overlap
+    /// the search asks for.
+    fn cost(&self, sum: f64, n: usize) -> Option<f64> {
+        (n > self.min_overlap.max(8)).then(|| sum / n as f64)
+    }
+
+    /// The best shift given every shift's cost (in [`Search::shifts`] order): the best
+    /// within one cell of the initial transform is the reference to beat.
+    fn best(&self, costs: &[Option<f64>]) -> Option<([f64; 2], f64, f64)> {
+        let cell_m = self.cell_m;
+        let shifts = self.shifts();
+        // The reference: the best shift within one cell of the initial transform.
+        let zero = shifts
+            .iter()
+            .zip(costs)
+            .filter(|(s, _)| s.0.abs() <= 1 && s.1.abs() <= 1)
+            .filter_map(|(_, c)| *c)
+            .fold(f64::INFINITY, f64::min);
+        if !zero.is_finite() {
+            return None;
+        }
+        let (mut best, mut best_cost) = ((0, 0), zero);
+        for (s, c) in shifts.iter().zip(costs) {
+            // Strictly better, and ties resolved by scan order: deterministic.
+            if let Some(c) = c
+                && *c < best_cost
+            {
+                best = *s;
+                best_cost = *c;
+            }
+        }
+        Some((
+            [best.0 as f64 * cell_m, best.1 as f64 * cell_m],
+            best_cost,
+            zero,
+        ))
+    }
+}
+
+/// Every shift's cost (in [`Search::shifts`] order), the moving raster as a dense x-major
+/// array over the cells a shift can lay on the fixed raster: each shift's cost is then a
+/// walk over two overlapping rectangles — the same terms in the same (key) order as looking
+/// every moving cell up, so the same sums.
+fn dense_costs(s: &Search) -> Vec<Option<f64>> {
+    let fixed = s.fixed;
+    let (x0, y0, w, h, dense) = (fixed.x0, fixed.y0, fixed.w, fixed.h, &fixed.dense);
+    let (mv, r, trunc2) = (&s.mv, s.r, s.trunc2);
     let (mx0, my0) = mv.iter().fold((i64::MAX, i64::MAX), |(a, b), c| {
         (a.min(c.0[0]), b.min(c.0[1]))
     });
     let (mx1, my1) = mv.iter().fold((i64::MIN, i64::MIN), |(a, b), c| {
         (a.max(c.0[0]), b.max(c.0[1]))
     });
-    let (mw, mh) = (
-        (mx1 as i128 - mx0 as i128 + 1) as u128,
-        (my1 as i128 - my0 as i128 + 1) as u128,
+    // Cells beyond the fixed raster grown by the radius meet it at no shift: they add to
+    // no sum, so the array leaves them out (the walk below never reaches them).
+    let (mx0, my0) = (mx0.max(x0 - r), my0.max(y0 - r));
+    let (mx1, my1) = (
+        mx1.min(x0 + w as i64 - 1 + r),
+        my1.min(y0 + h as i64 - 1 + r),
     );
-    let moving_dense = (dense_moving && mw.saturating_mul(mh) <= (1 << 22)).then(|| {
-        let (mw, mh) = (mw as usize, mh as usize);
-        let mut z = vec![f64::NAN; mw * mh];
-        for (k, v) in &mv {
-            z[(k[0] - mx0) as usize * mh + (k[1] - my0) as usize] = *v;
+    let (mw, mh) = (
+        (mx1 - mx0 + 1).max(0) as usize,
+        (my1 - my0 + 1).max(0) as usize,
+    );
+    let mut mz = vec![f64::NAN; mw * mh];
+    for (k, v) in mv {
+        if k[0] >= mx0 && k[0] <= mx1 && k[1] >= my0 && k[1] <= my1 {
+            mz[(k[0] - mx0) as usize * mh + (k[1] - my0) as usize] = *v;
         }
-        (mh, z)
-    });
-    let r = (p.coarse_search_m / cell_m).ceil() as i64;
-    let trunc2 = (4.0 * p.max_correspondence_m).powi(2);
-    let min_overlap = mv.len() / 3;
-    let shifts: Vec<(i64, i64)> = (-r..=r)
-        .flat_map(|dx| (-r..=r).map(move |dy| (dx, dy)))
-        .collect();
+    }
     // Four shifts (dy … dy + 3 at one dx) per pass over the moving raster: four independent
     // sums, each over the same terms in the same (key) order as alone, so the sum's chain
     // of dependent additions is no longer the bottleneck.
@@ -136,83 +209,81 @@ pub(super) fn coarse_shift_with(
         .collect();
     let group_costs = |dx: i64, dys: &[i64]| -> Vec<Option<f64>> {
         let (mut sum, mut n) = ([0.0f64; LANES], [0usize; LANES]);
-        if let Some((mh, mz)) = &moving_dense {
-            // Moving cells (x, y) whose shifted cell lies in the fixed array, per lane.
-            let (xa, xb) = (mx0.max(x0 - dx), mx1.min(x0 + w as i64 - 1 - dx));
-            let mut yr = [(1i64, 0i64); LANES]; // empty
-            for (l, &dy) in dys.iter().enumerate() {
-                yr[l] = (my0.max(y0 - dy), my1.min(y0 + h as i64 - 1 - dy));
-            }
-            let live = yr.iter().filter(|r| r.0 <= r.1);
-            let ya = live.clone().map(|r| r.0).min();
-            let yb = live.map(|r| r.1).max();
-            if let (Some(ya), Some(yb)) = (ya, yb)
-                && xa <= xb
-            {
-                for x in xa..=xb {
-                    let mcol = (x - mx0) as usize * mh;
-                    let fcol = (x + dx - x0) as usize * h;
-                    for y in ya..=yb {
-                        let hm = mz[mcol + (y - my0) as usize];
-                        if hm.is_nan() {
-                            continue;
-                        }
-                        for l in 0..LANES {
-                            if y >= yr[l].0 && y <= yr[l].1 {
-                                let g = dense[(fcol as i64 + y + dys[l] - y0) as usize];
-                                if !g.is_nan() {
-                                    sum[l] += ((hm - g) * (hm - g)).min(trunc2);
-                                    n[l] += 1;
-                                }
+        // Moving cells (x, y) whose shifted cell lies in the fixed array, per lane.
+        let (xa, xb) = (mx0.max(x0 - dx), mx1.min(x0 + w as i64 - 1 - dx));
+        let mut yr = [(1i64, 0i64); LANES]; // empty
+        for (l, &dy) in dys.iter().enumerate() {
+            yr[l] = (my0.max(y0 - dy), my1.min(y0 + h as i64 - 1 - dy));
+        }
+        let live = yr.iter().filter(|r| r.0 <= r.1);
+        let ya = live.clone().map(|r| r.0).min();
+        let yb = live.map(|r| r.1).max();
+        if let (Some(ya), Some(yb)) = (ya, yb)
+            && xa <= xb
+        {
+            for x in xa..=xb {
+                let mcol = (x - mx0) as usize * mh;
+                let fcol = (x + dx - x0) as usize * h;
+                for y in ya..=yb {
+                    let hm = mz[mcol + (y - my0) as usize];
+                    if hm.is_nan() {
+                        continue;
+                    }
+                    for l in 0..LANES {
+                        if y >= yr[l].0 && y <= yr[l].1 {
+                            let g = dense[(fcol as i64 + y + dys[l] - y0) as usize];
+                            if !g.is_nan() {
+                                sum[l] += ((hm - g) * (hm - g)).min(trunc2);
+                                n[l] += 1;
                             }
                         }
                     }
                 }
             }
-        } else {
-            for (l, &dy) in dys.iter().enumerate() {
-                for (k, hm) in &mv {
-                    if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
-                        sum[l] += ((hm - g) * (hm - g)).min(trunc2);
-                        n[l] += 1;
-                    }
-                }
-            }
         }
-        (0..dys.len())
-            .map(|l| (n[l] > min_overlap.max(8)).then(|| sum[l] / n[l] as f64))
-            .collect()
+        (0..dys.len()).map(|l| s.cost(sum[l], n[l])).collect()
     };
-    let costs: Vec<Option<f64>> = groups
+    groups
         .par_iter()
         .map(|&(dx, dys)| group_costs(dx, dys))
         .collect::<Vec<_>>()
         .into_iter()
         .flatten()
-        .collect();
-    // The reference: the best shift within one cell of the initial transform.
-    let zero = shifts
-        .iter()
-        .zip(&costs)
-        .filter(|(s, _)| s.0.abs() <= 1 && s.1.abs() <= 1)
-        .filter_map(|(_, c)| *c)
-        .fold(f64::INFINITY, f64::min);
-    if !zero.is_finite() {
-        return None;
-    }
-    let (mut best, mut best_cost) = ((0, 0), zero);
-    for (s, c) in shifts.iter().zip(&costs) {
-        // Strictly better, and ties resolved by scan order: deterministic.
-        if let Some(c) = c
-            && *c < best_cost
-        {
-            best = *s;
-            best_cost = *c;
+        .collect()
+}
+
+/// The test oracle of [`coarse_shift`]: every shift's cost by looking each moving cell up
+/// in the fixed raster, one shift at a time.
+#[cfg(test)]
+pub(super) fn coarse_shift_by_lookup(
+    moving: &[[f64; 3]],
+    fixed: Option<&FixedRaster>,
+    init: &nalgebra::Matrix4<f64>,
+    p: &AlignParams,
+) -> Option<([f64; 2], f64, f64)> {
+    let s = Search::new(moving, fixed, init, p)?;
+    let f = s.fixed;
+    let lookup = |x: i64, y: i64| -> Option<f64> {
+        let (i, j) = (x - f.x0, y - f.y0);
+        if i < 0 || j < 0 || i as usize >= f.w || j as usize >= f.h {
+            return None;
         }
-    }
-    Some((
-        [best.0 as f64 * cell_m, best.1 as f64 * cell_m],
-        best_cost,
-        zero,
-    ))
+        let z = f.dense[i as usize * f.h + j as usize];
+        (!z.is_nan()).then_some(z)
+    };
+    let costs: Vec<Option<f64>> = s
+        .shifts()
+        .iter()
+        .map(|&(dx, dy)| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for (k, hm) in &s.mv {
+                if let Some(g) = lookup(k[0] + dx, k[1] + dy) {
+                    sum += ((hm - g) * (hm - g)).min(s.trunc2);
+                    n += 1;
+                }
+            }
+            s.cost(sum, n)
+        })
+        .collect();
+    s.best(&costs)
 }

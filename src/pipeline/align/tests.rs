@@ -1,4 +1,4 @@
-use super::coarse::{FixedRaster, coarse_shift_with};
+use super::coarse::{FixedRaster, coarse_shift, coarse_shift_by_lookup};
 use super::*;
 
 #[test]
@@ -64,14 +64,29 @@ fn coarse_search_on_dense_rasters_equals_cell_lookups() {
         coarse_search_m: 0.3,
         ..Default::default()
     };
-    for case in 0..4 {
+    for case in 0..5 {
         let fx = bumpy(&mut rng, 3000, 0.0);
-        let mv = bumpy(&mut rng, 2000 + 500 * case, 0.05 * case as f64);
+        let mut mv = bumpy(&mut rng, 2000 + 500 * case, 0.05 * case as f64);
+        if case == 4 {
+            // Far stereo outliers: a moving raster spanning 83 m × 62 m (~7 million cells),
+            // of which the search can only ever use the cells near the fixed one.
+            mv.extend([[80.0, 0.0, -15.0], [0.0, -60.0, -12.0], [-3.0, 2.5, -1.0]]);
+        }
         let raster = FixedRaster::new(&fx, p.voxel_m);
         let m = Isometry3::translation(0.01 * case as f64, -0.02, 0.0).to_homogeneous();
-        let dense = coarse_shift_with(&mv, raster.as_ref(), &m, &p, true);
-        let cells = coarse_shift_with(&mv, raster.as_ref(), &m, &p, false);
+        let dense = coarse_shift(&mv, raster.as_ref(), &m, &p);
+        let cells = coarse_shift_by_lookup(&mv, raster.as_ref(), &m, &p);
         assert!(dense.is_some());
         assert_eq!(dense, cells, "case {case}");
     }
+    // Moving cells all out of the fixed raster's reach: no search, on either path.
+    let fx = bumpy(&mut rng, 3000, 0.0);
+    let raster = FixedRaster::new(&fx, p.voxel_m);
+    let away = Isometry3::translation(5.0, 0.0, 0.0).to_homogeneous();
+    let mv = bumpy(&mut rng, 2000, 0.0);
+    assert_eq!(coarse_shift(&mv, raster.as_ref(), &away, &p), None);
+    assert_eq!(
+        coarse_shift_by_lookup(&mv, raster.as_ref(), &away, &p),
+        None
+    );
 }
