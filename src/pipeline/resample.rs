@@ -40,16 +40,26 @@
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 //!
-//! # Performance
+//! # One path
 //!
 //! A frame pair goes through [`key_cloud`] (the keys once, in parallel, stored as 32-bit
 //! offsets from the first point's key — 12 bytes a point) and [`column_grid`] (each point
 //! scattered into a dense column array by an atomic maximum, in parallel, then the gaps
 //! filled); [`super::subtract::subtract_columns`] reads the two arrays directly, so the
-//! grid clouds are never listed and "after" is never indexed twice. Results are those of
-//! [`grid_keys`] + [`resample_keys`] + [`super::subtract::subtract`], bit for bit (tested);
-//! those remain the path for [`ColumnRule::Every`] and for extents too large for a dense
-//! array.
+//! grid clouds are never listed and "after" is never indexed twice. A test oracle
+//! (`resample/oracle.rs`, tests only) writes the column rule and the gap filling plainly on
+//! a `u32` index; the two agree bit for bit.
+//!
+//! [`grid_keys`] + [`resample_keys`] remain for what a dense array cannot or should not
+//! hold, each truly reachable from [`PipelineParams`](super::PipelineParams):
+//! [`ColumnRule::Every`] (the report's literal reading, a parameter), and clouds whose
+//! columns inside the other cloud's limits span more than ~8 cells a point. A few stereo
+//! outliers far out are enough (depth is accepted up to `cloud.max_depth_m` = 20 m): every
+//! pair of the real Kinect frames in the BoniRob sample (outliers to 10.9 m, xy bounds
+//! ±6 m, 1.4–1.7·10⁷ cells for 2·10⁵ points) takes this way, no simulated frame does.
+//! Those get one point per column from a hash index and **no gap filling**. Absurd inputs
+//! take the same way: keys more than 2³¹ cells (6,400 km) or heights more than 2³² cells
+//! apart, or 2²⁸ points.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -60,9 +70,10 @@ use super::cloud::Cloud;
 use super::keys::{KeyMap, cell, key_map};
 
 mod general;
+#[cfg(test)]
+mod oracle;
 
 pub use general::resample_keys;
-use general::{DenseGrid, Filled};
 
 /// How many points a column keeps (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -349,6 +360,33 @@ pub fn key_cloud(cloud: &Cloud, m: Option<&nalgebra::Matrix4<f64>>, d: f64) -> O
     })
 }
 
+/// The extent of a dense column array: row-major over `[x0, y0] .. [x0 + nx, y0 + ny]`.
+struct DenseGrid {
+    x0: i64,
+    y0: i64,
+    nx: usize,
+    ny: usize,
+}
+
+/// Interpolated points' colour and ExGR, payloads numbered after the `n` original points.
+struct Filled {
+    n: usize,
+    rgb: Vec<[u8; 3]>,
+    exgr: Vec<f32>,
+}
+
+impl Filled {
+    #[inline]
+    fn colour(&self, cloud: &Cloud, v: u32) -> ([u8; 3], f32) {
+        let i = v as usize;
+        if i < self.n {
+            (cloud.rgb[i], cloud.exgr[i])
+        } else {
+            (self.rgb[i - self.n], self.exgr[i - self.n])
+        }
+    }
+}
+
 /// A cloud resampled under [`ColumnRule::Highest`] as a dense array of columns — what
 /// [`resample_keys`] gives, before it is listed as a [`GridCloud`]: [`subtract`] reads it
 /// directly (its column index is this array), so neither the grid cloud nor a second index
@@ -536,11 +574,25 @@ pub fn column_grid<'a>(
     if b[0] > b[2] || b[1] > b[3] {
         return Some(empty()); // no point inside the limits
     }
+    // [`ColumnIndex::new`]'s dense test.
+    let fits = |b: [i64; 4]| {
+        let nx = (b[2] as i128 - b[0] as i128 + 1) as u128;
+        let ny = (b[3] as i128 - b[1] as i128 + 1) as u128;
+        nx.saturating_mul(ny) <= (8 * n as u128).max(1 << 20)
+    };
+    if !fits(b) {
+        // The points inside the limits may span much less than the cloud's bounds within
+        // them (two frames' far outliers on different sides): those are the bounds that
+        // decide.
+        match limits.and_then(|l| kept_bounds(keyed, l)) {
+            Some(k) if fits(k) => b = k,
+            _ => return None,
+        }
+    }
     let nx = (b[2] as i128 - b[0] as i128 + 1) as u128;
     let ny = (b[3] as i128 - b[1] as i128 + 1) as u128;
     let z_span = (kb[5] as i128 - kb[2] as i128) as u128;
-    // [`ColumnIndex::new`]'s dense test.
-    if nx.saturating_mul(ny) > (8 * n as u128).max(1 << 20) || z_span >= u128::from(u32::MAX) {
+    if z_span >= u128::from(u32::MAX) {
         return None;
     }
     let g = DenseGrid {
@@ -604,6 +656,28 @@ pub fn column_grid<'a>(
     })
 }
 
+/// The xy key bounds of the points of `keyed` inside `limits` (inclusive), if any.
+fn kept_bounds(keyed: &KeyedCloud, limits: [i64; 4]) -> Option<[i64; 4]> {
+    let o = keyed.origin;
+    keyed
+        .offsets
+        .par_iter()
+        .with_min_len(POINT_BLOCK)
+        .filter_map(|k| {
+            let (x, y) = (o[0] + i64::from(k[0]), o[1] + i64::from(k[1]));
+            (x >= limits[0] && y >= limits[1] && x <= limits[2] && y <= limits[3])
+                .then_some([x, y, x, y])
+        })
+        .reduce_with(|a, b| {
+            [
+                a[0].min(b[0]),
+                a[1].min(b[1]),
+                a[2].max(b[2]),
+                a[3].max(b[3]),
+            ]
+        })
+}
+
 /// [`resample`] of `cloud` moved by `m` first (the aligned cloud is never materialised):
 /// [`key_cloud`] + [`column_grid`] where they apply, else [`grid_keys`] +
 /// [`resample_keys`] — the same grid cloud either way, bit for bit.
@@ -635,8 +709,9 @@ fn unpack(v: u64) -> (i64, u32) {
     ((v >> 32) as i64, !(v as u32))
 }
 
-/// [`fill_gaps`] on packed columns: the same interpolation, each gap's two ends decoded
-/// once.
+/// Fill runs of ≤ `g` empty columns between occupied ones, along rows then along columns,
+/// on packed columns (each gap's two ends decoded once). Both passes walk the array in
+/// memory order (the column pass keeps one "last occupied row" per column).
 fn fill_gaps_packed(
     cloud: &Cloud,
     grid: &DenseGrid,
@@ -654,7 +729,7 @@ fn fill_gaps_packed(
         let (cb, eb) = fill.colour(cloud, pb);
         for q in 1..len {
             let t = q as f64 / len as f64;
-            // In absolute keys, as [`fill_gaps`] rounds: the same float for the same column.
+            // Rounded in absolute keys, as the oracle does: the same float for the same column.
             let z = ((za + z0) as f64 + t * (zb - za) as f64).round() as i64 - z0;
             let id = (fill.n + fill.rgb.len()) as u32;
             fill.rgb.push(if t < 0.5 { ca } else { cb });

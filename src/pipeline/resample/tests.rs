@@ -144,7 +144,7 @@ pub(crate) fn random_patch(seed: u64, n: usize) -> Cloud {
 }
 
 #[test]
-fn column_grid_equals_the_general_path_bit_for_bit() {
+fn column_grid_equals_the_oracle_bit_for_bit() {
     let c = random_patch(5, 6000);
     let m = nalgebra::Isometry3::new(
         nalgebra::Vector3::new(0.004, -0.002, 0.001),
@@ -162,7 +162,7 @@ fn column_grid_equals_the_general_path_bit_for_bit() {
             (Some(&m), Some([100, 100, 200, 200])),
         ] {
             let keys = grid_keys(&c, mm, p.delta_m);
-            let want = resample_keys(&c, &keys, limits, &p);
+            let want = super::oracle::resample_keys_dense(&c, &keys, limits, &p);
             let k = key_cloud(&c, mm, p.delta_m).unwrap();
             assert_eq!(k.xy_bounds(), key_bounds(&keys));
             let got = column_grid(&c, &k, limits, &p).unwrap();
@@ -187,4 +187,39 @@ fn column_grid_equals_the_general_path_bit_for_bit() {
         key_cloud(&far, None, 0.003).is_none(),
         "beyond 32-bit offsets"
     );
+}
+
+#[test]
+fn column_grid_sizes_on_the_points_inside_the_limits() {
+    // A far outlier beyond the limits' y range: the cloud's bounds within the limits span
+    // 20,034 × 78 cells (too many for a dense array of 6,000 points), the points inside
+    // them only the patch's ~100 × 70.
+    let mut c = random_patch(9, 6000);
+    c.xyz.push([60.0, 0.3, 0.0]);
+    c.rgb.push([1, 2, 3]);
+    c.exgr.push(0.0);
+    let limits = Some([-40, -20, 20_000, 60]);
+    let p = ResampleParams::default();
+    let keys = grid_keys(&c, None, p.delta_m);
+    let k = key_cloud(&c, None, p.delta_m).unwrap();
+    let got = column_grid(&c, &k, limits, &p).expect("dense on the kept points' bounds");
+    let want = super::oracle::resample_keys_dense(&c, &keys, limits, &p);
+    assert!(want.filled > 0);
+    assert_eq!(got.to_grid_cloud(), want);
+    // Kept far out, the outlier makes the extent too large: the hash index, one point per
+    // column, no gap filling.
+    assert!(column_grid(&c, &k, None, &p).is_none());
+    let sparse = resample(&c, None, &p);
+    assert_eq!(sparse.filled, 0);
+    let unfilled = ResampleParams {
+        fill_gap_cells: 0,
+        ..p.clone()
+    };
+    let mut dense_unfilled = super::oracle::resample_keys_dense(&c, &keys, limits, &unfilled);
+    dense_unfilled.keys.push(keys[keys.len() - 1]);
+    let mut a = sparse.keys.clone();
+    let mut b = dense_unfilled.keys;
+    a.sort_unstable();
+    b.sort_unstable();
+    assert_eq!(a, b);
 }
