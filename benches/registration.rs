@@ -13,35 +13,20 @@
 //! Options: `--preset NAME` (repeatable; default: the simulator's default season),
 //! `--seeds 1,2,3`, `--plots N`, `--weeks N`, `--keep DIR` (keep the simulated seasons).
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use haulm::geo::GroundPose;
 use haulm::sim::truth::{FrameTruth, Truth, true_reference_from_scan};
+use haulm::stats::median;
 
-fn haulm() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_haulm"))
-}
+mod common;
+use common::{Options, plots_and_reference, s};
 
+/// [`common::run`]: `estimate` and `volume` exit 1 (or 3) when some frames were rejected,
+/// and that is what is measured.
 fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
-    let mut c = haulm();
-    if let Some(a) = archive {
-        c.arg("--archive").arg(a);
-    }
-    let o = c.args(args).output().expect("spawn haulm");
-    // `estimate` exits 1 (or 3) when some frames were rejected: that is what is measured.
-    if !o.status.success() && args[0] != "estimate" && args[0] != "volume" {
-        panic!(
-            "haulm {}: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&o.stderr)
-        );
-    }
-    o
-}
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
+    let measured = args[0] == "estimate" || args[0] == "volume";
+    common::run(args, archive, |c| measured || c == Some(0))
 }
 
 #[derive(Default)]
@@ -51,15 +36,6 @@ struct Stats {
     err_m: Vec<f64>,
     err_deg: Vec<f64>,
     reasons: std::collections::BTreeMap<String, usize>,
-}
-
-fn median(v: &[f64]) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 impl Stats {
@@ -216,64 +192,23 @@ fn samples(name: &str, sim: &Path, truth: &Truth) {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| a != "--bench")
-        .collect();
-    let mut presets: Vec<Option<String>> = Vec::new();
-    let mut seeds: Vec<u64> = vec![1];
-    let mut extra: Vec<String> = Vec::new();
-    let mut keep: Option<PathBuf> = None;
-    let mut i = 0;
-    while i < args.len() {
-        let v = args.get(i + 1).cloned().unwrap_or_default();
-        match args[i].as_str() {
-            "--preset" => presets.push(Some(v)),
-            "--seeds" => seeds = v.split(',').map(|x| x.parse().expect("seed")).collect(),
-            "--plots" | "--weeks" => extra.extend([args[i].clone(), v]),
-            "--keep" => keep = Some(PathBuf::from(v)),
-            other => panic!("unknown option {other}"),
-        }
-        i += 2;
-    }
+    let opts = Options::from_args(&[1]);
+    let mut presets: Vec<Option<String>> = opts.presets.iter().cloned().map(Some).collect();
     if presets.is_empty() {
         presets.push(None);
     }
-    let tmp = tempfile::tempdir().expect("tempdir");
-    let root = keep.unwrap_or_else(|| tmp.path().to_path_buf());
     for preset in &presets {
-        for &seed in &seeds {
+        for &seed in &opts.seeds {
             let name = format!("{}-seed{seed}", preset.as_deref().unwrap_or("default"));
-            let dir = root.join(&name);
+            let dir = opts.root.join(&name);
             let sim = dir.join("sim");
-            let mut a = vec!["simulate".to_string(), "--out".into(), s(&sim)];
-            a.extend(["--seed".into(), seed.to_string()]);
-            if let Some(p) = preset {
-                a.extend(["--preset".into(), p.clone()]);
-            }
-            a.extend(extra.iter().cloned());
             let t0 = std::time::Instant::now();
-            run(&a, None);
+            opts.simulate(&sim, seed, preset.as_deref());
             let truth = Truth::load(&sim.join("truth.json")).expect("truth");
             for (method, flag) in [("fused", "fused"), ("icp-only (gated)", "icp-gated")] {
                 let arch = dir.join(format!("archive-{flag}"));
                 let ar = Some(arch.as_path());
-                run(
-                    &[
-                        "plots".into(),
-                        "import".into(),
-                        s(&sim.join("plots.geojson")),
-                    ],
-                    ar,
-                );
-                run(
-                    &[
-                        "ingest".into(),
-                        "--reference".into(),
-                        s(&sim.join(&truth.reference.bag)),
-                    ],
-                    ar,
-                );
+                plots_and_reference(&sim, &truth, &arch);
                 let mut ing = vec!["ingest".to_string()];
                 ing.extend(truth.weeks.iter().map(|w| s(&sim.join(&w.bag))));
                 run(&ing, ar);

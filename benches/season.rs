@@ -1,5 +1,5 @@
-//! The season benchmark (issue 6): 50 plots × 12 weeks × 2 frames = 1,200 scan–reference
-//! pairs through the real estimate path — each plot's reference prepared once, its frames
+//! The season benchmark: 50 plots × 12 weeks × 2 frames = 1,200 scan–reference pairs
+//! through the real estimate path — each plot's reference prepared once, its frames
 //! in parallel (rayon), soil-only ICP from the GNSS guess, resample, subtract, segment,
 //! polygon restriction, calibration — and the wall time, CPU time and peak memory.
 //!
@@ -18,16 +18,16 @@ use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
+use haulm::canopy::engine::PipelineEngine;
+use haulm::canopy::estimate::{
+    DmPrediction, DryMatterModel, EstimateContext, EstimateParams, FrameJob, FrameOutcome,
+    PlotWork, estimate_plots,
+};
 use haulm::frame::Frame;
 use haulm::geo::LocalFrame;
 use haulm::pipeline::PipelineParams;
 use haulm::pipeline::synthetic::{
     Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
-};
-use haulm::season::engine::PipelineEngine;
-use haulm::season::estimate::{
-    DmPrediction, DryMatterModel, EstimateContext, EstimateParams, FrameJob, FrameOutcome,
-    PlotWork, estimate_plots,
 };
 
 const WEEKS: usize = 12;

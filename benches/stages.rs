@@ -1,6 +1,6 @@
-//! Per-function timings of the sample-pair pipeline (issue 3's performance work): each
-//! public stage function run alone, many times, on one thread and on all threads, on the
-//! full-resolution (544 × 1024) simulated plant pair of `haulm bench`.
+//! Per-function timings of the sample-pair pipeline: each public stage function run alone,
+//! many times, on one thread and on all threads, on the full-resolution (544 × 1024)
+//! simulated plant pair of `haulm bench`.
 //!
 //! ```text
 //! cargo bench --bench stages                 # HAULM_BENCH_REPEAT=N for more runs
@@ -117,15 +117,21 @@ fn main() {
                     &p.resample,
                 ));
             });
-            time("grid_keys + resample_keys (one)", reps, &mut || {
-                let k = resample::grid_keys(&b.cloud, Some(&m), d);
-                std::hint::black_box(resample::resample_keys(
-                    &b.cloud,
-                    &k,
-                    ka.xy_bounds(),
-                    &p.resample,
-                ));
-            });
+            // The way of the rule `every` and of extents too large for the column arrays
+            // (a column index, no gap filling), timed on the same frame.
+            time(
+                "grid_keys + resample_keys, no filling (one)",
+                reps,
+                &mut || {
+                    let k = resample::grid_keys(&b.cloud, Some(&m), d);
+                    std::hint::black_box(resample::resample_keys(
+                        &b.cloud,
+                        &k,
+                        ka.xy_bounds(),
+                        &p.resample,
+                    ));
+                },
+            );
             let cb =
                 resample::column_grid(&b.cloud, &kb, ka.xy_bounds(), &p.resample).expect("dense");
             let ca =

@@ -19,31 +19,17 @@
 //! `--keep DIR` (keep the seasons and archives).
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use haulm::sim::truth::Truth;
 use haulm::stats::median;
 
-fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_haulm"));
-    if let Some(a) = archive {
-        c.arg("--archive").arg(a);
-    }
-    let o = c.args(args).output().expect("spawn haulm");
-    // Exit 3 is "done, some frames rejected": that is measured, not fatal.
-    if !matches!(o.status.code(), Some(0) | Some(3)) {
-        panic!(
-            "haulm {}: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&o.stderr)
-        );
-    }
-    o
-}
+mod common;
+use common::{Options, plots_and_reference, s};
 
-fn s(p: &Path) -> String {
-    p.display().to_string()
+/// [`common::run`], exit 3 ("done, some frames rejected") being measured, not fatal.
+fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
+    common::run(args, archive, |c| matches!(c, Some(0) | Some(3)))
 }
 
 /// One season row of `haulm season --json`, as far as this run reads it.
@@ -81,22 +67,7 @@ fn sheet_date(sheet: &str) -> Option<&str> {
 fn season(name: &str, sim: &Path, arch: &Path) {
     let truth = Truth::load(&sim.join("truth.json")).expect("truth");
     let ar = Some(arch);
-    run(
-        &[
-            "plots".into(),
-            "import".into(),
-            s(&sim.join("plots.geojson")),
-        ],
-        ar,
-    );
-    run(
-        &[
-            "ingest".into(),
-            "--reference".into(),
-            s(&sim.join(&truth.reference.bag)),
-        ],
-        ar,
-    );
+    plots_and_reference(sim, &truth, arch);
     // Sheets arrive from the lab after their sampling date: each drive's run takes the
     // sheets dated up to it that were not given before.
     let mut given: BTreeSet<String> = BTreeSet::new();
@@ -254,47 +225,19 @@ fn season(name: &str, sim: &Path, arch: &Path) {
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| a != "--bench")
-        .collect();
-    let mut presets: Vec<String> = Vec::new();
-    let mut seeds: Vec<u64> = vec![11];
-    let mut extra: Vec<String> = Vec::new();
-    let mut keep: Option<PathBuf> = None;
-    let mut i = 0;
-    while i < args.len() {
-        let v = args.get(i + 1).cloned().unwrap_or_default();
-        match args[i].as_str() {
-            "--preset" => presets.push(v),
-            "--seeds" => seeds = v.split(',').map(|x| x.parse().expect("seed")).collect(),
-            "--plots" | "--weeks" => extra.extend([args[i].clone(), v]),
-            "--keep" => keep = Some(PathBuf::from(v)),
-            other => panic!("unknown option {other}"),
-        }
-        i += 2;
-    }
+    let opts = Options::from_args(&[11]);
+    let mut presets = opts.presets.clone();
     if presets.is_empty() {
         presets.push("sampling-plots".into());
     }
-    let tmp = tempfile::tempdir().expect("tempdir");
-    let root = keep.unwrap_or_else(|| tmp.path().to_path_buf());
     for preset in &presets {
-        for &seed in &seeds {
+        for &seed in &opts.seeds {
             let name = format!("{preset}-seed{seed}");
-            let dir = root.join(&name);
+            let dir = opts.root.join(&name);
             let sim = dir.join("sim");
             let t0 = std::time::Instant::now();
             if !sim.join("truth.json").exists() {
-                let mut a = vec!["simulate".to_string(), "--out".into(), s(&sim)];
-                a.extend([
-                    "--seed".into(),
-                    seed.to_string(),
-                    "--preset".into(),
-                    preset.clone(),
-                ]);
-                a.extend(extra.iter().cloned());
-                run(&a, None);
+                opts.simulate(&sim, seed, Some(preset));
             }
             let arch = dir.join("archive");
             if arch.exists() {
