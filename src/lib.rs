@@ -18,10 +18,12 @@
 //!                 └──────────────► report (HTML + charts), export (CSV, GeoJSON)
 //! ```
 //!
-//! The layers, bottom to top; a module uses only those below it (`tests/layers.rs` checks):
+//! The layers, bottom to top, one folder (or file) each; a module uses only the layers
+//! below it (`tests/layers.rs` checks, and that this table names every module once):
 //!
 //! | module | job | may do I/O |
 //! |---|---|---|
+//! | [`error`] | the one error type every layer returns, naming the file and the reason | no |
 //! | [`geo`] | WGS84 ↔ local metres, polygons (area, containment, clipping), camera ground pose | no |
 //! | [`frame`] | the `Frame` every stage consumes | no |
 //! | [`stats`] | the small statistics every layer shares (median) | no |
@@ -32,11 +34,12 @@
 //! | [`archive`] | the SQLite archive: migrations, plots, bags, frames, runs | yes |
 //! | [`calibration`] | samples, LOOCV hyper-parameter search, versioned fits, their store | via archive |
 //! | [`season`] | weekly estimates, growth rates, deceleration flags, their store | via archive |
-//! | [`report`] | HTML reports, charts, CSV/GeoJSON exports, drawn from the stores | writes files |
+//! | [`report`] | HTML reports, charts, CSV/GeoJSON/GeoPackage exports, drawn from the stores | writes files |
 //! | [`commands`], [`cli`] | one file per CLI verb: parse, call the library, print | yes |
 //!
-//! Exit codes: 0 all went well; 1 an error, or some input failed (each named on stderr);
-//! 2 usage error.
+//! Exit codes: 0 all went well; 1 an error, nothing done (the message names the file or
+//! archive and the reason); 2 usage; 3 done, but some inputs failed or frames were
+//! rejected (each named on stderr).
 
 pub mod archive;
 pub mod bag;
