@@ -69,7 +69,7 @@ impl FixedRaster {
 /// Each shift's cost is a walk over the moving and fixed rasters as dense arrays. The
 /// moving array covers only the cells that some shift within the radius can lay on the
 /// fixed raster (a far stereo outlier does not widen it), so it is never larger than the
-/// fixed raster grown by the radius; the test oracle looks every moving cell up instead.
+/// fixed raster grown by the radius; the test oracle ([`lookup_costs`]) looks every moving cell up instead.
 pub(super) fn coarse_shift(
     moving: &[[f64; 3]],
     fixed: Option<&FixedRaster>,
@@ -83,7 +83,7 @@ pub(super) fn coarse_shift(
 
 /// One coarse search: the moving raster in key order against the fixed raster, the search
 /// radius in cells and the cost's constants.
-struct Search<'a> {
+pub(super) struct Search<'a> {
     fixed: &'a FixedRaster,
     mv: Vec<([i64; 2], f64)>,
     r: i64,
@@ -94,7 +94,7 @@ struct Search<'a> {
 
 impl<'a> Search<'a> {
     /// `None` without a fixed raster or with an empty moving one (no coarse search then).
-    fn new(
+    pub(super) fn new(
         moving: &[[f64; 3]],
         fixed: Option<&'a FixedRaster>,
         init: &nalgebra::Matrix4<f64>,
@@ -137,7 +137,7 @@ impl<'a> Search<'a> {
 
     /// The best shift given every shift's cost (in [`Search::shifts`] order): the best
     /// within one cell of the initial transform is the reference to beat.
-    fn best(&self, costs: &[Option<f64>]) -> Option<([f64; 2], f64, f64)> {
+    pub(super) fn best(&self, costs: &[Option<f64>]) -> Option<([f64; 2], f64, f64)> {
         let cell_m = self.cell_m;
         let shifts = self.shifts();
         // The reference: the best shift within one cell of the initial transform.
@@ -252,16 +252,10 @@ fn dense_costs(s: &Search) -> Vec<Option<f64>> {
         .collect()
 }
 
-/// The test oracle of [`coarse_shift`]: every shift's cost by looking each moving cell up
-/// in the fixed raster, one shift at a time.
+/// The test oracle of [`dense_costs`]: every shift's cost by looking each moving cell up in
+/// the fixed raster, one shift at a time.
 #[cfg(test)]
-pub(super) fn coarse_shift_by_lookup(
-    moving: &[[f64; 3]],
-    fixed: Option<&FixedRaster>,
-    init: &nalgebra::Matrix4<f64>,
-    p: &AlignParams,
-) -> Option<([f64; 2], f64, f64)> {
-    let s = Search::new(moving, fixed, init, p)?;
+pub(super) fn lookup_costs(s: &Search) -> Vec<Option<f64>> {
     let f = s.fixed;
     let lookup = |x: i64, y: i64| -> Option<f64> {
         let (i, j) = (x - f.x0, y - f.y0);
@@ -271,8 +265,7 @@ pub(super) fn coarse_shift_by_lookup(
         let z = f.dense[i as usize * f.h + j as usize];
         (!z.is_nan()).then_some(z)
     };
-    let costs: Vec<Option<f64>> = s
-        .shifts()
+    s.shifts()
         .iter()
         .map(|&(dx, dy)| {
             let (mut sum, mut n) = (0.0, 0usize);
@@ -284,6 +277,5 @@ pub(super) fn coarse_shift_by_lookup(
             }
             s.cost(sum, n)
         })
-        .collect();
-    s.best(&costs)
+        .collect()
 }

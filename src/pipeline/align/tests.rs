@@ -1,4 +1,4 @@
-use super::coarse::{FixedRaster, coarse_shift, coarse_shift_by_lookup};
+use super::coarse::{FixedRaster, Search, coarse_shift, lookup_costs};
 use super::*;
 
 #[test]
@@ -64,6 +64,10 @@ fn coarse_search_on_dense_rasters_equals_cell_lookups() {
         coarse_search_m: 0.3,
         ..Default::default()
     };
+    let coarse_shift_by_lookup =
+        |mv: &[[f64; 3]], fixed: Option<&FixedRaster>, m: &nalgebra::Matrix4<f64>| {
+            Search::new(mv, fixed, m, &p).and_then(|s| s.best(&lookup_costs(&s)))
+        };
     for case in 0..5 {
         let fx = bumpy(&mut rng, 3000, 0.0);
         let mut mv = bumpy(&mut rng, 2000 + 500 * case, 0.05 * case as f64);
@@ -75,7 +79,7 @@ fn coarse_search_on_dense_rasters_equals_cell_lookups() {
         let raster = FixedRaster::new(&fx, p.voxel_m);
         let m = Isometry3::translation(0.01 * case as f64, -0.02, 0.0).to_homogeneous();
         let dense = coarse_shift(&mv, raster.as_ref(), &m, &p);
-        let cells = coarse_shift_by_lookup(&mv, raster.as_ref(), &m, &p);
+        let cells = coarse_shift_by_lookup(&mv, raster.as_ref(), &m);
         assert!(dense.is_some());
         assert_eq!(dense, cells, "case {case}");
     }
@@ -85,8 +89,5 @@ fn coarse_search_on_dense_rasters_equals_cell_lookups() {
     let away = Isometry3::translation(5.0, 0.0, 0.0).to_homogeneous();
     let mv = bumpy(&mut rng, 2000, 0.0);
     assert_eq!(coarse_shift(&mv, raster.as_ref(), &away, &p), None);
-    assert_eq!(
-        coarse_shift_by_lookup(&mv, raster.as_ref(), &away, &p),
-        None
-    );
+    assert_eq!(coarse_shift_by_lookup(&mv, raster.as_ref(), &away), None);
 }
