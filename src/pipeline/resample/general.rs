@@ -15,9 +15,7 @@ pub fn resample_keys(
     p: &ResampleParams,
 ) -> GridCloud {
     let d = p.delta_m;
-    let inside = |k: &[i64; 3]| {
-        limits.is_none_or(|b| k[0] >= b[0] && k[1] >= b[1] && k[0] <= b[2] && k[1] <= b[3])
-    };
+    let inside = |k: &[i64; 3]| inside_limits(k, limits);
     let mut out = GridCloud {
         delta_m: d,
         ..GridCloud::default()
@@ -33,19 +31,9 @@ pub fn resample_keys(
             }
         }
         ColumnRule::Highest => {
-            let mut b: Option<[i64; 4]> = None;
-            for k in keys.iter().filter(|k| inside(k)) {
-                b = Some(match b {
-                    None => [k[0], k[1], k[0], k[1]],
-                    Some(b) => [
-                        b[0].min(k[0]),
-                        b[1].min(k[1]),
-                        b[2].max(k[0]),
-                        b[3].max(k[1]),
-                    ],
-                });
-            }
-            let Some(b) = b else { return out };
+            let Some(b) = bounds_inside(keys, limits) else {
+                return out;
+            };
             let mut idx = ColumnIndex::new(b, keys.len());
             for (i, k) in keys.iter().enumerate() {
                 if !inside(k) {
@@ -70,4 +58,25 @@ pub fn resample_keys(
         }
     }
     out
+}
+
+/// Whether key `k` lies inside `limits` (xy key bounds, inclusive; `None`: everywhere).
+#[inline]
+pub(super) fn inside_limits(k: &[i64; 3], limits: Option<[i64; 4]>) -> bool {
+    limits.is_none_or(|b| k[0] >= b[0] && k[1] >= b[1] && k[0] <= b[2] && k[1] <= b[3])
+}
+
+/// The xy bounds `[min_x, min_y, max_x, max_y]` of the keys inside `limits`, if any.
+pub(super) fn bounds_inside(keys: &[[i64; 3]], limits: Option<[i64; 4]>) -> Option<[i64; 4]> {
+    keys.iter()
+        .filter(|k| inside_limits(k, limits))
+        .map(|k| [k[0], k[1], k[0], k[1]])
+        .reduce(|a, b| {
+            [
+                a[0].min(b[0]),
+                a[1].min(b[1]),
+                a[2].max(b[2]),
+                a[3].max(b[3]),
+            ]
+        })
 }

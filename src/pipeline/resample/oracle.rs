@@ -2,6 +2,7 @@
 //! written plainly on a dense `u32` index over the kept points' exact bounds, from 64-bit
 //! keys.
 
+use super::general::{bounds_inside, inside_limits};
 use super::*;
 
 /// [`resample_keys`] under [`ColumnRule::Highest`] on a dense index, gap filling included:
@@ -14,26 +15,14 @@ pub(super) fn resample_keys_dense(
     p: &ResampleParams,
 ) -> GridCloud {
     assert_eq!(p.columns, ColumnRule::Highest);
-    let inside = |k: &[i64; 3]| {
-        limits.is_none_or(|b| k[0] >= b[0] && k[1] >= b[1] && k[0] <= b[2] && k[1] <= b[3])
-    };
+    let inside = |k: &[i64; 3]| inside_limits(k, limits);
     let mut out = GridCloud {
         delta_m: p.delta_m,
         ..GridCloud::default()
     };
-    let mut b: Option<[i64; 4]> = None;
-    for k in keys.iter().filter(|k| inside(k)) {
-        b = Some(match b {
-            None => [k[0], k[1], k[0], k[1]],
-            Some(b) => [
-                b[0].min(k[0]),
-                b[1].min(k[1]),
-                b[2].max(k[0]),
-                b[3].max(k[1]),
-            ],
-        });
-    }
-    let Some(b) = b else { return out };
+    let Some(b) = bounds_inside(keys, limits) else {
+        return out;
+    };
     let ColumnIndex::Dense {
         x0,
         y0,
