@@ -257,25 +257,18 @@ pub(super) fn render_sample(
     }
     let removed_volume_l = if fp[0].is_finite() {
         let b = [fp[0] - 0.02, fp[1] + 0.02, fp[2] - 0.02, fp[3] + 0.02];
-        let top_b = ortho_top(
-            &Scene {
-                soil: &world.soil,
-                leaves: nominal_b,
-            },
-            b,
-            crate::sim::TRUTH_CELL_M,
-        )
-        .closed(TRUTH_CLOSING_M);
-        let top_a = ortho_top(
-            &Scene {
-                soil: &world.soil,
-                leaves: nominal_a,
-            },
-            b,
-            crate::sim::TRUTH_CELL_M,
-        )
-        .closed(TRUTH_CLOSING_M);
-        top_b.difference_l(&top_a)
+        let top = |leaves| {
+            ortho_top(
+                &Scene {
+                    soil: &world.soil,
+                    leaves,
+                },
+                b,
+                crate::sim::TRUTH_CELL_M,
+            )
+            .closed(TRUTH_CLOSING_M)
+        };
+        top(nominal_b).difference_l(&top(nominal_a))
     } else {
         0.0
     };

@@ -14,6 +14,7 @@ use crate::sim::field::{FieldLayout, PlotGeom};
 use crate::sim::plant::BlightKind;
 use crate::sim::rng::Rng;
 use crate::sim::truth::SampleTruth;
+use crate::stats::finite_median;
 
 /// Errors (east, north, up) of each fix against the track, and each fix's reported σ.
 fn fix_errors(track: &Track, fx: &[(i64, Fix)], cfg: &SimConfig) -> Vec<([f64; 3], f64)> {
@@ -330,21 +331,11 @@ fn the_camera_height_sets_the_soil_depth_and_the_gnss_altitude() {
         let none = vec![false; world.sites.len()];
         let bare = world.states(cfg.reference_date, &none);
         let f = world.render_capture(&bare, &caps[0], 0);
-        let mut d: Vec<f32> = f
-            .depth
-            .metres
-            .iter()
-            .copied()
-            .filter(|z| z.is_finite())
-            .collect();
-        assert!(d.len() > 300_000, "{} valid", d.len());
-        let k = d.len() / 2;
-        let (_, med, _) = d.select_nth_unstable_by(k, f32::total_cmp);
+        let valid = f.depth.metres.iter().filter(|z| z.is_finite()).count();
+        assert!(valid > 300_000, "{valid} valid");
+        let med = finite_median(f.depth.metres.iter().map(|&z| f64::from(z))).expect("depth");
         // Ridges stand ±8 cm around the mean soil the height is measured from.
-        assert!(
-            (*med as f64 - h).abs() < 0.03,
-            "camera {h} m: soil median {med} m"
-        );
+        assert!((med - h).abs() < 0.03, "camera {h} m: soil median {med} m");
         let t = world.frame_truth(&caps[0], 0);
         assert!((t.up_m - h).abs() < 0.06, "truth up {}", t.up_m);
         let fx = fixes(&track, &cfg.layout, &cfg.origin, 0, &cfg.gnss, h, &mut rng);
