@@ -59,15 +59,36 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The code of a file: line comments (`//`, `///`, `//!`) removed, and everything from a
-/// `#[cfg(test)]` item on (test modules sit at the end of their file by house style).
+/// The lines of a file before its tests: up to the first `#[cfg(test)]` item (test modules
+/// and helpers sit at the end of their file by house style), passing over declarations of
+/// test modules kept in files of their own (`#[cfg(test)] mod tests;`), which may stand
+/// anywhere.
+fn before_tests(text: &str) -> Vec<&str> {
+    let mut out = Vec::new();
+    let mut lines = text.lines().peekable();
+    while let Some(line) = lines.next() {
+        if line.trim_start().starts_with("#[cfg(test)]") {
+            let declaration = lines.peek().is_some_and(|n| {
+                let n = n.trim();
+                n.starts_with("mod ") && n.ends_with(';')
+            });
+            if !declaration {
+                break;
+            }
+            lines.next();
+            continue;
+        }
+        out.push(line);
+    }
+    out
+}
+
+/// The code of a file before its tests ([`before_tests`]), line comments (`//`, `///`,
+/// `//!`) removed.
 fn code(text: &str) -> String {
     let mut out = String::new();
-    for line in text.lines() {
+    for line in before_tests(text) {
         let t = line.trim_start();
-        if t.starts_with("#[cfg(test)]") {
-            break;
-        }
         if t.starts_with("//") {
             continue;
         }
@@ -226,13 +247,7 @@ fn no_file_holds_more_than_900_lines_before_its_tests() {
     let (src, files) = library_files();
     let long: Vec<String> = files
         .iter()
-        .map(|(f, text)| {
-            let n = text
-                .lines()
-                .take_while(|l| l.trim_start() != "#[cfg(test)]")
-                .count();
-            (f, n)
-        })
+        .map(|(f, text)| (f, before_tests(text).len()))
         .filter(|(_, n)| *n > MAX_LINES)
         .map(|(f, n)| {
             format!(
@@ -319,6 +334,12 @@ fn the_front_page_names_every_top_level_module_once() {
         pos.windows(2).all(|w| w[0] < w[1]),
         "lib.rs lists {listed:?}"
     );
+}
+
+#[test]
+fn test_module_declarations_do_not_end_the_code() {
+    let text = "use a;\n#[cfg(test)]\nmod oracle;\nfn f() {}\n#[cfg(test)]\nmod tests {\n}\n";
+    assert_eq!(before_tests(text), ["use a;", "fn f() {}"]);
 }
 
 #[test]
