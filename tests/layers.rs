@@ -6,12 +6,13 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// Each layer with the layers right below it, bottom to top; a layer may use those and,
-/// through them, everything below (the closure is taken in [`allowed`]). `error` and the
-/// [`SHARED`] names are open to every layer. geo and frame are shared vocabulary; bag reads
-/// and writes files; sim only writes bags; the pipeline is pure (it never sees a bag, the
-/// archive or anything built on them); canopy measures standing canopy against soil;
-/// archive is the store layer below calibration, season and report, and knows none of them
-/// nor the pipeline; commands and cli sit on top and may use anything.
+/// through them, everything below (the closure is taken in [`allowed`], less
+/// [`FORBIDDEN`]). `error` and the [`SHARED`] names are open to every layer. geo and frame
+/// are shared vocabulary; bag reads and writes files; sim only writes bags; the pipeline is
+/// pure (it never sees a bag, the archive or anything built on them); canopy measures
+/// standing canopy against soil; archive is the store layer below calibration, season and
+/// report, and knows none of them nor the pipeline; commands and cli sit on top and may use
+/// anything.
 const LAYERS: &[(&str, &[&str])] = &[
     ("geo", &[]),
     ("frame", &["geo"]),
@@ -24,6 +25,11 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("season", &["calibration"]),
     ("report", &["season"]),
 ];
+
+/// Layers a layer must not use although they lie below it: the report draws what the
+/// estimate stored (the change map, the QA) and runs no algorithm, so it never names the
+/// pipeline.
+const FORBIDDEN: &[(&str, &[&str])] = &[("report", &["pipeline"])];
 
 /// Top-level modules above every layer (they may use any), and the crate's roots.
 const TOP: &[&str] = &["commands", "cli", "lib", "main"];
@@ -39,6 +45,13 @@ fn allowed() -> BTreeMap<&'static str, BTreeSet<&'static str>> {
             if seen.insert(l) {
                 todo.extend(direct[l].iter().copied());
             }
+        }
+        for &(l, no) in FORBIDDEN.iter().filter(|f| f.0 == layer) {
+            assert!(
+                no.iter().all(|n| seen.contains(n)),
+                "{l}: forbid only what lies below"
+            );
+            seen.retain(|s| !no.contains(s));
         }
         out.insert(layer, seen);
     }
