@@ -40,6 +40,7 @@ pub mod subtract;
 pub mod synthetic;
 pub mod texture;
 pub mod timing;
+pub mod visibility;
 pub mod volume;
 
 use nalgebra::Isometry3;
@@ -112,8 +113,8 @@ impl PipelineParams {
         if !pos(self.resample.delta_m) {
             return bad("resample: delta_m must be positive");
         }
-        if !pos(self.subtract.link_radius_m) {
-            return bad("subtract: link_radius_m must be positive");
+        if !pos(self.subtract.link_radius_m) || !pos(self.subtract.visibility_tolerance_m) {
+            return bad("subtract: link_radius_m and visibility_tolerance_m must be positive");
         }
         let s = &self.segment;
         if !s.dexgr_th.is_finite()
@@ -299,7 +300,16 @@ pub fn change_against_timed(
     p: &PipelineParams,
     times: &mut StageTimes,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    change_inner(before, after, Some(fixed), guess, fixed.mask, p, times)
+    change_inner(
+        before,
+        after,
+        Some(fixed),
+        None,
+        guess,
+        fixed.mask,
+        p,
+        times,
+    )
 }
 
 /// [`change_between`] from a [`Guess`].
@@ -310,7 +320,39 @@ pub fn change_between_guided(
     mask: AlignMask,
     p: &PipelineParams,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    change_inner(before, after, None, guess, mask, p, &mut StageTimes::new())
+    change_inner(
+        before,
+        after,
+        None,
+        None,
+        guess,
+        mask,
+        p,
+        &mut StageTimes::new(),
+    )
+}
+
+/// [`change_between_guided`] for frames from two viewpoints: `frames` (before, after) are
+/// the frames `before` and `after` were prepared from, and their depth images decide what
+/// each view could see ([`visibility`], as [`run_pair`] does).
+pub fn change_between_seen(
+    before: &Prepared,
+    after: &Prepared,
+    frames: (&Frame, &Frame),
+    guess: &Guess,
+    mask: AlignMask,
+    p: &PipelineParams,
+) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    change_inner(
+        before,
+        after,
+        None,
+        Some(frames),
+        guess,
+        mask,
+        p,
+        &mut StageTimes::new(),
+    )
 }
 
 /// Sections 3.2.1–3.2.3: align `before` onto `after` from `init_after_from_before`, resample
@@ -362,10 +404,12 @@ fn with_texture(
     (g, tr)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn change_inner(
     before: &Prepared,
     after: &Prepared,
     fixed: Option<&FixedFrame>,
+    frames: Option<(&Frame, &Frame)>,
     guess: &Guess,
     mask: AlignMask,
     p: &PipelineParams,
@@ -441,9 +485,17 @@ fn change_inner(
     };
     times.since("resample", t);
 
+    // Two viewpoints: what each could see decides what changed ([`visibility`]).
+    let vis = frames
+        .filter(|_| p.subtract.visibility)
+        .map(|(fb, fa)| visibility::Visibility {
+            before: visibility::View::new(fb, &(icp.isometry() * before.ground.isometry())),
+            after: visibility::View::new(fa, &after.ground.isometry()),
+            tolerance_m: p.subtract.visibility_tolerance_m,
+        });
     let (change, resampled) = times.time("subtract", || match &grids {
         Resampled::Columns(gb, ga) => (
-            subtract::subtract_columns(gb, ga, &p.subtract),
+            subtract::subtract_columns_seen(gb, ga, &p.subtract, vis.as_ref()),
             (gb.len(), ga.len()),
         ),
         Resampled::Grids(gb, ga) => (
@@ -524,7 +576,8 @@ pub fn run_pair_timed(
         radius_m: p.align.sample_centre_radius_m,
     };
     let (guess, guess_note) = guess::pair_guess(before, after, p.texture.pairs);
-    let (change, icp, detail) = change_inner(&b, &a, None, &guess, mask, p, times)?;
+    let (change, icp, detail) =
+        change_inner(&b, &a, None, Some((before, after)), &guess, mask, p, times)?;
     let segmentation = times.time("segment", || segment(&change, &p.segment));
     let volumes = times.time("volume", || volumes(&change, &segmentation, &p.volume));
     times.since("total", t0);

@@ -391,3 +391,60 @@ fn a_fixed_frame_indexed_once_gives_change_between_bit_for_bit() {
     other.align.voxel_m = 0.03;
     assert!(change_against(&rp, &rp, &centre, &Isometry3::identity(), &other).is_err());
 }
+
+#[test]
+fn a_cut_box_half_hidden_by_a_neighbour_from_the_second_viewpoint() {
+    // A 0.3 × 0.3 × 0.2 m box (18 L) is cut; a 0.5 m tall neighbour stands beside it in
+    // both frames. The robot moved 0.45 m on, past the neighbour: from there the neighbour
+    // hides the ground from y ≈ 0.096 m to its foot at 0.2 m, so the "after" view never
+    // sees the box's ground between y = 0.096 and 0.15 m (18 % of its footprint).
+    let cut = Solid::Box {
+        min: [-0.15, -0.15, 0.0],
+        max: [0.15, 0.15, 0.2],
+        rgb: GREEN,
+    };
+    let neighbour = Solid::Box {
+        min: [-0.2, 0.2, 0.0],
+        max: [0.2, 0.35, 0.5],
+        rgb: GREEN,
+    };
+    let noise = Noise {
+        depth_sigma_m: 0.001,
+        missing: 0.0,
+        seed: 9,
+    };
+    let before = Scene {
+        terrain: Terrain::FLAT,
+        solids: vec![cut, neighbour],
+    };
+    let after = Scene {
+        terrain: Terrain::FLAT,
+        solids: vec![neighbour],
+    };
+    let ca = Camera {
+        y: 0.45,
+        ..Camera::s21()
+    };
+    let b = render(&before, &Camera::s21(), &noise);
+    let a = render(&after, &ca, &Noise { seed: 10, ..noise });
+    let truth = cut.volume_m3() * 1e3;
+    let p = PipelineParams::default();
+    let seen = run_pair(&b, &a, &p).unwrap();
+    let t = seen.icp.isometry().translation.vector;
+    assert!((t.y + 0.45).abs() < 0.01 && t.x.abs() < 0.01, "moved {t:?}");
+    let e = rel(seen.volumes.unsegmented_sum_of_columns_l, truth);
+    assert!(
+        e.abs() < 0.05,
+        "with what each view saw: {} vs {truth} L ({:+.1} %)",
+        seen.volumes.unsegmented_sum_of_columns_l,
+        100.0 * e
+    );
+    // Column against column, the hidden ground is simply missing: the same registration,
+    // a tenth or more of the box lost.
+    let mut blind = p.clone();
+    blind.subtract.visibility = false;
+    let r = run_pair(&b, &a, &blind).unwrap();
+    assert_eq!(r.icp, seen.icp);
+    let e0 = rel(r.volumes.unsegmented_sum_of_columns_l, truth);
+    assert!(e0 < -0.08, "without the visibility tests {:+.1} %", 100.0 * e0);
+}

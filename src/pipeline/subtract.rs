@@ -29,7 +29,9 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::keys::cell;
 use super::resample::{ColumnGrid, ColumnIndex, GridCloud};
+use super::visibility::{Seen, Visibility};
 
 /// Subtraction parameters (section 3.2.3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,6 +42,13 @@ pub struct SubtractParams {
     /// Without a candidate within `link_radius_m`, link to the nearest column within this
     /// distance (see the module docs; 0 = off, the report's rule), metres. Default 0.0043.
     pub empty_column_fallback_m: f64,
+    /// For a pair from two viewpoints (a sample pair whose robot moved), count a change
+    /// only where a view's ray shows it ([`super::visibility`]; not in the report, whose
+    /// pairs share one viewpoint; `false` is its reading). Default true.
+    pub visibility: bool,
+    /// Depth tolerance of those tests, metres: depth noise and the 3 mm columns, about
+    /// three times their sum at 1–2 m ([`super::visibility`]). Default 0.02.
+    pub visibility_tolerance_m: f64,
 }
 
 impl Default for SubtractParams {
@@ -47,6 +56,8 @@ impl Default for SubtractParams {
         SubtractParams {
             link_radius_m: 0.003,
             empty_column_fallback_m: 0.0043,
+            visibility: true,
+            visibility_tolerance_m: 0.02,
         }
     }
 }
@@ -135,6 +146,18 @@ pub fn subtract_columns(
     after: &ColumnGrid<'_>,
     p: &SubtractParams,
 ) -> ChangeCloud {
+    subtract_columns_seen(before, after, p, None)
+}
+
+/// [`subtract_columns`], each change tested against what the two views could see
+/// ([`super::visibility`]) when `vis` is given: a pair from two viewpoints. Without it, the
+/// same change cloud as [`subtract_columns`].
+pub fn subtract_columns_seen(
+    before: &ColumnGrid<'_>,
+    after: &ColumnGrid<'_>,
+    p: &SubtractParams,
+    vis: Option<&Visibility<'_>>,
+) -> ChangeCloud {
     let d = before.delta_m;
     let (offsets, rings) = link_offsets(p, d);
     // The highest "after" column among `offs` around (x, y); the first on a tie.
@@ -152,12 +175,22 @@ pub fn subtract_columns(
     let link = |x: i64, y: i64| {
         highest_of(x, y, &offsets).or_else(|| rings.iter().find_map(|r| highest_of(x, y, &r.1)))
     };
+    // One "before" column's change point: its Δz key and the "after" ExGR, or none.
+    let point = |kb: [i64; 3]| -> Option<(i64, f32)> {
+        let linked = link(kb[0], kb[1]);
+        let Some(vis) = vis else {
+            let (xa, ya, _) = linked?;
+            let (za, _, ea) = after.get(xa, ya)?; // linked columns are occupied
+            return Some((kb[2] - za, ea));
+        };
+        visible_change(after, vis, kb, linked)
+    };
     let bands = before.row_bands();
     let counts: Vec<usize> = bands
         .par_iter()
         .map(|&rows| {
             let mut n = 0;
-            before.for_each_in(rows, |k, _| n += usize::from(link(k[0], k[1]).is_some()));
+            before.for_each_in(rows, |k, _| n += usize::from(point(k).is_some()));
             n
         })
         .collect();
@@ -192,14 +225,10 @@ pub fn subtract_columns(
         .for_each(|(&rows, (xy, dz, dexgr, cell))| {
             let mut o = 0;
             before.for_each_in(rows, |kb, payload| {
-                let Some((xa, ya, _)) = link(kb[0], kb[1]) else {
+                let Some((dk, ea)) = point(kb) else {
                     return;
                 };
-                let Some((za, _, ea)) = after.get(xa, ya) else {
-                    return; // linked columns are occupied
-                };
                 let eb = before.colour(payload).1;
-                let dk = kb[2] - za;
                 xy[o] = [kb[0] as f64 * d, kb[1] as f64 * d];
                 dz[o] = dk as f64 * d;
                 dexgr[o] = f64::from(eb) - f64::from(ea);
@@ -208,6 +237,42 @@ pub fn subtract_columns(
             });
         });
     out
+}
+
+/// The rules of [`super::visibility`] for one "before" column `kb`, linked to the "after"
+/// column `linked` (x, y, z keys) or to none: its Δz key and the "after" ExGR, or none.
+fn visible_change(
+    after: &ColumnGrid<'_>,
+    vis: &Visibility<'_>,
+    kb: [i64; 3],
+    linked: Option<(i64, i64, i64)>,
+) -> Option<(i64, f32)> {
+    let d = after.delta_m;
+    let tol = vis.tolerance_m;
+    let at = |k: [i64; 3]| [k[0] as f64 * d, k[1] as f64 * d, k[2] as f64 * d];
+    let pb = at(kb);
+    match linked.and_then(|(xa, ya, _)| after.get(xa, ya).map(|(za, _, ea)| (xa, ya, za, ea))) {
+        Some((xa, ya, za, ea)) => {
+            let dk = kb[2] - za;
+            let dz = dk as f64 * d;
+            let shown = if dz > tol {
+                // "After" saw a surface where the "before" top is: it did not go.
+                vis.after.look(pb, tol) != Seen::Present
+            } else if dz < -tol {
+                // Something rose only if "before" saw through where it now is.
+                matches!(vis.before.look(at([xa, ya, za]), tol), Seen::Free { .. })
+            } else {
+                true
+            };
+            Some((if shown { dk } else { 0 }, ea))
+        }
+        // "After" did not see this column. Where its ray passed through the "before" top,
+        // the surface it met behind is this column's "after" top.
+        None => match vis.after.look(pb, tol) {
+            Seen::Free { z_m, exgr } => Some((kb[2] - cell(z_m, -0.5 * d, d), exgr)),
+            _ => None,
+        },
+    }
 }
 
 /// Section 3.2.3: link, difference, and build the change cloud.
@@ -302,6 +367,7 @@ mod tests {
         let p = SubtractParams {
             link_radius_m: 0.0035,
             empty_column_fallback_m: 0.0,
+            ..SubtractParams::default()
         };
         let c = subtract(&before, &after, &p);
         assert_eq!(c.cell, vec![[1, 0, 6]]);
@@ -352,6 +418,7 @@ mod tests {
             SubtractParams {
                 link_radius_m: 0.0065,
                 empty_column_fallback_m: 0.01,
+                ..Default::default()
             },
         ] {
             let want = subtract(&cb.to_grid_cloud(), &ca.to_grid_cloud(), &p);
