@@ -446,5 +446,9 @@ fn a_cut_box_half_hidden_by_a_neighbour_from_the_second_viewpoint() {
     let r = run_pair(&b, &a, &blind).unwrap();
     assert_eq!(r.icp, seen.icp);
     let e0 = rel(r.volumes.unsegmented_sum_of_columns_l, truth);
-    assert!(e0 < -0.08, "without the visibility tests {:+.1} %", 100.0 * e0);
+    assert!(
+        e0 < -0.08,
+        "without the visibility tests {:+.1} %",
+        100.0 * e0
+    );
 }

@@ -186,6 +186,38 @@ pub fn subtract_columns_seen(
         visible_change(after, vis, kb, linked)
     };
     let bands = before.row_bands();
+    if vis.is_some() {
+        // The visibility tests project points into both images: run them once per column,
+        // each band's points collected in row-major order, then joined in band order.
+        let parts: Vec<Vec<([i64; 3], f64)>> = bands
+            .par_iter()
+            .map(|&rows| {
+                let mut v = Vec::new();
+                before.for_each_in(rows, |kb, payload| {
+                    if let Some((dk, ea)) = point(kb) {
+                        let eb = before.colour(payload).1;
+                        v.push(([kb[0], kb[1], dk], f64::from(eb) - f64::from(ea)));
+                    }
+                });
+                v
+            })
+            .collect();
+        let total: usize = parts.iter().map(Vec::len).sum();
+        let mut out = ChangeCloud {
+            delta_m: d,
+            xy: Vec::with_capacity(total),
+            dz: Vec::with_capacity(total),
+            dexgr: Vec::with_capacity(total),
+            cell: Vec::with_capacity(total),
+        };
+        for (k, de) in parts.into_iter().flatten() {
+            out.xy.push([k[0] as f64 * d, k[1] as f64 * d]);
+            out.dz.push(k[2] as f64 * d);
+            out.dexgr.push(de);
+            out.cell.push(k);
+        }
+        return out;
+    }
     let counts: Vec<usize> = bands
         .par_iter()
         .map(|&rows| {
