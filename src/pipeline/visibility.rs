@@ -96,7 +96,7 @@ impl<'a> View<'a> {
     #[inline]
     pub fn look(&self, p: [f64; 3], tol_m: f64) -> Seen {
         let c = apply(&self.camera_from_pair, p);
-        if !(c[2] > 0.0) {
+        if c[2].is_nan() || c[2] <= 0.0 {
             return Seen::Unknown;
         }
         let k = &self.frame.intrinsics;
