@@ -18,6 +18,7 @@ use super::super::RECORD_LIMIT;
 use super::super::raw;
 use super::super::ros::CameraInfo;
 use super::assemble::Assembler;
+use super::chunks;
 use super::prescan::FixCollector;
 use super::{BagStats, Chan, Msg, Prescan, ReadOptions, Storage, TopicInfo};
 use crate::frame::Frame;
@@ -32,6 +33,8 @@ pub(super) struct McapBag {
     start: Option<u64>,
     end: Option<u64>,
     summary_warning: Option<String>,
+    /// Whether every message lies in an indexed chunk, once looked at.
+    all_chunked: Option<bool>,
 }
 
 fn mcap_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
@@ -81,6 +84,7 @@ impl McapBag {
             start: None,
             end: None,
             summary_warning,
+            all_chunked: None,
         })
     }
 
@@ -88,8 +92,16 @@ impl McapBag {
         self.summary.as_ref().is_some_and(raw::index_is_usable)
     }
 
-    /// Stream every message in file order.
+    /// Stream every message in file order: through the chunk index, chunks decompressed
+    /// in parallel ([`chunks`]), when every message lies in an indexed chunk; else by a
+    /// linear read.
     pub(super) fn scan(&mut self, mut f: impl FnMut(&Chan, Msg) -> Result<()>) -> Result<()> {
+        if self.chunked() {
+            return self.scan_chunks(None, &mut |ch, m| {
+                f(ch, m)?;
+                Ok(true)
+            });
+        }
         self.file
             .seek(SeekFrom::Start(0))
             .map_err(|e| Error::io(&self.path, e))?;
@@ -140,6 +152,100 @@ impl McapBag {
                 .counts
                 .entry((ch.topic, ch.schema, ch.encoding))
                 .or_insert(0) += n;
+        }
+        Ok(())
+    }
+
+    /// Whether the chunk index covers every message (see [`chunks::all_messages_chunked`]),
+    /// found once.
+    fn chunked(&mut self) -> bool {
+        if self.indexable() && self.all_chunked.is_none() {
+            self.all_chunked = Some(chunks::all_messages_chunked(&self.file, self.size));
+        }
+        self.indexable() && self.all_chunked == Some(true)
+    }
+
+    /// The messages of the chunks that hold any of `topics` (all, for `None`) and overlap
+    /// `window` (log times, inclusive), in file order, through the parallel chunk reader;
+    /// counted into the bag's statistics as [`Self::scan`] counts them. `f` returns false
+    /// to stop.
+    fn scan_chunks(
+        &mut self,
+        filter: Option<(&BTreeSet<String>, u64, u64)>,
+        f: &mut dyn FnMut(&Chan, Msg) -> Result<bool>,
+    ) -> Result<()> {
+        let Some(summary) = &self.summary else {
+            return Ok(());
+        };
+        let chans: HashMap<u16, Chan> = summary
+            .channels
+            .iter()
+            .filter(|(_, c)| filter.is_none_or(|(t, ..)| t.contains(&c.topic)))
+            .map(|(id, c)| {
+                (
+                    *id,
+                    Chan {
+                        topic: c.topic.clone(),
+                        schema: c
+                            .schema
+                            .as_ref()
+                            .map(|s| s.name.clone())
+                            .unwrap_or_default(),
+                        encoding: c.message_encoding.clone(),
+                    },
+                )
+            })
+            .collect();
+        let (lo, hi) = filter.map_or((0, u64::MAX), |(_, lo, hi)| (lo, hi));
+        let picked: Vec<&mcap::records::ChunkIndex> = summary
+            .chunk_indexes
+            .iter()
+            .filter(|c| c.message_end_time >= lo && c.message_start_time <= hi)
+            .filter(|c| {
+                filter.is_none()
+                    || c.message_index_offsets.is_empty()
+                    || c.message_index_offsets
+                        .keys()
+                        .any(|id| chans.contains_key(id))
+            })
+            .collect();
+        let whole = filter.is_none();
+        let mut counts: HashMap<u16, u64> = HashMap::new();
+        let (mut start, mut end) = (None::<u64>, None::<u64>);
+        let path = self.path.clone();
+        chunks::for_each_message(
+            &path,
+            &self.file,
+            self.size,
+            &picked,
+            |h| chans.contains_key(&h.channel_id) && h.log_time >= lo && h.log_time <= hi,
+            |h, data| {
+                let ch = &chans[&h.channel_id];
+                if whole {
+                    *counts.entry(h.channel_id).or_insert(0) += 1;
+                    start = Some(start.map_or(h.log_time, |s| s.min(h.log_time)));
+                    end = Some(end.map_or(h.log_time, |s| s.max(h.log_time)));
+                }
+                f(
+                    ch,
+                    Msg {
+                        log_time: h.log_time,
+                        data,
+                    },
+                )
+            },
+        )?;
+        if whole {
+            self.counts.clear();
+            for (id, n) in counts {
+                let ch = &chans[&id];
+                *self
+                    .counts
+                    .entry((ch.topic.clone(), ch.schema.clone(), ch.encoding.clone()))
+                    .or_insert(0) += n;
+            }
+            self.start = start;
+            self.end = end;
         }
         Ok(())
     }
@@ -311,16 +417,24 @@ impl McapBag {
         if images.is_empty() {
             return Ok(true);
         }
-        let o = IndexedReaderOptions::new()
-            .include_topics(images)
-            .with_order(ReadOrder::File)
-            .starting_at(start)
-            .ending_at(end)
-            .with_record_length_limit(RECORD_LIMIT);
-        self.indexed(o, |ch, m| {
-            asm.message(ch, m.data, keep)?;
-            Ok(true)
-        })?;
+        if self.chunked() {
+            let topics: BTreeSet<String> = images.into_iter().collect();
+            self.scan_chunks(Some((&topics, start, end)), &mut |ch, m| {
+                asm.message(ch, m.data, keep)?;
+                Ok(true)
+            })?;
+        } else {
+            let o = IndexedReaderOptions::new()
+                .include_topics(images)
+                .with_order(ReadOrder::File)
+                .starting_at(start)
+                .ending_at(end)
+                .with_record_length_limit(RECORD_LIMIT);
+            self.indexed(o, |ch, m| {
+                asm.message(ch, m.data, keep)?;
+                Ok(true)
+            })?;
+        }
         asm.finish(keep)?;
         Ok(true)
     }

@@ -38,6 +38,7 @@
 //! fixes (unless [`ReadOptions::require_gnss`] is off, when frames have no position).
 
 pub mod assemble;
+mod chunks;
 mod mcap_file;
 pub mod pixels;
 mod prescan;
