@@ -357,16 +357,21 @@ fn soil_band(
     let [lo, hi] = p.band_search_m;
     let bins = ((hi - lo) / BAND_BIN_M).ceil().max(1.0) as usize;
     let mut hist = vec![0u32; bins];
-    let mut dists: Vec<f64> = Vec::new();
-    for (q, &e) in cloud.xyz.iter().zip(&cloud.exgr) {
-        if !colour::is_soil(e, p.soil_exgr_below) {
-            continue;
-        }
-        let d = dist_of(q);
-        if d >= lo && d < hi {
-            hist[(((d - lo) / BAND_BIN_M) as usize).min(bins - 1)] += 1;
-            dists.push(d);
-        }
+    // The soil distances in the search range, walked twice (histogram, then the ones near
+    // the mode) rather than collected: a frame's worth of them is megabytes of fresh memory.
+    let soil_dists = || {
+        cloud
+            .xyz
+            .iter()
+            .zip(&cloud.exgr)
+            .filter(|&(_, &e)| colour::is_soil(e, p.soil_exgr_below))
+            .map(|(q, _)| dist_of(q))
+            .filter(|&d| d >= lo && d < hi)
+    };
+    let mut searched = 0usize;
+    for d in soil_dists() {
+        hist[(((d - lo) / BAND_BIN_M) as usize).min(bins - 1)] += 1;
+        searched += 1;
     }
     let k = BAND_SMOOTH_BINS;
     let smooth = |i: usize| -> u64 {
@@ -395,16 +400,12 @@ fn soil_band(
         return Err(Error::Pipeline(format!(
             "ground: only {} soil-coloured points {lo}–{hi} m from the camera, too few to find \
              the soil's distance (need {})",
-            dists.len(),
-            p.min_points
+            searched, p.min_points
         )));
     }
     let mode = lo + (mode_bin.0 as f64 + 0.5) * BAND_BIN_M;
     let h = p.band_half_width_m;
-    let mut near: Vec<f64> = dists
-        .into_iter()
-        .filter(|d| (d - mode).abs() <= h)
-        .collect();
+    let mut near: Vec<f64> = soil_dists().filter(|d| (d - mode).abs() <= h).collect();
     let mid = near.len() / 2;
     let (_, centre, _) = near.select_nth_unstable_by(mid, f64::total_cmp);
     Ok([*centre - h, *centre + h])
