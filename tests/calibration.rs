@@ -441,3 +441,97 @@ fn too_few_training_samples_store_no_version() {
     let list = ok(on(&arch, &["calibrations", "--json"]));
     assert_eq!(text(&list.stdout).trim(), "[]");
 }
+
+/// A calibrate's JSON without what differs between equal runs (version number, when, timing).
+fn comparable(mut v: serde_json::Value) -> serde_json::Value {
+    let m = v.as_object_mut().unwrap();
+    for k in ["version", "created_at", "current", "timing"] {
+        m.remove(k);
+    }
+    v
+}
+
+#[test]
+fn a_calibrate_after_one_more_sample_computes_only_its_change_cloud() {
+    let fx = fixture();
+    let d = tempdir();
+    let arch = d.path().join("arch");
+    ok(on(&arch, &["plots", "import", fx.plots.to_str().unwrap()]));
+    // The sheet's scan paths are relative to it: both sheets sit beside the bags' folder.
+    let full = fx.root.join("samples-all-six.csv");
+    std::fs::write(&full, sheet(fx)).unwrap();
+    let five = fx.root.join("samples-first-five.csv");
+    let text: String = sheet(fx)
+        .lines()
+        .take(6)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(&five, text).unwrap();
+    let grid = fx.root.join("cache-grid.toml");
+    std::fs::write(&grid, "[search]\nexgr_th = [0.1, 0.2]\n").unwrap();
+    let calibrate = |arch: &Path, extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "calibrate",
+            "--test-from",
+            "2021-08-16",
+            "--params",
+            grid.to_str().unwrap(),
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        serde_json::from_slice(&ok(on(arch, &args)).stdout).unwrap()
+    };
+    let counts = |v: &serde_json::Value| {
+        (
+            v["timing"]["change_clouds_computed"].as_u64().unwrap(),
+            v["timing"]["change_clouds_cached"].as_u64().unwrap(),
+        )
+    };
+    ok(on(&arch, &["samples", "import", five.to_str().unwrap()]));
+    assert_eq!(counts(&calibrate(&arch, &[])), (5, 0));
+    ok(on(&arch, &["samples", "import", full.to_str().unwrap()]));
+    let added = calibrate(&arch, &[]);
+    assert_eq!(counts(&added), (1, 5), "{}", added["timing"]);
+
+    // The same as a calibrate that computed every change cloud.
+    let d2 = tempdir();
+    let fresh = d2.path().join("arch");
+    ok(on(&fresh, &["plots", "import", fx.plots.to_str().unwrap()]));
+    ok(on(&fresh, &["samples", "import", full.to_str().unwrap()]));
+    let uncached = calibrate(&fresh, &[]);
+    assert_eq!(counts(&uncached), (6, 0));
+    assert_eq!(comparable(added), comparable(uncached));
+
+    // Segmentation is after the change cloud: a new C_th still finds every cloud; a
+    // parameter of an earlier stage invalidates them all.
+    let seg = fx.root.join("cache-seg.toml");
+    std::fs::write(
+        &seg,
+        "[search]\nexgr_th = [0.1, 0.2]\n[pipeline.segment]\nc_th = 100\n",
+    )
+    .unwrap();
+    let v = serde_json::from_slice::<serde_json::Value>(
+        &ok(on(
+            &arch,
+            &["calibrate", "--params", seg.to_str().unwrap(), "--json"],
+        ))
+        .stdout,
+    )
+    .unwrap();
+    assert_eq!(counts(&v), (0, 6));
+    let ground = fx.root.join("cache-ground.toml");
+    std::fs::write(
+        &ground,
+        "[search]\nexgr_th = [0.1, 0.2]\n[pipeline.ground]\nseed = 1\n",
+    )
+    .unwrap();
+    let v = serde_json::from_slice::<serde_json::Value>(
+        &ok(on(
+            &arch,
+            &["calibrate", "--params", ground.to_str().unwrap(), "--json"],
+        ))
+        .stdout,
+    )
+    .unwrap();
+    assert_eq!(counts(&v), (6, 0));
+}

@@ -43,6 +43,10 @@ pub const MIGRATIONS: &[Migration] = &[
         "0006_season_change_map",
         include_str!("../../schema/0006_season_change_map.sql"),
     ),
+    (
+        "0007_sample_change_cache",
+        include_str!("../../schema/0007_sample_change_cache.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.

@@ -28,6 +28,7 @@
 #![deny(clippy::print_stdout, clippy::print_stderr)]
 
 pub mod apply;
+pub mod cache;
 pub mod import;
 pub mod in_force;
 pub mod loocv;

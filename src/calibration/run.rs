@@ -27,6 +27,7 @@ use chrono::NaiveDate;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::cache;
 use super::measure::{self, SampleCloud};
 use super::model::{self, Observation, Role};
 use super::search::{self, SearchParams};
@@ -97,6 +98,11 @@ pub struct CalibrateOptions {
 pub struct Timing {
     /// Samples whose pipeline ran.
     pub samples: usize,
+    /// Change clouds computed by this run (the others came from the archive's cache,
+    /// [`super::cache`]).
+    pub change_clouds_computed: usize,
+    /// Change clouds found in the cache.
+    pub change_clouds_cached: usize,
     /// Reading frames and running the pipeline to the change clouds.
     pub pipeline_s: f64,
     /// The volume table and the LOOCV search.
@@ -209,6 +215,32 @@ pub fn calibrate(
             ))
         })
         .collect();
+    // Change clouds computed before with the same bags, frames and parameters.
+    let params_key = cache::params_key(&opts.pipeline)?;
+    let keys: Vec<Option<String>> = jobs
+        .iter()
+        .zip(&kept)
+        .map(|(j, s)| {
+            j.as_ref().ok().map(|(b, a, ..)| {
+                cache::key(
+                    &params_key,
+                    (&s.before_bag_sha256, *b),
+                    (&s.after_bag_sha256, *a),
+                )
+            })
+        })
+        .collect();
+    let stamps: Vec<Option<(i64, i64)>> = jobs
+        .iter()
+        .map(|j| j.as_ref().ok().map(|(b, a, ..)| (*b, *a)))
+        .collect();
+    let mut cached: Vec<Option<cache::Cached>> = Vec::with_capacity(keys.len());
+    for k in &keys {
+        cached.push(match k {
+            Some(k) => cache::get(archive, k)?,
+            None => None,
+        });
+    }
     let before_of: Vec<Option<(i64, PathBuf)>> = jobs
         .iter()
         .map(|j| j.as_ref().ok().map(|(b, _, bp, _)| (*b, bp.clone())))
@@ -217,11 +249,25 @@ pub fn calibrate(
         require_gnss: false,
         ..ReadOptions::default()
     };
-    let outcomes: Vec<Result<(SampleCloud, Pose)>> = jobs
+    let outcomes: Vec<Result<(SampleCloud, Pose, bool)>> = jobs
         .into_par_iter()
         .zip(kept.par_iter())
-        .map(|(job, s)| {
+        .zip(cached.into_par_iter())
+        .map(|((job, s), hit)| {
             let (b, a, bp, ap) = job?;
+            if let Some(c) = hit {
+                progress(&format!(
+                    "sample {}: {} change points (cached), ICP RMSE {:.1} mm",
+                    s.sample_id,
+                    c.cloud.change.len(),
+                    c.cloud.icp_rmse_m * 1e3
+                ));
+                let pose = Pose {
+                    position: c.pose.0,
+                    heading: c.pose.1,
+                };
+                return Ok((c.cloud, pose, false));
+            }
             let before = read_frames_at(&bp, &read_opts, &[b])?.pop();
             let after = read_frames_at(&ap, &read_opts, &[a])?.pop();
             let (Some(before), Some(after)) = (before, after) else {
@@ -243,16 +289,46 @@ pub fn calibrate(
                     position: after.position,
                     heading: after.heading,
                 },
+                true,
             ))
         })
         .collect();
+    // The new ones into the cache (a failure to store is not the calibration's failure).
+    let (mut computed, mut hits) = (0, 0);
+    for (((r, k), s), st) in outcomes.iter().zip(&keys).zip(&kept).zip(&stamps) {
+        match (r, k, st) {
+            (Ok((c, pose, true)), Some(k), Some(stamps)) => {
+                computed += 1;
+                let entry = cache::Cached {
+                    cloud: c.clone(),
+                    pose: (pose.position, pose.heading),
+                };
+                if let Err(e) = cache::put(
+                    archive,
+                    k,
+                    &params_key,
+                    (&s.before_bag_sha256, stamps.0),
+                    (&s.after_bag_sha256, stamps.1),
+                    &entry,
+                ) {
+                    progress(&format!(
+                        "sample {}: change cloud not cached: {e}",
+                        s.sample_id
+                    ));
+                }
+            }
+            (Ok((_, _, true)), ..) => computed += 1,
+            (Ok((_, _, false)), ..) => hits += 1,
+            (Err(_), ..) => {}
+        }
+    }
     let mut used: Vec<&StoredSample> = Vec::new();
     let mut clouds: Vec<SampleCloud> = Vec::new();
     let mut poses: Vec<Pose> = Vec::new();
     let mut befores: Vec<(i64, PathBuf)> = Vec::new();
     for ((s, r), b) in kept.iter().zip(outcomes).zip(before_of) {
         match (r, b) {
-            (Ok((c, p)), Some(b)) => {
+            (Ok((c, p, _)), Some(b)) => {
                 used.push(s);
                 clouds.push(c);
                 poses.push(p);
@@ -403,6 +479,8 @@ pub fn calibrate(
     )?;
     let timing = Timing {
         samples: clouds.len(),
+        change_clouds_computed: computed,
+        change_clouds_cached: hits,
         pipeline_s: t_pipeline,
         search_s: t_search,
         stand_s: t_stand,

@@ -168,6 +168,16 @@ impl TopView {
         (seen, green, zsum)
     }
 
+    /// The occupied cells (cell, top height, its ExGR), sorted by cell: what a cache stores.
+    pub fn cells(&self) -> &[((i64, i64), f64, f32)] {
+        &self.cells
+    }
+
+    /// The top view of [`Self::cells`] as stored (sorted by cell).
+    pub fn from_cells(cells: Vec<((i64, i64), f64, f32)>) -> Self {
+        TopView { cells }
+    }
+
     /// Number of occupied cells.
     pub fn len(&self) -> usize {
         self.cells.len()

@@ -108,12 +108,14 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
     let f = &c.fit;
     println!(
         "calibration version {} (current), {} candidates searched on {} samples in {:.1} s \
-         (pipeline {:.1} s, search {:.1} s)",
+         (pipeline {:.1} s: {} change clouds computed, {} from the cache; search {:.1} s)",
         v.version,
         c.candidates.len(),
         t.samples,
         t.total_s,
         t.pipeline_s,
+        t.change_clouds_computed,
+        t.change_clouds_cached,
         t.search_s
     );
     println!(
