@@ -6,7 +6,12 @@
 //! ```text
 //! cargo bench --bench season                         # the full 1,200 pairs
 //! HAULM_BENCH_PLOTS=5 cargo bench --bench season     # a quick look
+//! HAULM_BENCH_BAGS=1 ...                             # every frame read from an MCAP bag
+//! HAULM_BENCH_REGISTRATION=icp-gated ...             # the gated ICP with its GNSS fallback
 //! ```
+//!
+//! It counts the change clouds the engine computed (a frame whose registration falls back
+//! to GNSS must not compute one twice) beside the pairs.
 //!
 //! Frames are full-resolution (1024 × 544) S21 renders of ridged soil with potato rows
 //! (0.75 m × 0.33 m) growing week by week (`crate::pipeline::synthetic`); 25 distinct
@@ -21,14 +26,60 @@ use std::time::Instant;
 use haulm::frame::Frame;
 use haulm::geo::LocalFrame;
 use haulm::pipeline::PipelineParams;
+use haulm::pipeline::PosePrior;
 use haulm::pipeline::synthetic::{
     Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
 };
-use haulm::season::engine::PipelineEngine;
+use haulm::season::engine::{PipelineEngine, PreparedFrame};
 use haulm::season::estimate::{
-    DmPrediction, DryMatterModel, EstimateContext, EstimateParams, FrameJob, FrameOutcome,
-    PlotWork, estimate_plots,
+    ChangeColumns, ChangeEngine, DmPrediction, DryMatterModel, EstimateContext, EstimateParams,
+    FrameJob, FrameOutcome, PlotWork, Registration, estimate_plots,
 };
+
+/// The production engine, counting the change clouds it computes.
+struct Counting {
+    inner: PipelineEngine,
+    clouds: AtomicUsize,
+}
+
+impl Counting {
+    fn count(&self, r: haulm::Result<ChangeColumns>) -> haulm::Result<ChangeColumns> {
+        if r.is_ok() {
+            self.clouds.fetch_add(1, Ordering::Relaxed);
+        }
+        r
+    }
+}
+
+impl ChangeEngine for Counting {
+    type Prepared = PreparedFrame;
+    fn prepare(&self, frame: &Frame) -> haulm::Result<PreparedFrame> {
+        self.inner.prepare(frame)
+    }
+    fn change(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        init: &nalgebra::Isometry3<f64>,
+        refine: bool,
+    ) -> haulm::Result<ChangeColumns> {
+        self.count(self.inner.change(scan, reference, init, refine))
+    }
+    fn register(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        init: &nalgebra::Isometry3<f64>,
+        prior: &PosePrior,
+    ) -> haulm::Result<ChangeColumns> {
+        self.count(self.inner.register(scan, reference, init, prior))
+    }
+}
+
+/// A frame's stamp in the bench's bag: 10 s apart, so each indexed read finds one frame.
+fn bag_stamp(id: i64) -> i64 {
+    1_600_000_000_000_000_000 + id * 10_000_000_000
+}
 
 const WEEKS: usize = 12;
 const VIEWS: usize = 2;
@@ -172,20 +223,61 @@ fn main() {
             row_axis: None,
         })
         .collect();
+    // With HAULM_BENCH_BAGS, every load reads its frame's pixels from one MCAP bag holding
+    // the 25 frames, as the season reads the archive's bags (positions from the render).
+    let bag = std::env::var_os("HAULM_BENCH_BAGS").map(|_| {
+        let dir = std::env::temp_dir().join(format!("haulm-season-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("a temporary directory");
+        let path = dir.join("season.mcap");
+        let mut w = haulm::bag::write::BagWriter::create(&path, &haulm::bag::Topics::default())
+            .expect("a bag");
+        for (&id, f) in &frames {
+            let mut f = f.clone();
+            f.stamp_ns = bag_stamp(id);
+            w.write_frame(&f, haulm::bag::write::ColorEncoding::Bgr8)
+                .expect("a frame written");
+        }
+        w.finish().expect("the bag finished");
+        eprintln!("frames read from {}", path.display());
+        path
+    });
+    let read_opts = haulm::bag::read::ReadOptions {
+        require_gnss: false,
+        ..Default::default()
+    };
     let load = |j: &FrameJob| -> haulm::Result<Frame> {
-        frames
+        let f = frames
             .get(&j.stamp_ns)
-            .cloned()
-            .ok_or_else(|| haulm::Error::Other("no such frame".into()))
+            .ok_or_else(|| haulm::Error::Other("no such frame".into()))?;
+        let Some(path) = &bag else {
+            return Ok(f.clone());
+        };
+        let mut read =
+            haulm::bag::read::read_frames_at(path, &read_opts, &[bag_stamp(j.stamp_ns)])?
+                .pop()
+                .ok_or_else(|| haulm::Error::Other("no frame in the bag".into()))?;
+        read.stamp_ns = f.stamp_ns;
+        read.position = f.position;
+        read.heading = f.heading;
+        Ok(read)
     };
     let done = AtomicUsize::new(0);
     let tick = || {
         done.fetch_add(1, Ordering::Relaxed);
     };
-    let engine = PipelineEngine {
-        params: PipelineParams::default(),
+    let engine = Counting {
+        inner: PipelineEngine {
+            params: PipelineParams::default(),
+        },
+        clouds: AtomicUsize::new(0),
     };
-    let params = EstimateParams::default();
+    let params = EstimateParams {
+        registration: match std::env::var("HAULM_BENCH_REGISTRATION").as_deref() {
+            Ok("icp-gated") => Registration::IcpGated,
+            _ => Registration::Fused,
+        },
+        ..EstimateParams::default()
+    };
     let cx = EstimateContext {
         engine: &engine,
         model: &Linear,
@@ -227,15 +319,23 @@ fn main() {
         peak_rss_mib()
     );
     println!(
-        "aligned by ICP: {}, GNSS fallback (a second change cloud): {gnss}",
-        accepted - gnss
+        "aligned by registration: {}, on GNSS alone: {gnss}; change clouds computed: {} for \
+         {pairs} pairs ({:?} registration, frames from {})",
+        accepted - gnss,
+        engine.clouds.load(Ordering::Relaxed),
+        params.registration,
+        if bag.is_some() {
+            "an MCAP bag"
+        } else {
+            "memory"
+        }
     );
     println!("plot P00 weekly g/m² (first view): {}", vols.join(", "));
 
     // Where one pair's time goes (the last week: the densest canopy), on the bench's
     // threads, as the engine runs it (the reference indexed once per plot).
     let (r, s) = (&frames[&0], &frames[&per_plot]);
-    let p = &engine.params;
+    let p = &engine.inner.params;
     let time = |what: &str, f: &mut dyn FnMut()| {
         let t = Instant::now();
         f();
@@ -291,4 +391,7 @@ fn main() {
     });
     println!("  change cloud: {} points", change.len());
     assert_eq!(done.load(Ordering::Relaxed), pairs);
+    if let Some(path) = &bag {
+        let _ = std::fs::remove_dir_all(path.parent().expect("the bag's directory"));
+    }
 }
