@@ -177,25 +177,9 @@ impl McapBag {
         let Some(summary) = &self.summary else {
             return Ok(());
         };
-        let chans: HashMap<u16, Chan> = summary
-            .channels
-            .iter()
-            .filter(|(_, c)| filter.is_none_or(|(t, ..)| t.contains(&c.topic)))
-            .map(|(id, c)| {
-                (
-                    *id,
-                    Chan {
-                        topic: c.topic.clone(),
-                        schema: c
-                            .schema
-                            .as_ref()
-                            .map(|s| s.name.clone())
-                            .unwrap_or_default(),
-                        encoding: c.message_encoding.clone(),
-                    },
-                )
-            })
-            .collect();
+        let chans = channels(summary, |topic| {
+            filter.is_none_or(|(t, ..)| t.contains(topic))
+        });
         let (lo, hi) = filter.map_or((0, u64::MAX), |(_, lo, hi)| (lo, hi));
         let picked: Vec<&mcap::records::ChunkIndex> = summary
             .chunk_indexes
@@ -259,24 +243,7 @@ impl McapBag {
         let Some(summary) = &self.summary else {
             return Ok(());
         };
-        let chans: HashMap<u16, Chan> = summary
-            .channels
-            .iter()
-            .map(|(id, c)| {
-                (
-                    *id,
-                    Chan {
-                        topic: c.topic.clone(),
-                        schema: c
-                            .schema
-                            .as_ref()
-                            .map(|s| s.name.clone())
-                            .unwrap_or_default(),
-                        encoding: c.message_encoding.clone(),
-                    },
-                )
-            })
-            .collect();
+        let chans = channels(summary, |_| true);
         raw::indexed_messages(
             &self.path,
             &mut self.file,
@@ -482,4 +449,26 @@ fn read_up_to(f: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
         }
     }
     Ok(n)
+}
+
+/// The summary's channels whose topic `keep` accepts, by id, as the chunk walk reads them.
+fn channels(summary: &mcap::Summary, keep: impl Fn(&str) -> bool) -> HashMap<u16, Chan> {
+    summary
+        .channels
+        .iter()
+        .filter(|(_, c)| keep(&c.topic))
+        .map(|(id, c)| {
+            let schema = c
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default();
+            let chan = Chan {
+                topic: c.topic.clone(),
+                schema,
+                encoding: c.message_encoding.clone(),
+            };
+            (*id, chan)
+        })
+        .collect()
 }
