@@ -56,8 +56,12 @@ impl ChangeEngine for Counting {
     fn prepare(&self, frame: &Frame) -> haulm::Result<PreparedFrame> {
         self.inner.prepare(frame)
     }
-    fn prepare_like(&self, frame: &Frame, like: &PreparedFrame) -> haulm::Result<PreparedFrame> {
-        self.inner.prepare_like(frame, like)
+    fn prepare_or_like(
+        &self,
+        frame: &Frame,
+        like: &PreparedFrame,
+    ) -> haulm::Result<(PreparedFrame, Option<haulm::Error>)> {
+        self.inner.prepare_or_like(frame, like)
     }
     fn change(
         &self,

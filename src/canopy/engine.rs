@@ -56,11 +56,18 @@ impl ChangeEngine for PipelineEngine {
         })
     }
 
-    fn prepare_like(&self, frame: &Frame, like: &PreparedFrame) -> crate::Result<PreparedFrame> {
-        Ok(PreparedFrame {
-            frame: pipeline::prepare_on_ground(frame, &like.frame.ground, &self.params)?,
+    fn prepare_or_like(
+        &self,
+        frame: &Frame,
+        like: &PreparedFrame,
+    ) -> crate::Result<(PreparedFrame, Option<crate::Error>)> {
+        let (frame, failed) =
+            pipeline::prepare_levelled_or_as(frame, &like.frame.ground, &self.params)?;
+        let prepared = PreparedFrame {
+            frame,
             fixed: OnceLock::new(),
-        })
+        };
+        Ok((prepared, failed))
     }
 
     fn change(

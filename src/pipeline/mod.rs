@@ -172,28 +172,34 @@ pub fn prepare_timed(
     })
 }
 
-/// [`prepare`] with the camera → ground transform of another frame from the same mount
-/// (`ground`, e.g. the plot's bare-soil reference) instead of the frame's own plane fit: for
-/// a frame whose soil the plane fit cannot find (a senescent canopy's soil-coloured leaves,
-/// ridges taking the band off any plane). The mount is rigid and the robot drives the same
-/// beds, so the borrowed levelling is off by the difference of the two drives' attitude, a few
-/// centimetres and a degree or two, which a registration that refines height and tilt on the
-/// soil takes out.
+/// [`prepare`], except that a frame whose own ground fit fails is levelled with `fallback`,
+/// the camera → ground transform of another frame from the same mount (e.g. the plot's
+/// bare-soil reference), and the fit's error comes back beside it. For a frame whose soil
+/// the plane fit cannot find (a senescent canopy's soil-coloured leaves, ridges taking the
+/// band off any plane): the mount is rigid and the robot drives the same beds, so the
+/// borrowed levelling is off by the difference of the two drives' attitude, a few
+/// centimetres and a degree or two, which a registration that refines height and tilt on
+/// the soil takes out. The frame is back-projected once either way.
 ///
 /// # Errors
 /// When the frame has no points to back-project.
-pub fn prepare_on_ground(
+pub fn prepare_levelled_or_as(
     frame: &Frame,
-    ground: &GroundReport,
+    fallback: &GroundReport,
     p: &PipelineParams,
-) -> Result<Prepared> {
+) -> Result<(Prepared, Option<Error>)> {
     let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, None)?;
+    let (ground, failed) = match ground::fit_ground(&cloud, &p.ground) {
+        Ok(g) => (g, None),
+        Err(e) => (fallback.clone(), Some(e)),
+    };
     cloud.transform(&ground.isometry());
-    Ok(Prepared {
+    let prepared = Prepared {
         cloud,
-        ground: ground.clone(),
+        ground,
         stats,
-    })
+    };
+    Ok((prepared, failed))
 }
 
 /// Point counts along a pair's pipeline.

@@ -65,10 +65,12 @@
 //! Weeks without a growth rate (the first scan, weeks whose frames were all rejected) get
 //! `none` with the reason.
 
+use std::collections::HashMap;
+
 use serde::{Deserialize, Serialize};
 
 use super::growth::{LinComb, rate_combinations};
-use super::weekly::{MAD_TO_SIGMA, WeekKey, WeeklyValue};
+use super::weekly::{WeekKey, WeeklyValue, spread};
 use crate::stats::median;
 
 /// √(π/2): the median's standard error relative to the mean's, for normal data.
@@ -276,7 +278,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         if ds.is_empty() { f64::NAN } else { median(&ds) }
     };
 
-    let index: Vec<std::collections::HashMap<WeekKey, usize>> = ps
+    let index: Vec<HashMap<WeekKey, usize>> = ps
         .iter()
         .map(|s| {
             s.series
@@ -289,8 +291,14 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         .collect();
     // The field's own scatter of relative shortfalls between two weeks: every plot's gain
     // less what its leave-one-out field predicts, over its dry matter at the earlier week;
-    // 1.4826·MAD, so one blighted plot does not widen it.
+    // 1.4826·MAD, so one blighted plot does not widen it. Every plot asks for the same pairs
+    // of weeks, so each is measured once.
+    let measured: std::cell::RefCell<HashMap<(WeekKey, WeekKey), Option<FieldScatter>>> =
+        Default::default();
     let scatter = |wi: WeekKey, wr: WeekKey| -> Option<FieldScatter> {
+        if let Some(&known) = measured.borrow().get(&(wi, wr)) {
+            return known;
+        }
         let x: Vec<f64> = ps
             .iter()
             .enumerate()
@@ -300,15 +308,12 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
                 Some(sf.g_m2 / s.d[r])
             })
             .collect();
-        if x.len() <= params.min_field_plots {
-            return None;
-        }
-        let m = median(&x);
-        let dev: Vec<f64> = x.iter().map(|v| (v - m).abs()).collect();
-        Some(FieldScatter {
-            rel_sigma: MAD_TO_SIGMA * median(&dev),
+        let found = (x.len() > params.min_field_plots).then(|| FieldScatter {
+            rel_sigma: spread(&x),
             plots: x.len(),
-        })
+        });
+        measured.borrow_mut().insert((wi, wr), found);
+        found
     };
 
     ps.iter()

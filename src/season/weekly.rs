@@ -50,7 +50,7 @@ use crate::stats::median;
 /// 1.96: two-sided 95 % normal quantile, used for every interval in the season.
 pub const Z95: f64 = 1.959_963_984_540_054;
 /// Consistency factor of the MAD for a normal distribution.
-pub(super) const MAD_TO_SIGMA: f64 = 1.482_602_218_505_602;
+const MAD_TO_SIGMA: f64 = 1.482_602_218_505_602;
 /// Efficiency loss of the median against the mean for normal data: √(π/2).
 const MEDIAN_SE_FACTOR: f64 = 1.253_314_137_315_500_3;
 const NS_PER_DAY: f64 = 86_400e9;
@@ -184,7 +184,7 @@ impl WeeklyValue {
 }
 
 /// Between-frame spread: 1.4826·MAD for n ≥ 3, sample SD for n = 2, NaN below.
-fn spread(values: &[f64]) -> f64 {
+pub(super) fn spread(values: &[f64]) -> f64 {
     match values.len() {
         0 | 1 => f64::NAN,
         2 => (values[0] - values[1]).abs() / std::f64::consts::SQRT_2,

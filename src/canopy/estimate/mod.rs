@@ -284,12 +284,16 @@ pub trait ChangeEngine: Sync {
     /// # Errors
     /// When the frame cannot be prepared (no ground plane, no points).
     fn prepare(&self, frame: &Frame) -> crate::Result<Self::Prepared>;
-    /// Prepare a frame levelled as `like` was (the same mount's camera → ground transform),
-    /// for a frame whose own ground fit failed.
+    /// [`Self::prepare`]; a frame whose own ground fit fails is levelled as `like` was (the
+    /// same mount's camera → ground transform), with the fit's error beside it.
     ///
     /// # Errors
     /// When the frame cannot be prepared even so (no points).
-    fn prepare_like(&self, frame: &Frame, like: &Self::Prepared) -> crate::Result<Self::Prepared>;
+    fn prepare_or_like(
+        &self,
+        frame: &Frame,
+        like: &Self::Prepared,
+    ) -> crate::Result<(Self::Prepared, Option<crate::Error>)>;
     /// The change cloud of `scan` against `reference`, starting from `init`
     /// (reference_from_scan); with `refine`, ICP on soil points only refines it.
     ///
@@ -578,46 +582,30 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
     if below(fraction, min) {
         return FrameOutcome::Rejected(Rejection::LowValidDepth { fraction, min });
     }
-    let prepared = match cx.engine.prepare(&frame) {
+    // A frame whose own ground fit fails is levelled as its reference was and estimated as
+    // usual; the registration refines height and tilt on the soil from there (their prior
+    // is the ground planes' loose σ). What comes of it is weak: it fills the plot-week, with
+    // a wider interval and its QA saying why, rather than leaving a hole in the series.
+    let (prepared, own_ground) = match cx.engine.prepare_or_like(&frame, ref_prep) {
         Ok(p) => p,
-        Err(e) => return estimate_on_reference_ground(plot, &frame, ref_frame, ref_prep, cx, e),
-    };
-    estimate_prepared(
-        cx.engine, cx.model, cx.params, cx.field, plot, &frame, &prepared, ref_frame, ref_prep,
-    )
-}
-
-/// A frame whose own preparation failed (its ground plane: the only step of it that judges
-/// the scene) is levelled as its reference was and estimated as usual; the registration
-/// refines height and tilt on the soil from there (their prior is the ground planes' loose
-/// σ). What comes of it is weak: it fills the plot-week, with a wider interval and its QA
-/// saying why, rather than leaving a hole in the series.
-fn estimate_on_reference_ground<E: ChangeEngine, M: DryMatterModel>(
-    plot: &PlotWork,
-    frame: &Frame,
-    ref_frame: &Frame,
-    ref_prep: &E::Prepared,
-    cx: &EstimateContext<'_, E, M>,
-    own: crate::Error,
-) -> FrameOutcome {
-    let prepared = match cx.engine.prepare_like(frame, ref_prep) {
-        Ok(p) => p,
-        Err(_) => {
+        Err(e) => {
             return FrameOutcome::Rejected(Rejection::Pipeline {
-                message: own.to_string(),
+                message: e.to_string(),
             });
         }
     };
-    match estimate_prepared(
-        cx.engine, cx.model, cx.params, cx.field, plot, frame, &prepared, ref_frame, ref_prep,
-    ) {
-        FrameOutcome::Accepted(mut e) => {
+    let outcome = estimate_prepared(
+        cx.engine, cx.model, cx.params, cx.field, plot, &frame, &prepared, ref_frame, ref_prep,
+    );
+    match (own_ground, outcome) {
+        (None, o) => o,
+        (Some(own), FrameOutcome::Accepted(mut e)) => {
             e.weak = Some(format!(
                 "levelled on the reference's ground, its own failed ({own})"
             ));
             FrameOutcome::Accepted(e)
         }
-        FrameOutcome::Rejected(r) => FrameOutcome::Rejected(Rejection::Pipeline {
+        (Some(own), FrameOutcome::Rejected(r)) => FrameOutcome::Rejected(Rejection::Pipeline {
             message: format!(
                 "{own}; levelled on the reference's ground instead: {}",
                 r.reason()
@@ -667,15 +655,19 @@ mod tests {
         type Prepared = i64;
         fn prepare(&self, frame: &Frame) -> crate::Result<i64> {
             *self.calls.lock().unwrap() += 1;
-            if self.no_ground.contains(&frame.stamp_ns) {
-                return Err(crate::Error::Pipeline(
-                    "ground: plane fits only 14 % of 80000 band soil points".into(),
-                ));
-            }
             Ok(frame.stamp_ns)
         }
-        fn prepare_like(&self, frame: &Frame, _like: &i64) -> crate::Result<i64> {
-            Ok(frame.stamp_ns)
+        fn prepare_or_like(
+            &self,
+            frame: &Frame,
+            _like: &i64,
+        ) -> crate::Result<(i64, Option<crate::Error>)> {
+            let failed = self.no_ground.contains(&frame.stamp_ns).then(|| {
+                crate::Error::Pipeline(
+                    "ground: plane fits only 14 % of 80000 band soil points".into(),
+                )
+            });
+            Ok((self.prepare(frame)?, failed))
         }
         fn change(
             &self,
