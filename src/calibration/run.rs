@@ -32,7 +32,8 @@ use super::measure::{self, SampleCloud};
 use super::model::{self, Observation, Role};
 use super::search::{self, SearchParams};
 use super::stand::{
-    ShareMethod, ShareSource, StandCalibration, StandParams, StandSample, cell, owned_area_m2,
+    ShareMethod, ShareSource, StandCalibration, StandParams, StandSample, cell_in_field,
+    owned_area_m2,
 };
 use super::store::{self, Footprint, StoredSample};
 use super::{CalibrationVersion, Excluded};
@@ -49,7 +50,7 @@ use crate::geo::polygon;
 use crate::pipeline::{self, PipelineParams};
 use crate::{Error, Result};
 
-/// How many times a search on the ΔExGR_th edge is widened (one step each).
+/// How many times a search on an edge of the grid is widened (one step each).
 const MAX_WIDENINGS: usize = 2;
 
 /// Which samples are held out for testing.
@@ -354,9 +355,9 @@ pub fn calibrate(
         })
         .collect();
     let unsegmented: Vec<f64> = clouds.iter().map(|c| c.unsegmented_l).collect();
-    // A choice on the ΔExGR_th edge of the grid is searched again on a grid one step wider
-    // there, until it is inside or the widening reaches its limit; what is left on an edge
-    // is stated with the version.
+    // A choice on an edge of the grid (ΔExGR_th or C_th) is searched again on a grid one
+    // step wider there, until it is inside or the widening reaches its limit; what is left on
+    // an edge is stated with the version.
     let mut grid = opts.search.clone();
     let mut widened = Vec::new();
     let mut table = search::measure(
@@ -368,28 +369,51 @@ pub fn calibrate(
         let cal = model::calibrate(&obs, &table, &unsegmented, &grid)?;
         match grid.widened(&cal.params) {
             Some(wider) if widened.len() < MAX_WIDENINGS => {
-                let note = format!(
-                    "ΔExGR_th = {} was on the grid's edge; searched again with {:?}",
-                    cal.params.exgr_th, wider.exgr_th
-                );
+                let note = if wider.c_th != grid.c_th {
+                    format!(
+                        "C_th = {:.0} was on the grid's edge; searched again with C_th up to \
+                         {:.0}{}",
+                        cal.params.c_th,
+                        wider.c_th.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                        if wider.exgr_th != grid.exgr_th {
+                            format!(" and ΔExGR_th {:?}", wider.exgr_th)
+                        } else {
+                            String::new()
+                        }
+                    )
+                } else {
+                    format!(
+                        "ΔExGR_th = {} was on the grid's edge; searched again with {:?}",
+                        cal.params.exgr_th, wider.exgr_th
+                    )
+                };
                 progress(&note);
                 widened.push(note);
-                // Only the new threshold is measured; the others are on the table already.
-                let new_only = SearchParams {
-                    exgr_th: wider
-                        .exgr_th
-                        .iter()
-                        .copied()
-                        .filter(|e| !grid.exgr_th.contains(e))
-                        .collect(),
-                    ..wider.clone()
+                table = if wider.c_th != grid.c_th {
+                    // New selections for every threshold: the whole grid is measured again.
+                    search::measure(
+                        &wider,
+                        clouds.len(),
+                        measure::source(&clouds, &opts.pipeline, &wider),
+                    )?
+                } else {
+                    // Only the new threshold is measured; the others are on the table already.
+                    let new_only = SearchParams {
+                        exgr_th: wider
+                            .exgr_th
+                            .iter()
+                            .copied()
+                            .filter(|e| !grid.exgr_th.contains(e))
+                            .collect(),
+                        ..wider.clone()
+                    };
+                    let more = search::measure(
+                        &new_only,
+                        clouds.len(),
+                        measure::source(&clouds, &opts.pipeline, &new_only),
+                    )?;
+                    table.joined(&more, &wider.exgr_th)?
                 };
-                let more = search::measure(
-                    &new_only,
-                    clouds.len(),
-                    measure::source(&clouds, &opts.pipeline, &new_only),
-                )?;
-                table = table.joined(&more, &wider.exgr_th)?;
                 grid = wider;
             }
             _ => break cal,
@@ -419,8 +443,12 @@ pub fn calibrate(
             } else {
                 (canopy::infer_plants(&ring, &spacing), true)
             };
-            let owned = owned_area_m2(plants, spacing.plants_per_m2());
-            let pair = canopy::pair_share(&c.change, &seg, &c.top, &ring, owned);
+            let pair = match canopy::plant_cell(&ring, plants, &spacing) {
+                Some(cell) => canopy::pair_share(&c.change, &seg, &c.top, &cell),
+                None => {
+                    Err("the cut left no footprint (no segmented change of 5 cm or more)".into())
+                }
+            };
             let cut = Cut {
                 plants,
                 plants_inferred,
@@ -508,8 +536,8 @@ impl DryMatterModel for Litres {
 
 /// The stand model ([`super::stand`]): each sample's canopy share — its before scan against
 /// its plot's bare-soil reference through the season's estimate, over the cut plants' cell
-/// (their footprint scaled about its centroid to the area `plants` plants own at the field's
-/// planting density, clipped to the plot, less gaps cut on earlier dates) — and the ratio
+/// (the planting-grid cell of its plants round their footprint, [`cell_in_field`], clipped to
+/// the plot, less gaps cut on earlier dates) — and the ratio
 /// fitted on the training shares. A sample without a field-frame
 /// footprint, or whose plot has no reference, or whose estimate is rejected, has no share
 /// and says why. Plots are processed in parallel, each reference prepared once.
@@ -591,11 +619,11 @@ fn measure_stand(
                     let Some(polygon) = polygons.get(*plot) else {
                         return (i, Err(format!("plot {plot} has no polygon")));
                     };
-                    // The cut plants' cell: the area they owned at the field's planting
-                    // density, centred on their footprint, within the plot.
+                    // The cut plants' cell: the area they owned on the planting grid,
+                    // centred on their footprint, within the plot.
                     let plants = cuts[i].plants;
                     let owned_m2 = owned_area_m2(plants, estimate_params.plants_per_m2);
-                    let Some(cell) = cell(ring, plants, estimate_params.plants_per_m2, polygon)
+                    let Some(cell) = cell_in_field(&rings[i].0, ring, plants, spacing, polygon)
                     else {
                         return (i, Err("its footprint lies outside its plot".into()));
                     };
@@ -646,19 +674,22 @@ fn measure_stand(
                         &ref_prep,
                     );
                     let share = match out {
-                        // The canopy's density over the cell's observed part, times the
-                        // area the plants owned.
-                        FrameOutcome::Accepted(e) if e.observed_area_m2 > 0.0 => {
-                            let v = e.volume_l / e.observed_area_m2 * owned_m2;
+                        // The canopy's density over the cell's observed part (as a plot's,
+                        // per linked column), times the area the plants owned.
+                        FrameOutcome::Accepted(e)
+                            if e.observed_area_m2 > 0.0 && e.net_area_m2 > 0.0 =>
+                        {
+                            let v = e.plot_volume_l / e.net_area_m2 * owned_m2;
                             let note = &e.alignment.note;
                             progress(&format!(
                                 "sample {}: canopy share {v:.2} L ({:.2} L over {:.3} m² seen \
-                                 of a {:.3} m² cell; aligned by {}{}{}; ICP moved GNSS by {:.0} mm; soil \
-                                 offset {:.1} mm)",
+                                 of a {:.3} m² cell, {:.0} % of it on the grid; aligned by \
+                                 {}{}{}; ICP moved GNSS by {:.0} mm; soil offset {:.1} mm)",
                                 used[i].sample_id,
                                 e.volume_l,
                                 e.observed_area_m2,
                                 e.net_area_m2,
+                                1e2 * e.linked_area_m2 / e.observed_area_m2,
                                 e.alignment.method,
                                 if note.is_empty() { "" } else { ": " },
                                 note,
@@ -723,11 +754,13 @@ fn measure_stand(
                 x.note = why;
                 progress(&format!(
                     "sample {}: canopy share {:.2} L from its own pair ({:.0} mm over the \
-                     exposed soil, {:.0} % cover of {:.3} m² for {} plant{}{}; no reference \
-                     share: {})",
+                     exposed soil, {:.0} % of it on the grid, the cell's top {:.0} mm lower, \
+                     {:.0} % cover of {:.3} m² for {} plant{}{}; no reference share: {})",
                     x.sample_id,
                     p.share_l,
                     1e3 * p.mean_height_m,
+                    1e2 * p.fill,
+                    1e3 * p.top_drop_m,
                     1e2 * p.cover,
                     p.owned_m2,
                     x.plants,

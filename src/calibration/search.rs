@@ -110,6 +110,40 @@ impl SampleVolumes {
 /// search that still runs to the edge there is refused, not widened.
 pub const EXGR_TH_LIMIT: f64 = 0.6;
 
+/// The largest C_th a widened grid reaches. A large cluster must be the cut plant; at δ = 3
+/// mm, 10⁴ columns are 0.09 m² of canopy surface, about a single plant's footprint at the
+/// sampling dates, so a threshold beyond it would drop whole plants.
+pub const C_TH_LIMIT: f64 = 10_000.0;
+
+/// `values` with one more value beyond the end `at` lies on, from `step(lo, hi, at)` (the
+/// two outermost values at that end, in ascending order), or `None` when `at` is not an end,
+/// the axis has a single value, or `step` refuses.
+fn widen_axis(
+    values: &[f64],
+    at: f64,
+    step: impl Fn(f64, f64, f64) -> Option<f64>,
+) -> Option<Vec<f64>> {
+    if values.len() < 2 {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let next = if at == v[n - 1] {
+        step(v[n - 2], v[n - 1], at)?
+    } else if at == v[0] {
+        step(v[0], v[1], at)?
+    } else {
+        return None;
+    };
+    if next.is_nan() || v.contains(&next) {
+        return None;
+    }
+    v.push(next);
+    v.sort_by(f64::total_cmp);
+    Some(v)
+}
+
 /// The search grid (report §4.1, figure 9).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -212,32 +246,33 @@ impl SearchParams {
         out
     }
 
-    /// The grid widened by one step beyond the ΔExGR_th edge `c` lies on (the step of the
-    /// two outermost values there), or `None` when `c` is inside or the next value would
-    /// leave [`EXGR_TH_LIMIT`].
+    /// The grid widened by one step beyond each edge `c` lies on, or `None` when `c` is
+    /// inside on every axis or no edge can be widened within its limit. ΔExGR_th steps by
+    /// the spacing of its two outermost values there, up to [`EXGR_TH_LIMIT`]; C_th by their
+    /// ratio (the grid is log-spaced), up to [`C_TH_LIMIT`] and down to 1.
     pub fn widened(&self, c: &Candidate) -> Option<SearchParams> {
-        if self.exgr_th.len() < 2 {
+        let exgr = widen_axis(&self.exgr_th, c.exgr_th, |lo, hi, out| {
+            let next = out + (out - if out == hi { lo } else { hi });
+            // Rounded to the grid's own precision (0.1 + 0.1 + 0.1 is not 0.3).
+            let next = (next * 1e9).round() / 1e9;
+            (next.abs() <= EXGR_TH_LIMIT).then_some(next)
+        });
+        let c_th = widen_axis(&self.c_th, c.c_th, |lo, hi, out| {
+            let inner = if out == hi { lo } else { hi };
+            let next = out * (out / inner);
+            if out == hi {
+                (next <= C_TH_LIMIT).then_some(next)
+            } else {
+                // Below 1 a threshold keeps every cluster, as 1 does.
+                (out > 1.0).then_some(next.max(1.0))
+            }
+        });
+        if exgr.is_none() && c_th.is_none() {
             return None;
         }
-        let mut v = self.exgr_th.clone();
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        let next = if c.exgr_th == v[n - 1] {
-            v[n - 1] + (v[n - 1] - v[n - 2])
-        } else if c.exgr_th == v[0] {
-            v[0] - (v[1] - v[0])
-        } else {
-            return None;
-        };
-        // Rounded to the grid's own precision (0.1 + 0.1 + 0.1 is not 0.3).
-        let next = (next * 1e9).round() / 1e9;
-        if next.is_nan() || next.abs() > EXGR_TH_LIMIT || v.contains(&next) {
-            return None;
-        }
-        v.push(next);
-        v.sort_by(f64::total_cmp);
         Some(SearchParams {
-            exgr_th: v,
+            exgr_th: exgr.unwrap_or_else(|| self.exgr_th.clone()),
+            c_th: c_th.unwrap_or_else(|| self.c_th.clone()),
             ..self.clone()
         })
     }
@@ -649,6 +684,32 @@ mod tests {
             ..SearchParams::default()
         };
         assert!(far.widened(&at(0.6, 10.0)).is_none());
+        // C_th widens by the grid's log step: 1585 → 2512, both axes at once at a corner.
+        let w = p.widened(&at(0.1, p.c_th[16])).unwrap();
+        assert_eq!(w.exgr_th, p.exgr_th);
+        assert_eq!(w.c_th.len(), 18);
+        assert!(
+            (w.c_th[17] - 10f64.powf(17.0 / 5.0)).abs() < 1e-6,
+            "{:?}",
+            w.c_th
+        );
+        let w = p.widened(&at(0.2, p.c_th[16])).unwrap();
+        assert_eq!((w.exgr_th.len(), w.c_th.len()), (6, 18));
+        // Down to 1 at the small end, never beyond the large limit.
+        let coarse = SearchParams {
+            c_th: vec![10.0, 100.0],
+            ..SearchParams::default()
+        };
+        assert_eq!(
+            coarse.widened(&at(0.1, 10.0)).unwrap().c_th,
+            vec![1.0, 10.0, 100.0]
+        );
+        assert!(p.widened(&at(0.1, 1.0)).is_none());
+        let big = SearchParams {
+            c_th: vec![4000.0, 8000.0],
+            ..SearchParams::default()
+        };
+        assert!(big.widened(&at(0.1, 8000.0)).is_none());
     }
 
     #[test]

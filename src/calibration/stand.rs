@@ -12,12 +12,13 @@
 //!
 //! # Method
 //!
-//! A sample's *share* is the volume of the standing canopy over the sample's footprint (the
-//! area the removal left bare, which is where the cut plant formed the top of the canopy):
-//! its before scan against the plot's bare-soil reference, through the season's estimate
-//! (same alignment, segmentation, restriction and area scaling, with the footprint as the
-//! polygon). Footprints of neighbouring plants tile the canopy's top, so shares add up to a
-//! plot's volume the way the plants' dry matter adds up to the plot's.
+//! A sample's *share* is the volume of the standing canopy over the cell its plants owned on
+//! the planting grid, centred on the area the removal left bare ([`cell_in_field`]): its
+//! before scan against the plot's bare-soil reference, through the season's estimate (same
+//! alignment, segmentation, restriction and canopy density, with the cell as the polygon),
+//! or from the sample's own pair where there is no reference ([`crate::canopy::pair_share`]).
+//! The cells of neighbouring plants tile the plot, so shares add up to a plot's volume the
+//! way the plants' dry matter adds up to the plot's.
 //!
 //! The model is a ratio through the origin, `DM_i = r·V_i + ε_i` with `Var ε_i = σ²·V_i`
 //! (dry matter and its spread both grow with the canopy; no canopy, no dry matter — so
@@ -164,28 +165,60 @@ pub fn owned_area_m2(plants: u32, plants_per_m2: f64) -> f64 {
     f64::from(plants.max(1)) / plants_per_m2
 }
 
-/// The cell of a cut: the area `plants` plants own at `plants_per_m2`, as the sample's
-/// footprint (closed ring, field frame) scaled about its centroid to that area, clipped to
-/// the plot polygon (left unclipped when the plot is concave). Both the stand model's share
-/// and the season's sampled-area mask use it, so the area a harvest takes out of a plot is
-/// the area its dry matter was related to. `None` when the footprint is degenerate or lies
-/// outside the plot.
-pub fn cell(
-    footprint: &[[f64; 2]],
+/// The cell of a cut in the field frame: the planting-grid cell of its plants
+/// ([`crate::canopy::plant_cell`], built in the sample's ground frame where y runs along the
+/// row), carried to the field by the rigid map that took the footprint's ground ring to its
+/// field ring, and clipped to the plot polygon (left unclipped when the plot is concave).
+/// Both the stand model's reference share and the season's sampled-area mask use it, so the
+/// area a harvest takes out of a plot is the area its dry matter was related to, and the
+/// pair share measures the same cell in the ground frame. `None` when the rings are
+/// degenerate or do not correspond, or the cell lies outside the plot.
+pub fn cell_in_field(
+    ring_ground: &[[f64; 2]],
+    ring_field: &[[f64; 2]],
     plants: u32,
-    plants_per_m2: f64,
+    spacing: &crate::canopy::PlantSpacing,
     plot_polygon: &[[f64; 2]],
 ) -> Option<Vec<[f64; 2]>> {
     use crate::geo::polygon;
-    if footprint.len() < 4 || polygon::area(footprint) <= 0.0 || plants_per_m2 <= 0.0 {
-        return None;
-    }
-    let scaled = polygon::scale_to_area(footprint, owned_area_m2(plants, plants_per_m2));
-    match polygon::clip_to_convex(&scaled, plot_polygon) {
+    let cell = crate::canopy::plant_cell(ring_ground, plants, spacing)?;
+    let to_field = rigid_map(ring_ground, ring_field)?;
+    let cell: Vec<[f64; 2]> = cell.into_iter().map(to_field).collect();
+    match polygon::clip_to_convex(&cell, plot_polygon) {
         Some(c) if c.is_empty() => None,
         Some(c) => Some(c),
-        None => Some(scaled),
+        None => Some(cell),
     }
+}
+
+/// The rotation and translation that map the points `from` onto their counterparts `to`
+/// (least squares, Kabsch in 2-D; the rings are one ring under a rigid map, so the fit is
+/// exact up to rounding). `None` when the lengths differ or the points do not span a
+/// direction.
+fn rigid_map(from: &[[f64; 2]], to: &[[f64; 2]]) -> Option<impl Fn([f64; 2]) -> [f64; 2]> {
+    if from.len() != to.len() || from.len() < 2 {
+        return None;
+    }
+    let n = from.len() as f64;
+    let mean = |r: &[[f64; 2]]| {
+        let s = r.iter().fold([0.0, 0.0], |a, p| [a[0] + p[0], a[1] + p[1]]);
+        [s[0] / n, s[1] / n]
+    };
+    let (cf, ct) = (mean(from), mean(to));
+    let (mut dot, mut cross) = (0.0, 0.0);
+    for (a, b) in from.iter().zip(to) {
+        let (ax, ay, bx, by) = (a[0] - cf[0], a[1] - cf[1], b[0] - ct[0], b[1] - ct[1]);
+        dot += ax * bx + ay * by;
+        cross += ax * by - ay * bx;
+    }
+    if !(dot.hypot(cross) > 1e-12) {
+        return None;
+    }
+    let (sin, cos) = cross.atan2(dot).sin_cos();
+    Some(move |p: [f64; 2]| {
+        let (x, y) = (p[0] - cf[0], p[1] - cf[1]);
+        [ct[0] + cos * x - sin * y, ct[1] + sin * x + cos * y]
+    })
 }
 
 /// One sample's share, as stored with the version.
@@ -475,19 +508,60 @@ mod tests {
     }
 
     #[test]
-    fn a_cut_cell_is_the_owned_area_round_the_footprint_within_the_plot() {
-        use crate::geo::polygon::tests::square as sq;
-        let plot = sq(0.0, 0.0, 2.0);
-        // A 0.1 m² footprint of 2 plants at 4 plants/m²: a 0.5 m² cell, same centre.
-        let fp = sq(1.0, 1.0, 0.1f64.sqrt());
-        let c = cell(&fp, 2, 4.0, &plot).unwrap();
-        assert!((crate::geo::polygon::area(&c) - 0.5).abs() < 1e-12);
-        // At the plot's corner the cell is clipped: a quarter of it stays.
-        let corner = sq(-0.05, -0.05, 0.1);
-        let c = cell(&corner, 1, 1.0, &plot).unwrap();
-        assert!((crate::geo::polygon::area(&c) - 0.25).abs() < 1e-12);
-        assert!(cell(&sq(5.0, 5.0, 0.1), 1, 4.0, &plot).is_none());
-        assert!(cell(&fp[..2], 1, 4.0, &plot).is_none());
+    fn a_cut_cell_is_the_planting_grid_cell_round_the_footprint_in_the_field() {
+        use crate::canopy::PlantSpacing;
+        use crate::geo::polygon::{area, centroid, tests::square as sq};
+        let spacing = PlantSpacing::default();
+        let plot = sq(-5.0, -5.0, 10.0);
+        // A footprint of two plants in the ground frame (y along the row), and the same ring
+        // in the field after the sample's pose: rows at 30° from east, camera at (2, 1).
+        let fp = vec![
+            [-0.15, -0.25],
+            [0.2, -0.25],
+            [0.2, 0.3],
+            [-0.15, 0.3],
+            [-0.15, -0.25],
+        ];
+        let yaw = 30f64.to_radians();
+        let to_field = |p: [f64; 2]| {
+            let (s, c) = yaw.sin_cos();
+            [2.0 + c * p[0] - s * p[1], 1.0 + s * p[0] + c * p[1]]
+        };
+        let fp_field: Vec<[f64; 2]> = fp.iter().copied().map(to_field).collect();
+        let cell = cell_in_field(&fp, &fp_field, 2, &spacing, &plot).unwrap();
+        // 2 × 0.33 m along the row by 0.75 m across it, centred on the footprint.
+        assert!((area(&cell) - 2.0 * 0.33 * 0.75).abs() < 1e-9);
+        let (c, want) = (centroid(&cell), to_field([0.025, 0.025]));
+        assert!((c[0] - want[0]).abs() < 1e-9 && (c[1] - want[1]).abs() < 1e-9);
+        // Its long side runs along the row, at 30° + 90° in the field.
+        let (a, b) = (cell[1], cell[2]);
+        let along = (b[1] - a[1]).atan2(b[0] - a[0]);
+        assert!(
+            (along - (yaw + std::f64::consts::FRAC_PI_2)).abs() < 1e-9,
+            "{along}"
+        );
+        assert!(((b[0] - a[0]).hypot(b[1] - a[1]) - 0.66).abs() < 1e-9);
+        // At the plot's corner the cell is clipped.
+        let at = |x: f64, y: f64| -> Vec<[f64; 2]> {
+            [
+                [-0.1, -0.1],
+                [0.1, -0.1],
+                [0.1, 0.1],
+                [-0.1, 0.1],
+                [-0.1, -0.1],
+            ]
+            .iter()
+            .map(|p| [p[0] + x, p[1] + y])
+            .collect()
+        };
+        let corner = at(-5.0, -5.0);
+        let c = cell_in_field(&corner, &corner, 1, &spacing, &plot).unwrap();
+        assert!((area(&c) - 0.25 * 0.33 * 0.75).abs() < 1e-9);
+        let far = at(20.0, 20.0);
+        assert!(cell_in_field(&far, &far, 1, &spacing, &plot).is_none());
+        assert!(cell_in_field(&fp[..2], &fp_field[..2], 1, &spacing, &plot).is_none());
+        // Rings that are not one ring under a rigid map of the same length: refused.
+        assert!(cell_in_field(&fp, &fp_field[..4], 1, &spacing, &plot).is_none());
     }
 
     #[test]

@@ -17,33 +17,37 @@
 //!
 //! # Method
 //!
-//! The plants' share of the standing canopy is the canopy over the area they owned, A (their
-//! count over the planting density): the mean canopy height there times the part of A the
-//! canopy covers,
+//! The plants' share of the standing canopy is the canopy over the area they owned, A (a
+//! cell of the planting grid round the cut, [`plant_cell`]): the canopy's density over the
+//! soil the cut exposed, brought to the cell's mean height, times the part of A the canopy
+//! covers,
 //!
 //! ```text
-//! share = ρ · c · A,   ρ = Σ δ²·Δz / A_exposed
+//! share = (h̄ − d) · c · A,   h̄ = mean Δz over the exposed soil
 //! ```
 //!
-//! - `ρ`: the canopy's volume per area over the soil the cut exposed: Σ δ²·Δz of the
-//!   segmented columns inside the cell over the area they cover — their mean height `h̄`
-//!   times the share of the δ grid the scan fills, the same density a plot's measurement
-//!   sums ([`estimate`], step 4);
+//! - `h̄`: the segmented columns' mean Δz inside the cell, the full canopy height there. It
+//!   is a mean per column, as a plot's density is ([`estimate`], step 4): the share of the
+//!   3 mm grid a scan fills depends on where in the view the canopy lies (a cut plant under
+//!   the camera fills more of it than a plot seen obliquely), so neither carries the fill;
+//! - `d`: how far the before scan's green canopy top over the whole cell lies below its top
+//!   over the exposed soil. The exposed soil is the cut plants' core, where the canopy is at
+//!   its tallest; the cell also holds the lower canopy round it (between plants, over the
+//!   furrow). Both tops come from the same before scan, so no soil height is needed for it;
+//!   what it assumes is that the soil under the cell is as high as under the core (on ridges
+//!   the furrow's soil is lower, so `d` takes a little of the furrow's depth as canopy);
 //! - `c`: the canopy cover of the cell *before* the cut — the share of the observed 1 cm
 //!   cells of the before scan whose top point is green (ExGR ≥ 0, Eq. 6), which is what the
 //!   season's measurement against a bare-soil reference counts as plant columns;
-//! - `A`: the owned area; the cell is the removed footprint scaled about its centroid to A
-//!   (as [`crate::calibration::stand::cell`] does in the field frame).
+//! - `A`: the owned area, `plants` in-row spacings by one row spacing; the same cell is
+//!   mapped to the field for the reference share and the season's sampled-area mask
+//!   ([`crate::calibration::stand::cell_in_field`]).
 //!
 //! Early in the season, plants stand apart: `c·A` is the plants' own footprint and the share
-//! their volume. Once the canopy closes, `c → 1` and the share is the canopy's density
-//! over the owned area — what a plot's measurement against its reference sums, so the ratio
+//! their volume. Once the canopy closes, `c → 1` and the share is the canopy's density over
+//! the owned area — what a plot's measurement against its reference sums, so the ratio
 //! fitted on these shares applies to plots as it does to shares measured against a reference.
-//!
-//! What it cannot see: the exposed soil is the cut plants' core, where the canopy is at its
-//! tallest, so `ρ` runs a little above the cell's mean (on the demo season's six samples,
-//! which also have a reference, the pair share was 0.95–1.25 × the reference share, median
-//! 1.1); where the sampling plot has a reference, calibrate uses that.
+//! Where the sampling plot has a reference, calibrate uses that.
 //!
 //! # Failure modes
 //!
@@ -168,6 +172,22 @@ impl TopView {
         (seen, green, zsum)
     }
 
+    /// Mean top height of the green-topped cells among `cells` (sorted or not), or `None`
+    /// when none of them is observed and green.
+    pub fn green_mean_z(&self, cells: &[(i64, i64)]) -> Option<f64> {
+        let (mut n, mut zsum) = (0usize, 0.0);
+        for c in cells {
+            if let Ok(k) = self.cells.binary_search_by(|probe| probe.0.cmp(c)) {
+                let (_, z, e) = self.cells[k];
+                if e >= 0.0 {
+                    n += 1;
+                    zsum += z;
+                }
+            }
+        }
+        (n > 0).then(|| zsum / n as f64)
+    }
+
     /// The occupied cells (cell, top height, its ExGR), sorted by cell: what a cache stores.
     pub fn cells(&self) -> &[((i64, i64), f64, f32)] {
         &self.cells
@@ -196,8 +216,13 @@ pub struct PairShare {
     pub share_l: f64,
     /// `h̄`, mean canopy height over the exposed soil, m.
     pub mean_height_m: f64,
-    /// `Σ δ²·Δz / A_exposed` over the exposed soil, m: `h̄` times the share of the 3 mm grid
-    /// the before scan fills there, as a plot's volume counts it.
+    /// `f`, the share of the 3 mm grid the before scan fills over the exposed soil.
+    pub fill: f64,
+    /// How far the before scan's green canopy top over the whole cell lies below its top
+    /// over the exposed soil, m (negative when the cell's canopy stands taller).
+    pub top_drop_m: f64,
+    /// The cell's canopy density, m: its mean canopy height `h̄ − drop`, as a plot's volume
+    /// counts it (per linked column, so the grid's fill does not enter).
     pub density_m: f64,
     /// The exposed area, m² ([`EXPOSED_CELL_M`] cells holding a segmented column).
     pub exposed_m2: f64,
@@ -209,8 +234,8 @@ pub struct PairShare {
     pub columns: usize,
 }
 
-/// The share of the plants that owned `owned_m2` round `footprint` (closed ring, the change
-/// cloud's ground frame) — see the module docs.
+/// The share of the plants that owned `cell` (closed ring, the change cloud's ground frame,
+/// from [`plant_cell`]) — see the module docs.
 ///
 /// # Errors
 /// The reason in words when nothing was cut inside the cell or the before scan does not see it.
@@ -218,19 +243,18 @@ pub fn pair_share(
     change: &ChangeCloud,
     seg: &Segmentation,
     top: &TopView,
-    footprint: &[[f64; 2]],
-    owned_m2: f64,
+    cell: &[[f64; 2]],
 ) -> Result<PairShare, String> {
-    if footprint.len() < 4 || polygon::area(footprint) <= 0.0 {
+    let owned_m2 = polygon::area(cell);
+    if cell.len() < 4 || owned_m2 <= 0.0 {
         return Err("the cut left no footprint (no segmented change of 5 cm or more)".into());
     }
-    let cell = polygon::scale_to_area(footprint, owned_m2);
-    let b = polygon::bounds(&cell);
+    let b = polygon::bounds(cell);
     let (mut n, mut sum) = (0usize, 0.0f64);
     let mut exposed: std::collections::HashSet<(i64, i64)> = Default::default();
     for &i in &seg.selected {
         let [x, y] = change.xy[i];
-        if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !polygon::contains(&cell, [x, y]) {
+        if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !polygon::contains(cell, [x, y]) {
             continue;
         }
         if change.dz[i].is_finite() {
@@ -245,24 +269,96 @@ pub fn pair_share(
     if n == 0 {
         return Err("no segmented column inside the cut plants' cell".into());
     }
-    let (seen, green, _) = top.cover_counts(&cell);
+    let (seen, green, zsum) = top.cover_counts(cell);
     if seen == 0 {
         return Err("the before scan does not see the cut plants' cell".into());
     }
     let mean_height_m = sum / n as f64;
     let cover = green as f64 / seen as f64;
+    // How far the canopy top over the cell lies below its top over the exposed core, both
+    // from the before scan's top view (the same frame, no soil needed).
+    let core = top.green_mean_z(&exposed_top_cells(change, seg, cell));
+    let top_drop_m = match core {
+        Some(zc) if green > 0 => zc - zsum / green as f64,
+        _ => 0.0,
+    };
     let d2 = change.delta_m * change.delta_m;
     let exposed_m2 = exposed.len() as f64 * EXPOSED_CELL_M * EXPOSED_CELL_M;
-    let density_m = (d2 * sum / exposed_m2).max(0.0);
+    // Reported, not used: a plot's density does not carry the grid's fill either (it
+    // depends on where in the view the canopy lies, see `estimate`'s step 4).
+    let fill = d2 * n as f64 / exposed_m2;
+    let density_m = (mean_height_m - top_drop_m).max(0.0);
     Ok(PairShare {
         share_l: 1e3 * density_m * cover * owned_m2,
         mean_height_m,
+        fill,
+        top_drop_m,
         density_m,
         exposed_m2,
         cover,
         owned_m2,
         columns: n,
     })
+}
+
+/// The planting-grid cell of `plants` adjacent plants of a row whose cut left `footprint`
+/// (closed ring, the sample's ground frame, y along the row): `plants` in-row spacings along
+/// the row by one row spacing across it, centred on the footprint's centroid. `None` for a
+/// degenerate footprint.
+///
+/// Why a rectangle of the planting grid and not the footprint scaled to the owned area: a
+/// plot's canopy is periodic on that grid, so any whole cell of it holds a plant's part of
+/// the plot's volume, wherever it is centred. A cut's footprint is narrower across the row
+/// than the row spacing (the furrow between ridges stays covered by neighbours or bare), so
+/// the footprint scaled to the same area spans less of the furrow and more of the plants'
+/// tall cores: on the simulated seasons such cells held 1.11–1.17 × (median per season) a
+/// plant's part of the measured plot volume.
+pub fn plant_cell(
+    footprint: &[[f64; 2]],
+    plants: u32,
+    spacing: &PlantSpacing,
+) -> Option<Vec<[f64; 2]>> {
+    if footprint.len() < 4 || !(polygon::area(footprint) > 0.0) {
+        return None;
+    }
+    let [cx, cy] = polygon::centroid(footprint);
+    let (hx, hy) = (
+        0.5 * spacing.between_rows_m,
+        0.5 * f64::from(plants.max(1)) * spacing.in_row_m,
+    );
+    Some(vec![
+        [cx - hx, cy - hy],
+        [cx + hx, cy - hy],
+        [cx + hx, cy + hy],
+        [cx - hx, cy + hy],
+        [cx - hx, cy - hy],
+    ])
+}
+
+/// The [`TopView`] cells holding a segmented column of `seg` inside `cell`, sorted.
+fn exposed_top_cells(
+    change: &ChangeCloud,
+    seg: &Segmentation,
+    cell: &[[f64; 2]],
+) -> Vec<(i64, i64)> {
+    let b = polygon::bounds(cell);
+    let mut out: Vec<(i64, i64)> = seg
+        .selected
+        .iter()
+        .map(|&i| change.xy[i])
+        .filter(|&[x, y]| {
+            x >= b[0] && y >= b[1] && x <= b[2] && y <= b[3] && polygon::contains(cell, [x, y])
+        })
+        .map(|[x, y]| {
+            (
+                (x / TOP_CELL_M).floor() as i64,
+                (y / TOP_CELL_M).floor() as i64,
+            )
+        })
+        .collect();
+    out.sort_unstable();
+    out.dedup();
+    out
 }
 
 /// A single plant's exposed strip along the row, in in-row spacings: the middle of what the
@@ -325,6 +421,14 @@ mod tests {
     /// A 0.2 m × 0.2 m cut 0.3 m tall; the cell of 0.16 m² around it is green-topped on
     /// `green` of its width (x), soil beyond.
     fn scene(green_to_x: f64) -> (ChangeCloud, Segmentation, TopView) {
+        scene_with_top(green_to_x, |_, _| 0.3)
+    }
+
+    /// [`scene`] with the before scan's canopy top at `top(x, y)`.
+    fn scene_with_top(
+        green_to_x: f64,
+        top: impl Fn(f64, f64) -> f64,
+    ) -> (ChangeCloud, Segmentation, TopView) {
         let d = 0.003;
         let mut c = ChangeCloud {
             delta_m: d,
@@ -352,7 +456,7 @@ mod tests {
         for i in -30..30 {
             for j in -30..30 {
                 let (x, y) = ((i as f64 + 0.5) * 0.01, (j as f64 + 0.5) * 0.01);
-                cloud.xyz.push([x, y, 0.3]);
+                cloud.xyz.push([x, y, top(x, y)]);
                 cloud.rgb.push([0, 0, 0]);
                 cloud.exgr.push(if x < green_to_x { 0.4 } else { -0.2 });
             }
@@ -364,16 +468,15 @@ mod tests {
     #[test]
     fn a_closed_canopy_share_is_its_height_times_the_owned_area() {
         let (c, seg, top) = scene(1.0);
-        let fp = rect(-0.1, -0.1, 0.1, 0.1);
-        let s = pair_share(&c, &seg, &top, &fp, 0.16).unwrap();
+        let cell = rect(-0.2, -0.2, 0.2, 0.2);
+        let s = pair_share(&c, &seg, &top, &cell).unwrap();
         assert!((s.mean_height_m - 0.3).abs() < 1e-12);
         assert_eq!(s.cover, 1.0);
         // 0.3 m × 0.16 m² = 48 L (the 67 × 3 mm columns span 0.201 m of 5 mm cells).
         assert!((s.exposed_m2 - 0.04).abs() < 1e-12, "{s:?}");
         assert!((s.share_l - 48.0).abs() < 0.5, "{s:?}");
-        // Every other column missing (a sparse scan): the density, and so the share, halves,
-        // as a plot's Σ δ²·Δz would (a little less: a few 5 mm cells lose every column and
-        // drop out of the exposed area).
+        // Every other column missing (a sparse scan, as off the camera's nadir): the fill
+        // halves, the share does not — a plot's density is a mean per column too.
         let half: Vec<usize> = seg
             .selected
             .iter()
@@ -384,18 +487,40 @@ mod tests {
             selected: half,
             ..seg.clone()
         };
-        let h = pair_share(&c, &sparse, &top, &fp, 0.16).unwrap();
+        let h = pair_share(&c, &sparse, &top, &cell).unwrap();
+        // (A little over a half: 5 mm cells that lose every column drop out of the area.)
+        assert!((0.5..0.56).contains(&h.fill), "{h:?}");
+        assert!((s.fill - 1.0).abs() < 0.02, "{s:?}");
         let ratio = h.share_l / s.share_l;
-        assert!((0.5..0.56).contains(&ratio), "{ratio} {h:?}");
+        assert!((ratio - 1.0).abs() < 1e-9, "{ratio} {h:?}");
         assert!((h.mean_height_m - 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_share_counts_the_lower_canopy_round_the_exposed_core() {
+        // The cut plant's core stands 0.3 m tall over the 0.2 m square it exposed; round it
+        // the canopy of the 0.4 m cell is 0.15 m tall. The cell's mean height is
+        // (0.04·0.3 + 0.12·0.15) / 0.16 = 0.1875 m, so 30 L, not the core's 48 L.
+        let (c, seg, top) = scene_with_top(1.0, |x, y| {
+            if x.abs() < 0.1 && y.abs() < 0.1 {
+                0.3
+            } else {
+                0.15
+            }
+        });
+        let cell = rect(-0.2, -0.2, 0.2, 0.2);
+        let s = pair_share(&c, &seg, &top, &cell).unwrap();
+        assert!((s.mean_height_m - 0.3).abs() < 1e-12);
+        assert!((s.top_drop_m - 0.1125).abs() < 2e-3, "{s:?}");
+        assert!((s.share_l - 30.0).abs() < 0.8, "{s:?}");
     }
 
     #[test]
     fn an_open_canopy_share_counts_only_its_cover() {
         // Green on x < 0: half of the 0.4 m × 0.4 m cell (centred on 0).
         let (c, seg, top) = scene(0.0);
-        let fp = rect(-0.1, -0.1, 0.1, 0.1);
-        let s = pair_share(&c, &seg, &top, &fp, 0.16).unwrap();
+        let cell = rect(-0.2, -0.2, 0.2, 0.2);
+        let s = pair_share(&c, &seg, &top, &cell).unwrap();
         assert!((s.cover - 0.5).abs() < 0.03, "{s:?}");
         assert!((s.share_l - 24.0).abs() < 1.5, "{s:?}");
         // Nothing cut: the reason, not a zero.
@@ -403,9 +528,9 @@ mod tests {
             selected: Vec::new(),
             ..seg.clone()
         };
-        let e = pair_share(&c, &none, &top, &fp, 0.16).unwrap_err();
+        let e = pair_share(&c, &none, &top, &cell).unwrap_err();
         assert!(e.contains("no segmented column"), "{e}");
-        let e = pair_share(&c, &seg, &top, &fp[..2], 0.16).unwrap_err();
+        let e = pair_share(&c, &seg, &top, &cell[..2]).unwrap_err();
         assert!(e.contains("no footprint"), "{e}");
     }
 }

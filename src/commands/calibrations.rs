@@ -19,6 +19,19 @@ fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".into(), |x| format!("{x:.digits$}"))
 }
 
+/// The axes a version's choice lies on the grid's edge of, for the listing ("-": none).
+fn edge_axes(edges: &[String]) -> String {
+    let axes: Vec<&str> = edges
+        .iter()
+        .map(|e| e.split_whitespace().next().unwrap_or("?"))
+        .collect();
+    if axes.is_empty() {
+        "-".into()
+    } else {
+        axes.join(",")
+    }
+}
+
 /// Run `haulm calibrations`.
 pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
     let archive = Archive::open_existing(&ctx.archive_dir)?;
@@ -34,7 +47,7 @@ pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
         return Ok(Outcome::Success);
     }
     println!(
-        "{:>3}  {:<24} {:>6} {:>6} {:<14} {:<5} {:>8} {:>8} {:>6} {:>9} {:>6} {:>9} {:>13}",
+        "{:>3}  {:<24} {:>6} {:>6} {:<14} {:<5} {:>8} {:>8} {:>6} {:>9} {:>6} {:>9} {:>13}  {}",
         "ver",
         "created",
         "ΔExGR",
@@ -47,12 +60,13 @@ pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
         "trRMSE_g",
         "teR²",
         "teRMSE_g",
-        "stand_g/L"
+        "stand_g/L",
+        "edge"
     );
     for v in &versions {
         let c = &v.calibration;
         println!(
-            "{:>3}{} {:<24} {:>6} {:>6.0} {:<14} {:<5} {:>8.2} {:>8.2} {:>6} {:>9} {:>6} {:>9} {:>13}",
+            "{:>3}{} {:<24} {:>6} {:>6.0} {:<14} {:<5} {:>8.2} {:>8.2} {:>6} {:>9} {:>6} {:>9} {:>13}  {}",
             v.version,
             if v.current { "*" } else { " " },
             v.created_at,
@@ -72,9 +86,16 @@ pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
                 .map_or("-".into(), |f| format!(
                     "{:.3}±{:.3}",
                     f.ratio_g_per_l, f.se_ratio_g_per_l
-                ))
+                )),
+            edge_axes(&c.grid_edge)
         );
     }
     ctx.info("* current; slope and icpt_g: the removal line; stand_g/L: the plots' ratio");
+    if versions.iter().any(|v| !v.calibration.grid_edge.is_empty()) {
+        ctx.info(
+            "edge: the chosen value lies on the search grid's edge after widening, so the best \
+             may lie beyond it (`haulm calibrate --params` with a wider [search] grid)",
+        );
+    }
     Ok(Outcome::Success)
 }

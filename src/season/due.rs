@@ -9,7 +9,7 @@ use super::store::Provenance;
 use crate::archive::Archive;
 use crate::calibration::{self, calibration_in_force};
 use crate::canopy::engine::PipelineEngine;
-use crate::canopy::estimate::{DryMatterModel, EstimateParams, SampledArea};
+use crate::canopy::estimate::{DryMatterModel, SampledArea};
 use crate::{Error, Result};
 
 /// Where an estimate run reports while it works (the CLI prints and draws a bar).
@@ -24,8 +24,8 @@ pub trait Report {
 }
 
 /// The sampled areas per plot, masked from their sampling date (midnight UTC) on: each cut's
-/// cell ([`calibration::stand::cell`]: the area its plants owned at the field's planting
-/// density, round its footprint, within the plot), the same area the stand model related the
+/// cell ([`calibration::stand::cell_in_field`]: the planting-grid cell its plants owned, round
+/// its footprint, within the plot), the same area the stand model related the
 /// sample's dry matter to. A footprint without a field-frame ring (its sample bag had no
 /// GNSS pose) cannot be placed in the plot and is reported through `warn`, not silently
 /// dropped.
@@ -42,7 +42,7 @@ pub fn sampled_footprints(
         .into_iter()
         .map(|p| (p.id, p.polygon_local))
         .collect();
-    let density = EstimateParams::default().plants_per_m2;
+    let spacing = crate::canopy::PlantSpacing::default();
     let mut out: BTreeMap<String, Vec<SampledArea>> = BTreeMap::new();
     for f in calibration::footprints(archive, None)? {
         let Some(ring) = f.ring_local else {
@@ -56,7 +56,9 @@ pub fn sampled_footprints(
         let n = plants.get(&f.sample_id).copied().unwrap_or(1);
         let area = polygons
             .get(&f.plot_id)
-            .and_then(|plot| calibration::stand::cell(&ring, n, density, plot))
+            .and_then(|plot| {
+                calibration::stand::cell_in_field(&f.ring_ground, &ring, n, &spacing, plot)
+            })
             .unwrap_or(ring);
         let midnight = f
             .date

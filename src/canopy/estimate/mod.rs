@@ -25,14 +25,17 @@
 //!    frame, where the change cloud lives; columns outside it, or inside a footprint sampled
 //!    on or before the frame's date, are dropped.
 //! 4. **Volume** (section 3.4, sum of columns): V = Σ δ²·Δz over the segmented columns in the
-//!    plot — the same quantity, computed the same way, as the calibration's sample volumes, so
-//!    the calibration applies to it as fitted. At 1.7 m a pixel covers about one 3 mm cell:
-//!    bare soil fills only ~70 % of the grid (Eq. 7–9 rounding leaves gaps), canopy nearer the
-//!    camera fills more, so the number of linked columns is *not* an area. The *observed
-//!    area* is geometric instead: the 5 cm cells holding at least one linked column in the
-//!    plot, each with the share of it inside the plot (and outside sampled footprints).
-//!    V scaled by net area / observed area is the plot's volume. Too little of the plot
-//!    in view ([`EstimateParams::min_plot_coverage`]) rejects the frame.
+//!    plot — the same quantity, computed the same way, as the calibration's sample volumes.
+//!    The plot's volume is not V scaled by area, because the share of the 3 mm grid a frame
+//!    fills depends on the view: at 1.7 m a pixel covers about one 3 mm cell, bare soil
+//!    fills only ~70 % of the grid (Eq. 7–9 rounding leaves gaps), canopy nearer the camera
+//!    more, a plot seen off the nadir less than a plant straight below. So the *observed
+//!    area* is geometric — the 5 cm cells holding at least one linked column in the plot,
+//!    each with the share of it inside the plot (and outside sampled footprints) — and the
+//!    canopy's density is each such cell's mean Δz over its linked columns (0 for soil),
+//!    weighted by that area; times the net area, it is the plot's volume, whatever the fill.
+//!    The stand model's shares are measured the same way (`crate::calibration::stand`). Too
+//!    little of the plot in view ([`EstimateParams::min_plot_coverage`]) rejects the frame.
 //! 5. **Dry matter**: the volume density scaled to the plot's net area, with the plants that
 //!    area holds (report section 2: 0.75 m × 0.33 m), goes through the current calibration
 //!    (its stand ratio, `crate::calibration::stand`), which gives g per plot and its

@@ -2,7 +2,7 @@
 //! footprints in the reference's ground frame, and the volume of the columns inside it
 //! (module docs of [`super`], steps 3–4).
 
-use std::collections::HashSet;
+use std::collections::HashMap;
 
 use super::{ChangeColumns, EstimateParams, PlotWork, Rejection, SampledArea, below};
 use crate::canopy::register;
@@ -12,39 +12,37 @@ use crate::geo::polygon::{self, bounds};
 /// Sub-points per side of an occupancy cell for its share inside the plot.
 const COVERAGE_SUBSAMPLES: usize = 8;
 
-/// The observed area: each occupied coverage cell counts with the share of it that lies in
-/// the polygon and outside the masks (an 8 × 8 point test). Counting boundary cells whole
-/// would add about half a cell times the perimeter — 8 % of a 1.5 m² plot at 5 cm cells,
-/// 20 % of a single plant's footprint — and the volume scaled by net / observed area would
-/// lose as much.
-pub(super) fn observed_area_m2(
-    occupied: &HashSet<(i64, i64)>,
+/// The observed part of each occupied coverage cell, in the order of `cells`: the share of
+/// it that lies in the polygon and outside the masks (an 8 × 8 point test), m². Counting
+/// boundary cells whole would add about half a cell times the perimeter — 8 % of a 1.5 m²
+/// plot at 5 cm cells, 20 % of a single plant's footprint — and the volume scaled by net /
+/// observed area would lose as much.
+pub(super) fn observed_areas_m2(
+    cells: &[(i64, i64)],
     cell_m: f64,
     polygon: &[[f64; 2]],
     masks: &[Vec<[f64; 2]>],
-) -> f64 {
+) -> Vec<f64> {
     let n = COVERAGE_SUBSAMPLES;
     let step = cell_m / n as f64;
-    let mut cells: Vec<&(i64, i64)> = occupied.iter().collect();
-    // A fixed order keeps the float sum, and so every estimate, bit-identical run to run.
-    cells.sort_unstable();
-    let mut area = 0.0;
-    for &&(i, j) in &cells {
-        let mut inside = 0usize;
-        for a in 0..n {
-            for b in 0..n {
-                let x = (i as f64 + (a as f64 + 0.5) / n as f64) * cell_m;
-                let y = (j as f64 + (b as f64 + 0.5) / n as f64) * cell_m;
-                if polygon::contains(polygon, [x, y])
-                    && !masks.iter().any(|m| polygon::contains(m, [x, y]))
-                {
-                    inside += 1;
+    cells
+        .iter()
+        .map(|&(i, j)| {
+            let mut inside = 0usize;
+            for a in 0..n {
+                for b in 0..n {
+                    let x = (i as f64 + (a as f64 + 0.5) / n as f64) * cell_m;
+                    let y = (j as f64 + (b as f64 + 0.5) / n as f64) * cell_m;
+                    if polygon::contains(polygon, [x, y])
+                        && !masks.iter().any(|m| polygon::contains(m, [x, y]))
+                    {
+                        inside += 1;
+                    }
                 }
             }
-        }
-        area += inside as f64 * step * step;
-    }
-    area
+            inside as f64 * step * step
+        })
+        .collect()
 }
 
 /// Net area of the plot at `stamp_ns`: the polygon less the footprints sampled by then
@@ -97,7 +95,7 @@ impl PlotRegion {
 /// Step 4: the plant volume in the plot and the areas it stands for.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct PlotVolume {
-    /// Σ δ²·(Δz − level) over the segmented columns in the plot, litres.
+    /// Σ δ²·(Δz − level) over the segmented columns in the plot, litres (section 3.4).
     pub volume_l: f64,
     /// Linked columns in the plot × δ², m².
     pub linked_area_m2: f64,
@@ -105,12 +103,24 @@ pub(super) struct PlotVolume {
     pub observed_area_m2: f64,
     /// Net area, m².
     pub net_area_m2: f64,
-    /// `volume_l` scaled to the net area, litres.
+    /// The plot's canopy volume: the canopy's density over the observed area (each coverage
+    /// cell's mean of `Δz − level` over its linked columns, 0 for soil, times its observed
+    /// area) scaled to the net area, litres.
     pub plot_volume_l: f64,
 }
 
 /// Step 4: sum the plant columns inside `region`, less `level`; reject a frame that sees
 /// too little of the plot.
+///
+/// *Why the plot's volume is not Σ δ²·Δz scaled by area.* The share of the 3 mm grid a
+/// frame fills depends on where the canopy lies in the view: a pixel's footprint grows with
+/// the range and the obliquity, so a plot seen off the nadir fills fewer columns than a cut
+/// plant seen straight below (on the simulated seasons 85 % of a plot's observed area
+/// against 88–98 % of a sample's cell). Σ δ²·Δz over an area carries that fill, so a ratio
+/// fitted on samples under the camera would read plots low by the difference. Each
+/// coverage cell's mean height over its *linked* columns does not depend on the fill. A
+/// cell mixing soil and canopy weights the two by their fills (canopy, nearer the camera,
+/// fills a little more), which touches only the cells along the canopy's edges.
 pub(super) fn plot_volume(
     region: &PlotRegion,
     columns: &ChangeColumns,
@@ -122,7 +132,8 @@ pub(super) fn plot_volume(
     let cell2 = columns.cell_m * columns.cell_m;
     let (mut linked, mut volume_m3) = (0usize, 0.0f64);
     let cc = params.coverage_cell_m;
-    let mut occupied: HashSet<(i64, i64)> = Default::default();
+    // Per coverage cell: linked columns and Σ (Δz − level) of its plant columns.
+    let mut occupied: HashMap<(i64, i64), (usize, f64)> = Default::default();
     for ((&[x, y], &dz), &plant) in columns.xy.iter().zip(&columns.dz).zip(&columns.plant) {
         if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !polygon::contains(poly, [x, y]) {
             continue;
@@ -131,13 +142,27 @@ pub(super) fn plot_volume(
             continue;
         }
         linked += 1;
-        occupied.insert(((x / cc).floor() as i64, (y / cc).floor() as i64));
+        let slot = occupied
+            .entry(((x / cc).floor() as i64, (y / cc).floor() as i64))
+            .or_insert((0, 0.0));
+        slot.0 += 1;
         if plant && dz.is_finite() {
             // Section 3.4: v_col = δ²·Δz, summed over the segmented columns.
             volume_m3 += cell2 * (dz - level);
+            slot.1 += dz - level;
         }
     }
-    let observed = observed_area_m2(&occupied, cc, poly, masks);
+    // A fixed order keeps the float sums, and so every estimate, bit-identical run to run.
+    let mut cells: Vec<((i64, i64), (usize, f64))> = occupied.into_iter().collect();
+    cells.sort_unstable_by_key(|c| c.0);
+    let keys: Vec<(i64, i64)> = cells.iter().map(|c| c.0).collect();
+    let areas = observed_areas_m2(&keys, cc, poly, masks);
+    let observed: f64 = areas.iter().sum();
+    let canopy_m3: f64 = cells
+        .iter()
+        .zip(&areas)
+        .map(|((_, (n, sum)), a)| a * sum / *n as f64)
+        .sum();
     let linked_area = linked as f64 * cell2;
     let coverage = if net_area > 0.0 {
         observed / net_area
@@ -150,12 +175,11 @@ pub(super) fn plot_volume(
             min: params.min_plot_coverage,
         });
     }
-    let volume_l = 1e3 * volume_m3;
     Ok(PlotVolume {
-        volume_l,
+        volume_l: 1e3 * volume_m3,
         linked_area_m2: linked_area,
         observed_area_m2: observed,
         net_area_m2: net_area,
-        plot_volume_l: volume_l / observed * net_area,
+        plot_volume_l: 1e3 * canopy_m3 / observed * net_area,
     })
 }
