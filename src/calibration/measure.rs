@@ -78,8 +78,8 @@ pub fn segment_params(base: &SegmentParams, exgr_th: f64, sel: &Selection) -> Se
 
 /// What the search needs of one clustering, computed once per (sample, ΔExGR_th).
 struct ClusterSummary {
-    /// Per point: its cluster, or `u32::MAX` (from [`pipeline::cluster`]).
-    cluster_of: Vec<u32>,
+    /// The thresholded points (those in a cluster), ascending, and their clusters.
+    members: Vec<(u32, u32)>,
     /// Points per cluster.
     sizes: Vec<usize>,
     /// Σ xy per cluster, accumulated in point order exactly as
@@ -87,8 +87,10 @@ struct ClusterSummary {
     xy_sum: Vec<[f64; 2]>,
     /// Each cluster's 2-D hull vertices (integer cell keys).
     hull_keys: Vec<Vec<[i64; 2]>>,
-    /// Every cluster's possible 3-D hull vertices, on grid lines ([`LineIndex::upper`]).
-    lines: Option<LineIndex>,
+    /// With the convex hull wanted: each cluster's 3-D hull vertices, of its points and their
+    /// zero-height copies, keys relative to `origin` in x and y; `verts[vstart[l]..vstart[l + 1]]`.
+    verts: Vec<[i64; 3]>,
+    vstart: Vec<usize>,
 }
 
 impl ClusterSummary {
@@ -101,48 +103,65 @@ impl ClusterSummary {
             start[l + 1] = start[l] + n;
         }
         let mut fill = start.clone();
-        let mut keys = vec![[0i64; 2]; start[nc]];
+        let mut keys = vec![[0i64; 3]; start[nc]];
+        let mut members = Vec::with_capacity(start[nc]);
         for (i, &l) in c.cluster_of.iter().enumerate() {
             if l == u32::MAX {
                 continue;
             }
+            members.push((i as u32, l));
             let l = l as usize;
             xy_sum[l][0] += cloud.xy[i][0];
             xy_sum[l][1] += cloud.xy[i][1];
-            keys[fill[l]] = [cloud.cell[i][0], cloud.cell[i][1]];
+            keys[fill[l]] = cloud.cell[i];
             fill[l] += 1;
         }
-        let hull_keys = (0..nc)
+        let hull_keys: Vec<Vec<[i64; 2]>> = (0..nc)
             .map(|l| {
-                let k = &keys[start[l]..start[l + 1]];
+                let k: Vec<[i64; 2]> = keys[start[l]..start[l + 1]]
+                    .iter()
+                    .map(|k| [k[0], k[1]])
+                    .collect();
                 // One or two cells are their own hull (dedup as hull_2d would).
                 if k.len() <= 2 {
-                    let mut v = k.to_vec();
+                    let mut v = k;
                     v.sort_unstable();
                     v.dedup();
                     v
                 } else {
-                    pipeline::hull::hull_2d(k)
+                    pipeline::hull::hull_2d(&k)
                 }
             })
             .collect();
-        // Filtering each cluster on its own lines first is exact (a point below a segment of
-        // its cluster is below it in any union) and leaves few points to walk per selection.
-        let lines = want_hull.then(|| {
-            let pts: Vec<usize> = (0..c.cluster_of.len())
-                .filter(|&i| c.cluster_of[i] != u32::MAX)
-                .collect();
-            let tags: Vec<u32> = pts.iter().map(|&i| c.cluster_of[i]).collect();
-            let own = LineIndex::new(cloud, pts, tags, true).upper(cloud, |_| true);
-            let tags: Vec<u32> = own.iter().map(|&i| c.cluster_of[i]).collect();
-            LineIndex::new(cloud, own, tags, false)
-        });
+        // The hull of the selected clusters with their zero-height copies is the hull of
+        // every selected cluster's own such hull ([`pipeline::hull::hull_vertices`]): each
+        // cluster is reduced to its vertices once, and a selection's hull is taken over the
+        // union of those (a point that is no vertex of its own cluster's hull lies inside
+        // it, so inside any union's hull).
+        let origin = cloud.cell.first().map_or([0, 0], |k| [k[0], k[1]]);
+        let (mut verts, mut vstart) = (Vec::new(), vec![0usize]);
+        if want_hull {
+            let mut pts = Vec::new();
+            for l in 0..nc {
+                pts.clear();
+                let rel = |k: [i64; 2], z: i64| [k[0] - origin[0], k[1] - origin[1], z];
+                pts.extend(
+                    keys[start[l]..start[l + 1]]
+                        .iter()
+                        .map(|k| rel([k[0], k[1]], k[2])),
+                );
+                pts.extend(hull_keys[l].iter().map(|&k| rel(k, 0)));
+                verts.extend(pipeline::hull::hull_vertices(&pts));
+                vstart.push(verts.len());
+            }
+        }
         ClusterSummary {
-            cluster_of: c.cluster_of,
+            members,
             sizes: c.sizes,
             xy_sum,
             hull_keys,
-            lines,
+            verts,
+            vstart,
         }
     }
 
@@ -161,13 +180,14 @@ impl ClusterSummary {
                 .map(|k| [k[0] as f64 * delta_m, k[1] as f64 * delta_m])
                 .collect();
             if !hull.is_empty() {
+                let inside = pipeline::hull::ConvexTest::new(&hull, p.hull_margin_m);
                 for l in 0..self.sizes.len() {
                     if large[l] {
                         continue;
                     }
                     let n = self.sizes[l] as f64;
                     let c = [self.xy_sum[l][0] / n, self.xy_sum[l][1] / n];
-                    if pipeline::hull::inside_convex(&hull, c, p.hull_margin_m) {
+                    if inside.contains(c) {
                         keep[l] = true;
                     }
                 }
@@ -175,132 +195,17 @@ impl ClusterSummary {
         }
         keep
     }
-}
 
-/// Points sorted along grid lines (fixed x cell, and fixed y cell), each tagged with its
-/// cluster, so that the hull prefilter of any set of clusters is a walk without sorting.
-struct LineIndex {
-    /// Change-cloud point indices.
-    pts: Vec<usize>,
-    /// Their clusters.
-    cluster: Vec<u32>,
-    /// Per axis: positions into `pts` sorted by (line, position along it, Δz key), and the
-    /// start of each line in that order (with a final end marker).
-    axes: [(Vec<u32>, Vec<u32>); 2],
-}
-
-impl LineIndex {
-    /// With `per_cluster`, a line is cut where the cluster changes: each cluster's points
-    /// are filtered against their own cluster only (valid for any selection of clusters).
-    fn new(cloud: &ChangeCloud, pts: Vec<usize>, cluster: Vec<u32>, per_cluster: bool) -> Self {
-        let axis_index = |axis: usize| {
-            let line = 1 - axis;
-            let seg = |m: u32| {
-                let k = cloud.cell[pts[m as usize]];
-                (k[line], if per_cluster { cluster[m as usize] } else { 0 })
-            };
-            let mut order: Vec<u32> = (0..pts.len() as u32).collect();
-            order.sort_unstable_by_key(|&m| {
-                let k = cloud.cell[pts[m as usize]];
-                (seg(m), k[axis], k[2])
-            });
-            let mut starts = Vec::new();
-            for (n, &m) in order.iter().enumerate() {
-                if n == 0 || seg(order[n - 1]) != seg(m) {
-                    starts.push(n as u32);
-                }
-            }
-            starts.push(order.len() as u32);
-            (order, starts)
-        };
-        let axes = [axis_index(0), axis_index(1)];
-        LineIndex { pts, cluster, axes }
-    }
-
-    /// The points of the clusters `keep` accepts that can be vertices of the convex hull of
-    /// those points together with their zero-height copies
-    /// ([`pipeline::convex_hull_volume_l`]), ascending.
-    ///
-    /// A point with Δz ≥ 0 lying on or below the segment between two other points of its grid
-    /// line (same x cell, or same y cell) is a convex combination of those two and of their
-    /// zero-height copies — all inside the hull — so it is not a vertex and leaves the hull
-    /// unchanged when dropped. Likewise a point with Δz < 0 on or above such a segment (its
-    /// zero-height copy, inside the hull, is above it). What remains is the upper chain of
-    /// every x line and every y line for points at or above zero, and the lower chains for
-    /// points below (a point must survive both of its lines). The ends of every line are on
-    /// both chains, so the footprint's 2-D hull, and with it the virtual zero points, is
-    /// unchanged too: the volume is exactly the same, from a small fraction of the points.
-    fn upper(&self, cloud: &ChangeCloud, keep: impl Fn(u32) -> bool) -> Vec<usize> {
-        let n = self.pts.len();
-        // Bit `axis`: on the line's upper chain; bit `2 + axis`: on its lower chain.
-        let mut hits = vec![0u8; n];
-        let (mut up, mut low): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
-        let key = |m: u32| cloud.cell[self.pts[m as usize]];
-        for (axis, (order, starts)) in self.axes.iter().enumerate() {
-            // (b − a) × (q − a) in the (position, Δz) plane.
-            let cross = |a: [i64; 3], b: [i64; 3], q: [i64; 3]| {
-                (b[axis] - a[axis]) as i128 * (q[2] - a[2]) as i128
-                    - (b[2] - a[2]) as i128 * (q[axis] - a[axis]) as i128
-            };
-            for w in starts.windows(2) {
-                up.clear();
-                low.clear();
-                for &m in &order[w[0] as usize..w[1] as usize] {
-                    if !keep(self.cluster[m as usize]) {
-                        continue;
-                    }
-                    let q = key(m);
-                    // Same position: sorted by Δz, so q is the higher one; it replaces the
-                    // last on the upper chain and is itself dropped from the lower chain.
-                    if up.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
-                        up.pop();
-                    }
-                    // cross ≥ 0: the last is on or below the segment to q (upper chain).
-                    while up.len() >= 2
-                        && cross(key(up[up.len() - 2]), key(up[up.len() - 1]), q) >= 0
-                    {
-                        up.pop();
-                    }
-                    up.push(m);
-                    if low.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
-                        continue;
-                    }
-                    // cross ≤ 0: the last is on or above the segment to q (lower chain).
-                    while low.len() >= 2
-                        && cross(key(low[low.len() - 2]), key(low[low.len() - 1]), q) <= 0
-                    {
-                        low.pop();
-                    }
-                    low.push(m);
-                }
-                for &m in &up {
-                    hits[m as usize] |= 1 << axis;
-                }
-                for &m in &low {
-                    hits[m as usize] |= 4 << axis;
-                }
-            }
+    /// [`pipeline::convex_hull_volume_l`] of the points of the clusters `keep` accepts: the
+    /// same exact integer hull volume, so the same litres bit for bit.
+    fn hull_volume_l(&self, delta_m: f64, keep: &[bool], buf: &mut Vec<[i64; 3]>) -> f64 {
+        buf.clear();
+        for (l, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
+            buf.extend_from_slice(&self.verts[self.vstart[l]..self.vstart[l + 1]]);
         }
-        let mut out: Vec<usize> = (0..n)
-            .filter(|&m| {
-                keep(self.cluster[m])
-                    && if cloud.cell[self.pts[m]][2] >= 0 {
-                        hits[m] & 3 == 3
-                    } else {
-                        hits[m] & 12 == 12
-                    }
-            })
-            .map(|m| self.pts[m])
-            .collect();
-        out.sort_unstable();
-        out
+        let d = delta_m;
+        pipeline::hull::hull_volume6(buf) as f64 / 6.0 * d * d * d * 1e3
     }
-}
-
-/// [`LineIndex::upper`] of one set of points.
-#[cfg(test)]
-fn hull_candidates(cloud: &ChangeCloud, members: &[usize]) -> Vec<usize> {
-    LineIndex::new(cloud, members.to_vec(), vec![0; members.len()], false).upper(cloud, |_| true)
 }
 
 /// The volumes of every selection for one sample and ΔExGR_th: cluster once, select many.
@@ -308,7 +213,7 @@ fn hull_candidates(cloud: &ChangeCloud, members: &[usize]) -> Vec<usize> {
 /// Equal to [`pipeline::segment`] + [`pipeline::volumes`] for each selection (tested), but
 /// the per-selection work is over clusters, not points, except the sum of columns (summed
 /// over the selected points in point order, as the pipeline does) and the convex hull (over
-/// the selected clusters' hull candidates; selections that keep the same clusters share it).
+/// the selected clusters' own hull vertices; selections that keep the same clusters share it).
 pub fn volumes_for(
     cloud: &ChangeCloud,
     base: &SegmentParams,
@@ -323,6 +228,7 @@ pub fn volumes_for(
         want_hull,
     );
     let mut seen: Vec<(Vec<bool>, SampleVolumes)> = Vec::new();
+    let mut buf = Vec::new();
     selections
         .iter()
         .map(|sel| {
@@ -330,24 +236,18 @@ pub fn volumes_for(
             if let Some((_, v)) = seen.iter().find(|(k, _)| *k == keep) {
                 return *v;
             }
-            let selected = || {
-                summary
-                    .cluster_of
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, l)| **l != u32::MAX && keep[**l as usize])
-                    .map(|(i, _)| i)
-            };
-            let hull_l = match &summary.lines {
-                Some(lines) => {
-                    let pts = lines.upper(cloud, |l| keep[l as usize]);
-                    pipeline::convex_hull_volume_l(cloud, &pts)
-                }
-                None => 0.0,
-            };
+            let selected = summary
+                .members
+                .iter()
+                .filter(|(_, l)| keep[*l as usize])
+                .map(|(i, _)| *i as usize);
             let v = SampleVolumes {
-                sum_of_columns_l: pipeline::sum_of_columns_l(cloud, selected()),
-                convex_hull_l: hull_l,
+                sum_of_columns_l: pipeline::sum_of_columns_l(cloud, selected),
+                convex_hull_l: if want_hull {
+                    summary.hull_volume_l(cloud.delta_m, &keep, &mut buf)
+                } else {
+                    0.0
+                },
             };
             seen.push((keep, v));
             v
@@ -531,7 +431,7 @@ mod tests {
     }
 
     #[test]
-    fn hull_candidates_change_no_volume_on_rough_clouds() {
+    fn cluster_hull_vertices_change_no_volume_on_rough_clouds() {
         let c = rough_scene();
         let base = SegmentParams::default();
         let p = SearchParams::default();
@@ -549,19 +449,17 @@ mod tests {
         }
         // The scene exercises many different segmentations, not one.
         assert!(distinct.len() > 10, "{}", distinct.len());
-        // And the candidates are a small part of a mound.
-        let all: Vec<usize> = (0..c.len()).collect();
-        let cand = hull_candidates(&c, &all);
-        assert!(
-            cand.len() * 2 < all.len(),
-            "{} of {}",
-            cand.len(),
-            all.len()
-        );
-        assert_eq!(
-            pipeline::convex_hull_volume_l(&c, &cand),
-            pipeline::convex_hull_volume_l(&c, &all)
-        );
+        // And the clusters of many points keep a small part of them as hull vertices (the
+        // noise splits the mounds into many clusters, most of a few points, all vertices).
+        let cl = pipeline::cluster(&c, -1.0, base.cluster_radius_cells);
+        let s = ClusterSummary::new(&c, cl, true);
+        let (mut pts, mut verts) = (0, 0);
+        for (l, &n) in s.sizes.iter().enumerate().filter(|(_, n)| **n >= 100) {
+            pts += n;
+            verts += s.vstart[l + 1] - s.vstart[l];
+        }
+        assert!(pts > 1000, "{pts}");
+        assert!(verts * 3 < pts, "{verts} of {pts}");
     }
 
     #[test]

@@ -103,6 +103,50 @@ pub fn inside_convex(poly: &[[f64; 2]], p: [f64; 2], margin: f64) -> bool {
     }
 }
 
+/// [`inside_convex`] for many points against one polygon: the edges and their lengths are
+/// taken once (the same arithmetic, so the same answers bit for bit).
+pub struct ConvexTest<'a> {
+    poly: &'a [[f64; 2]],
+    margin: f64,
+    /// Per edge of a polygon of three or more vertices: its start, direction and the
+    /// smallest cross product still inside (−margin · length).
+    edges: Vec<([f64; 2], [f64; 2], f64)>,
+}
+
+impl<'a> ConvexTest<'a> {
+    /// The test of `poly` (convex, CCW) with `margin`, as [`inside_convex`] takes them.
+    pub fn new(poly: &'a [[f64; 2]], margin: f64) -> Self {
+        let n = poly.len();
+        let edges = if n >= 3 {
+            (0..n)
+                .map(|i| {
+                    let (a, b) = (poly[i], poly[(i + 1) % n]);
+                    let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+                    (a, [ex, ey], -margin * ex.hypot(ey))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        ConvexTest {
+            poly,
+            margin,
+            edges,
+        }
+    }
+
+    /// [`inside_convex`]`(poly, p, margin)`.
+    pub fn contains(&self, p: [f64; 2]) -> bool {
+        if self.poly.len() < 3 {
+            return inside_convex(self.poly, p, self.margin);
+        }
+        self.edges.iter().all(|&(a, [ex, ey], lim)| {
+            let c = ex * (p[1] - a[1]) - ey * (p[0] - a[0]);
+            c >= lim
+        })
+    }
+}
+
 fn segment_distance(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
     let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
     let l2 = ex * ex + ey * ey;
@@ -151,6 +195,37 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
     hull_volume6_sorted(row_hull_vertices(&p))
 }
 
+/// A small set of `points` with the same convex hull: the vertices of the Quickhull
+/// polytope (every extreme point, possibly a few boundary points besides), sorted. For
+/// degenerate input (collinear or coplanar, no volume) the points that are vertices of their
+/// x-row's 2-D hull, which span the same flat hull.
+///
+/// The hull of a union is the hull of its parts' hull vertices, so a union's
+/// [`hull_volume6`] can be taken over its parts' `hull_vertices` instead of all their points
+/// (an exact integer either way).
+pub fn hull_vertices(points: &[[i64; 3]]) -> Vec<[i64; 3]> {
+    let mut p = points.to_vec();
+    p.sort_unstable();
+    p.dedup();
+    let p = row_hull_vertices(&p);
+    match quickhull(&p) {
+        Some(faces) => {
+            let mut used = vec![false; p.len()];
+            for f in faces.iter().filter(|f| f.alive) {
+                for &v in &f.v {
+                    used[v as usize] = true;
+                }
+            }
+            p.iter()
+                .zip(&used)
+                .filter(|(_, u)| **u)
+                .map(|(q, _)| *q)
+                .collect()
+        }
+        None => p,
+    }
+}
+
 /// The points of sorted, distinct `p` that are vertices of their x-row's 2-D hull in (y, z)
 /// (rows of fewer than three points kept whole), still sorted.
 fn row_hull_vertices(p: &[[i64; 3]]) -> Vec<[i64; 3]> {
@@ -170,8 +245,30 @@ fn row_hull_vertices(p: &[[i64; 3]]) -> Vec<[i64; 3]> {
 
 /// [`hull_volume6`] of sorted, distinct points.
 fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
-    if p.len() < 4 {
+    let Some(faces) = quickhull(&p) else {
         return 0;
+    };
+    let r = p[0];
+    let six: i128 = faces
+        .iter()
+        .filter(|f| f.alive)
+        .map(|f| {
+            orient(
+                r,
+                p[f.v[0] as usize],
+                p[f.v[1] as usize],
+                p[f.v[2] as usize],
+            )
+        })
+        .sum();
+    six.abs()
+}
+
+/// Quickhull of sorted, distinct points: every face made (the hull's are `alive`), or `None`
+/// when the input is degenerate (fewer than four points, collinear or coplanar).
+fn quickhull(p: &[[i64; 3]]) -> Option<Vec<Face>> {
+    if p.len() < 4 {
+        return None;
     }
     // Start tetrahedron: extreme in x, farthest from it, farthest from that line, then plane.
     let i0 = 0usize;
@@ -195,7 +292,7 @@ fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
         .max_by_key(|&i| (line2(p[i]), std::cmp::Reverse(i)))
         .unwrap_or(0);
     if line2(p[i2]) == 0 {
-        return 0; // collinear
+        return None; // collinear
     }
     let i3 = (0..p.len())
         .max_by_key(|&i| {
@@ -206,7 +303,7 @@ fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
         })
         .unwrap_or(0);
     if orient(p[i0], p[i1], p[i2], p[i3]) == 0 {
-        return 0; // coplanar
+        return None; // coplanar
     }
     let simplex = [i0, i1, i2, i3].map(|i| i as u32);
     let mut faces: Vec<Face> = Vec::new();
@@ -329,20 +426,7 @@ fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
             }
         }
     }
-    let r = p[i0];
-    let six: i128 = faces
-        .iter()
-        .filter(|f| f.alive)
-        .map(|f| {
-            orient(
-                r,
-                p[f.v[0] as usize],
-                p[f.v[1] as usize],
-                p[f.v[2] as usize],
-            )
-        })
-        .sum();
-    six.abs()
+    Some(faces)
 }
 
 #[cfg(test)]
@@ -496,6 +580,68 @@ mod tests {
         assert_eq!(hull_2d(&vertical), vec![[3, 0], [3, 16]]);
         let horizontal: Vec<[i64; 2]> = (0..100).map(|i| [i % 5, 2]).collect();
         assert_eq!(hull_2d(&horizontal), vec![[0, 2], [4, 2]]);
+    }
+
+    #[test]
+    fn a_union_of_parts_hull_vertices_has_the_unions_volume() {
+        let mut rng = SplitMix64::new(23);
+        for case in 0..30 {
+            // A few parts, some tiny or flat, as clusters of a change cloud are.
+            let parts: Vec<Vec<[i64; 3]>> = (0..1 + rng.below(5))
+                .map(|k| {
+                    let n = 1 + rng.below(if k % 2 == 0 { 400 } else { 6 });
+                    let flat = rng.below(4) == 0;
+                    let (cx, cy) = (rng.below(60) as i64, rng.below(60) as i64);
+                    (0..n)
+                        .map(|_| {
+                            let (x, y) = (cx + rng.below(15) as i64, cy + rng.below(15) as i64);
+                            let z = if flat { 3 } else { rng.below(30) as i64 - 5 };
+                            [x, y, z]
+                        })
+                        .collect()
+                })
+                .collect();
+            let all: Vec<[i64; 3]> = parts.concat();
+            let mut verts = Vec::new();
+            for part in &parts {
+                let v = hull_vertices(part);
+                assert!(v.len() <= part.len(), "case {case}");
+                assert_eq!(hull_volume6(&v), hull_volume6(part), "case {case}");
+                verts.extend(v);
+            }
+            assert_eq!(hull_volume6(&verts), hull_volume6(&all), "case {case}");
+        }
+        // A box keeps its corners only.
+        let mut b = cube(4, 5, 6);
+        b.extend([[2, 2, 2], [0, 2, 3], [4, 5, 3]]);
+        assert_eq!(hull_vertices(&b), cube(4, 5, 6));
+    }
+
+    #[test]
+    fn convex_test_answers_as_inside_convex() {
+        let mut rng = SplitMix64::new(31);
+        let sq = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let tri = [[0.0, 0.0], [2.0, 0.1], [0.3, 1.7]];
+        let seg = [[0.0, 0.0], [1.0, 1.0]];
+        let one = [[0.5, 0.5]];
+        for poly in [&sq[..], &tri[..], &seg[..], &one[..], &[][..]] {
+            for margin in [0.0, 0.05, 0.3] {
+                let t = ConvexTest::new(poly, margin);
+                let (mut ins, mut out) = (0, 0);
+                for _ in 0..2000 {
+                    let p = [
+                        rng.below(3000) as f64 / 1000.0 - 0.8,
+                        rng.below(3000) as f64 / 1000.0 - 0.8,
+                    ];
+                    let want = inside_convex(poly, p, margin);
+                    assert_eq!(t.contains(p), want, "{poly:?} {margin} {p:?}");
+                    if want { ins += 1 } else { out += 1 }
+                }
+                // Both answers occur wherever the polygon has an area to hit.
+                let has_area = poly.len() >= 3 || (!poly.is_empty() && margin > 0.0);
+                assert!(out > 0 && (!has_area || ins > 0), "{poly:?} {margin}");
+            }
+        }
     }
 
     #[test]
