@@ -134,24 +134,29 @@ impl ClusterSummary {
             })
             .collect();
         // The hull of the selected clusters with their zero-height copies is the hull of
-        // every selected cluster's own such hull ([`pipeline::hull::hull_vertices`]): each
-        // cluster is reduced to its vertices once, and a selection's hull is taken over the
-        // union of those (a point that is no vertex of its own cluster's hull lies inside
-        // it, so inside any union's hull).
+        // every selected cluster's own such hull ([`pipeline::hull::hull`]): each cluster is
+        // reduced to its vertices once, and a selection's hull is taken over the union of
+        // those (a point that is no vertex of its own cluster's hull lies inside it, so
+        // inside any union's hull). Keys are stored as (y, x, z): the change cloud lists its
+        // points row by row, so a cluster's points come already sorted that way, and the
+        // volume of a hull does not depend on the order of the axes.
         let origin = cloud.cell.first().map_or([0, 0], |k| [k[0], k[1]]);
+        let yxz = |x: i64, y: i64, z: i64| [y - origin[1], x - origin[0], z];
         let (mut verts, mut vstart) = (Vec::new(), vec![0usize]);
         if want_hull {
-            let mut pts = Vec::new();
+            let (mut own, mut zero, mut pts) = (Vec::new(), Vec::new(), Vec::new());
             for l in 0..nc {
-                pts.clear();
-                let rel = |k: [i64; 2], z: i64| [k[0] - origin[0], k[1] - origin[1], z];
-                pts.extend(
+                own.clear();
+                own.extend(
                     keys[start[l]..start[l + 1]]
                         .iter()
-                        .map(|k| rel([k[0], k[1]], k[2])),
+                        .map(|k| yxz(k[0], k[1], k[2])),
                 );
-                pts.extend(hull_keys[l].iter().map(|&k| rel(k, 0)));
-                verts.extend(pipeline::hull::hull_vertices(&pts));
+                zero.clear();
+                zero.extend(hull_keys[l].iter().map(|k| yxz(k[0], k[1], 0)));
+                zero.sort_unstable();
+                merge_sorted(&own, &zero, &mut pts);
+                verts.extend(pipeline::hull::hull(&mut pts).vertices);
                 vstart.push(verts.len());
             }
         }
@@ -196,24 +201,56 @@ impl ClusterSummary {
         keep
     }
 
-    /// [`pipeline::convex_hull_volume_l`] of the points of the clusters `keep` accepts: the
-    /// same exact integer hull volume, so the same litres bit for bit.
-    fn hull_volume_l(&self, delta_m: f64, keep: &[bool], buf: &mut Vec<[i64; 3]>) -> f64 {
-        buf.clear();
-        for (l, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
-            buf.extend_from_slice(&self.verts[self.vstart[l]..self.vstart[l + 1]]);
+    /// The hull of the clusters `keep` accepts with their zero-height copies, from the hull
+    /// of a subset `base` of them (its vertices stand for its clusters) and the other
+    /// clusters' own vertices.
+    fn hull(
+        &self,
+        keep: &[bool],
+        base: Option<(&[bool], &pipeline::hull::Hull)>,
+    ) -> pipeline::hull::Hull {
+        let mut pts = Vec::new();
+        if let Some((_, h)) = base {
+            pts.extend_from_slice(&h.vertices);
         }
-        let d = delta_m;
-        pipeline::hull::hull_volume6(buf) as f64 / 6.0 * d * d * d * 1e3
+        for (l, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
+            if base.is_some_and(|(b, _)| b[l]) {
+                continue;
+            }
+            pts.extend_from_slice(&self.verts[self.vstart[l]..self.vstart[l + 1]]);
+        }
+        pipeline::hull::hull(&mut pts)
     }
+}
+
+/// `a` and `b`, both sorted, into `out`, sorted.
+fn merge_sorted(a: &[[i64; 3]], b: &[[i64; 3]], out: &mut Vec<[i64; 3]>) {
+    out.clear();
+    out.reserve(a.len() + b.len());
+    let (mut i, mut j) = (0, 0);
+    while i < a.len() && j < b.len() {
+        if b[j] < a[i] {
+            out.push(b[j]);
+            j += 1;
+        } else {
+            out.push(a[i]);
+            i += 1;
+        }
+    }
+    out.extend_from_slice(&a[i..]);
+    out.extend_from_slice(&b[j..]);
 }
 
 /// The volumes of every selection for one sample and ΔExGR_th: cluster once, select many.
 ///
 /// Equal to [`pipeline::segment`] + [`pipeline::volumes`] for each selection (tested), but
 /// the per-selection work is over clusters, not points, except the sum of columns (summed
-/// over the selected points in point order, as the pipeline does) and the convex hull (over
-/// the selected clusters' own hull vertices; selections that keep the same clusters share it).
+/// over the selected points in point order, as the pipeline does). Selections that keep the
+/// same clusters share their volumes. The convex hulls are built from the smallest
+/// selection up: each from the hull of the largest selection already built that it contains
+/// (usually the one of the next larger C_th) and the clusters it adds, so the points of a
+/// cluster enter one hull, not every hull that contains them. Each hull is exact, so the
+/// volume is the same integer (and the same litres, bit for bit) as from all the points.
 pub fn volumes_for(
     cloud: &ChangeCloud,
     base: &SegmentParams,
@@ -227,30 +264,56 @@ pub fn volumes_for(
         pipeline::cluster(cloud, exgr_th, base.cluster_radius_cells),
         want_hull,
     );
-    let mut seen: Vec<(Vec<bool>, SampleVolumes)> = Vec::new();
-    let mut buf = Vec::new();
-    selections
+    // The distinct cluster selections, and which one each grid selection makes.
+    let mut distinct: Vec<Vec<bool>> = Vec::new();
+    let which: Vec<usize> = selections
         .iter()
         .map(|sel| {
             let keep = summary.keep(cloud.delta_m, &segment_params(base, exgr_th, sel));
-            if let Some((_, v)) = seen.iter().find(|(k, _)| *k == keep) {
-                return *v;
+            match distinct.iter().position(|k| *k == keep) {
+                Some(k) => k,
+                None => {
+                    distinct.push(keep);
+                    distinct.len() - 1
+                }
             }
+        })
+        .collect();
+    let sums: Vec<f64> = distinct
+        .iter()
+        .map(|keep| {
             let selected = summary
                 .members
                 .iter()
                 .filter(|(_, l)| keep[*l as usize])
                 .map(|(i, _)| *i as usize);
-            let v = SampleVolumes {
-                sum_of_columns_l: pipeline::sum_of_columns_l(cloud, selected),
-                convex_hull_l: if want_hull {
-                    summary.hull_volume_l(cloud.delta_m, &keep, &mut buf)
-                } else {
-                    0.0
-                },
-            };
-            seen.push((keep, v));
-            v
+            pipeline::sum_of_columns_l(cloud, selected)
+        })
+        .collect();
+    let mut hull_l = vec![0.0; distinct.len()];
+    if want_hull {
+        let count = |k: &[bool]| k.iter().filter(|&&b| b).count();
+        let mut order: Vec<usize> = (0..distinct.len()).collect();
+        order.sort_by_key(|&k| count(&distinct[k]));
+        let mut built: Vec<(usize, usize, pipeline::hull::Hull)> = Vec::new();
+        for &k in &order {
+            let keep = &distinct[k];
+            let base = built
+                .iter()
+                .filter(|(b, _, _)| distinct[*b].iter().zip(keep).all(|(p, c)| !p || *c))
+                .max_by_key(|(_, n, _)| *n)
+                .map(|(b, _, h)| (&distinct[*b][..], h));
+            let h = summary.hull(keep, base);
+            let d = cloud.delta_m;
+            hull_l[k] = h.volume6 as f64 / 6.0 * d * d * d * 1e3;
+            built.push((k, count(keep), h));
+        }
+    }
+    which
+        .iter()
+        .map(|&k| SampleVolumes {
+            sum_of_columns_l: sums[k],
+            convex_hull_l: hull_l[k],
         })
         .collect()
 }

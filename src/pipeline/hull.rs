@@ -195,34 +195,58 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
     hull_volume6_sorted(row_hull_vertices(&p))
 }
 
-/// A small set of `points` with the same convex hull: the vertices of the Quickhull
-/// polytope (every extreme point, possibly a few boundary points besides), sorted. For
-/// degenerate input (collinear or coplanar, no volume) the points that are vertices of their
-/// x-row's 2-D hull, which span the same flat hull.
+/// A convex hull reduced to what a union of hulls needs: its vertices and its volume.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Hull {
+    /// A small set of the input points with the same convex hull, sorted: the vertices of
+    /// the Quickhull polytope (every extreme point, possibly a few boundary points besides).
+    /// For degenerate input (collinear or coplanar, no volume) the points that are vertices
+    /// of their x-row's 2-D hull, which span the same flat hull.
+    pub vertices: Vec<[i64; 3]>,
+    /// [`hull_volume6`] of the input.
+    pub volume6: i128,
+}
+
+/// The [`Hull`] of `points` (sorted in place first, unless they already are).
 ///
-/// The hull of a union is the hull of its parts' hull vertices, so a union's
-/// [`hull_volume6`] can be taken over its parts' `hull_vertices` instead of all their points
-/// (an exact integer either way).
-pub fn hull_vertices(points: &[[i64; 3]]) -> Vec<[i64; 3]> {
-    let mut p = points.to_vec();
-    p.sort_unstable();
-    p.dedup();
-    let p = row_hull_vertices(&p);
+/// The hull of a union is the hull of its parts' vertices, so a union's volume can be taken
+/// over its parts' vertices instead of all their points — the same exact integer.
+pub fn hull(points: &mut Vec<[i64; 3]>) -> Hull {
+    if !points.is_sorted() {
+        points.sort_unstable();
+    }
+    points.dedup();
+    let p = row_hull_vertices(points);
     match quickhull(&p) {
         Some(faces) => {
             let mut used = vec![false; p.len()];
+            let r = p[0];
+            let mut six: i128 = 0;
             for f in faces.iter().filter(|f| f.alive) {
                 for &v in &f.v {
                     used[v as usize] = true;
                 }
+                six += orient(
+                    r,
+                    p[f.v[0] as usize],
+                    p[f.v[1] as usize],
+                    p[f.v[2] as usize],
+                );
             }
-            p.iter()
-                .zip(&used)
-                .filter(|(_, u)| **u)
-                .map(|(q, _)| *q)
-                .collect()
+            Hull {
+                vertices: p
+                    .iter()
+                    .zip(&used)
+                    .filter(|(_, u)| **u)
+                    .map(|(q, _)| *q)
+                    .collect(),
+                volume6: six.abs(),
+            }
         }
-        None => p,
+        None => Hull {
+            vertices: p,
+            volume6: 0,
+        },
     }
 }
 
@@ -604,17 +628,19 @@ mod tests {
             let all: Vec<[i64; 3]> = parts.concat();
             let mut verts = Vec::new();
             for part in &parts {
-                let v = hull_vertices(part);
-                assert!(v.len() <= part.len(), "case {case}");
-                assert_eq!(hull_volume6(&v), hull_volume6(part), "case {case}");
-                verts.extend(v);
+                let h = hull(&mut part.clone());
+                assert!(h.vertices.len() <= part.len(), "case {case}");
+                assert_eq!(h.volume6, hull_volume6(part), "case {case}");
+                assert_eq!(hull_volume6(&h.vertices), h.volume6, "case {case}");
+                verts.extend(h.vertices);
             }
-            assert_eq!(hull_volume6(&verts), hull_volume6(&all), "case {case}");
+            assert_eq!(hull(&mut verts).volume6, hull_volume6(&all), "case {case}");
         }
         // A box keeps its corners only.
         let mut b = cube(4, 5, 6);
         b.extend([[2, 2, 2], [0, 2, 3], [4, 5, 3]]);
-        assert_eq!(hull_vertices(&b), cube(4, 5, 6));
+        let h = hull(&mut b);
+        assert_eq!((h.vertices, h.volume6), (cube(4, 5, 6), 6 * 4 * 5 * 6));
     }
 
     #[test]
