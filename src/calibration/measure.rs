@@ -87,8 +87,10 @@ struct ClusterSummary {
     xy_sum: Vec<[f64; 2]>,
     /// Each cluster's 2-D hull vertices (integer cell keys).
     hull_keys: Vec<Vec<[i64; 2]>>,
-    /// With the convex hull wanted: each cluster's 3-D hull vertices, of its points and their
-    /// zero-height copies, keys relative to `origin` in x and y; `verts[vstart[l]..vstart[l + 1]]`.
+    /// The cell key the 3-D keys are taken relative to (x, y).
+    origin: [i64; 2],
+    /// With the convex hull wanted: each cluster's 3-D hull vertices as (y, x, z) keys
+    /// relative to `origin` ([`yxz`]); `verts[vstart[l]..vstart[l + 1]]`.
     verts: Vec<[i64; 3]>,
     vstart: Vec<usize>,
 }
@@ -116,6 +118,7 @@ impl ClusterSummary {
             keys[fill[l]] = cloud.cell[i];
             fill[l] += 1;
         }
+        let origin = cloud.cell.first().map_or([0, 0], |k| [k[0], k[1]]);
         let hull_keys: Vec<Vec<[i64; 2]>> = (0..nc)
             .map(|l| {
                 let k: Vec<[i64; 2]> = keys[start[l]..start[l + 1]]
@@ -134,29 +137,29 @@ impl ClusterSummary {
             })
             .collect();
         // The hull of the selected clusters with their zero-height copies is the hull of
-        // every selected cluster's own such hull ([`pipeline::hull::hull`]): each cluster is
-        // reduced to its vertices once, and a selection's hull is taken over the union of
-        // those (a point that is no vertex of its own cluster's hull lies inside it, so
-        // inside any union's hull). Keys are stored as (y, x, z): the change cloud lists its
-        // points row by row, so a cluster's points come already sorted that way, and the
-        // volume of a hull does not depend on the order of the axes.
-        let origin = cloud.cell.first().map_or([0, 0], |k| [k[0], k[1]]);
-        let yxz = |x: i64, y: i64, z: i64| [y - origin[1], x - origin[0], z];
+        // every selected cluster's own hull vertices ([`pipeline::hull::hull`]) and the
+        // zero-height copies of the selection's footprint hull: a point that is no vertex of
+        // its own cluster's hull lies inside it, so inside any union's hull, and the lowest
+        // and highest point of each column on a cluster's footprint hull stay among the
+        // vertices, so the footprint hull is the same. Each cluster is reduced once; a
+        // cluster of a few points is its own vertices. Keys are stored as (y, x, z): the
+        // change cloud lists its points row by row, so a cluster's points come already
+        // sorted that way, and the volume of a hull does not depend on the order of the axes.
         let (mut verts, mut vstart) = (Vec::new(), vec![0usize]);
         if want_hull {
-            let (mut own, mut zero, mut pts) = (Vec::new(), Vec::new(), Vec::new());
+            let mut own = Vec::new();
             for l in 0..nc {
                 own.clear();
                 own.extend(
                     keys[start[l]..start[l + 1]]
                         .iter()
-                        .map(|k| yxz(k[0], k[1], k[2])),
+                        .map(|k| yxz(origin, [k[0], k[1]], k[2])),
                 );
-                zero.clear();
-                zero.extend(hull_keys[l].iter().map(|k| yxz(k[0], k[1], 0)));
-                zero.sort_unstable();
-                merge_sorted(&own, &zero, &mut pts);
-                verts.extend(pipeline::hull::hull(&mut pts).vertices);
+                if own.len() <= TINY_CLUSTER {
+                    verts.extend_from_slice(&own);
+                } else {
+                    verts.extend(pipeline::hull::hull(&mut own).vertices);
+                }
                 vstart.push(verts.len());
             }
         }
@@ -165,23 +168,44 @@ impl ClusterSummary {
             sizes: c.sizes,
             xy_sum,
             hull_keys,
+            origin,
             verts,
             vstart,
         }
     }
 
-    /// Which clusters [`pipeline::segment_clusters`] keeps under `p` (steps 3–4, same rule).
-    fn keep(&self, delta_m: f64, p: &SegmentParams) -> Vec<bool> {
+    /// The 2-D hull of the clusters of more than `c` points for each `c` of `c_ths`
+    /// (integer keys, as [`pipeline::hull::hull_2d`] gives it), built from the largest `c`
+    /// down: each from the previous hull's vertices and the clusters it adds (the hull of a
+    /// union is the hull of its parts' hulls, and `hull_2d` returns a hull's vertices in one
+    /// canonical order, so the result is the one of all the keys).
+    fn large_hulls(&self, c_ths: &[usize]) -> Vec<(usize, Vec<[i64; 2]>)> {
+        let mut cs = c_ths.to_vec();
+        cs.sort_unstable_by(|a, b| b.cmp(a));
+        cs.dedup();
+        let mut by_size: Vec<usize> = (0..self.sizes.len()).collect();
+        by_size.sort_unstable_by_key(|&l| std::cmp::Reverse(self.sizes[l]));
+        let (mut next, mut hull, mut out) = (0, Vec::new(), Vec::new());
+        for c in cs {
+            let mut keys = hull;
+            while next < by_size.len() && self.sizes[by_size[next]] > c {
+                keys.extend_from_slice(&self.hull_keys[by_size[next]]);
+                next += 1;
+            }
+            hull = pipeline::hull::hull_2d(&keys);
+            out.push((c, hull.clone()));
+        }
+        out
+    }
+
+    /// Which clusters [`pipeline::segment_clusters`] keeps under `p` (steps 3–4, same rule),
+    /// `large_hull` being the 2-D hull of the clusters of more than `p.c_th` points.
+    fn keep(&self, delta_m: f64, p: &SegmentParams, large_hull: &[[i64; 2]]) -> Vec<bool> {
         let large: Vec<bool> = self.sizes.iter().map(|&s| s > p.c_th).collect();
         let mut keep = large.clone();
         if p.include_small {
-            // The hull of the large clusters is the hull of their hulls' vertices.
-            let keys: Vec<[i64; 2]> = (0..self.sizes.len())
-                .filter(|&l| large[l])
-                .flat_map(|l| self.hull_keys[l].iter().copied())
-                .collect();
-            let hull: Vec<[f64; 2]> = pipeline::hull::hull_2d(&keys)
-                .into_iter()
+            let hull: Vec<[f64; 2]> = large_hull
+                .iter()
                 .map(|k| [k[0] as f64 * delta_m, k[1] as f64 * delta_m])
                 .collect();
             if !hull.is_empty() {
@@ -201,44 +225,45 @@ impl ClusterSummary {
         keep
     }
 
-    /// The hull of the clusters `keep` accepts with their zero-height copies, from the hull
-    /// of a subset `base` of them (its vertices stand for its clusters) and the other
-    /// clusters' own vertices.
-    fn hull(
-        &self,
-        keep: &[bool],
-        base: Option<(&[bool], &pipeline::hull::Hull)>,
-    ) -> pipeline::hull::Hull {
-        let mut pts = Vec::new();
-        if let Some((_, h)) = base {
-            pts.extend_from_slice(&h.vertices);
+    /// The hull of the clusters `keep` accepts with their zero-height copies, from the one
+    /// of a subset `base` of them (its vertices and footprint hull stand for its clusters),
+    /// the other clusters' own vertices and the zero-height copies of the footprint hull.
+    fn hull(&self, keep: &[bool], base: Option<(&[bool], &SelectionHull)>) -> SelectionHull {
+        let (mut pts, mut foot) = (Vec::new(), Vec::new());
+        if let Some((_, b)) = base {
+            pts.extend_from_slice(&b.hull.vertices);
+            foot.extend_from_slice(&b.foot);
         }
         for (l, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
             if base.is_some_and(|(b, _)| b[l]) {
                 continue;
             }
             pts.extend_from_slice(&self.verts[self.vstart[l]..self.vstart[l + 1]]);
+            foot.extend_from_slice(&self.hull_keys[l]);
         }
-        pipeline::hull::hull(&mut pts)
+        let foot = pipeline::hull::hull_2d(&foot);
+        pts.extend(foot.iter().map(|&k| yxz(self.origin, k, 0)));
+        SelectionHull {
+            hull: pipeline::hull::hull(&mut pts),
+            foot,
+        }
     }
 }
 
-/// `a` and `b`, both sorted, into `out`, sorted.
-fn merge_sorted(a: &[[i64; 3]], b: &[[i64; 3]], out: &mut Vec<[i64; 3]>) {
-    out.clear();
-    out.reserve(a.len() + b.len());
-    let (mut i, mut j) = (0, 0);
-    while i < a.len() && j < b.len() {
-        if b[j] < a[i] {
-            out.push(b[j]);
-            j += 1;
-        } else {
-            out.push(a[i]);
-            i += 1;
-        }
-    }
-    out.extend_from_slice(&a[i..]);
-    out.extend_from_slice(&b[j..]);
+/// Clusters of at most this many points are not reduced to their hull vertices: they are
+/// nearly all vertices, and the selection's hull sorts them out as fast.
+const TINY_CLUSTER: usize = 8;
+
+/// A cell key (x, y) and height key as the summary's 3-D keys: (y, x, z) relative to `origin`.
+fn yxz(origin: [i64; 2], k: [i64; 2], z: i64) -> [i64; 3] {
+    [k[1] - origin[1], k[0] - origin[0], z]
+}
+
+/// The convex hull of one cluster selection with its zero-height points, and its footprint's
+/// 2-D hull (integer cell keys).
+struct SelectionHull {
+    hull: pipeline::hull::Hull,
+    foot: Vec<[i64; 2]>,
 }
 
 /// The volumes of every selection for one sample and ΔExGR_th: cluster once, select many.
@@ -265,11 +290,25 @@ pub fn volumes_for(
         want_hull,
     );
     // The distinct cluster selections, and which one each grid selection makes.
-    let mut distinct: Vec<Vec<bool>> = Vec::new();
-    let which: Vec<usize> = selections
+    let params: Vec<SegmentParams> = selections
         .iter()
-        .map(|sel| {
-            let keep = summary.keep(cloud.delta_m, &segment_params(base, exgr_th, sel));
+        .map(|sel| segment_params(base, exgr_th, sel))
+        .collect();
+    let small_c: Vec<usize> = params
+        .iter()
+        .filter(|p| p.include_small)
+        .map(|p| p.c_th)
+        .collect();
+    let large_hulls = summary.large_hulls(&small_c);
+    let mut distinct: Vec<Vec<bool>> = Vec::new();
+    let which: Vec<usize> = params
+        .iter()
+        .map(|p| {
+            let large_hull = large_hulls
+                .iter()
+                .find(|(c, _)| *c == p.c_th)
+                .map_or(&[][..], |(_, h)| &h[..]);
+            let keep = summary.keep(cloud.delta_m, p, large_hull);
             match distinct.iter().position(|k| *k == keep) {
                 Some(k) => k,
                 None => {
@@ -295,7 +334,7 @@ pub fn volumes_for(
         let count = |k: &[bool]| k.iter().filter(|&&b| b).count();
         let mut order: Vec<usize> = (0..distinct.len()).collect();
         order.sort_by_key(|&k| count(&distinct[k]));
-        let mut built: Vec<(usize, usize, pipeline::hull::Hull)> = Vec::new();
+        let mut built: Vec<(usize, usize, SelectionHull)> = Vec::new();
         for &k in &order {
             let keep = &distinct[k];
             let base = built
@@ -305,7 +344,7 @@ pub fn volumes_for(
                 .map(|(b, _, h)| (&distinct[*b][..], h));
             let h = summary.hull(keep, base);
             let d = cloud.delta_m;
-            hull_l[k] = h.volume6 as f64 / 6.0 * d * d * d * 1e3;
+            hull_l[k] = h.hull.volume6 as f64 / 6.0 * d * d * d * 1e3;
             built.push((k, count(keep), h));
         }
     }

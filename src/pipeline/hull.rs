@@ -200,8 +200,9 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
 pub struct Hull {
     /// A small set of the input points with the same convex hull, sorted: the vertices of
     /// the Quickhull polytope (every extreme point, possibly a few boundary points besides).
-    /// For degenerate input (collinear or coplanar, no volume) the points that are vertices
-    /// of their x-row's 2-D hull, which span the same flat hull.
+    /// For degenerate input (fewer than four points, collinear or coplanar: no volume) the
+    /// points, or those of them that are vertices of their x-row's 2-D hull, which span the
+    /// same flat hull.
     pub vertices: Vec<[i64; 3]>,
     /// [`hull_volume6`] of the input.
     pub volume6: i128,
@@ -216,6 +217,13 @@ pub fn hull(points: &mut Vec<[i64; 3]>) -> Hull {
         points.sort_unstable();
     }
     points.dedup();
+    if points.len() < 4 {
+        // No volume; the points are their own hull (as a cluster of one or two cells is).
+        return Hull {
+            vertices: points.clone(),
+            volume6: 0,
+        };
+    }
     let p = row_hull_vertices(points);
     match quickhull(&p) {
         Some(faces) => {
