@@ -78,8 +78,8 @@ pub fn segment_params(base: &SegmentParams, exgr_th: f64, sel: &Selection) -> Se
 
 /// What the search needs of one clustering, computed once per (sample, ΔExGR_th).
 struct ClusterSummary {
-    /// Per point: its cluster, or `u32::MAX` (from [`pipeline::cluster`]).
-    cluster_of: Vec<u32>,
+    /// The thresholded points (those in a cluster), ascending, and their clusters.
+    members: Vec<(u32, u32)>,
     /// Points per cluster.
     sizes: Vec<usize>,
     /// Σ xy per cluster, accumulated in point order exactly as
@@ -87,8 +87,12 @@ struct ClusterSummary {
     xy_sum: Vec<[f64; 2]>,
     /// Each cluster's 2-D hull vertices (integer cell keys).
     hull_keys: Vec<Vec<[i64; 2]>>,
-    /// Every cluster's possible 3-D hull vertices, on grid lines ([`LineIndex::upper`]).
-    lines: Option<LineIndex>,
+    /// The cell key the 3-D keys are taken relative to (x, y).
+    origin: [i64; 2],
+    /// With the convex hull wanted: each cluster's 3-D hull vertices as (y, x, z) keys
+    /// relative to `origin` ([`yxz`]); `verts[vstart[l]..vstart[l + 1]]`.
+    verts: Vec<[i64; 3]>,
+    vstart: Vec<usize>,
 }
 
 impl ClusterSummary {
@@ -101,73 +105,118 @@ impl ClusterSummary {
             start[l + 1] = start[l] + n;
         }
         let mut fill = start.clone();
-        let mut keys = vec![[0i64; 2]; start[nc]];
+        let mut keys = vec![[0i64; 3]; start[nc]];
+        let mut members = Vec::with_capacity(start[nc]);
         for (i, &l) in c.cluster_of.iter().enumerate() {
             if l == u32::MAX {
                 continue;
             }
+            members.push((i as u32, l));
             let l = l as usize;
             xy_sum[l][0] += cloud.xy[i][0];
             xy_sum[l][1] += cloud.xy[i][1];
-            keys[fill[l]] = [cloud.cell[i][0], cloud.cell[i][1]];
+            keys[fill[l]] = cloud.cell[i];
             fill[l] += 1;
         }
-        let hull_keys = (0..nc)
+        let origin = cloud.cell.first().map_or([0, 0], |k| [k[0], k[1]]);
+        let hull_keys: Vec<Vec<[i64; 2]>> = (0..nc)
             .map(|l| {
-                let k = &keys[start[l]..start[l + 1]];
+                let k: Vec<[i64; 2]> = keys[start[l]..start[l + 1]]
+                    .iter()
+                    .map(|k| [k[0], k[1]])
+                    .collect();
                 // One or two cells are their own hull (dedup as hull_2d would).
                 if k.len() <= 2 {
-                    let mut v = k.to_vec();
+                    let mut v = k;
                     v.sort_unstable();
                     v.dedup();
                     v
                 } else {
-                    pipeline::hull::hull_2d(k)
+                    pipeline::hull::hull_2d(&k)
                 }
             })
             .collect();
-        // Filtering each cluster on its own lines first is exact (a point below a segment of
-        // its cluster is below it in any union) and leaves few points to walk per selection.
-        let lines = want_hull.then(|| {
-            let pts: Vec<usize> = (0..c.cluster_of.len())
-                .filter(|&i| c.cluster_of[i] != u32::MAX)
-                .collect();
-            let tags: Vec<u32> = pts.iter().map(|&i| c.cluster_of[i]).collect();
-            let own = LineIndex::new(cloud, pts, tags, true).upper(cloud, |_| true);
-            let tags: Vec<u32> = own.iter().map(|&i| c.cluster_of[i]).collect();
-            LineIndex::new(cloud, own, tags, false)
-        });
+        // The hull of the selected clusters with their zero-height copies is the hull of
+        // every selected cluster's own hull vertices ([`pipeline::hull::hull`]) and the
+        // zero-height copies of the selection's footprint hull: a point that is no vertex of
+        // its own cluster's hull lies inside it, so inside any union's hull, and the lowest
+        // and highest point of each column on a cluster's footprint hull stay among the
+        // vertices, so the footprint hull is the same. Each cluster is reduced once; a
+        // cluster of a few points is its own vertices. Keys are stored as (y, x, z): the
+        // change cloud lists its points row by row, so a cluster's points come already
+        // sorted that way, and the volume of a hull does not depend on the order of the axes.
+        let (mut verts, mut vstart) = (Vec::new(), vec![0usize]);
+        if want_hull {
+            let mut own = Vec::new();
+            for l in 0..nc {
+                own.clear();
+                own.extend(
+                    keys[start[l]..start[l + 1]]
+                        .iter()
+                        .map(|k| yxz(origin, [k[0], k[1]], k[2])),
+                );
+                if own.len() <= TINY_CLUSTER {
+                    verts.extend_from_slice(&own);
+                } else {
+                    verts.extend(pipeline::hull::hull(&mut own).vertices);
+                }
+                vstart.push(verts.len());
+            }
+        }
         ClusterSummary {
-            cluster_of: c.cluster_of,
+            members,
             sizes: c.sizes,
             xy_sum,
             hull_keys,
-            lines,
+            origin,
+            verts,
+            vstart,
         }
     }
 
-    /// Which clusters [`pipeline::segment_clusters`] keeps under `p` (steps 3–4, same rule).
-    fn keep(&self, delta_m: f64, p: &SegmentParams) -> Vec<bool> {
+    /// The 2-D hull of the clusters of more than `c` points for each `c` of `c_ths`
+    /// (integer keys, as [`pipeline::hull::hull_2d`] gives it), built from the largest `c`
+    /// down: each from the previous hull's vertices and the clusters it adds (the hull of a
+    /// union is the hull of its parts' hulls, and `hull_2d` returns a hull's vertices in one
+    /// canonical order, so the result is the one of all the keys).
+    fn large_hulls(&self, c_ths: &[usize]) -> Vec<(usize, Vec<[i64; 2]>)> {
+        let mut cs = c_ths.to_vec();
+        cs.sort_unstable_by(|a, b| b.cmp(a));
+        cs.dedup();
+        let mut by_size: Vec<usize> = (0..self.sizes.len()).collect();
+        by_size.sort_unstable_by_key(|&l| std::cmp::Reverse(self.sizes[l]));
+        let (mut next, mut hull, mut out) = (0, Vec::new(), Vec::new());
+        for c in cs {
+            let mut keys = hull;
+            while next < by_size.len() && self.sizes[by_size[next]] > c {
+                keys.extend_from_slice(&self.hull_keys[by_size[next]]);
+                next += 1;
+            }
+            hull = pipeline::hull::hull_2d(&keys);
+            out.push((c, hull.clone()));
+        }
+        out
+    }
+
+    /// Which clusters [`pipeline::segment_clusters`] keeps under `p` (steps 3–4, same rule),
+    /// `large_hull` being the 2-D hull of the clusters of more than `p.c_th` points.
+    fn keep(&self, delta_m: f64, p: &SegmentParams, large_hull: &[[i64; 2]]) -> Vec<bool> {
         let large: Vec<bool> = self.sizes.iter().map(|&s| s > p.c_th).collect();
         let mut keep = large.clone();
         if p.include_small {
-            // The hull of the large clusters is the hull of their hulls' vertices.
-            let keys: Vec<[i64; 2]> = (0..self.sizes.len())
-                .filter(|&l| large[l])
-                .flat_map(|l| self.hull_keys[l].iter().copied())
-                .collect();
-            let hull: Vec<[f64; 2]> = pipeline::hull::hull_2d(&keys)
-                .into_iter()
+            let hull: Vec<[f64; 2]> = large_hull
+                .iter()
                 .map(|k| [k[0] as f64 * delta_m, k[1] as f64 * delta_m])
                 .collect();
             if !hull.is_empty() {
+                let inside = pipeline::hull::ConvexTest::new(&hull, p.hull_margin_m);
                 for l in 0..self.sizes.len() {
                     if large[l] {
                         continue;
                     }
                     let n = self.sizes[l] as f64;
                     let c = [self.xy_sum[l][0] / n, self.xy_sum[l][1] / n];
-                    if pipeline::hull::inside_convex(&hull, c, p.hull_margin_m) {
+                    if inside.contains(c) {
                         keep[l] = true;
                     }
                 }
@@ -175,140 +224,58 @@ impl ClusterSummary {
         }
         keep
     }
-}
 
-/// Points sorted along grid lines (fixed x cell, and fixed y cell), each tagged with its
-/// cluster, so that the hull prefilter of any set of clusters is a walk without sorting.
-struct LineIndex {
-    /// Change-cloud point indices.
-    pts: Vec<usize>,
-    /// Their clusters.
-    cluster: Vec<u32>,
-    /// Per axis: positions into `pts` sorted by (line, position along it, Δz key), and the
-    /// start of each line in that order (with a final end marker).
-    axes: [(Vec<u32>, Vec<u32>); 2],
-}
-
-impl LineIndex {
-    /// With `per_cluster`, a line is cut where the cluster changes: each cluster's points
-    /// are filtered against their own cluster only (valid for any selection of clusters).
-    fn new(cloud: &ChangeCloud, pts: Vec<usize>, cluster: Vec<u32>, per_cluster: bool) -> Self {
-        let axis_index = |axis: usize| {
-            let line = 1 - axis;
-            let seg = |m: u32| {
-                let k = cloud.cell[pts[m as usize]];
-                (k[line], if per_cluster { cluster[m as usize] } else { 0 })
-            };
-            let mut order: Vec<u32> = (0..pts.len() as u32).collect();
-            order.sort_unstable_by_key(|&m| {
-                let k = cloud.cell[pts[m as usize]];
-                (seg(m), k[axis], k[2])
-            });
-            let mut starts = Vec::new();
-            for (n, &m) in order.iter().enumerate() {
-                if n == 0 || seg(order[n - 1]) != seg(m) {
-                    starts.push(n as u32);
-                }
-            }
-            starts.push(order.len() as u32);
-            (order, starts)
-        };
-        let axes = [axis_index(0), axis_index(1)];
-        LineIndex { pts, cluster, axes }
-    }
-
-    /// The points of the clusters `keep` accepts that can be vertices of the convex hull of
-    /// those points together with their zero-height copies
-    /// ([`pipeline::convex_hull_volume_l`]), ascending.
-    ///
-    /// A point with Δz ≥ 0 lying on or below the segment between two other points of its grid
-    /// line (same x cell, or same y cell) is a convex combination of those two and of their
-    /// zero-height copies — all inside the hull — so it is not a vertex and leaves the hull
-    /// unchanged when dropped. Likewise a point with Δz < 0 on or above such a segment (its
-    /// zero-height copy, inside the hull, is above it). What remains is the upper chain of
-    /// every x line and every y line for points at or above zero, and the lower chains for
-    /// points below (a point must survive both of its lines). The ends of every line are on
-    /// both chains, so the footprint's 2-D hull, and with it the virtual zero points, is
-    /// unchanged too: the volume is exactly the same, from a small fraction of the points.
-    fn upper(&self, cloud: &ChangeCloud, keep: impl Fn(u32) -> bool) -> Vec<usize> {
-        let n = self.pts.len();
-        // Bit `axis`: on the line's upper chain; bit `2 + axis`: on its lower chain.
-        let mut hits = vec![0u8; n];
-        let (mut up, mut low): (Vec<u32>, Vec<u32>) = (Vec::new(), Vec::new());
-        let key = |m: u32| cloud.cell[self.pts[m as usize]];
-        for (axis, (order, starts)) in self.axes.iter().enumerate() {
-            // (b − a) × (q − a) in the (position, Δz) plane.
-            let cross = |a: [i64; 3], b: [i64; 3], q: [i64; 3]| {
-                (b[axis] - a[axis]) as i128 * (q[2] - a[2]) as i128
-                    - (b[2] - a[2]) as i128 * (q[axis] - a[axis]) as i128
-            };
-            for w in starts.windows(2) {
-                up.clear();
-                low.clear();
-                for &m in &order[w[0] as usize..w[1] as usize] {
-                    if !keep(self.cluster[m as usize]) {
-                        continue;
-                    }
-                    let q = key(m);
-                    // Same position: sorted by Δz, so q is the higher one; it replaces the
-                    // last on the upper chain and is itself dropped from the lower chain.
-                    if up.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
-                        up.pop();
-                    }
-                    // cross ≥ 0: the last is on or below the segment to q (upper chain).
-                    while up.len() >= 2
-                        && cross(key(up[up.len() - 2]), key(up[up.len() - 1]), q) >= 0
-                    {
-                        up.pop();
-                    }
-                    up.push(m);
-                    if low.last().is_some_and(|&l| key(l)[axis] == q[axis]) {
-                        continue;
-                    }
-                    // cross ≤ 0: the last is on or above the segment to q (lower chain).
-                    while low.len() >= 2
-                        && cross(key(low[low.len() - 2]), key(low[low.len() - 1]), q) <= 0
-                    {
-                        low.pop();
-                    }
-                    low.push(m);
-                }
-                for &m in &up {
-                    hits[m as usize] |= 1 << axis;
-                }
-                for &m in &low {
-                    hits[m as usize] |= 4 << axis;
-                }
-            }
+    /// The hull of the clusters `keep` accepts with their zero-height copies, from the one
+    /// of a subset `base` of them (its vertices and footprint hull stand for its clusters),
+    /// the other clusters' own vertices and the zero-height copies of the footprint hull.
+    fn hull(&self, keep: &[bool], base: Option<(&[bool], &SelectionHull)>) -> SelectionHull {
+        let (mut pts, mut foot) = (Vec::new(), Vec::new());
+        if let Some((_, b)) = base {
+            pts.extend_from_slice(&b.hull.vertices);
+            foot.extend_from_slice(&b.foot);
         }
-        let mut out: Vec<usize> = (0..n)
-            .filter(|&m| {
-                keep(self.cluster[m])
-                    && if cloud.cell[self.pts[m]][2] >= 0 {
-                        hits[m] & 3 == 3
-                    } else {
-                        hits[m] & 12 == 12
-                    }
-            })
-            .map(|m| self.pts[m])
-            .collect();
-        out.sort_unstable();
-        out
+        for (l, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
+            if base.is_some_and(|(b, _)| b[l]) {
+                continue;
+            }
+            pts.extend_from_slice(&self.verts[self.vstart[l]..self.vstart[l + 1]]);
+            foot.extend_from_slice(&self.hull_keys[l]);
+        }
+        let foot = pipeline::hull::hull_2d(&foot);
+        pts.extend(foot.iter().map(|&k| yxz(self.origin, k, 0)));
+        SelectionHull {
+            hull: pipeline::hull::hull(&mut pts),
+            foot,
+        }
     }
 }
 
-/// [`LineIndex::upper`] of one set of points.
-#[cfg(test)]
-fn hull_candidates(cloud: &ChangeCloud, members: &[usize]) -> Vec<usize> {
-    LineIndex::new(cloud, members.to_vec(), vec![0; members.len()], false).upper(cloud, |_| true)
+/// Clusters of at most this many points are not reduced to their hull vertices: they are
+/// nearly all vertices, and the selection's hull sorts them out as fast.
+const TINY_CLUSTER: usize = 8;
+
+/// A cell key (x, y) and height key as the summary's 3-D keys: (y, x, z) relative to `origin`.
+fn yxz(origin: [i64; 2], k: [i64; 2], z: i64) -> [i64; 3] {
+    [k[1] - origin[1], k[0] - origin[0], z]
+}
+
+/// The convex hull of one cluster selection with its zero-height points, and its footprint's
+/// 2-D hull (integer cell keys).
+struct SelectionHull {
+    hull: pipeline::hull::Hull,
+    foot: Vec<[i64; 2]>,
 }
 
 /// The volumes of every selection for one sample and ΔExGR_th: cluster once, select many.
 ///
 /// Equal to [`pipeline::segment`] + [`pipeline::volumes`] for each selection (tested), but
 /// the per-selection work is over clusters, not points, except the sum of columns (summed
-/// over the selected points in point order, as the pipeline does) and the convex hull (over
-/// the selected clusters' hull candidates; selections that keep the same clusters share it).
+/// over the selected points in point order, as the pipeline does). Selections that keep the
+/// same clusters share their volumes. The convex hulls are built from the smallest
+/// selection up: each from the hull of the largest selection already built that it contains
+/// (usually the one of the next larger C_th) and the clusters it adds, so the points of a
+/// cluster enter one hull, not every hull that contains them. Each hull is exact, so the
+/// volume is the same integer (and the same litres, bit for bit) as from all the points.
 pub fn volumes_for(
     cloud: &ChangeCloud,
     base: &SegmentParams,
@@ -322,35 +289,70 @@ pub fn volumes_for(
         pipeline::cluster(cloud, exgr_th, base.cluster_radius_cells),
         want_hull,
     );
-    let mut seen: Vec<(Vec<bool>, SampleVolumes)> = Vec::new();
-    selections
+    // The distinct cluster selections, and which one each grid selection makes.
+    let params: Vec<SegmentParams> = selections
         .iter()
-        .map(|sel| {
-            let keep = summary.keep(cloud.delta_m, &segment_params(base, exgr_th, sel));
-            if let Some((_, v)) = seen.iter().find(|(k, _)| *k == keep) {
-                return *v;
-            }
-            let selected = || {
-                summary
-                    .cluster_of
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, l)| **l != u32::MAX && keep[**l as usize])
-                    .map(|(i, _)| i)
-            };
-            let hull_l = match &summary.lines {
-                Some(lines) => {
-                    let pts = lines.upper(cloud, |l| keep[l as usize]);
-                    pipeline::convex_hull_volume_l(cloud, &pts)
+        .map(|sel| segment_params(base, exgr_th, sel))
+        .collect();
+    let small_c: Vec<usize> = params
+        .iter()
+        .filter(|p| p.include_small)
+        .map(|p| p.c_th)
+        .collect();
+    let large_hulls = summary.large_hulls(&small_c);
+    let mut distinct: Vec<Vec<bool>> = Vec::new();
+    let which: Vec<usize> = params
+        .iter()
+        .map(|p| {
+            let large_hull = large_hulls
+                .iter()
+                .find(|(c, _)| *c == p.c_th)
+                .map_or(&[][..], |(_, h)| &h[..]);
+            let keep = summary.keep(cloud.delta_m, p, large_hull);
+            match distinct.iter().position(|k| *k == keep) {
+                Some(k) => k,
+                None => {
+                    distinct.push(keep);
+                    distinct.len() - 1
                 }
-                None => 0.0,
-            };
-            let v = SampleVolumes {
-                sum_of_columns_l: pipeline::sum_of_columns_l(cloud, selected()),
-                convex_hull_l: hull_l,
-            };
-            seen.push((keep, v));
-            v
+            }
+        })
+        .collect();
+    let sums: Vec<f64> = distinct
+        .iter()
+        .map(|keep| {
+            let selected = summary
+                .members
+                .iter()
+                .filter(|(_, l)| keep[*l as usize])
+                .map(|(i, _)| *i as usize);
+            pipeline::sum_of_columns_l(cloud, selected)
+        })
+        .collect();
+    let mut hull_l = vec![0.0; distinct.len()];
+    if want_hull {
+        let count = |k: &[bool]| k.iter().filter(|&&b| b).count();
+        let mut order: Vec<usize> = (0..distinct.len()).collect();
+        order.sort_by_key(|&k| count(&distinct[k]));
+        let mut built: Vec<(usize, usize, SelectionHull)> = Vec::new();
+        for &k in &order {
+            let keep = &distinct[k];
+            let base = built
+                .iter()
+                .filter(|(b, _, _)| distinct[*b].iter().zip(keep).all(|(p, c)| !p || *c))
+                .max_by_key(|(_, n, _)| *n)
+                .map(|(b, _, h)| (&distinct[*b][..], h));
+            let h = summary.hull(keep, base);
+            let d = cloud.delta_m;
+            hull_l[k] = h.hull.volume6 as f64 / 6.0 * d * d * d * 1e3;
+            built.push((k, count(keep), h));
+        }
+    }
+    which
+        .iter()
+        .map(|&k| SampleVolumes {
+            sum_of_columns_l: sums[k],
+            convex_hull_l: hull_l[k],
         })
         .collect()
 }
@@ -531,7 +533,7 @@ mod tests {
     }
 
     #[test]
-    fn hull_candidates_change_no_volume_on_rough_clouds() {
+    fn cluster_hull_vertices_change_no_volume_on_rough_clouds() {
         let c = rough_scene();
         let base = SegmentParams::default();
         let p = SearchParams::default();
@@ -549,19 +551,17 @@ mod tests {
         }
         // The scene exercises many different segmentations, not one.
         assert!(distinct.len() > 10, "{}", distinct.len());
-        // And the candidates are a small part of a mound.
-        let all: Vec<usize> = (0..c.len()).collect();
-        let cand = hull_candidates(&c, &all);
-        assert!(
-            cand.len() * 2 < all.len(),
-            "{} of {}",
-            cand.len(),
-            all.len()
-        );
-        assert_eq!(
-            pipeline::convex_hull_volume_l(&c, &cand),
-            pipeline::convex_hull_volume_l(&c, &all)
-        );
+        // And the clusters of many points keep a small part of them as hull vertices (the
+        // noise splits the mounds into many clusters, most of a few points, all vertices).
+        let cl = pipeline::cluster(&c, -1.0, base.cluster_radius_cells);
+        let s = ClusterSummary::new(&c, cl, true);
+        let (mut pts, mut verts) = (0, 0);
+        for (l, &n) in s.sizes.iter().enumerate().filter(|(_, n)| **n >= 100) {
+            pts += n;
+            verts += s.vstart[l + 1] - s.vstart[l];
+        }
+        assert!(pts > 1000, "{pts}");
+        assert!(verts * 3 < pts, "{verts} of {pts}");
     }
 
     #[test]

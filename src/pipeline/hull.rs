@@ -103,6 +103,50 @@ pub fn inside_convex(poly: &[[f64; 2]], p: [f64; 2], margin: f64) -> bool {
     }
 }
 
+/// [`inside_convex`] for many points against one polygon: the edges and their lengths are
+/// taken once (the same arithmetic, so the same answers bit for bit).
+pub struct ConvexTest<'a> {
+    poly: &'a [[f64; 2]],
+    margin: f64,
+    /// Per edge of a polygon of three or more vertices: its start, direction and the
+    /// smallest cross product still inside (−margin · length).
+    edges: Vec<([f64; 2], [f64; 2], f64)>,
+}
+
+impl<'a> ConvexTest<'a> {
+    /// The test of `poly` (convex, CCW) with `margin`, as [`inside_convex`] takes them.
+    pub fn new(poly: &'a [[f64; 2]], margin: f64) -> Self {
+        let n = poly.len();
+        let edges = if n >= 3 {
+            (0..n)
+                .map(|i| {
+                    let (a, b) = (poly[i], poly[(i + 1) % n]);
+                    let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+                    (a, [ex, ey], -margin * ex.hypot(ey))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        ConvexTest {
+            poly,
+            margin,
+            edges,
+        }
+    }
+
+    /// [`inside_convex`]`(poly, p, margin)`.
+    pub fn contains(&self, p: [f64; 2]) -> bool {
+        if self.poly.len() < 3 {
+            return inside_convex(self.poly, p, self.margin);
+        }
+        self.edges.iter().all(|&(a, [ex, ey], lim)| {
+            let c = ex * (p[1] - a[1]) - ey * (p[0] - a[0]);
+            c >= lim
+        })
+    }
+}
+
 fn segment_distance(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
     let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
     let l2 = ex * ex + ey * ey;
@@ -151,6 +195,69 @@ pub fn hull_volume6(points: &[[i64; 3]]) -> i128 {
     hull_volume6_sorted(row_hull_vertices(&p))
 }
 
+/// A convex hull reduced to what a union of hulls needs: its vertices and its volume.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Hull {
+    /// A small set of the input points with the same convex hull, sorted: the vertices of
+    /// the Quickhull polytope (every extreme point, possibly a few boundary points besides).
+    /// For degenerate input (fewer than four points, collinear or coplanar: no volume) the
+    /// points, or those of them that are vertices of their x-row's 2-D hull, which span the
+    /// same flat hull.
+    pub vertices: Vec<[i64; 3]>,
+    /// [`hull_volume6`] of the input.
+    pub volume6: i128,
+}
+
+/// The [`Hull`] of `points` (sorted in place first, unless they already are).
+///
+/// The hull of a union is the hull of its parts' vertices, so a union's volume can be taken
+/// over its parts' vertices instead of all their points — the same exact integer.
+pub fn hull(points: &mut Vec<[i64; 3]>) -> Hull {
+    if !points.is_sorted() {
+        points.sort_unstable();
+    }
+    points.dedup();
+    if points.len() < 4 {
+        // No volume; the points are their own hull (as a cluster of one or two cells is).
+        return Hull {
+            vertices: points.clone(),
+            volume6: 0,
+        };
+    }
+    let p = row_hull_vertices(points);
+    match quickhull(&p) {
+        Some(faces) => {
+            let mut used = vec![false; p.len()];
+            let r = p[0];
+            let mut six: i128 = 0;
+            for f in faces.iter().filter(|f| f.alive) {
+                for &v in &f.v {
+                    used[v as usize] = true;
+                }
+                six += orient(
+                    r,
+                    p[f.v[0] as usize],
+                    p[f.v[1] as usize],
+                    p[f.v[2] as usize],
+                );
+            }
+            Hull {
+                vertices: p
+                    .iter()
+                    .zip(&used)
+                    .filter(|(_, u)| **u)
+                    .map(|(q, _)| *q)
+                    .collect(),
+                volume6: six.abs(),
+            }
+        }
+        None => Hull {
+            vertices: p,
+            volume6: 0,
+        },
+    }
+}
+
 /// The points of sorted, distinct `p` that are vertices of their x-row's 2-D hull in (y, z)
 /// (rows of fewer than three points kept whole), still sorted.
 fn row_hull_vertices(p: &[[i64; 3]]) -> Vec<[i64; 3]> {
@@ -170,8 +277,30 @@ fn row_hull_vertices(p: &[[i64; 3]]) -> Vec<[i64; 3]> {
 
 /// [`hull_volume6`] of sorted, distinct points.
 fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
-    if p.len() < 4 {
+    let Some(faces) = quickhull(&p) else {
         return 0;
+    };
+    let r = p[0];
+    let six: i128 = faces
+        .iter()
+        .filter(|f| f.alive)
+        .map(|f| {
+            orient(
+                r,
+                p[f.v[0] as usize],
+                p[f.v[1] as usize],
+                p[f.v[2] as usize],
+            )
+        })
+        .sum();
+    six.abs()
+}
+
+/// Quickhull of sorted, distinct points: every face made (the hull's are `alive`), or `None`
+/// when the input is degenerate (fewer than four points, collinear or coplanar).
+fn quickhull(p: &[[i64; 3]]) -> Option<Vec<Face>> {
+    if p.len() < 4 {
+        return None;
     }
     // Start tetrahedron: extreme in x, farthest from it, farthest from that line, then plane.
     let i0 = 0usize;
@@ -195,7 +324,7 @@ fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
         .max_by_key(|&i| (line2(p[i]), std::cmp::Reverse(i)))
         .unwrap_or(0);
     if line2(p[i2]) == 0 {
-        return 0; // collinear
+        return None; // collinear
     }
     let i3 = (0..p.len())
         .max_by_key(|&i| {
@@ -206,7 +335,7 @@ fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
         })
         .unwrap_or(0);
     if orient(p[i0], p[i1], p[i2], p[i3]) == 0 {
-        return 0; // coplanar
+        return None; // coplanar
     }
     let simplex = [i0, i1, i2, i3].map(|i| i as u32);
     let mut faces: Vec<Face> = Vec::new();
@@ -329,20 +458,7 @@ fn hull_volume6_sorted(p: Vec<[i64; 3]>) -> i128 {
             }
         }
     }
-    let r = p[i0];
-    let six: i128 = faces
-        .iter()
-        .filter(|f| f.alive)
-        .map(|f| {
-            orient(
-                r,
-                p[f.v[0] as usize],
-                p[f.v[1] as usize],
-                p[f.v[2] as usize],
-            )
-        })
-        .sum();
-    six.abs()
+    Some(faces)
 }
 
 #[cfg(test)]
@@ -496,6 +612,70 @@ mod tests {
         assert_eq!(hull_2d(&vertical), vec![[3, 0], [3, 16]]);
         let horizontal: Vec<[i64; 2]> = (0..100).map(|i| [i % 5, 2]).collect();
         assert_eq!(hull_2d(&horizontal), vec![[0, 2], [4, 2]]);
+    }
+
+    #[test]
+    fn a_union_of_parts_hull_vertices_has_the_unions_volume() {
+        let mut rng = SplitMix64::new(23);
+        for case in 0..30 {
+            // A few parts, some tiny or flat, as clusters of a change cloud are.
+            let parts: Vec<Vec<[i64; 3]>> = (0..1 + rng.below(5))
+                .map(|k| {
+                    let n = 1 + rng.below(if k % 2 == 0 { 400 } else { 6 });
+                    let flat = rng.below(4) == 0;
+                    let (cx, cy) = (rng.below(60) as i64, rng.below(60) as i64);
+                    (0..n)
+                        .map(|_| {
+                            let (x, y) = (cx + rng.below(15) as i64, cy + rng.below(15) as i64);
+                            let z = if flat { 3 } else { rng.below(30) as i64 - 5 };
+                            [x, y, z]
+                        })
+                        .collect()
+                })
+                .collect();
+            let all: Vec<[i64; 3]> = parts.concat();
+            let mut verts = Vec::new();
+            for part in &parts {
+                let h = hull(&mut part.clone());
+                assert!(h.vertices.len() <= part.len(), "case {case}");
+                assert_eq!(h.volume6, hull_volume6(part), "case {case}");
+                assert_eq!(hull_volume6(&h.vertices), h.volume6, "case {case}");
+                verts.extend(h.vertices);
+            }
+            assert_eq!(hull(&mut verts).volume6, hull_volume6(&all), "case {case}");
+        }
+        // A box keeps its corners only.
+        let mut b = cube(4, 5, 6);
+        b.extend([[2, 2, 2], [0, 2, 3], [4, 5, 3]]);
+        let h = hull(&mut b);
+        assert_eq!((h.vertices, h.volume6), (cube(4, 5, 6), 6 * 4 * 5 * 6));
+    }
+
+    #[test]
+    fn convex_test_answers_as_inside_convex() {
+        let mut rng = SplitMix64::new(31);
+        let sq = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let tri = [[0.0, 0.0], [2.0, 0.1], [0.3, 1.7]];
+        let seg = [[0.0, 0.0], [1.0, 1.0]];
+        let one = [[0.5, 0.5]];
+        for poly in [&sq[..], &tri[..], &seg[..], &one[..], &[][..]] {
+            for margin in [0.0, 0.05, 0.3] {
+                let t = ConvexTest::new(poly, margin);
+                let (mut ins, mut out) = (0, 0);
+                for _ in 0..2000 {
+                    let p = [
+                        rng.below(3000) as f64 / 1000.0 - 0.8,
+                        rng.below(3000) as f64 / 1000.0 - 0.8,
+                    ];
+                    let want = inside_convex(poly, p, margin);
+                    assert_eq!(t.contains(p), want, "{poly:?} {margin} {p:?}");
+                    if want { ins += 1 } else { out += 1 }
+                }
+                // Both answers occur wherever the polygon has an area to hit.
+                let has_area = poly.len() >= 3 || (!poly.is_empty() && margin > 0.0);
+                assert!(out > 0 && (!has_area || ins > 0), "{poly:?} {margin}");
+            }
+        }
     }
 
     #[test]
