@@ -111,6 +111,16 @@ pub struct GroundParams {
     /// steeper plane through the band's points is a canopy's flank or a ridge's side seen
     /// through gaps in a closed canopy, not the ground. Not in the report.
     pub max_tilt_deg: f64,
+    /// Largest angle between the ground planes of two frames from one mount (a sample's
+    /// before and after, a scan and its plot's reference), degrees. Default 5. The camera is
+    /// bolted to the robot, so in the camera frame the ground moves only with the robot's
+    /// roll and pitch on the bed: a wheel 10 cm higher across a 1.5 m track is 3.8°. A
+    /// larger disagreement means one frame's soil does not fix its plane (under a closed
+    /// canopy, a ridge flank seen through a gap at the image edge is a 25–30° plane that
+    /// holds every soil point in the band); the frame whose soil covers less of the view
+    /// is then levelled as the other ([`reconcile`], [`fit_ground_like`]). Not in the
+    /// report.
+    pub max_mount_change_deg: f64,
     /// Seed of the hypothesis sampling. Default 0.
     pub seed: u64,
 }
@@ -132,6 +142,7 @@ impl Default for GroundParams {
             max_below_ratio: 0.05,
             level: true,
             max_tilt_deg: 15.0,
+            max_mount_change_deg: 5.0,
             seed: 0,
         }
     }
@@ -179,6 +190,16 @@ pub struct GroundReport {
     pub levelled: bool,
     /// Camera → ground rigid transform, row-major homogeneous.
     pub transform: [[f64; 4]; 4],
+    /// Share of the view whose soil lies on the plane: of an 8 × 8 grid over the image, the
+    /// cells holding at least [`COVERED_CELL_POINTS`] inliers. Bare soil covers most of it;
+    /// soil seen only through a gap in the canopy, a few cells. What decides which of two
+    /// disagreeing frames levels the pair ([`reconcile`]).
+    #[serde(default)]
+    pub coverage: f64,
+    /// Set when this frame was levelled as another frame of the same mount, saying why (its
+    /// own plane failed or disagreed with the other's by more than the mount allows).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub levelled_as_other: Option<String>,
 }
 
 impl GroundReport {
@@ -323,6 +344,10 @@ pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
         }
     }
     let (_, mut plane) = best?;
+    // The refinement stays in the hypotheses' cone: the inliers of a plane at the cone's edge
+    // can pull a least-squares plane out of it (soil on a ridge flank: a 12° hypothesis
+    // refines to the flank's 27°), and a plane steeper than the mount can see is not the
+    // ground whichever step found it.
     for _ in 0..2 {
         let pl = plane;
         let sel = pts
@@ -330,8 +355,8 @@ pub fn msac(pts: &[[f64; 3]], p: &GroundParams) -> Option<(Plane, Vec<bool>)> {
             .copied()
             .filter(move |&q| pl.distance(q).abs() < p.inlier_m);
         match fit_least_squares_of(sel) {
-            Some(r) => plane = r,
-            None => break,
+            Some(r) if r.normal[2].abs() >= min_nz => plane = r,
+            _ => break,
         }
     }
     let mask = pts
@@ -553,7 +578,114 @@ pub fn fit_ground(cloud: &Cloud, p: &GroundParams) -> Result<GroundReport> {
         tilt_deg,
         levelled: p.level,
         transform,
+        coverage: coverage(cloud, &band, &plane, p.inlier_m),
+        levelled_as_other: None,
     })
+}
+
+/// Cells per side of the grid [`GroundReport::coverage`] counts.
+const COVERAGE_CELLS: usize = 8;
+/// Fewest inliers that cover a cell: a patch of about 7 × 7 pixels, against thousands of
+/// pixels per cell at any mount height.
+pub const COVERED_CELL_POINTS: usize = 50;
+
+/// [`GroundReport::coverage`]: the cells of an 8 × 8 grid over the view (the cloud's extent
+/// in normalised image coordinates x/z, y/z) holding at least [`COVERED_CELL_POINTS`] of the
+/// band points within `inlier_m` of `plane`.
+fn coverage(cloud: &Cloud, band: &[[f64; 3]], plane: &Plane, inlier_m: f64) -> f64 {
+    let image = |q: &[f64; 3]| (q[2] > 0.0).then(|| [q[0] / q[2], q[1] / q[2]]);
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for uv in cloud.xyz.iter().filter_map(image) {
+        for k in 0..2 {
+            lo[k] = lo[k].min(uv[k]);
+            hi[k] = hi[k].max(uv[k]);
+        }
+    }
+    if !(hi[0] > lo[0] && hi[1] > lo[1]) {
+        return 0.0;
+    }
+    let n = COVERAGE_CELLS;
+    let cell = |k: usize, x: f64| (((x - lo[k]) / (hi[k] - lo[k]) * n as f64) as usize).min(n - 1);
+    let mut counts = vec![0usize; n * n];
+    for q in band.iter().filter(|q| plane.distance(**q).abs() < inlier_m) {
+        if let Some(uv) = image(q) {
+            counts[cell(1, uv[1]) * n + cell(0, uv[0])] += 1;
+        }
+    }
+    counts.iter().filter(|&&c| c >= COVERED_CELL_POINTS).count() as f64 / (n * n) as f64
+}
+
+/// Angle between two planes' normals, degrees (either orientation).
+pub fn angle_between_deg(a: &Plane, b: &Plane) -> f64 {
+    let (u, v) = (Vector3::from(a.normal), Vector3::from(b.normal));
+    u.dot(&v).abs().clamp(0.0, 1.0).acos().to_degrees()
+}
+
+/// `other`'s levelling, for a frame of the same mount whose own could not be used: `why`.
+fn levelled_as(other: &GroundReport, why: String) -> GroundReport {
+    GroundReport {
+        levelled_as_other: Some(why),
+        ..other.clone()
+    }
+}
+
+/// The ground of a frame from the same mount as `like` (a season scan and its plot's
+/// bare-soil reference): its own fit when that agrees with `like`'s plane within
+/// [`GroundParams::max_mount_change_deg`], or when its soil covers more of the view than
+/// `like`'s did (then `like` is the doubtful one). Otherwise an error saying so, and the
+/// caller levels the frame as `like` (see [`GroundParams::max_mount_change_deg`]).
+pub fn fit_ground_like(
+    cloud: &Cloud,
+    like: &GroundReport,
+    p: &GroundParams,
+) -> Result<GroundReport> {
+    let own = fit_ground(cloud, p)?;
+    let angle = angle_between_deg(&own.plane, &like.plane);
+    if angle > p.max_mount_change_deg && own.coverage < like.coverage {
+        return Err(Error::Pipeline(disagreement(&own, like, angle, p)));
+    }
+    Ok(own)
+}
+
+fn disagreement(own: &GroundReport, other: &GroundReport, angle: f64, p: &GroundParams) -> String {
+    format!(
+        "ground: plane {angle:.1}° off the other frame's (one rigid mount changes at most          {:.0}°), its soil covering {:.0} % of the view against {:.0} %",
+        p.max_mount_change_deg,
+        100.0 * own.coverage,
+        100.0 * other.coverage
+    )
+}
+
+/// The grounds of a pair of frames from one mount (a sample's before and after), each
+/// fitted on its own: where one fit failed, or the planes disagree by more than
+/// [`GroundParams::max_mount_change_deg`], the frame whose soil covers less of the view is
+/// levelled as the other, its [`GroundReport::levelled_as_other`] saying why; the
+/// registration refines the few centimetres and degrees the two drives' attitude differ by.
+///
+/// # Errors
+/// When neither frame's fit succeeded (the first frame's error).
+pub fn reconcile(
+    a: Result<GroundReport>,
+    b: Result<GroundReport>,
+    p: &GroundParams,
+) -> Result<(GroundReport, GroundReport)> {
+    match (a, b) {
+        (Ok(a), Ok(b)) => {
+            let angle = angle_between_deg(&a.plane, &b.plane);
+            if angle <= p.max_mount_change_deg {
+                Ok((a, b))
+            } else if a.coverage < b.coverage {
+                let why = disagreement(&a, &b, angle, p);
+                Ok((levelled_as(&b, why), b))
+            } else {
+                let why = disagreement(&b, &a, angle, p);
+                Ok((a.clone(), levelled_as(&a, why)))
+            }
+        }
+        (Ok(a), Err(e)) => Ok((a.clone(), levelled_as(&a, e.to_string()))),
+        (Err(e), Ok(b)) => Ok((levelled_as(&b, e.to_string()), b)),
+        (Err(e), Err(_)) => Err(e),
+    }
 }
 
 #[cfg(test)]
@@ -835,6 +967,107 @@ mod tests {
         };
         let g = fit_ground(&soil_cloud(pts), &p).unwrap();
         assert!((g.camera_height_m - 1.7).abs() < 0.003, "{g:?}");
+    }
+
+    /// Ridged soil 1.1 m below a nadir camera (ridges 12 cm crest to furrow, 0.75 m apart,
+    /// along y), seen whole (`canopy = false`) or under a closed green canopy 0.55 m from the
+    /// camera that leaves only a 15 cm strip at the image's left edge open — one ridge
+    /// flank, a 27° slope, as a camera-low frame of a full canopy sees it.
+    fn ridged(canopy: bool) -> Cloud {
+        let mut c = Cloud {
+            xyz: Vec::new(),
+            rgb: Vec::new(),
+            exgr: Vec::new(),
+        };
+        let tau = std::f64::consts::TAU;
+        let mut rng = SplitMix64::new(11);
+        for i in 0..300 {
+            for j in 0..180 {
+                let (x, y) = (i as f64 * 0.005 - 0.75, j as f64 * 0.005 - 0.45);
+                let open = !canopy || x < -0.6;
+                // The simulator's ridge: a cosine flattened as a ridger leaves it, 3 mm
+                // clods and stereo noise on top.
+                let phase = tau * (x + 0.675) / 0.75 + 0.25 * tau;
+                let ridge = phase.cos() + 0.12 * (2.0 * phase).cos() - 0.12;
+                let z = if open {
+                    1.1 + 0.06 * ridge + 0.003 * rng.normal()
+                } else {
+                    0.55
+                };
+                c.xyz.push([x, y, z]);
+                c.rgb.push(if open { [120, 90, 60] } else { [60, 140, 50] });
+                c.exgr.push(if open { -0.3 } else { 0.3 });
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn a_ridge_flank_under_a_closed_canopy_is_levelled_as_the_bare_frame() {
+        let p = GroundParams::default();
+        let bare = fit_ground(&ridged(false), &p).unwrap();
+        // The bare frame's plane lies along the furrows or crests: level.
+        assert!(bare.tilt_deg < 1.0, "{bare:?}");
+        // Alone, the flank's soil gives a plane tilted well beyond what the mount can change
+        // by (the refinement kept inside the 15° cone, or it takes the flank's 27°).
+        let flank = fit_ground(&ridged(true), &p).unwrap();
+        assert!(
+            flank.tilt_deg > 2.0 * p.max_mount_change_deg && flank.tilt_deg <= p.max_tilt_deg,
+            "{flank:?}"
+        );
+        assert!(
+            flank.coverage < 0.1 && bare.coverage > 0.5,
+            "{flank:?} {bare:?}"
+        );
+        // Together, the flank frame is levelled as the bare one, whichever comes first.
+        for swap in [false, true] {
+            let (a, b) = if swap {
+                (Ok(bare.clone()), Ok(flank.clone()))
+            } else {
+                (Ok(flank.clone()), Ok(bare.clone()))
+            };
+            let (a, b) = reconcile(a, b, &p).unwrap();
+            let (f, g) = if swap { (&b, &a) } else { (&a, &b) };
+            assert_eq!(f.plane, bare.plane);
+            assert!(
+                f.levelled_as_other
+                    .as_deref()
+                    .unwrap()
+                    .contains("off the other")
+            );
+            assert_eq!(g, &bare);
+        }
+        // The season's scan against its bare-soil reference: refused, so levelled as it.
+        let e = fit_ground_like(&ridged(true), &bare, &p)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("one rigid mount"), "{e}");
+        // A frame that fails outright borrows the other's plane; both failing is an error.
+        let fail = || Err(Error::Pipeline("ground: none".into()));
+        let (a, _) = reconcile(fail(), Ok(bare.clone()), &p).unwrap();
+        assert_eq!(a.plane, bare.plane);
+        assert!(reconcile(fail(), fail(), &p).is_err());
+    }
+
+    #[test]
+    fn two_frames_a_few_degrees_apart_keep_their_own_planes() {
+        // Two views of open soil, the robot 3° rolled between them: within the mount's change.
+        let p = GroundParams::default();
+        let (pa, _) = noisy_plane(20_000, 0.0, 3);
+        let roll = Rotation3::from_axis_angle(&Vector3::y_axis(), 3f64.to_radians());
+        let pb: Vec<[f64; 3]> = pa
+            .iter()
+            .map(|q| (roll * Vector3::from(*q)).into())
+            .collect();
+        let (ga, gb) = (
+            fit_ground(&soil_cloud(pa), &p).unwrap(),
+            fit_ground(&soil_cloud(pb.clone()), &p).unwrap(),
+        );
+        let angle = angle_between_deg(&ga.plane, &gb.plane);
+        assert!((angle - 3.0).abs() < 0.1, "{angle}");
+        let (ra, rb) = reconcile(Ok(ga.clone()), Ok(gb.clone()), &p).unwrap();
+        assert_eq!((ra, rb), (ga.clone(), gb.clone()));
+        assert_eq!(fit_ground_like(&soil_cloud(pb), &ga, &p).unwrap(), gb);
     }
 
     #[test]

@@ -172,7 +172,8 @@ pub fn prepare_timed(
     })
 }
 
-/// [`prepare`], except that a frame whose own ground fit fails is levelled with `fallback`,
+/// [`prepare`], except that a frame whose own ground fit fails, or disagrees with
+/// `fallback`'s by more than one mount can ([`ground::fit_ground_like`]), is levelled with `fallback`,
 /// the camera → ground transform of another frame from the same mount (e.g. the plot's
 /// bare-soil reference), and the fit's error comes back beside it. For a frame whose soil
 /// the plane fit cannot find (a senescent canopy's soil-coloured leaves, ridges taking the
@@ -189,7 +190,7 @@ pub fn prepare_levelled_or_as(
     p: &PipelineParams,
 ) -> Result<(Prepared, Option<Error>)> {
     let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, None)?;
-    let (ground, failed) = match ground::fit_ground(&cloud, &p.ground) {
+    let (ground, failed) = match ground::fit_ground_like(&cloud, fallback, &p.ground) {
         Ok(g) => (g, None),
         Err(e) => (fallback.clone(), Some(e)),
     };
@@ -593,11 +594,32 @@ pub fn run_pair_timed(
     let statics = mask::static_pixels(&[before, after], &p.mask);
     let t_mask = t0.ms();
     let (mut tb, mut ta) = (StageTimes::new(), StageTimes::new());
-    let (b, a) = rayon::join(
-        || prepare_timed(before, statics.as_ref(), p, &mut tb),
-        || prepare_timed(after, statics.as_ref(), p, &mut ta),
+    // Both grounds first: one rigid mount, so a frame whose plane its soil cannot fix is
+    // levelled as the other ([`ground::reconcile`]).
+    let fit = |frame: &Frame, t: &mut StageTimes| -> Result<_> {
+        let (cloud, stats) = t.time("cloud", || {
+            cloud::back_project_masked(frame, &p.cloud, statics.as_ref())
+        })?;
+        let ground = t.time("ground", || ground::fit_ground(&cloud, &p.ground));
+        Ok((cloud, stats, ground))
+    };
+    let (b, a) = rayon::join(|| fit(before, &mut tb), || fit(after, &mut ta));
+    let ((mut cb, sb, gb), (mut ca, sa, ga)) = (b?, a?);
+    let (gb, ga) = ground::reconcile(gb, ga, &p.ground)?;
+    rayon::join(
+        || tb.time("level", || cb.transform(&gb.isometry())),
+        || ta.time("level", || ca.transform(&ga.isometry())),
     );
-    let (b, a) = (b?, a?);
+    let b = Prepared {
+        cloud: cb,
+        ground: gb,
+        stats: sb,
+    };
+    let a = Prepared {
+        cloud: ca,
+        ground: ga,
+        stats: sa,
+    };
     times.absorb(&tb);
     times.absorb(&ta);
     times.add("mask", t_mask);
