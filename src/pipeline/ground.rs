@@ -121,6 +121,15 @@ pub struct GroundParams {
     /// is then levelled as the other ([`reconcile`], [`fit_ground_like`]). Not in the
     /// report.
     pub max_mount_change_deg: f64,
+    /// Least share of the other frame's [`GroundReport::coverage`] a frame of the same mount
+    /// needs to keep its own tilt. Default 0.5. A plane's tilt is measured across the extent
+    /// of its soil, so its error grows as that extent shrinks: soil seen in one furrow of a
+    /// full canopy (a sixth of the view) gives planes 4–5° off, where a bare-soil frame's is
+    /// within 1°, and that is h·sin(4.5°) ≈ 9 cm of horizontal error at a 1.1 m mount. A frame
+    /// whose soil covers less than half of what the other's does takes the other's levelling
+    /// whatever the angle (the mount's attitude changes by about a degree between drives,
+    /// which the registration refines). Not in the report.
+    pub min_coverage_ratio: f64,
     /// Seed of the hypothesis sampling. Default 0.
     pub seed: u64,
 }
@@ -143,6 +152,7 @@ impl Default for GroundParams {
             level: true,
             max_tilt_deg: 15.0,
             max_mount_change_deg: 5.0,
+            min_coverage_ratio: 0.5,
             seed: 0,
         }
     }
@@ -630,36 +640,49 @@ fn levelled_as(other: &GroundReport, why: String) -> GroundReport {
 }
 
 /// The ground of a frame from the same mount as `like` (a season scan and its plot's
-/// bare-soil reference): its own fit when that agrees with `like`'s plane within
-/// [`GroundParams::max_mount_change_deg`], or when its soil covers more of the view than
-/// `like`'s did (then `like` is the doubtful one). Otherwise an error saying so, and the
-/// caller levels the frame as `like` (see [`GroundParams::max_mount_change_deg`]).
+/// bare-soil reference): its own fit unless its soil covers less than
+/// [`GroundParams::min_coverage_ratio`] of what `like`'s does, or its plane disagrees with
+/// `like`'s by more than [`GroundParams::max_mount_change_deg`] while covering less of the
+/// view. Otherwise an error saying so, and the caller levels the frame as `like`.
 pub fn fit_ground_like(
     cloud: &Cloud,
     like: &GroundReport,
     p: &GroundParams,
 ) -> Result<GroundReport> {
     let own = fit_ground(cloud, p)?;
-    let angle = angle_between_deg(&own.plane, &like.plane);
-    if angle > p.max_mount_change_deg && own.coverage < like.coverage {
-        return Err(Error::Pipeline(disagreement(&own, like, angle, p)));
+    match weaker(&own, like, p) {
+        Some(why) => Err(Error::Pipeline(why)),
+        None => Ok(own),
     }
-    Ok(own)
 }
 
-fn disagreement(own: &GroundReport, other: &GroundReport, angle: f64, p: &GroundParams) -> String {
-    format!(
-        "ground: plane {angle:.1}° off the other frame's (one rigid mount changes at most          {:.0}°), its soil covering {:.0} % of the view against {:.0} %",
-        p.max_mount_change_deg,
-        100.0 * own.coverage,
-        100.0 * other.coverage
-    )
+/// Why `own` is to be levelled as `other` (a frame of the same mount), if it is: its soil
+/// covers too little of what the other's does to fix a tilt, or its plane disagrees with the
+/// other's by more than the mount allows while its soil covers less of the view.
+fn weaker(own: &GroundReport, other: &GroundReport, p: &GroundParams) -> Option<String> {
+    let angle = angle_between_deg(&own.plane, &other.plane);
+    let (a, b) = (100.0 * own.coverage, 100.0 * other.coverage);
+    if own.coverage < p.min_coverage_ratio * other.coverage {
+        Some(format!(
+            "ground: soil covering {a:.0} % of the view against the other frame's {b:.0} % \
+             cannot fix the tilt (its plane is {angle:.1}° off the other's)"
+        ))
+    } else if angle > p.max_mount_change_deg && own.coverage < other.coverage {
+        Some(format!(
+            "ground: plane {angle:.1}° off the other frame's (one rigid mount changes at most \
+             {:.0}°), its soil covering {a:.0} % of the view against {b:.0} %",
+            p.max_mount_change_deg
+        ))
+    } else {
+        None
+    }
 }
 
 /// The grounds of a pair of frames from one mount (a sample's before and after), each
-/// fitted on its own: where one fit failed, or the planes disagree by more than
-/// [`GroundParams::max_mount_change_deg`], the frame whose soil covers less of the view is
-/// levelled as the other, its [`GroundReport::levelled_as_other`] saying why; the
+/// fitted on its own: where one fit failed, or one frame's soil covers too little of what
+/// the other's does to fix its tilt ([`GroundParams::min_coverage_ratio`]), or the planes
+/// disagree by more than [`GroundParams::max_mount_change_deg`], the frame whose soil
+/// covers less of the view is levelled as the other, its [`GroundReport::levelled_as_other`] saying why; the
 /// registration refines the few centimetres and degrees the two drives' attitude differ by.
 ///
 /// # Errors
@@ -670,18 +693,11 @@ pub fn reconcile(
     p: &GroundParams,
 ) -> Result<(GroundReport, GroundReport)> {
     match (a, b) {
-        (Ok(a), Ok(b)) => {
-            let angle = angle_between_deg(&a.plane, &b.plane);
-            if angle <= p.max_mount_change_deg {
-                Ok((a, b))
-            } else if a.coverage < b.coverage {
-                let why = disagreement(&a, &b, angle, p);
-                Ok((levelled_as(&b, why), b))
-            } else {
-                let why = disagreement(&b, &a, angle, p);
-                Ok((a.clone(), levelled_as(&a, why)))
-            }
-        }
+        (Ok(a), Ok(b)) => match (weaker(&a, &b, p), weaker(&b, &a, p)) {
+            (Some(why), _) => Ok((levelled_as(&b, why), b)),
+            (None, Some(why)) => Ok((a.clone(), levelled_as(&a, why))),
+            (None, None) => Ok((a, b)),
+        },
         (Ok(a), Err(e)) => Ok((a.clone(), levelled_as(&a, e.to_string()))),
         (Err(e), Ok(b)) => Ok((levelled_as(&b, e.to_string()), b)),
         (Err(e), Err(_)) => Err(e),
@@ -1041,7 +1057,7 @@ mod tests {
         let e = fit_ground_like(&ridged(true), &bare, &p)
             .unwrap_err()
             .to_string();
-        assert!(e.contains("one rigid mount"), "{e}");
+        assert!(e.contains("cannot fix the tilt"), "{e}");
         // A frame that fails outright borrows the other's plane; both failing is an error.
         let fail = || Err(Error::Pipeline("ground: none".into()));
         let (a, _) = reconcile(fail(), Ok(bare.clone()), &p).unwrap();
