@@ -151,9 +151,11 @@ fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
 }
 
 /// Each destructive sample through `haulm volume`: the unsegmented removed volume against
-/// the simulator's truth, per sample, and the median and largest |error| per kind of pair.
+/// the simulator's truth over the cells both frames see (what a pipeline can measure; the
+/// whole plants' where the truth file predates it), per sample, and the median and largest
+/// |error| per kind of pair; the error against the whole plants' volume beside it.
 fn samples(name: &str, sim: &Path, truth: &Truth) {
-    let mut errs: std::collections::BTreeMap<&str, Vec<f64>> = Default::default();
+    let mut errs: std::collections::BTreeMap<&str, (Vec<f64>, Vec<f64>)> = Default::default();
     for smp in &truth.samples {
         let o = run(
             &[
@@ -169,24 +171,34 @@ fn samples(name: &str, sim: &Path, truth: &Truth) {
         let got = v
             .as_ref()
             .and_then(|v| v["unsegmented_sum_of_columns_l"].as_f64());
-        let e = got.map_or(f64::INFINITY, |g| g / smp.removed_volume_l - 1.0);
+        let seen = smp.removed_volume_in_view_l.unwrap_or(smp.removed_volume_l);
+        let e = got.map_or(f64::INFINITY, |g| g / seen - 1.0);
+        let e_whole = got.map_or(f64::INFINITY, |g| g / smp.removed_volume_l - 1.0);
         println!(
-            "  sample {} ({kind}): truth {:.2} L, unsegmented {} ({:+.1} %)",
+            "  sample {} ({kind}): truth {:.2} L in view ({:.2} L whole), unsegmented {} \
+             ({:+.1} %, {:+.1} % of the whole)",
             smp.sample_id,
+            seen,
             smp.removed_volume_l,
             got.map_or("refused".into(), |g| format!("{g:.2} L")),
-            100.0 * e
+            100.0 * e,
+            100.0 * e_whole
         );
-        errs.entry(kind).or_default().push(e.abs());
+        let entry = errs.entry(kind).or_default();
+        entry.0.push(e.abs());
+        entry.1.push(e_whole.abs());
     }
-    for (kind, e) in errs {
-        let max = e.iter().copied().fold(0.0, f64::max);
+    for (kind, (e, whole)) in errs {
+        let max = |e: &[f64]| e.iter().copied().fold(0.0, f64::max);
         println!(
-            "{:<44} {} samples, unsegmented |error| median {:.1} %, max {:.1} %",
+            "{:<44} {} samples, unsegmented |error| median {:.1} %, max {:.1} % \
+             (of the whole plants: {:.1} %, {:.1} %)",
             format!("{name} {kind} sample pairs"),
             e.len(),
             100.0 * median(&e),
-            100.0 * max
+            100.0 * max(&e),
+            100.0 * median(&whole),
+            100.0 * max(&whole)
         );
     }
 }

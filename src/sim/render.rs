@@ -30,7 +30,7 @@
 //! the optical frame (x right, y down, z forward/down to the ground); image top points along
 //! the direction of travel, as [`crate::geo`] requires.
 
-use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -540,6 +540,41 @@ impl OrthoTop {
             soil: self.soil.clone(),
             ..*self
         }
+    }
+
+    /// [`Self::difference_l`] over the cells a pair of cameras can measure: the cell's centre
+    /// at `self`'s top projects inside the first camera's image and at `other`'s top inside
+    /// the second's. A camera low over a full canopy sees a narrower strip at the canopy's
+    /// height than a sample's plants spread over (at 1.1 m, ±0.26 m at 0.5 m above the
+    /// soil): what lies outside no pipeline can measure from these frames.
+    pub fn difference_in_view_l(
+        &self,
+        other: &OrthoTop,
+        seen_by: [(&CameraPose, &Intrinsics); 2],
+    ) -> f64 {
+        debug_assert_eq!((self.nu, self.nv), (other.nu, other.nv));
+        let inside = |(pose, k): (&CameraPose, &Intrinsics), u: f64, v: f64, z: f64| {
+            let q = pose
+                .world_from_camera
+                .inverse_transform_point(&Point3::new(u, v, z));
+            if q.z <= 0.0 {
+                return false;
+            }
+            let (c, r) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
+            c >= 0.0 && r >= 0.0 && c < f64::from(k.width) && r < f64::from(k.height)
+        };
+        let mut sum = 0.0;
+        for j in 0..self.nv {
+            let v = self.v0 + (j as f64 + 0.5) * self.cell;
+            for i in 0..self.nu {
+                let u = self.u0 + (i as f64 + 0.5) * self.cell;
+                let k = j * self.nu + i;
+                if inside(seen_by[0], u, v, self.top[k]) && inside(seen_by[1], u, v, other.top[k]) {
+                    sum += self.top[k] - other.top[k];
+                }
+            }
+        }
+        sum * self.cell * self.cell * 1000.0
     }
 
     /// `Σ cell²·(self.top − other.top)` over the grid (same grid required), litres.

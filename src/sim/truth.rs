@@ -23,7 +23,7 @@
 //!                "frames": [Frame] } ],
 //!   "samples": [ { "sample_id", "plot_id", "date", "split", "moving", "plants_removed",
 //!                  "removed_dm_g", "removed_fresh_g", "removed_volume_l",
-//!                  "before_scan", "after_scan", "before": Frame, "after": Frame } ],
+//!                  "removed_volume_in_view_l", "before_scan", "after_scan", "before": Frame, "after": Frame } ],
 //!   "camera_height_m": 1.7,                              // nominal, above mean soil
 //!   "sampling_dates": ["2021-08-11", …],
 //!   "sample_sheets": ["samples/samples-2021-08-11.csv", …] | [],   // per-date sheets
@@ -240,6 +240,11 @@ pub struct SampleTruth {
     pub removed_fresh_g: f64,
     /// Columns volume of (before − after) over the removed plants' footprint, litres.
     pub removed_volume_l: f64,
+    /// The same over the cells both frames see ([`super::render::OrthoTop::difference_in_view_l`]):
+    /// what the pipeline can measure. Equal to `removed_volume_l` where the view holds the
+    /// whole plant (the 1.7 m mount); less for a low camera. `None` in older truth files.
+    #[serde(default)]
+    pub removed_volume_in_view_l: Option<f64>,
     /// Before bag, relative to the season directory.
     pub before_scan: String,
     /// After bag, relative to the season directory.

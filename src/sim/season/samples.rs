@@ -255,7 +255,7 @@ pub(super) fn render_sample(
             fp[3].max(l.centre.y + l.a),
         ];
     }
-    let removed_volume_l = if fp[0].is_finite() {
+    let (removed_volume_l, removed_volume_in_view_l) = if fp[0].is_finite() {
         let b = [fp[0] - 0.02, fp[1] + 0.02, fp[2] - 0.02, fp[3] + 0.02];
         let top = |leaves| {
             ortho_top(
@@ -268,9 +268,11 @@ pub(super) fn render_sample(
             )
             .closed(TRUTH_CLOSING_M)
         };
-        top(nominal_b).difference_l(&top(nominal_a))
+        let (tb, ta) = (top(nominal_b), top(nominal_a));
+        let seen = [(&cap_b.pose, &world.k), (&cap_a.pose, &world.k)];
+        (tb.difference_l(&ta), tb.difference_in_view_l(&ta, seen))
     } else {
-        0.0
+        (0.0, 0.0)
     };
     let removed_dm_g: f64 = s.plants.iter().map(|&i| states[i].dm_g).sum();
     let removed_fresh_g: f64 = s
@@ -288,6 +290,7 @@ pub(super) fn render_sample(
         removed_dm_g,
         removed_fresh_g,
         removed_volume_l,
+        removed_volume_in_view_l: Some(removed_volume_in_view_l),
         before_scan: format!("samples/{name_b}"),
         after_scan: format!("samples/{name_a}"),
         before: world.frame_truth(&cap_b, t0b),

@@ -416,6 +416,7 @@ fn samples_on_sampling_plots_cut_one_or_two_adjacent_plants_there_only() {
             removed_dm_g: 60.0,
             removed_fresh_g: 500.0,
             removed_volume_l: 1.0,
+            removed_volume_in_view_l: Some(1.0),
             before_scan: format!("samples/bags/{}_before.mcap", s.id),
             after_scan: format!("samples/bags/{}_after.mcap", s.id),
             before: world.frame_truth(&caps[0], 0),
