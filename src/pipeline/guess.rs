@@ -89,3 +89,13 @@ pub fn pair_guess(before: &Frame, after: &Frame, texture: bool) -> (Guess, Strin
         note,
     )
 }
+
+/// The camera's horizontal displacement between a pair's frames by GNSS and its σ, when
+/// the guess has a GNSS horizontal prior.
+pub fn moved(guess: &Guess) -> Option<(f64, f64)> {
+    let axes = &guess.prior.axes;
+    (axes[0].source == Source::Gnss && axes[0].sigma.is_finite()).then(|| {
+        let t = guess.init.translation.vector;
+        (t.x.hypot(t.y), axes[0].sigma.max(axes[1].sigma))
+    })
+}

@@ -36,12 +36,15 @@ use crate::frame::Frame;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MaskParams {
-    /// Find static pixels in the frames of a pair. Default false: on the BoniRob pairs it
-    /// keeps the robot's frame from pinning a texture-only registration to the identity, but
-    /// on the simulator's sample pairs it cost up to half the removed volume (a standing pair
-    /// whose neighbours' canopy it masked), which is not understood yet; opt in with
-    /// `[mask] detect_static = true`.
-    pub detect_static: bool,
+    /// Find static pixels in the frames of a pair: `true` always, `false` never. Default
+    /// unset: when the pair's viewpoints differ observably ([`wanted`]). A robot part is
+    /// told from the field only by the field moving through the image while it stays: for a
+    /// camera that stood still, everything is static, and masking what matches itself there
+    /// takes the neighbours' canopy the alignment holds on to (on standing sample pairs that
+    /// cost up to half the removed volume). So unset, the mask is on when the frames' GNSS
+    /// says the camera moved, beyond three σ of the two fixes, far enough to move the ground
+    /// [`MIN_GROUND_SHIFT_PX`] through the image.
+    pub detect_static: Option<bool>,
     /// Depth agreement of a static pixel, as a fraction of its depth (at least 1 cm).
     /// Default 0.01.
     pub depth_tolerance: f64,
@@ -58,7 +61,7 @@ pub struct MaskParams {
 impl Default for MaskParams {
     fn default() -> Self {
         MaskParams {
-            detect_static: false,
+            detect_static: None,
             depth_tolerance: 0.01,
             colour_tolerance: 12.0,
             min_above_ground_m: 0.15,
@@ -140,12 +143,56 @@ impl PixelMask {
     }
 }
 
+/// Fewest pixels the ground must move through the image between a pair's frames for static
+/// pixels to be told from the field: twice the mask's default dilation, and several soil
+/// clods (1–2 cm, 5–10 px at 1.1–1.7 m), so the field's texture no longer matches itself.
+pub const MIN_GROUND_SHIFT_PX: f64 = 12.0;
+
+/// Whether to look for static pixels in a pair under `p`, and a note saying why.
+/// `moved` is the camera's horizontal displacement between the frames by GNSS and the σ of
+/// it (`None` without GNSS); `depth_m` the ground's depth and `fx` the focal length in
+/// pixels, which turn the displacement into the ground's shift in the image.
+pub fn wanted(p: &MaskParams, moved: Option<(f64, f64)>, depth_m: f64, fx: f64) -> (bool, String) {
+    if let Some(on) = p.detect_static {
+        let how = if on { "on" } else { "off" };
+        return (on, format!("static mask {how} (parameters)"));
+    }
+    let Some((d, sigma)) = moved.filter(|(d, s)| d.is_finite() && s.is_finite()) else {
+        return (
+            false,
+            "static mask off: no GNSS to say the camera moved".into(),
+        );
+    };
+    let px = d * fx / depth_m;
+    let on = d > 3.0 * sigma && px >= MIN_GROUND_SHIFT_PX;
+    let verdict = if on {
+        "on: the camera moved"
+    } else {
+        "off: the camera did not move observably"
+    };
+    (
+        on,
+        format!(
+            "static mask {verdict} ({:.3} m by GNSS, 3σ {:.3} m; the ground {px:.0} px, \
+             need {MIN_GROUND_SHIFT_PX:.0})",
+            d,
+            3.0 * sigma
+        ),
+    )
+}
+
+/// The ground's depth in `frame`: the median valid depth.
+pub fn ground_depth(frame: &Frame) -> Option<f64> {
+    median_depth(&frame.depth.metres)
+}
+
 /// The static pixels of `frames` (one drive, the same camera), or `None` when there are
-/// none, fewer than two frames or different image sizes (see the module docs).
+/// none, fewer than two frames or different image sizes (see the module docs). Runs
+/// whatever [`MaskParams::detect_static`] says: [`wanted`] decides that.
 pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
     let first = frames.first()?;
     let (w, h) = (first.depth.width as usize, first.depth.height as usize);
-    if !p.detect_static
+    if p.detect_static == Some(false)
         || frames.len() < 2
         || frames.iter().any(|f| {
             f.depth.width as usize != w
@@ -297,7 +344,7 @@ mod tests {
     fn a_robot_bar_that_stays_put_is_masked_and_nothing_else() {
         let (a, b) = (frame(0, true), frame(9, true));
         let p = MaskParams {
-            detect_static: true,
+            detect_static: Some(true),
             dilate_px: 0,
             ..MaskParams::default()
         };
@@ -310,7 +357,7 @@ mod tests {
         }
         // Dilated by 2: two more rows above the bar, two more columns beside the tyre.
         let p2 = MaskParams {
-            detect_static: true,
+            detect_static: Some(true),
             dilate_px: 2,
             ..MaskParams::default()
         };
@@ -326,15 +373,44 @@ mod tests {
     #[test]
     fn no_mask_when_no_part_is_in_view() {
         let on = MaskParams {
-            detect_static: true,
+            detect_static: Some(true),
             ..MaskParams::default()
         };
         let (a, b) = (frame(0, false), frame(9, false));
         assert!(static_pixels(&[&a, &b], &on).is_none());
         assert!(static_pixels(&[&a], &on).is_none());
-        // Off by default.
+        let off = MaskParams {
+            detect_static: Some(false),
+            ..MaskParams::default()
+        };
         let (a, b) = (frame(0, true), frame(9, true));
-        assert!(static_pixels(&[&a, &b], &MaskParams::default()).is_none());
+        assert!(static_pixels(&[&a, &b], &off).is_none());
+    }
+
+    #[test]
+    fn the_mask_is_on_by_default_when_the_camera_moved_observably() {
+        let d = MaskParams::default();
+        // The S21 at 1.7 m (f 556 px), RTK fixes σ 14 mm each: 20 mm combined.
+        let at = |m: f64| wanted(&d, Some((m, 0.02)), 1.7, 556.0);
+        // A sample's robot moving on 0.12–0.3 m: the ground shifts 39–98 px.
+        assert!(at(0.12).0 && at(0.3).0, "{:?}", at(0.12));
+        assert!(at(0.12).1.contains("39 px"), "{}", at(0.12).1);
+        // A standing pair: the fixes differ by their noise.
+        assert!(!at(0.015).0 && !at(0.05).0, "{:?}", at(0.05));
+        // Beyond the fixes' noise but under the shift that decorrelates the soil: a float
+        // fix σ 1 mm, 3 cm moved, 10 px.
+        assert!(!wanted(&d, Some((0.03, 0.001)), 1.7, 556.0).0);
+        // Without GNSS nothing says the camera moved; the parameter overrides either way.
+        assert!(!wanted(&d, None, 1.7, 556.0).0);
+        let on = MaskParams {
+            detect_static: Some(true),
+            ..d.clone()
+        };
+        let off = MaskParams {
+            detect_static: Some(false),
+            ..d.clone()
+        };
+        assert!(wanted(&on, None, 1.7, 556.0).0 && !wanted(&off, Some((0.3, 0.02)), 1.7, 556.0).0);
     }
 
     #[test]

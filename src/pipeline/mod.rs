@@ -591,7 +591,22 @@ pub fn run_pair_timed(
 ) -> Result<(PairResult, Prepared, Prepared)> {
     p.validate()?;
     let t0 = timing::Mark::now();
-    let statics = mask::static_pixels(&[before, after], &p.mask);
+    let (guess, mut guess_note) = guess::pair_guess(before, after, p.texture.pairs);
+    // Static robot parts are observable only where the camera moved ([`mask::wanted`]).
+    let moved = guess::moved(&guess);
+    let depth = mask::ground_depth(after).unwrap_or(f64::NAN);
+    let (on, why) = mask::wanted(&p.mask, moved, depth, after.intrinsics.fx);
+    guess_note.push_str("; ");
+    guess_note.push_str(&why);
+    let statics = on
+        .then(|| {
+            let mp = MaskParams {
+                detect_static: Some(true),
+                ..p.mask.clone()
+            };
+            mask::static_pixels(&[before, after], &mp)
+        })
+        .flatten();
     let t_mask = t0.ms();
     let (mut tb, mut ta) = (StageTimes::new(), StageTimes::new());
     // Both grounds first: one rigid mount, so a frame whose plane its soil cannot fix is
@@ -627,7 +642,6 @@ pub fn run_pair_timed(
     let mask = AlignMask::ExcludeCentre {
         radius_m: p.align.sample_centre_radius_m,
     };
-    let (guess, guess_note) = guess::pair_guess(before, after, p.texture.pairs);
     let (change, icp, detail) =
         change_inner(&b, &a, None, Some((before, after)), &guess, mask, p, times)?;
     let segmentation = times.time("segment", || segment(&change, &p.segment));
