@@ -643,17 +643,21 @@ fn levelled_as(other: &GroundReport, why: String) -> GroundReport {
 /// bare-soil reference): its own fit unless its soil covers less than
 /// [`GroundParams::min_coverage_ratio`] of what `like`'s does, or its plane disagrees with
 /// `like`'s by more than [`GroundParams::max_mount_change_deg`] while covering less of the
-/// view. Otherwise an error saying so, and the caller levels the frame as `like`.
+/// view; then `like`'s levelling, [`GroundReport::levelled_as_other`] saying why. That is
+/// the better levelling for a closed canopy, not a failure: the frame is not weaker for it.
+///
+/// # Errors
+/// The frame's own fit failed (the caller decides whether to level it as `like`).
 pub fn fit_ground_like(
     cloud: &Cloud,
     like: &GroundReport,
     p: &GroundParams,
 ) -> Result<GroundReport> {
     let own = fit_ground(cloud, p)?;
-    match weaker(&own, like, p) {
-        Some(why) => Err(Error::Pipeline(why)),
-        None => Ok(own),
-    }
+    Ok(match weaker(&own, like, p) {
+        Some(why) => levelled_as(like, why),
+        None => own,
+    })
 }
 
 /// Why `own` is to be levelled as `other` (a frame of the same mount), if it is: its soil
@@ -1053,11 +1057,11 @@ mod tests {
             );
             assert_eq!(g, &bare);
         }
-        // The season's scan against its bare-soil reference: refused, so levelled as it.
-        let e = fit_ground_like(&ridged(true), &bare, &p)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("cannot fix the tilt"), "{e}");
+        // The season's scan against its bare-soil reference: levelled as it, saying why.
+        let g = fit_ground_like(&ridged(true), &bare, &p).unwrap();
+        assert_eq!(g.plane, bare.plane);
+        let why = g.levelled_as_other.as_deref().unwrap();
+        assert!(why.contains("cannot fix the tilt"), "{why}");
         // A frame that fails outright borrows the other's plane; both failing is an error.
         let fail = || Err(Error::Pipeline("ground: none".into()));
         let (a, _) = reconcile(fail(), Ok(bare.clone()), &p).unwrap();

@@ -172,10 +172,10 @@ pub fn prepare_timed(
     })
 }
 
-/// [`prepare`], except that a frame whose own ground fit fails, or disagrees with
-/// `fallback`'s by more than one mount can ([`ground::fit_ground_like`]), is levelled with `fallback`,
-/// the camera → ground transform of another frame from the same mount (e.g. the plot's
-/// bare-soil reference), and the fit's error comes back beside it. For a frame whose soil
+/// [`prepare`], except that the frame is levelled with `fallback`, the camera → ground
+/// transform of another frame from the same mount (e.g. the plot's bare-soil reference),
+/// where its own ground fit fails — the fit's error then comes back beside it — or where its
+/// soil fixes the tilt worse than `fallback`'s ([`ground::fit_ground_like`]: not an error). For a frame whose soil
 /// the plane fit cannot find (a senescent canopy's soil-coloured leaves, ridges taking the
 /// band off any plane): the mount is rigid and the robot drives the same beds, so the
 /// borrowed levelling is off by the difference of the two drives' attitude, a few
