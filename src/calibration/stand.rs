@@ -211,7 +211,8 @@ fn rigid_map(from: &[[f64; 2]], to: &[[f64; 2]]) -> Option<impl Fn([f64; 2]) -> 
         dot += ax * bx + ay * by;
         cross += ax * by - ay * bx;
     }
-    if !(dot.hypot(cross) > 1e-12) {
+    let norm = dot.hypot(cross);
+    if norm.is_nan() || norm <= 1e-12 {
         return None;
     }
     let (sin, cos) = cross.atan2(dot).sin_cos();

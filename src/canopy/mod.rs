@@ -318,7 +318,8 @@ pub fn plant_cell(
     plants: u32,
     spacing: &PlantSpacing,
 ) -> Option<Vec<[f64; 2]>> {
-    if footprint.len() < 4 || !(polygon::area(footprint) > 0.0) {
+    let area = polygon::area(footprint);
+    if footprint.len() < 4 || area.is_nan() || area <= 0.0 {
         return None;
     }
     let [cx, cy] = polygon::centroid(footprint);

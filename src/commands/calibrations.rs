@@ -47,7 +47,7 @@ pub fn run(ctx: &Context, args: CalibrationsArgs) -> Result<Outcome> {
         return Ok(Outcome::Success);
     }
     println!(
-        "{:>3}  {:<24} {:>6} {:>6} {:<14} {:<5} {:>8} {:>8} {:>6} {:>9} {:>6} {:>9} {:>13}  {}",
+        "{:>3}  {:<24} {:>6} {:>6} {:<14} {:<5} {:>8} {:>8} {:>6} {:>9} {:>6} {:>9} {:>13}  {:<4}",
         "ver",
         "created",
         "ΔExGR",
