@@ -63,6 +63,9 @@ impl ChangeEngine for Counting {
     ) -> haulm::Result<(PreparedFrame, Option<haulm::Error>)> {
         self.inner.prepare_or_like(frame, like)
     }
+    fn prepare_like(&self, frame: &Frame, like: &PreparedFrame) -> haulm::Result<PreparedFrame> {
+        self.inner.prepare_like(frame, like)
+    }
     fn change(
         &self,
         scan: &PreparedFrame,

@@ -21,6 +21,8 @@ pub struct CalibrationInForce {
     pub pipeline: PipelineParams,
     /// Which model converts plots, in words (for the summary).
     pub model_note: String,
+    /// Why the model may not apply as fitted, for the user to act on (e.g. refit).
+    pub warning: Option<String>,
 }
 
 impl DryMatterModel for CalibrationInForce {
@@ -94,6 +96,15 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
             "stand ratio {:.3} ± {:.3} g/L on {} samples",
             fit.ratio_g_per_l, fit.se_ratio_g_per_l, fit.n
         );
+        let warning = (stand.density != super::stand::DENSITY).then(|| {
+            format!(
+                "warning: calibration version {} was fitted on canopy shares measured as \
+                 Σ δ²·Δz per area, which carries the share of the grid each frame fills; this \
+                 haulm measures plots per linked column, so its plots read about 10–20 % high \
+                 with that version. Run `haulm calibrate` to refit it on the same samples",
+                version.version
+            )
+        });
         return Ok(Some(CalibrationInForce {
             model: Box::new(StandModel {
                 version: version.version,
@@ -101,6 +112,7 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
             }),
             pipeline,
             model_note,
+            warning,
         }));
     }
     let why = version
@@ -124,5 +136,6 @@ pub fn calibration_in_force(archive: &Archive) -> Result<Option<CalibrationInFor
             "no stand model ({why}): the removal line is applied per plant, which \
              over-predicts closed canopies"
         ),
+        warning: None,
     }))
 }

@@ -347,6 +347,22 @@ impl ShareMethod {
     }
 }
 
+/// How a share's and a plot's canopy density is measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Density {
+    /// Σ δ²·Δz per observed area: carries the share of the 3 mm grid the frame fills, which
+    /// depends on the view (how versions were made before [`Density::PerLinkedColumn`]).
+    #[default]
+    SumPerArea,
+    /// Mean Δz per linked column in each 5 cm cell, times the cell's area (the estimate's
+    /// step 4): the same for a plot seen obliquely as for a plant under the camera.
+    PerLinkedColumn,
+}
+
+/// How this haulm measures canopy density.
+pub const DENSITY: Density = Density::PerLinkedColumn;
+
 /// The stand model of a calibration version, or why there is none.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StandCalibration {
@@ -359,6 +375,10 @@ pub struct StandCalibration {
     /// How the shares were measured (the defaults in versions made before there was a choice).
     #[serde(default)]
     pub params: StandParams,
+    /// How canopy density was measured for the shares, and so how plots must be measured for
+    /// the ratio to apply (versions made before this field: [`Density::SumPerArea`]).
+    #[serde(default)]
+    pub density: Density,
     /// Every sample's share, in the version's sample order.
     pub samples: Vec<StandSample>,
     /// Fit on the training shares.
@@ -423,6 +443,7 @@ impl StandCalibration {
             reason,
             segment,
             params,
+            density: DENSITY,
             samples,
             train,
             test,

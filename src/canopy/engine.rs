@@ -70,6 +70,13 @@ impl ChangeEngine for PipelineEngine {
         Ok((prepared, failed))
     }
 
+    fn prepare_like(&self, frame: &Frame, like: &PreparedFrame) -> crate::Result<PreparedFrame> {
+        Ok(PreparedFrame {
+            frame: pipeline::prepare_levelled_as(frame, &like.frame.ground, &self.params)?,
+            fixed: OnceLock::new(),
+        })
+    }
+
     fn change(
         &self,
         scan: &PreparedFrame,

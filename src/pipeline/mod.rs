@@ -203,6 +203,28 @@ pub fn prepare_levelled_or_as(
     Ok((prepared, failed))
 }
 
+/// [`prepare`], levelled with `ground` (another frame's of the same mount) whatever the
+/// frame's own fit would give.
+///
+/// # Errors
+/// When the frame has no points to back-project.
+pub fn prepare_levelled_as(
+    frame: &Frame,
+    ground: &GroundReport,
+    p: &PipelineParams,
+) -> Result<Prepared> {
+    let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, None)?;
+    cloud.transform(&ground.isometry());
+    Ok(Prepared {
+        cloud,
+        ground: GroundReport {
+            levelled_as_other: Some("levelled as the other frame of its mount".into()),
+            ..ground.clone()
+        },
+        stats,
+    })
+}
+
 /// Point counts along a pair's pipeline.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Counts {

@@ -107,6 +107,9 @@ pub fn estimate_due_with(
         cal.version(),
         cal.model_note
     ));
+    if let Some(w) = &cal.warning {
+        report.warn(w);
+    }
     let pipeline = cal.pipeline.clone();
     pipeline.validate()?;
     let season = season.clone();

@@ -89,13 +89,9 @@ pub(super) fn level(
     let (soil_offset, soil_columns) = soil_level(columns, params);
     qa.soil_columns = soil_columns;
     if soil_offset.is_finite() && soil_offset.abs() >= params.max_soil_offset_m - SOIL_BIN_M {
-        return Err(Rejection::AlignmentFailed {
-            detail: format!(
-                "the soil of scan and reference differs by {:.0} mm or more in height (max \
-                 {:.0}): a ground plane was fitted to something else",
-                1e3 * soil_offset.abs(),
-                1e3 * params.max_soil_offset_m
-            ),
+        return Err(Rejection::SoilOffset {
+            offset_m: soil_offset.abs(),
+            max_m: params.max_soil_offset_m,
         });
     }
     qa.soil_offset_m = soil_offset;

@@ -202,6 +202,14 @@ pub enum Rejection {
         /// The ICP's figures and the GNSS state, in words.
         detail: String,
     },
+    /// The soil of scan and reference lie at different heights after levelling: a ground
+    /// plane was fitted to something else than the soil.
+    SoilOffset {
+        /// The measured offset's size, m.
+        offset_m: f64,
+        /// The gate, m.
+        max_m: f64,
+    },
     /// Too little of the plot in view.
     PlotNotInView {
         /// Observed fraction of the net area.
@@ -240,6 +248,12 @@ impl Rejection {
                 format!("no initial alignment: the frame has no {what}")
             }
             Rejection::AlignmentFailed { detail } => format!("alignment failed: {detail}"),
+            Rejection::SoilOffset { offset_m, max_m } => format!(
+                "alignment failed: the soil of scan and reference differs by {:.0} mm or more in \
+                 height (max {:.0}): a ground plane was fitted to something else",
+                1e3 * offset_m,
+                1e3 * max_m
+            ),
             Rejection::PlotNotInView { coverage, min } => format!(
                 "only {:.0} % of the plot is in view and linked (needs {:.0} %)",
                 100.0 * coverage,
@@ -297,6 +311,12 @@ pub trait ChangeEngine: Sync {
         frame: &Frame,
         like: &Self::Prepared,
     ) -> crate::Result<(Self::Prepared, Option<crate::Error>)>;
+    /// The frame levelled as `like` was, whatever its own ground fit says (for a frame whose
+    /// own plane put its soil off the reference's).
+    ///
+    /// # Errors
+    /// When the frame cannot be prepared (no points).
+    fn prepare_like(&self, frame: &Frame, like: &Self::Prepared) -> crate::Result<Self::Prepared>;
     /// The change cloud of `scan` against `reference`, starting from `init`
     /// (reference_from_scan); with `refine`, ICP on soil points only refines it.
     ///
@@ -601,6 +621,32 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
         cx.engine, cx.model, cx.params, cx.field, plot, &frame, &prepared, ref_frame, ref_prep,
     );
     match (own_ground, outcome) {
+        // Its own plane put the soil off the reference's: the plane found something else
+        // (late in the season, brown leaves in the soil band). Levelled as the reference,
+        // the frame is estimated again, and is weak if that holds.
+        (None, FrameOutcome::Rejected(first @ Rejection::SoilOffset { .. })) => {
+            let Ok(like) = cx.engine.prepare_like(&frame, ref_prep) else {
+                return FrameOutcome::Rejected(first);
+            };
+            match estimate_prepared(
+                cx.engine, cx.model, cx.params, cx.field, plot, &frame, &like, ref_frame, ref_prep,
+            ) {
+                FrameOutcome::Accepted(mut e) => {
+                    e.weak = Some(format!(
+                        "levelled on the reference's ground: with its own plane, {}",
+                        first.reason()
+                    ));
+                    FrameOutcome::Accepted(e)
+                }
+                FrameOutcome::Rejected(r) => FrameOutcome::Rejected(Rejection::Pipeline {
+                    message: format!(
+                        "{}; levelled on the reference's ground instead: {}",
+                        first.reason(),
+                        r.reason()
+                    ),
+                }),
+            }
+        }
         (None, o) => o,
         (Some(own), FrameOutcome::Accepted(mut e)) => {
             e.weak = Some(format!(
@@ -647,7 +693,13 @@ mod tests {
         observability: Option<Observability>,
         /// Stamps whose own preparation fails as a ground fit does.
         no_ground: Vec<i64>,
+        /// Frames whose own plane puts their soil this far off the reference's (levelled as
+        /// the reference, [`LIKE`] set in the prepared stamp, they are right).
+        off_ground: HashMap<i64, f64>,
     }
+
+    /// The bit [`ChangeEngine::prepare_like`] sets in the mock's prepared stamp.
+    const LIKE: i64 = 1 << 62;
 
     /// Half the view, m (a 3 m × 1.6 m footprint: the S21 at 1.7 m).
     const HALF_X: f64 = 1.5;
@@ -672,6 +724,9 @@ mod tests {
             });
             Ok((self.prepare(frame)?, failed))
         }
+        fn prepare_like(&self, frame: &Frame, _like: &i64) -> crate::Result<i64> {
+            Ok(self.prepare(frame)? | LIKE)
+        }
         fn change(
             &self,
             scan: &i64,
@@ -682,6 +737,12 @@ mod tests {
             if refine && self.icp_errors {
                 return Err(crate::Error::Pipeline("3 soil points, 50 needed".into()));
             }
+            let (levelled_like, scan) = (scan & LIKE != 0, &(scan & !LIKE));
+            let off = if levelled_like {
+                0.0
+            } else {
+                self.off_ground.get(scan).copied().unwrap_or(0.0)
+            };
             let (ts, tr) = (self.truth[scan], self.truth[reference]);
             let used = if refine && self.icp.is_some() {
                 register::reference_from_scan(&ts, &tr)
@@ -718,7 +779,7 @@ mod tests {
                     // ...and where it truly is.
                     let [e, n] = ts.to_en(p.x, p.y);
                     let inside = e >= rect[0] && e < rect[2] && n >= rect[1] && n < rect[3];
-                    let dz = if inside { h } else { 0.0 } + self.soil_bias_m;
+                    let dz = if inside { h } else { 0.0 } + self.soil_bias_m + off;
                     c.xy.push(q);
                     c.dz.push(dz);
                     c.plant.push(inside);
@@ -819,6 +880,7 @@ mod tests {
             calls: Mutex::new(0),
             observability: None,
             no_ground: vec![],
+            off_ground: HashMap::new(),
         };
         let plot = PlotWork {
             plot_id: "P1".into(),
@@ -1190,6 +1252,72 @@ mod tests {
             }
             o => panic!("{o:?}"),
         }
+    }
+
+    #[test]
+    fn a_frame_whose_own_plane_puts_its_soil_off_is_levelled_as_its_reference_and_weak() {
+        // The week's own plane puts its soil 98 mm off the reference's (brown leaves in the
+        // soil band): rejected on its own levelling, measured on the reference's.
+        let (scene, mut plot, scan, reference) = setup(good_icp(), 0.05);
+        let scene = Scene {
+            off_ground: [(WEEK, 0.098)].into(),
+            ..scene
+        };
+        let job = |stamp: i64| FrameJob {
+            frame_id: stamp,
+            stamp_ns: stamp,
+            bag_path: "x.mcap".into(),
+            valid_depth_fraction: Some(0.9),
+        };
+        plot.reference = Some(job(REF));
+        plot.frames = vec![job(WEEK)];
+        let frames: HashMap<i64, Frame> = [(REF, reference), (WEEK, scan)].into();
+        let load = |j: &FrameJob| -> crate::Result<Frame> {
+            frames
+                .get(&j.stamp_ns)
+                .cloned()
+                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
+        };
+        let (params, f) = (EstimateParams::default(), field());
+        let cx = EstimateContext {
+            engine: &scene,
+            model: &Linear,
+            params: &params,
+            field: &f,
+            load: &load,
+            tick: &|| {},
+        };
+        let out = estimate_plots(std::slice::from_ref(&plot), &cx);
+        let weak = accepted(out[0][0].clone());
+        assert!(
+            (weak.volume_l - 50.0).abs() < 1.0,
+            "volume {}",
+            weak.volume_l
+        );
+        let why = weak.weak.as_deref().expect("a weak estimate");
+        assert!(
+            why.contains("reference's ground") && why.contains("fitted to something else"),
+            "{why}"
+        );
+        // Off on the reference's levelling too: rejected, naming both.
+        let (biased, _, _, _) = setup(good_icp(), 0.05);
+        let biased = Scene {
+            soil_bias_m: 0.098,
+            ..biased
+        };
+        let cx = EstimateContext {
+            engine: &biased,
+            model: &Linear,
+            params: &params,
+            field: &f,
+            load: &load,
+            tick: &|| {},
+        };
+        let out = estimate_plots(std::slice::from_ref(&plot), &cx);
+        let FrameOutcome::Rejected(r) = &out[0][0] else {
+            panic!("{:?}", out[0][0])
+        };
+        assert!(r.reason().contains("instead"), "{}", r.reason());
     }
 
     #[test]
