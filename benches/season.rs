@@ -63,8 +63,8 @@ impl ChangeEngine for Counting {
     ) -> haulm::Result<(PreparedFrame, Option<haulm::Error>)> {
         self.inner.prepare_or_like(frame, like)
     }
-    fn prepare_like(&self, frame: &Frame, like: &PreparedFrame) -> haulm::Result<PreparedFrame> {
-        self.inner.prepare_like(frame, like)
+    fn relevel_like(&self, prepared: &PreparedFrame, like: &PreparedFrame) -> PreparedFrame {
+        self.inner.relevel_like(prepared, like)
     }
     fn change(
         &self,

@@ -504,34 +504,20 @@ fn a_calibrate_after_one_more_sample_computes_only_its_change_cloud() {
 
     // Segmentation is after the change cloud: a new C_th still finds every cloud; a
     // parameter of an earlier stage invalidates them all.
-    let seg = fx.root.join("cache-seg.toml");
-    std::fs::write(
-        &seg,
+    let with_params = |name: &str, toml: &str| -> serde_json::Value {
+        let path = fx.root.join(name);
+        std::fs::write(&path, toml).unwrap();
+        let args = ["calibrate", "--params", path.to_str().unwrap(), "--json"];
+        serde_json::from_slice(&ok(on(&arch, &args)).stdout).unwrap()
+    };
+    let v = with_params(
+        "cache-seg.toml",
         "[search]\nexgr_th = [0.1, 0.2]\n[pipeline.segment]\nc_th = 100\n",
-    )
-    .unwrap();
-    let v = serde_json::from_slice::<serde_json::Value>(
-        &ok(on(
-            &arch,
-            &["calibrate", "--params", seg.to_str().unwrap(), "--json"],
-        ))
-        .stdout,
-    )
-    .unwrap();
+    );
     assert_eq!(counts(&v), (0, 6));
-    let ground = fx.root.join("cache-ground.toml");
-    std::fs::write(
-        &ground,
+    let v = with_params(
+        "cache-ground.toml",
         "[search]\nexgr_th = [0.1, 0.2]\n[pipeline.ground]\nseed = 1\n",
-    )
-    .unwrap();
-    let v = serde_json::from_slice::<serde_json::Value>(
-        &ok(on(
-            &arch,
-            &["calibrate", "--params", ground.to_str().unwrap(), "--json"],
-        ))
-        .stdout,
-    )
-    .unwrap();
+    );
     assert_eq!(counts(&v), (6, 0));
 }

@@ -536,7 +536,7 @@ mod tests {
         let spacing = PlantSpacing::default();
         let plot = sq(-5.0, -5.0, 10.0);
         // A footprint of two plants in the ground frame (y along the row), and the same ring
-        // in the field after the sample's pose: rows at 30° from east, camera at (2, 1).
+        // in the field after the sample's pose: driving the rows at 30° from east from (2, 1).
         let fp = vec![
             [-0.15, -0.25],
             [0.2, -0.25],
@@ -544,38 +544,25 @@ mod tests {
             [-0.15, 0.3],
             [-0.15, -0.25],
         ];
-        let yaw = 30f64.to_radians();
-        let to_field = |p: [f64; 2]| {
-            let (s, c) = yaw.sin_cos();
-            [2.0 + c * p[0] - s * p[1], 1.0 + s * p[0] + c * p[1]]
+        let pose = crate::geo::GroundPose {
+            east_m: 2.0,
+            north_m: 1.0,
+            yaw_rad: 30f64.to_radians(),
         };
+        let to_field = |p: [f64; 2]| pose.to_en(p[0], p[1]);
         let fp_field: Vec<[f64; 2]> = fp.iter().copied().map(to_field).collect();
         let cell = cell_in_field(&fp, &fp_field, 2, &spacing, &plot).unwrap();
         // 2 × 0.33 m along the row by 0.75 m across it, centred on the footprint.
         assert!((area(&cell) - 2.0 * 0.33 * 0.75).abs() < 1e-9);
         let (c, want) = (centroid(&cell), to_field([0.025, 0.025]));
         assert!((c[0] - want[0]).abs() < 1e-9 && (c[1] - want[1]).abs() < 1e-9);
-        // Its long side runs along the row, at 30° + 90° in the field.
+        // Its long side runs along the row: the sample's heading in the field.
         let (a, b) = (cell[1], cell[2]);
         let along = (b[1] - a[1]).atan2(b[0] - a[0]);
-        assert!(
-            (along - (yaw + std::f64::consts::FRAC_PI_2)).abs() < 1e-9,
-            "{along}"
-        );
+        assert!((along - pose.yaw_rad).abs() < 1e-9, "{along}");
         assert!(((b[0] - a[0]).hypot(b[1] - a[1]) - 0.66).abs() < 1e-9);
         // At the plot's corner the cell is clipped.
-        let at = |x: f64, y: f64| -> Vec<[f64; 2]> {
-            [
-                [-0.1, -0.1],
-                [0.1, -0.1],
-                [0.1, 0.1],
-                [-0.1, 0.1],
-                [-0.1, -0.1],
-            ]
-            .iter()
-            .map(|p| [p[0] + x, p[1] + y])
-            .collect()
-        };
+        let at = |x: f64, y: f64| sq(x - 0.1, y - 0.1, 0.2);
         let corner = at(-5.0, -5.0);
         let c = cell_in_field(&corner, &corner, 1, &spacing, &plot).unwrap();
         assert!((area(&c) - 0.25 * 0.33 * 0.75).abs() < 1e-9);

@@ -70,11 +70,11 @@ impl ChangeEngine for PipelineEngine {
         Ok((prepared, failed))
     }
 
-    fn prepare_like(&self, frame: &Frame, like: &PreparedFrame) -> crate::Result<PreparedFrame> {
-        Ok(PreparedFrame {
-            frame: pipeline::prepare_levelled_as(frame, &like.frame.ground, &self.params)?,
+    fn relevel_like(&self, prepared: &PreparedFrame, like: &PreparedFrame) -> PreparedFrame {
+        PreparedFrame {
+            frame: prepared.frame.levelled_as(&like.frame.ground),
             fixed: OnceLock::new(),
-        })
+        }
     }
 
     fn change(

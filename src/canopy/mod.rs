@@ -172,8 +172,8 @@ impl TopView {
         (seen, green, zsum)
     }
 
-    /// Mean top height of the green-topped cells among `cells` (sorted or not), or `None`
-    /// when none of them is observed and green.
+    /// Mean top height of the green-topped cells among `cells`, or `None` when none of them
+    /// is observed and green.
     pub fn green_mean_z(&self, cells: &[(i64, i64)]) -> Option<f64> {
         let (mut n, mut zsum) = (0usize, 0.0);
         for c in cells {
@@ -252,11 +252,17 @@ pub fn pair_share(
     let b = polygon::bounds(cell);
     let (mut n, mut sum) = (0usize, 0.0f64);
     let mut exposed: std::collections::HashSet<(i64, i64)> = Default::default();
+    // The top view's cells over the exposed soil, for the canopy top there.
+    let mut core: Vec<(i64, i64)> = Vec::new();
     for &i in &seg.selected {
         let [x, y] = change.xy[i];
         if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !polygon::contains(cell, [x, y]) {
             continue;
         }
+        core.push((
+            (x / TOP_CELL_M).floor() as i64,
+            (y / TOP_CELL_M).floor() as i64,
+        ));
         if change.dz[i].is_finite() {
             n += 1;
             sum += change.dz[i];
@@ -266,6 +272,8 @@ pub fn pair_share(
             ));
         }
     }
+    core.sort_unstable();
+    core.dedup();
     if n == 0 {
         return Err("no segmented column inside the cut plants' cell".into());
     }
@@ -277,8 +285,7 @@ pub fn pair_share(
     let cover = green as f64 / seen as f64;
     // How far the canopy top over the cell lies below its top over the exposed core, both
     // from the before scan's top view (the same frame, no soil needed).
-    let core = top.green_mean_z(&exposed_top_cells(change, seg, cell));
-    let top_drop_m = match core {
+    let top_drop_m = match top.green_mean_z(&core) {
         Some(zc) if green > 0 => zc - zsum / green as f64,
         _ => 0.0,
     };
@@ -334,32 +341,6 @@ pub fn plant_cell(
         [cx - hx, cy + hy],
         [cx - hx, cy - hy],
     ])
-}
-
-/// The [`TopView`] cells holding a segmented column of `seg` inside `cell`, sorted.
-fn exposed_top_cells(
-    change: &ChangeCloud,
-    seg: &Segmentation,
-    cell: &[[f64; 2]],
-) -> Vec<(i64, i64)> {
-    let b = polygon::bounds(cell);
-    let mut out: Vec<(i64, i64)> = seg
-        .selected
-        .iter()
-        .map(|&i| change.xy[i])
-        .filter(|&[x, y]| {
-            x >= b[0] && y >= b[1] && x <= b[2] && y <= b[3] && polygon::contains(cell, [x, y])
-        })
-        .map(|[x, y]| {
-            (
-                (x / TOP_CELL_M).floor() as i64,
-                (y / TOP_CELL_M).floor() as i64,
-            )
-        })
-        .collect();
-    out.sort_unstable();
-    out.dedup();
-    out
 }
 
 /// A single plant's exposed strip along the row, in in-row spacings: the middle of what the

@@ -139,6 +139,23 @@ pub struct Prepared {
     pub stats: CloudStats,
 }
 
+impl Prepared {
+    /// The same frame levelled with `ground` (another frame's of the same mount) instead of
+    /// its own: the cloud moved from this ground frame to that one, not back-projected again.
+    pub fn levelled_as(&self, ground: &GroundReport) -> Prepared {
+        let mut cloud = self.cloud.clone();
+        cloud.transform(&(ground.isometry() * self.ground.isometry().inverse()));
+        Prepared {
+            cloud,
+            ground: GroundReport {
+                levelled_as_other: Some("levelled as the other frame of its mount".into()),
+                ..ground.clone()
+            },
+            stats: self.stats,
+        }
+    }
+}
+
 /// Sections 3.1–3.1.1: back-project, colour, fit the ground, move to the ground frame.
 pub fn prepare(frame: &Frame, p: &PipelineParams) -> Result<Prepared> {
     prepare_masked(frame, None, p)
@@ -201,28 +218,6 @@ pub fn prepare_levelled_or_as(
         stats,
     };
     Ok((prepared, failed))
-}
-
-/// [`prepare`], levelled with `ground` (another frame's of the same mount) whatever the
-/// frame's own fit would give.
-///
-/// # Errors
-/// When the frame has no points to back-project.
-pub fn prepare_levelled_as(
-    frame: &Frame,
-    ground: &GroundReport,
-    p: &PipelineParams,
-) -> Result<Prepared> {
-    let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, None)?;
-    cloud.transform(&ground.isometry());
-    Ok(Prepared {
-        cloud,
-        ground: GroundReport {
-            levelled_as_other: Some("levelled as the other frame of its mount".into()),
-            ..ground.clone()
-        },
-        stats,
-    })
 }
 
 /// Point counts along a pair's pipeline.

@@ -311,12 +311,9 @@ pub trait ChangeEngine: Sync {
         frame: &Frame,
         like: &Self::Prepared,
     ) -> crate::Result<(Self::Prepared, Option<crate::Error>)>;
-    /// The frame levelled as `like` was, whatever its own ground fit says (for a frame whose
-    /// own plane put its soil off the reference's).
-    ///
-    /// # Errors
-    /// When the frame cannot be prepared (no points).
-    fn prepare_like(&self, frame: &Frame, like: &Self::Prepared) -> crate::Result<Self::Prepared>;
+    /// `prepared` levelled as `like` was instead of on its own ground (for a frame whose own
+    /// plane put its soil off the reference's).
+    fn relevel_like(&self, prepared: &Self::Prepared, like: &Self::Prepared) -> Self::Prepared;
     /// The change cloud of `scan` against `reference`, starting from `init`
     /// (reference_from_scan); with `refine`, ICP on soil points only refines it.
     ///
@@ -625,9 +622,7 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
         // (late in the season, brown leaves in the soil band). Levelled as the reference,
         // the frame is estimated again, and is weak if that holds.
         (None, FrameOutcome::Rejected(first @ Rejection::SoilOffset { .. })) => {
-            let Ok(like) = cx.engine.prepare_like(&frame, ref_prep) else {
-                return FrameOutcome::Rejected(first);
-            };
+            let like = cx.engine.relevel_like(&prepared, ref_prep);
             match estimate_prepared(
                 cx.engine, cx.model, cx.params, cx.field, plot, &frame, &like, ref_frame, ref_prep,
             ) {
@@ -698,7 +693,7 @@ mod tests {
         off_ground: HashMap<i64, f64>,
     }
 
-    /// The bit [`ChangeEngine::prepare_like`] sets in the mock's prepared stamp.
+    /// The bit [`ChangeEngine::relevel_like`] sets in the mock's prepared stamp.
     const LIKE: i64 = 1 << 62;
 
     /// Half the view, m (a 3 m × 1.6 m footprint: the S21 at 1.7 m).
@@ -724,8 +719,8 @@ mod tests {
             });
             Ok((self.prepare(frame)?, failed))
         }
-        fn prepare_like(&self, frame: &Frame, _like: &i64) -> crate::Result<i64> {
-            Ok(self.prepare(frame)? | LIKE)
+        fn relevel_like(&self, prepared: &i64, _like: &i64) -> i64 {
+            prepared | LIKE
         }
         fn change(
             &self,
@@ -939,6 +934,40 @@ mod tests {
             ..EstimateParams::default()
         };
         run_with(scene, plot, scan, reference, &p)
+    }
+
+    /// `plot` with the reference and the frames `weeks` (in that order), each loaded from
+    /// `frames` by its stamp, estimated on `scene` with the default parameters.
+    fn estimate_weeks(
+        scene: &Scene,
+        plot: &mut PlotWork,
+        frames: &HashMap<i64, Frame>,
+        weeks: &[i64],
+    ) -> Vec<Vec<FrameOutcome>> {
+        let job = |stamp: i64| FrameJob {
+            frame_id: stamp,
+            stamp_ns: stamp,
+            bag_path: "x.mcap".into(),
+            valid_depth_fraction: Some(0.9),
+        };
+        plot.reference = Some(job(REF));
+        plot.frames = weeks.iter().map(|&w| job(w)).collect();
+        let load = |j: &FrameJob| -> crate::Result<Frame> {
+            frames
+                .get(&j.stamp_ns)
+                .cloned()
+                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
+        };
+        let (params, f) = (EstimateParams::default(), field());
+        let cx = EstimateContext {
+            engine: scene,
+            model: &Linear,
+            params: &params,
+            field: &f,
+            load: &load,
+            tick: &|| {},
+        };
+        estimate_plots(std::slice::from_ref(plot), &cx)
     }
 
     fn accepted(o: FrameOutcome) -> FrameEstimate {
@@ -1263,31 +1292,8 @@ mod tests {
             off_ground: [(WEEK, 0.098)].into(),
             ..scene
         };
-        let job = |stamp: i64| FrameJob {
-            frame_id: stamp,
-            stamp_ns: stamp,
-            bag_path: "x.mcap".into(),
-            valid_depth_fraction: Some(0.9),
-        };
-        plot.reference = Some(job(REF));
-        plot.frames = vec![job(WEEK)];
         let frames: HashMap<i64, Frame> = [(REF, reference), (WEEK, scan)].into();
-        let load = |j: &FrameJob| -> crate::Result<Frame> {
-            frames
-                .get(&j.stamp_ns)
-                .cloned()
-                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
-        };
-        let (params, f) = (EstimateParams::default(), field());
-        let cx = EstimateContext {
-            engine: &scene,
-            model: &Linear,
-            params: &params,
-            field: &f,
-            load: &load,
-            tick: &|| {},
-        };
-        let out = estimate_plots(std::slice::from_ref(&plot), &cx);
+        let out = estimate_weeks(&scene, &mut plot, &frames, &[WEEK]);
         let weak = accepted(out[0][0].clone());
         assert!(
             (weak.volume_l - 50.0).abs() < 1.0,
@@ -1305,15 +1311,7 @@ mod tests {
             soil_bias_m: 0.098,
             ..biased
         };
-        let cx = EstimateContext {
-            engine: &biased,
-            model: &Linear,
-            params: &params,
-            field: &f,
-            load: &load,
-            tick: &|| {},
-        };
-        let out = estimate_plots(std::slice::from_ref(&plot), &cx);
+        let out = estimate_weeks(&biased, &mut plot, &frames, &[WEEK]);
         let FrameOutcome::Rejected(r) = &out[0][0] else {
             panic!("{:?}", out[0][0])
         };
@@ -1334,32 +1332,9 @@ mod tests {
             plants: [(WEEK, scene.plants[&WEEK]), (WEEK + 1, scene.plants[&WEEK])].into(),
             ..scene
         };
-        let job = |stamp: i64| FrameJob {
-            frame_id: stamp,
-            stamp_ns: stamp,
-            bag_path: "x.mcap".into(),
-            valid_depth_fraction: Some(0.9),
-        };
-        plot.reference = Some(job(REF));
-        plot.frames = vec![job(WEEK), job(WEEK + 1)];
         let frames: HashMap<i64, Frame> =
             [(REF, reference), (WEEK, scan), (WEEK + 1, strong)].into();
-        let load = |j: &FrameJob| -> crate::Result<Frame> {
-            frames
-                .get(&j.stamp_ns)
-                .cloned()
-                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
-        };
-        let (params, f) = (EstimateParams::default(), field());
-        let cx = EstimateContext {
-            engine: &scene,
-            model: &Linear,
-            params: &params,
-            field: &f,
-            load: &load,
-            tick: &|| {},
-        };
-        let out = estimate_plots(std::slice::from_ref(&plot), &cx);
+        let out = estimate_weeks(&scene, &mut plot, &frames, &[WEEK, WEEK + 1]);
         // The frame without a ground of its own is measured all the same (the mock's
         // levelling is exact, so its volume is the box's 50 L) and says why it is weak.
         let weak = accepted(out[0][0].clone());

@@ -130,7 +130,7 @@ pub(super) fn plot_volume(
     let (poly, masks, net_area) = (&region.polygon, &region.masks, region.net_area_m2);
     let b = bounds(poly);
     let cell2 = columns.cell_m * columns.cell_m;
-    let (mut linked, mut volume_m3) = (0usize, 0.0f64);
+    let mut volume_m3 = 0.0f64;
     let cc = params.coverage_cell_m;
     // Per coverage cell: linked columns and Σ (Δz − level) of its plant columns.
     let mut occupied: HashMap<(i64, i64), (usize, f64)> = Default::default();
@@ -141,7 +141,6 @@ pub(super) fn plot_volume(
         if masks.iter().any(|m| polygon::contains(m, [x, y])) {
             continue;
         }
-        linked += 1;
         let slot = occupied
             .entry(((x / cc).floor() as i64, (y / cc).floor() as i64))
             .or_insert((0, 0.0));
@@ -163,6 +162,7 @@ pub(super) fn plot_volume(
         .zip(&areas)
         .map(|((_, (n, sum)), a)| a * sum / *n as f64)
         .sum();
+    let linked: usize = cells.iter().map(|(_, (n, _))| n).sum();
     let linked_area = linked as f64 * cell2;
     let coverage = if net_area > 0.0 {
         observed / net_area
