@@ -318,8 +318,8 @@ pub fn pair_share(
 /// the plot's volume, wherever it is centred. A cut's footprint is narrower across the row
 /// than the row spacing (the furrow between ridges stays covered by neighbours or bare), so
 /// the footprint scaled to the same area spans less of the furrow and more of the plants'
-/// tall cores: on the simulated seasons such cells held 1.11–1.17 × (median per season) a
-/// plant's part of the measured plot volume.
+/// tall cores. (On the simulated seasons the difference was small: reference shares over
+/// the two cells agreed within 2 % on blight-kinds seed 11.)
 pub fn plant_cell(
     footprint: &[[f64; 2]],
     plants: u32,
