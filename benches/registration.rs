@@ -23,9 +23,10 @@ mod common;
 use common::{Options, plots_and_reference, s};
 
 /// [`common::run`]: `estimate` and `volume` exit 1 (or 3) when some frames were rejected,
-/// and that is what is measured.
+/// and that is what is measured; `calibrate` may find too few samples in a short season,
+/// which registration does not need.
 fn run(args: &[String], archive: Option<&Path>) -> std::process::Output {
-    let measured = args[0] == "estimate" || args[0] == "volume";
+    let measured = args[0] == "estimate" || args[0] == "volume" || args[0] == "calibrate";
     common::run(args, archive, |c| measured || c == Some(0))
 }
 
@@ -36,6 +37,8 @@ struct Stats {
     err_m: Vec<f64>,
     err_deg: Vec<f64>,
     reasons: std::collections::BTreeMap<String, usize>,
+    /// Each accepted frame's error and what identifies it, for the worst few.
+    frames_by_error: Vec<(f64, String)>,
 }
 
 impl Stats {
@@ -50,6 +53,16 @@ impl Stats {
             1e3 * max,
             median(&self.err_deg),
         )
+    }
+
+    /// The `n` frames with the largest errors, one line each.
+    fn worst(&self, n: usize) -> Vec<String> {
+        let mut v = self.frames_by_error.clone();
+        v.sort_by(|a, b| b.0.total_cmp(&a.0));
+        v.into_iter()
+            .take(n)
+            .map(|(e, what)| format!("    {:.1} mm: {what}", 1e3 * e))
+            .collect()
     }
 }
 
@@ -142,10 +155,18 @@ fn evaluate(truth: &Truth, archive: &Path) -> (Stats, Vec<(String, Stats)>) {
         let yaw_true = want[(1, 0)].atan2(want[(0, 0)]);
         let dyaw = (yaw_est - yaw_true + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
             - std::f64::consts::PI;
+        let what = format!(
+            "frame {stamp} (ref {ref_stamp}) x {:+.1} y {:+.1} mm, yaw {:+.2}°; {}",
+            1e3 * ex,
+            1e3 * ey,
+            dyaw.to_degrees(),
+            o["alignment"]["note"].as_str().unwrap_or("")
+        );
         for st in [&mut all, c] {
             st.err_m.push(ex.hypot(ey));
             st.err_deg.push(dyaw.to_degrees().abs());
         }
+        all.frames_by_error.push((ex.hypot(ey), what));
     }
     (all, cond.into_iter().collect())
 }
@@ -242,6 +263,10 @@ fn main() {
                 if flag == "fused" {
                     for (c, st) in &cond {
                         println!("{}", st.line(c));
+                    }
+                    println!("  worst frames:");
+                    for l in all.worst(3) {
+                        println!("{l}");
                     }
                 }
                 if !all.reasons.is_empty() {

@@ -140,6 +140,11 @@ pub struct Prepared {
 }
 
 impl Prepared {
+    /// The camera's optical centre in the ground frame.
+    pub fn camera_in_ground(&self) -> nalgebra::Point3<f64> {
+        self.ground.isometry() * nalgebra::Point3::origin()
+    }
+
     /// The same frame levelled with `ground` (another frame's of the same mount) instead of
     /// its own: the cloud moved from this ground frame to that one, not back-projected again.
     pub fn levelled_as(&self, ground: &GroundReport) -> Prepared {
@@ -257,6 +262,20 @@ pub struct Guess {
 }
 
 impl Guess {
+    /// The guess with a GNSS horizontal prior pivoting on `before`'s camera, the point the
+    /// fixes observe ([`PosePrior`]); other priors as they are.
+    pub fn gnss_at_camera(&self, before: &Prepared) -> Guess {
+        let mut g = *self;
+        if self.prior.axes[..2]
+            .iter()
+            .any(|a| a.source == Source::Gnss)
+        {
+            let c = before.camera_in_ground();
+            g.prior.pivot_m = [c.x, c.y, c.z];
+        }
+        g
+    }
+
     /// `init` and nothing else: the report's ICP.
     pub fn at(init: Isometry3<f64>) -> Self {
         Guess {
@@ -430,6 +449,9 @@ fn with_texture(
     if tr.accepted {
         let info = guess.prior.information();
         let mut shift = [0.0; 2];
+        // The share of each axis's information that still looks at the pivot (the GNSS's
+        // camera); the texture's looks at the ground.
+        let mut kept = [1.0; 2];
         for k in 0..2 {
             let s = tr.sigma_m[k];
             if !s.is_finite() {
@@ -437,6 +459,7 @@ fn with_texture(
             }
             let m = 1.0 / (s * s);
             let w = m / (info[k] + m);
+            kept[k] = 1.0 - w;
             shift[k] = w * tr.shift_m[k];
             g.prior.axes[k] = observe::AxisPrior {
                 sigma: (1.0 / (info[k] + m)).sqrt(),
@@ -448,6 +471,11 @@ fn with_texture(
             };
         }
         g.init = nalgebra::Translation3::new(shift[0], shift[1], 0.0) * guess.init;
+        // Fused, the horizontal prior pins a point between the camera and the ground,
+        // nearer the source with more information (exact for the rotation held; the two
+        // sources' disagreement, information on the tilt, is left out).
+        let share = 0.5 * (kept[0] + kept[1]);
+        g.prior.pivot_m = guess.prior.pivot_m.map(|v| v * share);
     }
     (g, tr)
 }
@@ -463,6 +491,7 @@ fn change_inner(
     p: &PipelineParams,
     times: &mut StageTimes,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    let guess = &guess.gnss_at_camera(before);
     let (guess, texture) = times.time("texture", || {
         if guess.texture {
             let (g, tr) = with_texture(guess, before, after, p);

@@ -67,10 +67,22 @@ impl AxisPrior {
 
 /// What is known of the correction before geometry, per axis, centred on the initial
 /// transform given with it.
+///
+/// The translation axes are the displacement of one point of the moving cloud, the
+/// **pivot**, and the rotation axes turn about it. A source states where it looks: GNSS
+/// fixes the antenna, taken to sit on the camera, so a tilt the ground planes got wrong by
+/// δ moves the ground under the camera by `h·δ` while the GNSS holds the camera; texture
+/// sees the ground's shift. With the pivot at the origin (the ground under the camera) a
+/// GNSS prior would pin the wrong point and fight the tilt's correction: 9 cm for 3° at
+/// 1.7 m on ridged soil.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PosePrior {
     /// x, y, z, roll, pitch, yaw.
     pub axes: [AxisPrior; 6],
+    /// The pivot in the moving cloud's frame, metres: the origin (its ground under the
+    /// camera) unless a source observes another point.
+    #[serde(default)]
+    pub pivot_m: [f64; 3],
 }
 
 /// Default σ of the ground planes' agreement in height, metres: a plane through ridged soil
@@ -85,6 +97,7 @@ impl PosePrior {
     pub fn none() -> Self {
         PosePrior {
             axes: [AxisPrior::NONE; 6],
+            pivot_m: [0.0; 3],
         }
     }
 
@@ -101,6 +114,7 @@ impl PosePrior {
         };
         PosePrior {
             axes: [AxisPrior::NONE, AxisPrior::NONE, z, t, t, AxisPrior::NONE],
+            pivot_m: [0.0; 3],
         }
     }
 
@@ -275,18 +289,24 @@ pub fn observe(
     }
 }
 
-/// A correction as a named-axis vector: translation (x, y, z), then the rotation vector.
-pub fn named_deviation(d: &Isometry3<f64>) -> Vector6<f64> {
-    let (t, w) = (d.translation.vector, d.rotation.scaled_axis());
+/// A correction `d` (fixed frame → fixed frame) as a named-axis vector about `pivot` (fixed
+/// frame): how far it moves the pivot (x, y, z), then its rotation vector.
+pub fn named_deviation(d: &Isometry3<f64>, pivot: &Vector3<f64>) -> Vector6<f64> {
+    let t = d.rotation * pivot + d.translation.vector - pivot;
+    let w = d.rotation.scaled_axis();
     Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z)
 }
 
 /// `Σ JᵢJᵢᵀ` of point-to-plane residuals at points `a` (moving, already transformed) with
-/// fixed normals `n`, in named-axis order: `Jᵢ = [nᵢ; aᵢ × nᵢ]`.
-pub fn geometry_information(a: &[[f64; 3]], n: &[Vector3<f64>]) -> Matrix6<f64> {
+/// fixed normals `n`, in named-axis order about `pivot`: `Jᵢ = [nᵢ; (aᵢ − pivot) × nᵢ]`.
+pub fn geometry_information(
+    a: &[[f64; 3]],
+    n: &[Vector3<f64>],
+    pivot: &Vector3<f64>,
+) -> Matrix6<f64> {
     let mut h = Matrix6::zeros();
     for (p, nn) in a.iter().zip(n) {
-        let c = Vector3::from(*p).cross(nn);
+        let c = (Vector3::from(*p) - pivot).cross(nn);
         let j = Vector6::new(nn.x, nn.y, nn.z, c.x, c.y, c.z);
         h += j * j.transpose();
     }
@@ -294,8 +314,10 @@ pub fn geometry_information(a: &[[f64; 3]], n: &[Vector3<f64>]) -> Matrix6<f64> 
 }
 
 /// One Gauss–Newton step of point-to-plane ICP under a prior: minimises
-/// `Σ ((aᵢ − bᵢ)·nᵢ + Jᵢx)²/s2 + (d + x)ᵀ diag(info) (d + x)` over the update `x`, where `d`
-/// (`deviation`) is how far the current transform already is from the prior's centre.
+/// `Σ ((aᵢ − bᵢ)·nᵢ + Jᵢx)²/s2 + (d + x)ᵀ diag(info) (d + x)` over the update `x` (named
+/// axes about `pivot`, fixed frame), where `d` (`deviation`) is how far the current
+/// transform already is from the prior's centre. The step is returned as a transform of
+/// the fixed frame.
 pub fn map_step(
     a: &[[f64; 3]],
     b: &[[f64; 3]],
@@ -303,12 +325,13 @@ pub fn map_step(
     s2: f64,
     info: &[f64; 6],
     deviation: &Isometry3<f64>,
+    pivot: &Vector3<f64>,
 ) -> Option<Isometry3<f64>> {
     let mut h = Matrix6::<f64>::zeros();
     let mut g = Vector6::<f64>::zeros();
     for ((p, q), nn) in a.iter().zip(b).zip(n) {
         let (p, q) = (Vector3::from(*p), Vector3::from(*q));
-        let c = p.cross(nn);
+        let c = (p - pivot).cross(nn);
         let j = Vector6::new(nn.x, nn.y, nn.z, c.x, c.y, c.z);
         let r = (p - q).dot(nn);
         h += j * j.transpose();
@@ -316,7 +339,7 @@ pub fn map_step(
     }
     h /= s2;
     g /= s2;
-    let d = named_deviation(deviation);
+    let d = named_deviation(deviation, pivot);
     for k in 0..6 {
         h[(k, k)] += info[k];
         g[k] += info[k] * d[k];
@@ -325,10 +348,10 @@ pub fn map_step(
     if !x.iter().all(|v| v.is_finite()) {
         return None;
     }
-    Some(Isometry3::from_parts(
-        Translation3::new(x[0], x[1], x[2]),
-        UnitQuaternion::from_scaled_axis(Vector3::new(x[3], x[4], x[5])),
-    ))
+    // The update turns about the pivot: p ↦ R(p − c) + c + t.
+    let r = UnitQuaternion::from_scaled_axis(Vector3::new(x[3], x[4], x[5]));
+    let t = Vector3::new(x[0], x[1], x[2]) + pivot - r * pivot;
+    Some(Isometry3::from_parts(Translation3::from(t), r))
 }
 
 /// √diag(H⁻¹) through the eigen-decomposition: directions with (numerically) no information

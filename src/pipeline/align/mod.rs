@@ -618,6 +618,8 @@ fn icp_onto(
     };
     let with_prior = !prior.is_none() && p.method == IcpMethod::PointToPlane;
     let info = prior.information();
+    // The prior's pivot in the fixed frame, where its deviations are measured.
+    let pivot = (init * nalgebra::Point3::from(prior.pivot_m)).coords;
     if p.coarse
         && window >= p.voxel_m
         && let Some((s, c, zero)) = coarse_shift(mv, raster.as_ref(), &init_m, &coarse_p)
@@ -648,7 +650,7 @@ fn icp_onto(
             IcpMethod::PointToPlane if with_prior => {
                 let n: Vec<Vector3<f64>> = m.pairs.iter().map(|&(_, j)| nrm[j]).collect();
                 let s2 = m.rmse.max(p.min_residual_m).powi(2) * inflation;
-                observe::map_step(&a, &b, &n, s2, &info, &(cur * init.inverse()))
+                observe::map_step(&a, &b, &n, s2, &info, &(cur * init.inverse()), &pivot)
             }
             IcpMethod::PointToPlane => {
                 let n: Vec<Vector3<f64>> = m.pairs.iter().map(|&(_, j)| nrm[j]).collect();
@@ -676,7 +678,7 @@ fn icp_onto(
         // slightly lower data cost.
         let s2 = m.rmse.max(p.min_residual_m).powi(2) * inflation;
         let objective = |c: f64, n: usize, t: &Isometry3<f64>| {
-            let d = observe::named_deviation(&(t * init.inverse()));
+            let d = observe::named_deviation(&(t * init.inverse()), &pivot);
             c * n as f64 / s2 + (0..6).map(|k| info[k] * d[k] * d[k]).sum::<f64>()
         };
         let mut best_obj = f64::INFINITY;
@@ -697,11 +699,11 @@ fn icp_onto(
         let n: Vec<Vector3<f64>> = at.pairs.iter().map(|&(_, j)| nrm[j]).collect();
         let residual = at.rmse.max(p.min_residual_m);
         let s2 = residual * residual * inflation;
-        let h = observe::geometry_information(&a, &n) / s2;
+        let h = observe::geometry_information(&a, &n, &pivot) / s2;
         observe::observe(
             &h,
             prior,
-            &observe::named_deviation(&(best.1 * init.inverse())),
+            &observe::named_deviation(&(best.1 * init.inverse()), &pivot),
             if at.rmse.is_finite() {
                 residual
             } else {

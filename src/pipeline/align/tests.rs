@@ -91,3 +91,65 @@ fn coarse_search_on_dense_rasters_equals_cell_lookups() {
     assert_eq!(coarse_shift(&mv, raster.as_ref(), &away, &p), None);
     assert_eq!(coarse_shift_by_lookup(&mv, raster.as_ref(), &away), None);
 }
+
+/// Ridged soil (ridges along y, 0.75 m apart, 14 cm high) on a 1 cm grid, with clods.
+fn ridged_soil() -> Cloud {
+    let mut rng = crate::pipeline::rng::SplitMix64::new(11);
+    let mut xyz = Vec::new();
+    for i in 0..200 {
+        for j in 0..140 {
+            let (x, y) = (-1.0 + 0.01 * i as f64, -0.7 + 0.01 * j as f64);
+            let z = 0.07 * (std::f64::consts::TAU * x / 0.75).cos() + 0.004 * rng.unit();
+            xyz.push([x, y, z]);
+        }
+    }
+    let n = xyz.len();
+    Cloud {
+        xyz,
+        rgb: vec![[120, 90, 60]; n],
+        exgr: vec![-0.3; n],
+    }
+}
+
+#[test]
+fn a_gnss_prior_holds_the_camera_so_a_wrong_tilt_moves_the_ground_under_it() {
+    use crate::pipeline::observe::{PosePrior, Source};
+    let fixed = ridged_soil();
+    // The scan's ground plane was 2° off in roll: the truth turns it about the camera, 1.7 m
+    // over the origin, which the GNSS placed right (init = identity). Along the ridges (y)
+    // only the GNSS sees the shift; the ground's foot moves 1.7 m × sin 2° = 59 mm there.
+    let cam = Vector3::new(0.0, 0.0, 1.7);
+    let r = nalgebra::UnitQuaternion::from_euler_angles(2f64.to_radians(), 0.0, 0.0);
+    let truth = Isometry3::from_parts(nalgebra::Translation3::from(cam - r * cam), r);
+    let mut moving = fixed.clone();
+    moving.transform(&truth.inverse());
+    let p = AlignParams::default();
+    let gnss = PosePrior::levelled().with_xy(0.02, Source::Gnss);
+    let run = |pivot: [f64; 3]| {
+        let prior = PosePrior {
+            pivot_m: pivot,
+            ..gnss
+        };
+        let got = align(
+            &moving,
+            &fixed,
+            &Isometry3::identity(),
+            &prior,
+            AlignMask::All,
+            &p,
+        )
+        .unwrap()
+        .isometry();
+        let foot = (got.translation.vector - truth.translation.vector).norm();
+        let tilt = got.rotation.angle_to(&truth.rotation).to_degrees();
+        (foot, tilt)
+    };
+    let (foot, tilt) = run([0.0, 0.0, 1.7]);
+    assert!(
+        foot < 0.005 && tilt < 0.1,
+        "camera pivot: {foot} m, {tilt}°"
+    );
+    // Pinning the ground instead keeps the foot where the wrong plane put it.
+    let (foot, tilt) = run([0.0; 3]);
+    assert!(foot > 0.04 && tilt < 0.1, "ground pivot: {foot} m, {tilt}°");
+}
