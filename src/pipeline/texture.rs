@@ -27,7 +27,13 @@
 //!    (a periodic field), the along-row shift is **ambiguous**: texture then says nothing of y.
 //!
 //! The shift's σ is taken as half a fine cell, scaled by `√(min_psr / PSR)` — a sharper peak
-//! is better placed; a heuristic, not a derived bound.
+//! is better placed; a heuristic, not a derived bound. A peak only just above the threshold
+//! is as often a wrong one (canopy shade, a few furrows of soil) as a right one, so there the
+//! σ grows as `margin / (PSR − min_psr)` ([`TextureParams::clear_psr_margin`]) and the texture
+//! fades into the other sources instead of switching on at a cliff. Measured through
+//! `haulm volume` on two seasons' season pairs (ridged-rtk seed 5, rows-97 seed 4; true error
+//! at the scan's ground origin): PSR 7–9, median 7–13 mm and up to 91 mm, where the old σ
+//! claimed 6 mm; PSR 9–12, 4–5 mm, up to 18; PSR ≥ 12, 2–4 mm, up to 15.
 //!
 //! # Frames and units
 //!
@@ -63,6 +69,10 @@ pub struct TextureParams {
     pub max_height_m: f64,
     /// Smallest peak-to-sidelobe ratio of an accepted shift. Default 7.
     pub min_psr: f64,
+    /// PSR above [`TextureParams::min_psr`] at which a peak counts as clear: closer to the
+    /// threshold its σ grows as `clear_psr_margin / (PSR − min_psr)` half-cells. Default 3.5
+    /// (the σ is then the sharp-peak one from PSR ≈ 11 up; see the module docs).
+    pub clear_psr_margin: f64,
     /// Smallest overlap of the shifted rasters, as a share of the smaller one's valid cells.
     /// Default 0.3.
     pub min_overlap: f64,
@@ -83,6 +93,7 @@ impl Default for TextureParams {
             highpass_m: 0.05,
             max_height_m: 0.1,
             min_psr: 7.0,
+            clear_psr_margin: 3.5,
             min_overlap: 0.3,
             period_m: 0.33,
             max_alias_ratio: 0.9,
@@ -378,6 +389,14 @@ fn parabola(a: f64, b: f64, c: f64) -> f64 {
     (0.5 * (a - c) / d).clamp(-0.5, 0.5)
 }
 
+/// σ of an accepted peak's shift, metres (module docs): half a fine cell, scaled by the
+/// peak's sharpness, and growing near the PSR threshold where wrong peaks are common.
+pub fn shift_sigma(psr: f64, p: &TextureParams) -> f64 {
+    let sharp = (p.min_psr / psr).sqrt();
+    let marginal = p.clear_psr_margin / (psr - p.min_psr);
+    0.5 * p.cell_m * sharp.max(marginal)
+}
+
 /// The texture's shift of `moving` (under `init`) onto `fixed` within ±`window_m`.
 pub fn register(
     moving: &Cloud,
@@ -461,7 +480,7 @@ pub fn register(
         report.note = "the texture peak lies outside the search window".into();
         return report;
     }
-    let sigma = 0.5 * cell * (p.min_psr / psr).sqrt();
+    let sigma = shift_sigma(psr, p);
     report.sigma_m = [sigma, sigma];
     // A periodic field: the same correlation one plant spacing along the rows, inside the
     // window, leaves y to the other sources.
@@ -628,5 +647,21 @@ mod tests {
         );
         assert!(r.accepted && !r.ambiguous_along_rows, "{r:?}");
         assert!((r.shift_m[1] - 0.1).abs() < 0.004, "{r:?}");
+    }
+
+    #[test]
+    fn a_peak_just_over_the_threshold_says_little_and_a_clear_one_keeps_its_sigma() {
+        let p = TextureParams::default();
+        let sharp = |psr: f64| 0.5 * p.cell_m * (p.min_psr / psr).sqrt();
+        // Half a PSR unit over 7: seven times the sharp-peak σ (about 4 cm, the two fixes').
+        assert!((shift_sigma(7.5, &p) / sharp(7.5) - 7.0 * (7.5f64 / 7.0).sqrt()).abs() < 1e-9);
+        assert!(shift_sigma(7.5, &p) > 0.035);
+        // From PSR 11.5 up the peak is clear: the σ is the sharp one.
+        for psr in [11.5, 15.0, 30.0] {
+            assert_eq!(shift_sigma(psr, &p), sharp(psr));
+        }
+        // Never growing with the PSR.
+        let s: Vec<f64> = (71..300).map(|k| shift_sigma(0.1 * k as f64, &p)).collect();
+        assert!(s.windows(2).all(|w| w[1] <= w[0]));
     }
 }
