@@ -47,6 +47,10 @@ pub const MIGRATIONS: &[Migration] = &[
         "0007_sample_change_cache",
         include_str!("../../schema/0007_sample_change_cache.sql"),
     ),
+    (
+        "0008_field_plant_spacing",
+        include_str!("../../schema/0008_field_plant_spacing.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.

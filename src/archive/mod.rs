@@ -364,6 +364,24 @@ impl Archive {
             .optional()?)
     }
 
+    /// The field's plant spacing; the report's (section 2) before plots are imported.
+    pub fn plant_spacing(&self) -> Result<crate::canopy::PlantSpacing> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT plant_in_row_m, row_spacing_m FROM field WHERE id = 1",
+                [],
+                |r| {
+                    Ok(crate::canopy::PlantSpacing {
+                        in_row_m: r.get(0)?,
+                        between_rows_m: r.get(1)?,
+                    })
+                },
+            )
+            .optional()?
+            .unwrap_or_default())
+    }
+
     /// Every plot, by id.
     pub fn plots(&self) -> Result<Vec<Plot>> {
         let mut st = self.conn.prepare_cached(

@@ -38,12 +38,15 @@ pub const MAX_FIELD_RADIUS_M: f64 = 20_000.0;
 const SAME_VERTEX_DEG: f64 = 1e-9;
 
 /// Options of a plots import.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ImportOptions {
     /// The feature property holding the plot id.
     pub id_property: String,
     /// Allow changing the polygon of an existing plot.
     pub replace: bool,
+    /// The field's plant spacing to store with it (`None`: keep the stored one, the report's
+    /// 0.33 m × 0.75 m for a new field).
+    pub spacing: Option<crate::canopy::PlantSpacing>,
 }
 
 impl Default for ImportOptions {
@@ -51,6 +54,7 @@ impl Default for ImportOptions {
         ImportOptions {
             id_property: geojson::DEFAULT_ID_PROPERTY.to_string(),
             replace: false,
+            spacing: None,
         }
     }
 }
@@ -159,7 +163,38 @@ impl Archive {
     pub fn import_plots(&mut self, path: &Path, opts: &ImportOptions) -> Result<ImportReport> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let features = geojson::parse_plots(path, &text, &opts.id_property)?;
-        self.import_plot_features(path, &features, opts.replace)
+        if let Some(sp) = &opts.spacing {
+            sp.validate()?;
+        }
+        let report = self.import_plot_features(path, &features, opts.replace)?;
+        if let Some(sp) = &opts.spacing {
+            self.set_plant_spacing(sp)?;
+        }
+        Ok(report)
+    }
+
+    /// Store the field's plant spacing; returns the one it replaced. The field must exist
+    /// (plots imported): the spacing belongs to it.
+    ///
+    /// # Errors
+    /// A spacing that is not a length; no field yet; SQLite errors.
+    pub fn set_plant_spacing(
+        &mut self,
+        spacing: &crate::canopy::PlantSpacing,
+    ) -> Result<crate::canopy::PlantSpacing> {
+        spacing.validate()?;
+        let old = self.plant_spacing()?;
+        let n = self.conn_mut().execute(
+            "UPDATE field SET plant_in_row_m = ?1, row_spacing_m = ?2 WHERE id = 1",
+            params![spacing.in_row_m, spacing.between_rows_m],
+        )?;
+        if n == 0 {
+            return Err(Error::Archive {
+                path: self.db_path(),
+                reason: "no field yet: import plots first (`haulm plots import`)".into(),
+            });
+        }
+        Ok(old)
     }
 
     /// Import already-parsed plot features; `path` names the source in errors.

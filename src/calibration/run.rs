@@ -186,7 +186,16 @@ pub fn calibrate(
     let t0 = Instant::now();
     opts.pipeline.validate()?;
     opts.search.validate()?;
-    opts.stand.spacing.validate()?;
+    // The field's spacing unless the parameters give one; the version records which.
+    let stand_params = StandParams {
+        spacing: Some(opts.stand.spacing_or(archive.plant_spacing()?)),
+        ..opts.stand
+    };
+    let opts = &CalibrateOptions {
+        stand: stand_params,
+        ..opts.clone()
+    };
+    stand_params.spacing_or_default().validate()?;
     let all = store::samples(archive)?;
     for e in &opts.exclude {
         if !all.iter().any(|s| s.sample_id == e.sample_id) {
@@ -429,7 +438,7 @@ pub fn calibrate(
     // its share from its own pair (the stand model's fallback without a reference).
     let field = archive.field_frame()?;
     let chosen = opts.pipeline.segment.clone();
-    let spacing = opts.stand.spacing;
+    let spacing = opts.stand.spacing_or_default();
     let (rings, cuts): (Vec<Ring>, Vec<Cut>) = clouds
         .par_iter()
         .zip(poses.par_iter())
@@ -584,7 +593,7 @@ fn measure_stand(
     };
     let estimate_params = EstimateParams {
         fallback_accepts_poor_heading: true,
-        plants_per_m2: spacing.plants_per_m2(),
+        plants_per_m2: Some(spacing.plants_per_m2()),
         ..EstimateParams::default()
     };
     let plots: Vec<(&str, &Vec<usize>)> = by_plot.iter().map(|(p, m)| (*p, m)).collect();
@@ -622,7 +631,7 @@ fn measure_stand(
                     // The cut plants' cell: the area they owned on the planting grid,
                     // centred on their footprint, within the plot.
                     let plants = cuts[i].plants;
-                    let owned_m2 = owned_area_m2(plants, estimate_params.plants_per_m2);
+                    let owned_m2 = owned_area_m2(plants, spacing.plants_per_m2());
                     let Some(cell) = cell_in_field(&rings[i].0, ring, plants, spacing, polygon)
                     else {
                         return (i, Err("its footprint lies outside its plot".into()));

@@ -320,9 +320,25 @@ pub struct StandParams {
     /// Which measurement gives a share. Default `auto`: the reference where there is one
     /// (the measurement plots get), the pair otherwise.
     pub share: ShareSource,
-    /// The field's plant spacing: the cell a cut's plants owned, and their count when the
-    /// sheet has none. Default the report's 0.33 m × 0.75 m (§2).
-    pub spacing: crate::canopy::PlantSpacing,
+    /// The plant spacing: the cell a cut's plants owned, and their count when the sheet has
+    /// none. Default (`None`) the field's, stored with it (`haulm plots import
+    /// --in-row-spacing/--row-spacing`; the report's 0.33 m × 0.75 m, §2, unless set); a
+    /// version records the spacing it used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spacing: Option<crate::canopy::PlantSpacing>,
+}
+
+impl StandParams {
+    /// The spacing in use: the given one, else `field`'s.
+    pub fn spacing_or(&self, field: crate::canopy::PlantSpacing) -> crate::canopy::PlantSpacing {
+        self.spacing.unwrap_or(field)
+    }
+
+    /// The spacing in use, the report's when none is recorded (versions from before the
+    /// field stored one used it).
+    pub fn spacing_or_default(&self) -> crate::canopy::PlantSpacing {
+        self.spacing.unwrap_or_default()
+    }
 }
 
 /// How a sample's canopy share was measured.

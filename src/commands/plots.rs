@@ -40,6 +40,15 @@ pub struct ImportArgs {
     /// Replace the polygon of plots already archived (their frames are re-assigned).
     #[arg(long)]
     pub replace: bool,
+    /// Distance between plants along a row, metres, stored with the field (default the
+    /// stored one; a new field takes the report's 0.33). It sets the cell a destructive
+    /// sample's plants owned, their count when the sheet has none, and plants per m².
+    #[arg(long, value_name = "M")]
+    pub in_row_spacing: Option<f64>,
+    /// Distance between rows (ridges), metres, stored with the field (default the stored
+    /// one; a new field takes the report's 0.75).
+    #[arg(long, value_name = "M")]
+    pub row_spacing: Option<f64>,
 }
 
 /// Arguments of `haulm plots list`.
@@ -61,12 +70,22 @@ pub fn run(ctx: &Context, args: PlotsArgs) -> crate::Result<Outcome> {
 fn import(ctx: &Context, a: ImportArgs) -> crate::Result<Outcome> {
     let mut archive = Archive::open(&ctx.archive_dir)?;
     let params = serde_json::json!({
-        "file": a.file, "id_property": a.id_property, "replace": a.replace
+        "file": a.file, "id_property": a.id_property, "replace": a.replace,
+        "in_row_spacing_m": a.in_row_spacing, "row_spacing_m": a.row_spacing,
+    });
+    // What is not given keeps the stored value.
+    let stored = archive.plant_spacing()?;
+    let spacing = (a.in_row_spacing.is_some() || a.row_spacing.is_some()).then(|| {
+        crate::canopy::PlantSpacing {
+            in_row_m: a.in_row_spacing.unwrap_or(stored.in_row_m),
+            between_rows_m: a.row_spacing.unwrap_or(stored.between_rows_m),
+        }
     });
     let run = archive.begin_run("plots import", &params.to_string())?;
     let opts = ImportOptions {
         id_property: a.id_property,
         replace: a.replace,
+        spacing,
     };
     match archive.import_plots(&a.file, &opts) {
         Ok(r) => {
@@ -94,6 +113,16 @@ fn import(ctx: &Context, a: ImportArgs) -> crate::Result<Outcome> {
                 ));
             }
             ctx.info(summary);
+            if let Some(sp) = spacing
+                && sp != stored
+            {
+                ctx.info(format!(
+                    "plant spacing {:.3} m in the row × {:.3} m between rows (was {:.3} × \
+                     {:.3}): refit the calibration (`haulm calibrate`) so samples' cells and \
+                     counts follow",
+                    sp.in_row_m, sp.between_rows_m, stored.in_row_m, stored.between_rows_m
+                ));
+            }
             Ok(Outcome::Success)
         }
         Err(e) => {
@@ -111,6 +140,13 @@ fn list(ctx: &Context, a: ListArgs) -> crate::Result<Outcome> {
             .map_err(|e| crate::Error::Other(format!("cannot encode plots: {e}")))?;
         println!("{text}");
     } else {
+        let sp = archive.plant_spacing()?;
+        println!(
+            "plant spacing: {:.3} m in the row × {:.3} m between rows ({:.2} plants/m²)",
+            sp.in_row_m,
+            sp.between_rows_m,
+            sp.plants_per_m2()
+        );
         println!(
             "{:<12} {:<24} {:<8} {:>10}",
             "id", "name", "role", "area_m2"

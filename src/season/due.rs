@@ -42,7 +42,12 @@ pub fn sampled_footprints(
         .into_iter()
         .map(|p| (p.id, p.polygon_local))
         .collect();
-    let spacing = crate::canopy::PlantSpacing::default();
+    // The spacing the calibration in force inferred the plants counts with, else the
+    // field's: a sample's cell is the one its stand share was measured over.
+    let field_spacing = archive.plant_spacing()?;
+    let spacing = calibration::store::current(archive)?
+        .and_then(|v| v.stand)
+        .map_or(field_spacing, |s| s.params.spacing_or(field_spacing));
     let mut out: BTreeMap<String, Vec<SampledArea>> = BTreeMap::new();
     for f in calibration::footprints(archive, None)? {
         let Some(ring) = f.ring_local else {
@@ -112,7 +117,12 @@ pub fn estimate_due_with(
     }
     let pipeline = cal.pipeline.clone();
     pipeline.validate()?;
-    let season = season.clone();
+    let mut season = season.clone();
+    // The field's plant spacing sets the plants per m² unless the parameters give them; the
+    // provenance records the value, so a changed spacing re-estimates the season.
+    if season.estimate.plants_per_m2.is_none() {
+        season.estimate.plants_per_m2 = Some(archive.plant_spacing()?.plants_per_m2());
+    }
     let mut prov = Provenance::new(
         &RunParams {
             pipeline: &pipeline,

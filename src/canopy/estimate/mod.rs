@@ -134,8 +134,11 @@ pub struct EstimateParams {
     /// Yaw of the camera's image-up direction from the direction of travel, radians.
     /// Default 0 (the S21 on Robotti looks along the direction of travel; see `geo`).
     pub mount_yaw_rad: f64,
-    /// Plants per m²: the report's section 2 spacing, 0.75 m rows × 0.33 m, = 4.04.
-    pub plants_per_m2: f64,
+    /// Plants per m². Default (`None`): the field's plant spacing, stored with it (the
+    /// report's section 2 spacing, 0.75 m rows × 0.33 m, = 4.04, unless set at `haulm plots
+    /// import`); an estimate run records the value it used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plants_per_m2: Option<f64>,
     /// Cell of the observed-area occupancy grid, metres. Default 0.05 (well above the 3 mm
     /// grid's gaps, well below a plot's size).
     pub coverage_cell_m: f64,
@@ -154,6 +157,14 @@ pub struct EstimateParams {
     pub fallback_accepts_poor_heading: bool,
 }
 
+impl EstimateParams {
+    /// Plants per m² in use: the given density, else the report's spacing's.
+    pub fn plants_per_m2_or_default(&self) -> f64 {
+        self.plants_per_m2
+            .unwrap_or_else(|| crate::canopy::PlantSpacing::default().plants_per_m2())
+    }
+}
+
 impl Default for EstimateParams {
     fn default() -> Self {
         EstimateParams {
@@ -170,7 +181,7 @@ impl Default for EstimateParams {
             max_gnss_sigma_m: 0.05,
             min_plot_coverage: 0.15,
             mount_yaw_rad: 0.0,
-            plants_per_m2: 1.0 / (0.75 * 0.33),
+            plants_per_m2: None,
             coverage_cell_m: 0.05,
             min_soil_columns: 5000,
             max_soil_offset_m: 0.10,

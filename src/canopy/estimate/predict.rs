@@ -41,7 +41,7 @@ pub(super) fn predict<M: DryMatterModel>(
     model
         .predict(
             volume.plot_volume_l,
-            params.plants_per_m2 * volume.net_area_m2,
+            params.plants_per_m2_or_default() * volume.net_area_m2,
         )
         .map_err(|e| Rejection::Calibration {
             message: e.to_string(),
