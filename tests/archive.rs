@@ -108,26 +108,38 @@ fn the_plant_spacing_is_stored_with_the_field_and_a_bad_one_changes_nothing() {
     let p = plots.to_str().unwrap();
     let spacing = |arch: &Path| -> (f64, f64) {
         let c = rusqlite::Connection::open(arch.join("haulm.sqlite")).unwrap();
-        c.query_row(
-            "SELECT plant_in_row_m, row_spacing_m FROM field",
-            [],
-            |r| Ok((r.get(0)?, r.get(1)?)),
-        )
+        c.query_row("SELECT plant_in_row_m, row_spacing_m FROM field", [], |r| {
+            Ok((r.get(0)?, r.get(1)?))
+        })
         .unwrap()
     };
     // A new field takes the report's spacing.
     ok(on(&arch, &["plots", "import", p]));
     assert_eq!(spacing(&arch), (0.33, 0.75));
     let list = stdout(&ok(on(&arch, &["plots", "list"])));
-    assert!(list.contains("0.330 m in the row × 0.750 m between rows (4.04 plants/m²)"), "{list}");
+    assert!(
+        list.contains("0.330 m in the row × 0.750 m between rows (4.04 plants/m²)"),
+        "{list}"
+    );
     // One value given: the other is kept; the user is told to refit.
-    let o = ok(on(&arch, &["plots", "import", p, "--in-row-spacing", "0.3"]));
-    assert!(stderr(&o).contains("refit the calibration"), "{}", stderr(&o));
+    let o = ok(on(
+        &arch,
+        &["plots", "import", p, "--in-row-spacing", "0.3"],
+    ));
+    assert!(
+        stderr(&o).contains("refit the calibration"),
+        "{}",
+        stderr(&o)
+    );
     assert_eq!(spacing(&arch), (0.3, 0.75));
     // Not a length: an error naming it, and the field keeps its spacing.
     let o = on(&arch, &["plots", "import", p, "--row-spacing=-0.9"]);
     assert!(!o.status.success());
-    assert!(stderr(&o).contains("between_rows_m = -0.9"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("between_rows_m = -0.9"),
+        "{}",
+        stderr(&o)
+    );
     assert_eq!(spacing(&arch), (0.3, 0.75));
 }
 

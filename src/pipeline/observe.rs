@@ -83,7 +83,19 @@ pub struct PosePrior {
     /// camera) unless a source observes another point.
     #[serde(default)]
     pub pivot_m: [f64; 3],
+    /// Roll and pitch are held at the prior's centre, geometry not asked: a frame levelled
+    /// as the other because its soil cannot fix its tilt ([`super::ground`]) gives the ICP
+    /// the same too little soil, and a tilt fitted to it moves the ground under the camera by
+    /// `h·δ` (3–4° seen under a closed canopy: 7–15 cm). Their σ is then the mount's
+    /// repeatability ([`MOUNT_TILT_SIGMA_DEG`]).
+    #[serde(default)]
+    pub hold_tilt: bool,
 }
+
+/// σ of a robot's attitude between two drives over the same bed, degrees: the same wheels
+/// in the same furrows, a week apart. 1° (the simulator's drives differ by 0.2–0.6°; no
+/// field measurement here).
+pub const MOUNT_TILT_SIGMA_DEG: f64 = 1.0;
 
 /// Default σ of the ground planes' agreement in height, metres: a plane through ridged soil
 /// is its mean surface, which moves by a few centimetres with what part of the ridges is seen.
@@ -98,6 +110,7 @@ impl PosePrior {
         PosePrior {
             axes: [AxisPrior::NONE; 6],
             pivot_m: [0.0; 3],
+            hold_tilt: false,
         }
     }
 
@@ -115,6 +128,7 @@ impl PosePrior {
         PosePrior {
             axes: [AxisPrior::NONE, AxisPrior::NONE, z, t, t, AxisPrior::NONE],
             pivot_m: [0.0; 3],
+            hold_tilt: false,
         }
     }
 
@@ -126,6 +140,19 @@ impl PosePrior {
                 source,
             };
         }
+        self
+    }
+
+    /// With roll and pitch held at the centre, to the mount's repeatability
+    /// ([`PosePrior::hold_tilt`]).
+    pub fn with_tilt_held(mut self) -> Self {
+        for a in &mut self.axes[3..5] {
+            *a = AxisPrior {
+                sigma: MOUNT_TILT_SIGMA_DEG.to_radians(),
+                source: Source::Ground,
+            };
+        }
+        self.hold_tilt = true;
         self
     }
 
@@ -186,6 +213,9 @@ pub struct Observability {
     /// scans (leaves taken for soil, a crust), not the soil's shape.
     #[serde(default)]
     pub overruled: Vec<String>,
+    /// Axes held at the prior without asking the geometry ([`PosePrior::hold_tilt`]).
+    #[serde(default)]
+    pub held: Vec<String>,
 }
 
 /// Geometry moving an axis more than this many prior σ disagrees with the prior; the prior
@@ -286,6 +316,7 @@ pub fn observe(
         effective_points,
         unconstrained,
         overruled: Vec::new(),
+        held: Vec::new(),
     }
 }
 

@@ -1054,6 +1054,7 @@ mod tests {
             effective_points: 100.0,
             unconstrained: free.iter().map(|s| s.to_string()).collect(),
             overruled: vec![],
+            held: vec![],
         }
     }
 

@@ -583,6 +583,29 @@ fn icp_onto(
     prior: &PosePrior,
     p: &AlignParams,
 ) -> Result<IcpReport> {
+    if prior.hold_tilt {
+        // Held: solved with roll and pitch pinned, reported at the prior's σ.
+        let mut pinned = *prior;
+        pinned.hold_tilt = false;
+        for k in [3, 4] {
+            pinned.axes[k].sigma = prior.axes[k].sigma * 1e-4;
+        }
+        let mut r = icp_onto(mv, fixed, init, &pinned, p)?;
+        if let Some(o) = r.observability.as_mut() {
+            for k in [3, 4] {
+                o.axes[k] = observe::AxisObservation {
+                    sigma_prior: prior.axes[k].sigma,
+                    sigma: prior.axes[k].sigma,
+                    source: prior.axes[k].source,
+                    moved_sigmas: 0.0,
+                    ..o.axes[k]
+                };
+                o.held.push(observe::AXES[k].to_string());
+            }
+            o.unconstrained.retain(|a| !o.held.contains(a));
+        }
+        return Ok(r);
+    }
     let fx = &fixed.voxels[..];
     if mv.len() < 3 || fx.len() < 3 {
         return Err(Error::Pipeline(format!(
