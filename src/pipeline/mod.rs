@@ -276,14 +276,14 @@ impl Guess {
         g
     }
 
-    /// The guess with roll and pitch held ([`PosePrior::hold_tilt`]) when either frame was
-    /// levelled as the other, and the prior has the ground planes' tilt to hold.
-    pub fn tilt_held_for(&self, before: &Prepared, after: &Prepared) -> Guess {
+    /// The guess with the mount's tilt prior ([`observe::MOUNT_TILT_SIGMA_DEG`]) when either
+    /// frame was levelled as the other, and the prior has the ground planes' tilt.
+    pub fn mount_tilt_for(&self, before: &Prepared, after: &Prepared) -> Guess {
         let mut g = *self;
         let as_other =
             before.ground.levelled_as_other.is_some() || after.ground.levelled_as_other.is_some();
         if as_other && self.prior.axes[3].source == Source::Ground {
-            g.prior = g.prior.with_tilt_held();
+            g.prior = g.prior.with_mount_tilt();
         }
         g
     }
@@ -503,7 +503,7 @@ fn change_inner(
     p: &PipelineParams,
     times: &mut StageTimes,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
-    let guess = &guess.gnss_at_camera(before).tilt_held_for(before, after);
+    let guess = &guess.gnss_at_camera(before).mount_tilt_for(before, after);
     let (guess, texture) = times.time("texture", || {
         if guess.texture {
             let (g, tr) = with_texture(guess, before, after, p);

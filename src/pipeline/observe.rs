@@ -83,18 +83,15 @@ pub struct PosePrior {
     /// camera) unless a source observes another point.
     #[serde(default)]
     pub pivot_m: [f64; 3],
-    /// Roll and pitch are held at the prior's centre, geometry not asked: a frame levelled
-    /// as the other because its soil cannot fix its tilt ([`super::ground`]) gives the ICP
-    /// the same too little soil, and a tilt fitted to it moves the ground under the camera by
-    /// `h·δ` (3–4° seen under a closed canopy: 7–15 cm). Their σ is then the mount's
-    /// repeatability ([`MOUNT_TILT_SIGMA_DEG`]).
-    #[serde(default)]
-    pub hold_tilt: bool,
 }
 
 /// σ of a robot's attitude between two drives over the same bed, degrees: the same wheels
-/// in the same furrows, a week apart. 1° (the simulator's drives differ by 0.2–0.6°; no
-/// field measurement here).
+/// in the same furrows, a week apart. 1° (the simulator's scans differ from their references
+/// by 0.8° σ in roll and pitch, at most 2.6°; no field measurement here). The tilt prior of a
+/// frame levelled as the other ([`super::ground`]): its own soil could not fix its tilt, and
+/// a tilt the ICP fits to the same too little soil (up to 4° seen under a closed canopy)
+/// moves the ground under the camera by `h·δ`. Beyond [`MAX_DISAGREEMENT_SIGMAS`] of it the
+/// levelling is kept.
 pub const MOUNT_TILT_SIGMA_DEG: f64 = 1.0;
 
 /// Default σ of the ground planes' agreement in height, metres: a plane through ridged soil
@@ -110,7 +107,6 @@ impl PosePrior {
         PosePrior {
             axes: [AxisPrior::NONE; 6],
             pivot_m: [0.0; 3],
-            hold_tilt: false,
         }
     }
 
@@ -128,7 +124,6 @@ impl PosePrior {
         PosePrior {
             axes: [AxisPrior::NONE, AxisPrior::NONE, z, t, t, AxisPrior::NONE],
             pivot_m: [0.0; 3],
-            hold_tilt: false,
         }
     }
 
@@ -143,16 +138,15 @@ impl PosePrior {
         self
     }
 
-    /// With roll and pitch held at the centre, to the mount's repeatability
-    /// ([`PosePrior::hold_tilt`]).
-    pub fn with_tilt_held(mut self) -> Self {
+    /// With roll and pitch known to the mount's repeatability ([`MOUNT_TILT_SIGMA_DEG`]):
+    /// a frame levelled as the other.
+    pub fn with_mount_tilt(mut self) -> Self {
         for a in &mut self.axes[3..5] {
             *a = AxisPrior {
                 sigma: MOUNT_TILT_SIGMA_DEG.to_radians(),
                 source: Source::Ground,
             };
         }
-        self.hold_tilt = true;
         self
     }
 
@@ -213,9 +207,6 @@ pub struct Observability {
     /// scans (leaves taken for soil, a crust), not the soil's shape.
     #[serde(default)]
     pub overruled: Vec<String>,
-    /// Axes held at the prior without asking the geometry ([`PosePrior::hold_tilt`]).
-    #[serde(default)]
-    pub held: Vec<String>,
 }
 
 /// Geometry moving an axis more than this many prior σ disagrees with the prior; the prior
@@ -316,7 +307,6 @@ pub fn observe(
         effective_points,
         unconstrained,
         overruled: Vec::new(),
-        held: Vec::new(),
     }
 }
 

@@ -1054,7 +1054,6 @@ mod tests {
             effective_points: 100.0,
             unconstrained: free.iter().map(|s| s.to_string()).collect(),
             overruled: vec![],
-            held: vec![],
         }
     }
 

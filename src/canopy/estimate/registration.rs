@@ -257,12 +257,6 @@ fn register_fused<E: ChangeEngine>(
                 .as_ref()
                 .map_or_else(String::new, Observability::summary);
             if let Some(o) = &c.observability {
-                if !o.held.is_empty() {
-                    note.push_str(&format!(
-                        "; {} held to the reference's levelling (too little soil to fix them)",
-                        o.held.join(" and ")
-                    ));
-                }
                 if !o.overruled.is_empty() {
                     note.push_str(&format!(
                         "; geometry disagreed with the prior in {} ({}): the prior was kept",

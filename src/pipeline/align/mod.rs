@@ -583,29 +583,6 @@ fn icp_onto(
     prior: &PosePrior,
     p: &AlignParams,
 ) -> Result<IcpReport> {
-    if prior.hold_tilt {
-        // Held: solved with roll and pitch pinned, reported at the prior's σ.
-        let mut pinned = *prior;
-        pinned.hold_tilt = false;
-        for k in [3, 4] {
-            pinned.axes[k].sigma = prior.axes[k].sigma * 1e-4;
-        }
-        let mut r = icp_onto(mv, fixed, init, &pinned, p)?;
-        if let Some(o) = r.observability.as_mut() {
-            for k in [3, 4] {
-                o.axes[k] = observe::AxisObservation {
-                    sigma_prior: prior.axes[k].sigma,
-                    sigma: prior.axes[k].sigma,
-                    source: prior.axes[k].source,
-                    moved_sigmas: 0.0,
-                    ..o.axes[k]
-                };
-                o.held.push(observe::AXES[k].to_string());
-            }
-            o.unconstrained.retain(|a| !o.held.contains(a));
-        }
-        return Ok(r);
-    }
     let fx = &fixed.voxels[..];
     if mv.len() < 3 || fx.len() < 3 {
         return Err(Error::Pipeline(format!(
@@ -740,10 +717,12 @@ fn icp_onto(
             },
         )
     });
-    // Geometry that moved x, y or yaw far beyond what the prior allows fitted something that
-    // changed, not the soil: solve again with those axes held to the prior, and say so.
+    // Geometry that moved an axis far beyond what the prior allows fitted something that
+    // changed or too little soil, not the soil's shape: solve again with those axes held to
+    // the prior, and say so. (z is left out: a soil level that moved is what the soil-offset
+    // check is for.)
     if with_prior && let Some(o) = &observability {
-        let far: Vec<usize> = [0usize, 1, 5]
+        let far: Vec<usize> = [0usize, 1, 3, 4, 5]
             .into_iter()
             .filter(|&k| {
                 prior.axes[k].sigma.is_finite()

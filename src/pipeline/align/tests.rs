@@ -155,36 +155,43 @@ fn a_gnss_prior_holds_the_camera_so_a_wrong_tilt_moves_the_ground_under_it() {
 }
 
 #[test]
-fn a_held_tilt_is_left_where_the_levelling_put_it_and_reported_at_the_mounts_sigma() {
-    use crate::pipeline::observe::{MOUNT_TILT_SIGMA_DEG, PosePrior, Source};
+fn a_tilt_far_beyond_the_mounts_repeatability_is_overruled_and_a_near_one_fitted() {
+    use crate::pipeline::observe::{PosePrior, Source};
     let fixed = ridged_soil();
-    // Geometry sees a 2° roll; held, the result keeps the initial (levelled) attitude.
-    let r = nalgebra::UnitQuaternion::from_euler_angles(2f64.to_radians(), 0.0, 0.0);
-    let truth = Isometry3::from_parts(nalgebra::Translation3::identity(), r);
-    let mut moving = fixed.clone();
-    moving.transform(&truth.inverse());
     let prior = PosePrior {
         pivot_m: [0.0, 0.0, 1.7],
         ..PosePrior::levelled().with_xy(0.02, Source::Gnss)
     }
-    .with_tilt_held();
+    .with_mount_tilt();
     let p = AlignParams::default();
-    let rep = align(
-        &moving,
-        &fixed,
-        &Isometry3::identity(),
-        &prior,
-        AlignMask::All,
-        &p,
-    )
-    .unwrap();
-    let (roll, pitch, _) = rep.isometry().rotation.euler_angles();
-    assert!(roll.abs() < 1e-5 && pitch.abs() < 1e-5, "{roll} {pitch}");
-    let o = rep.observability.unwrap();
-    assert_eq!(o.held, vec!["roll".to_string(), "pitch".to_string()]);
-    for k in [3, 4] {
-        assert_eq!(o.axes[k].source, Source::Ground);
-        assert!((o.axes[k].sigma - MOUNT_TILT_SIGMA_DEG.to_radians()).abs() < 1e-12);
-    }
-    assert!(o.is_constrained());
+    // The soil says the levelling is `deg` off in roll (about the camera).
+    let run = |deg: f64| {
+        let cam = Vector3::new(0.0, 0.0, 1.7);
+        let r = nalgebra::UnitQuaternion::from_euler_angles(deg.to_radians(), 0.0, 0.0);
+        let truth = Isometry3::from_parts(nalgebra::Translation3::from(cam - r * cam), r);
+        let mut moving = fixed.clone();
+        moving.transform(&truth.inverse());
+        align(
+            &moving,
+            &fixed,
+            &Isometry3::identity(),
+            &prior,
+            AlignMask::All,
+            &p,
+        )
+        .unwrap()
+    };
+    // 2° is two of the mount's σ: the geometry's, fitted.
+    let near = run(2.0);
+    let roll = near.isometry().rotation.euler_angles().0.to_degrees();
+    assert!((roll - 2.0).abs() < 0.1, "{roll}");
+    assert!(near.observability.unwrap().overruled.is_empty());
+    // 5° is five: the levelling is kept and the roll named as overruled.
+    let far = run(5.0);
+    let roll = far.isometry().rotation.euler_angles().0.to_degrees();
+    assert!(roll.abs() < 0.1, "{roll}");
+    assert_eq!(
+        far.observability.unwrap().overruled,
+        vec!["roll".to_string()]
+    );
 }
