@@ -8,6 +8,11 @@
 //!
 //! The minimum over the runs is printed beside the median: on a shared machine the minimum
 //! is the stage's own cost, the median includes the neighbours'.
+//!
+//! `cargo bench --bench stages -- BEFORE.mcap AFTER.mcap` instead runs `haulm volume`'s
+//! pipeline (`run_pair_timed`, frame 0 of each bag) many times in one process and prints
+//! each stage's minimum and median: the real pair's stages without a process start each
+//! run, so that a change to one stage can be timed in seconds.
 
 use std::time::Instant;
 
@@ -44,11 +49,58 @@ fn time(what: &str, reps: usize, f: &mut dyn FnMut()) {
     );
 }
 
+/// First frame of a bag, as `haulm volume --before-frame 0` reads it.
+fn first_frame(path: &str) -> haulm::frame::Frame {
+    let opts = haulm::bag::read::ReadOptions {
+        require_gnss: false,
+        ..Default::default()
+    };
+    let mut first = None;
+    haulm::bag::read::for_each_frame(std::path::Path::new(path), &opts, |f| {
+        first.get_or_insert(f);
+        Ok(())
+    })
+    .expect("a readable bag");
+    first.expect("a frame in the bag")
+}
+
+/// The per-stage minimum and median of `run_pair_timed` on a real pair.
+fn real_pair(before: &str, after: &str, reps: usize) {
+    let (b, a) = (first_frame(before), first_frame(after));
+    let p = PipelineParams::default();
+    let mut runs: Vec<pipeline::StageTimes> = Vec::new();
+    let f0 = minor_faults();
+    for _ in 0..reps {
+        let mut t = pipeline::StageTimes::new();
+        std::hint::black_box(pipeline::run_pair_timed(&b, &a, &p, &mut t).ok());
+        runs.push(t);
+    }
+    let faults = (minor_faults() - f0) / reps as u64;
+    println!("{reps} runs of run_pair_timed, {faults} page faults a run:");
+    for (name, _) in runs[0].iter() {
+        let mut v: Vec<f64> = runs.iter().map(|t| t.get(name).unwrap_or(0.0)).collect();
+        v.sort_by(f64::total_cmp);
+        println!(
+            "  {name:<30} min {:7.2} ms   median {:7.2} ms",
+            v[0],
+            v[reps / 2]
+        );
+    }
+}
+
 fn main() {
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| a != "--bench")
+        .collect();
     let reps: usize = std::env::var("HAULM_BENCH_REPEAT")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(9);
+    if let [before, after] = &args[..] {
+        real_pair(before, after, reps);
+        return;
+    }
     let noise = Noise {
         depth_sigma_m: 0.003,
         missing: 0.03,

@@ -329,17 +329,102 @@ fn ncc(mv: &Raster, fx: &Raster, dx: i64, dy: i64) -> (f64, usize) {
 }
 
 /// NCC over a square of shifts around `centre` (radius `r` cells); row-major in (dy, dx).
+///
+/// [`ncc`] of every shift, bit for bit, computed [`LANES`] shifts along x at once: the
+/// fixed raster is padded with empty cells to cover every shift, its values, squares and
+/// validity stored as `f64` with 0 where empty, and each valid moving cell adds its
+/// products to the lanes' sums. An empty cell adds an exact zero (a sum that starts at +0
+/// never becomes −0), and every lane meets the cells in [`ncc`]'s row-major order, so the
+/// sums are those of [`ncc`]'s branches.
 fn surface(mv: &Raster, fx: &Raster, centre: (i64, i64), r: i64) -> Vec<(i64, i64, f64, usize)> {
-    let shifts: Vec<(i64, i64)> = (-r..=r)
-        .flat_map(|dy| (-r..=r).map(move |dx| (centre.0 + dx, centre.1 + dy)))
-        .collect();
-    shifts
-        .par_iter()
-        .map(|&(dx, dy)| {
-            let (c, n) = ncc(mv, fx, dx, dy);
-            (dx, dy, c, n)
+    let groups = ((2 * r + 1) as usize).div_ceil(LANES);
+    let (dx0, dy0) = (centre.0 - r, centre.1 - r);
+    // The padded fixed raster: column c is fixed x `mv.x0 + dx0 + c`, row q is fixed y
+    // `mv.y0 + dy0 + q`, wide enough for every lane of every group.
+    let pw = mv.w + groups * LANES;
+    let ph = mv.h + 2 * r as usize + 1;
+    let mut fb = vec![[0f64; 3]; pw * ph];
+    for q in 0..ph {
+        let y = mv.y0 + dy0 + q as i64 - fx.y0;
+        if y < 0 || y >= fx.h as i64 {
+            continue;
+        }
+        for c in 0..pw {
+            let x = mv.x0 + dx0 + c as i64 - fx.x0;
+            if x < 0 || x >= fx.w as i64 {
+                continue;
+            }
+            let b = fx.v[y as usize * fx.w + x as usize];
+            if !b.is_nan() {
+                let b = f64::from(b);
+                fb[q * pw + c] = [b, b * b, 1.0];
+            }
+        }
+    }
+    // The valid moving cells in row-major order: (row, column, a, a²).
+    let cells: Vec<(usize, usize, f64, f64)> = (0..mv.h)
+        .flat_map(|j| (0..mv.w).map(move |i| (j, i)))
+        .filter_map(|(j, i)| {
+            let a = mv.v[j * mv.w + i];
+            (!a.is_nan()).then(|| {
+                let a = f64::from(a);
+                (j, i, a, a * a)
+            })
         })
-        .collect()
+        .collect();
+    let rows: Vec<Vec<(i64, i64, f64, usize)>> = (0..=2 * r)
+        .into_par_iter()
+        .map(|oy| {
+            let mut row = Vec::with_capacity(groups * LANES);
+            for g in 0..groups {
+                let ox = g * LANES;
+                let mut acc = [[0f64; 6]; LANES];
+                for &(j, i, a, aa) in &cells {
+                    let at = (j + oy as usize) * pw + i + ox;
+                    let b: &[[f64; 3]; LANES] = fb[at..at + LANES].try_into().expect("lanes");
+                    for k in 0..LANES {
+                        let [bv, bb, ok] = b[k];
+                        let s = &mut acc[k];
+                        s[0] += ok;
+                        s[1] += a * ok;
+                        s[2] += bv;
+                        s[3] += aa * ok;
+                        s[4] += bb;
+                        s[5] += a * bv;
+                    }
+                }
+                for (k, s) in acc.iter().enumerate() {
+                    let dx = (ox + k) as i64;
+                    if dx <= 2 * r {
+                        let (c, n) = ncc_of(s);
+                        row.push((dx0 + dx, dy0 + oy, c, n));
+                    }
+                }
+            }
+            row
+        })
+        .collect();
+    rows.into_iter().flatten().collect()
+}
+
+/// Shifts along x one pass of [`surface`] correlates at once.
+const LANES: usize = 4;
+
+/// [`ncc`]'s result from its sums `[n, Σa, Σb, Σa², Σb², Σab]`.
+fn ncc_of(s: &[f64; 6]) -> (f64, usize) {
+    let n = s[0] as usize;
+    let (sa, sb, saa, sbb, sab) = (s[1], s[2], s[3], s[4], s[5]);
+    if n < 16 {
+        return (f64::NAN, n);
+    }
+    let nf = n as f64;
+    let cov = sab - sa * sb / nf;
+    let va = saa - sa * sa / nf;
+    let vb = sbb - sb * sb / nf;
+    if va <= 0.0 || vb <= 0.0 {
+        return (f64::NAN, n);
+    }
+    (cov / (va * vb).sqrt(), n)
 }
 
 /// The best finite entry of a surface whose overlap is at least `min_n`.
@@ -509,6 +594,63 @@ pub fn register(
 mod tests {
     use super::*;
     use crate::pipeline::rng::SplitMix64;
+
+    /// A raster of random values with about a third of the cells empty.
+    fn random_raster(rng: &mut SplitMix64, x0: i64, y0: i64, w: usize, h: usize) -> Raster {
+        let v: Vec<f32> = (0..w * h)
+            .map(|_| {
+                let u = rng.unit();
+                if u < 0.33 {
+                    f32::NAN
+                } else {
+                    (4.0 * rng.unit() - 2.0) as f32
+                }
+            })
+            .collect();
+        let valid = v.iter().filter(|x| !x.is_nan()).count();
+        Raster {
+            x0,
+            y0,
+            w,
+            h,
+            v,
+            valid,
+        }
+    }
+
+    #[test]
+    fn surface_is_ncc_of_every_shift_bit_for_bit() {
+        let mut rng = SplitMix64::new(5);
+        // Rasters of other sizes and origins; shifts reaching past every edge, some with
+        // no overlap at all (more than the moving raster's width away).
+        let mv = random_raster(&mut rng, 3, -2, 37, 23);
+        let fx = random_raster(&mut rng, -4, 1, 41, 19);
+        for (centre, r) in [
+            ((0, 0), 10),
+            ((30, -5), 7),
+            ((-44, 20), 3),
+            ((-90, 0), 3),
+            ((2, 1), 0),
+        ] {
+            let s = surface(&mv, &fx, centre, r);
+            assert_eq!(s.len(), ((2 * r + 1) * (2 * r + 1)) as usize);
+            let mut finite = 0;
+            for (k, &(dx, dy, c, n)) in s.iter().enumerate() {
+                let w = (2 * r + 1) as usize;
+                assert_eq!(
+                    (dx, dy),
+                    (centre.0 - r + (k % w) as i64, centre.1 - r + (k / w) as i64)
+                );
+                let (c0, n0) = ncc(&mv, &fx, dx, dy);
+                assert_eq!(n, n0, "overlap at ({dx}, {dy})");
+                assert_eq!(c.to_bits(), c0.to_bits(), "ncc at ({dx}, {dy})");
+                finite += usize::from(c.is_finite());
+            }
+            if r == 10 {
+                assert!(finite > 100, "most shifts overlap: {finite}");
+            }
+        }
+    }
 
     /// Flat soil with random clods: luminance a smooth random field of ~2 cm blobs, seen as a
     /// cloud on a 3 mm grid over [x0, x0 + 2.4] × [y0, y0 + 1.2] in the soil's own frame.
