@@ -144,13 +144,53 @@ fn pair_json(i: usize, j: usize, r: &PairResult, t: &StageTimes) -> serde_json::
     })
 }
 
+/// The glibc tunable that backs malloc's large blocks with transparent huge pages.
+const HUGE_PAGES: &str = "glibc.malloc.hugetlb=1";
+
+/// Start this process again with malloc's large blocks on transparent huge pages, unless
+/// they already are (or the restart cannot be made: then go on as it is).
+///
+/// A pair touches about 80 MB of fresh memory (two frames, two clouds, their keys and
+/// column arrays). In 4 KiB pages that is ~21,000 page faults, microseconds each on a
+/// virtual machine: 40–50 ms of a ~250 ms pair, more than any stage but three. In 2 MiB
+/// pages (where the kernel grants them on request, `enabled = madvise`, the default of
+/// most distributions) it is a few thousand. Only the allocator's page size changes:
+/// every result is the same. The tunable is read once, at process start, so it can only
+/// be set by starting again; glibc before 2.35 ignores it.
+fn restart_on_huge_pages() {
+    use std::os::unix::process::CommandExt;
+    let tunables = std::env::var("GLIBC_TUNABLES").unwrap_or_default();
+    if tunables.contains("glibc.malloc.hugetlb") || std::env::var_os("HAULM_NO_RESTART").is_some() {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else {
+        return;
+    };
+    let value = if tunables.is_empty() {
+        HUGE_PAGES.to_string()
+    } else {
+        format!("{tunables}:{HUGE_PAGES}")
+    };
+    // `exec` returns only when it failed; then this process goes on.
+    let _ = std::process::Command::new(exe)
+        .args(std::env::args_os().skip(1))
+        .env("GLIBC_TUNABLES", value)
+        .env("HAULM_NO_RESTART", "1")
+        .exec();
+}
+
 /// Run `haulm volume`.
 pub fn run(ctx: &Context, args: VolumeArgs) -> Result<Outcome> {
+    restart_on_huge_pages();
     let p: PipelineParams = read_params(args.params.as_ref())?;
-    // Bag decoding and frame assembly, outside the pipeline's `total` (the peer's `load`).
+    // Bag decoding and frame assembly, outside the pipeline's `total` (the peer's `load`):
+    // the two bags at once, each decoding its chunks on the pool too.
     let t = std::time::Instant::now();
-    let before = frames(&args.before, args.before_frame)?;
-    let after = frames(&args.after, args.after_frame)?;
+    let (before, after) = rayon::join(
+        || frames(&args.before, args.before_frame),
+        || frames(&args.after, args.after_frame),
+    );
+    let (before, after) = (before?, after?);
     let read_ms = t.elapsed().as_secs_f64() * 1e3;
     ctx.info(format!(
         "{} before × {} after frames",
