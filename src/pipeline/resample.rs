@@ -61,8 +61,6 @@
 //! take the same way: keys more than 2³¹ cells (6,400 km) or heights more than 2³² cells
 //! apart, or 2²⁸ points.
 
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -315,44 +313,45 @@ pub fn key_cloud(cloud: &Cloud, m: Option<&nalgebra::Matrix4<f64>>, d: f64) -> O
         [cell(q[0], o, d), cell(q[1], o, d), cell(q[2], o, d)] // Eq. (7), (8), (9)
     };
     let origin = cloud.xyz.first().map_or([0; 3], |&q| key(q));
-    // Fixed blocks written in place, each a plain loop; an offset that does not fit in 32
-    // bits flags the cloud.
+    // Fixed blocks written in place, each a plain loop that also takes the block's bounds
+    // (min and max are exact in any order); an offset that does not fit in 32 bits flags
+    // the cloud.
     let mut offsets = vec![[0i32; 3]; cloud.len()];
-    let overflow = cloud
+    let none = || (false, [i32::MAX; 3], [i32::MIN; 3]);
+    let (overflow, lo, hi) = cloud
         .xyz
         .par_chunks(POINT_BLOCK)
         .zip(offsets.par_chunks_mut(POINT_BLOCK))
         .map(|(src, dst)| {
-            let mut bad = false;
+            let (mut bad, mut lo, mut hi) = none();
             for (q, o) in src.iter().zip(dst) {
                 let k = key(*q);
                 for a in 0..3 {
                     let r = k[a].wrapping_sub(origin[a]);
                     o[a] = r as i32;
                     bad |= i64::from(o[a]) != r || (k[a] < origin[a]) != (r < 0);
+                    lo[a] = lo[a].min(o[a]);
+                    hi[a] = hi[a].max(o[a]);
                 }
             }
-            bad
+            (bad, lo, hi)
         })
-        .reduce(|| false, |a, b| a || b);
+        .reduce(none, |a, b| {
+            (
+                a.0 || b.0,
+                std::array::from_fn(|i| a.1[i].min(b.1[i])),
+                std::array::from_fn(|i| a.2[i].max(b.2[i])),
+            )
+        });
     if overflow {
         return None;
     }
-    let bounds = offsets
-        .par_iter()
-        .with_min_len(4 * POINT_BLOCK)
-        .map(|k| [k[0], k[1], k[2], k[0], k[1], k[2]])
-        .reduce_with(|a, b| {
-            [
-                a[0].min(b[0]),
-                a[1].min(b[1]),
-                a[2].min(b[2]),
-                a[3].max(b[3]),
-                a[4].max(b[4]),
-                a[5].max(b[5]),
-            ]
+    let bounds = (!cloud.is_empty()).then(|| {
+        std::array::from_fn(|i| {
+            let b = if i < 3 { lo[i] } else { hi[i - 3] };
+            origin[i % 3] + i64::from(b)
         })
-        .map(|b| std::array::from_fn(|i| origin[i % 3] + i64::from(b[i])));
+    });
     Some(KeyedCloud {
         origin,
         offsets,
@@ -521,10 +520,10 @@ impl ColumnGrid<'_> {
 
 /// [`resample_keys`] under [`ColumnRule::Highest`] from [`key_cloud`]'s keys, as columns.
 ///
-/// The points are scattered in parallel, each into its column with an atomic maximum on
-/// `(z key, !point index)` packed in a `u64`: the highest point wins and, on a
-/// tie, the first in pixel order — the sequential rule's result, since a maximum does not
-/// depend on the order the threads apply it. Gap filling as in [`resample_keys`].
+/// The points are scattered into their columns, a band of grid rows per thread, each column
+/// keeping the maximum of `(z key, !point index)` packed in a `u64`: the highest point wins
+/// and, on a tie, the first in pixel order — the sequential rule's result, since a maximum
+/// does not depend on the order it is taken in. Gap filling as in [`resample_keys`].
 ///
 /// `None` when [`resample_keys`] would not use its dense index (or z does not pack into 32
 /// bits): call it instead. The array spans the cloud's bounds within `limits`, a superset
@@ -604,27 +603,31 @@ pub fn column_grid<'a>(
     let z0 = kb[2];
     let o = keyed.origin;
     // The grid and the limits relative to the keys' origin, and z relative to z0.
-    let (rx0, ry0, rx1, ry1) = (b[0] - o[0], b[1] - o[1], b[2] - o[0], b[3] - o[1]);
+    let (rx0, ry0, rx1) = (b[0] - o[0], b[1] - o[1], b[2] - o[0]);
     let rz0 = z0 - o[2];
-    let atomic: Vec<AtomicU64> = (0..g.nx * g.ny)
-        .into_par_iter()
-        .with_min_len(4 * POINT_BLOCK)
-        .map(|_| AtomicU64::new(0))
-        .collect();
-    keyed
-        .offsets
-        .par_iter()
+    // Each band of grid rows takes the maximum of its own columns over every point, with
+    // plain stores: no atomic read-modify-write per point, and a maximum does not depend
+    // on the order the points are met in.
+    let mut cells = vec![0u64; g.nx * g.ny];
+    let bands = rayon::current_num_threads().min(g.ny).max(1);
+    let band_rows = g.ny.div_ceil(bands);
+    cells
+        .par_chunks_mut(band_rows * g.nx)
         .enumerate()
-        .with_min_len(POINT_BLOCK)
-        .for_each(|(i, k)| {
-            let (x, y) = (i64::from(k[0]), i64::from(k[1]));
-            if x >= rx0 && y >= ry0 && x <= rx1 && y <= ry1 {
-                let s = (y - ry0) as usize * g.nx + (x - rx0) as usize;
-                atomic[s].fetch_max(pack(i64::from(k[2]) - rz0, i as u32), Ordering::Relaxed);
+        .for_each(|(b, band)| {
+            let y0 = ry0 + (b * band_rows) as i64;
+            let y1 = y0 + (band.len() / g.nx) as i64; // exclusive
+            for (i, k) in keyed.offsets.iter().enumerate() {
+                let (x, y) = (i64::from(k[0]), i64::from(k[1]));
+                if x >= rx0 && y >= y0 && x <= rx1 && y < y1 {
+                    let s = (y - y0) as usize * g.nx + (x - rx0) as usize;
+                    let v = pack(i64::from(k[2]) - rz0, i as u32);
+                    if v > band[s] {
+                        band[s] = v;
+                    }
+                }
             }
         });
-    // Reuses the allocation (same size and alignment).
-    let mut cells: Vec<u64> = atomic.into_iter().map(AtomicU64::into_inner).collect();
     let occupied = cells
         .par_iter()
         .with_min_len(4 * POINT_BLOCK)

@@ -100,30 +100,32 @@ pub fn voxel_average(cloud: &Cloud, mask: AlignMask, voxel: f64) -> Vec<[f64; 3]
     const NONE: u32 = u32::MAX;
     // Key bounds from the coordinate bounds (floor is monotone); min/max are exact in any
     // reduction order.
+    // A plain loop per block: `if v < lo` is one instruction where `f64::min` (which
+    // passes NaN over) is several; the cloud's coordinates are finite.
+    let none = || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     let (lo, hi) = cloud
         .xyz
-        .par_iter()
-        .zip(cloud.exgr.par_iter())
-        .with_min_len(8192)
-        .filter(|(p, e)| mask.keeps(**p, **e))
-        .fold(
-            || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
-            |(lo, hi), (p, _)| {
-                (
-                    [lo[0].min(p[0]), lo[1].min(p[1]), lo[2].min(p[2])],
-                    [hi[0].max(p[0]), hi[1].max(p[1]), hi[2].max(p[2])],
-                )
-            },
-        )
-        .reduce(
-            || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
-            |a, b| {
-                (
-                    [a.0[0].min(b.0[0]), a.0[1].min(b.0[1]), a.0[2].min(b.0[2])],
-                    [a.1[0].max(b.1[0]), a.1[1].max(b.1[1]), a.1[2].max(b.1[2])],
-                )
-            },
-        );
+        .par_chunks(8192)
+        .zip(cloud.exgr.par_chunks(8192))
+        .map(|(ps, es)| {
+            let (mut lo, mut hi) = none();
+            for (p, &e) in ps.iter().zip(es) {
+                if !mask.keeps(*p, e) {
+                    continue;
+                }
+                for a in 0..3 {
+                    lo[a] = if p[a] < lo[a] { p[a] } else { lo[a] };
+                    hi[a] = if p[a] > hi[a] { p[a] } else { hi[a] };
+                }
+            }
+            (lo, hi)
+        })
+        .reduce(none, |a, b| {
+            (
+                std::array::from_fn(|i| a.0[i].min(b.0[i])),
+                std::array::from_fn(|i| a.1[i].max(b.1[i])),
+            )
+        });
     if !(lo[0] <= hi[0] && lo[1] <= hi[1] && lo[2] <= hi[2]) {
         return Vec::new(); // no masked point
     }
