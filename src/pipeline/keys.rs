@@ -57,6 +57,27 @@ pub fn floor_i64(x: f64) -> i64 {
     t.saturating_sub(i64::from(x < t as f64))
 }
 
+/// `x.round()` (half away from zero), without the libm `round` call of the x86-64
+/// baseline target: the truncation and the fraction it leaves are exact, so the result is
+/// the same for every input except the sign of a zero result (`-0.3` gives `+0`), which
+/// no caller can see after `as i64` or a comparison.
+#[inline]
+pub fn round_f64(x: f64) -> f64 {
+    // NaN, infinities and anything at or beyond 2⁵² are integral (or NaN) already.
+    if !(x.abs() < 4_503_599_627_370_496.0) {
+        return x;
+    }
+    let t = x as i64 as f64;
+    let f = x - t;
+    if f >= 0.5 {
+        t + 1.0
+    } else if f <= -0.5 {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,6 +118,43 @@ mod tests {
         for x in v {
             assert_eq!(floor_i64(x), x.floor() as i64, "{x:e}");
         }
+    }
+
+    #[test]
+    fn round_f64_equals_round_everywhere() {
+        let mut v = vec![
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            9.3e18,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+        ];
+        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..20_000 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            v.push((s as i64 as f64) * 1e-15);
+            v.push(f64::from((s >> 40) as u32) * 0.5 - 4e6);
+        }
+        for x in v {
+            let (r, want) = (round_f64(x), x.round());
+            // Equal as numbers (a zero's sign aside), and the same integer.
+            assert!(r == want, "{x:e}: {r:e} vs {want:e}");
+            assert_eq!(r as i64, want as i64, "{x:e}");
+        }
+        assert!(round_f64(f64::NAN).is_nan());
     }
 
     #[test]

@@ -65,7 +65,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::cloud::Cloud;
-use super::keys::{KeyMap, cell, key_map};
+use super::keys::{KeyMap, cell, key_map, round_f64};
 
 mod general;
 #[cfg(test)]
@@ -725,21 +725,28 @@ fn fill_gaps_packed(
 ) {
     let nx = grid.nx;
     // Fill the `len − 1` cells between packed ends `a` and `b` (`len` steps apart), writing
-    // cell `q` (1 ≤ q < len) through `put`.
-    let gap = |fill: &mut Filled, a: u64, b: u64, len: usize, put: &mut dyn FnMut(usize, u64)| {
+    // cell `q` (1 ≤ q < len) through `put` (generic, so inlined at both call sites).
+    fn gap(
+        cloud: &Cloud,
+        z0: i64,
+        fill: &mut Filled,
+        (a, b): (u64, u64),
+        len: usize,
+        mut put: impl FnMut(usize, u64),
+    ) {
         let ((za, pa), (zb, pb)) = (unpack(a), unpack(b));
         let (ca, ea) = fill.colour(cloud, pa);
         let (cb, eb) = fill.colour(cloud, pb);
         for q in 1..len {
             let t = q as f64 / len as f64;
             // Rounded in absolute keys, as the oracle does: the same float for the same column.
-            let z = ((za + z0) as f64 + t * (zb - za) as f64).round() as i64 - z0;
+            let z = round_f64((za + z0) as f64 + t * (zb - za) as f64) as i64 - z0;
             let id = (fill.n + fill.rgb.len()) as u32;
             fill.rgb.push(if t < 0.5 { ca } else { cb });
             fill.exgr.push(ea + t as f32 * (eb - ea));
             put(q, pack(z, id));
         }
-    };
+    }
     // Along rows (x).
     for row in cells.chunks_exact_mut(nx) {
         let mut last: Option<usize> = None;
@@ -751,8 +758,8 @@ fn fill_gaps_packed(
                 && col - lc > 1
                 && col - lc - 1 <= g
             {
-                let (a, b) = (row[lc], row[col]);
-                gap(fill, a, b, col - lc, &mut |q, v| row[lc + q] = v);
+                let ends = (row[lc], row[col]);
+                gap(cloud, z0, fill, ends, col - lc, |q, v| row[lc + q] = v);
             }
             last = Some(col);
         }
@@ -767,8 +774,8 @@ fn fill_gaps_packed(
             }
             let lr = last_row[col];
             if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
-                let (a, b) = (cells[lr * nx + col], cells[s]);
-                gap(fill, a, b, row - lr, &mut |q, v| {
+                let ends = (cells[lr * nx + col], cells[s]);
+                gap(cloud, z0, fill, ends, row - lr, |q, v| {
                     cells[(lr + q) * nx + col] = v
                 });
             }

@@ -39,6 +39,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::cloud::{Cloud, apply};
+use super::keys::floor_i64;
 
 /// Texture registration parameters (not in the report; see the module docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -153,11 +154,7 @@ fn raster(cloud: &Cloud, m: &Matrix4<f64>, cell: f64, p: &TextureParams) -> Opti
         .map(|((q, c), _)| {
             let r = apply(m, *q);
             let l = 0.299 * f32::from(c[0]) + 0.587 * f32::from(c[1]) + 0.114 * f32::from(c[2]);
-            (
-                (r[0] / cell).floor() as i64,
-                (r[1] / cell).floor() as i64,
-                l,
-            )
+            (floor_i64(r[0] / cell), floor_i64(r[1] / cell), l)
         })
         .collect();
     let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);

@@ -54,6 +54,7 @@ use nalgebra::{Isometry3, Matrix4};
 
 use super::cloud::apply;
 use super::colour;
+use super::keys::round_f64;
 use crate::frame::Frame;
 
 /// What a view saw at a point.
@@ -104,8 +105,8 @@ impl<'a> View<'a> {
             self.frame.depth.width as i64,
             self.frame.depth.height as i64,
         );
-        let u = (k.fx * c[0] / c[2] + k.cx).round();
-        let v = (k.fy * c[1] / c[2] + k.cy).round();
+        let u = round_f64(k.fx * c[0] / c[2] + k.cx);
+        let v = round_f64(k.fy * c[1] / c[2] + k.cy);
         if !(u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64) {
             return Seen::Unknown;
         }
