@@ -202,20 +202,44 @@ pub fn subtract_columns_seen(
                 v
             })
             .collect();
+        // Each band's points written into its place in the output, in parallel.
         let total: usize = parts.iter().map(Vec::len).sum();
         let mut out = ChangeCloud {
             delta_m: d,
-            xy: Vec::with_capacity(total),
-            dz: Vec::with_capacity(total),
-            dexgr: Vec::with_capacity(total),
-            cell: Vec::with_capacity(total),
+            xy: vec![[0.0; 2]; total],
+            dz: vec![0.0; total],
+            dexgr: vec![0.0; total],
+            cell: vec![[0; 3]; total],
         };
-        for (k, de) in parts.into_iter().flatten() {
-            out.xy.push([k[0] as f64 * d, k[1] as f64 * d]);
-            out.dz.push(k[2] as f64 * d);
-            out.dexgr.push(de);
-            out.cell.push(k);
+        let mut slices = Vec::with_capacity(parts.len());
+        {
+            let (mut xy, mut dz, mut de, mut ce) = (
+                &mut out.xy[..],
+                &mut out.dz[..],
+                &mut out.dexgr[..],
+                &mut out.cell[..],
+            );
+            for part in &parts {
+                let len = part.len();
+                let (a1, a2) = xy.split_at_mut(len);
+                let (b1, b2) = dz.split_at_mut(len);
+                let (c1, c2) = de.split_at_mut(len);
+                let (d1, d2) = ce.split_at_mut(len);
+                slices.push((a1, b1, c1, d1));
+                (xy, dz, de, ce) = (a2, b2, c2, d2);
+            }
         }
+        parts
+            .par_iter()
+            .zip(slices)
+            .for_each(|(part, (xy, dz, dexgr, cell))| {
+                for (o, &(k, de)) in part.iter().enumerate() {
+                    xy[o] = [k[0] as f64 * d, k[1] as f64 * d];
+                    dz[o] = k[2] as f64 * d;
+                    dexgr[o] = de;
+                    cell[o] = k;
+                }
+            });
         return out;
     }
     let counts: Vec<usize> = bands
