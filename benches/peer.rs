@@ -5,8 +5,12 @@
 //!
 //! ```text
 //! cargo build --release
-//! cargo bench --bench peer -- [--peer-python PY] [--runs N] BEFORE.mcap AFTER.mcap [B A ...]
+//! cargo bench --bench peer -- [--peer-python PY] [--runs N] [--against OLD_HAULM] BEFORE.mcap AFTER.mcap [B A ...]
 //! ```
+//!
+//! `--against OLD_HAULM` also runs another haulm binary (an older build), alternating with
+//! this one run by run, and prints both medians side by side: a change's effect measured
+//! under the same load.
 //!
 //! Without `--peer-python` (or `PEER_PYTHON`) the peer is skipped with a message. Only the
 //! ratio of runs taken together means something on a shared machine: the load average at
@@ -38,6 +42,7 @@ fn run_json(cmd: &mut Command) -> Result<Value, String> {
 
 struct Args {
     haulm: PathBuf,
+    against: Option<PathBuf>,
     peer_python: Option<PathBuf>,
     peer_script: PathBuf,
     runs: usize,
@@ -48,6 +53,7 @@ fn parse() -> Result<Args, String> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut a = Args {
         haulm: root.join("target/release/haulm"),
+        against: None,
         peer_python: std::env::var_os("PEER_PYTHON").map(PathBuf::from),
         peer_script: root.join("../shared/peer/peer_open3d.py"),
         runs: 5,
@@ -59,6 +65,7 @@ fn parse() -> Result<Args, String> {
         let mut val = |name: &str| it.next().ok_or(format!("{name} needs a value"));
         match s.as_str() {
             "--haulm" => a.haulm = val("--haulm")?.into(),
+            "--against" => a.against = Some(val("--against")?.into()),
             "--peer-python" => a.peer_python = Some(val("--peer-python")?.into()),
             "--peer-script" => a.peer_script = val("--peer-script")?.into(),
             "--runs" => a.runs = val("--runs")?.parse().map_err(|e| format!("--runs: {e}"))?,
@@ -106,10 +113,9 @@ fn main() {
             after.display(),
             loadavg()
         );
-        let mut runs = Vec::new();
-        for _ in 0..a.runs.max(1) {
-            let r = run_json(
-                Command::new(&a.haulm)
+        let volume = |haulm: &Path| {
+            run_json(
+                Command::new(haulm)
                     .args([
                         "volume",
                         "--json",
@@ -120,34 +126,58 @@ fn main() {
                     ])
                     .arg(before)
                     .arg(after),
-            );
-            match r {
-                Ok(v) => runs.push(v),
-                Err(e) => {
-                    eprintln!("haulm: {e}");
-                    std::process::exit(1);
-                }
+            )
+            .unwrap_or_else(|e| {
+                eprintln!("haulm: {e}");
+                std::process::exit(1);
+            })
+        };
+        let (mut runs, mut old) = (Vec::new(), Vec::new());
+        for _ in 0..a.runs.max(1) {
+            if let Some(h) = &a.against {
+                old.push(volume(h));
             }
+            runs.push(volume(&a.haulm));
         }
         let stages = stage_medians(&runs, "stages_ms");
-        let read = median(
-            &runs
-                .iter()
-                .filter_map(|r| r["read_ms"].as_f64())
-                .collect::<Vec<_>>(),
-        );
+        let old_stages = stage_medians(&old, "stages_ms");
+        let read_of = |runs: &[Value]| {
+            median(
+                &runs
+                    .iter()
+                    .filter_map(|r| r["read_ms"].as_f64())
+                    .collect::<Vec<_>>(),
+            )
+        };
+        let read = read_of(&runs);
         let total = stages
             .iter()
             .find(|s| s.0 == "total")
             .map_or(f64::NAN, |s| s.1);
         println!("  haulm volume, median of {} runs (ms):", runs.len());
-        for (k, v) in &stages {
-            println!("    {k:<30} {v:9.1}");
+        if old.is_empty() {
+            for (k, v) in &stages {
+                println!("    {k:<30} {v:9.1}");
+            }
+            println!(
+                "    {:<30} {read:9.1}  (outside total)",
+                "bag read + assemble"
+            );
+        } else {
+            println!("    {:<30} {:>9} {:>9}", "stage", "against", "this");
+            for (k, v) in &stages {
+                let o = old_stages
+                    .iter()
+                    .find(|s| &s.0 == k)
+                    .map_or(f64::NAN, |s| s.1);
+                println!("    {k:<30} {o:9.1} {v:9.1}");
+            }
+            println!(
+                "    {:<30} {:9.1} {read:9.1}  (outside total)",
+                "bag read + assemble",
+                read_of(&old)
+            );
         }
-        println!(
-            "    {:<30} {read:9.1}  (outside total)",
-            "bag read + assemble"
-        );
         let Some(py) = &a.peer_python else {
             println!("  peer skipped: no --peer-python (or PEER_PYTHON) given");
             continue;
