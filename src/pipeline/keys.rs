@@ -64,7 +64,7 @@ pub fn floor_i64(x: f64) -> i64 {
 #[inline]
 pub fn round_f64(x: f64) -> f64 {
     // NaN, infinities and anything at or beyond 2⁵² are integral (or NaN) already.
-    if !(x.abs() < 4_503_599_627_370_496.0) {
+    if x.is_nan() || x.abs() >= 4_503_599_627_370_496.0 {
         return x;
     }
     let t = x as i64 as f64;
