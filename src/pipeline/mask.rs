@@ -272,22 +272,76 @@ pub const MAX_GROWN_SHARE: f64 = 0.5;
 
 /// Median of the finite, positive depths.
 fn median_depth(d: &[f32]) -> Option<f64> {
+    // The element of rank ⌊n/2⌋ among the finite positive depths, as sorting them would
+    // give, without collecting them: positive finite floats order as their bit patterns, so
+    // a histogram of the top 16 bits finds the bin holding that rank, and only that bin's
+    // values are collected and selected in.
+    let ok = |x: f32| x.is_finite() && x > 0.0;
+    let mut hist = vec![0u32; 1 << 16];
+    let mut n = 0usize;
+    for &x in d {
+        if ok(x) {
+            hist[(x.to_bits() >> 16) as usize] += 1;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return None;
+    }
+    let mid = n / 2;
+    let (mut below, mut bin) = (0usize, 0usize);
+    for (b, &c) in hist.iter().enumerate() {
+        if below + c as usize > mid {
+            bin = b;
+            break;
+        }
+        below += c as usize;
+    }
     let mut v: Vec<f32> = d
         .iter()
         .copied()
-        .filter(|x| x.is_finite() && *x > 0.0)
+        .filter(|&x| ok(x) && (x.to_bits() >> 16) as usize == bin)
         .collect();
-    if v.is_empty() {
-        return None;
-    }
-    let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+    let (_, m, _) = v.select_nth_unstable_by(mid - below, f32::total_cmp);
     Some(f64::from(*m))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_depth_is_the_middle_of_the_sorted_valid_depths() {
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        for n in [1usize, 2, 3, 10, 1000, 20_001] {
+            // Depths from 0.3 to 3 m, many repeated (16-bit millimetres), with gaps.
+            let d: Vec<f32> = (0..n)
+                .map(|_| match next() % 10 {
+                    0 => f32::NAN,
+                    1 => 0.0,
+                    2 => -1.0,
+                    3 => f32::INFINITY,
+                    4 => (300 + next() % 2700) as f32 / 1000.0,
+                    _ => 0.3 + (next() % 1_000_000) as f32 * 2.7e-6,
+                })
+                .collect();
+            let mut v: Vec<f32> = d
+                .iter()
+                .copied()
+                .filter(|x| x.is_finite() && *x > 0.0)
+                .collect();
+            v.sort_by(f32::total_cmp);
+            let want = v.get(v.len() / 2).map(|&x| f64::from(x));
+            assert_eq!(median_depth(&d), want, "{n} depths");
+        }
+        assert_eq!(median_depth(&[f32::NAN, 0.0]), None);
+    }
     use crate::frame::{ColorImage, DepthEncoding, DepthImage, Intrinsics};
 
     /// A 64 × 48 frame of textured soil at 1.2 m shifted by `shift` pixels, with a robot bar
