@@ -365,14 +365,14 @@ impl Archive {
     }
 
     /// The field's plant spacing; the report's (section 2) before plots are imported.
-    pub fn plant_spacing(&self) -> Result<crate::canopy::PlantSpacing> {
+    pub fn plant_spacing(&self) -> Result<crate::geo::PlantSpacing> {
         Ok(self
             .conn
             .query_row(
                 "SELECT plant_in_row_m, row_spacing_m FROM field WHERE id = 1",
                 [],
                 |r| {
-                    Ok(crate::canopy::PlantSpacing {
+                    Ok(crate::geo::PlantSpacing {
                         in_row_m: r.get(0)?,
                         between_rows_m: r.get(1)?,
                     })

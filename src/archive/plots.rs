@@ -46,7 +46,7 @@ pub struct ImportOptions {
     pub replace: bool,
     /// The field's plant spacing to store with it (`None`: keep the stored one, the report's
     /// 0.33 m × 0.75 m for a new field).
-    pub spacing: Option<crate::canopy::PlantSpacing>,
+    pub spacing: Option<crate::geo::PlantSpacing>,
 }
 
 impl Default for ImportOptions {
@@ -180,8 +180,8 @@ impl Archive {
     /// A spacing that is not a length; no field yet; SQLite errors.
     pub fn set_plant_spacing(
         &mut self,
-        spacing: &crate::canopy::PlantSpacing,
-    ) -> Result<crate::canopy::PlantSpacing> {
+        spacing: &crate::geo::PlantSpacing,
+    ) -> Result<crate::geo::PlantSpacing> {
         spacing.validate()?;
         let old = self.plant_spacing()?;
         let n = self.conn_mut().execute(

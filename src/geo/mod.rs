@@ -19,7 +19,10 @@
 
 pub mod geojson;
 pub mod gpkg;
+pub mod planting;
 pub mod polygon;
+
+pub use planting::PlantSpacing;
 
 use serde::{Deserialize, Serialize};
 
