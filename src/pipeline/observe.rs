@@ -202,6 +202,11 @@ pub struct Observability {
     pub effective_points: f64,
     /// Names of the axes no source fixed.
     pub unconstrained: Vec<String>,
+    /// σ of x and y at the moving cloud's ground origin (the ground under its camera),
+    /// metres: what a plot window sees. With the pivot at the camera a tilt's σ adds `h·σ`
+    /// here (1° is 3 cm at 1.75 m). `None` in records from before it was reported.
+    #[serde(default)]
+    pub ground_sigma_m: Option<[f64; 2]>,
     /// Axes where geometry moved the result more than [`MAX_DISAGREEMENT_SIGMAS`] prior σ
     /// and the prior was kept: the geometry there fitted something that changed between the
     /// scans (leaves taken for soil, a crust), not the soil's shape.
@@ -221,7 +226,8 @@ impl Observability {
 
     /// "x: gnss 14 mm, y: texture 4 mm, …" for QA notes.
     pub fn summary(&self) -> String {
-        AXES.iter()
+        let axes = AXES
+            .iter()
             .zip(&self.axes)
             .map(|(n, a)| {
                 let src = format!("{:?}", a.source).to_lowercase();
@@ -234,7 +240,23 @@ impl Observability {
                 }
             })
             .collect::<Vec<_>>()
-            .join(", ")
+            .join(", ");
+        // Where the pivot is not the ground, what the plot window sees.
+        match self.ground_sigma_m {
+            Some([gx, gy])
+                if gx.is_finite()
+                    && gy.is_finite()
+                    && ((gx - self.axes[0].sigma).abs() > 1e-3
+                        || (gy - self.axes[1].sigma).abs() > 1e-3) =>
+            {
+                format!(
+                    "{axes}; at the ground x {:.0} mm, y {:.0} mm",
+                    1e3 * gx,
+                    1e3 * gy
+                )
+            }
+            _ => axes,
+        }
     }
 }
 
@@ -250,12 +272,15 @@ pub struct Limits {
     pub tilt_rad: f64,
 }
 
-/// Fuse geometry information `h` (named-axis order, already divided by σ²) with `prior`;
-/// `deviation` is the result's offset from the prior's centre (named order).
+/// Fuse geometry information `h` (named-axis order about the pivot, already divided by σ²)
+/// with `prior`; `deviation` is the result's offset from the prior's centre (named order),
+/// `lever` the moving cloud's ground origin less the pivot (fixed frame), for
+/// [`Observability::ground_sigma_m`].
 pub fn observe(
     h: &Matrix6<f64>,
     prior: &PosePrior,
     deviation: &Vector6<f64>,
+    lever: &Vector3<f64>,
     residual_m: f64,
     effective_points: f64,
     limits: Limits,
@@ -267,6 +292,7 @@ pub fn observe(
         fused_h[(k, k)] += i;
     }
     let fused = marginal_sigmas(&fused_h);
+    let ground = ground_sigmas(&fused_h, lever);
     let mut unconstrained = Vec::new();
     let axes: [AxisObservation; 6] = std::array::from_fn(|k| {
         let p = prior.axes[k];
@@ -306,8 +332,40 @@ pub fn observe(
         residual_m,
         effective_points,
         unconstrained,
+        ground_sigma_m: Some(ground),
         overruled: Vec::new(),
     }
+}
+
+/// σ of the horizontal displacement of the point `lever` from the pivot, under information
+/// `h` (named order about the pivot): `d = t + w × lever`, its covariance `A H⁻¹ Aᵀ` with
+/// `A = [I | −[lever]×]`, through the eigen-decomposition (∞ where a direction without
+/// information reaches it).
+fn ground_sigmas(h: &Matrix6<f64>, lever: &Vector3<f64>) -> [f64; 2] {
+    let eig = h.symmetric_eigen();
+    let top = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b));
+    let floor = top * 1e-12;
+    let mut out = [0.0f64; 2];
+    for (j, &l) in eig.eigenvalues.iter().enumerate() {
+        let v = eig.eigenvectors.column(j);
+        let (t, w) = (
+            Vector3::new(v[0], v[1], v[2]),
+            Vector3::new(v[3], v[4], v[5]),
+        );
+        let d = t + w.cross(lever);
+        for (k, o) in out.iter_mut().enumerate() {
+            let c = d[k] * d[k];
+            if c < 1e-12 {
+                continue;
+            }
+            *o += if l > floor && l > 0.0 {
+                c / l
+            } else {
+                f64::INFINITY
+            };
+        }
+    }
+    out.map(f64::sqrt)
 }
 
 /// A correction `d` (fixed frame → fixed frame) as a named-axis vector about `pivot` (fixed
@@ -416,13 +474,21 @@ mod tests {
         let mut h = Matrix6::<f64>::identity() * 1e6;
         h[(1, 1)] = 0.0;
         let zero = Vector6::zeros();
-        let o = observe(&h, &PosePrior::none(), &zero, 0.003, 1e3, LIM);
+        let o = observe(
+            &h,
+            &PosePrior::none(),
+            &zero,
+            &Vector3::zeros(),
+            0.003,
+            1e3,
+            LIM,
+        );
         assert_eq!(o.unconstrained, vec!["y".to_string()]);
         assert_eq!(o.axes[1].source, Source::None);
         assert_eq!(o.axes[0].source, Source::Geometry);
         assert!((o.axes[0].sigma - 1e-3).abs() < 1e-9);
         let gnss = PosePrior::levelled().with_xy(0.02, Source::Gnss);
-        let o = observe(&h, &gnss, &zero, 0.003, 1e3, LIM);
+        let o = observe(&h, &gnss, &zero, &Vector3::zeros(), 0.003, 1e3, LIM);
         assert!(o.is_constrained());
         assert_eq!(o.axes[1].source, Source::Gnss);
         assert!((o.axes[1].sigma - 0.02).abs() < 1e-9);
@@ -439,7 +505,42 @@ mod tests {
         for k in 1..5 {
             h[(k, k)] = 1e6;
         }
-        let o = observe(&h, &PosePrior::none(), &Vector6::zeros(), 0.003, 1e3, LIM);
+        let o = observe(
+            &h,
+            &PosePrior::none(),
+            &Vector6::zeros(),
+            &Vector3::zeros(),
+            0.003,
+            1e3,
+            LIM,
+        );
         assert_eq!(o.unconstrained, vec!["x".to_string(), "yaw".to_string()]);
+    }
+    #[test]
+    fn a_tilt_sigma_reaches_the_ground_under_a_camera_pivot() {
+        // Camera pivot 1.75 m above the ground; x, y known to 20 mm, roll and pitch to 1°,
+        // the rest exactly: at the ground x and y carry √(20² + (1750·sin 1°)²) ≈ 36.6 mm.
+        let (s_xy, s_t) = (0.02f64, 1f64.to_radians());
+        let mut h = Matrix6::<f64>::identity() * 1e12;
+        for k in [0, 1] {
+            h[(k, k)] = 1.0 / (s_xy * s_xy);
+        }
+        for k in [3, 4] {
+            h[(k, k)] = 1.0 / (s_t * s_t);
+        }
+        let lever = Vector3::new(0.0, 0.0, -1.75);
+        let g = ground_sigmas(&h, &lever);
+        let want = s_xy.hypot(1.75 * s_t);
+        assert!(
+            (g[0] - want).abs() < 1e-6 && (g[1] - want).abs() < 1e-6,
+            "{g:?}"
+        );
+        // At the pivot itself, the axes' own σ.
+        let g0 = ground_sigmas(&h, &Vector3::zeros());
+        assert!((g0[0] - s_xy).abs() < 1e-9);
+        // Nothing known of roll: y at the ground is unknown, x is not.
+        h[(3, 3)] = 0.0;
+        let g = ground_sigmas(&h, &lever);
+        assert!(g[1].is_infinite() && (g[0] - want).abs() < 1e-6, "{g:?}");
     }
 }

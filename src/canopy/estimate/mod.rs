@@ -1053,6 +1053,7 @@ mod tests {
             residual_m: 0.003,
             effective_points: 100.0,
             unconstrained: free.iter().map(|s| s.to_string()).collect(),
+            ground_sigma_m: None,
             overruled: vec![],
         }
     }

@@ -700,10 +700,14 @@ fn icp_onto(
         let residual = at.rmse.max(p.min_residual_m);
         let s2 = residual * residual * inflation;
         let h = observe::geometry_information(&a, &n, &pivot) / s2;
+        // The moving cloud's ground origin, from the pivot, in the fixed frame.
+        let lever =
+            best.1 * nalgebra::Point3::origin() - (best.1 * nalgebra::Point3::from(prior.pivot_m));
         observe::observe(
             &h,
             prior,
             &observe::named_deviation(&(best.1 * init.inverse()), &pivot),
+            &lever,
             if at.rmse.is_finite() {
                 residual
             } else {
@@ -747,6 +751,21 @@ fn icp_onto(
                     ro.overruled.push(observe::AXES[k].to_string());
                 }
                 ro.unconstrained.retain(|a| !ro.overruled.contains(a));
+                // The held run pinned these axes: at the ground they carry the prior's σ
+                // again (a tilt through the camera's height), correlations left out.
+                if let Some(g) = ro.ground_sigma_m.as_mut() {
+                    let h = prior.pivot_m[2].abs();
+                    for &k in &far {
+                        let s = prior.axes[k].sigma;
+                        match k {
+                            0 => g[0] = g[0].hypot(s),
+                            1 => g[1] = g[1].hypot(s),
+                            3 => g[1] = g[1].hypot(h * s),
+                            4 => g[0] = g[0].hypot(h * s),
+                            _ => {}
+                        }
+                    }
+                }
             }
             r.coarse_shift_m = coarse_shift_m;
             return Ok(r);
