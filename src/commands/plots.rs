@@ -75,12 +75,11 @@ fn import(ctx: &Context, a: ImportArgs) -> crate::Result<Outcome> {
     });
     // What is not given keeps the stored value.
     let stored = archive.plant_spacing()?;
-    let spacing = (a.in_row_spacing.is_some() || a.row_spacing.is_some()).then(|| {
-        crate::canopy::PlantSpacing {
+    let spacing =
+        (a.in_row_spacing.is_some() || a.row_spacing.is_some()).then(|| crate::geo::PlantSpacing {
             in_row_m: a.in_row_spacing.unwrap_or(stored.in_row_m),
             between_rows_m: a.row_spacing.unwrap_or(stored.between_rows_m),
-        }
-    });
+        });
     let run = archive.begin_run("plots import", &params.to_string())?;
     let opts = ImportOptions {
         id_property: a.id_property,

@@ -339,33 +339,12 @@ pub fn observe(
 
 /// σ of the horizontal displacement of the point `lever` from the pivot, under information
 /// `h` (named order about the pivot): `d = t + w × lever`, its covariance `A H⁻¹ Aᵀ` with
-/// `A = [I | −[lever]×]`, through the eigen-decomposition (∞ where a direction without
-/// information reaches it).
+/// `A = [I | −[lever]×]` ([`sigmas_along`]).
 fn ground_sigmas(h: &Matrix6<f64>, lever: &Vector3<f64>) -> [f64; 2] {
-    let eig = h.symmetric_eigen();
-    let top = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b));
-    let floor = top * 1e-12;
-    let mut out = [0.0f64; 2];
-    for (j, &l) in eig.eigenvalues.iter().enumerate() {
-        let v = eig.eigenvectors.column(j);
-        let (t, w) = (
-            Vector3::new(v[0], v[1], v[2]),
-            Vector3::new(v[3], v[4], v[5]),
-        );
-        let d = t + w.cross(lever);
-        for (k, o) in out.iter_mut().enumerate() {
-            let c = d[k] * d[k];
-            if c < 1e-12 {
-                continue;
-            }
-            *o += if l > floor && l > 0.0 {
-                c / l
-            } else {
-                f64::INFINITY
-            };
-        }
-    }
-    out.map(f64::sqrt)
+    sigmas_along(h, |v| {
+        let d = Vector3::new(v[0], v[1], v[2]) + Vector3::new(v[3], v[4], v[5]).cross(lever);
+        [d.x, d.y]
+    })
 }
 
 /// A correction `d` (fixed frame → fixed frame) as a named-axis vector about `pivot` (fixed
@@ -436,15 +415,24 @@ pub fn map_step(
 /// √diag(H⁻¹) through the eigen-decomposition: directions with (numerically) no information
 /// give ∞ on every axis they touch.
 fn marginal_sigmas(h: &Matrix6<f64>) -> [f64; 6] {
+    sigmas_along(h, |v| std::array::from_fn(|k| v[k]))
+}
+
+/// σ of the linear combinations `project` takes of the named axes, under information `h`:
+/// `√Σⱼ (a·vⱼ)²/λⱼ` over its eigenpairs, ∞ where a direction without information (below
+/// round-off of the largest) reaches a combination.
+fn sigmas_along<const N: usize>(
+    h: &Matrix6<f64>,
+    project: impl Fn(&Vector6<f64>) -> [f64; N],
+) -> [f64; N] {
     let eig = h.symmetric_eigen();
     let top = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b));
-    // Eigenvalues this far below the largest are round-off, not information.
     let floor = top * 1e-12;
-    let mut out = [0.0f64; 6];
+    let mut out = [0.0f64; N];
     for (j, &l) in eig.eigenvalues.iter().enumerate() {
-        let v = eig.eigenvectors.column(j);
-        for (k, o) in out.iter_mut().enumerate() {
-            let c = v[k] * v[k];
+        let v: Vector6<f64> = eig.eigenvectors.column(j).into_owned();
+        for (o, a) in out.iter_mut().zip(project(&v)) {
+            let c = a * a;
             if c < 1e-12 {
                 continue;
             }

@@ -323,17 +323,7 @@ fn ncc(mv: &Raster, fx: &Raster, dx: i64, dy: i64) -> (f64, usize) {
             sab += a * b;
         }
     }
-    if n < 16 {
-        return (f64::NAN, n);
-    }
-    let nf = n as f64;
-    let cov = sab - sa * sb / nf;
-    let va = saa - sa * sa / nf;
-    let vb = sbb - sb * sb / nf;
-    if va <= 0.0 || vb <= 0.0 {
-        return (f64::NAN, n);
-    }
-    (cov / (va * vb).sqrt(), n)
+    ncc_of(&[n as f64, sa, sb, saa, sbb, sab])
 }
 
 /// NCC over a square of shifts around `centre` (radius `r` cells); row-major in (dy, dx).

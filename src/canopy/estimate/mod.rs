@@ -988,6 +988,22 @@ mod tests {
         }
     }
 
+    /// A weak estimate of the scene's 50 L box, levelled as its reference for `why`.
+    fn weak_box(o: &FrameOutcome, why: &str) -> FrameEstimate {
+        let weak = accepted(o.clone());
+        assert!(
+            (weak.volume_l - 50.0).abs() < 1.0,
+            "volume {}",
+            weak.volume_l
+        );
+        let said = weak.weak.as_deref().expect("a weak estimate");
+        assert!(
+            said.contains("reference's ground") && said.contains(why),
+            "{said}"
+        );
+        weak
+    }
+
     #[test]
     fn icp_aligned_volume_matches_the_scene() {
         // The GNSS is 0.15 m off; the ICP recovers the truth, so the volume is exact up to
@@ -1306,17 +1322,7 @@ mod tests {
         };
         let frames: HashMap<i64, Frame> = [(REF, reference), (WEEK, scan)].into();
         let out = estimate_weeks(&scene, &mut plot, &frames, &[WEEK]);
-        let weak = accepted(out[0][0].clone());
-        assert!(
-            (weak.volume_l - 50.0).abs() < 1.0,
-            "volume {}",
-            weak.volume_l
-        );
-        let why = weak.weak.as_deref().expect("a weak estimate");
-        assert!(
-            why.contains("reference's ground") && why.contains("fitted to something else"),
-            "{why}"
-        );
+        weak_box(&out[0][0], "fitted to something else");
         // Off on the reference's levelling too: rejected, naming both.
         let (biased, _, _, _) = setup(good_icp(), 0.05);
         let biased = Scene {
@@ -1349,23 +1355,13 @@ mod tests {
         let out = estimate_weeks(&scene, &mut plot, &frames, &[WEEK, WEEK + 1]);
         // The frame without a ground of its own is measured all the same (the mock's
         // levelling is exact, so its volume is the box's 50 L) and says why it is weak.
-        let weak = accepted(out[0][0].clone());
-        assert!(
-            (weak.volume_l - 50.0).abs() < 1.0,
-            "volume {}",
-            weak.volume_l
-        );
-        let why = weak.weak.as_deref().expect("a weak estimate");
-        assert!(
-            why.contains("reference's ground") && why.contains("plane fits only 14 %"),
-            "{why}"
-        );
+        let weak = weak_box(&out[0][0], "plane fits only 14 %");
         // A frame that fitted its own ground is full quality.
         assert_eq!(accepted(out[0][1].clone()).weak, None);
         // The weak mark survives the outcome's JSON (the archive stores it there).
         let json = serde_json::to_string(&out[0][0]).unwrap();
         let back: FrameOutcome = serde_json::from_str(&json).unwrap();
-        assert_eq!(accepted(back).weak.as_deref(), Some(why));
+        assert_eq!(accepted(back).weak.as_deref(), weak.weak.as_deref());
     }
 
     #[test]

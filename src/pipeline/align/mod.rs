@@ -700,9 +700,8 @@ fn icp_onto(
         let residual = at.rmse.max(p.min_residual_m);
         let s2 = residual * residual * inflation;
         let h = observe::geometry_information(&a, &n, &pivot) / s2;
-        // The moving cloud's ground origin, from the pivot, in the fixed frame.
-        let lever =
-            best.1 * nalgebra::Point3::origin() - (best.1 * nalgebra::Point3::from(prior.pivot_m));
+        // The moving cloud's ground origin at the result, from the pivot `h` is taken about.
+        let lever = best.1.translation.vector - pivot;
         observe::observe(
             &h,
             prior,

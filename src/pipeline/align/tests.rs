@@ -111,6 +111,31 @@ fn ridged_soil() -> Cloud {
     }
 }
 
+/// The ridged soil as a scan whose levelling is `deg` off in roll about a camera 1.7 m over
+/// the origin, and the true transform back onto the soil.
+fn rolled_about_camera(fixed: &Cloud, deg: f64) -> (Cloud, Isometry3<f64>) {
+    let cam = Vector3::new(0.0, 0.0, 1.7);
+    let r = nalgebra::UnitQuaternion::from_euler_angles(deg.to_radians(), 0.0, 0.0);
+    let truth = Isometry3::from_parts(nalgebra::Translation3::from(cam - r * cam), r);
+    let mut moving = fixed.clone();
+    moving.transform(&truth.inverse());
+    (moving, truth)
+}
+
+/// [`align`] from the identity, every point taking part.
+fn align_all(moving: &Cloud, fixed: &Cloud, prior: &crate::pipeline::PosePrior) -> IcpReport {
+    let p = AlignParams::default();
+    align(
+        moving,
+        fixed,
+        &Isometry3::identity(),
+        prior,
+        AlignMask::All,
+        &p,
+    )
+    .unwrap()
+}
+
 #[test]
 fn a_gnss_prior_holds_the_camera_so_a_wrong_tilt_moves_the_ground_under_it() {
     use crate::pipeline::observe::{PosePrior, Source};
@@ -118,28 +143,14 @@ fn a_gnss_prior_holds_the_camera_so_a_wrong_tilt_moves_the_ground_under_it() {
     // The scan's ground plane was 2° off in roll: the truth turns it about the camera, 1.7 m
     // over the origin, which the GNSS placed right (init = identity). Along the ridges (y)
     // only the GNSS sees the shift; the ground's foot moves 1.7 m × sin 2° = 59 mm there.
-    let cam = Vector3::new(0.0, 0.0, 1.7);
-    let r = nalgebra::UnitQuaternion::from_euler_angles(2f64.to_radians(), 0.0, 0.0);
-    let truth = Isometry3::from_parts(nalgebra::Translation3::from(cam - r * cam), r);
-    let mut moving = fixed.clone();
-    moving.transform(&truth.inverse());
-    let p = AlignParams::default();
+    let (moving, truth) = rolled_about_camera(&fixed, 2.0);
     let gnss = PosePrior::levelled().with_xy(0.02, Source::Gnss);
     let run = |pivot: [f64; 3]| {
         let prior = PosePrior {
             pivot_m: pivot,
             ..gnss
         };
-        let got = align(
-            &moving,
-            &fixed,
-            &Isometry3::identity(),
-            &prior,
-            AlignMask::All,
-            &p,
-        )
-        .unwrap()
-        .isometry();
+        let got = align_all(&moving, &fixed, &prior).isometry();
         let foot = (got.translation.vector - truth.translation.vector).norm();
         let tilt = got.rotation.angle_to(&truth.rotation).to_degrees();
         (foot, tilt)
@@ -163,24 +174,8 @@ fn a_tilt_far_beyond_the_mounts_repeatability_is_overruled_and_a_near_one_fitted
         ..PosePrior::levelled().with_xy(0.02, Source::Gnss)
     }
     .with_mount_tilt();
-    let p = AlignParams::default();
     // The soil says the levelling is `deg` off in roll (about the camera).
-    let run = |deg: f64| {
-        let cam = Vector3::new(0.0, 0.0, 1.7);
-        let r = nalgebra::UnitQuaternion::from_euler_angles(deg.to_radians(), 0.0, 0.0);
-        let truth = Isometry3::from_parts(nalgebra::Translation3::from(cam - r * cam), r);
-        let mut moving = fixed.clone();
-        moving.transform(&truth.inverse());
-        align(
-            &moving,
-            &fixed,
-            &Isometry3::identity(),
-            &prior,
-            AlignMask::All,
-            &p,
-        )
-        .unwrap()
-    };
+    let run = |deg: f64| align_all(&rolled_about_camera(&fixed, deg).0, &fixed, &prior);
     // 2° is two of the mount's σ: the geometry's, fitted.
     let near = run(2.0);
     let roll = near.isometry().rotation.euler_angles().0.to_degrees();
