@@ -131,6 +131,11 @@ fn bonirob_kinect_pairs_register_to_rtk_without_params() {
             let m = &p["icp"]["transform"];
             let (x, y) = (m[0][3].as_f64().unwrap(), m[1][3].as_f64().unwrap());
             let got = x.hypot(y);
+            // The figures, for `--nocapture` and closing notes.
+            eprintln!(
+                "{what}: registered ({x:.3}, {y:.3}) m, |{got:.3}| m, ground σ {}",
+                p["icp"]["observability"]["ground_sigma_m"]
+            );
             assert!(
                 (got - want).abs() < 0.03 && y < 0.0 && x.abs() < 0.05,
                 "{what}: registered ({x:.3}, {y:.3}) m, |{got:.3}|; {}",
