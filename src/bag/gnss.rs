@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use super::ros::{NavSatFix, STATUS_NO_FIX};
 use crate::frame::{GeoPosition, Heading, HeadingQuality};
-use crate::geo::LocalFrame;
+use crate::geo::{LocalFrame, wrap_angle as wrap};
 
 /// How positions and headings are derived from the track (not from the report; see the
 /// module docs).
@@ -106,11 +106,6 @@ fn usable(f: &NavSatFix) -> bool {
         && f.latitude.abs() <= 90.0
         && f.longitude.abs() <= 180.0
         && !(f.latitude == 0.0 && f.longitude == 0.0)
-}
-
-fn wrap(a: f64) -> f64 {
-    let a = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU);
-    a - std::f64::consts::PI
 }
 
 impl Track {

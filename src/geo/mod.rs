@@ -26,6 +26,13 @@ pub use planting::PlantSpacing;
 
 use serde::{Deserialize, Serialize};
 
+/// An angle wrapped to (−π, π], radians.
+pub fn wrap_angle(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let r = a.rem_euclid(t);
+    if r > std::f64::consts::PI { r - t } else { r }
+}
+
 /// WGS84 semi-major axis, metres.
 const WGS84_A: f64 = 6_378_137.0;
 /// WGS84 first eccentricity squared.

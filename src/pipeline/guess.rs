@@ -13,6 +13,15 @@
 //! a heading on either (a robot that stood still all bag long) the yaw difference is taken as
 //! zero — the same robot facing the same way — with no yaw prior.
 //!
+//! A track's heading is the direction the robot *moved*, and a robot reverses as readily as
+//! it drives on: repositioning for the "after" frame of a sample, it often backs up. The
+//! camera faces the same way, but the track points the other. Between the frames of one
+//! sample the robot does not turn round, so when either heading is only `poor` (a short or
+//! irregular track, as manoeuvring gives) and the two differ by more than 90°, the
+//! "after" heading is taken on the "before" one's branch (+180°), and the note says so.
+//! Two `good` headings are kept as they are: a robot that drove off, turned at the bed end
+//! and came back faces the other way.
+//!
 //! Both frames are levelled on their own ground plane, so z, roll and pitch always carry the
 //! ground planes' prior ([`PosePrior::levelled`]).
 
@@ -21,7 +30,7 @@ use nalgebra::Isometry3;
 use super::Guess;
 use super::observe::{PosePrior, Source};
 use crate::frame::{Frame, HeadingQuality};
-use crate::geo::{GroundPose, LocalFrame};
+use crate::geo::{GroundPose, LocalFrame, wrap_angle};
 
 /// The guess for aligning `before` onto `after` from their GNSS, and a note saying what it
 /// used.
@@ -41,7 +50,7 @@ pub fn pair_guess(before: &Frame, after: &Frame, texture: bool) -> (Guess, Strin
             .filter(|h| h.quality != HeadingQuality::Unknown && h.yaw_rad.is_finite())
     };
     let (hb, ha) = (heading(before), heading(after));
-    let (yb, ya, yaw_sigma) = match (hb, ha) {
+    let (yb, mut ya, yaw_sigma) = match (hb, ha) {
         (Some(b), Some(a)) => (b.yaw_rad, a.yaw_rad, b.sigma_rad.hypot(a.sigma_rad)),
         (Some(b), None) => (b.yaw_rad, b.yaw_rad, f64::INFINITY),
         (None, Some(a)) => (a.yaw_rad, a.yaw_rad, f64::INFINITY),
@@ -50,6 +59,14 @@ pub fn pair_guess(before: &Frame, after: &Frame, texture: bool) -> (Guess, Strin
         // via the horizontal prior being wide.
         (None, None) => (0.0, 0.0, f64::INFINITY),
     };
+    let mut reversed = false;
+    if let (Some(b), Some(a)) = (hb, ha)
+        && (b.quality == HeadingQuality::Poor || a.quality == HeadingQuality::Poor)
+        && wrap_angle(ya - yb).abs() > std::f64::consts::FRAC_PI_2
+    {
+        ya = wrap_angle(ya + std::f64::consts::PI);
+        reversed = true;
+    }
     let pose = |p: &crate::frame::GeoPosition, yaw: f64| {
         let [east_m, north_m] = field.to_en(p.lat_deg, p.lon_deg);
         GroundPose {
@@ -77,6 +94,12 @@ pub fn pair_guess(before: &Frame, after: &Frame, texture: bool) -> (Guess, Strin
     } else {
         note.push_str("GNSS without a heading or σ: horizontal offset not used");
     }
+    if reversed {
+        note.push_str(
+            "; the after frame's track points against the before frame's (a poor heading): \
+             the robot reversed, and faces the same way",
+        );
+    }
     if yaw_sigma.is_finite() {
         prior = prior.with_yaw(yaw_sigma.max(1e-4), Source::Gnss);
     }
@@ -98,4 +121,75 @@ pub fn moved(guess: &Guess) -> Option<(f64, f64)> {
         let t = guess.init.translation.vector;
         (t.x.hypot(t.y), axes[0].sigma.max(axes[1].sigma))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{ColorImage, DepthEncoding, DepthImage, GeoPosition, Heading, Intrinsics};
+
+    /// A frame whose camera is at `en` (metres from a field origin) with a track heading.
+    fn at(field: &LocalFrame, en: [f64; 2], yaw_deg: f64, quality: HeadingQuality) -> Frame {
+        let (lat_deg, lon_deg, alt_m) = field.to_wgs84(en[0], en[1], 0.0);
+        Frame {
+            stamp_ns: 0,
+            color: ColorImage {
+                width: 1,
+                height: 1,
+                rgb: vec![0; 3],
+            },
+            depth: DepthImage {
+                width: 1,
+                height: 1,
+                metres: vec![1.7],
+            },
+            intrinsics: Intrinsics::report_s21(),
+            depth_encoding: DepthEncoding::Float32Metres,
+            position: Some(GeoPosition {
+                lat_deg,
+                lon_deg,
+                alt_m,
+                horizontal_sigma_m: 0.015,
+            }),
+            heading: Some(Heading {
+                yaw_rad: yaw_deg.to_radians(),
+                sigma_rad: match quality {
+                    HeadingQuality::Good => 0.01,
+                    _ => 1.1,
+                },
+                quality,
+            }),
+        }
+    }
+
+    /// Rows at 31°: the robot faces along them for both frames and stands 0.49 m further on
+    /// for "before" (the S10 pair of the ridged-rtk preset, seed 5).
+    fn pair(after_yaw_deg: f64, q: HeadingQuality) -> (Guess, String) {
+        let field = LocalFrame::new(55.3264, 11.3916, 45.0);
+        let (s, c) = 31f64.to_radians().sin_cos();
+        let before = at(&field, [3.0 + 0.49 * c, 5.0 + 0.49 * s], 31.0, q);
+        let after = at(&field, [3.0, 5.0], after_yaw_deg, q);
+        pair_guess(&before, &after, false)
+    }
+
+    #[test]
+    fn a_robot_that_reversed_for_the_after_frame_still_faces_the_same_way() {
+        let (g, note) = pair(211.0, HeadingQuality::Poor);
+        let t = g.init.translation.vector;
+        assert!(g.init.rotation.angle() < 1e-6, "{:?}", g.init.rotation);
+        assert!(t.x.abs() < 1e-3 && (t.y - 0.49).abs() < 1e-3, "{t:?}");
+        assert!(note.contains("reversed"), "{note}");
+        // Driving forward both times the headings agree and nothing is folded.
+        let (g, note) = pair(33.0, HeadingQuality::Poor);
+        assert!((g.init.rotation.angle() - 2f64.to_radians()).abs() < 1e-6);
+        assert!(!note.contains("reversed"), "{note}");
+    }
+
+    #[test]
+    fn two_good_headings_half_a_turn_apart_are_a_robot_that_turned_round() {
+        let (g, note) = pair(211.0, HeadingQuality::Good);
+        assert!((g.init.rotation.angle() - std::f64::consts::PI).abs() < 1e-6);
+        assert!((g.init.translation.vector.y + 0.49).abs() < 1e-3);
+        assert!(!note.contains("reversed"), "{note}");
+    }
 }

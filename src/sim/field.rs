@@ -201,15 +201,7 @@ impl FieldLayout {
     }
 }
 
-/// Wrap an angle to (−π, π].
-pub fn wrap_angle(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let mut x = a.rem_euclid(t);
-    if x > std::f64::consts::PI {
-        x -= t;
-    }
-    x
-}
+pub use crate::geo::wrap_angle;
 
 /// The soil: tabulated height (m) and albedo (linear RGB in 0..1) on a regular grid.
 #[derive(Debug, Clone)]

@@ -9,7 +9,7 @@ use super::qa::{AlignmentQa, HeadingSource};
 use super::{ChangeColumns, ChangeEngine, EstimateParams, Registration, Rejection, above, below};
 use crate::canopy::register;
 use crate::frame::{Frame, HeadingQuality};
-use crate::geo::{GroundPose, LocalFrame};
+use crate::geo::{GroundPose, LocalFrame, wrap_angle as wrap};
 use crate::pipeline::observe::{Observability, PosePrior, Source};
 
 /// A plot's row direction, from the good track headings over it.
@@ -58,13 +58,6 @@ impl RowAxis {
             wrap(self.axis_rad + std::f64::consts::PI)
         }
     }
-}
-
-/// An angle in (−π, π].
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let r = a.rem_euclid(t);
-    if r > std::f64::consts::PI { r - t } else { r }
 }
 
 /// The georeference of a frame.
