@@ -9,6 +9,32 @@
 //!
 //! Failure modes: mismatched image sizes or unusable intrinsics are an error; invalid depths
 //! (NaN, ≤ 0, outside `[min_depth_m, max_depth_m]`) are dropped and counted in [`CloudStats`].
+//!
+//! *Decision* — stereo occlusions (not in the report). A stereo matcher's left–right check
+//! leaves no depth where the right camera's view of the surface is blocked by something
+//! nearer: a run of pixels just left of each near edge (the right camera sits at +x), of
+//! width `f·B·(1/z_near − 1/z_far)`. The left camera sees that surface; it is the far
+//! side's, and standard stereo hole filling gives it the background's depth (Hirschmüller
+//! 2008, section 3.5: occluded pixels take the lower disparity). haulm fills a run only
+//! when the geometry says it is an occlusion: a valid far pixel on its left, a valid near
+//! one on its right, and a length within that width plus `occlusion_edge_px` (the pixels
+//! a matcher also loses at the edge). In the ground frame the shadow is `B·Δz/z_near`
+//! wide, so it grows as the camera comes down: at 1.1 m over a canopy 0.6 m tall, 0.3 m
+//! of leaf layers leave 13 cm shadows on the lower leaves, which without filling are lost
+//! from the plant's columns (−17 % on the simulator's destructive samples at 1.1 m). The
+//! baseline is the bag's (the right camera's `P`); a bag without one (a time-of-flight
+//! camera, as on BoniRob) has no such shadows and is left as it is.
+//!
+//! It is off by default. Measured through `haulm volume` on the simulator's destructive
+//! samples (each sample pair against its truth in view, three presets): it brings pairs taken from
+//! one viewpoint closer to their truth (camera at 1.1 m, median |error| 18.5 → 13.2 % and
+//! 19.0 → 13.2 % on two seeds; at 1.4 m 9.7 → 7.2 % and 8.6 → 5.6 %; at 1.7 m 3.1 → 1.5 %),
+//! but on pairs from two viewpoints the filled columns enter the free-space tests of
+//! [`super::visibility`] as if measured, and the neighbours' parallax they carry adds
+//! 4–10 % to 1.7 m moving pairs (median 5.3 → 15.2 % on ridged-rtk seed 6). Treating a
+//! filled "after" column as unseen there took the one-viewpoint gain back with it. Until
+//! the tests can weigh inferred depth, `fill_occlusions = true` is for pairs from one
+//! standing viewpoint.
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -31,6 +57,12 @@ pub struct CloudParams {
     /// (a part that moves, or a single frame). Not in the report. Default none; static parts
     /// are also found in the data ([`super::mask`]).
     pub ignore_px: Vec<[u32; 4]>,
+    /// Give stereo occlusion runs the far side's depth (module docs; not in the report).
+    /// Default false: see the module docs for what it gains and costs.
+    pub fill_occlusions: bool,
+    /// Pixels beyond the occlusion's geometric width a run may have: the matcher's window
+    /// also loses a pixel or two at the near edge. Default 2.
+    pub occlusion_edge_px: u32,
 }
 
 impl Default for CloudParams {
@@ -39,8 +71,46 @@ impl Default for CloudParams {
             min_depth_m: 0.2,
             max_depth_m: 20.0,
             ignore_px: Vec::new(),
+            fill_occlusions: false,
+            occlusion_edge_px: 2,
         }
     }
+}
+
+/// One depth row with its stereo occlusion runs filled (module docs), or `None` when it has
+/// none. `fb` is `f_x·B` in pixel·metres; `valid` says which depths count.
+fn fill_occlusion_row(
+    row: &[f32],
+    fb: f64,
+    edge_px: u32,
+    valid: impl Fn(f32) -> bool,
+) -> Option<Vec<f32>> {
+    let mut out: Option<Vec<f32>> = None;
+    let mut u = 0;
+    while u < row.len() {
+        if valid(row[u]) {
+            u += 1;
+            continue;
+        }
+        let start = u;
+        while u < row.len() && !valid(row[u]) {
+            u += 1;
+        }
+        // The run [start, u): bounded on both sides, far on the left, near on the right.
+        if start == 0 || u == row.len() {
+            continue;
+        }
+        let (far, near) = (f64::from(row[start - 1]), f64::from(row[u]));
+        if far <= near {
+            continue;
+        }
+        let width = fb * (1.0 / near - 1.0 / far) + f64::from(edge_px);
+        if ((u - start) as f64) <= width {
+            let o = out.get_or_insert_with(|| row.to_vec());
+            o[start..u].fill(row[start - 1]);
+        }
+    }
+    out
 }
 
 /// A coloured point cloud; the three vectors have equal length.
@@ -143,16 +213,34 @@ pub fn back_project_masked(
         Some(&own.ignore[..])
     };
     let kept = |v: usize, u: usize, d: f32| valid(d) && mask.is_none_or(|m| !m[v * w + u]);
+    // Rows with an occlusion filled get their own copy; the others are read in place.
+    let fb = k
+        .baseline_m
+        .filter(|b| p.fill_occlusions && *b > 0.0)
+        .map(|b| k.fx * b);
+    let filled: Vec<Option<Vec<f32>>> = match fb {
+        Some(fb) => frame
+            .depth
+            .metres
+            .par_chunks(w.max(1))
+            .map(|row| fill_occlusion_row(row, fb, p.occlusion_edge_px, valid))
+            .collect(),
+        None => Vec::new(),
+    };
+    let depth_row = |v: usize| -> &[f32] {
+        match filled.get(v) {
+            Some(Some(r)) => r,
+            _ => &frame.depth.metres[v * w..(v + 1) * w],
+        }
+    };
     // Two passes over the rows: count the valid pixels, then write each row's points into
     // its place in the output (no per-row buffers to copy). Row order, so the cloud is the
     // same for any thread count.
-    let counts: Vec<usize> = frame
-        .depth
-        .metres
-        .par_chunks(w.max(1))
-        .enumerate()
-        .map(|(v, row)| {
-            row.iter()
+    let counts: Vec<usize> = (0..h)
+        .into_par_iter()
+        .map(|v| {
+            depth_row(v)
+                .iter()
                 .enumerate()
                 .filter(|&(u, &d)| kept(v, u, d))
                 .count()
@@ -181,7 +269,7 @@ pub fn back_project_masked(
         .enumerate()
         .for_each(|(v, (xyz, rgb, exgr))| {
             let y_ray = (v as f64 - k.cy) / k.fy;
-            let depth_row = &frame.depth.metres[v * w..(v + 1) * w];
+            let depth_row = depth_row(v);
             let rgb_row = &frame.color.rgb[3 * v * w..3 * (v + 1) * w];
             let mut o = 0;
             for (u, &d) in depth_row.iter().enumerate() {
@@ -253,6 +341,76 @@ mod tests {
         // pixel (3,1), D=1: x = 1.5/500, y = 0.5/400
         let last = c.xyz[4];
         assert!((last[0] - 0.003).abs() < 1e-12 && (last[1] - 0.00125).abs() < 1e-12);
+    }
+
+    /// A row over soil at 1.7 m with a leaf at 1.2 m from column 60 on, and the run a
+    /// left–right check leaves left of the leaf: `f·B·(1/1.2 − 1/1.7)` = 28.7 px at
+    /// f = 560, B = 0.21 (28 px missing here).
+    fn occluded_row() -> Vec<f32> {
+        let mut row = vec![1.7f32; 100];
+        row[60..].fill(1.2);
+        row[32..60].fill(f32::NAN);
+        row
+    }
+
+    #[test]
+    fn a_stereo_occlusion_takes_the_far_sides_depth_and_nothing_else_is_filled() {
+        let ok = |d: f32| d.is_finite() && d > 0.0;
+        let fb = 560.0 * 0.21;
+        let filled = fill_occlusion_row(&occluded_row(), fb, 2, ok).expect("an occlusion");
+        assert!(
+            filled[32..60].iter().all(|&d| d == 1.7),
+            "{:?}",
+            &filled[30..62]
+        );
+        assert_eq!(filled[60], 1.2);
+        // The same run right of a near surface is not an occlusion of a right camera.
+        let mut mirrored = occluded_row();
+        mirrored.reverse();
+        assert!(fill_occlusion_row(&mirrored, fb, 2, ok).is_none());
+        // Longer than the geometry allows (40 px against 28.7 + 2): a hole of another kind.
+        let mut long = occluded_row();
+        long[20..60].fill(f32::NAN);
+        assert!(fill_occlusion_row(&long, fb, 2, ok).is_none());
+        // Open at the image edge: nothing on the far side to take.
+        let mut edge = occluded_row();
+        edge[..60].fill(f32::NAN);
+        edge[..32].fill(f32::NAN);
+        assert!(fill_occlusion_row(&edge[..], fb, 2, ok).is_none());
+        // Between two surfaces at one depth (a dark patch on the soil): not an occlusion.
+        let mut flat = vec![1.7f32; 100];
+        flat[40..45].fill(f32::NAN);
+        assert!(fill_occlusion_row(&flat, fb, 2, ok).is_none());
+    }
+
+    #[test]
+    fn occlusions_are_filled_only_where_the_bag_gives_a_stereo_baseline() {
+        let row = occluded_row();
+        let mut f = frame(row.repeat(2), 100, 2);
+        f.intrinsics.fx = 560.0;
+        let p = CloudParams {
+            fill_occlusions: true,
+            ..CloudParams::default()
+        };
+        let (_, without) = back_project(&f, &p).unwrap();
+        assert_eq!(
+            without.invalid_depth,
+            2 * 28,
+            "no baseline: a time-of-flight camera"
+        );
+        f.intrinsics.baseline_m = Some(0.21);
+        let (c, with) = back_project(&f, &p).unwrap();
+        assert_eq!(with.invalid_depth, 0);
+        // The filled pixels are on the soil, where the left camera's rays meet it.
+        let soil = f64::from(1.7f32);
+        let x_at = |u: f64| (u - f.intrinsics.cx) * soil / 560.0;
+        assert!(
+            c.xyz
+                .iter()
+                .any(|q| q[2] == soil && (q[0] - x_at(45.0)).abs() < 1e-9)
+        );
+        let default = CloudParams::default();
+        assert_eq!(back_project(&f, &default).unwrap().1.invalid_depth, 2 * 28);
     }
 
     #[test]

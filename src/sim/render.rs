@@ -542,15 +542,19 @@ impl OrthoTop {
         }
     }
 
-    /// [`Self::difference_l`] over the cells a pair of cameras can measure: the cell's centre
-    /// at `self`'s top projects inside the first camera's image and at `other`'s top inside
-    /// the second's. A camera low over a full canopy sees a narrower strip at the canopy's
+    /// [`Self::difference_l`] over the cells a pair of frames can measure: the cell's centre
+    /// at `self`'s top projects inside both images of the first frame's stereo pair, and at
+    /// `other`'s top inside both of the second's (the right camera sits `baseline_m` along
+    /// the left's +x). A camera low over a full canopy sees a narrower strip at the canopy's
     /// height than a sample's plants spread over (at 1.1 m, ±0.26 m at 0.5 m above the
-    /// soil): what lies outside no pipeline can measure from these frames.
+    /// soil), and the right camera's view ends `f·B/z` pixels inside the left image's edge,
+    /// more the nearer the leaf (234 px of 1024 at 0.5 m with a 21 cm baseline): what only
+    /// one camera sees has no depth, and no pipeline can measure it from these frames.
     pub fn difference_in_view_l(
         &self,
         other: &OrthoTop,
         seen_by: [(&CameraPose, &Intrinsics); 2],
+        baseline_m: f64,
     ) -> f64 {
         debug_assert_eq!((self.nu, self.nv), (other.nu, other.nv));
         let inside = |(pose, k): (&CameraPose, &Intrinsics), u: f64, v: f64, z: f64| {
@@ -561,7 +565,8 @@ impl OrthoTop {
                 return false;
             }
             let (c, r) = (k.fx * q.x / q.z + k.cx, k.fy * q.y / q.z + k.cy);
-            c >= 0.0 && r >= 0.0 && c < f64::from(k.width) && r < f64::from(k.height)
+            let c_right = c - k.fx * baseline_m / q.z;
+            c_right >= 0.0 && r >= 0.0 && c < f64::from(k.width) && r < f64::from(k.height)
         };
         let mut sum = 0.0;
         for j in 0..self.nv {

@@ -270,7 +270,10 @@ pub(super) fn render_sample(
         };
         let (tb, ta) = (top(nominal_b), top(nominal_a));
         let seen = [(&cap_b.pose, &world.k), (&cap_a.pose, &world.k)];
-        (tb.difference_l(&ta), tb.difference_in_view_l(&ta, seen))
+        (
+            tb.difference_l(&ta),
+            tb.difference_in_view_l(&ta, seen, crate::sim::render::Sensor::default().baseline_m),
+        )
     } else {
         (0.0, 0.0)
     };
