@@ -231,6 +231,7 @@ fn main() {
                 .collect(),
             sampled: vec![],
             row_axis: None,
+            reference_fix: None,
         })
         .collect();
     // With HAULM_BENCH_BAGS, every load reads its frame's pixels from one MCAP bag holding

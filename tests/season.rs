@@ -207,6 +207,8 @@ fn season_archive(dir: &Path) -> PathBuf {
                         transform: None,
                         heading_from: HeadingSource::Unset,
                         grounds: None,
+                        gnss_residual: None,
+                        reference_fix: None,
                     },
                     change_map: None,
                 })
@@ -217,6 +219,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                 plot_id: plot,
                 stamp_ns: f.stamp_ns,
                 outcome,
+                georef: String::new(),
             }
         })
         .collect();
@@ -733,4 +736,105 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
         median < 0.02 && max < 0.05,
         "median {median} m, max {max} m"
     );
+}
+
+/// The reference fix from the weeks (`canopy::estimate::reference_fix`) keeps a season
+/// incremental. On a ridged-rtk season of 2 plots × 6 weeks, estimating the first three
+/// weeks and then the other three gives the same newest row for every frame (its
+/// correction, dry matter and transform) as estimating all six at once; some weeks GNSS
+/// placed along the row were registered again from a corrected reference fix, and a further
+/// run does nothing.
+#[test]
+fn a_corrected_reference_fix_keeps_an_incremental_season_equal_to_a_full_one() {
+    let d = tempdir();
+    let sim = d.path().join("sim");
+    let o = haulm()
+        .args(["simulate", "--preset", "ridged-rtk", "--seed", "5", "--out"])
+        .arg(&sim)
+        .args(["--plots", "2", "--weeks", "6"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let truth = haulm::sim::truth::Truth::load(&sim.join("truth.json")).unwrap();
+    let p = |q: &Path| q.display().to_string();
+    let ok = |arch: &Path, args: &[String]| {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = on(arch, &a);
+        assert!(
+            matches!(o.status.code(), Some(0 | 3)),
+            "{a:?}: {}",
+            text(&o.stderr)
+        );
+        o
+    };
+    let weeks: Vec<String> = truth.weeks.iter().map(|w| p(&sim.join(&w.bag))).collect();
+    let setup = |arch: &Path| {
+        ok(
+            arch,
+            &[
+                "plots".into(),
+                "import".into(),
+                p(&sim.join("plots.geojson")),
+            ],
+        );
+        ok(
+            arch,
+            &[
+                "ingest".into(),
+                "--reference".into(),
+                p(&sim.join(&truth.reference.bag)),
+            ],
+        );
+        ok(
+            arch,
+            &[
+                "samples".into(),
+                "import".into(),
+                p(&sim.join("samples/samples.csv")),
+            ],
+        );
+        ok(arch, &["calibrate".into(), "-q".into()]);
+    };
+    let estimate = |arch: &Path| json(&ok(arch, &["estimate".into(), "--json".into()]));
+    let ingest = |arch: &Path, bags: &[String]| {
+        ok(
+            arch,
+            &[vec!["ingest".into(), "-q".into()], bags.to_vec()].concat(),
+        );
+    };
+    let (inc, full) = (d.path().join("incremental"), d.path().join("full"));
+    setup(&inc);
+    ingest(&inc, &weeks[..3]);
+    estimate(&inc);
+    ingest(&inc, &weeks[3..]);
+    let second = estimate(&inc);
+    setup(&full);
+    ingest(&full, &weeks);
+    let all = estimate(&full);
+    assert!(all["refixed"].as_u64().unwrap() > 0, "{all}");
+    assert!(second["refixed"].as_u64().unwrap() > 0, "{second}");
+    let newest = |arch: &Path| -> Vec<(i64, String, Option<f64>, Option<String>)> {
+        let db = rusqlite::Connection::open(arch.join("haulm.sqlite")).unwrap();
+        let mut st = db
+            .prepare(
+                "SELECT f.stamp_ns, e.georef, e.dm_g, \
+                 json_extract(e.outcome_json, '$.alignment.transform') \
+                 FROM season_estimate e JOIN frame f ON f.id = e.frame_id \
+                 WHERE e.id = (SELECT max(id) FROM season_estimate t \
+                               WHERE t.frame_id = e.frame_id) ORDER BY f.stamp_ns",
+            )
+            .unwrap();
+        st.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap()
+    };
+    let (a, b) = (newest(&inc), newest(&full));
+    assert_eq!(a.len(), 24);
+    assert_eq!(a, b);
+    assert!(
+        a.iter().any(|r| !r.1.is_empty()),
+        "no week was re-registered"
+    );
+    assert_eq!(estimate(&inc)["estimated"], 0);
 }

@@ -51,6 +51,10 @@ pub const MIGRATIONS: &[Migration] = &[
         "0008_field_plant_spacing",
         include_str!("../../schema/0008_field_plant_spacing.sql"),
     ),
+    (
+        "0009_season_reference_fix",
+        include_str!("../../schema/0009_season_reference_fix.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.

@@ -670,6 +670,7 @@ fn measure_stand(
                         frames: vec![],
                         sampled,
                         row_axis: None,
+                        reference_fix: None,
                     };
                     let out = estimate_prepared(
                         &engine,

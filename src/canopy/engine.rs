@@ -267,6 +267,7 @@ mod tests {
             frames: vec![],
             sampled: vec![],
             row_axis: None,
+            reference_fix: None,
         };
         let e = match estimate_prepared(
             &engine,
@@ -378,6 +379,7 @@ mod tests {
             frames: (1..=3).map(job).collect(),
             sampled: vec![],
             row_axis: None,
+            reference_fix: None,
         }];
         let engine = PipelineEngine {
             params: PipelineParams::default(),

@@ -188,6 +188,13 @@ pub fn summary_lines(s: &EstimateSummary) -> Vec<String> {
             s.gnss_aligned
         ));
     }
+    if s.refixed > 0 {
+        out.push(format!(
+            "  {} weeks placed along the row by GNSS registered again from their reference's \
+             fix corrected by the plot's other weeks",
+            s.refixed
+        ));
+    }
     for (kind, n) in &s.rejections {
         out.push(format!("  rejected, {}: {n}", kind.replace('_', " ")));
     }

@@ -9,7 +9,13 @@
 //!   version, new parameters or a new reference makes every affected frame due again (the
 //!   old rows stay).
 //! - **Estimate**: [`estimate_plots`] (plot by plot, frames in parallel), then one
-//!   transaction per plot, so a killed run keeps the plots it finished.
+//!   transaction per plot, so a killed run keeps the plots it finished. With the fused
+//!   registration, the plot's weeks whose texture or geometry fixed x and y (the rows done
+//!   before and this run's) then correct the reference's fix ([`reference_fix`]); the weeks
+//!   GNSS placed along the row are registered again with it: this run's, and those done
+//!   before under another correction. Their rows carry the correction in `georef`, and the
+//!   newest row of a frame is the one in force, so estimating the weeks as they come gives
+//!   the rows a full recompute gives.
 //! - **Read**: the rows of one provenance → [`season_table`].
 //!
 //! # Failure modes
@@ -23,8 +29,8 @@ use serde::Serialize;
 
 use super::engine::PipelineEngine;
 use super::estimate::{
-    DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, RowAxis, SampledArea,
-    estimate_plots,
+    DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, ReferenceFix, Registration,
+    RowAxis, SampledArea, estimate_plots, reference_fix,
 };
 use super::store::{self, EstimateRecord, Provenance};
 use super::{SeasonParams, SeasonRow, season_table};
@@ -179,6 +185,7 @@ pub fn plan(
                 field_axis.as_ref(),
                 &plot.polygon_local,
             ),
+            reference_fix: None,
         });
     }
     Ok(Plan { work, already_done })
@@ -237,6 +244,9 @@ pub struct EstimateSummary {
     pub already_done: usize,
     /// Rejections by reason.
     pub rejections: BTreeMap<String, usize>,
+    /// Weeks registered again from a reference fix their plot's weeks corrected (new ones
+    /// and ones done before whose correction changed).
+    pub refixed: usize,
 }
 
 /// Estimate every due frame and store the outcomes (one transaction per plot).
@@ -294,19 +304,63 @@ pub fn run_estimates<M: DryMatterModel>(
             load: &load,
             tick,
         };
-        let run = || estimate_plots(std::slice::from_ref(plot), &cx);
-        let outcomes = match pool {
-            Some(p) => p.install(run),
-            None => run(),
-        }
-        .pop()
-        .unwrap_or_default();
+        let run = |w: &PlotWork| {
+            let go = || estimate_plots(std::slice::from_ref(w), &cx);
+            match pool {
+                Some(p) => p.install(go),
+                None => go(),
+            }
+            .pop()
+            .unwrap_or_default()
+        };
+        let mut outcomes = run(plot);
         let ref_id = plot.reference.as_ref().map(|r| r.frame_id);
-        let rows: Vec<EstimateRecord> = plot
+        let mut georefs = vec![String::new(); outcomes.len()];
+        let mut again: Vec<(FrameJob, FrameOutcome, String)> = Vec::new();
+        if params.estimate.registration == Registration::Fused
+            && let Some(rid) = ref_id
+        {
+            let (fix, redo_new, redo_done) =
+                reference_fix_work(archive, prov, plot, rid, &outcomes)?;
+            if let Some(f) = fix.filter(|_| !redo_new.is_empty() || !redo_done.is_empty()) {
+                let jobs: Vec<FrameJob> = redo_new
+                    .iter()
+                    .map(|&i| plot.frames[i].clone())
+                    .chain(redo_done)
+                    .collect();
+                let work = PlotWork {
+                    frames: jobs,
+                    reference_fix: Some(f),
+                    ..plot.clone()
+                };
+                let redone = run(&work);
+                summary.refixed += redone.len();
+                let tag = ReferenceFix::tag(Some(&f));
+                for (k, (job, outcome)) in work.frames.into_iter().zip(redone).enumerate() {
+                    match redo_new.get(k) {
+                        Some(&i) => {
+                            outcomes[i] = outcome;
+                            georefs[i] = tag.clone();
+                        }
+                        None => again.push((job, outcome, tag.clone())),
+                    }
+                }
+            }
+        }
+        let record = |j: &FrameJob, outcome: FrameOutcome, georef: String| EstimateRecord {
+            frame_id: j.frame_id,
+            reference_frame_id: ref_id,
+            plot_id: plot.plot_id.clone(),
+            stamp_ns: j.stamp_ns,
+            outcome,
+            georef,
+        };
+        let mut rows: Vec<EstimateRecord> = plot
             .frames
             .iter()
             .zip(outcomes)
-            .map(|(j, outcome)| {
+            .zip(georefs)
+            .map(|((j, outcome), georef)| {
                 summary.estimated += 1;
                 match &outcome {
                     FrameOutcome::Accepted(e) => {
@@ -318,18 +372,75 @@ pub fn run_estimates<M: DryMatterModel>(
                         *summary.rejections.entry(rejection_kind(r)).or_insert(0) += 1;
                     }
                 }
-                EstimateRecord {
-                    frame_id: j.frame_id,
-                    reference_frame_id: ref_id,
-                    plot_id: plot.plot_id.clone(),
-                    stamp_ns: j.stamp_ns,
-                    outcome,
-                }
+                record(j, outcome, georef)
             })
             .collect();
+        for (j, outcome, tag) in again {
+            rows.push(record(&j, outcome, tag));
+        }
         store::insert(archive, prov, &rows)?;
     }
     Ok(summary)
+}
+
+/// The plot's reference-fix correction from its weeks' residuals (the rows done before
+/// and this run's first registrations, in frame order), and what it re-registers: this
+/// run's GNSS-placed weeks (their indices) and the weeks done before that GNSS placed with
+/// another correction. Nothing is re-registered without a correction: a week done with one
+/// keeps it (a correction only appears as drives arrive).
+fn reference_fix_work(
+    archive: &Archive,
+    prov: &Provenance,
+    plot: &PlotWork,
+    reference_frame_id: i64,
+    outcomes: &[FrameOutcome],
+) -> Result<(Option<ReferenceFix>, Vec<usize>, Vec<FrameJob>)> {
+    // One drive per UTC day: a plot is scanned once a week.
+    let drive = |stamp_ns: i64| stamp_ns.div_euclid(86_400_000_000_000);
+    let accepted = |o: &FrameOutcome| match o {
+        FrameOutcome::Accepted(e) => Some(e.alignment.clone()),
+        FrameOutcome::Rejected(_) => None,
+    };
+    let stored = store::latest_outcomes(archive, prov, &plot.plot_id, reference_frame_id)?;
+    let new_ids: HashSet<i64> = plot.frames.iter().map(|j| j.frame_id).collect();
+    let mut residuals: Vec<(i64, i64, reference_fix::GnssResidual)> = stored
+        .iter()
+        .filter(|s| !new_ids.contains(&s.frame_id))
+        .filter_map(|s| {
+            let a = accepted(&s.outcome)?;
+            Some((s.frame_id, drive(s.stamp_ns), a.gnss_residual?))
+        })
+        .chain(plot.frames.iter().zip(outcomes).filter_map(|(j, o)| {
+            Some((j.frame_id, drive(j.stamp_ns), accepted(o)?.gnss_residual?))
+        }))
+        .collect();
+    residuals.sort_by_key(|r| r.0);
+    let list: Vec<(i64, reference_fix::GnssResidual)> =
+        residuals.iter().map(|r| (r.1, r.2)).collect();
+    let Some(fix) = reference_fix::estimate(&list) else {
+        return Ok((None, Vec::new(), Vec::new()));
+    };
+    let placed = |a: &crate::canopy::estimate::AlignmentQa| reference_fix::placed_by_gnss(a);
+    let redo_new: Vec<usize> = outcomes
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| accepted(o).is_some_and(|a| placed(&a)))
+        .map(|(i, _)| i)
+        .collect();
+    let mut redo_done = Vec::new();
+    for s in stored.iter().filter(|s| !new_ids.contains(&s.frame_id)) {
+        let Some(a) = accepted(&s.outcome) else {
+            continue;
+        };
+        if placed(&a) && a.reference_fix != Some(fix) {
+            let rec = archive.frame(s.frame_id)?.ok_or_else(|| Error::Archive {
+                path: archive.db_path(),
+                reason: format!("frame {} of a stored estimate is gone", s.frame_id),
+            })?;
+            redo_done.push(job(&rec));
+        }
+    }
+    Ok((Some(fix), redo_new, redo_done))
 }
 
 fn rejection_kind(r: &super::estimate::Rejection) -> String {

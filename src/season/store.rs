@@ -74,6 +74,10 @@ pub struct EstimateRecord {
     pub stamp_ns: i64,
     /// What became of it.
     pub outcome: FrameOutcome,
+    /// The reference-fix correction it was registered with
+    /// ([`crate::canopy::estimate::ReferenceFix::tag`]; `""`:
+    /// the raw fixes).
+    pub georef: String,
 }
 
 /// Insert a batch in one transaction; rows whose key exists are left alone. An accepted
@@ -95,9 +99,9 @@ pub fn insert(
              stamp_ns, params_fingerprint, params_json, calibration_version, haulm_version, \
              created_at_utc, run_id, status, reason, volume_l, observed_area_m2, net_area_m2, dm_g, \
              dm_low_g, dm_high_g, extrapolated, alignment, alignment_note, icp_fitness, \
-             icp_rmse_m, icp_points, icp_converged, icp_correction_m, outcome_json) VALUES \
-             (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, \
-             ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26, ?27)",
+             icp_rmse_m, icp_points, icp_converged, icp_correction_m, outcome_json, georef) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, \
+             ?18, ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26, ?27, ?28)",
         )?;
         let mut map_stmt = tx.prepare_cached(
             "INSERT INTO season_change_map (estimate_id, x0_mm, y0_mm, cell_mm, nx, ny, \
@@ -142,6 +146,7 @@ pub fn insert(
                 icp.map(|q| q.converged),
                 num(|e| e.alignment.correction_m),
                 json,
+                r.georef,
             ])?;
             if inserted == 1
                 && let Some(e) = est
@@ -186,6 +191,69 @@ pub fn done(archive: &Archive, prov: &Provenance) -> crate::Result<HashSet<(i64,
         |r| Ok((r.get::<_, i64>(0)?, r.get::<_, Option<i64>>(1)?)),
     )?;
     Ok(rows.collect::<Result<_, _>>()?)
+}
+
+/// One frame's newest row against a reference, read back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredOutcome {
+    /// The frame.
+    pub frame_id: i64,
+    /// Its stamp, ns.
+    pub stamp_ns: i64,
+    /// What its newest row says.
+    pub outcome: FrameOutcome,
+}
+
+/// The newest row of each frame of `plot_id` estimated against `reference_frame_id` under
+/// `prov`, in frame order: what a run needs to know of the weeks already done (their
+/// reference-fix residuals, and which were GNSS-placed with which correction).
+///
+/// # Errors
+/// SQLite errors; an outcome JSON this haulm cannot read, naming the row.
+pub fn latest_outcomes(
+    archive: &Archive,
+    prov: &Provenance,
+    plot_id: &str,
+    reference_frame_id: i64,
+) -> crate::Result<Vec<StoredOutcome>> {
+    let mut stmt = archive.conn().prepare_cached(
+        "SELECT id, frame_id, stamp_ns, outcome_json FROM season_estimate s \
+         WHERE plot_id = ?1 AND reference_frame_id = ?2 AND params_fingerprint = ?3 \
+         AND calibration_version = ?4 \
+         AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
+                   AND t.reference_frame_id = ?2 AND t.params_fingerprint = ?3 \
+                   AND t.calibration_version = ?4) \
+         ORDER BY frame_id",
+    )?;
+    let rows = stmt.query_map(
+        params![
+            plot_id,
+            reference_frame_id,
+            prov.params_fingerprint,
+            prov.calibration_version
+        ],
+        |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, i64>(1)?,
+                r.get::<_, i64>(2)?,
+                r.get::<_, String>(3)?,
+            ))
+        },
+    )?;
+    let mut out = Vec::new();
+    for row in rows {
+        let (id, frame_id, stamp_ns, json) = row?;
+        let outcome = serde_json::from_str(&json).map_err(|e| {
+            crate::Error::Other(format!("season_estimate row {id}: outcome unreadable: {e}"))
+        })?;
+        out.push(StoredOutcome {
+            frame_id,
+            stamp_ns,
+            outcome,
+        });
+    }
+    Ok(out)
 }
 
 /// The season's frame values under one provenance: for each frame its latest row (a newer
@@ -507,6 +575,8 @@ mod tests {
                 transform: None,
                 heading_from: HeadingSource::Unset,
                 grounds: None,
+                gnss_residual: None,
+                reference_fix: None,
             },
             change_map: None,
         })
@@ -524,6 +594,7 @@ mod tests {
             plot_id: "P1".into(),
             stamp_ns,
             outcome,
+            georef: String::new(),
         }
     }
 

@@ -18,7 +18,10 @@
 //!    ridges, where soil geometry is blind, the GNSS holds. A frame is rejected only when no
 //!    source fixed an axis the volume depends on, and the reason names it. When the ICP
 //!    cannot run at all (no soil in view under a closed canopy) the GNSS transform is used
-//!    alone if the GNSS is good enough for it (`alignment = "gnss"`).
+//!    alone if the GNSS is good enough for it (`alignment = "gnss"`). The weeks whose
+//!    texture or geometry fixed x and y measure the reference's own fix error; with two
+//!    drives or more, the weeks GNSS placed are registered again from the reference fix
+//!    corrected by them ([`reference_fix`], run by the season job).
 //!    [`Registration::IcpGated`] is the earlier method, kept for comparison: ICP alone,
 //!    trusted through gates, with a GNSS fallback.
 //! 3. **Plot restriction**: the plot polygon (ENU) is mapped into the reference's ground
@@ -55,6 +58,7 @@ mod level;
 mod plot;
 mod predict;
 mod qa;
+pub mod reference_fix;
 mod registration;
 
 use std::path::PathBuf;
@@ -71,6 +75,7 @@ use crate::pipeline::observe::{Observability, PosePrior};
 pub use plot::net_area_m2;
 pub use predict::{DmPrediction, DryMatterModel};
 pub use qa::{AlignMethod, AlignmentQa, HeadingSource, IcpQa};
+pub use reference_fix::ReferenceFix;
 pub use registration::RowAxis;
 
 /// How a season pair is registered.
@@ -393,6 +398,9 @@ pub struct PlotWork {
     /// The plot's row direction in ENU, radians CCW from east modulo π, and the spread of
     /// the good track headings about it (σ, radians); `None` when too few good headings.
     pub row_axis: Option<RowAxis>,
+    /// The reference fix's correction from the plot's weeks, for the weeks GNSS placed
+    /// ([`reference_fix`]; `None`: the raw fixes).
+    pub reference_fix: Option<ReferenceFix>,
 }
 
 /// An accepted frame estimate.
@@ -510,7 +518,14 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         columns,
         mut alignment,
         reference_pose,
-    } = registration::register(engine, params, field, plot.row_axis.as_ref(), &pair)?;
+    } = registration::register(
+        engine,
+        params,
+        field,
+        plot.row_axis.as_ref(),
+        plot.reference_fix.as_ref(),
+        &pair,
+    )?;
     let soil = level::level(&columns, params, &mut alignment)?;
     let region = plot::PlotRegion::in_reference(plot, &reference_pose, scan_frame.stamp_ns);
     let volume = plot::plot_volume(&region, &columns, soil.correction(), params)?;
@@ -895,6 +910,7 @@ mod tests {
             frames: vec![],
             sampled: vec![],
             row_axis: None,
+            reference_fix: None,
         };
         let gnss_scan = GroundPose {
             east_m: truth_scan.east_m + gnss_error_m,
@@ -1119,6 +1135,76 @@ mod tests {
             e.alignment.note
         );
         assert!((e.volume_l - 50.0).abs() < 1.0);
+    }
+
+    /// Geometry fixed every axis but x and y, which the GNSS prior placed (a closed canopy).
+    fn placed_by_gnss() -> Observability {
+        let mut o = observed(&[]);
+        for a in &mut o.axes[..2] {
+            a.sigma = 0.02;
+            a.source = Source::Gnss;
+        }
+        o
+    }
+
+    #[test]
+    fn a_week_fixed_by_geometry_measures_the_fixes_difference() {
+        // The scan's fix is 0.15 m east of the truth; geometry found the truth.
+        let (mut scene, plot, scan, reference) = setup(good_icp(), 0.15);
+        scene.observability = Some(observed(&[]));
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        let r = e
+            .alignment
+            .gnss_residual
+            .expect("x and y fixed by geometry");
+        // e_ref − e_scan in the reference's ground frame (heading east: y east, x south),
+        // the prior's 1 % pull (σ 2 mm of 20 mm) taken out.
+        assert!((r.offset_m[1] + 0.15).abs() < 0.005, "{r:?}");
+        assert!(r.offset_m[0].abs() < 0.005, "{r:?}");
+        assert!(r.fix_sigma_m > 0.0 && r.sigma_m[0] < 0.003, "{r:?}");
+        assert!(e.alignment.reference_fix.is_none());
+        // Placed by GNSS, a week measures nothing.
+        scene.observability = Some(placed_by_gnss());
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        assert!(e.alignment.gnss_residual.is_none());
+        assert!(reference_fix::placed_by_gnss(&e.alignment));
+    }
+
+    #[test]
+    fn a_week_placed_by_gnss_takes_the_reference_fix_the_weeks_corrected() {
+        // The reference's fix is 50 mm east of its truth; the scan's is right; no ICP, so
+        // the registration is the GNSS placement.
+        let (mut scene, mut plot, scan, _) = setup(None, 0.0);
+        scene.observability = Some(placed_by_gnss());
+        let truth_ref = scene.truth[&REF];
+        let off = GroundPose {
+            east_m: truth_ref.east_m + 0.05,
+            ..truth_ref
+        };
+        let reference = frame(REF, &off, HeadingQuality::Good, 0.02, 16);
+        let want = register::reference_from_scan(&scene.truth[&WEEK], &truth_ref);
+        let y = |o: FrameOutcome| accepted(o).alignment.transform.unwrap()[1][3];
+        let raw = y(run(&scene, &plot, &scan, &reference));
+        assert!((raw - want.translation.y + 0.05).abs() < 1e-6, "{raw}");
+        // The weeks measured e_ref = +50 mm along the reference's y (east).
+        plot.reference_fix = Some(ReferenceFix {
+            offset_m: [0.0, 0.05],
+            sigma_m: 0.007,
+            drives: 4,
+        });
+        let e = accepted(run(&scene, &plot, &scan, &reference));
+        let t = e.alignment.transform.unwrap();
+        assert!((t[1][3] - want.translation.y).abs() < 1e-6, "{t:?}");
+        assert!((t[0][3] - want.translation.x).abs() < 1e-6, "{t:?}");
+        assert!(
+            e.alignment
+                .note
+                .contains("reference's fix moved by (+0, +50) mm"),
+            "{}",
+            e.alignment.note
+        );
+        assert_eq!(e.alignment.reference_fix, plot.reference_fix);
+        assert!(e.alignment.gnss_residual.is_none());
     }
 
     #[test]

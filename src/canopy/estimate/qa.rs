@@ -7,6 +7,7 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::ChangeColumns;
+use super::reference_fix::{GnssResidual, ReferenceFix};
 use crate::pipeline::observe::Observability;
 
 /// How the ICP went, as the pipeline reports it.
@@ -100,6 +101,14 @@ pub struct AlignmentQa {
     /// relates), row-major homogeneous.
     #[serde(default)]
     pub grounds: Option<[[[f64; 4]; 4]; 2]>,
+    /// What this week measured of its fix against the reference's, when its texture or
+    /// geometry fixed x and y ([`super::reference_fix`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gnss_residual: Option<GnssResidual>,
+    /// The correction of the reference's fix this week was registered with (`None`: the
+    /// raw fixes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_fix: Option<ReferenceFix>,
 }
 
 impl AlignmentQa {
@@ -118,6 +127,8 @@ impl AlignmentQa {
             transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
             heading_from: HeadingSource::Unset,
             grounds: None,
+            gnss_residual: None,
+            reference_fix: None,
         }
     }
 
@@ -134,6 +145,8 @@ impl AlignmentQa {
             transform: Some(crate::pipeline::align::to_rows(init)),
             heading_from: HeadingSource::Unset,
             grounds: None,
+            gnss_residual: None,
+            reference_fix: None,
         }
     }
 }

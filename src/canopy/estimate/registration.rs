@@ -5,7 +5,8 @@
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use super::qa::{AlignmentQa, HeadingSource};
+use super::qa::{AlignMethod, AlignmentQa, HeadingSource};
+use super::reference_fix::{self, ReferenceFix};
 use super::{ChangeColumns, ChangeEngine, EstimateParams, Registration, Rejection, above, below};
 use crate::canopy::register;
 use crate::frame::{Frame, HeadingQuality};
@@ -394,16 +395,30 @@ pub(super) struct Registered {
     pub reference_pose: GroundPose,
 }
 
-/// Step 1: georeference both frames, then register by `params.registration`.
+/// Step 1: georeference both frames, then register by `params.registration`. With the
+/// fused registration and a `reference_fix`, the reference's fix is first moved by it and
+/// takes its σ ([`super::reference_fix`]); the plot window stays at the raw fix.
 pub(super) fn register<E: ChangeEngine>(
     engine: &E,
     params: &EstimateParams,
     field: &LocalFrame,
     rows: Option<&RowAxis>,
+    reference_fix: Option<&ReferenceFix>,
     pair: &FramePair<'_, E::Prepared>,
 ) -> Result<Registered, Rejection> {
     let scan_geo = georeference(pair.scan_frame, field, rows, params)?;
-    let ref_geo = georeference(pair.reference_frame, field, rows, params)?;
+    let mut ref_geo = georeference(pair.reference_frame, field, rows, params)?;
+    let window_pose = ref_geo.pose;
+    let fix = reference_fix.filter(|_| params.registration == Registration::Fused);
+    if let Some(f) = fix {
+        // A scan placed from the reference's fix moves by `offset` (its ground frame) when
+        // that fix moves by −offset.
+        let p = ref_geo.pose;
+        let [e, n] = p.to_en(f.offset_m[0], f.offset_m[1]);
+        ref_geo.pose.east_m -= e - p.east_m;
+        ref_geo.pose.north_m -= n - p.north_m;
+        ref_geo.sigma_m = f.sigma_m;
+    }
     let (scan_pose, ref_pose) = (scan_geo.pose, ref_geo.pose);
     let gnss_sigma_m = scan_geo.sigma_m.hypot(ref_geo.sigma_m);
     let init = register::reference_from_scan(&scan_pose, &ref_pose);
@@ -432,9 +447,35 @@ pub(super) fn register<E: ChangeEngine>(
     };
     alignment.heading_from = heading_from;
     alignment.grounds = columns.grounds;
+    if let Some(f) = fix {
+        alignment.reference_fix = Some(*f);
+        alignment.note.push_str(&format!(
+            "; the reference's fix moved by ({:+.0}, {:+.0}) mm, as {} drives whose texture or \
+             geometry fixed x and y measured it (σ {:.0} mm)",
+            1e3 * f.offset_m[0],
+            1e3 * f.offset_m[1],
+            f.drives,
+            1e3 * f.sigma_m
+        ));
+    } else if params.registration == Registration::Fused
+        && alignment.method == AlignMethod::Icp
+        && let Some(o) = &columns.observability
+    {
+        // The scan's camera in its ground frame (an engine without ground fits: its origin).
+        let camera = columns.grounds.map_or_else(nalgebra::Point3::origin, |g| {
+            nalgebra::Point3::new(g[0][0][3], g[0][1][3], g[0][2][3])
+        });
+        alignment.gnss_residual = reference_fix::residual(
+            o,
+            &camera,
+            (&init, &columns.reference_from_scan),
+            gnss_sigma_m,
+            scan_geo.sigma_m,
+        );
+    }
     Ok(Registered {
         columns,
         alignment,
-        reference_pose: ref_pose,
+        reference_pose: window_pose,
     })
 }
