@@ -232,7 +232,35 @@ fn register_fused<E: ChangeEngine>(
     ref_geo: &Georeference,
     params: &EstimateParams,
 ) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
+    // No geometry at all (a closed canopy hides the soil): GNSS and heading alone.
+    let alone = |why: String| {
+        let needs = format!(
+            "σ ≤ {:.0} mm and a good heading or the plot's row direction, for scan and \
+             reference",
+            1e3 * params.max_gnss_sigma_m
+        );
+        let note = format!("{why}; GNSS position and heading alone");
+        let gnss_good = scan_geo.gnss_good && ref_geo.gnss_good;
+        on_gnss_alone(
+            engine,
+            (scan, reference),
+            init,
+            gnss_good,
+            &why,
+            &needs,
+            note,
+            None,
+        )
+    };
     match engine.register(scan, reference, init, prior) {
+        Ok(c)
+            if c.observability
+                .as_ref()
+                .is_some_and(|o| o.axes.iter().all(|a| !a.sigma_geometry.is_finite())) =>
+        {
+            let n = c.icp.map_or(0, |q| q.points_used);
+            alone(format!("ICP on soil had no soil to use ({n} voxels)"))
+        }
         Ok(c) => {
             if let Some(o) = &c.observability
                 && !o.is_constrained()
@@ -267,27 +295,7 @@ fn register_fused<E: ChangeEngine>(
             let qa = AlignmentQa::registered(&c, init, note);
             Ok((c, qa))
         }
-        Err(e) => {
-            // No geometry at all (a closed canopy hides the soil): GNSS and heading alone.
-            let why = format!("ICP on soil could not run ({e})");
-            let needs = format!(
-                "σ ≤ {:.0} mm and a good heading or the plot's row direction, for scan and \
-                 reference",
-                1e3 * params.max_gnss_sigma_m
-            );
-            let note = format!("{why}; GNSS position and heading alone");
-            let gnss_good = scan_geo.gnss_good && ref_geo.gnss_good;
-            on_gnss_alone(
-                engine,
-                (scan, reference),
-                init,
-                gnss_good,
-                &why,
-                &needs,
-                note,
-                None,
-            )
-        }
+        Err(e) => alone(format!("ICP on soil could not run ({e})")),
     }
 }
 

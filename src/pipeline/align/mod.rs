@@ -572,6 +572,51 @@ pub fn icp(
     )
 }
 
+/// The σ beyond which an axis counts as unconstrained.
+fn limits(p: &AlignParams) -> Limits {
+    Limits {
+        translation_m: p.observable_sigma_m,
+        rotation_rad: p.observable_sigma_deg.to_radians(),
+        tilt_rad: p.observable_tilt_deg.to_radians(),
+    }
+}
+
+/// Too little soil for geometry (a canopy closed over the soil band): the prior alone, at
+/// `init`. Its observability carries no geometry, so each axis is what its prior source
+/// fixed, and an axis without one is unconstrained: a caller refuses the pair with that
+/// reason instead of the ICP's "too few points". Never reported as converged.
+fn prior_alone(
+    points: usize,
+    init: &Isometry3<f64>,
+    prior: &PosePrior,
+    p: &AlignParams,
+) -> IcpReport {
+    let pivot = (init * nalgebra::Point3::from(prior.pivot_m)).coords;
+    let lever = init.translation.vector - pivot;
+    let o = observe::observe(
+        &nalgebra::Matrix6::zeros(),
+        prior,
+        &nalgebra::Vector6::zeros(),
+        &lever,
+        f64::NAN,
+        0.0,
+        limits(p),
+    );
+    IcpReport {
+        transform: to_rows(init),
+        iterations: 0,
+        fitness: f64::NAN,
+        inlier_rmse_m: f64::NAN,
+        converged: false,
+        points_used: points,
+        improved_over_init: false,
+        coarse_shift_m: [0.0, 0.0],
+        initial_fitness: f64::NAN,
+        initial_rmse_m: f64::NAN,
+        observability: Some(o),
+    }
+}
+
 /// ICP from `init`. With a `prior` on some axes (GNSS, texture, the ground planes), each
 /// Gauss–Newton step minimises the MAP cost `Σ rᵢ²/σ² + dᵀΣ₀⁻¹d` (`d` the deviation from
 /// `init`), so geometry moves only what it observes better than the prior ([`observe`]);
@@ -584,6 +629,10 @@ fn icp_onto(
     p: &AlignParams,
 ) -> Result<IcpReport> {
     let fx = &fixed.voxels[..];
+    let with_prior = !prior.is_none() && p.method == IcpMethod::PointToPlane;
+    if (mv.len() < 3 || fx.len() < 3) && with_prior {
+        return Ok(prior_alone(mv.len(), init, prior, p));
+    }
     if mv.len() < 3 || fx.len() < 3 {
         return Err(Error::Pipeline(format!(
             "align: too few points after masking ({} before, {} after voxels)",
@@ -616,7 +665,6 @@ fn icp_onto(
         coarse_search_m: window,
         ..p.clone()
     };
-    let with_prior = !prior.is_none() && p.method == IcpMethod::PointToPlane;
     let info = prior.information();
     // The prior's pivot in the fixed frame, where its deviations are measured.
     let pivot = (init * nalgebra::Point3::from(prior.pivot_m)).coords;
@@ -713,11 +761,7 @@ fn icp_onto(
                 f64::NAN
             },
             at.pairs.len() as f64 / inflation,
-            Limits {
-                translation_m: p.observable_sigma_m,
-                rotation_rad: p.observable_sigma_deg.to_radians(),
-                tilt_rad: p.observable_tilt_deg.to_radians(),
-            },
+            limits(p),
         )
     });
     // Geometry that moved an axis far beyond what the prior allows fitted something that

@@ -190,3 +190,45 @@ fn a_tilt_far_beyond_the_mounts_repeatability_is_overruled_and_a_near_one_fitted
         vec!["roll".to_string()]
     );
 }
+
+#[test]
+fn with_no_soil_in_view_the_prior_alone_places_the_pair_and_says_which_axes_it_fixed() {
+    let soil = ridged_soil();
+    // Two points of soil left in the moving frame: no geometry to fit.
+    let few = Cloud {
+        xyz: vec![[0.0, 0.0, 0.0], [0.5, 0.5, 0.0]],
+        rgb: vec![[120, 90, 60]; 2],
+        exgr: vec![-0.3; 2],
+    };
+    let p = AlignParams::default();
+    let init = Isometry3::translation(0.03, -0.02, 0.0);
+    let gnss = PosePrior::levelled()
+        .with_xy(0.02, observe::Source::Gnss)
+        .with_yaw(0.01, observe::Source::Gnss);
+    let r = align(&few, &soil, &init, &gnss, AlignMask::All, &p).unwrap();
+    assert_eq!(r.isometry(), init, "the prior's centre, as it is");
+    assert!(!r.converged && r.fitness.is_nan());
+    let o = r.observability.expect("observability");
+    assert!(o.is_constrained(), "{}", o.summary());
+    assert_eq!(o.axes[0].source, observe::Source::Gnss);
+    assert!(o.axes.iter().all(|a| a.sigma_geometry.is_infinite()));
+    assert!((o.axes[1].sigma - 0.02).abs() < 1e-12);
+    // Without a horizontal prior nothing fixes x and y: unconstrained, named.
+    let r = align(
+        &few,
+        &soil,
+        &init,
+        &PosePrior::levelled(),
+        AlignMask::All,
+        &p,
+    )
+    .unwrap();
+    let o = r.observability.unwrap();
+    assert!(
+        o.unconstrained.contains(&"x".to_string()),
+        "{:?}",
+        o.unconstrained
+    );
+    // The report's ICP without a prior refuses, as before.
+    assert!(align(&few, &soil, &init, &PosePrior::none(), AlignMask::All, &p).is_err());
+}
