@@ -397,42 +397,48 @@ fn reference_fix_work(
 ) -> Result<(Option<ReferenceFix>, Vec<usize>, Vec<FrameJob>)> {
     // One drive per UTC day: a plot is scanned once a week.
     let drive = |stamp_ns: i64| stamp_ns.div_euclid(86_400_000_000_000);
-    let accepted = |o: &FrameOutcome| match o {
-        FrameOutcome::Accepted(e) => Some(e.alignment.clone()),
+    let week = |o: &FrameOutcome| match o {
+        FrameOutcome::Accepted(e) => Some(reference_fix::WeekAlignment::of(&e.alignment)),
         FrameOutcome::Rejected(_) => None,
     };
-    let stored = store::latest_outcomes(archive, prov, &plot.plot_id, reference_frame_id)?;
     let new_ids: HashSet<i64> = plot.frames.iter().map(|j| j.frame_id).collect();
-    let mut residuals: Vec<(i64, i64, reference_fix::GnssResidual)> = stored
-        .iter()
-        .filter(|s| !new_ids.contains(&s.frame_id))
-        .filter_map(|s| {
-            let a = accepted(&s.outcome)?;
-            Some((s.frame_id, drive(s.stamp_ns), a.gnss_residual?))
-        })
-        .chain(plot.frames.iter().zip(outcomes).filter_map(|(j, o)| {
-            Some((j.frame_id, drive(j.stamp_ns), accepted(o)?.gnss_residual?))
-        }))
-        .collect();
+    let stored: Vec<store::StoredWeek> =
+        store::latest_weeks(archive, prov, &plot.plot_id, reference_frame_id)?
+            .into_iter()
+            .filter(|s| !new_ids.contains(&s.frame_id))
+            .collect();
+    let mut residuals: Vec<(i64, i64, reference_fix::GnssResidual)> =
+        stored
+            .iter()
+            .filter_map(|s| {
+                Some((
+                    s.frame_id,
+                    drive(s.stamp_ns),
+                    s.alignment.as_ref()?.gnss_residual?,
+                ))
+            })
+            .chain(plot.frames.iter().zip(outcomes).filter_map(|(j, o)| {
+                Some((j.frame_id, drive(j.stamp_ns), week(o)?.gnss_residual?))
+            }))
+            .collect();
     residuals.sort_by_key(|r| r.0);
     let list: Vec<(i64, reference_fix::GnssResidual)> =
         residuals.iter().map(|r| (r.1, r.2)).collect();
     let Some(fix) = reference_fix::estimate(&list) else {
         return Ok((None, Vec::new(), Vec::new()));
     };
-    let placed = |a: &crate::canopy::estimate::AlignmentQa| reference_fix::placed_by_gnss(a);
     let redo_new: Vec<usize> = outcomes
         .iter()
         .enumerate()
-        .filter(|(_, o)| accepted(o).is_some_and(|a| placed(&a)))
+        .filter(|(_, o)| week(o).is_some_and(|a| a.placed_by_gnss()))
         .map(|(i, _)| i)
         .collect();
     let mut redo_done = Vec::new();
-    for s in stored.iter().filter(|s| !new_ids.contains(&s.frame_id)) {
-        let Some(a) = accepted(&s.outcome) else {
+    for s in &stored {
+        let Some(a) = &s.alignment else {
             continue;
         };
-        if placed(&a) && a.reference_fix != Some(fix) {
+        if a.placed_by_gnss() && a.reference_fix != Some(fix) {
             let rec = archive.frame(s.frame_id)?.ok_or_else(|| Error::Archive {
                 path: archive.db_path(),
                 reason: format!("frame {} of a stored estimate is gone", s.frame_id),

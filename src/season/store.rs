@@ -17,6 +17,7 @@ use serde::Serialize;
 use sha2::{Digest, Sha256};
 
 use super::change_map::{self, DzRaster};
+use super::estimate::reference_fix::WeekAlignment;
 use super::estimate::{FrameEstimate, FrameOutcome, SampledArea};
 use super::weekly::FrameValue;
 use crate::archive::Archive;
@@ -193,15 +194,15 @@ pub fn done(archive: &Archive, prov: &Provenance) -> crate::Result<HashSet<(i64,
     Ok(rows.collect::<Result<_, _>>()?)
 }
 
-/// One frame's newest row against a reference, read back.
+/// One frame's newest row against a reference, as the reference fix reads it back.
 #[derive(Debug, Clone, PartialEq)]
-pub struct StoredOutcome {
+pub struct StoredWeek {
     /// The frame.
     pub frame_id: i64,
     /// Its stamp, ns.
     pub stamp_ns: i64,
-    /// What its newest row says.
-    pub outcome: FrameOutcome,
+    /// Its alignment, when it was accepted.
+    pub alignment: Option<WeekAlignment>,
 }
 
 /// The newest row of each frame of `plot_id` estimated against `reference_frame_id` under
@@ -209,15 +210,16 @@ pub struct StoredOutcome {
 /// reference-fix residuals, and which were GNSS-placed with which correction).
 ///
 /// # Errors
-/// SQLite errors; an outcome JSON this haulm cannot read, naming the row.
-pub fn latest_outcomes(
+/// SQLite errors; an accepted row whose alignment this haulm cannot read, naming the row.
+pub fn latest_weeks(
     archive: &Archive,
     prov: &Provenance,
     plot_id: &str,
     reference_frame_id: i64,
-) -> crate::Result<Vec<StoredOutcome>> {
+) -> crate::Result<Vec<StoredWeek>> {
     let mut stmt = archive.conn().prepare_cached(
-        "SELECT id, frame_id, stamp_ns, outcome_json FROM season_estimate s \
+        "SELECT id, frame_id, stamp_ns, status, json_extract(outcome_json, '$.alignment') \
+         FROM season_estimate s \
          WHERE plot_id = ?1 AND reference_frame_id = ?2 AND params_fingerprint = ?3 \
          AND calibration_version = ?4 \
          AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
@@ -238,19 +240,25 @@ pub fn latest_outcomes(
                 r.get::<_, i64>(1)?,
                 r.get::<_, i64>(2)?,
                 r.get::<_, String>(3)?,
+                r.get::<_, Option<String>>(4)?,
             ))
         },
     )?;
     let mut out = Vec::new();
     for row in rows {
-        let (id, frame_id, stamp_ns, json) = row?;
-        let outcome = serde_json::from_str(&json).map_err(|e| {
-            crate::Error::Other(format!("season_estimate row {id}: outcome unreadable: {e}"))
-        })?;
-        out.push(StoredOutcome {
+        let (id, frame_id, stamp_ns, status, alignment) = row?;
+        let alignment = match (status.as_str(), alignment) {
+            ("accepted", Some(json)) => Some(serde_json::from_str(&json).map_err(|e| {
+                crate::Error::Other(format!(
+                    "season_estimate row {id}: alignment unreadable: {e}"
+                ))
+            })?),
+            _ => None,
+        };
+        out.push(StoredWeek {
             frame_id,
             stamp_ns,
-            outcome,
+            alignment,
         });
     }
     Ok(out)
@@ -596,6 +604,47 @@ mod tests {
             outcome,
             georef: String::new(),
         }
+    }
+
+    #[test]
+    fn stored_weeks_read_back_with_nan_figures_and_the_newest_correction_wins() {
+        use crate::canopy::estimate::ReferenceFix;
+        let (_d, c) = db();
+        let p = Provenance::new(&"x", "cal-1").unwrap();
+        // A GNSS-alone week: its correction and fitness are NaN, stored as JSON null.
+        let mut gnss = accepted(500.0);
+        if let FrameOutcome::Accepted(e) = &mut gnss {
+            e.alignment.method = AlignMethod::Gnss;
+            e.alignment.correction_m = f64::NAN;
+            e.alignment.soil_offset_m = f64::NAN;
+            e.alignment.icp = None;
+        }
+        let fix = ReferenceFix {
+            offset_m: [0.01, -0.04],
+            sigma_m: 0.007,
+            drives: 3,
+        };
+        let mut refixed = gnss.clone();
+        if let FrameOutcome::Accepted(e) = &mut refixed {
+            e.alignment.reference_fix = Some(fix);
+        }
+        let mut again = rec(2, Some(1), 20, refixed);
+        again.georef = ReferenceFix::tag(Some(&fix));
+        let rows = [
+            rec(2, Some(1), 20, gnss),
+            rec(3, Some(1), 30, accepted(400.0)),
+            again,
+        ];
+        assert_eq!(
+            insert(&c, &p, &rows).unwrap(),
+            3,
+            "the corrected row is a new row"
+        );
+        let weeks = latest_weeks(&c, &p, "P1", 1).unwrap();
+        assert_eq!(weeks.len(), 2);
+        let a = weeks[0].alignment.as_ref().unwrap();
+        assert!(a.placed_by_gnss() && a.reference_fix == Some(fix), "{a:?}");
+        assert!(!weeks[1].alignment.as_ref().unwrap().placed_by_gnss());
     }
 
     #[test]

@@ -35,7 +35,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::qa::AlignmentQa;
+use super::qa::{AlignMethod, AlignmentQa};
 use crate::pipeline::observe::{Observability, Source};
 
 /// Fewest drives whose texture or geometry fixed x and y before the reference's fix is
@@ -128,15 +128,74 @@ pub fn residual(
     })
 }
 
-/// Whether an accepted week's x or y was placed by GNSS (what a [`ReferenceFix`] improves).
-pub fn placed_by_gnss(a: &AlignmentQa) -> bool {
-    match &a.observability {
-        None => a.method == "gnss",
-        Some(o) => {
-            o.axes[..2].iter().any(|x| x.source == Source::Gnss)
-                || o.overruled.iter().any(|n| n == "x" || n == "y")
+/// What a week's alignment says, as far as the reference fix reads it: from an estimate just
+/// made, or from a stored outcome's JSON (whose NaN figures JSON holds as `null`, so the
+/// full record does not read back; this reads only the fields it needs).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct WeekAlignment {
+    /// How the transform was found.
+    pub method: AlignMethod,
+    /// Each axis's source and the overruled axes (`None`: GNSS alone, or an old record).
+    #[serde(default)]
+    pub observability: Option<WeekSources>,
+    /// See [`AlignmentQa::gnss_residual`].
+    #[serde(default)]
+    pub gnss_residual: Option<GnssResidual>,
+    /// See [`AlignmentQa::reference_fix`].
+    #[serde(default)]
+    pub reference_fix: Option<ReferenceFix>,
+}
+
+/// The sources of a week's axes.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct WeekSources {
+    /// x, y, z, roll, pitch, yaw.
+    pub axes: Vec<AxisSource>,
+    /// Axes where the prior was kept against the geometry.
+    #[serde(default)]
+    pub overruled: Vec<String>,
+}
+
+/// One axis's source.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct AxisSource {
+    /// What fixed it.
+    pub source: Source,
+}
+
+impl WeekAlignment {
+    /// The fields of an estimate's alignment.
+    pub fn of(a: &AlignmentQa) -> Self {
+        WeekAlignment {
+            method: a.method,
+            observability: a.observability.as_ref().map(|o| WeekSources {
+                axes: o
+                    .axes
+                    .iter()
+                    .map(|x| AxisSource { source: x.source })
+                    .collect(),
+                overruled: o.overruled.clone(),
+            }),
+            gnss_residual: a.gnss_residual,
+            reference_fix: a.reference_fix,
         }
     }
+
+    /// Whether GNSS placed x or y (what a [`ReferenceFix`] improves).
+    pub fn placed_by_gnss(&self) -> bool {
+        match &self.observability {
+            None => self.method == AlignMethod::Gnss,
+            Some(o) => {
+                o.axes.iter().take(2).any(|x| x.source == Source::Gnss)
+                    || o.overruled.iter().any(|n| n == "x" || n == "y")
+            }
+        }
+    }
+}
+
+/// Whether an accepted week's x or y was placed by GNSS.
+pub fn placed_by_gnss(a: &AlignmentQa) -> bool {
+    WeekAlignment::of(a).placed_by_gnss()
 }
 
 /// The correction from the weeks' residuals, `(drive key, residual)` in frame order (the
