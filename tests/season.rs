@@ -838,3 +838,30 @@ fn a_corrected_reference_fix_keeps_an_incremental_season_equal_to_a_full_one() {
     );
     assert_eq!(estimate(&inc)["estimated"], 0);
 }
+
+/// The README's main command, `haulm demo`, end to end on its defaults (6 plots × 10 weeks,
+/// seed 1): it exits 0, writes the report index, and flags the simulated blight. It is the
+/// command a new user runs first; a crash anywhere in the season (a stack overflow in the
+/// registration once slipped past every other test) fails here.
+#[test]
+fn the_demo_runs_the_season_end_to_end() {
+    let d = tempdir();
+    let out = d.path().join("demo");
+    let o = haulm().arg("demo").arg("--out").arg(&out).output().unwrap();
+    // Its summary lines go to either stream (routine lines to stderr).
+    let stdout = format!("{}{}", text(&o.stdout), text(&o.stderr));
+    assert!(o.status.success(), "{stdout}");
+    assert!(out.join("reports/index.html").is_file(), "{stdout}");
+    let blighted = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("simulated blight in: "))
+        .expect("the demo names its blighted plots");
+    for plot in blighted.split(", ") {
+        assert!(
+            stdout
+                .lines()
+                .any(|l| l.starts_with("flagged:") && l.contains(plot)),
+            "{plot} not flagged: {stdout}"
+        );
+    }
+}

@@ -628,6 +628,21 @@ fn icp_onto(
     prior: &PosePrior,
     p: &AlignParams,
 ) -> Result<IcpReport> {
+    icp_solve(mv, fixed, init, prior, p, [false; 6])
+}
+
+/// [`icp_onto`], with the axes `held` already held to the prior. Axes the geometry moved
+/// beyond [`observe::MAX_DISAGREEMENT_SIGMAS`] are held in one more solve, and so on; an
+/// axis is held once only (its held σ is 10⁻⁴ of the prior's, so round-off alone would
+/// count as "moved" there), so at most five solves follow.
+fn icp_solve(
+    mv: &[[f64; 3]],
+    fixed: &FixedVoxels,
+    init: &Isometry3<f64>,
+    prior: &PosePrior,
+    p: &AlignParams,
+    held_axes: [bool; 6],
+) -> Result<IcpReport> {
     let fx = &fixed.voxels[..];
     let with_prior = !prior.is_none() && p.method == IcpMethod::PointToPlane;
     if (mv.len() < 3 || fx.len() < 3) && with_prior {
@@ -772,7 +787,8 @@ fn icp_onto(
         let far: Vec<usize> = [0usize, 1, 3, 4, 5]
             .into_iter()
             .filter(|&k| {
-                prior.axes[k].sigma.is_finite()
+                !held_axes[k]
+                    && prior.axes[k].sigma.is_finite()
                     && o.axes[k].moved_sigmas > observe::MAX_DISAGREEMENT_SIGMAS
             })
             .collect();
@@ -781,7 +797,11 @@ fn icp_onto(
             for &k in &far {
                 held.axes[k].sigma = prior.axes[k].sigma * 1e-4;
             }
-            let mut r = icp_onto(mv, fixed, init, &held, p)?;
+            let mut now_held = held_axes;
+            for &k in &far {
+                now_held[k] = true;
+            }
+            let mut r = icp_solve(mv, fixed, init, &held, p, now_held)?;
             if let Some(ro) = r.observability.as_mut() {
                 for &k in &far {
                     ro.axes[k] = observe::AxisObservation {

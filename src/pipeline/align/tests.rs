@@ -232,3 +232,30 @@ fn with_no_soil_in_view_the_prior_alone_places_the_pair_and_says_which_axes_it_f
     // The report's ICP without a prior refuses, as before.
     assert!(align(&few, &soil, &init, &PosePrior::none(), AlignMask::All, &p).is_err());
 }
+
+#[test]
+fn geometry_far_from_a_tight_prior_is_overruled_once_per_axis_and_the_solve_ends() {
+    // Ridged soil seen 6 cm off across the ridges, against a prior that claims 1 mm and
+    // 0.05°: geometry pulls x well beyond 3 σ, so x is held; the held solves end.
+    let soil = ridged_soil();
+    let mut moving = soil.clone();
+    moving.transform(&Isometry3::translation(0.06, 0.0, 0.0));
+    let tight = PosePrior::levelled()
+        .with_xy(0.001, observe::Source::Gnss)
+        .with_yaw(0.05f64.to_radians(), observe::Source::Gnss)
+        .with_mount_tilt();
+    let r = align_all(&moving, &soil, &tight);
+    let o = r.observability.clone().expect("observability");
+    assert!(o.overruled.contains(&"x".to_string()), "{:?}", o.overruled);
+    assert!(o.overruled.len() <= 5, "{:?}", o.overruled);
+    let mut names = o.overruled.clone();
+    names.sort();
+    names.dedup();
+    assert_eq!(names.len(), o.overruled.len(), "an axis is held once");
+    // Held at the prior's centre: x stays where the prior put it.
+    assert!(
+        r.isometry().translation.x.abs() < 0.002,
+        "{:?}",
+        r.isometry()
+    );
+}
