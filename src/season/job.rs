@@ -385,9 +385,11 @@ pub fn run_estimates<M: DryMatterModel>(
 
 /// The plot's reference-fix correction from its weeks' residuals (the rows done before
 /// and this run's first registrations, in frame order), and what it re-registers: this
-/// run's GNSS-placed weeks (their indices) and the weeks done before that GNSS placed with
-/// another correction. Nothing is re-registered without a correction: a week done with one
-/// keeps it (a correction only appears as drives arrive).
+/// run's GNSS-placed weeks (their indices) and the weeks done before that GNSS placed, or
+/// that were registered again, with another correction (a re-registration that was
+/// rejected included, as a full recompute would register it again too). Nothing is
+/// re-registered without a correction: a week done with one keeps it (a correction only
+/// appears as drives arrive).
 fn reference_fix_work(
     archive: &Archive,
     prov: &Provenance,
@@ -433,12 +435,14 @@ fn reference_fix_work(
         .filter(|(_, o)| week(o).is_some_and(|a| a.placed_by_gnss()))
         .map(|(i, _)| i)
         .collect();
+    // A week registered again before (whatever became of it) or placed by GNSS, whose
+    // correction is not this one.
+    let tag = ReferenceFix::tag(Some(&fix));
     let mut redo_done = Vec::new();
     for s in &stored {
-        let Some(a) = &s.alignment else {
-            continue;
-        };
-        if a.placed_by_gnss() && a.reference_fix != Some(fix) {
+        let placed =
+            !s.georef.is_empty() || s.alignment.as_ref().is_some_and(|a| a.placed_by_gnss());
+        if placed && s.georef != tag {
             let rec = archive.frame(s.frame_id)?.ok_or_else(|| Error::Archive {
                 path: archive.db_path(),
                 reason: format!("frame {} of a stored estimate is gone", s.frame_id),

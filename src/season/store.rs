@@ -203,6 +203,8 @@ pub struct StoredWeek {
     pub stamp_ns: i64,
     /// Its alignment, when it was accepted.
     pub alignment: Option<WeekAlignment>,
+    /// The reference-fix correction it was registered with (`""`: the raw fixes).
+    pub georef: String,
 }
 
 /// The newest row of each frame of `plot_id` estimated against `reference_frame_id` under
@@ -218,8 +220,8 @@ pub fn latest_weeks(
     reference_frame_id: i64,
 ) -> crate::Result<Vec<StoredWeek>> {
     let mut stmt = archive.conn().prepare_cached(
-        "SELECT id, frame_id, stamp_ns, status, json_extract(outcome_json, '$.alignment') \
-         FROM season_estimate s \
+        "SELECT id, frame_id, stamp_ns, status, json_extract(outcome_json, '$.alignment'), \
+         georef FROM season_estimate s \
          WHERE plot_id = ?1 AND reference_frame_id = ?2 AND params_fingerprint = ?3 \
          AND calibration_version = ?4 \
          AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
@@ -241,12 +243,13 @@ pub fn latest_weeks(
                 r.get::<_, i64>(2)?,
                 r.get::<_, String>(3)?,
                 r.get::<_, Option<String>>(4)?,
+                r.get::<_, String>(5)?,
             ))
         },
     )?;
     let mut out = Vec::new();
     for row in rows {
-        let (id, frame_id, stamp_ns, status, alignment) = row?;
+        let (id, frame_id, stamp_ns, status, alignment, georef) = row?;
         let alignment = match (status.as_str(), alignment) {
             ("accepted", Some(json)) => Some(serde_json::from_str(&json).map_err(|e| {
                 crate::Error::Other(format!(
@@ -259,6 +262,7 @@ pub fn latest_weeks(
             frame_id,
             stamp_ns,
             alignment,
+            georef,
         });
     }
     Ok(out)
@@ -644,6 +648,8 @@ mod tests {
         assert_eq!(weeks.len(), 2);
         let a = weeks[0].alignment.as_ref().unwrap();
         assert!(a.placed_by_gnss() && a.reference_fix == Some(fix), "{a:?}");
+        assert_eq!(weeks[0].georef, ReferenceFix::tag(Some(&fix)));
+        assert_eq!(weeks[1].georef, "");
         assert!(!weeks[1].alignment.as_ref().unwrap().placed_by_gnss());
     }
 
