@@ -375,8 +375,7 @@ mod tests {
         // Open at the image edge: nothing on the far side to take.
         let mut edge = occluded_row();
         edge[..60].fill(f32::NAN);
-        edge[..32].fill(f32::NAN);
-        assert!(fill_occlusion_row(&edge[..], fb, 2, ok).is_none());
+        assert!(fill_occlusion_row(&edge, fb, 2, ok).is_none());
         // Between two surfaces at one depth (a dark patch on the soil): not an occlusion.
         let mut flat = vec![1.7f32; 100];
         flat[40..45].fill(f32::NAN);

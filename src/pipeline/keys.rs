@@ -108,12 +108,9 @@ mod tests {
             -f64::MIN_POSITIVE,
         ];
         // And a sweep of fractions around integers.
-        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let mut rng = crate::pipeline::rng::SplitMix64::new(0x2545_F491_4F6C_DD1D);
         for _ in 0..10_000 {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            v.push((s as i64 as f64) * 1e-12);
+            v.push((rng.next_u64() as i64 as f64) * 1e-12);
         }
         for x in v {
             assert_eq!(floor_i64(x), x.floor() as i64, "{x:e}");
@@ -140,11 +137,9 @@ mod tests {
             f64::NEG_INFINITY,
             f64::MIN_POSITIVE,
         ];
-        let mut s = 0x9E37_79B9_7F4A_7C15u64;
+        let mut rng = crate::pipeline::rng::SplitMix64::new(0x9E37_79B9_7F4A_7C15);
         for _ in 0..20_000 {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
+            let s = rng.next_u64();
             v.push((s as i64 as f64) * 1e-15);
             v.push(f64::from((s >> 40) as u32) * 0.5 - 4e6);
         }

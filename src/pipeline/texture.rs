@@ -153,6 +153,21 @@ struct Raster {
     valid: usize,
 }
 
+impl Raster {
+    /// A raster of `v` (row-major, `w × h`, NaN where empty) at cell `(x0, y0)`.
+    fn new(x0: i64, y0: i64, w: usize, h: usize, v: Vec<f32>) -> Raster {
+        let valid = v.iter().filter(|x| !x.is_nan()).count();
+        Raster {
+            x0,
+            y0,
+            w,
+            h,
+            v,
+            valid,
+        }
+    }
+}
+
 /// Mean luminance per cell of the soil points of `cloud` under `m`, high-passed.
 fn raster(cloud: &Cloud, m: &Matrix4<f64>, cell: f64, p: &TextureParams) -> Option<Raster> {
     let pts: Vec<(i64, i64, f32)> = cloud
@@ -194,15 +209,7 @@ fn raster(cloud: &Cloud, m: &Matrix4<f64>, cell: f64, p: &TextureParams) -> Opti
         .collect();
     let r = (p.highpass_m / cell).round().max(1.0) as usize;
     let v = highpass(&mean, w, h, r);
-    let valid = v.iter().filter(|x| !x.is_nan()).count();
-    Some(Raster {
-        x0,
-        y0,
-        w,
-        h,
-        v,
-        valid,
-    })
+    Some(Raster::new(x0, y0, w, h, v))
 }
 
 /// `(a − local mean) / local spread` over a (2r+1)² box of valid cells (integral images).
@@ -281,15 +288,7 @@ fn coarsen(r: &Raster, f: i64) -> Raster {
         .zip(&n)
         .map(|(&a, &c)| if c >= need { a / c as f32 } else { f32::NAN })
         .collect();
-    let valid = v.iter().filter(|x| !x.is_nan()).count();
-    Raster {
-        x0,
-        y0,
-        w,
-        h,
-        v,
-        valid,
-    }
+    Raster::new(x0, y0, w, h, v)
 }
 
 /// Masked NCC of `mv` shifted by (dx, dy) cells against `fx`; (ncc, overlap).
@@ -613,15 +612,7 @@ mod tests {
                 }
             })
             .collect();
-        let valid = v.iter().filter(|x| !x.is_nan()).count();
-        Raster {
-            x0,
-            y0,
-            w,
-            h,
-            v,
-            valid,
-        }
+        Raster::new(x0, y0, w, h, v)
     }
 
     #[test]

@@ -399,40 +399,42 @@ fn reference_fix_work(
 ) -> Result<(Option<ReferenceFix>, Vec<usize>, Vec<FrameJob>)> {
     // One drive per UTC day: a plot is scanned once a week.
     let drive = |stamp_ns: i64| stamp_ns.div_euclid(86_400_000_000_000);
-    let week = |o: &FrameOutcome| match o {
-        FrameOutcome::Accepted(e) => Some(reference_fix::WeekAlignment::of(&e.alignment)),
-        FrameOutcome::Rejected(_) => None,
-    };
+    // This run's weeks as the reference fix reads them, once.
+    let weeks: Vec<Option<reference_fix::WeekAlignment>> = outcomes
+        .iter()
+        .map(|o| match o {
+            FrameOutcome::Accepted(e) => Some(reference_fix::WeekAlignment::of(&e.alignment)),
+            FrameOutcome::Rejected(_) => None,
+        })
+        .collect();
     let new_ids: HashSet<i64> = plot.frames.iter().map(|j| j.frame_id).collect();
     let stored: Vec<store::StoredWeek> =
         store::latest_weeks(archive, prov, &plot.plot_id, reference_frame_id)?
             .into_iter()
             .filter(|s| !new_ids.contains(&s.frame_id))
             .collect();
-    let mut residuals: Vec<(i64, i64, reference_fix::GnssResidual)> =
-        stored
-            .iter()
-            .filter_map(|s| {
-                Some((
-                    s.frame_id,
-                    drive(s.stamp_ns),
-                    s.alignment.as_ref()?.gnss_residual?,
-                ))
-            })
-            .chain(plot.frames.iter().zip(outcomes).filter_map(|(j, o)| {
-                Some((j.frame_id, drive(j.stamp_ns), week(o)?.gnss_residual?))
-            }))
-            .collect();
+    // In frame order, whichever run made them: the sums do not depend on the runs.
+    let mut residuals: Vec<(i64, i64, reference_fix::GnssResidual)> = stored
+        .iter()
+        .map(|s| (s.frame_id, s.stamp_ns, s.alignment.as_ref()))
+        .chain(
+            plot.frames
+                .iter()
+                .zip(&weeks)
+                .map(|(j, w)| (j.frame_id, j.stamp_ns, w.as_ref())),
+        )
+        .filter_map(|(id, stamp, w)| Some((id, drive(stamp), w?.gnss_residual?)))
+        .collect();
     residuals.sort_by_key(|r| r.0);
     let list: Vec<(i64, reference_fix::GnssResidual)> =
         residuals.iter().map(|r| (r.1, r.2)).collect();
     let Some(fix) = reference_fix::estimate(&list) else {
         return Ok((None, Vec::new(), Vec::new()));
     };
-    let redo_new: Vec<usize> = outcomes
+    let redo_new: Vec<usize> = weeks
         .iter()
         .enumerate()
-        .filter(|(_, o)| week(o).is_some_and(|a| a.placed_by_gnss()))
+        .filter(|(_, w)| w.as_ref().is_some_and(|a| a.placed_by_gnss()))
         .map(|(i, _)| i)
         .collect();
     // A week registered again before (whatever became of it) or placed by GNSS, whose

@@ -647,7 +647,7 @@ mod tests {
         let weeks = latest_weeks(&c, &p, "P1", 1).unwrap();
         assert_eq!(weeks.len(), 2);
         let a = weeks[0].alignment.as_ref().unwrap();
-        assert!(a.placed_by_gnss() && a.reference_fix == Some(fix), "{a:?}");
+        assert!(a.placed_by_gnss(), "{a:?}");
         assert_eq!(weeks[0].georef, ReferenceFix::tag(Some(&fix)));
         assert_eq!(weeks[1].georef, "");
         assert!(!weeks[1].alignment.as_ref().unwrap().placed_by_gnss());

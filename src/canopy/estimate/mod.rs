@@ -1167,7 +1167,7 @@ mod tests {
         scene.observability = Some(placed_by_gnss());
         let e = accepted(run(&scene, &plot, &scan, &reference));
         assert!(e.alignment.gnss_residual.is_none());
-        assert!(reference_fix::placed_by_gnss(&e.alignment));
+        assert!(reference_fix::WeekAlignment::of(&e.alignment).placed_by_gnss());
     }
 
     #[test]

@@ -33,10 +33,13 @@
 //! correction changed are registered again ([`crate::season::job`]), so an incremental
 //! season equals a full recompute.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 
 use super::qa::{AlignMethod, AlignmentQa};
 use crate::pipeline::observe::{Observability, Source};
+use crate::stats::median;
 
 /// Fewest drives whose texture or geometry fixed x and y before the reference's fix is
 /// corrected: one drive's difference carries that drive's fix error whole, and a
@@ -138,12 +141,10 @@ pub struct WeekAlignment {
     /// Each axis's source and the overruled axes (`None`: GNSS alone, or an old record).
     #[serde(default)]
     pub observability: Option<WeekSources>,
-    /// See [`AlignmentQa::gnss_residual`].
+    /// See [`AlignmentQa::gnss_residual`]. (The correction a week was registered with is
+    /// its row's `georef`, not read from here.)
     #[serde(default)]
     pub gnss_residual: Option<GnssResidual>,
-    /// See [`AlignmentQa::reference_fix`].
-    #[serde(default)]
-    pub reference_fix: Option<ReferenceFix>,
 }
 
 /// The sources of a week's axes.
@@ -177,7 +178,6 @@ impl WeekAlignment {
                 overruled: o.overruled.clone(),
             }),
             gnss_residual: a.gnss_residual,
-            reference_fix: a.reference_fix,
         }
     }
 
@@ -193,54 +193,35 @@ impl WeekAlignment {
     }
 }
 
-/// Whether an accepted week's x or y was placed by GNSS.
-pub fn placed_by_gnss(a: &AlignmentQa) -> bool {
-    WeekAlignment::of(a).placed_by_gnss()
-}
-
 /// The correction from the weeks' residuals, `(drive key, residual)` in frame order (the
 /// key groups the frames of one drive, e.g. its UTC day); `None` below [`MIN_DRIVES`].
 pub fn estimate(residuals: &[(i64, GnssResidual)]) -> Option<ReferenceFix> {
     // Per drive: the mean offset; its variance is the drive's fix error (shared by its
     // frames) plus the registrations' own, averaged.
-    let mut drives: Vec<(i64, [f64; 2], [f64; 2])> = Vec::new();
-    let mut keys: Vec<i64> = residuals.iter().map(|r| r.0).collect();
-    keys.sort_unstable();
-    keys.dedup();
-    for key in keys {
-        let rs: Vec<&GnssResidual> = residuals
-            .iter()
-            .filter(|r| r.0 == key)
-            .map(|r| &r.1)
-            .collect();
-        let n = rs.len() as f64;
-        let mut mean = [0.0; 2];
-        let mut var = [0.0; 2];
-        for i in 0..2 {
-            mean[i] = rs.iter().map(|r| r.offset_m[i]).sum::<f64>() / n;
-            let fix = rs.iter().map(|r| r.fix_sigma_m.powi(2)).sum::<f64>() / n;
-            let reg = rs.iter().map(|r| r.sigma_m[i].powi(2)).sum::<f64>() / (n * n);
-            var[i] = fix + reg;
-        }
-        drives.push((key, mean, var));
+    let mut by_drive: BTreeMap<i64, Vec<&GnssResidual>> = BTreeMap::new();
+    for (key, r) in residuals {
+        by_drive.entry(*key).or_default().push(r);
     }
-    let median = |i: usize, set: &[(i64, [f64; 2], [f64; 2])]| {
-        let mut v: Vec<f64> = set.iter().map(|d| d.1[i]).collect();
-        v.sort_by(f64::total_cmp);
-        let m = v.len() / 2;
-        if v.len() % 2 == 1 {
-            v[m]
-        } else {
-            0.5 * (v[m - 1] + v[m])
-        }
-    };
+    let drives: Vec<([f64; 2], [f64; 2])> = by_drive
+        .values()
+        .map(|rs| {
+            let n = rs.len() as f64;
+            let mean = std::array::from_fn(|i| rs.iter().map(|r| r.offset_m[i]).sum::<f64>() / n);
+            let fix = rs.iter().map(|r| r.fix_sigma_m.powi(2)).sum::<f64>() / n;
+            let var = std::array::from_fn(|i| {
+                fix + rs.iter().map(|r| r.sigma_m[i].powi(2)).sum::<f64>() / (n * n)
+            });
+            (mean, var)
+        })
+        .collect();
     if drives.len() < MIN_DRIVES {
         return None;
     }
-    let centre = [median(0, &drives), median(1, &drives)];
+    let centre: [f64; 2] =
+        std::array::from_fn(|i| median(&drives.iter().map(|d| d.0[i]).collect::<Vec<_>>()));
     let kept: Vec<_> = drives
         .iter()
-        .filter(|d| (0..2).all(|i| (d.1[i] - centre[i]).abs() <= OUTLIER_SIGMAS * d.2[i].sqrt()))
+        .filter(|(m, v)| (0..2).all(|i| (m[i] - centre[i]).abs() <= OUTLIER_SIGMAS * v[i].sqrt()))
         .collect();
     if kept.len() < MIN_DRIVES {
         return None;
@@ -248,8 +229,8 @@ pub fn estimate(residuals: &[(i64, GnssResidual)]) -> Option<ReferenceFix> {
     let mut offset = [0.0; 2];
     let mut var = [0.0; 2];
     for i in 0..2 {
-        let w: f64 = kept.iter().map(|d| 1.0 / d.2[i]).sum();
-        offset[i] = kept.iter().map(|d| d.1[i] / d.2[i]).sum::<f64>() / w;
+        let w: f64 = kept.iter().map(|d| 1.0 / d.1[i]).sum();
+        offset[i] = kept.iter().map(|d| d.0[i] / d.1[i]).sum::<f64>() / w;
         var[i] = 1.0 / w;
     }
     Some(ReferenceFix {

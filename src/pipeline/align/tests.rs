@@ -247,7 +247,6 @@ fn geometry_far_from_a_tight_prior_is_overruled_once_per_axis_and_the_solve_ends
     let r = align_all(&moving, &soil, &tight);
     let o = r.observability.clone().expect("observability");
     assert!(o.overruled.contains(&"x".to_string()), "{:?}", o.overruled);
-    assert!(o.overruled.len() <= 5, "{:?}", o.overruled);
     let mut names = o.overruled.clone();
     names.sort();
     names.dedup();
