@@ -203,32 +203,9 @@ pub fn subtract_columns_seen(
             })
             .collect();
         // Each band's points written into its place in the output, in parallel.
-        let total: usize = parts.iter().map(Vec::len).sum();
-        let mut out = ChangeCloud {
-            delta_m: d,
-            xy: vec![[0.0; 2]; total],
-            dz: vec![0.0; total],
-            dexgr: vec![0.0; total],
-            cell: vec![[0; 3]; total],
-        };
-        let mut slices = Vec::with_capacity(parts.len());
-        {
-            let (mut xy, mut dz, mut de, mut ce) = (
-                &mut out.xy[..],
-                &mut out.dz[..],
-                &mut out.dexgr[..],
-                &mut out.cell[..],
-            );
-            for part in &parts {
-                let len = part.len();
-                let (a1, a2) = xy.split_at_mut(len);
-                let (b1, b2) = dz.split_at_mut(len);
-                let (c1, c2) = de.split_at_mut(len);
-                let (d1, d2) = ce.split_at_mut(len);
-                slices.push((a1, b1, c1, d1));
-                (xy, dz, de, ce) = (a2, b2, c2, d2);
-            }
-        }
+        let lens: Vec<usize> = parts.iter().map(Vec::len).collect();
+        let mut out = ChangeCloud::zeroed(d, lens.iter().sum());
+        let slices = out.bands_mut(&lens);
         parts
             .par_iter()
             .zip(slices)
@@ -250,31 +227,8 @@ pub fn subtract_columns_seen(
             n
         })
         .collect();
-    let total: usize = counts.iter().sum();
-    let mut out = ChangeCloud {
-        delta_m: d,
-        xy: vec![[0.0; 2]; total],
-        dz: vec![0.0; total],
-        dexgr: vec![0.0; total],
-        cell: vec![[0; 3]; total],
-    };
-    let mut parts = Vec::with_capacity(counts.len());
-    {
-        let (mut xy, mut dz, mut de, mut ce) = (
-            &mut out.xy[..],
-            &mut out.dz[..],
-            &mut out.dexgr[..],
-            &mut out.cell[..],
-        );
-        for &len in &counts {
-            let (a1, a2) = xy.split_at_mut(len);
-            let (b1, b2) = dz.split_at_mut(len);
-            let (c1, c2) = de.split_at_mut(len);
-            let (d1, d2) = ce.split_at_mut(len);
-            parts.push((a1, b1, c1, d1));
-            (xy, dz, de, ce) = (a2, b2, c2, d2);
-        }
-    }
+    let mut out = ChangeCloud::zeroed(d, counts.iter().sum());
+    let parts = out.bands_mut(&counts);
     bands
         .par_iter()
         .zip(parts)
@@ -328,6 +282,47 @@ fn visible_change(
             Seen::Free { z_m, exgr } => Some((kb[2] - cell(z_m, -0.5 * d, d), exgr)),
             _ => None,
         },
+    }
+}
+
+/// One band's share of a [`ChangeCloud`]'s arrays: xy, Δz, ΔExGR and cell keys.
+type BandSlices<'a> = (
+    &'a mut [[f64; 2]],
+    &'a mut [f64],
+    &'a mut [f64],
+    &'a mut [[i64; 3]],
+);
+
+impl ChangeCloud {
+    /// `n` zeroed points at step `delta_m`, to be written in place.
+    fn zeroed(delta_m: f64, n: usize) -> Self {
+        ChangeCloud {
+            delta_m,
+            xy: vec![[0.0; 2]; n],
+            dz: vec![0.0; n],
+            dexgr: vec![0.0; n],
+            cell: vec![[0; 3]; n],
+        }
+    }
+
+    /// The arrays split into consecutive bands of `lens` points, for parallel writers.
+    fn bands_mut(&mut self, lens: &[usize]) -> Vec<BandSlices<'_>> {
+        let mut out = Vec::with_capacity(lens.len());
+        let (mut xy, mut dz, mut de, mut ce) = (
+            &mut self.xy[..],
+            &mut self.dz[..],
+            &mut self.dexgr[..],
+            &mut self.cell[..],
+        );
+        for &len in lens {
+            let (a1, a2) = xy.split_at_mut(len);
+            let (b1, b2) = dz.split_at_mut(len);
+            let (c1, c2) = de.split_at_mut(len);
+            let (d1, d2) = ce.split_at_mut(len);
+            out.push((a1, b1, c1, d1));
+            (xy, dz, de, ce) = (a2, b2, c2, d2);
+        }
+        out
     }
 }
 
