@@ -130,6 +130,16 @@ pub struct GroundParams {
     /// whatever the angle (the mount's attitude changes by about a degree between drives,
     /// which the registration refines). Not in the report.
     pub min_coverage_ratio: f64,
+    /// Largest amount a frame's plane may stand nearer the camera than the plane of another
+    /// frame of the same mount, metres. Default 0.1. The camera is bolted to the robot, so
+    /// its height above the soil changes between drives only by tyre sinkage, settling soil
+    /// and the robot's attitude: a few centimetres (within ±7 cm on every frame of six
+    /// simulated trial seasons). A plane more than the soil's relief (the band's half-width)
+    /// nearer is a layer above the soil: a senescent or browned canopy's leaves read as soil
+    /// and, under a closed canopy, outnumber the soil seen in its gaps, so the band found in
+    /// the data can be theirs. That frame is levelled as the other. Farther is not checked:
+    /// under a canopy only the furrows of ridged soil may be seen. Not in the report.
+    pub max_mount_height_change_m: f64,
     /// Seed of the hypothesis sampling. Default 0.
     pub seed: u64,
 }
@@ -153,6 +163,7 @@ impl Default for GroundParams {
             max_tilt_deg: 15.0,
             max_mount_change_deg: 5.0,
             min_coverage_ratio: 0.5,
+            max_mount_height_change_m: 0.1,
             seed: 0,
         }
     }
@@ -643,7 +654,8 @@ fn levelled_as(other: &GroundReport, why: String) -> GroundReport {
 /// bare-soil reference): its own fit unless its soil covers less than
 /// [`GroundParams::min_coverage_ratio`] of what `like`'s does, or its plane disagrees with
 /// `like`'s by more than [`GroundParams::max_mount_change_deg`] while covering less of the
-/// view; then `like`'s levelling, [`GroundReport::levelled_as_other`] saying why. That is
+/// view, or it stands more than [`GroundParams::max_mount_height_change_m`] nearer the
+/// camera than `like`'s (a layer of leaves above the soil); then `like`'s levelling, [`GroundReport::levelled_as_other`] saying why. That is
 /// the better levelling for a closed canopy, not a failure: the frame is not weaker for it.
 ///
 /// # Errors
@@ -660,9 +672,10 @@ pub fn fit_ground_like(
     })
 }
 
-/// Why `own` is to be levelled as `other` (a frame of the same mount), if it is: its soil
-/// covers too little of what the other's does to fix a tilt, or its plane disagrees with the
-/// other's by more than the mount allows while its soil covers less of the view.
+/// Why `own` is to be levelled as `other` (a frame of the same mount), if it is: its plane
+/// stands nearer the camera than the mount's height can change, or its soil covers too
+/// little of what the other's does to fix a tilt, or its plane disagrees with the other's by
+/// more than the mount allows while its soil covers less of the view.
 fn weaker(own: &GroundReport, other: &GroundReport, p: &GroundParams) -> Option<String> {
     let angle = angle_between_deg(&own.plane, &other.plane);
     let (a, b) = (100.0 * own.coverage, 100.0 * other.coverage);
@@ -676,6 +689,14 @@ fn weaker(own: &GroundReport, other: &GroundReport, p: &GroundParams) -> Option<
             "ground: plane {angle:.1}° off the other frame's (one rigid mount changes at most \
              {:.0}°), its soil covering {a:.0} % of the view against {b:.0} %",
             p.max_mount_change_deg
+        ))
+    } else if other.camera_height_m - own.camera_height_m > p.max_mount_height_change_m {
+        Some(format!(
+            "ground: plane {:.0} cm nearer the camera than the other frame's (one rigid mount's \
+             height changes by at most {:.0} cm): a layer above the soil, e.g. leaves that read \
+             as soil",
+            100.0 * (other.camera_height_m - own.camera_height_m),
+            100.0 * p.max_mount_height_change_m
         ))
     } else {
         None
@@ -1088,6 +1109,59 @@ mod tests {
         let (ra, rb) = reconcile(Ok(ga.clone()), Ok(gb.clone()), &p).unwrap();
         assert_eq!((ra, rb), (ga.clone(), gb.clone()));
         assert_eq!(fit_ground_like(&soil_cloud(pb), &ga, &p).unwrap(), gb);
+    }
+
+    /// Soil at 1.7 m seen in a strip at the image's left edge (a tenth of the view), the
+    /// rest a flat layer of soil-coloured senescent leaves 22 cm above it, or (`bare`) soil
+    /// everywhere.
+    fn leaf_layer(bare: bool) -> Cloud {
+        let mut rng = SplitMix64::new(17);
+        let pts: Vec<[f64; 3]> = (0..30_000)
+            .map(|_| {
+                let (x, y) = (rng.unit() * 3.0 - 1.5, rng.unit() * 1.6 - 0.8);
+                let z = if bare || x < -1.2 { 1.7 } else { 1.48 };
+                [x, y, z + 0.003 * rng.normal()]
+            })
+            .collect();
+        soil_cloud(pts)
+    }
+
+    #[test]
+    fn a_leaf_layer_far_above_the_other_frames_soil_is_levelled_as_that_frame() {
+        let p = GroundParams::default();
+        let bare = fit_ground(&leaf_layer(true), &p).unwrap();
+        assert!((bare.camera_height_m - 1.7).abs() < 0.003, "{bare:?}");
+        // Alone, the leaves outnumber the soil four to one in the band's histogram and are
+        // taken for the ground, covering most of the view.
+        let leaves = fit_ground(&leaf_layer(false), &p).unwrap();
+        assert!((leaves.camera_height_m - 1.48).abs() < 0.003, "{leaves:?}");
+        assert!(leaves.coverage > p.min_coverage_ratio * bare.coverage);
+        // Against a frame of the same mount, a plane 22 cm nearer is not the soil.
+        let g = fit_ground_like(&leaf_layer(false), &bare, &p).unwrap();
+        assert_eq!(g.plane, bare.plane);
+        let why = g.levelled_as_other.as_deref().unwrap();
+        assert!(why.contains("22 cm nearer the camera"), "{why}");
+        for swap in [false, true] {
+            let (a, b) = if swap {
+                (Ok(bare.clone()), Ok(leaves.clone()))
+            } else {
+                (Ok(leaves.clone()), Ok(bare.clone()))
+            };
+            let (a, b) = reconcile(a, b, &p).unwrap();
+            assert_eq!((a.plane, b.plane), (bare.plane, bare.plane));
+        }
+        // Within the mount's change, each frame keeps its own plane: soil 8 cm nearer (tyres
+        // sunk in, another bed's height) is still the soil.
+        let lifted: Vec<[f64; 3]> = leaf_layer(true)
+            .xyz
+            .iter()
+            .map(|q| [q[0], q[1], q[2] - 0.08])
+            .collect();
+        let own = fit_ground(&soil_cloud(lifted.clone()), &p).unwrap();
+        assert_eq!(
+            fit_ground_like(&soil_cloud(lifted), &bare, &p).unwrap(),
+            own
+        );
     }
 
     #[test]
