@@ -30,11 +30,11 @@ use haulm::canopy::estimate::{
 };
 use haulm::frame::Frame;
 use haulm::geo::LocalFrame;
-use haulm::pipeline::PipelineParams;
 use haulm::pipeline::PosePrior;
 use haulm::pipeline::synthetic::{
     Camera, GREEN, Noise, Scene, Solid, Terrain, georeferenced, render,
 };
+use haulm::pipeline::{PipelineParams, PixelMask};
 
 /// The production engine, counting the change clouds it computes.
 struct Counting {
@@ -53,15 +53,20 @@ impl Counting {
 
 impl ChangeEngine for Counting {
     type Prepared = PreparedFrame;
-    fn prepare(&self, frame: &Frame) -> haulm::Result<PreparedFrame> {
-        self.inner.prepare(frame)
+    fn prepare(
+        &self,
+        frame: &Frame,
+        not_field: Option<&PixelMask>,
+    ) -> haulm::Result<PreparedFrame> {
+        self.inner.prepare(frame, not_field)
     }
     fn prepare_or_like(
         &self,
         frame: &Frame,
+        not_field: Option<&PixelMask>,
         like: &PreparedFrame,
     ) -> haulm::Result<(PreparedFrame, Option<haulm::Error>)> {
-        self.inner.prepare_or_like(frame, like)
+        self.inner.prepare_or_like(frame, not_field, like)
     }
     fn relevel_like(&self, prepared: &PreparedFrame, like: &PreparedFrame) -> PreparedFrame {
         self.inner.relevel_like(prepared, like)
@@ -295,6 +300,7 @@ fn main() {
         params: &params,
         field: &field,
         load: &load,
+        not_field: &std::collections::BTreeMap::<std::path::PathBuf, PixelMask>::new(),
         tick: &tick,
     };
     let (cpu0, t) = (cpu_seconds(), Instant::now());

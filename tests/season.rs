@@ -642,24 +642,19 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
     assert!(text(&o.stdout).contains(flagged[0]), "{}", text(&o.stdout));
 }
 
-/// The fused registration on a field it was not tuned on: 16 cm ridges along the rows (where
-/// soil-only ICP slides), Gauss–Markov RTK, stop-and-go frames off the plot centres, short
-/// headlands. Every weekly frame over a plot is accepted, and each registration lies within
-/// centimetres of what the simulator's true poses give (through each frame's own ground fit).
-#[test]
-fn ridged_rtk_season_registers_every_frame_to_centimetres() {
+/// A 3 plots × 3 weeks season of `preset` through the binary (simulate, plots, reference,
+/// weekly bags, samples, calibrate, estimate); each weekly row's outcome and its
+/// registration error (m, horizontal, against the simulator's true poses through each
+/// frame's own ground fit), with the truth.
+fn registered_season(
+    preset: &str,
+    seed: &str,
+) -> (haulm::sim::truth::Truth, Vec<(serde_json::Value, f64)>) {
     let d = tempdir();
     let sim = d.path().join("sim");
     let arch = d.path().join("archive");
     let o = haulm()
-        .args([
-            "simulate",
-            "--preset",
-            "ridged-rtk",
-            "--seed",
-            "11",
-            "--out",
-        ])
+        .args(["simulate", "--preset", preset, "--seed", seed, "--out"])
         .arg(&sim)
         .args(["--plots", "3", "--weeks", "3", "-q"])
         .output()
@@ -711,7 +706,7 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
         .map(|r| r.unwrap())
         .collect();
     assert!(rows.len() >= 12, "{} weekly frames", rows.len());
-    let mut errors = Vec::new();
+    let mut out = Vec::new();
     for (scan, reference, json) in &rows {
         let o: serde_json::Value = serde_json::from_str(json).unwrap();
         assert_eq!(o["status"], "accepted", "frame at {scan}: {o}");
@@ -724,14 +719,78 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
         let want = haulm::sim::truth::true_reference_from_scan(ts, tr, &g);
         let t = &o["alignment"]["transform"];
         let (x, y) = (t[0][3].as_f64().unwrap(), t[1][3].as_f64().unwrap());
-        errors.push((x - want[(0, 3)]).hypot(y - want[(1, 3)]));
+        let error = (x - want[(0, 3)]).hypot(y - want[(1, 3)]);
+        out.push((o, error));
     }
+    (truth, out)
+}
+
+/// Median and largest of the registration errors, m.
+fn median_max(rows: &[(serde_json::Value, f64)], what: &str) -> (f64, f64) {
+    let mut errors: Vec<f64> = rows.iter().map(|r| r.1).collect();
     errors.sort_by(f64::total_cmp);
     let (median, max) = (errors[errors.len() / 2], errors[errors.len() - 1]);
     eprintln!(
-        "registration error: median {median:.4} m, max {max:.4} m over {}",
+        "{what}: registration error median {median:.4} m, max {max:.4} m over {}",
         errors.len()
     );
+    (median, max)
+}
+
+/// The fused registration on a field it was not tuned on: 16 cm ridges along the rows (where
+/// soil-only ICP slides), Gauss–Markov RTK, stop-and-go frames off the plot centres, short
+/// headlands. Every weekly frame over a plot is accepted, and each registration lies within
+/// centimetres of what the simulator's true poses give (through each frame's own ground fit).
+#[test]
+fn ridged_rtk_season_registers_every_frame_to_centimetres() {
+    let (_, rows) = registered_season("ridged-rtk", "11");
+    let (median, max) = median_max(&rows, "ridged-rtk");
+    assert!(
+        median < 0.02 && max < 0.05,
+        "median {median} m, max {max} m"
+    );
+}
+
+/// A robot beam and wheel at the bottom of every image (the camera at 2.0 m): each drive's
+/// frames metres apart show them static, so every scan and every reference leaves out about
+/// the part's pixels, says so, and registers to centimetres, although the part would match
+/// itself wherever the two cameras stood.
+#[test]
+fn a_robot_part_in_view_is_left_out_of_every_season_pair() {
+    let (truth, rows) = registered_season("robot-in-view", "12");
+    let part = truth.robot_part.as_ref().expect("the preset's robot part");
+    let (w, h) = (truth.camera.width as usize, truth.camera.height as usize);
+    let mut painted = vec![false; w * h];
+    for b in &part.boxes {
+        for v in b.rows[0] as usize..b.rows[1] as usize {
+            for u in b.cols[0] as usize..b.cols[1] as usize {
+                painted[v * w + u] = true;
+            }
+        }
+    }
+    let area = painted.iter().filter(|&&p| p).count() as f64;
+    for (o, _) in &rows {
+        let note = o["alignment"]["note"].as_str().unwrap();
+        let counts: Vec<f64> = note
+            .split("static robot parts left out: ")
+            .nth(1)
+            .unwrap_or_else(|| panic!("no mask in {note}"))
+            .split(|c: char| !c.is_ascii_digit())
+            .filter(|t| !t.is_empty())
+            .take(2)
+            .map(|t| t.parse().unwrap())
+            .collect();
+        // The part's edges are not static (stereo fattens and drops depth there); the
+        // mask's dilation (6 px) gives them back, and at most a rim of 6 × the part's free
+        // perimeter (1024 + the wheel's 144 + 2 × 82) ≈ 0.15 of its area more.
+        for c in counts {
+            assert!(
+                c >= 0.95 * area && c <= 1.2 * area,
+                "{c} px against the part's {area}: {note}"
+            );
+        }
+    }
+    let (median, max) = median_max(&rows, "robot-in-view");
     assert!(
         median < 0.02 && max < 0.05,
         "median {median} m, max {max} m"

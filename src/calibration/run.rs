@@ -608,10 +608,12 @@ fn measure_stand(
             let Some(reference) = reference else {
                 return all_fail(format!("plot {plot} has no bare-soil reference"));
             };
-            let loaded = reference
-                .as_ref()
-                .map_err(|e| e.to_string())
-                .and_then(|f| engine.prepare(f).map(|p| (f, p)).map_err(|e| e.to_string()));
+            let loaded = reference.as_ref().map_err(|e| e.to_string()).and_then(|f| {
+                engine
+                    .prepare(f, None)
+                    .map(|p| (f, p))
+                    .map_err(|e| e.to_string())
+            });
             let (ref_frame, ref_prep) = match loaded {
                 Ok(x) => x,
                 Err(e) => return all_fail(format!("its plot's reference: {e}")),
@@ -659,7 +661,7 @@ fn measure_stand(
                         },
                         Err(e) => return (i, Err(e.to_string())),
                     };
-                    let prep = match engine.prepare(&frame) {
+                    let prep = match engine.prepare(&frame, None) {
                         Ok(p) => p,
                         Err(e) => return (i, Err(e.to_string())),
                     };

@@ -28,7 +28,7 @@ use nalgebra::Isometry3;
 
 use super::estimate::{ChangeColumns, ChangeEngine, IcpQa};
 use crate::frame::Frame;
-use crate::pipeline::{self, AlignMask, PipelineParams, PosePrior};
+use crate::pipeline::{self, AlignMask, PipelineParams, PixelMask, PosePrior};
 
 /// A frame prepared by the pipeline; when it serves as a reference, its side of the
 /// soil-only alignment and its grid keys ([`pipeline::FixedFrame`]) are built on first use
@@ -49,9 +49,13 @@ pub struct PipelineEngine {
 impl ChangeEngine for PipelineEngine {
     type Prepared = PreparedFrame;
 
-    fn prepare(&self, frame: &Frame) -> crate::Result<PreparedFrame> {
+    fn prepare(
+        &self,
+        frame: &Frame,
+        not_field: Option<&PixelMask>,
+    ) -> crate::Result<PreparedFrame> {
         Ok(PreparedFrame {
-            frame: pipeline::prepare(frame, &self.params)?,
+            frame: pipeline::prepare_masked(frame, not_field, &self.params)?,
             fixed: OnceLock::new(),
         })
     }
@@ -59,10 +63,11 @@ impl ChangeEngine for PipelineEngine {
     fn prepare_or_like(
         &self,
         frame: &Frame,
+        not_field: Option<&PixelMask>,
         like: &PreparedFrame,
     ) -> crate::Result<(PreparedFrame, Option<crate::Error>)> {
         let (frame, failed) =
-            pipeline::prepare_levelled_or_as(frame, &like.frame.ground, &self.params)?;
+            pipeline::prepare_levelled_or_as(frame, not_field, &like.frame.ground, &self.params)?;
         let prepared = PreparedFrame {
             frame,
             fixed: OnceLock::new(),
@@ -257,8 +262,8 @@ mod tests {
             params: PipelineParams::default(),
         };
         let (rp, sp) = (
-            engine.prepare(&reference).unwrap(),
-            engine.prepare(&scan).unwrap(),
+            engine.prepare(&reference, None).unwrap(),
+            engine.prepare(&scan, None).unwrap(),
         );
         let plot = PlotWork {
             plot_id: "P".into(),
@@ -393,6 +398,7 @@ mod tests {
             params: &params,
             field: &field,
             load: &load,
+            not_field: &std::collections::BTreeMap::<std::path::PathBuf, PixelMask>::new(),
             tick: &tick,
         };
         let run = |threads| {

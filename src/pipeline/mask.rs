@@ -15,8 +15,9 @@
 //!   depth of the first frame: flat soil is "static" in depth alone, and soil a stationary
 //!   camera sees is static in everything).
 //!
-//! Those pixels are the seeds: a part that reaches the ground (a wheel's tyre) is unchanged
-//! down to the soil, so the mask then grows from the seeds through every adjacent unchanged
+//! Connected patches of at least [`MaskParams::min_part_px`] of those pixels are the seeds
+//! (leaves of a closed canopy match themselves by chance, but in specks). A part that
+//! reaches the ground (a wheel's tyre) is unchanged down to the soil, so the mask then grows from the seeds through every adjacent unchanged
 //! pixel, whatever its height (4-connected: pixels of moved soil that happen to look alike
 //! are scattered, and at the share they occur they do not join up). If the grown mask covers
 //! more than [`MAX_GROWN_SHARE`] of the image, the camera stood still (the report's
@@ -26,6 +27,11 @@
 //! [`MaskParams::dilate_px`] because stereo fattens depth edges. A user's rectangles
 //! ([`super::cloud::CloudParams::ignore_px`]) are added at back-projection for what the
 //! statistics cannot see (a moving arm, a single frame).
+//!
+//! A season pair (a scan and its plot's reference) comes from two drives and cannot show
+//! what stays put; each drive's frames over other plots can. [`drive_stamps`] picks three
+//! of a drive's frames at least [`MaskParams::drive_spread_m`] apart, and the mask found in
+//! them serves every frame of that drive (`crate::season::statics`).
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -56,6 +62,18 @@ pub struct MaskParams {
     pub min_above_ground_m: f64,
     /// Dilation of the mask, pixels. Default 6.
     pub dilate_px: usize,
+    /// Fewest pixels of a connected patch of seeds (static and above the ground) that is
+    /// taken for a robot part, pixels. Default 400, a 20 × 20 px patch: 6 cm across at
+    /// 1.7 m (S21, f 556 px), 4 cm at 1.1 m, where a wheel, a frame member or a boom is
+    /// tens of centimetres long. Leaves of a closed canopy at one depth and colour match
+    /// themselves by chance in frames metres apart, but in scattered pixels and specks
+    /// (hundreds to thousands of pixels over a drive's frames, none a patch of this size).
+    pub min_part_px: usize,
+    /// For a season's scans and references: least distance apart, metres by GNSS, of the
+    /// frames of one drive the static pixels are found in ([`drive_stamps`]). Default 0.5:
+    /// the ground then moves ≈ 160 px through a 1.7 m camera's image, far beyond the soil's
+    /// texture and the dilation, while a robot part keeps its pixels all drive long.
+    pub drive_spread_m: f64,
 }
 
 impl Default for MaskParams {
@@ -66,6 +84,8 @@ impl Default for MaskParams {
             colour_tolerance: 12.0,
             min_above_ground_m: 0.15,
             dilate_px: 6,
+            min_part_px: 400,
+            drive_spread_m: 0.5,
         }
     }
 }
@@ -181,6 +201,54 @@ pub fn wanted(p: &MaskParams, moved: Option<(f64, f64)>, depth_m: f64, fx: f64) 
     )
 }
 
+/// Frames of one drive to find its static pixels in, for a season: up to
+/// [`DRIVE_FRAMES`] stamps from `frames` (stamp, GNSS position east/north in metres), each
+/// at least `p.drive_spread_m` from the others; `None` when fewer than two are that far
+/// apart (a drive that stood still shows the field static too) or
+/// [`MaskParams::detect_static`] is `Some(false)`.
+///
+/// A season pair's scan and reference come from two drives, so the pair cannot show what
+/// stays put: each drive's own frames over other plots do. The first frame with a fix is
+/// taken, then each time the frame farthest from those taken (the earliest of equals), so
+/// the choice depends on the drive alone, not on which of its frames a run estimates.
+pub fn drive_stamps(frames: &[(i64, Option<[f64; 2]>)], p: &MaskParams) -> Option<Vec<i64>> {
+    if p.detect_static == Some(false) {
+        return None;
+    }
+    let fixed: Vec<(i64, [f64; 2])> = frames
+        .iter()
+        .filter_map(|&(s, e)| {
+            e.filter(|e| e.iter().all(|x| x.is_finite()))
+                .map(|e| (s, e))
+        })
+        .collect();
+    let mut taken = vec![*fixed.first()?];
+    while taken.len() < DRIVE_FRAMES {
+        let gap = |e: [f64; 2]| {
+            taken
+                .iter()
+                .map(|(_, t)| (e[0] - t[0]).hypot(e[1] - t[1]))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let best = fixed.iter().map(|&(s, e)| (gap(e), s, e)).fold(
+            None::<(f64, i64, [f64; 2])>,
+            |b, c| match b {
+                Some(b) if b.0 >= c.0 => Some(b),
+                _ => Some(c),
+            },
+        )?;
+        if !(best.0 >= p.drive_spread_m) {
+            break;
+        }
+        taken.push((best.1, best.2));
+    }
+    (taken.len() >= 2).then(|| taken.into_iter().map(|(s, _)| s).collect())
+}
+
+/// Frames of a drive [`drive_stamps`] takes: three, so field pixels that match by chance
+/// (uniform soil at one depth) must do so three times.
+pub const DRIVE_FRAMES: usize = 3;
+
 /// The ground's depth in `frame`: the median valid depth.
 pub fn ground_depth(frame: &Frame) -> Option<f64> {
     median_depth(&frame.depth.metres)
@@ -229,11 +297,16 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
                 d.is_finite() && f64::from((d - d0).abs()) <= tol && dc <= p.colour_tolerance
             });
         });
+    let seed: Vec<bool> = (0..w * h)
+        .map(|i| same[i] && f64::from(first.depth.metres[i]) < near)
+        .collect();
     let mut queue: Vec<usize> = Vec::new();
-    for (i, m) in mask.ignore.iter_mut().enumerate() {
-        if same[i] && f64::from(first.depth.metres[i]) < near {
-            *m = true;
-            queue.push(i);
+    for part in components(&seed, w, h) {
+        if part.len() >= p.min_part_px {
+            for &i in &part {
+                mask.ignore[i] = true;
+            }
+            queue.extend(part);
         }
     }
     if queue.is_empty() {
@@ -265,6 +338,38 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
     }
     mask.dilate(p.dilate_px);
     Some(mask)
+}
+
+/// The 4-connected components of the `true` pixels of a `w` × `h` image, each as its
+/// pixel indices (in the order a flood from its first pixel reaches them).
+fn components(on: &[bool], w: usize, h: usize) -> Vec<Vec<usize>> {
+    let mut seen = vec![false; on.len()];
+    let mut out = Vec::new();
+    for start in 0..on.len() {
+        if !on[start] || seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        let (mut part, mut next) = (Vec::new(), vec![start]);
+        while let Some(i) = next.pop() {
+            part.push(i);
+            let (u, v) = (i % w, i / w);
+            let near = [
+                (u > 0).then(|| i - 1),
+                (u + 1 < w).then(|| i + 1),
+                (v > 0).then(|| i - w),
+                (v + 1 < h).then(|| i + w),
+            ];
+            for j in near.into_iter().flatten() {
+                if on[j] && !seen[j] {
+                    seen[j] = true;
+                    next.push(j);
+                }
+            }
+        }
+        out.push(part);
+    }
+    out
 }
 
 /// A grown mask covering more of the image than this means the camera stood still.
@@ -397,9 +502,11 @@ mod tests {
     #[test]
     fn a_robot_bar_that_stays_put_is_masked_and_nothing_else() {
         let (a, b) = (frame(0, true), frame(9, true));
+        // Parts of this 64 × 48 image are a few hundred pixels, not a full frame's.
         let p = MaskParams {
             detect_static: Some(true),
             dilate_px: 0,
+            min_part_px: 50,
             ..MaskParams::default()
         };
         let m = static_pixels(&[&a, &b], &p).expect("a mask");
@@ -411,9 +518,8 @@ mod tests {
         }
         // Dilated by 2: two more rows above the bar, two more columns beside the tyre.
         let p2 = MaskParams {
-            detect_static: Some(true),
             dilate_px: 2,
-            ..MaskParams::default()
+            ..p.clone()
         };
         assert_eq!(
             static_pixels(&[&a, &b], &p2).unwrap().count(),
@@ -422,6 +528,66 @@ mod tests {
         // A camera that stood still: everything is unchanged, nothing is masked (the
         // neighbours are what a stationary pair aligns on).
         assert!(static_pixels(&[&a, &a.clone()], &p).is_none());
+        // Patches under the least part size are chance matches, not a part.
+        let small = MaskParams {
+            min_part_px: 400,
+            ..p.clone()
+        };
+        assert!(static_pixels(&[&a, &b], &small).is_none());
+    }
+
+    #[test]
+    fn specks_that_match_by_chance_are_not_a_part() {
+        // Two frames of a closed canopy 0.5 m apart at full size: up to 300 specks of 3 × 3 leaf
+        // pixels (0.3 m up, at one depth and colour) that happen to match, and nothing else.
+        let (w, h) = (1024usize, 544usize);
+        let mut a = frame(0, false);
+        a.color.width = w as u32;
+        a.color.height = h as u32;
+        a.depth.width = w as u32;
+        a.depth.height = h as u32;
+        a.depth.metres = vec![1.7; w * h];
+        a.color.rgb = (0..3 * w * h).map(|i| (i * 7 % 251) as u8).collect();
+        let mut b = a.clone();
+        b.color.rgb = (0..3 * w * h).map(|i| (i * 13 % 241) as u8).collect();
+        b.depth.metres = (0..w * h).map(|i| 1.4 + 0.1 * (i % 3) as f32).collect();
+        let mut rng = super::super::rng::SplitMix64::new(9);
+        for _ in 0..300 {
+            let (u0, v0) = (
+                (rng.unit() * (w - 3) as f64) as usize,
+                (rng.unit() * (h - 3) as f64) as usize,
+            );
+            // Clear of the part placed below, which would grow into a speck it touches.
+            if (480..560).contains(&u0) && (180..260).contains(&v0) {
+                continue;
+            }
+            for v in v0..v0 + 3 {
+                for u in u0..u0 + 3 {
+                    let i = v * w + u;
+                    a.depth.metres[i] = 1.4;
+                    b.depth.metres[i] = 1.4;
+                    b.color.rgb[3 * i..3 * i + 3].copy_from_slice(&[60, 140, 50]);
+                    a.color.rgb[3 * i..3 * i + 3].copy_from_slice(&[60, 140, 50]);
+                }
+            }
+        }
+        let on = MaskParams {
+            detect_static: Some(true),
+            ..MaskParams::default()
+        };
+        assert!(static_pixels(&[&a, &b], &on).is_none());
+        // A 40 × 40 px part among them is found (with its dilation).
+        for v in 200..240 {
+            for u in 500..540 {
+                let i = v * w + u;
+                a.depth.metres[i] = 1.0;
+                b.depth.metres[i] = 1.0;
+                a.color.rgb[3 * i..3 * i + 3].copy_from_slice(&[40, 40, 40]);
+                b.color.rgb[3 * i..3 * i + 3].copy_from_slice(&[40, 40, 40]);
+            }
+        }
+        let m = static_pixels(&[&a, &b], &on).expect("the part");
+        assert_eq!(m.count(), 52 * 52);
     }
 
     #[test]
@@ -465,6 +631,35 @@ mod tests {
             ..d.clone()
         };
         assert!(wanted(&on, None, 1.7, 556.0).0 && !wanted(&off, Some((0.3, 0.02)), 1.7, 556.0).0);
+    }
+
+    #[test]
+    fn a_drive_gives_three_frames_far_apart_or_none() {
+        let d = MaskParams::default();
+        // A drive along a bed, a frame every 0.1 m, one frame without a fix.
+        let mut drive: Vec<(i64, Option<[f64; 2]>)> =
+            (0..40).map(|i| (i, Some([0.1 * i as f64, 2.0]))).collect();
+        drive[0].1 = None;
+        // The first with a fix, the farthest from it, then the one farthest from both.
+        assert_eq!(drive_stamps(&drive, &d), Some(vec![1, 39, 20]));
+        // The choice is the drive's, whatever order a run lists its frames in.
+        let mut shuffled = drive.clone();
+        shuffled.swap(10, 30);
+        assert_eq!(drive_stamps(&shuffled, &d), Some(vec![1, 39, 20]));
+        // Two frames 0.6 m apart are enough; a drive within 0.4 m, or without fixes, is not.
+        assert_eq!(
+            drive_stamps(&drive[1..8], &d),
+            Some(vec![1, 7]),
+            "the third is within 0.5 m of both"
+        );
+        assert_eq!(drive_stamps(&drive[1..5], &d), None);
+        let blind: Vec<(i64, Option<[f64; 2]>)> = (0..9).map(|i| (i, None)).collect();
+        assert_eq!(drive_stamps(&blind, &d), None);
+        let off = MaskParams {
+            detect_static: Some(false),
+            ..d
+        };
+        assert_eq!(drive_stamps(&drive, &off), None);
     }
 
     #[test]

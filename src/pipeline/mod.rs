@@ -194,7 +194,7 @@ pub fn prepare_timed(
     })
 }
 
-/// [`prepare`], except that the frame is levelled with `fallback`, the camera → ground
+/// [`prepare_masked`], except that the frame is levelled with `fallback`, the camera → ground
 /// transform of another frame from the same mount (e.g. the plot's bare-soil reference),
 /// where its own ground fit fails — the fit's error then comes back beside it — or where its
 /// soil fixes the tilt worse than `fallback`'s ([`ground::fit_ground_like`]: not an error). For a frame whose soil
@@ -208,10 +208,11 @@ pub fn prepare_timed(
 /// When the frame has no points to back-project.
 pub fn prepare_levelled_or_as(
     frame: &Frame,
+    mask: Option<&PixelMask>,
     fallback: &GroundReport,
     p: &PipelineParams,
 ) -> Result<(Prepared, Option<Error>)> {
-    let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, None)?;
+    let (mut cloud, stats) = cloud::back_project_masked(frame, &p.cloud, mask)?;
     let (ground, failed) = match ground::fit_ground_like(&cloud, fallback, &p.ground) {
         Ok(g) => (g, None),
         Err(e) => (fallback.clone(), Some(e)),

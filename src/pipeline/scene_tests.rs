@@ -413,13 +413,13 @@ fn a_frame_levelled_on_another_frames_ground_lands_where_that_ground_puts_it() {
     let p = PipelineParams::default();
     let (pa, pb) = (prepare(&a, &p).unwrap(), prepare(&b, &p).unwrap());
     // A frame whose own fit succeeds keeps it.
-    let (own, failed) = prepare_levelled_or_as(&b, &pa.ground, &p).unwrap();
+    let (own, failed) = prepare_levelled_or_as(&b, None, &pa.ground, &p).unwrap();
     assert!(failed.is_none());
     assert_eq!(own, pb);
     // One whose fit fails (here: more band points demanded than it has) takes the fallback.
     let mut strict = p.clone();
     strict.ground.min_points = usize::MAX / 2;
-    let (borrowed, failed) = prepare_levelled_or_as(&b, &pa.ground, &strict).unwrap();
+    let (borrowed, failed) = prepare_levelled_or_as(&b, None, &pa.ground, &strict).unwrap();
     assert!(failed.is_some_and(|e| e.to_string().contains("ground:")));
     assert_eq!(borrowed.ground, pa.ground);
     assert_eq!(borrowed.cloud.xyz.len(), pb.cloud.xyz.len());

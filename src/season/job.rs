@@ -32,6 +32,7 @@ use super::estimate::{
     DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, ReferenceFix, Registration,
     RowAxis, SampledArea, estimate_plots, reference_fix,
 };
+use super::statics::DriveMasks;
 use super::store::{self, EstimateRecord, Provenance};
 use super::{SeasonParams, SeasonRow, season_table};
 use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
@@ -295,6 +296,16 @@ pub fn run_estimates<M: DryMatterModel>(
             .pop()
             .ok_or_else(|| Error::bag(&j.bag_path, format!("no frame at stamp {}", j.stamp_ns)))
     };
+    let masks = DriveMasks::of_archive(archive, &engine.params.mask)?;
+    let bags_of = |w: &PlotWork| -> Vec<std::path::PathBuf> {
+        w.frames
+            .iter()
+            .chain(w.reference.iter())
+            .map(|j| j.bag_path.clone())
+            .collect()
+    };
+    let planned: Vec<std::path::PathBuf> = plan.work.iter().flat_map(bags_of).collect();
+    masks.find(planned.iter().map(|b| b.as_path()));
     for plot in &plan.work {
         let cx = EstimateContext {
             engine,
@@ -302,6 +313,7 @@ pub fn run_estimates<M: DryMatterModel>(
             params: &params.estimate,
             field: &field,
             load: &load,
+            not_field: &masks,
             tick,
         };
         let run = |w: &PlotWork| {
@@ -333,6 +345,7 @@ pub fn run_estimates<M: DryMatterModel>(
                     reference_fix: Some(f),
                     ..plot.clone()
                 };
+                masks.find(bags_of(&work).iter().map(|b| b.as_path()));
                 let redone = run(&work);
                 summary.refixed += redone.len();
                 let tag = ReferenceFix::tag(Some(&f));

@@ -29,6 +29,7 @@ pub mod due;
 pub mod flags;
 pub mod growth;
 pub mod job;
+pub mod statics;
 pub mod store;
 pub mod weekly;
 

@@ -24,6 +24,11 @@ use super::{BagStats, Chan, Msg, Prescan, ReadOptions, Storage, TopicInfo};
 use crate::frame::Frame;
 use crate::{Error, Result};
 
+/// How much earlier than a frame's stamp its messages may be logged, ns.
+pub(super) const BEFORE_NS: i64 = 1_000_000_000;
+/// How much later: recorders log a message shortly after its stamp; a generous window.
+pub(super) const AFTER_NS: i64 = 10_000_000_000;
+
 pub(super) struct McapBag {
     path: PathBuf,
     file: File,
@@ -323,6 +328,9 @@ impl McapBag {
 
     /// Assemble the frames at `wanted` from the chunks around them. Returns false when the
     /// bag has no index to do it with.
+    /// Read the frames at `wanted` from the chunks logged between [`BEFORE_NS`] before the
+    /// first and [`AFTER_NS`] after the last (every chunk between is decompressed: callers
+    /// split stamps far apart into several windows).
     pub(super) fn indexed_window(
         &mut self,
         opts: &ReadOptions,
@@ -338,9 +346,6 @@ impl McapBag {
         };
         let t = &opts.topics;
         let have = |topic: &str| pre.channels.contains_key(topic);
-        // Recorders log a message shortly after its stamp; allow a generous window.
-        const BEFORE_NS: i64 = 1_000_000_000;
-        const AFTER_NS: i64 = 10_000_000_000;
         let start = lo.saturating_sub(BEFORE_NS).max(0) as u64;
         let end = hi.saturating_add(AFTER_NS).max(0) as u64;
         let path = self.path.clone();

@@ -245,7 +245,29 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
         found.insert(fr.stamp_ns, fr);
         Ok(())
     };
-    let indexed = bag.indexed_window(opts, &pre, &wanted, &mut keep)?;
+    // Stamps far apart are read window by window: one window from the first to the last
+    // would decompress every chunk between (a whole drive, for frames over its first and
+    // last plots).
+    let mut runs: Vec<BTreeSet<i64>> = Vec::new();
+    for &s in &wanted {
+        match runs.last_mut() {
+            Some(run)
+                if run
+                    .last()
+                    .is_some_and(|&l| s - l <= mcap_file::BEFORE_NS + mcap_file::AFTER_NS) =>
+            {
+                run.insert(s);
+            }
+            _ => runs.push(BTreeSet::from([s])),
+        }
+    }
+    let mut indexed = true;
+    for run in &runs {
+        indexed = bag.indexed_window(opts, &pre, run, &mut keep)?;
+        if !indexed {
+            break;
+        }
+    }
     if !indexed || wanted.iter().any(|s| !found.contains_key(s)) {
         let missing: BTreeSet<i64> = wanted
             .iter()

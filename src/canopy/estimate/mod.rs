@@ -61,7 +61,8 @@ mod qa;
 pub mod reference_fix;
 mod registration;
 
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use nalgebra::Isometry3;
 use rayon::prelude::*;
@@ -70,6 +71,7 @@ use serde::{Deserialize, Serialize};
 use super::change_map::DzRaster;
 use crate::frame::Frame;
 use crate::geo::LocalFrame;
+use crate::pipeline::PixelMask;
 use crate::pipeline::observe::{Observability, PosePrior};
 
 pub use plot::net_area_m2;
@@ -312,11 +314,16 @@ pub struct ChangeColumns {
 pub trait ChangeEngine: Sync {
     /// A frame prepared once (cloud, ground plane, colour indices, soil mask).
     type Prepared: Send + Sync;
-    /// Prepare a frame (sections 3.1–3.1.1).
+    /// Prepare a frame (sections 3.1–3.1.1), leaving out the pixels `not_field` marks (the
+    /// static robot parts its drive shows, [`crate::pipeline::mask::drive_stamps`]).
     ///
     /// # Errors
     /// When the frame cannot be prepared (no ground plane, no points).
-    fn prepare(&self, frame: &Frame) -> crate::Result<Self::Prepared>;
+    fn prepare(
+        &self,
+        frame: &Frame,
+        not_field: Option<&PixelMask>,
+    ) -> crate::Result<Self::Prepared>;
     /// [`Self::prepare`]; a frame whose own ground fit fails is levelled as `like` was (the
     /// same mount's camera → ground transform), with the fit's error beside it.
     ///
@@ -325,6 +332,7 @@ pub trait ChangeEngine: Sync {
     fn prepare_or_like(
         &self,
         frame: &Frame,
+        not_field: Option<&PixelMask>,
         like: &Self::Prepared,
     ) -> crate::Result<(Self::Prepared, Option<crate::Error>)>;
     /// `prepared` levelled as `like` was instead of on its own ground (for a frame whose own
@@ -553,6 +561,19 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     })
 }
 
+/// The pixels of a bag's frames that are not the field (static robot parts), by bag.
+pub trait NotField: Sync {
+    /// The mask of `bag`'s frames; `None` when nothing is to be left out.
+    fn get(&self, bag: &Path) -> Option<&PixelMask>;
+}
+
+/// Masks given up front (a bag without an entry has none).
+impl NotField for BTreeMap<PathBuf, PixelMask> {
+    fn get(&self, bag: &Path) -> Option<&PixelMask> {
+        BTreeMap::get(self, bag)
+    }
+}
+
 /// Everything [`estimate_plots`] needs besides the work list.
 pub struct EstimateContext<'a, E, M> {
     /// The pipeline.
@@ -565,6 +586,9 @@ pub struct EstimateContext<'a, E, M> {
     pub field: &'a LocalFrame,
     /// Loads a frame from its bag.
     pub load: &'a (dyn Fn(&FrameJob) -> crate::Result<Frame> + Sync),
+    /// Per bag, the pixels that are not the field: the static robot parts its drive shows
+    /// ([`crate::pipeline::mask::drive_stamps`]).
+    pub not_field: &'a dyn NotField,
     /// Called once per finished frame (progress bars).
     pub tick: &'a (dyn Fn() + Sync),
 }
@@ -582,9 +606,12 @@ pub fn estimate_plots<E: ChangeEngine, M: DryMatterModel>(
                 let frame = (cx.load)(r).map_err(|e| Rejection::Unreadable {
                     message: format!("reference: {e}"),
                 })?;
-                let prepared = cx.engine.prepare(&frame).map_err(|e| Rejection::Pipeline {
-                    message: format!("reference: {e}"),
-                })?;
+                let prepared = cx
+                    .engine
+                    .prepare(&frame, cx.not_field.get(&r.bag_path))
+                    .map_err(|e| Rejection::Pipeline {
+                        message: format!("reference: {e}"),
+                    })?;
                 Ok::<_, Rejection>((frame, prepared))
             });
             plot.frames
@@ -632,7 +659,8 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
     // usual; the registration refines height and tilt on the soil from there (their prior
     // is the ground planes' loose σ). What comes of it is weak: it fills the plot-week, with
     // a wider interval and its QA saying why, rather than leaving a hole in the series.
-    let (prepared, own_ground) = match cx.engine.prepare_or_like(&frame, ref_prep) {
+    let not_field = cx.not_field.get(&job.bag_path);
+    let (prepared, own_ground) = match cx.engine.prepare_or_like(&frame, not_field, ref_prep) {
         Ok(p) => p,
         Err(e) => {
             return FrameOutcome::Rejected(Rejection::Pipeline {
@@ -643,7 +671,7 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
     let outcome = estimate_prepared(
         cx.engine, cx.model, cx.params, cx.field, plot, &frame, &prepared, ref_frame, ref_prep,
     );
-    match (own_ground, outcome) {
+    let out = match (own_ground, outcome) {
         // Its own plane put the soil off the reference's: the plane found something else
         // (late in the season, brown leaves in the soil band). Levelled as the reference,
         // the frame is estimated again, and is weak if that holds.
@@ -681,6 +709,25 @@ fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
                 r.reason()
             ),
         }),
+    };
+    // The robot's static parts its drive showed were left out of both clouds: say so, as
+    // they are pixels of the view the plot was not observed through.
+    let ref_mask = plot
+        .reference
+        .as_ref()
+        .and_then(|r| cx.not_field.get(&r.bag_path));
+    match out {
+        FrameOutcome::Accepted(mut e) if not_field.is_some() || ref_mask.is_some() => {
+            let px = |m: Option<&PixelMask>| m.map_or(0, PixelMask::count);
+            e.alignment.note.push_str(&format!(
+                "; static robot parts left out: {} px of the scan, {} of the reference (seen \
+                 unchanged across their drives)",
+                px(not_field),
+                px(ref_mask)
+            ));
+            FrameOutcome::Accepted(e)
+        }
+        o => o,
     }
 }
 
@@ -729,13 +776,14 @@ mod tests {
 
     impl ChangeEngine for Scene {
         type Prepared = i64;
-        fn prepare(&self, frame: &Frame) -> crate::Result<i64> {
+        fn prepare(&self, frame: &Frame, _not_field: Option<&PixelMask>) -> crate::Result<i64> {
             *self.calls.lock().unwrap() += 1;
             Ok(frame.stamp_ns)
         }
         fn prepare_or_like(
             &self,
             frame: &Frame,
+            _not_field: Option<&PixelMask>,
             _like: &i64,
         ) -> crate::Result<(i64, Option<crate::Error>)> {
             let failed = self.no_ground.contains(&frame.stamp_ns).then(|| {
@@ -743,7 +791,7 @@ mod tests {
                     "ground: plane fits only 14 % of 80000 band soil points".into(),
                 )
             });
-            Ok((self.prepare(frame)?, failed))
+            Ok((self.prepare(frame, None)?, failed))
         }
         fn relevel_like(&self, prepared: &i64, _like: &i64) -> i64 {
             prepared | LIKE
@@ -992,6 +1040,7 @@ mod tests {
             params: &params,
             field: &f,
             load: &load,
+            not_field: &BTreeMap::<PathBuf, PixelMask>::new(),
             tick: &|| {},
         };
         estimate_plots(std::slice::from_ref(plot), &cx)
@@ -1502,6 +1551,7 @@ mod tests {
             params: &params,
             field: &f,
             load: &load,
+            not_field: &BTreeMap::<PathBuf, PixelMask>::new(),
             tick: &tick,
         };
         let work = [plot, no_ref];
