@@ -209,6 +209,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                         grounds: None,
                         gnss_residual: None,
                         reference_fix: None,
+                        texture: None,
                     },
                     change_map: None,
                 })
@@ -744,6 +745,17 @@ fn median_max(rows: &[(serde_json::Value, f64)], what: &str) -> (f64, f64) {
 #[test]
 fn ridged_rtk_season_registers_every_frame_to_centimetres() {
     let (_, rows) = registered_season("ridged-rtk", "11");
+    // Every registration says what its texture found, and why a refused peak was refused.
+    for (o, _) in &rows {
+        let a = &o["alignment"];
+        if a["method"] == "icp" {
+            let t = &a["texture"];
+            assert!(t.is_object(), "no texture result: {a}");
+            if t["accepted"] == false {
+                assert!(!t["note"].as_str().unwrap().is_empty(), "{a}");
+            }
+        }
+    }
     let (median, max) = median_max(&rows, "ridged-rtk");
     assert!(
         median < 0.02 && max < 0.05,

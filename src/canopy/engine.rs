@@ -126,7 +126,7 @@ impl PipelineEngine {
             p.align.coarse = false;
             (Cow::Owned(p), AlignMask::All)
         };
-        let (change, icp, _) = if refine {
+        let (change, icp, texture) = if refine {
             // The reference's index, built once for all its scans: the same result.
             let fixed =
                 fixed.get_or_init(|| pipeline::FixedFrame::new(reference, mask, &self.params));
@@ -136,9 +136,12 @@ impl PipelineEngine {
                 // The earlier ICP-alone method (no prior) stays as it was: no texture.
                 texture: self.params.texture.season && prior.is_some_and(|p| !p.is_none()),
             };
-            pipeline::change_against_guided(scan, reference, fixed, &guess, &params)?
+            let (change, icp, detail) =
+                pipeline::change_against_guided(scan, reference, fixed, &guess, &params)?;
+            (change, icp, detail.texture)
         } else {
-            pipeline::change_between(scan, reference, init, mask, &params)?
+            let (change, icp, _) = pipeline::change_between(scan, reference, init, mask, &params)?;
+            (change, icp, None)
         };
         let seg = pipeline::segment(&change, &params.segment);
         let mut plant = vec![false; change.len()];
@@ -164,6 +167,7 @@ impl PipelineEngine {
             }),
             observability: if refine { icp.observability } else { None },
             grounds: Some([scan.ground.transform, reference.ground.transform]),
+            texture,
             xy: change.xy,
             dz: change.dz,
             plant,

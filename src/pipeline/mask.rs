@@ -237,7 +237,7 @@ pub fn drive_stamps(frames: &[(i64, Option<[f64; 2]>)], p: &MaskParams) -> Optio
                 _ => Some(c),
             },
         )?;
-        if !(best.0 >= p.drive_spread_m) {
+        if best.0 < p.drive_spread_m {
             break;
         }
         taken.push((best.1, best.2));

@@ -589,6 +589,7 @@ mod tests {
                 grounds: None,
                 gnss_residual: None,
                 reference_fix: None,
+                texture: None,
             },
             change_map: None,
         })

@@ -73,6 +73,7 @@ use crate::frame::Frame;
 use crate::geo::LocalFrame;
 use crate::pipeline::PixelMask;
 use crate::pipeline::observe::{Observability, PosePrior};
+use crate::pipeline::texture::TextureReport;
 
 pub use plot::net_area_m2;
 pub use predict::{DmPrediction, DryMatterModel};
@@ -307,6 +308,8 @@ pub struct ChangeColumns {
     /// The scan's and the reference's camera → ground transforms (their ground-plane fits),
     /// row-major homogeneous, when the engine has them.
     pub grounds: Option<[[[f64; 4]; 4]; 2]>,
+    /// What the texture registration said, when it ran.
+    pub texture: Option<TextureReport>,
 }
 
 /// The difference/volume pipeline as the season uses it. The production implementation
@@ -828,6 +831,7 @@ mod tests {
                     None
                 },
                 grounds: None,
+                texture: None,
                 cell_m: CELL,
                 xy: vec![],
                 dz: vec![],

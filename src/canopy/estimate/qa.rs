@@ -109,6 +109,10 @@ pub struct AlignmentQa {
     /// raw fixes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference_fix: Option<ReferenceFix>,
+    /// What the texture registration said (its shift, σ, peak and why it was or was not
+    /// used), when it ran.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub texture: Option<crate::pipeline::texture::TextureReport>,
 }
 
 impl AlignmentQa {
@@ -124,6 +128,7 @@ impl AlignmentQa {
             soil_offset_m: f64::NAN,
             soil_columns: 0,
             observability: c.observability.clone(),
+            texture: c.texture.clone(),
             transform: Some(crate::pipeline::align::to_rows(&c.reference_from_scan)),
             heading_from: HeadingSource::Unset,
             grounds: None,
@@ -142,6 +147,7 @@ impl AlignmentQa {
             soil_offset_m: f64::NAN,
             soil_columns: 0,
             observability: None,
+            texture: None,
             transform: Some(crate::pipeline::align::to_rows(init)),
             heading_from: HeadingSource::Unset,
             grounds: None,
