@@ -224,6 +224,18 @@ fn frames_at_stamps_come_through_the_index_in_the_order_asked() {
     assert_same_pixels(&got[0], &want[2]);
     assert_same_pixels(&got[1], &want[0]);
     assert_eq!(got[0].heading.unwrap().quality, HeadingQuality::Good);
+    // Stamps far apart are read in windows of their own (frames 0 and 1 are 10 s apart, 3
+    // another 20 s on): the same frames as one window would give.
+    let got = read_frames_at(
+        &path,
+        &ReadOptions::default(),
+        &[stamp(3), stamp(0), stamp(1)],
+    )
+    .unwrap();
+    for (g, k) in got.iter().zip([3, 0, 1]) {
+        assert_same_pixels(g, &want[k]);
+        assert_eq!(g.intrinsics, want[k].intrinsics);
+    }
     let err = read_frames_at(&path, &ReadOptions::default(), &[stamp(1) + 1]).unwrap_err();
     let msg = err.to_string();
     assert!(msg.contains("b.mcap") && msg.contains("no frame"), "{msg}");

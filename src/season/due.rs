@@ -195,6 +195,13 @@ pub fn summary_lines(s: &EstimateSummary) -> Vec<String> {
             s.refixed
         ));
     }
+    if s.masked_drives > 0 {
+        out.push(format!(
+            "  {} drives show static robot parts (unchanged across frames metres apart), left \
+             out of their frames",
+            s.masked_drives
+        ));
+    }
     for (kind, n) in &s.rejections {
         out.push(format!("  rejected, {}: {n}", kind.replace('_', " ")));
     }

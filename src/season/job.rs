@@ -248,6 +248,9 @@ pub struct EstimateSummary {
     /// Weeks registered again from a reference fix their plot's weeks corrected (new ones
     /// and ones done before whose correction changed).
     pub refixed: usize,
+    /// Drives (bags) this run read whose frames show static robot parts, left out of their
+    /// scans and references ([`super::statics`]).
+    pub masked_drives: usize,
 }
 
 /// Estimate every due frame and store the outcomes (one transaction per plot).
@@ -393,6 +396,7 @@ pub fn run_estimates<M: DryMatterModel>(
         }
         store::insert(archive, prov, &rows)?;
     }
+    summary.masked_drives = masks.found().count();
     Ok(summary)
 }
 
