@@ -4,7 +4,9 @@
 //! For each preset and seed it simulates a season and runs the real binary as a user's
 //! weeks would: `plots import`, the bare-soil reference, then one `run-weekly` per drive in
 //! date order with the sample sheets of the sampling dates reached so far among its paths
-//! (so the calibration is refitted as samples arrive), and finally `season --json`. Then it
+//! (so the calibration is refitted as samples arrive), a last `run-weekly` with the sheets of
+//! sampling dates after the last drive (no bag: the lab's results arriving later), and
+//! finally `season --json`. Then it
 //! prints, per season:
 //!
 //! - the weekly dry matter's median |error| over the monitored plots, per week, and the
@@ -90,6 +92,18 @@ fn season(name: &str, sim: &Path, arch: &Path) {
         }
         let mut a = vec!["run-weekly".to_string(), "-q".into()];
         a.extend(paths);
+        run(&a, ar);
+    }
+    // A sampling date after the last drive: its sheet comes from the lab later, and the
+    // user's next run (without a new bag) imports it and refits.
+    let late: Vec<String> = sheets
+        .iter()
+        .filter(|sh| given.insert((*sh).clone()))
+        .map(|sh| s(&sim.join(sh)))
+        .collect();
+    if !late.is_empty() {
+        let mut a = vec!["run-weekly".to_string(), "-q".into()];
+        a.extend(late);
         run(&a, ar);
     }
     let rows = season_rows(arch);
