@@ -726,8 +726,8 @@ fn registered_season(
     (truth, out)
 }
 
-/// Median and largest of the registration errors, m.
-fn median_max(rows: &[(serde_json::Value, f64)], what: &str) -> (f64, f64) {
+/// The registration errors are centimetres: median under 2 cm, largest under 5 cm.
+fn assert_centimetres(rows: &[(serde_json::Value, f64)], what: &str) {
     let mut errors: Vec<f64> = rows.iter().map(|r| r.1).collect();
     errors.sort_by(f64::total_cmp);
     let (median, max) = (errors[errors.len() / 2], errors[errors.len() - 1]);
@@ -735,7 +735,10 @@ fn median_max(rows: &[(serde_json::Value, f64)], what: &str) -> (f64, f64) {
         "{what}: registration error median {median:.4} m, max {max:.4} m over {}",
         errors.len()
     );
-    (median, max)
+    assert!(
+        median < 0.02 && max < 0.05,
+        "{what}: median {median} m, max {max} m"
+    );
 }
 
 /// The fused registration on a field it was not tuned on: 16 cm ridges along the rows (where
@@ -756,11 +759,7 @@ fn ridged_rtk_season_registers_every_frame_to_centimetres() {
             }
         }
     }
-    let (median, max) = median_max(&rows, "ridged-rtk");
-    assert!(
-        median < 0.02 && max < 0.05,
-        "median {median} m, max {max} m"
-    );
+    assert_centimetres(&rows, "ridged-rtk");
 }
 
 /// A robot beam and wheel at the bottom of every image (the camera at 2.0 m): each drive's
@@ -802,11 +801,7 @@ fn a_robot_part_in_view_is_left_out_of_every_season_pair() {
             );
         }
     }
-    let (median, max) = median_max(&rows, "robot-in-view");
-    assert!(
-        median < 0.02 && max < 0.05,
-        "median {median} m, max {max} m"
-    );
+    assert_centimetres(&rows, "robot-in-view");
 }
 
 /// The reference fix from the weeks (`canopy::estimate::reference_fix`) keeps a season

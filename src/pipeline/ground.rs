@@ -133,8 +133,8 @@ pub struct GroundParams {
     /// Largest amount a frame's plane may stand nearer the camera than the plane of another
     /// frame of the same mount, metres. Default 0.1. The camera is bolted to the robot, so
     /// its height above the soil changes between drives only by tyre sinkage, settling soil
-    /// and the robot's attitude: a few centimetres (within ±7 cm on every frame of six
-    /// simulated trial seasons). A plane more than the soil's relief (the band's half-width)
+    /// and the robot's attitude: a few centimetres (within ±7 cm on 829 of the 830 frames of
+    /// six simulated trial seasons; the other was a leaf layer 22 cm up). A plane more than the soil's relief (the band's half-width)
     /// nearer is a layer above the soil: a senescent or browned canopy's leaves read as soil
     /// and, under a closed canopy, outnumber the soil seen in its gaps, so the band found in
     /// the data can be theirs. That frame is levelled as the other. Farther is not checked:
@@ -655,7 +655,8 @@ fn levelled_as(other: &GroundReport, why: String) -> GroundReport {
 /// [`GroundParams::min_coverage_ratio`] of what `like`'s does, or its plane disagrees with
 /// `like`'s by more than [`GroundParams::max_mount_change_deg`] while covering less of the
 /// view, or it stands more than [`GroundParams::max_mount_height_change_m`] nearer the
-/// camera than `like`'s (a layer of leaves above the soil); then `like`'s levelling, [`GroundReport::levelled_as_other`] saying why. That is
+/// camera than `like`'s (a layer of leaves above the soil); then `like`'s levelling,
+/// [`GroundReport::levelled_as_other`] saying why. That is
 /// the better levelling for a closed canopy, not a failure: the frame is not weaker for it.
 ///
 /// # Errors
@@ -679,6 +680,7 @@ pub fn fit_ground_like(
 fn weaker(own: &GroundReport, other: &GroundReport, p: &GroundParams) -> Option<String> {
     let angle = angle_between_deg(&own.plane, &other.plane);
     let (a, b) = (100.0 * own.coverage, 100.0 * other.coverage);
+    let nearer = other.camera_height_m - own.camera_height_m;
     if own.coverage < p.min_coverage_ratio * other.coverage {
         Some(format!(
             "ground: soil covering {a:.0} % of the view against the other frame's {b:.0} % \
@@ -690,12 +692,12 @@ fn weaker(own: &GroundReport, other: &GroundReport, p: &GroundParams) -> Option<
              {:.0}°), its soil covering {a:.0} % of the view against {b:.0} %",
             p.max_mount_change_deg
         ))
-    } else if other.camera_height_m - own.camera_height_m > p.max_mount_height_change_m {
+    } else if nearer > p.max_mount_height_change_m {
         Some(format!(
             "ground: plane {:.0} cm nearer the camera than the other frame's (one rigid mount's \
              height changes by at most {:.0} cm): a layer above the soil, e.g. leaves that read \
              as soil",
-            100.0 * (other.camera_height_m - own.camera_height_m),
+            100.0 * nearer,
             100.0 * p.max_mount_height_change_m
         ))
     } else {
@@ -1043,6 +1045,18 @@ mod tests {
         c
     }
 
+    /// [`reconcile`] of `first` and `second` given in either order, each time as (what became
+    /// of `first`, what became of `second`).
+    fn reconciled_both_ways(
+        first: &GroundReport,
+        second: &GroundReport,
+        p: &GroundParams,
+    ) -> [(GroundReport, GroundReport); 2] {
+        let (a, b) = reconcile(Ok(first.clone()), Ok(second.clone()), p).unwrap();
+        let (d, c) = reconcile(Ok(second.clone()), Ok(first.clone()), p).unwrap();
+        [(a, b), (c, d)]
+    }
+
     #[test]
     fn a_ridge_flank_under_a_closed_canopy_is_levelled_as_the_bare_frame() {
         let p = GroundParams::default();
@@ -1061,14 +1075,7 @@ mod tests {
             "{flank:?} {bare:?}"
         );
         // Together, the flank frame is levelled as the bare one, whichever comes first.
-        for swap in [false, true] {
-            let (a, b) = if swap {
-                (Ok(bare.clone()), Ok(flank.clone()))
-            } else {
-                (Ok(flank.clone()), Ok(bare.clone()))
-            };
-            let (a, b) = reconcile(a, b, &p).unwrap();
-            let (f, g) = if swap { (&b, &a) } else { (&a, &b) };
+        for (f, g) in reconciled_both_ways(&flank, &bare, &p) {
             assert_eq!(f.plane, bare.plane);
             assert!(
                 f.levelled_as_other
@@ -1076,7 +1083,7 @@ mod tests {
                     .unwrap()
                     .contains("off the other")
             );
-            assert_eq!(g, &bare);
+            assert_eq!(g, bare);
         }
         // The season's scan against its bare-soil reference: levelled as it, saying why.
         let g = fit_ground_like(&ridged(true), &bare, &p).unwrap();
@@ -1141,14 +1148,8 @@ mod tests {
         assert_eq!(g.plane, bare.plane);
         let why = g.levelled_as_other.as_deref().unwrap();
         assert!(why.contains("22 cm nearer the camera"), "{why}");
-        for swap in [false, true] {
-            let (a, b) = if swap {
-                (Ok(bare.clone()), Ok(leaves.clone()))
-            } else {
-                (Ok(leaves.clone()), Ok(bare.clone()))
-            };
-            let (a, b) = reconcile(a, b, &p).unwrap();
-            assert_eq!((a.plane, b.plane), (bare.plane, bare.plane));
+        for (l, b) in reconciled_both_ways(&leaves, &bare, &p) {
+            assert_eq!((l.plane, b.plane), (bare.plane, bare.plane));
         }
         // Within the mount's change, each frame keeps its own plane: soil 8 cm nearer (tyres
         // sunk in, another bed's height) is still the soil.

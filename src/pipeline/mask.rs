@@ -17,9 +17,10 @@
 //!
 //! Connected patches of at least [`MaskParams::min_part_px`] of those pixels are the seeds
 //! (leaves of a closed canopy match themselves by chance, but in specks). A part that
-//! reaches the ground (a wheel's tyre) is unchanged down to the soil, so the mask then grows from the seeds through every adjacent unchanged
-//! pixel, whatever its height (4-connected: pixels of moved soil that happen to look alike
-//! are scattered, and at the share they occur they do not join up). If the grown mask covers
+//! reaches the ground (a wheel's tyre) is unchanged down to the soil, so the mask then grows
+//! from the seeds through every adjacent unchanged pixel, whatever its height (4-connected:
+//! pixels of moved soil that happen to look alike are scattered, and at the share they occur
+//! they do not join up). If the grown mask covers
 //! more than [`MAX_GROWN_SHARE`] of the image, the camera stood still (the report's
 //! stationary pairs): its neighbouring plants and soil are unchanged too, a robot part in
 //! view then sits where the field's alignment puts it anyway, and the neighbours are what the
@@ -300,37 +301,25 @@ pub fn static_pixels(frames: &[&Frame], p: &MaskParams) -> Option<PixelMask> {
     let seed: Vec<bool> = (0..w * h)
         .map(|i| same[i] && f64::from(first.depth.metres[i]) < near)
         .collect();
-    let mut queue: Vec<usize> = Vec::new();
-    for part in components(&seed, w, h) {
-        if part.len() >= p.min_part_px {
-            for &i in &part {
-                mask.ignore[i] = true;
+    let mut part = vec![false; w * h];
+    let mut found = false;
+    for patch in components(&seed, w, h) {
+        if patch.len() >= p.min_part_px {
+            for i in patch {
+                part[i] = true;
             }
-            queue.extend(part);
+            found = true;
         }
     }
-    if queue.is_empty() {
+    if !found {
         return None;
     }
-    while let Some(i) = queue.pop() {
-        let (u, v) = (i % w, i / w);
-        let mut visit = |j: usize| {
-            if same[j] && !mask.ignore[j] {
-                mask.ignore[j] = true;
-                queue.push(j);
+    // Grown: every region of unchanged pixels a part's seeds lie in.
+    for region in components(&same, w, h) {
+        if region.iter().any(|&i| part[i]) {
+            for i in region {
+                mask.ignore[i] = true;
             }
-        };
-        if u > 0 {
-            visit(i - 1);
-        }
-        if u + 1 < w {
-            visit(i + 1);
-        }
-        if v > 0 {
-            visit(i - w);
-        }
-        if v + 1 < h {
-            visit(i + w);
         }
     }
     if mask.count() as f64 > MAX_GROWN_SHARE * (w * h) as f64 {

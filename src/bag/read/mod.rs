@@ -248,14 +248,11 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
     // Stamps far apart are read window by window: one window from the first to the last
     // would decompress every chunk between (a whole drive, for frames over its first and
     // last plots).
+    let span = mcap_file::BEFORE_NS + mcap_file::AFTER_NS;
     let mut runs: Vec<BTreeSet<i64>> = Vec::new();
     for &s in &wanted {
         match runs.last_mut() {
-            Some(run)
-                if run
-                    .last()
-                    .is_some_and(|&l| s - l <= mcap_file::BEFORE_NS + mcap_file::AFTER_NS) =>
-            {
+            Some(run) if run.last().is_some_and(|&l| s - l <= span) => {
                 run.insert(s);
             }
             _ => runs.push(BTreeSet::from([s])),
