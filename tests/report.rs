@@ -50,6 +50,7 @@ fn season() -> ReportModel {
                         volume_l: Some(Interval::new(v * 0.45, v * 0.4, v * 0.5)),
                         growth_rate: g.map(|g| Interval::new(g, g - 1.2, g + 1.2)),
                         growth_delta: g.zip(gp).map(|(a, b)| Interval::new(a - b, a - b - 1.7, a - b + 1.7)),
+                        canopy_cover: Some((0.3 + 0.1 * i as f64).min(0.97)),
                         flag,
                         reason: if flag == Flag::None {
                             String::new()
@@ -287,8 +288,8 @@ print(json.dumps({"header": list(rows[0].keys()), "rows": rows}))
         .collect();
     assert_eq!(header, export::CSV_HEADER);
     let rows = v["rows"].as_array().expect("rows");
-    // 4 plots × 8 weeks: dm + volume each week, growth from week 2, delta from week 3.
-    assert_eq!(rows.len(), 4 * (8 + 8 + 7 + 6));
+    // 4 plots × 8 weeks: dm + volume + cover each week, growth from week 2, delta from week 3.
+    assert_eq!(rows.len(), 4 * (8 + 8 + 8 + 7 + 6));
     let pick = |plot: &str, date: &str, trait_: &str| {
         rows.iter()
             .find(|r| r["plot_id"] == plot && r["date"] == date && r["trait"] == trait_)

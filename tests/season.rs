@@ -185,6 +185,7 @@ fn season_archive(dir: &Path) -> PathBuf {
                     linked_area_m2: 3.0,
                     plot_volume_l: dm / 40.0,
                     observed_area_m2: 4.5,
+                    canopy_cover: None,
                     net_area_m2: area,
                     dm_g: dm,
                     dm_low_g: 0.8 * dm,
@@ -537,7 +538,26 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
     // Against the truth, week by week.
     let mut report = Vec::new();
     let mut from_week_3: Vec<f64> = Vec::new();
+    let mut cover_gap: Vec<f64> = Vec::new();
     for (wi, w) in truth.weeks.iter().enumerate() {
+        // The canopy's cover against the simulator's (the share of the plot more than 2 cm
+        // above the soil), every plot-week with a value. The truth's counts the sampled
+        // footprints' bare soil, which haulm leaves out: those plot-weeks are only counted.
+        for p in &w.plots {
+            if let Some(c) = row(&p.plot_id, &w.date).and_then(|r| r["canopy_cover"].as_f64()) {
+                assert!(
+                    (0.0..=1.0).contains(&c),
+                    "{} {}: cover {c}",
+                    p.plot_id,
+                    w.date
+                );
+                let whole = truth
+                    .plots
+                    .iter()
+                    .any(|q| q.plot_id == p.plot_id && (q.area_m2 - p.net_area_m2).abs() < 1e-6);
+                cover_gap.push(if whole { c - p.canopy_cover } else { f64::NAN });
+            }
+        }
         let mut ape: Vec<f64> = w
             .plots
             .iter()
@@ -571,6 +591,23 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
     let median = from_week_3[from_week_3.len() / 2];
     let worst = from_week_3[from_week_3.len() - 1];
     assert!(median <= 12.0 && worst < 20.0, "{}", report.join("\n"));
+    // Every plot-week with a value has a cover, near the truth's: the 3 mm columns see a
+    // little more canopy than the ortho truth (leaves seen edge-on fill the columns below
+    // them; the gap filling bridges up to 18 mm).
+    let with_value = rows.iter().filter(|r| r["dm_g_m2"].is_number()).count();
+    assert_eq!(cover_gap.len(), with_value);
+    cover_gap.retain(|g| g.is_finite());
+    cover_gap.sort_by(f64::total_cmp);
+    let (lo, mid, hi) = (
+        cover_gap[0],
+        cover_gap[cover_gap.len() / 2],
+        cover_gap[cover_gap.len() - 1],
+    );
+    eprintln!("canopy cover − truth: min {lo:+.3}, median {mid:+.3}, max {hi:+.3}");
+    assert!(
+        lo > -0.05 && mid.abs() < 0.08 && hi < 0.12,
+        "{lo} {mid} {hi}"
+    );
 
     // Blight: flagged (watch or alert) at most two scans after onset.
     for b in &truth.blight {

@@ -5,7 +5,8 @@
 //!   `plot_id,date,days_after_reference,trait,value,lower,upper,unit,method,
 //!   calibration_version,flag,qa`. Traits: `dry_matter` (g/m2), `growth_rate`
 //!   (g/m2/day), `growth_delta` (g/m2/day, the change of the growth rate from the previous
-//!   week) and `canopy_volume` (L).
+//!   week), `canopy_volume` (L) and `canopy_cover` (the share of the plot the canopy
+//!   covers, 0–1, no interval).
 //! - **GeoJSON** (RFC 7946): a FeatureCollection of the plot polygons in WGS84 `[lon, lat]`,
 //!   exterior rings counter-clockwise and closed, with the latest week's values and flag as
 //!   properties, so QGIS can style the field by `flag`.
@@ -49,12 +50,13 @@ fn num(v: Option<f64>) -> String {
     }
 }
 
-fn traits(w: &WeekView) -> [(&'static str, &'static str, Option<Interval>); 4] {
+fn traits(w: &WeekView) -> [(&'static str, &'static str, Option<Interval>); 5] {
     [
         ("dry_matter", "g/m2", w.dm_g_m2),
         ("growth_rate", "g/m2/day", w.growth_rate),
         ("growth_delta", "g/m2/day", w.growth_delta),
         ("canopy_volume", "L", w.volume_l),
+        ("canopy_cover", "1", w.canopy_cover.map(Interval::bare)),
     ]
 }
 
@@ -244,7 +246,8 @@ mod tests {
         let text = csv(&m);
         let lines: Vec<&str> = text.split("\r\n").filter(|l| !l.is_empty()).collect();
         assert_eq!(lines[0], CSV_HEADER.join(","));
-        // Every week of every fixture plot has dm + volume; all but the first growth + delta.
+        // Every week of every fixture plot has dm + volume + cover; all but the first growth
+        // + delta.
         let weeks: usize = m.plots.iter().map(|p| p.weeks.len()).sum();
         let with_growth: usize = m
             .plots
@@ -258,7 +261,9 @@ mod tests {
             .flat_map(|p| &p.weeks)
             .filter(|w| w.growth_delta.is_some())
             .count();
-        assert_eq!(lines.len() - 1, 2 * weeks + with_growth + with_delta);
+        assert_eq!(lines.len() - 1, 3 * weeks + with_growth + with_delta);
+        let cover = lines.iter().find(|l| l.contains(",canopy_cover,")).unwrap();
+        assert!(cover.contains(",0.4,,,1,"), "{cover}");
         let g = geojson(&m);
         let f = &g["features"][0];
         assert_eq!(f["geometry"]["type"], "Polygon");

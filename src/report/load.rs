@@ -175,6 +175,7 @@ fn series(
                 volume_l,
                 growth_rate: normal95(row.growth_rate_g_m2_day, row.growth_rate_sigma_g_m2_day),
                 growth_delta: normal95(row.growth_delta_g_m2_day, row.growth_delta_sigma_g_m2_day),
+                canopy_cover: row.canopy_cover,
                 flag: row.flag,
                 reason: row.reason.clone(),
                 method: method.to_string(),

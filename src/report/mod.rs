@@ -114,6 +114,7 @@ pub(crate) mod tests {
                     growth_delta: g
                         .zip(gp)
                         .map(|(a, b)| Interval::new(a - b, a - b - 1.5, a - b + 1.5)),
+                    canopy_cover: Some((0.4 + 0.1 * i as f64).min(0.98)),
                     flag: Flag::None,
                     reason: String::new(),
                     method: "columns".into(),

@@ -150,6 +150,8 @@ pub struct WeekView {
     pub growth_rate: Option<Interval>,
     /// Change of the growth rate from the previous week, g/m²/day.
     pub growth_delta: Option<Interval>,
+    /// The canopy's cover of the plot, 0..1 (median of the week's frames).
+    pub canopy_cover: Option<f64>,
     /// The deceleration flag.
     pub flag: Flag,
     /// Why flagged, in words (empty for `none`).
@@ -447,6 +449,7 @@ pub(crate) mod tests {
             volume_l: None,
             growth_rate: None,
             growth_delta: None,
+            canopy_cover: None,
             flag,
             reason: String::new(),
             method: "columns".into(),

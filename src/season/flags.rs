@@ -70,6 +70,7 @@ use std::collections::HashMap;
 use serde::{Deserialize, Serialize};
 
 use super::growth::{LinComb, rate_combinations};
+use super::opening::{CoverFall, FieldCover};
 use super::weekly::{WeekKey, WeeklyValue, spread};
 use crate::stats::median;
 
@@ -98,6 +99,12 @@ pub struct FlagParams {
     /// the model (a Bayesian update of the variance with the model as a prior of two
     /// observations; not from the report).
     pub model_weight_plots: f64,
+    /// Smallest fall of a plot's canopy cover, as a share of the plot, that counts as the
+    /// canopy opening ([`super::opening`]): the plot's own cover and its cover against the
+    /// field's must both fall this much. Default 0.03: three times the 0–1 point week-to-week
+    /// change of a healthy closed canopy on the simulated seasons, and a fifth of the gap
+    /// one missing plant leaves in a six-plant plot.
+    pub min_cover_drop: f64,
 }
 
 impl Default for FlagParams {
@@ -107,6 +114,7 @@ impl Default for FlagParams {
             min_drop_g_m2_day: 1.0,
             min_field_plots: 3,
             model_weight_plots: 2.0,
+            min_cover_drop: 0.03,
         }
     }
 }
@@ -156,6 +164,14 @@ pub struct FlagDecision {
     pub z: f64,
     /// Other plots the field comparison used (0: own history only).
     pub field_plots: usize,
+    /// How far the plot's canopy cover fell beyond the field's, share of the plot, when its
+    /// canopy opened ([`super::opening`]; `NaN` otherwise).
+    #[serde(default = "nan")]
+    pub cover_fall: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 impl FlagDecision {
@@ -166,6 +182,7 @@ impl FlagDecision {
             drop_g_m2_day: f64::NAN,
             z: f64::NAN,
             field_plots: 0,
+            cover_fall: f64::NAN,
         }
     }
 }
@@ -316,6 +333,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         found
     };
 
+    let cover = FieldCover::new(plots, params);
     ps.iter()
         .enumerate()
         .map(|(p, s)| {
@@ -323,6 +341,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
                 field: &field,
                 field_delta: &field_delta,
                 scatter: &scatter,
+                cover: &cover,
             };
             flag_plot(p, s, &ctx, params)
         })
@@ -343,6 +362,7 @@ struct FieldContext<'a> {
     field: &'a dyn Fn(usize, WeekKey) -> FieldWeek,
     field_delta: &'a dyn Fn(WeekKey) -> f64,
     scatter: &'a dyn Fn(WeekKey, WeekKey) -> Option<FieldScatter>,
+    cover: &'a FieldCover<'a>,
 }
 
 /// How far a plot fell behind the field since week `since`.
@@ -515,8 +535,29 @@ fn flag_plot(
             (true, Some(r0)) => shortfall(s, i, r0, p, ctx, params),
             _ => None,
         };
-        let confirmed = behind.as_ref().is_some_and(lost_ground);
-        let slowed = significant(params.k_sigma) || lost.is_some();
+        // The canopy's cover ([`super::opening`]): outside an episode, an opening over the
+        // last one or two scans; on watch, a cover still open since the week before the
+        // drop confirms, as lost dry matter does.
+        let opened = if episode.is_none() {
+            refs.iter()
+                .filter_map(|&r| ctx.cover.fall(p, i, r))
+                .filter(|f| f.opened(params))
+                .min_by(|a, b| a.z.total_cmp(&b.z))
+        } else {
+            None
+        };
+        let still_open = match (prev_flag >= Flag::Watch, episode) {
+            (true, Some(r0)) => ctx.cover.fall(p, i, r0).filter(|f| f.opened(params)),
+            _ => None,
+        };
+        let confirmed_dm = behind.as_ref().is_some_and(lost_ground);
+        let slowed_dm = significant(params.k_sigma) || lost.is_some();
+        let confirmed = confirmed_dm || still_open.is_some();
+        let slowed = slowed_dm || opened.is_some();
+        // What the cover alone decided, for the reason.
+        let by_cover = (!confirmed_dm && !slowed_dm)
+            .then_some(still_open.or(opened))
+            .flatten();
         let mut flag = if confirmed || (slowed && prev_flag >= Flag::Watch) {
             Flag::Alert
         } else if slowed {
@@ -525,7 +566,9 @@ fn flag_plot(
             Flag::None
         };
         let lost_only = lost.filter(|_| !significant(params.k_sigma));
-        let reason = if let (Flag::Watch, Some(b)) = (flag, lost_only) {
+        let reason = if let Some(c) = by_cover {
+            cover_reason(flag, &c, s.series[c.since].week)
+        } else if let (Flag::Watch, Some(b)) = (flag, lost_only) {
             format!(
                 "gained {:.0} ± {:.0} g/m² less dry matter than the other {} plots' growth \
                  since {} predicts ({:.1}σ) — check next week",
@@ -614,9 +657,33 @@ fn flag_plot(
             drop_g_m2_day: drop,
             z,
             field_plots: n_field,
+            cover_fall: still_open.or(opened).map_or(f64::NAN, |c| c.fall),
         });
     }
     out
+}
+
+/// The reason of a flag the canopy's cover alone raised.
+fn cover_reason(flag: Flag, c: &CoverFall, since: WeekKey) -> String {
+    let pct = |v: f64| 100.0 * v;
+    let what = format!(
+        "canopy cover {:.0} % → {:.0} % since {since} while the other {} plots' changed \
+         {:+.1} points: {:.0} ± {:.0} points more ({:.1}σ)",
+        pct(c.then),
+        pct(c.now),
+        c.plots,
+        pct(c.field),
+        -pct(c.fall),
+        pct(c.sigma),
+        c.z
+    );
+    match flag {
+        Flag::Alert => format!(
+            "canopy still open: {what} — possible blight (defoliation) or local damage; go and \
+             look"
+        ),
+        _ => format!("canopy opened: {what} — gaps (defoliation?); check next week"),
+    }
 }
 
 #[cfg(test)]
@@ -646,6 +713,7 @@ mod tests {
                 high_g_m2: d + 2.0 * sigma,
                 net_area_m2: 6.0,
                 weak: false,
+                canopy_cover: None,
             })
             .collect()
     }
@@ -715,6 +783,64 @@ mod tests {
         assert_eq!(b[7].flag, Flag::Alert, "{:?}", b[7]);
         for (p, fp) in f.iter().take(4).enumerate() {
             assert!(fp.iter().all(|d| d.flag == Flag::None), "healthy plot {p}");
+        }
+    }
+
+    #[test]
+    fn a_canopy_opening_while_its_dry_matter_keeps_pace_is_watched_then_alerted() {
+        // Defoliation as the growth rule cannot yet see it: the plot's dry matter stays in
+        // step, but gaps open in its closed canopy from week 6 while the field's cover holds
+        // within a point.
+        let jitter = [0.004, -0.006, 0.002, 0.007, -0.003, 0.005];
+        let cover =
+            |k: usize, i: usize| Some((0.6 + 0.1 * i as f64).min(0.985) + jitter[(i + k) % 6]);
+        let mut plots: Vec<_> = [0.9, 1.0, 1.1, 1.05, 0.95]
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| {
+                let mut p = plot(&format!("P{k}"), &from_rates(&HEALTHY, v), 8.0);
+                for (i, w) in p.iter_mut().enumerate() {
+                    w.canopy_cover = cover(k, i);
+                }
+                p
+            })
+            .collect();
+        let mut d = plot("D", &from_rates(&HEALTHY, 1.0), 8.0);
+        for (i, w) in d.iter_mut().enumerate() {
+            w.canopy_cover = match i {
+                6 => Some(0.93),
+                7 => Some(0.86),
+                8 | 9 => Some(0.80),
+                _ => cover(5, i),
+            };
+        }
+        plots.push(d);
+        let f = flags(&plots);
+        let d = &f[5];
+        for (i, x) in d.iter().enumerate().take(6) {
+            assert_eq!(x.flag, Flag::None, "week {i}: {}", x.reason);
+            assert!(x.cover_fall.is_nan());
+        }
+        assert_eq!(d[6].flag, Flag::Watch, "{:?}", d[6]);
+        assert!(
+            d[6].reason
+                .starts_with("canopy opened: canopy cover 99 % → 93 % since"),
+            "{}",
+            d[6].reason
+        );
+        assert!((d[6].cover_fall + 0.06).abs() < 0.01, "{:?}", d[6]);
+        assert_eq!(d[7].flag, Flag::Alert, "{:?}", d[7]);
+        assert!(
+            d[7].reason.starts_with("canopy still open"),
+            "{}",
+            d[7].reason
+        );
+        assert_eq!(d[8].flag, Flag::Alert, "{:?}", d[8]);
+        // The healthy plots, closing at their own pace, stay quiet.
+        for (p, fp) in f.iter().take(5).enumerate() {
+            for (i, x) in fp.iter().enumerate() {
+                assert_eq!(x.flag, Flag::None, "plot {p} week {i}: {}", x.reason);
+            }
         }
     }
 
@@ -886,6 +1012,7 @@ mod monte_carlo {
                 high_g_m2: d + 2.0 * sigma,
                 net_area_m2: 6.0,
                 weak: false,
+                canopy_cover: None,
             });
         }
         out

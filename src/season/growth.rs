@@ -183,6 +183,7 @@ mod tests {
                 high_g_m2: d + 2.0 * s,
                 net_area_m2: 6.0,
                 weak: false,
+                canopy_cover: None,
             })
             .collect()
     }

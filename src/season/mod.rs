@@ -29,6 +29,7 @@ pub mod due;
 pub mod flags;
 pub mod growth;
 pub mod job;
+mod opening;
 pub mod statics;
 pub mod store;
 pub mod weekly;
@@ -95,6 +96,9 @@ pub struct SeasonRow {
     /// interval is wider and its QA says so.
     #[serde(default)]
     pub weak: bool,
+    /// The canopy's cover of the plot that week, 0..1 (`None`: not measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub canopy_cover: Option<f64>,
 }
 
 fn finite(v: f64) -> Option<f64> {
@@ -137,6 +141,7 @@ pub fn season_table(frames: &[FrameValue], params: &SeasonParams) -> Vec<SeasonR
                 frames_rejected: w.frames_rejected,
                 net_area_m2: w.net_area_m2,
                 weak: w.weak,
+                canopy_cover: w.canopy_cover,
             });
         }
     }

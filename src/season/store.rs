@@ -281,7 +281,8 @@ pub fn frame_values(
 ) -> crate::Result<Vec<FrameValue>> {
     let mut stmt = archive.conn().prepare_cached(
         "SELECT plot_id, stamp_ns, status, dm_g, dm_low_g, dm_high_g, net_area_m2, \
-         json_extract(outcome_json, '$.weak') IS NOT NULL \
+         json_extract(outcome_json, '$.weak') IS NOT NULL, \
+         json_extract(outcome_json, '$.canopy_cover') \
          FROM season_estimate s WHERE params_fingerprint = ?1 AND calibration_version = ?2 \
          AND id = (SELECT max(id) FROM season_estimate t WHERE t.frame_id = s.frame_id \
                    AND t.params_fingerprint = ?1 AND t.calibration_version = ?2) \
@@ -300,6 +301,7 @@ pub fn frame_values(
             high_g_m2: per_m2(r.get(5)?),
             net_area_m2: area,
             weak: accepted && r.get::<_, bool>(7)?,
+            canopy_cover: r.get::<_, Option<f64>>(8)?.filter(|_| accepted),
         })
     })?;
     Ok(rows.collect::<Result<_, _>>()?)
@@ -565,6 +567,7 @@ mod tests {
             linked_area_m2: 2.0,
             plot_volume_l: 6.0,
             observed_area_m2: 3.0,
+            canopy_cover: Some(0.8),
             net_area_m2: 6.0,
             dm_g,
             dm_low_g: dm_g - 60.0,

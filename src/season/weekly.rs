@@ -109,6 +109,10 @@ pub struct FrameValue {
     /// no full-quality frame does, with a wider interval.
     #[serde(default)]
     pub weak: bool,
+    /// The canopy's cover of the plot, 0..1 ([`crate::canopy::FrameEstimate::canopy_cover`];
+    /// `None`: not measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub canopy_cover: Option<f64>,
 }
 
 /// ISO year and week of a stamp (UTC).
@@ -169,6 +173,9 @@ pub struct WeeklyValue {
     /// [`WeeklyParams::weak_rel_sigma`] too.
     #[serde(default)]
     pub weak: bool,
+    /// Median canopy cover of the frames used, 0..1 (`None`: none measured it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub canopy_cover: Option<f64>,
 }
 
 impl WeeklyValue {
@@ -272,6 +279,7 @@ fn one_week(
         high_g_m2: f64::NAN,
         net_area_m2: g[g.len() - 1].net_area_m2,
         weak,
+        canopy_cover: None,
     };
     if n == 0 {
         return w;
@@ -315,6 +323,12 @@ fn one_week(
     w.low_g_m2 = (value - lo_hw.max(0.0).hypot(rnd)).max(0.0);
     w.high_g_m2 = value + hi_hw.max(0.0).hypot(rnd);
     w.net_area_m2 = used[n - 1].net_area_m2;
+    let covers: Vec<f64> = used
+        .iter()
+        .filter_map(|f| f.canopy_cover)
+        .filter(|c| c.is_finite())
+        .collect();
+    w.canopy_cover = (!covers.is_empty()).then(|| median(&covers));
     w
 }
 
@@ -336,6 +350,7 @@ mod tests {
             high_g_m2: dm + 20.0,
             net_area_m2: 6.0,
             weak: false,
+            canopy_cover: None,
         }
     }
 

@@ -163,6 +163,11 @@ pub struct EstimateParams {
     /// it, because a destructive sample is scanned standing still and its footprint was
     /// placed in the field with that same heading.
     pub fallback_accepts_poor_heading: bool,
+    /// A linked column counts towards the plot's canopy cover when it stands more than this
+    /// above the soil level, metres. Default 0.02: the free-space tests' tolerance (depth
+    /// noise and the 3 mm columns, [`crate::pipeline::SubtractParams`]), so a bare column
+    /// reads as soil whatever its noise, and a leaf lying on the soil is all it misses.
+    pub cover_height_m: f64,
 }
 
 impl EstimateParams {
@@ -194,6 +199,7 @@ impl Default for EstimateParams {
             min_soil_columns: 5000,
             max_soil_offset_m: 0.10,
             fallback_accepts_poor_heading: false,
+            cover_height_m: 0.02,
         }
     }
 }
@@ -425,6 +431,12 @@ pub struct FrameEstimate {
     pub plot_volume_l: f64,
     /// Observed (linked, in-plot) area, m².
     pub observed_area_m2: f64,
+    /// Share of the linked in-plot columns standing more than
+    /// [`EstimateParams::cover_height_m`] above the soil: the canopy's cover of the plot,
+    /// 0..1. Gaps opening in a closed canopy lower it (defoliation); the flags compare it
+    /// with the field's (`None` when read from a row written before it was measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub canopy_cover: Option<f64>,
     /// Net plot area at this date, m².
     pub net_area_m2: f64,
     /// Dry matter of the net plot, g, with its 95 % interval.
@@ -554,6 +566,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         linked_area_m2: volume.linked_area_m2,
         plot_volume_l: volume.plot_volume_l,
         observed_area_m2: volume.observed_area_m2,
+        canopy_cover: Some(volume.canopy_cover),
         net_area_m2: volume.net_area_m2,
         dm_g: p.dm_g,
         dm_low_g: p.low_g,
@@ -1107,6 +1120,10 @@ mod tests {
         // On the gap-free 1 cm grid the linked area is the geometric area (less the partial
         // 5 cm cells along the scan's slanted view edge).
         assert!((e.linked_area_m2 - e.observed_area_m2).abs() < 0.06);
+        // The canopy covers the box's 0.2 m² of the linked area, to its edge cells (a 1 cm
+        // ring around the 1.8 m perimeter is 0.018 m², 0.007 of cover).
+        let cover = e.canopy_cover.unwrap();
+        assert!((cover - 0.2 / e.linked_area_m2).abs() < 0.007, "{cover}");
         let plot_l = e.volume_l / e.observed_area_m2 * 2.8;
         assert!((e.plot_volume_l - plot_l).abs() < 1e-9);
         let want = 40.0 * plot_l + 2.8 / (0.75 * 0.33);

@@ -103,6 +103,8 @@ pub(super) struct PlotVolume {
     pub observed_area_m2: f64,
     /// Net area, m².
     pub net_area_m2: f64,
+    /// Share of the linked in-plot columns above the cover height, 0..1.
+    pub canopy_cover: f64,
     /// The plot's canopy volume: the canopy's density over the observed area (each coverage
     /// cell's mean of `Δz − level` over its linked columns, 0 for soil, times its observed
     /// area) scaled to the net area, litres.
@@ -134,6 +136,9 @@ pub(super) fn plot_volume(
     let cc = params.coverage_cell_m;
     // Per coverage cell: linked columns and Σ (Δz − level) of its plant columns.
     let mut occupied: HashMap<(i64, i64), (usize, f64)> = Default::default();
+    // Columns above the cover height: by height alone, not by the segmentation, so a gap
+    // reads as a gap whether its floor is soil or a weed the colour test keeps.
+    let mut covered = 0usize;
     for ((&[x, y], &dz), &plant) in columns.xy.iter().zip(&columns.dz).zip(&columns.plant) {
         if x < b[0] || y < b[1] || x > b[2] || y > b[3] || !polygon::contains(poly, [x, y]) {
             continue;
@@ -145,6 +150,7 @@ pub(super) fn plot_volume(
             .entry(((x / cc).floor() as i64, (y / cc).floor() as i64))
             .or_insert((0, 0.0));
         slot.0 += 1;
+        covered += usize::from(dz - level > params.cover_height_m);
         if plant && dz.is_finite() {
             // Section 3.4: v_col = δ²·Δz, summed over the segmented columns.
             volume_m3 += cell2 * (dz - level);
@@ -180,6 +186,7 @@ pub(super) fn plot_volume(
         linked_area_m2: linked_area,
         observed_area_m2: observed,
         net_area_m2: net_area,
+        canopy_cover: covered as f64 / linked.max(1) as f64,
         plot_volume_l: 1e3 * canopy_m3 / observed * net_area,
     })
 }

@@ -90,6 +90,7 @@ pub(crate) fn plot_page(m: &ReportModel, p: &PlotView, stem: &str) -> String {
                 num(fmt_interval(w.volume_l, 2)),
                 num(fmt_interval(w.growth_rate, 2)),
                 num(fmt_interval(w.growth_delta, 2)),
+                num(fmt_opt(w.canopy_cover.map(|c| 100.0 * c), 0)),
                 flag_pill(w.flag),
                 esc(&w.reason),
                 esc(&w
@@ -107,6 +108,7 @@ pub(crate) fn plot_page(m: &ReportModel, p: &PlotView, stem: &str) -> String {
             "canopy volume L",
             "growth g/m²/day",
             "Δ growth",
+            "canopy cover %",
             "flag",
             "reason",
             "calibration",
