@@ -333,7 +333,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         found
     };
 
-    let cover = FieldCover::new(plots, params);
+    let cover = FieldCover::new(plots);
     ps.iter()
         .enumerate()
         .map(|(p, s)| {

@@ -31,7 +31,7 @@
 //! # Failure modes
 //!
 //! Weeks without a cover (rows from before it was measured, weeks without an accepted
-//! frame) and fields with fewer than [`FlagParams::min_field_plots`] other plots measured
+//! frame) and fields with fewer than [`MIN_OTHERS`] other plots measured
 //! both weeks give no test.
 
 use std::collections::HashMap;
@@ -39,6 +39,13 @@ use std::collections::HashMap;
 use super::flags::FlagParams;
 use super::weekly::{WeekKey, WeeklyValue, spread};
 use crate::stats::median;
+
+/// Other plots a cover test needs. Two, where the growth rule asks for three
+/// ([`FlagParams::min_field_plots`]): the plot's own cover must fall the least drop, so
+/// the field only has to show that the fall is not the field's. On a trial whose sampling
+/// cuts half the plots in one week, those plots leave the field for that span (module
+/// docs), and three others would often be too many.
+const MIN_OTHERS: usize = 2;
 
 /// The change of a plot's canopy cover between two of its weeks, against the field's.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,12 +81,11 @@ impl CoverFall {
 pub(super) struct FieldCover<'a> {
     plots: &'a [&'a [WeeklyValue]],
     index: Vec<HashMap<WeekKey, usize>>,
-    min_field_plots: usize,
 }
 
 impl<'a> FieldCover<'a> {
     /// The field of `plots` (each one plot's weekly series).
-    pub fn new(plots: &'a [&'a [WeeklyValue]], params: &FlagParams) -> Self {
+    pub fn new(plots: &'a [&'a [WeeklyValue]]) -> Self {
         let index = plots
             .iter()
             .map(|s| {
@@ -90,11 +96,7 @@ impl<'a> FieldCover<'a> {
                     .collect()
             })
             .collect();
-        FieldCover {
-            plots,
-            index,
-            min_field_plots: params.min_field_plots,
-        }
+        FieldCover { plots, index }
     }
 
     /// Plot `p`'s cover change from its week `r` to its week `i`, against the other plots'
@@ -115,8 +117,7 @@ impl<'a> FieldCover<'a> {
                 Some(cover(a)? - cover(b)?)
             })
             .collect();
-        // The scatter needs a few plots to mean anything (as the growth rule's).
-        if others.len() < self.min_field_plots.max(3) {
+        if others.len() < MIN_OTHERS {
             return None;
         }
         let field = median(&others);
@@ -204,7 +205,7 @@ mod tests {
 
     fn fall(plots: &[Vec<WeeklyValue>], p: usize, i: usize, r: usize) -> Option<CoverFall> {
         let refs: Vec<&[WeeklyValue]> = plots.iter().map(|p| p.as_slice()).collect();
-        FieldCover::new(&refs, &FlagParams::default()).fall(p, i, r)
+        FieldCover::new(&refs).fall(p, i, r)
     }
 
     #[test]
@@ -287,13 +288,18 @@ mod tests {
         let plots = field(&[Some(0.99), None, Some(0.90)]);
         assert!(fall(&plots, 5, 1, 0).is_none());
         assert!(fall(&plots, 5, 2, 0).is_some());
-        // Two other plots are no field.
+        // One other plot is no field; two are.
         let c = |v: f64| Some(v);
         let small = vec![
             plot("A", &[c(0.99), c(0.99)]),
             plot("B", &[c(0.99), c(0.98)]),
             plot("X", &[c(0.99), c(0.80)]),
         ];
-        assert!(fall(&small, 2, 1, 0).is_none());
+        assert!(
+            fall(&small, 2, 1, 0)
+                .unwrap()
+                .opened(&FlagParams::default())
+        );
+        assert!(fall(&small[1..], 1, 1, 0).is_none());
     }
 }
