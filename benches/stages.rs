@@ -16,6 +16,10 @@
 
 use std::time::Instant;
 
+// The binary's allocator (src/main.rs), so the stages see the same page faults.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use haulm::pipeline::synthetic::{Camera, Noise, plant_pair};
 use haulm::pipeline::{self, AlignMask, PipelineParams, cloud, ground, resample, subtract};
 
