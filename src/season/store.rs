@@ -25,7 +25,9 @@ use crate::archive::Archive;
 /// What produced a batch of estimates.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Provenance {
-    /// SHA-256 (first 16 hex digits) of `params_json`.
+    /// SHA-256 (first 16 hex digits) of haulm's version and `params_json`: a frame is
+    /// estimated again when either changed (a release that changes what is measured
+    /// raises the version).
     pub params_fingerprint: String,
     /// Pipeline and season parameters, JSON.
     pub params_json: String,
@@ -47,7 +49,7 @@ impl Provenance {
         let params_json = serde_json::to_string(params)
             .map_err(|e| crate::Error::Other(format!("parameters: {e}")))?;
         Ok(Provenance {
-            params_fingerprint: fingerprint(&params_json),
+            params_fingerprint: fingerprint(&format!("haulm {}\n{params_json}", crate::VERSION)),
             params_json,
             calibration_version: calibration_version.to_string(),
             haulm_version: crate::VERSION.to_string(),
