@@ -323,6 +323,10 @@ pub struct FixedFrame {
     keys: Option<resample::KeyedCloud>,
     delta_m: f64,
     mask: AlignMask,
+    /// Its soil texture raster, made at the first pair that asks for it (most season pairs
+    /// do; a reference whose scans all skip the texture never pays for it).
+    texture: std::sync::OnceLock<Option<texture::Raster>>,
+    texture_params: texture::TextureParams,
 }
 
 impl FixedFrame {
@@ -337,6 +341,8 @@ impl FixedFrame {
             keys,
             delta_m: p.resample.delta_m,
             mask,
+            texture: std::sync::OnceLock::new(),
+            texture_params: p.texture.clone(),
         }
     }
     /// The mask it was built for.
@@ -453,11 +459,21 @@ fn with_texture(
     guess: &Guess,
     before: &Prepared,
     after: &Prepared,
+    fixed: Option<&FixedFrame>,
     p: &PipelineParams,
 ) -> (Guess, texture::TextureReport) {
     let xy = guess.prior.axes[0].sigma.max(guess.prior.axes[1].sigma);
     let window = (3.0 * xy).min(p.align.coarse_search_m);
-    let tr = texture::register(&before.cloud, &after.cloud, &guess.init, window, &p.texture);
+    // The fixed frame's raster once, when it was built for these texture parameters.
+    let tr = match fixed.filter(|f| f.texture_params == p.texture) {
+        Some(f) => {
+            let rf = f
+                .texture
+                .get_or_init(|| texture::fixed_raster(&after.cloud, &p.texture));
+            texture::register_onto(&before.cloud, rf.as_ref(), &guess.init, window, &p.texture)
+        }
+        None => texture::register(&before.cloud, &after.cloud, &guess.init, window, &p.texture),
+    };
     let mut g = *guess;
     if tr.accepted {
         let info = guess.prior.information();
@@ -507,7 +523,7 @@ fn change_inner(
     let guess = &guess.gnss_at_camera(before).mount_tilt_for(before, after);
     let (guess, texture) = times.time("texture", || {
         if guess.texture {
-            let (g, tr) = with_texture(guess, before, after, p);
+            let (g, tr) = with_texture(guess, before, after, fixed, p);
             (g, Some(tr))
         } else {
             (*guess, None)

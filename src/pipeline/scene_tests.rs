@@ -383,6 +383,19 @@ fn a_fixed_frame_indexed_once_gives_change_between_bit_for_bit() {
         assert_eq!(i1, i2);
         assert_eq!(d1.resampled, d2.resampled);
         assert_eq!(c1, c2);
+        // With the texture first: the reference rastered once (the second scan reuses the
+        // first one's raster) gives the same report and change cloud.
+        let g = Guess {
+            texture: true,
+            ..Guess::at(init)
+        };
+        let (c3, i3, d3) = change_between_guided(&sp, &rp, &g, AlignMask::SoilOnly, &p).unwrap();
+        let (c4, i4, d4) = change_against_guided(&sp, &rp, &fixed, &g, &p).unwrap();
+        let tr = d3.texture.as_ref().expect("the texture ran");
+        assert!(tr.overlap_cells > 1000, "{tr:?}");
+        // Debug text: a refused peak's NaN fields compare unequal to themselves.
+        assert_eq!(format!("{d3:?}"), format!("{d4:?}"));
+        assert_eq!((i3, c3), (i4, c4));
     }
     // Built for another mask, the index is refused rather than misused.
     let centre = FixedFrame::new(&rp, AlignMask::All, &p);

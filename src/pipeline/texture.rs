@@ -143,7 +143,7 @@ pub const FINE_RADIUS: i64 = 10;
 
 /// A raster of high-passed luminance on the fixed ground frame.
 #[derive(Debug, Clone)]
-struct Raster {
+pub struct Raster {
     x0: i64,
     y0: i64,
     w: usize,
@@ -166,6 +166,13 @@ impl Raster {
             valid,
         }
     }
+}
+
+/// The fixed frame's raster for [`register_onto`]: it does not depend on the moving frame,
+/// so a season plot's reference is rastered once for all its scans. `None`: no soil
+/// texture in view.
+pub fn fixed_raster(fixed: &Cloud, p: &TextureParams) -> Option<Raster> {
+    raster(fixed, &Matrix4::identity(), p.cell_m, p)
 }
 
 /// Mean luminance per cell of the soil points of `cloud` under `m`, high-passed.
@@ -476,14 +483,34 @@ pub fn register(
     window_m: f64,
     p: &TextureParams,
 ) -> TextureReport {
-    let cell = p.cell_m;
     let (rm, rf) = rayon::join(
-        || raster(moving, &init.to_homogeneous(), cell, p),
-        || raster(fixed, &Matrix4::identity(), cell, p),
+        || raster(moving, &init.to_homogeneous(), p.cell_m, p),
+        || fixed_raster(fixed, p),
     );
-    let (Some(rm), Some(rf)) = (rm, rf) else {
-        return TextureReport::rejected("no soil texture in view".into());
-    };
+    match (rm, rf) {
+        (Some(rm), Some(rf)) => register_rasters(&rm, &rf, window_m, p),
+        _ => TextureReport::rejected("no soil texture in view".into()),
+    }
+}
+
+/// [`register`] onto a fixed frame rastered once ([`fixed_raster`] with the same `p`): the
+/// same report, bit for bit.
+pub fn register_onto(
+    moving: &Cloud,
+    fixed: Option<&Raster>,
+    init: &Isometry3<f64>,
+    window_m: f64,
+    p: &TextureParams,
+) -> TextureReport {
+    match (fixed, raster(moving, &init.to_homogeneous(), p.cell_m, p)) {
+        (Some(rf), Some(rm)) => register_rasters(&rm, rf, window_m, p),
+        _ => TextureReport::rejected("no soil texture in view".into()),
+    }
+}
+
+/// The search of [`register`] on the two rasters.
+fn register_rasters(rm: &Raster, rf: &Raster, window_m: f64, p: &TextureParams) -> TextureReport {
+    let cell = p.cell_m;
     let min_n = ((p.min_overlap * rm.valid.min(rf.valid) as f64) as usize).max(64);
     // A window wider than the fine search is searched on the coarse raster first, then
     // refined on the fine one.
@@ -491,7 +518,7 @@ pub fn register(
     let coarse = window_cells > FINE_RADIUS - 2;
     let centre = if coarse {
         const F: i64 = 4;
-        let (cm, cf) = (coarsen(&rm, F), coarsen(&rf, F));
+        let (cm, cf) = (coarsen(rm, F), coarsen(rf, F));
         let r = (window_m / (cell * F as f64)).ceil() as i64;
         let min_c = ((p.min_overlap * cm.valid.min(cf.valid) as f64) as usize).max(16);
         let s = surface(&cm, &cf, (0, 0), r);
@@ -509,7 +536,7 @@ pub fn register(
     // The fine surface around the peak gives the PSR: the coarse raster averages the
     // centimetre texture away, so its peak is too blunt to judge.
     let fine_r = FINE_RADIUS;
-    let s = surface(&rm, &rf, centre, fine_r);
+    let s = surface(rm, rf, centre, fine_r);
     let Some((dx, dy, p1, n1)) = peak(&s, min_n) else {
         return TextureReport::rejected(format!(
             "the soil images overlap on fewer than {min_n} cells"
@@ -559,7 +586,7 @@ pub fn register(
     if p.period_m > 0.0 && (p.period_m <= window_m + cell) {
         // The period is rarely a whole number of cells: the best cell around it, its height
         // between cells from a parabola in each axis (the main peak sits on its own cell).
-        let at = |x: i64, y: i64| ncc(&rm, &rf, x, y).0;
+        let at = |x: i64, y: i64| ncc(rm, rf, x, y).0;
         let alias = [dy - per, dy + per]
             .iter()
             .filter_map(|&y| {
