@@ -778,6 +778,122 @@ fn assert_centimetres(rows: &[(serde_json::Value, f64)], what: &str) {
     );
 }
 
+/// Blight of each kind on its own plot (browning, wilting, defoliation; `blight-kinds`, the
+/// preset's own seed), through the binary: each blighted plot is flagged within two scans of
+/// its onset, no healthy plot reaches alert or is on watch more than once, and the
+/// defoliating plot's canopy cover falls while the healthy plots' closed canopies hold.
+#[test]
+fn each_blight_kind_is_flagged_within_two_scans_and_a_defoliating_canopy_opens() {
+    let d = tempdir();
+    let (sim, arch) = (d.path().join("sim"), d.path().join("archive"));
+    let o = haulm()
+        .args(["simulate", "--preset", "blight-kinds", "-q", "--out"])
+        .arg(&sim)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let truth = haulm::sim::truth::Truth::load(&sim.join("truth.json")).unwrap();
+    let run = |args: &[String]| -> Output {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = on(&arch, &a);
+        assert!(
+            matches!(o.status.code(), Some(0 | 3)),
+            "{a:?}: {}",
+            text(&o.stderr)
+        );
+        o
+    };
+    let p = |f: &str| sim.join(f).display().to_string();
+    run(&["plots".into(), "import".into(), p("plots.geojson")]);
+    run(&[
+        "ingest".into(),
+        "--reference".into(),
+        p(&truth.reference.bag),
+    ]);
+    let weeks: Vec<String> = truth.weeks.iter().map(|w| p(&w.bag)).collect();
+    run(&[vec!["ingest".to_string()], weeks].concat());
+    // The preset's own seed writes one sheet of all its samples.
+    run(&["samples".into(), "import".into(), p("samples/samples.csv")]);
+    run(&["calibrate".into(), "-q".into()]);
+    run(&["estimate".into(), "-q".into()]);
+    let rows = json(&run(&["season".into(), "--json".into()]));
+    let rows = rows.as_array().unwrap();
+    let row = |plot: &str, date: &str| {
+        rows.iter()
+            .find(|r| r["plot_id"] == plot && r["date"] == date)
+            .unwrap_or_else(|| panic!("no row {plot} {date}"))
+    };
+    let mut defoliated = None;
+    for b in &truth.blight {
+        let after: Vec<&str> = truth
+            .weeks
+            .iter()
+            .map(|w| w.date.as_str())
+            .filter(|d| *d >= b.onset_date.as_str())
+            .collect();
+        let flags: Vec<&str> = after
+            .iter()
+            .map(|d| row(&b.plot_id, d)["flag"].as_str().unwrap())
+            .collect();
+        assert!(
+            flags.iter().take(2).any(|f| *f != "none"),
+            "{:?} on {} from {}: {flags:?}",
+            b.kind,
+            b.plot_id,
+            b.onset_date
+        );
+        if b.kind == haulm::sim::plant::BlightKind::Defoliation {
+            defoliated = Some((b.plot_id.clone(), after[1].to_string()));
+        }
+    }
+    let blighted: Vec<&str> = truth.blight.iter().map(|b| b.plot_id.as_str()).collect();
+    for q in truth.plots.iter().filter(|q| q.role != "sampling") {
+        if blighted.contains(&q.plot_id.as_str()) {
+            continue;
+        }
+        let mine: Vec<_> = rows
+            .iter()
+            .filter(|r| r["plot_id"] == q.plot_id.as_str())
+            .collect();
+        assert!(mine.iter().all(|r| r["flag"] != "alert"), "{}", q.plot_id);
+        let watches = mine.iter().filter(|r| r["flag"] == "watch").count();
+        assert!(watches <= 1, "{}: {watches} watch weeks", q.plot_id);
+    }
+    // The defoliated canopy by its second scan after onset, against the scan before onset;
+    // the healthy plots not sampled in between over the same span.
+    let (plot, second) = defoliated.expect("the preset has a defoliating plot");
+    let before = truth
+        .weeks
+        .iter()
+        .map(|w| w.date.as_str())
+        .filter(|d| {
+            *d < truth
+                .blight
+                .iter()
+                .find(|b| b.plot_id == plot)
+                .unwrap()
+                .onset_date
+                .as_str()
+        })
+        .last()
+        .unwrap();
+    let cover = |plot: &str, date: &str| row(plot, date)["canopy_cover"].as_f64().unwrap();
+    let area = |plot: &str, date: &str| row(plot, date)["net_area_m2"].as_f64().unwrap();
+    let fell = cover(&plot, before) - cover(&plot, &second);
+    assert!(
+        fell >= 0.05,
+        "{plot}: cover {before} → {second} fell {fell}"
+    );
+    for q in truth.plots.iter().filter(|q| q.role != "sampling") {
+        let id = q.plot_id.as_str();
+        if blighted.contains(&id) || (area(id, before) - area(id, &second)).abs() > 1e-6 {
+            continue;
+        }
+        let change = cover(id, &second) - cover(id, before);
+        assert!(change.abs() < 0.02, "{id}: healthy cover changed {change}");
+    }
+}
+
 /// The fused registration on a field it was not tuned on: 16 cm ridges along the rows (where
 /// soil-only ICP slides), Gauss–Markov RTK, stop-and-go frames off the plot centres, short
 /// headlands. Every weekly frame over a plot is accepted, and each registration lies within
