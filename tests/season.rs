@@ -862,20 +862,17 @@ fn each_blight_kind_is_flagged_within_two_scans_and_a_defoliating_canopy_opens()
     // The defoliated canopy by its second scan after onset, against the scan before onset;
     // the healthy plots not sampled in between over the same span.
     let (plot, second) = defoliated.expect("the preset has a defoliating plot");
+    let onset = truth
+        .blight
+        .iter()
+        .find(|b| b.plot_id == plot)
+        .map(|b| b.onset_date.as_str())
+        .unwrap();
     let before = truth
         .weeks
         .iter()
         .map(|w| w.date.as_str())
-        .filter(|d| {
-            *d < truth
-                .blight
-                .iter()
-                .find(|b| b.plot_id == plot)
-                .unwrap()
-                .onset_date
-                .as_str()
-        })
-        .last()
+        .rfind(|d| *d < onset)
         .unwrap();
     let cover = |plot: &str, date: &str| row(plot, date)["canopy_cover"].as_f64().unwrap();
     let area = |plot: &str, date: &str| row(plot, date)["net_area_m2"].as_f64().unwrap();
