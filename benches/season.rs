@@ -10,8 +10,11 @@
 //! HAULM_BENCH_REGISTRATION=icp-gated ...             # the gated ICP with its GNSS fallback
 //! ```
 //!
-//! It counts the change clouds the engine computed (a frame whose registration falls back
-//! to GNSS must not compute one twice) beside the pairs.
+//! Each plot goes through the season's two passes ([`FirstPass`]): the weeks GNSS placed
+//! wait for the reference's correction the other weeks measure, then are estimated with
+//! it. The bench counts the change clouds the engine computed (a frame whose registration
+//! falls back to GNSS, or is registered again with the correction, must not compute one
+//! twice) beside the pairs.
 //!
 //! Frames are full-resolution (1024 × 544) S21 renders of ridged soil with potato rows
 //! (0.75 m × 0.33 m) growing week by week (`crate::pipeline::synthetic`); 25 distinct
@@ -26,7 +29,7 @@ use std::time::Instant;
 use haulm::canopy::engine::{PipelineEngine, PreparedFrame};
 use haulm::canopy::estimate::{
     ChangeColumns, ChangeEngine, DmPrediction, DryMatterModel, EstimateContext, EstimateParams,
-    FrameJob, FrameOutcome, PlotWork, Registration, estimate_plots,
+    FirstPass, Fixing, FrameJob, FrameOutcome, Located, PlotWork, Registration, reference_fix,
 };
 use haulm::frame::Frame;
 use haulm::geo::LocalFrame;
@@ -88,6 +91,23 @@ impl ChangeEngine for Counting {
         prior: &PosePrior,
     ) -> haulm::Result<ChangeColumns> {
         self.count(self.inner.register(scan, reference, init, prior))
+    }
+    fn locate(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        init: &nalgebra::Isometry3<f64>,
+        prior: &PosePrior,
+    ) -> haulm::Result<Located> {
+        self.inner.locate(scan, reference, init, prior)
+    }
+    fn change_at(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        located: Located,
+    ) -> haulm::Result<ChangeColumns> {
+        self.count(self.inner.change_at(scan, reference, located))
     }
 }
 
@@ -303,8 +323,36 @@ fn main() {
         not_field: &std::collections::BTreeMap::<std::path::PathBuf, PixelMask>::new(),
         tick: &tick,
     };
+    // The season's path: a plot's weeks GNSS placed wait for the reference's correction
+    // that the other weeks measure (the archive's weeks done before are none here).
     let (cpu0, t) = (cpu_seconds(), Instant::now());
-    let out = estimate_plots(&work, &cx);
+    let (mut held, mut corrected) = (0, 0);
+    let out: Vec<Vec<FrameOutcome>> = work
+        .iter()
+        .map(|plot| {
+            let first = FirstPass::of(plot, &cx);
+            let day = |ns: i64| ns.div_euclid(86_400_000_000_000);
+            let residuals: Vec<_> = plot
+                .frames
+                .iter()
+                .zip(first.seen())
+                .filter_map(|(j, o)| match o {
+                    Some(FrameOutcome::Accepted(e)) => {
+                        e.alignment.gnss_residual.map(|r| (day(j.stamp_ns), r))
+                    }
+                    _ => None,
+                })
+                .collect();
+            let fixing = Fixing {
+                fix: reference_fix::estimate(&residuals),
+                again: Vec::new(),
+            };
+            corrected += usize::from(fixing.fix.is_some());
+            let done = first.finish(fixing, &cx);
+            held += done.held.iter().filter(|&&h| h).count();
+            done.outcomes
+        })
+        .collect();
     let wall = t.elapsed().as_secs_f64();
     let cpu = cpu_seconds() - cpu0;
     let pairs: usize = out.iter().map(Vec::len).sum();
@@ -336,8 +384,9 @@ fn main() {
         peak_rss_mib()
     );
     println!(
-        "aligned by registration: {}, on GNSS alone: {gnss}; change clouds computed: {} for \
-         {pairs} pairs ({:?} registration, frames from {})",
+        "aligned by registration: {}, on GNSS alone: {gnss}; GNSS placed and held for the \
+         reference's correction: {held} (plots with a correction: {corrected}); change clouds \
+         computed: {} for {pairs} pairs ({:?} registration, frames from {})",
         accepted - gnss,
         engine.clouds.load(Ordering::Relaxed),
         params.registration,

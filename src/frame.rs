@@ -109,6 +109,27 @@ impl DepthImage {
     }
 }
 
+impl Frame {
+    /// The frame without its images: its stamp, intrinsics and georeference (what the
+    /// season's registration reads of a frame it holds between passes).
+    pub fn without_images(&self) -> Frame {
+        let (w, h) = (0, 0);
+        Frame {
+            color: ColorImage {
+                width: w,
+                height: h,
+                rgb: Vec::new(),
+            },
+            depth: DepthImage {
+                width: w,
+                height: h,
+                metres: Vec::new(),
+            },
+            ..*self
+        }
+    }
+}
+
 /// How the depth was encoded in the bag.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -21,12 +21,11 @@
 //! Pipeline errors (no ground plane, too few soil voxels for the ICP) come back as
 //! [`crate::Error::Pipeline`]; the estimate turns them into rejections or the GNSS fallback.
 
-use std::borrow::Cow;
 use std::sync::OnceLock;
 
 use nalgebra::Isometry3;
 
-use super::estimate::{ChangeColumns, ChangeEngine, IcpQa};
+use super::estimate::{ChangeColumns, ChangeEngine, IcpQa, Located};
 use crate::frame::Frame;
 use crate::pipeline::{self, AlignMask, PipelineParams, PixelMask, PosePrior};
 
@@ -99,11 +98,69 @@ impl ChangeEngine for PipelineEngine {
         init: &Isometry3<f64>,
         prior: &PosePrior,
     ) -> crate::Result<ChangeColumns> {
-        self.change_with(scan, reference, init, Some(*prior))
+        let located = self.locate(scan, reference, init, prior)?;
+        self.change_at(scan, reference, located)
+    }
+
+    fn locate(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        init: &Isometry3<f64>,
+        prior: &PosePrior,
+    ) -> crate::Result<Located> {
+        let fixed = self.fixed(reference);
+        let guess = self.guess(init, Some(*prior));
+        let (icp, texture) =
+            pipeline::locate_against(&scan.frame, &reference.frame, fixed, &guess, &self.params)?;
+        let mut found = Self::columns(None, &icp, true, [&scan.frame, &reference.frame]);
+        found.texture = texture;
+        Ok(Located {
+            found,
+            pose: Some(icp),
+        })
+    }
+
+    fn change_at(
+        &self,
+        scan: &PreparedFrame,
+        reference: &PreparedFrame,
+        located: Located,
+    ) -> crate::Result<ChangeColumns> {
+        let Some(icp) = located.pose else {
+            return Ok(located.found);
+        };
+        let change = pipeline::change_at_located(
+            &scan.frame,
+            &reference.frame,
+            self.fixed(reference),
+            &icp,
+            &self.params,
+        );
+        let mut columns = self.columns_of(change, &icp, true, [&scan.frame, &reference.frame]);
+        columns.texture = located.found.texture;
+        Ok(columns)
     }
 }
 
 impl PipelineEngine {
+    /// The reference's side of the soil-only alignment and its grid keys, built once for
+    /// all its scans (the same result).
+    fn fixed<'a>(&self, reference: &'a PreparedFrame) -> &'a pipeline::FixedFrame {
+        reference.fixed.get_or_init(|| {
+            pipeline::FixedFrame::new(&reference.frame, AlignMask::SoilOnly, &self.params)
+        })
+    }
+
+    fn guess(&self, init: &Isometry3<f64>, prior: Option<PosePrior>) -> pipeline::Guess {
+        pipeline::Guess {
+            init: *init,
+            prior: prior.unwrap_or_else(PosePrior::none),
+            // The earlier ICP-alone method (no prior) stays as it was: no texture.
+            texture: self.params.texture.season && prior.is_some_and(|p| !p.is_none()),
+        }
+    }
+
     /// The change cloud at `init` (`prior` `None`), or registered from it under `prior`.
     fn change_with(
         &self,
@@ -112,67 +169,90 @@ impl PipelineEngine {
         init: &Isometry3<f64>,
         prior: Option<PosePrior>,
     ) -> crate::Result<ChangeColumns> {
-        let refine = prior.is_some();
-        let (scan, fixed) = (&scan.frame, &reference.fixed);
-        let reference = &reference.frame;
-        let (params, mask) = if refine {
-            (Cow::Borrowed(&self.params), AlignMask::SoilOnly)
-        } else {
-            // No ICP step and no coarse search: the alignment returns `init` as is. Every
-            // point takes part only in the (ignored) fitness figures, so a canopy without
-            // visible soil cannot make this path fail.
-            let mut p = self.params.clone();
-            p.align.max_iterations = 0;
-            p.align.coarse = false;
-            (Cow::Owned(p), AlignMask::All)
-        };
-        let (change, icp, texture) = if refine {
-            // The reference's index, built once for all its scans: the same result.
-            let fixed =
-                fixed.get_or_init(|| pipeline::FixedFrame::new(reference, mask, &self.params));
-            let guess = pipeline::Guess {
-                init: *init,
-                prior: prior.unwrap_or_else(PosePrior::none),
-                // The earlier ICP-alone method (no prior) stays as it was: no texture.
-                texture: self.params.texture.season && prior.is_some_and(|p| !p.is_none()),
-            };
-            let (change, icp, detail) =
-                pipeline::change_against_guided(scan, reference, fixed, &guess, &params)?;
-            (change, icp, detail.texture)
-        } else {
-            let (change, icp, _) = pipeline::change_between(scan, reference, init, mask, &params)?;
-            (change, icp, None)
-        };
-        let seg = pipeline::segment(&change, &params.segment);
+        let frames = [&scan.frame, &reference.frame];
+        if prior.is_some() {
+            let fixed = self.fixed(reference);
+            let guess = self.guess(init, prior);
+            let (change, icp, detail) = pipeline::change_against_guided(
+                &scan.frame,
+                &reference.frame,
+                fixed,
+                &guess,
+                &self.params,
+            )?;
+            let mut columns = self.columns_of(change, &icp, true, frames);
+            columns.texture = detail.texture;
+            return Ok(columns);
+        }
+        // No ICP step and no coarse search: the alignment returns `init` as is. Every
+        // point takes part only in the (ignored) fitness figures, so a canopy without
+        // visible soil cannot make this path fail.
+        let mut p = self.params.clone();
+        p.align.max_iterations = 0;
+        p.align.coarse = false;
+        let (change, icp, _) =
+            pipeline::change_between(&scan.frame, &reference.frame, init, AlignMask::All, &p)?;
+        Ok(self.columns_of(change, &icp, false, frames))
+    }
+
+    /// The season's columns of a change cloud: segmented (section 3.3) and its soil marked.
+    fn columns_of(
+        &self,
+        change: pipeline::ChangeCloud,
+        icp: &pipeline::IcpReport,
+        refined: bool,
+        frames: [&pipeline::Prepared; 2],
+    ) -> ChangeColumns {
+        let seg = pipeline::segment(&change, &self.params.segment);
         let mut plant = vec![false; change.len()];
         for &i in &seg.selected {
             plant[i] = true;
         }
         // Soil in both clouds: ΔExGR near zero (a plant over soil has a large positive one).
-        let th = params.segment.dexgr_th;
+        let th = self.params.segment.dexgr_th;
         let soil: Vec<bool> = change
             .dexgr
             .iter()
             .zip(&plant)
             .map(|(&d, &p)| !p && d.abs() < th)
             .collect();
-        Ok(ChangeColumns {
-            cell_m: change.delta_m,
+        ChangeColumns {
+            xy: change.xy,
+            dz: change.dz,
+            plant,
+            soil,
+            ..Self::columns(Some(change.delta_m), icp, refined, frames)
+        }
+    }
+
+    /// The registration's part of the columns, the change arrays empty.
+    fn columns(
+        cell_m: Option<f64>,
+        icp: &pipeline::IcpReport,
+        refined: bool,
+        [scan, reference]: [&pipeline::Prepared; 2],
+    ) -> ChangeColumns {
+        ChangeColumns {
+            cell_m: cell_m.unwrap_or(f64::NAN),
             reference_from_scan: icp.isometry(),
-            icp: refine.then_some(IcpQa {
+            icp: refined.then_some(IcpQa {
                 fitness: icp.fitness,
                 inlier_rmse_m: icp.inlier_rmse_m,
                 points_used: icp.points_used,
                 converged: icp.converged,
             }),
-            observability: if refine { icp.observability } else { None },
+            observability: if refined {
+                icp.observability.clone()
+            } else {
+                None
+            },
             grounds: Some([scan.ground.transform, reference.ground.transform]),
-            texture,
-            xy: change.xy,
-            dz: change.dz,
-            plant,
-            soil,
-        })
+            texture: None,
+            xy: Vec::new(),
+            dz: Vec::new(),
+            plant: Vec::new(),
+            soil: Vec::new(),
+        }
     }
 }
 
@@ -329,6 +409,18 @@ mod tests {
             (c.reference_from_scan.translation.vector - init.translation.vector).norm() < 1e-12
         );
         assert!(c.icp.is_none());
+
+        // Registered in two steps (the season's deferral), the same columns bit for bit;
+        // the first step made no change cloud.
+        let prior = PosePrior::levelled().with_xy(0.02, crate::pipeline::Source::Gnss);
+        let whole = engine.register(&sp, &rp, &init, &prior).unwrap();
+        let located = engine.locate(&sp, &rp, &init, &prior).unwrap();
+        assert!(located.found.xy.is_empty() && located.pose.is_some());
+        assert_eq!(located.found.reference_from_scan, whole.reference_from_scan);
+        assert_eq!(located.found.observability, whole.observability);
+        let split = engine.change_at(&sp, &rp, located).unwrap();
+        assert_eq!(split, whole);
+        assert!(!split.xy.is_empty());
     }
 
     #[test]

@@ -520,6 +520,64 @@ fn change_inner(
     p: &PipelineParams,
     times: &mut StageTimes,
 ) -> Result<(ChangeCloud, IcpReport, ChangeDetail)> {
+    let (icp, texture) = locate_inner(before, after, fixed, guess, mask, p, times)?;
+    let (change, resampled) = change_at_inner(before, after, fixed, frames, &icp, p, times);
+    Ok((change, icp, ChangeDetail { resampled, texture }))
+}
+
+/// The registration of [`change_against_guided`] alone (texture, then ICP under the
+/// prior), without the change cloud: for a caller that decides from the registration
+/// whether the change cloud at this pose is wanted. [`change_at_located`] then gives the
+/// change cloud [`change_against_guided`] would have, bit for bit.
+pub fn locate_against(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: &FixedFrame,
+    guess: &Guess,
+    p: &PipelineParams,
+) -> Result<(IcpReport, Option<texture::TextureReport>)> {
+    locate_inner(
+        before,
+        after,
+        Some(fixed),
+        guess,
+        fixed.mask,
+        p,
+        &mut StageTimes::new(),
+    )
+}
+
+/// The change cloud of `before` against `after` (indexed as `fixed`) at the pose `icp`
+/// that [`locate_against`] found: resample, subtract.
+pub fn change_at_located(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: &FixedFrame,
+    icp: &IcpReport,
+    p: &PipelineParams,
+) -> ChangeCloud {
+    change_at_inner(
+        before,
+        after,
+        Some(fixed),
+        None,
+        icp,
+        p,
+        &mut StageTimes::new(),
+    )
+    .0
+}
+
+/// Texture then ICP from `guess` (sections 3.2.1, and the texture registration).
+fn locate_inner(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: Option<&FixedFrame>,
+    guess: &Guess,
+    mask: AlignMask,
+    p: &PipelineParams,
+    times: &mut StageTimes,
+) -> Result<(IcpReport, Option<texture::TextureReport>)> {
     let guess = &guess.gnss_at_camera(before).mount_tilt_for(before, after);
     let (guess, texture) = times.time("texture", || {
         if guess.texture {
@@ -547,7 +605,20 @@ fn change_inner(
             &p.align,
         ),
     })?;
+    Ok((icp, texture))
+}
 
+/// Sections 3.2.2–3.2.3 at the registered pose `icp`: resample both clouds to the δ grid,
+/// subtract; the change cloud and the resampled point counts.
+fn change_at_inner(
+    before: &Prepared,
+    after: &Prepared,
+    fixed: Option<&FixedFrame>,
+    frames: Option<(&Frame, &Frame)>,
+    icp: &IcpReport,
+    p: &PipelineParams,
+    times: &mut StageTimes,
+) -> (ChangeCloud, (usize, usize)) {
     let t = timing::Mark::now();
     let d = p.resample.delta_m;
     let m = icp.isometry().to_homogeneous();
@@ -609,7 +680,7 @@ fn change_inner(
             (gb.len(), ga.len()),
         ),
     });
-    Ok((change, icp, ChangeDetail { resampled, texture }))
+    (change, resampled)
 }
 
 /// A sample pair through the whole pipeline.

@@ -8,14 +8,16 @@
 //!   calibration version). A second run with nothing new does nothing; a new calibration
 //!   version, new parameters or a new reference makes every affected frame due again (the
 //!   old rows stay).
-//! - **Estimate**: [`estimate_plots`] (plot by plot, frames in parallel), then one
-//!   transaction per plot, so a killed run keeps the plots it finished. With the fused
-//!   registration, the plot's weeks whose texture or geometry fixed x and y (the rows done
-//!   before and this run's) then correct the reference's fix ([`reference_fix`]); the weeks
-//!   GNSS placed along the row are registered again with it: this run's, and those done
-//!   before under another correction. Their rows carry the correction in `georef`, and the
-//!   newest row of a frame is the one in force, so estimating the weeks as they come gives
-//!   the rows a full recompute gives.
+//! - **Estimate**: plot by plot, frames in parallel, in two passes over the plot's
+//!   reference prepared once ([`FirstPass`]), then one transaction per plot, so a killed
+//!   run keeps the plots it finished. With the fused registration, the first pass holds
+//!   this run's weeks GNSS placed along the row before their change cloud is made; the
+//!   plot's weeks whose texture or geometry fixed x and y (the rows done before and this
+//!   run's) correct the reference's fix ([`reference_fix`]); the second pass estimates the
+//!   held weeks with it, and registers again the weeks done before under another
+//!   correction. Their rows carry the correction in `georef`, and the newest row of a frame
+//!   is the one in force, so estimating the weeks as they come gives the rows a full
+//!   recompute gives.
 //! - **Read**: the rows of one provenance → [`season_table`].
 //!
 //! # Failure modes
@@ -29,8 +31,8 @@ use serde::Serialize;
 
 use super::engine::PipelineEngine;
 use super::estimate::{
-    DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, ReferenceFix, Registration,
-    RowAxis, SampledArea, estimate_plots, reference_fix,
+    DryMatterModel, EstimateContext, FirstPass, Fixing, FrameJob, FrameOutcome, PlotWork,
+    ReferenceFix, Registration, RowAxis, SampledArea, reference_fix,
 };
 use super::statics::DriveMasks;
 use super::store::{self, EstimateRecord, Provenance};
@@ -319,50 +321,63 @@ pub fn run_estimates<M: DryMatterModel>(
             not_field: &masks,
             tick,
         };
-        let run = |w: &PlotWork| {
-            let go = || estimate_plots(std::slice::from_ref(w), &cx);
-            match pool {
-                Some(p) => p.install(go),
-                None => go(),
-            }
-            .pop()
-            .unwrap_or_default()
-        };
-        let mut outcomes = run(plot);
         let ref_id = plot.reference.as_ref().map(|r| r.frame_id);
-        let mut georefs = vec![String::new(); outcomes.len()];
-        let mut again: Vec<(FrameJob, FrameOutcome, String)> = Vec::new();
-        if params.estimate.registration == Registration::Fused
-            && let Some(rid) = ref_id
-        {
-            let (fix, redo_new, redo_done) =
-                reference_fix_work(archive, prov, plot, rid, &outcomes)?;
-            if let Some(f) = fix.filter(|_| !redo_new.is_empty() || !redo_done.is_empty()) {
-                let jobs: Vec<FrameJob> = redo_new
-                    .iter()
-                    .map(|&i| plot.frames[i].clone())
-                    .chain(redo_done)
-                    .collect();
-                let work = PlotWork {
-                    frames: jobs,
-                    reference_fix: Some(f),
-                    ..plot.clone()
-                };
-                masks.find(bags_of(&work).iter().map(|b| b.as_path()));
-                let redone = run(&work);
-                summary.refixed += redone.len();
-                let tag = ReferenceFix::tag(Some(&f));
-                for (k, (job, outcome)) in work.frames.into_iter().zip(redone).enumerate() {
-                    match redo_new.get(k) {
-                        Some(&i) => {
-                            outcomes[i] = outcome;
-                            georefs[i] = tag.clone();
-                        }
-                        None => again.push((job, outcome, tag.clone())),
-                    }
-                }
+        let fused = params.estimate.registration == Registration::Fused;
+        let install = |f: &mut (dyn FnMut() + Send)| match pool {
+            Some(p) => p.install(f),
+            None => f(),
+        };
+        let mut first = None;
+        install(&mut || first = Some(FirstPass::of(plot, &cx)));
+        let first = first.ok_or_else(|| Error::Other("the first pass did not run".into()))?;
+        let fixing = match ref_id.filter(|_| fused) {
+            Some(rid) => {
+                let (fix, again) = reference_fix_work(archive, prov, plot, rid, &first.seen())?;
+                // The weeks done before that a correction re-registers: their drives' masks.
+                masks.find(again.iter().map(|j| j.bag_path.as_path()));
+                Fixing { fix, again }
             }
-        }
+            None => Fixing::default(),
+        };
+        let mut finished = None;
+        let mut first = Some(first);
+        let mut fixing = Some(fixing);
+        install(&mut || {
+            if let (Some(f), Some(x)) = (first.take(), fixing.take()) {
+                finished = Some(f.finish(x, &cx));
+            }
+        });
+        let done = finished.ok_or_else(|| Error::Other("the second pass did not run".into()))?;
+        let tag = ReferenceFix::tag(done.fixing.fix.as_ref());
+        // A week GNSS placed is registered with the correction when there is one. Without
+        // one, a rejected week's row says it was GNSS-placed (its outcome cannot), so that a
+        // correction found later registers it again, as a full recompute would.
+        let georefs: Vec<String> = done
+            .held
+            .iter()
+            .zip(&done.outcomes)
+            .map(|(&held, o)| match (held, o) {
+                (false, _) => String::new(),
+                (true, FrameOutcome::Rejected(_)) if done.fixing.fix.is_none() => {
+                    ReferenceFix::UNCORRECTED_GNSS_PLACED.to_string()
+                }
+                (true, _) => tag.clone(),
+            })
+            .collect();
+        summary.refixed += done.again.len()
+            + if done.fixing.fix.is_some() {
+                done.held.iter().filter(|&&h| h).count()
+            } else {
+                0
+            };
+        let outcomes = done.outcomes;
+        let again: Vec<(FrameJob, FrameOutcome, String)> = done
+            .fixing
+            .again
+            .into_iter()
+            .zip(done.again)
+            .map(|(j, o)| (j, o, tag.clone()))
+            .collect();
         let record = |j: &FrameJob, outcome: FrameOutcome, georef: String| EstimateRecord {
             frame_id: j.frame_id,
             reference_frame_id: ref_id,
@@ -401,27 +416,27 @@ pub fn run_estimates<M: DryMatterModel>(
 }
 
 /// The plot's reference-fix correction from its weeks' residuals (the rows done before
-/// and this run's first registrations, in frame order), and what it re-registers: this
-/// run's GNSS-placed weeks (their indices) and the weeks done before that GNSS placed, or
-/// that were registered again, with another correction (a re-registration that was
-/// rejected included, as a full recompute would register it again too). Nothing is
-/// re-registered without a correction: a week done with one keeps it (a correction only
-/// appears as drives arrive).
+/// and this run's first registrations, in frame order; `None` for the weeks GNSS placed,
+/// which measure nothing of it), and the weeks done before to register again with it:
+/// those that GNSS placed, or that were registered again, with another correction (a
+/// re-registration that was rejected included, as a full recompute would register it
+/// again too). Nothing is re-registered without a correction: a week done with one keeps
+/// it (a correction only appears as drives arrive).
 fn reference_fix_work(
     archive: &Archive,
     prov: &Provenance,
     plot: &PlotWork,
     reference_frame_id: i64,
-    outcomes: &[FrameOutcome],
-) -> Result<(Option<ReferenceFix>, Vec<usize>, Vec<FrameJob>)> {
+    outcomes: &[Option<FrameOutcome>],
+) -> Result<(Option<ReferenceFix>, Vec<FrameJob>)> {
     // One drive per UTC day: a plot is scanned once a week.
     let drive = |stamp_ns: i64| stamp_ns.div_euclid(86_400_000_000_000);
     // This run's weeks as the reference fix reads them, once.
     let weeks: Vec<Option<reference_fix::WeekAlignment>> = outcomes
         .iter()
         .map(|o| match o {
-            FrameOutcome::Accepted(e) => Some(reference_fix::WeekAlignment::of(&e.alignment)),
-            FrameOutcome::Rejected(_) => None,
+            Some(FrameOutcome::Accepted(e)) => Some(reference_fix::WeekAlignment::of(&e.alignment)),
+            _ => None,
         })
         .collect();
     let new_ids: HashSet<i64> = plot.frames.iter().map(|j| j.frame_id).collect();
@@ -446,14 +461,8 @@ fn reference_fix_work(
     let list: Vec<(i64, reference_fix::GnssResidual)> =
         residuals.iter().map(|r| (r.1, r.2)).collect();
     let Some(fix) = reference_fix::estimate(&list) else {
-        return Ok((None, Vec::new(), Vec::new()));
+        return Ok((None, Vec::new()));
     };
-    let redo_new: Vec<usize> = weeks
-        .iter()
-        .enumerate()
-        .filter(|(_, w)| w.as_ref().is_some_and(|a| a.placed_by_gnss()))
-        .map(|(i, _)| i)
-        .collect();
     // A week registered again before (whatever became of it) or placed by GNSS, whose
     // correction is not this one.
     let tag = ReferenceFix::tag(Some(&fix));
@@ -469,7 +478,7 @@ fn reference_fix_work(
             redo_done.push(job(&rec));
         }
     }
-    Ok((Some(fix), redo_new, redo_done))
+    Ok((Some(fix), redo_done))
 }
 
 fn rejection_kind(r: &super::estimate::Rejection) -> String {

@@ -55,6 +55,7 @@
 //! its reason in words, stored like an estimate. Errors are for the caller's I/O.
 
 mod level;
+mod passes;
 mod plot;
 mod predict;
 mod qa;
@@ -65,7 +66,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Isometry3;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::change_map::DzRaster;
@@ -75,6 +75,7 @@ use crate::pipeline::PixelMask;
 use crate::pipeline::observe::{Observability, PosePrior};
 use crate::pipeline::texture::TextureReport;
 
+pub use passes::{FirstPass, Fixing, PlotOutcomes, estimate_plots};
 pub use plot::net_area_m2;
 pub use predict::{DmPrediction, DryMatterModel};
 pub use qa::{AlignMethod, AlignmentQa, HeadingSource, IcpQa};
@@ -375,6 +376,58 @@ pub trait ChangeEngine: Sync {
         let _ = prior;
         self.change(scan, reference, init, true)
     }
+    /// [`ChangeEngine::register`]'s registration, its change cloud left for
+    /// [`ChangeEngine::change_at`]: the season defers the change cloud of a week GNSS placed
+    /// until it knows whether the reference's fix is corrected. The default registers and
+    /// subtracts in one step.
+    ///
+    /// # Errors
+    /// As [`ChangeEngine::register`].
+    fn locate(
+        &self,
+        scan: &Self::Prepared,
+        reference: &Self::Prepared,
+        init: &Isometry3<f64>,
+        prior: &PosePrior,
+    ) -> crate::Result<Located> {
+        self.register(scan, reference, init, prior)
+            .map(Located::complete)
+    }
+    /// The change cloud at a pose [`ChangeEngine::locate`] found for the same frames: what
+    /// [`ChangeEngine::register`] returns.
+    ///
+    /// # Errors
+    /// When the pipeline cannot produce a change cloud.
+    fn change_at(
+        &self,
+        scan: &Self::Prepared,
+        reference: &Self::Prepared,
+        located: Located,
+    ) -> crate::Result<ChangeColumns> {
+        let _ = (scan, reference);
+        Ok(located.found)
+    }
+}
+
+/// A registration whose change cloud may not be computed yet ([`ChangeEngine::locate`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Located {
+    /// What the registration found (transform, ICP figures, observability, grounds,
+    /// texture). Its change arrays (`xy`, `dz`, `plant`, `soil`) are empty until
+    /// [`ChangeEngine::change_at`], unless the engine made them with the registration.
+    pub found: ChangeColumns,
+    /// The engine's own record of the pose, to compute the change cloud at.
+    pub pose: Option<crate::pipeline::IcpReport>,
+}
+
+impl Located {
+    /// A registration made with its change cloud.
+    pub fn complete(columns: ChangeColumns) -> Located {
+        Located {
+            found: columns,
+            pose: None,
+        }
+    }
 }
 
 /// An area sampled destructively: masked from the given date on.
@@ -502,55 +555,81 @@ pub fn estimate_prepared<E: ChangeEngine, M: DryMatterModel>(
     reference_frame: &Frame,
     reference: &E::Prepared,
 ) -> FrameOutcome {
-    match estimate_inner(
-        engine,
-        model,
-        params,
-        field,
-        plot,
-        scan_frame,
-        scan,
-        reference_frame,
-        reference,
-    ) {
-        Ok(e) => FrameOutcome::Accepted(e),
-        Err(r) => FrameOutcome::Rejected(r),
-    }
-}
-
-/// The named steps: register → level → restrict to the plot → plot volume → predict.
-#[allow(clippy::too_many_arguments)]
-fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
-    engine: &E,
-    model: &M,
-    params: &EstimateParams,
-    field: &LocalFrame,
-    plot: &PlotWork,
-    scan_frame: &Frame,
-    scan: &E::Prepared,
-    reference_frame: &Frame,
-    reference: &E::Prepared,
-) -> Result<FrameEstimate, Rejection> {
     let pair = registration::FramePair {
         scan_frame,
         scan,
         reference_frame,
         reference,
     };
-    let registration::Registered {
+    let cx = Steps {
+        engine,
+        model,
+        params,
+        field,
+    };
+    // Without deferral every frame has an outcome.
+    step(&cx, plot, &pair, false).unwrap_or_else(|| {
+        FrameOutcome::Rejected(Rejection::Pipeline {
+            message: "registration deferred where no deferral was asked for".into(),
+        })
+    })
+}
+
+/// What the estimate's steps run with.
+struct Steps<'a, E, M> {
+    engine: &'a E,
+    model: &'a M,
+    params: &'a EstimateParams,
+    field: &'a LocalFrame,
+}
+
+/// [`estimate_prepared`]; with `defer`, `None` for a pair GNSS placed along or across the
+/// row, before its change cloud is made.
+fn step<E: ChangeEngine, M: DryMatterModel>(
+    cx: &Steps<'_, E, M>,
+    plot: &PlotWork,
+    pair: &registration::FramePair<'_, E::Prepared>,
+    defer: bool,
+) -> Option<FrameOutcome> {
+    match estimate_inner(cx, plot, pair, defer) {
+        Ok(Some(e)) => Some(FrameOutcome::Accepted(e)),
+        Ok(None) => None,
+        Err(r) => Some(FrameOutcome::Rejected(r)),
+    }
+}
+
+/// The named steps: register → level → restrict to the plot → plot volume → predict
+/// (`None`: deferred by the registration, see [`step`]).
+fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
+    cx: &Steps<'_, E, M>,
+    plot: &PlotWork,
+    pair: &registration::FramePair<'_, E::Prepared>,
+    defer: bool,
+) -> Result<Option<FrameEstimate>, Rejection> {
+    let Steps {
+        engine,
+        model,
+        params,
+        field,
+    } = *cx;
+    let Some(registration::Registered {
         columns,
         mut alignment,
         reference_pose,
-    } = registration::register(
+    }) = registration::register(
         engine,
         params,
         field,
         plot.row_axis.as_ref(),
         plot.reference_fix.as_ref(),
-        &pair,
-    )?;
+        pair,
+        defer,
+    )?
+    else {
+        return Ok(None);
+    };
     let soil = level::level(&columns, params, &mut alignment)?;
-    let region = plot::PlotRegion::in_reference(plot, &reference_pose, scan_frame.stamp_ns);
+    let region = plot::PlotRegion::in_reference(plot, &reference_pose, pair.scan_frame.stamp_ns);
     let volume = plot::plot_volume(&region, &columns, soil.correction(), params)?;
     let p = predict::predict(model, &volume, params)?;
     let change_map = DzRaster::of_plot(
@@ -560,7 +639,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         &columns.dz,
         soil.correction(),
     );
-    Ok(FrameEstimate {
+    Ok(Some(FrameEstimate {
         change_map,
         volume_l: volume.volume_l,
         linked_area_m2: volume.linked_area_m2,
@@ -574,7 +653,7 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
         extrapolated: p.extrapolated,
         alignment,
         weak: None,
-    })
+    }))
 }
 
 /// The pixels of a bag's frames that are not the field (static robot parts), by bag.
@@ -607,144 +686,6 @@ pub struct EstimateContext<'a, E, M> {
     pub not_field: &'a dyn NotField,
     /// Called once per finished frame (progress bars).
     pub tick: &'a (dyn Fn() + Sync),
-}
-
-/// Estimate all frames of all plots: plot by plot (so only one prepared reference is held at
-/// a time, which bounds memory), the plot's frames in parallel (rayon). The reference is
-/// prepared once per plot. Results come back in input order, whatever the thread count.
-pub fn estimate_plots<E: ChangeEngine, M: DryMatterModel>(
-    work: &[PlotWork],
-    cx: &EstimateContext<'_, E, M>,
-) -> Vec<Vec<FrameOutcome>> {
-    work.iter()
-        .map(|plot| {
-            let reference = plot.reference.as_ref().map(|r| {
-                let frame = (cx.load)(r).map_err(|e| Rejection::Unreadable {
-                    message: format!("reference: {e}"),
-                })?;
-                let prepared = cx
-                    .engine
-                    .prepare(&frame, cx.not_field.get(&r.bag_path))
-                    .map_err(|e| Rejection::Pipeline {
-                        message: format!("reference: {e}"),
-                    })?;
-                Ok::<_, Rejection>((frame, prepared))
-            });
-            plot.frames
-                .par_iter()
-                .map(|job| {
-                    let out = estimate_job(plot, job, reference.as_ref(), cx);
-                    (cx.tick)();
-                    out
-                })
-                .collect()
-        })
-        .collect()
-}
-
-fn estimate_job<E: ChangeEngine, M: DryMatterModel>(
-    plot: &PlotWork,
-    job: &FrameJob,
-    reference: Option<&Result<(Frame, E::Prepared), Rejection>>,
-    cx: &EstimateContext<'_, E, M>,
-) -> FrameOutcome {
-    let (ref_frame, ref_prep) = match reference {
-        None => return FrameOutcome::Rejected(Rejection::NoReference),
-        Some(Err(r)) => return FrameOutcome::Rejected(r.clone()),
-        Some(Ok((f, p))) => (f, p),
-    };
-    let min = cx.params.min_valid_depth_fraction;
-    if let Some(fraction) = job.valid_depth_fraction
-        && below(fraction, min)
-    {
-        return FrameOutcome::Rejected(Rejection::LowValidDepth { fraction, min });
-    }
-    let frame = match (cx.load)(job) {
-        Ok(f) => f,
-        Err(e) => {
-            return FrameOutcome::Rejected(Rejection::Unreadable {
-                message: e.to_string(),
-            });
-        }
-    };
-    let fraction = frame.depth.valid_fraction();
-    if below(fraction, min) {
-        return FrameOutcome::Rejected(Rejection::LowValidDepth { fraction, min });
-    }
-    // A frame whose own ground fit fails is levelled as its reference was and estimated as
-    // usual; the registration refines height and tilt on the soil from there (their prior
-    // is the ground planes' loose σ). What comes of it is weak: it fills the plot-week, with
-    // a wider interval and its QA saying why, rather than leaving a hole in the series.
-    let not_field = cx.not_field.get(&job.bag_path);
-    let (prepared, own_ground) = match cx.engine.prepare_or_like(&frame, not_field, ref_prep) {
-        Ok(p) => p,
-        Err(e) => {
-            return FrameOutcome::Rejected(Rejection::Pipeline {
-                message: e.to_string(),
-            });
-        }
-    };
-    let outcome = estimate_prepared(
-        cx.engine, cx.model, cx.params, cx.field, plot, &frame, &prepared, ref_frame, ref_prep,
-    );
-    let out = match (own_ground, outcome) {
-        // Its own plane put the soil off the reference's: the plane found something else
-        // (late in the season, brown leaves in the soil band). Levelled as the reference,
-        // the frame is estimated again, and is weak if that holds.
-        (None, FrameOutcome::Rejected(first @ Rejection::SoilOffset { .. })) => {
-            let like = cx.engine.relevel_like(&prepared, ref_prep);
-            match estimate_prepared(
-                cx.engine, cx.model, cx.params, cx.field, plot, &frame, &like, ref_frame, ref_prep,
-            ) {
-                FrameOutcome::Accepted(mut e) => {
-                    e.weak = Some(format!(
-                        "levelled on the reference's ground: with its own plane, {}",
-                        first.reason()
-                    ));
-                    FrameOutcome::Accepted(e)
-                }
-                FrameOutcome::Rejected(r) => FrameOutcome::Rejected(Rejection::Pipeline {
-                    message: format!(
-                        "{}; levelled on the reference's ground instead: {}",
-                        first.reason(),
-                        r.reason()
-                    ),
-                }),
-            }
-        }
-        (None, o) => o,
-        (Some(own), FrameOutcome::Accepted(mut e)) => {
-            e.weak = Some(format!(
-                "levelled on the reference's ground, its own failed ({own})"
-            ));
-            FrameOutcome::Accepted(e)
-        }
-        (Some(own), FrameOutcome::Rejected(r)) => FrameOutcome::Rejected(Rejection::Pipeline {
-            message: format!(
-                "{own}; levelled on the reference's ground instead: {}",
-                r.reason()
-            ),
-        }),
-    };
-    // The robot's static parts its drive showed were left out of both clouds: say so, as
-    // they are pixels of the view the plot was not observed through.
-    let ref_mask = plot
-        .reference
-        .as_ref()
-        .and_then(|r| cx.not_field.get(&r.bag_path));
-    match out {
-        FrameOutcome::Accepted(mut e) if not_field.is_some() || ref_mask.is_some() => {
-            let px = |m: Option<&PixelMask>| m.map_or(0, PixelMask::count);
-            e.alignment.note.push_str(&format!(
-                "; static robot parts left out: {} px of the scan, {} of the reference (seen \
-                 unchanged across their drives)",
-                px(not_field),
-                px(ref_mask)
-            ));
-            FrameOutcome::Accepted(e)
-        }
-        o => o,
-    }
 }
 
 #[cfg(test)]
@@ -780,6 +721,10 @@ mod tests {
         /// Frames whose own plane puts their soil this far off the reference's (levelled as
         /// the reference, [`LIKE`] set in the prepared stamp, they are right).
         off_ground: HashMap<i64, f64>,
+        /// Stamps whose registration GNSS placed in x and y (their observability says so).
+        gnss_placed: Vec<i64>,
+        /// Change clouds made.
+        clouds: Mutex<usize>,
     }
 
     /// The bit [`ChangeEngine::relevel_like`] sets in the mock's prepared stamp.
@@ -819,40 +764,38 @@ mod tests {
             init: &Isometry3<f64>,
             refine: bool,
         ) -> crate::Result<ChangeColumns> {
-            if refine && self.icp_errors {
-                return Err(crate::Error::Pipeline("3 soil points, 50 needed".into()));
-            }
+            let found = self.pose(scan, reference, init, refine)?;
+            self.change_at(scan, reference, Located::complete(found))
+        }
+        fn locate(
+            &self,
+            scan: &i64,
+            reference: &i64,
+            init: &Isometry3<f64>,
+            _prior: &PosePrior,
+        ) -> crate::Result<Located> {
+            self.pose(scan, reference, init, true)
+                .map(Located::complete)
+        }
+        /// The change arrays at the located transform (what the mock's `locate` leaves
+        /// empty).
+        fn change_at(
+            &self,
+            scan: &i64,
+            _reference: &i64,
+            located: Located,
+        ) -> crate::Result<ChangeColumns> {
+            *self.clouds.lock().unwrap() += 1;
+            let mut c = located.found;
             let (levelled_like, scan) = (scan & LIKE != 0, &(scan & !LIKE));
             let off = if levelled_like {
                 0.0
             } else {
                 self.off_ground.get(scan).copied().unwrap_or(0.0)
             };
-            let (ts, tr) = (self.truth[scan], self.truth[reference]);
-            let used = if refine && self.icp.is_some() {
-                register::reference_from_scan(&ts, &tr)
-                    * nalgebra::UnitQuaternion::from_euler_angles(self.icp_tilt_rad, 0.0, 0.0)
-            } else {
-                *init
-            };
-            let scan_from_reference = used.inverse();
+            let ts = self.truth[scan];
+            let scan_from_reference = c.reference_from_scan.inverse();
             let (rect, h) = self.plants.get(scan).copied().unwrap_or(([0.0; 4], 0.0));
-            let mut c = ChangeColumns {
-                observability: if refine {
-                    self.observability.clone()
-                } else {
-                    None
-                },
-                grounds: None,
-                texture: None,
-                cell_m: CELL,
-                xy: vec![],
-                dz: vec![],
-                plant: vec![],
-                soil: vec![],
-                reference_from_scan: used,
-                icp: if refine { self.icp } else { None },
-            };
             let (nx, ny) = ((HALF_X / CELL) as i32, (HALF_Y / CELL) as i32);
             for i in -nx..nx {
                 for j in -ny..ny {
@@ -873,6 +816,56 @@ mod tests {
                 }
             }
             Ok(c)
+        }
+    }
+
+    impl Scene {
+        /// The mock's registration: the truth when the ICP works, else `init`; the change
+        /// arrays empty.
+        fn pose(
+            &self,
+            scan: &i64,
+            reference: &i64,
+            init: &Isometry3<f64>,
+            refine: bool,
+        ) -> crate::Result<ChangeColumns> {
+            if refine && self.icp_errors {
+                return Err(crate::Error::Pipeline("3 soil points, 50 needed".into()));
+            }
+            let plain = scan & !LIKE;
+            let (ts, tr) = (self.truth[&plain], self.truth[reference]);
+            let used = if refine && self.icp.is_some() {
+                register::reference_from_scan(&ts, &tr)
+                    * nalgebra::UnitQuaternion::from_euler_angles(self.icp_tilt_rad, 0.0, 0.0)
+            } else {
+                *init
+            };
+            let observability = if !refine {
+                None
+            } else if self.gnss_placed.contains(&plain) {
+                let mut o = self.observability.clone();
+                if let Some(o) = &mut o {
+                    for a in &mut o.axes[..2] {
+                        a.sigma = 0.02;
+                        a.source = Source::Gnss;
+                    }
+                }
+                o
+            } else {
+                self.observability.clone()
+            };
+            Ok(ChangeColumns {
+                observability,
+                grounds: None,
+                texture: None,
+                cell_m: CELL,
+                xy: vec![],
+                dz: vec![],
+                plant: vec![],
+                soil: vec![],
+                reference_from_scan: used,
+                icp: if refine { self.icp } else { None },
+            })
         }
     }
 
@@ -967,6 +960,8 @@ mod tests {
             observability: None,
             no_ground: vec![],
             off_ground: HashMap::new(),
+            gnss_placed: vec![],
+            clouds: Mutex::new(0),
         };
         let plot = PlotWork {
             plot_id: "P1".into(),
@@ -1612,5 +1607,110 @@ mod tests {
                 .iter()
                 .all(|o| *o == FrameOutcome::Rejected(Rejection::NoReference))
         );
+    }
+
+    /// The season's two passes: the weeks GNSS placed are held without a change cloud
+    /// while the others are estimated; given a correction they are estimated with it.
+    /// Every frame's outcome is what one pass with the raw fixes gives, the held ones'
+    /// what one pass with the correction gives, each change cloud is made once, and one
+    /// or two threads give the same.
+    #[test]
+    fn two_passes_hold_the_gnss_placed_weeks_and_make_each_change_cloud_once() {
+        // No ICP: the registration is the GNSS placement, which the correction moves.
+        let (mut scene, mut plot, scan, reference) = setup(None, 0.03);
+        scene.observability = Some(observed(&[]));
+        let mut frames: HashMap<i64, Frame> = [(REF, reference.clone())].into();
+        for k in 0..6 {
+            let stamp = WEEK + k;
+            let mut f = scan.clone();
+            f.stamp_ns = stamp;
+            frames.insert(stamp, f);
+            scene.truth.insert(stamp, scene.truth[&WEEK]);
+            scene
+                .plants
+                .insert(stamp, ([99.5, 49.8, 100.0, 50.2], 0.05 * (k + 1) as f64));
+            plot.frames.push(FrameJob {
+                frame_id: stamp,
+                stamp_ns: stamp,
+                bag_path: "x.mcap".into(),
+                valid_depth_fraction: Some(if k == 3 { 0.1 } else { 0.9 }),
+            });
+        }
+        // Weeks 1 and 4 GNSS placed; week 3 is rejected before it is loaded.
+        scene.gnss_placed = vec![WEEK + 1, WEEK + 4];
+        plot.reference = Some(FrameJob {
+            frame_id: REF,
+            stamp_ns: REF,
+            bag_path: "r.mcap".into(),
+            valid_depth_fraction: Some(1.0),
+        });
+        let load = |j: &FrameJob| -> crate::Result<Frame> {
+            frames
+                .get(&j.stamp_ns)
+                .cloned()
+                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
+        };
+        let ticks = Mutex::new(0usize);
+        let tick = || *ticks.lock().unwrap() += 1;
+        let params = EstimateParams::default();
+        let f = field();
+        let cx = EstimateContext {
+            engine: &scene,
+            model: &Linear,
+            params: &params,
+            field: &f,
+            load: &load,
+            not_field: &BTreeMap::<PathBuf, PixelMask>::new(),
+            tick: &tick,
+        };
+        let fix = ReferenceFix {
+            offset_m: [0.004, -0.012],
+            sigma_m: 0.009,
+            drives: 3,
+        };
+        let passes = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let first = FirstPass::of(&plot, &cx);
+                    let seen = first.seen();
+                    let fixing = Fixing {
+                        fix: Some(fix),
+                        again: vec![plot.frames[1].clone()],
+                    };
+                    (seen, first.finish(fixing, &cx))
+                })
+        };
+        let clouds = |scene: &Scene| std::mem::take(&mut *scene.clouds.lock().unwrap());
+        let (seen, two) = passes(1);
+        // 5 weeks loaded: 5 change clouds, and one more for the week estimated again.
+        assert_eq!(clouds(&scene), 6);
+        assert_eq!(*ticks.lock().unwrap(), 7);
+        assert_eq!(two.held, [false, true, false, false, true, false]);
+        for (k, s) in seen.iter().enumerate() {
+            assert_eq!(s.is_none(), two.held[k], "week {k}");
+        }
+        let raw = estimate_plots(std::slice::from_ref(&plot), &cx).remove(0);
+        let fixed_work = PlotWork {
+            reference_fix: Some(fix),
+            ..plot.clone()
+        };
+        let fixed = estimate_plots(std::slice::from_ref(&fixed_work), &cx).remove(0);
+        clouds(&scene);
+        for k in 0..6 {
+            let want = if two.held[k] { &fixed[k] } else { &raw[k] };
+            assert_eq!(&two.outcomes[k], want, "week {k}");
+        }
+        assert_eq!(two.again, [fixed[1].clone()]);
+        // The correction moved the held weeks' registration, not the others'.
+        let t = |o: &FrameOutcome| accepted(o.clone()).alignment.transform.unwrap();
+        assert_ne!(t(&two.outcomes[1]), t(&raw[1]));
+        assert_eq!(
+            accepted(two.outcomes[1].clone()).alignment.reference_fix,
+            Some(fix)
+        );
+        assert_eq!(two, passes(2).1);
     }
 }

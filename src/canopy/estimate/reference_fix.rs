@@ -77,6 +77,11 @@ pub struct ReferenceFix {
 }
 
 impl ReferenceFix {
+    /// The tag of a week GNSS placed and rejected with no correction to register it with:
+    /// its row says so (its outcome cannot), so that a correction found later registers it
+    /// again.
+    pub const UNCORRECTED_GNSS_PLACED: &'static str = "raw fixes, GNSS-placed";
+
     /// The tag that keys a week registered with this correction in the store (`""`: the
     /// raw fixes). Exact: two runs agree on it only when their corrections are the same.
     pub fn tag(fix: Option<&ReferenceFix>) -> String {
@@ -185,12 +190,20 @@ impl WeekAlignment {
     pub fn placed_by_gnss(&self) -> bool {
         match &self.observability {
             None => self.method == AlignMethod::Gnss,
-            Some(o) => {
-                o.axes.iter().take(2).any(|x| x.source == Source::Gnss)
-                    || o.overruled.iter().any(|n| n == "x" || n == "y")
-            }
+            Some(o) => placed_xy(o.axes.iter().map(|a| a.source), &o.overruled),
         }
     }
+}
+
+/// Whether GNSS placed x or y of a fused registration: an axis whose source is the GNSS,
+/// or one where geometry disagreed with the prior and the prior was kept. (What
+/// [`WeekAlignment::placed_by_gnss`] reads back from a stored week.)
+pub fn gnss_placed(o: &Observability) -> bool {
+    placed_xy(o.axes.iter().map(|a| a.source), &o.overruled)
+}
+
+fn placed_xy(sources: impl Iterator<Item = Source>, overruled: &[String]) -> bool {
+    sources.take(2).any(|s| s == Source::Gnss) || overruled.iter().any(|n| n == "x" || n == "y")
 }
 
 /// The correction from the weeks' residuals, `(drive key, residual)` in frame order (the

@@ -6,7 +6,7 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::qa::{AlignMethod, AlignmentQa, HeadingSource};
-use super::reference_fix::{self, ReferenceFix};
+use super::reference_fix::{self, ReferenceFix, gnss_placed};
 use super::{ChangeColumns, ChangeEngine, EstimateParams, Registration, Rejection, above, below};
 use crate::canopy::register;
 use crate::frame::{Frame, HeadingQuality};
@@ -220,7 +220,9 @@ fn icp_distrust(
     (!why.is_empty()).then(|| format!("ICP on soil {}", why.join(", ")))
 }
 
-/// The fused registration (module docs, step 2).
+/// The fused registration (module docs, step 2). With `defer`, a registration GNSS
+/// placed along or across the row returns `None` before its change cloud is made: the
+/// season registers such weeks again once it knows the reference's corrected fix.
 #[allow(clippy::too_many_arguments)]
 fn register_fused<E: ChangeEngine>(
     engine: &E,
@@ -231,7 +233,8 @@ fn register_fused<E: ChangeEngine>(
     scan_geo: &Georeference,
     ref_geo: &Georeference,
     params: &EstimateParams,
-) -> Result<(ChangeColumns, AlignmentQa), Rejection> {
+    defer: bool,
+) -> Result<Option<(ChangeColumns, AlignmentQa)>, Rejection> {
     // No geometry at all (a closed canopy hides the soil): GNSS and heading alone.
     let alone = |why: String| {
         let needs = format!(
@@ -241,6 +244,9 @@ fn register_fused<E: ChangeEngine>(
         );
         let note = format!("{why}; GNSS position and heading alone");
         let gnss_good = scan_geo.gnss_good && ref_geo.gnss_good;
+        if defer && gnss_good {
+            return Ok(None);
+        }
         on_gnss_alone(
             engine,
             (scan, reference),
@@ -251,18 +257,20 @@ fn register_fused<E: ChangeEngine>(
             note,
             None,
         )
+        .map(Some)
     };
-    match engine.register(scan, reference, init, prior) {
-        Ok(c)
-            if c.observability
+    match engine.locate(scan, reference, init, prior) {
+        Ok(l)
+            if l.found
+                .observability
                 .as_ref()
                 .is_some_and(|o| o.axes.iter().all(|a| !a.sigma_geometry.is_finite())) =>
         {
-            let n = c.icp.map_or(0, |q| q.points_used);
+            let n = l.found.icp.map_or(0, |q| q.points_used);
             alone(format!("ICP on soil had no soil to use ({n} voxels)"))
         }
-        Ok(c) => {
-            if let Some(o) = &c.observability
+        Ok(l) => {
+            if let Some(o) = &l.found.observability
                 && !o.is_constrained()
             {
                 return Err(Rejection::AlignmentFailed {
@@ -274,6 +282,13 @@ fn register_fused<E: ChangeEngine>(
                     ),
                 });
             }
+            if defer && l.found.observability.as_ref().is_some_and(gnss_placed) {
+                return Ok(None);
+            }
+            let c = match engine.change_at(scan, reference, l) {
+                Ok(c) => c,
+                Err(e) => return alone(format!("ICP on soil could not run ({e})")),
+            };
             let mut note = c
                 .observability
                 .as_ref()
@@ -293,7 +308,7 @@ fn register_fused<E: ChangeEngine>(
                 }
             }
             let qa = AlignmentQa::registered(&c, init, note);
-            Ok((c, qa))
+            Ok(Some((c, qa)))
         }
         Err(e) => alone(format!("ICP on soil could not run ({e})")),
     }
@@ -405,7 +420,9 @@ pub(super) struct Registered {
 
 /// Step 1: georeference both frames, then register by `params.registration`. With the
 /// fused registration and a `reference_fix`, the reference's fix is first moved by it and
-/// takes its σ ([`super::reference_fix`]); the plot window stays at the raw fix.
+/// takes its σ ([`super::reference_fix`]); the plot window stays at the raw fix. With
+/// `defer` (fused only), a pair GNSS placed in x or y gives `None` before its change
+/// cloud is made.
 pub(super) fn register<E: ChangeEngine>(
     engine: &E,
     params: &EstimateParams,
@@ -413,7 +430,8 @@ pub(super) fn register<E: ChangeEngine>(
     rows: Option<&RowAxis>,
     reference_fix: Option<&ReferenceFix>,
     pair: &FramePair<'_, E::Prepared>,
-) -> Result<Registered, Rejection> {
+    defer: bool,
+) -> Result<Option<Registered>, Rejection> {
     let scan_geo = georeference(pair.scan_frame, field, rows, params)?;
     let mut ref_geo = georeference(pair.reference_frame, field, rows, params)?;
     let window_pose = ref_geo.pose;
@@ -439,9 +457,12 @@ pub(super) fn register<E: ChangeEngine>(
     let (columns, mut alignment) = match params.registration {
         Registration::Fused => {
             let prior = season_prior(&scan_geo, &ref_geo);
-            register_fused(
-                engine, scan, reference, &init, &prior, &scan_geo, &ref_geo, params,
-            )?
+            match register_fused(
+                engine, scan, reference, &init, &prior, &scan_geo, &ref_geo, params, defer,
+            )? {
+                Some(r) => r,
+                None => return Ok(None),
+            }
         }
         Registration::IcpGated => register_gated(
             engine,
@@ -481,9 +502,9 @@ pub(super) fn register<E: ChangeEngine>(
             scan_geo.sigma_m,
         );
     }
-    Ok(Registered {
+    Ok(Some(Registered {
         columns,
         alignment,
         reference_pose: window_pose,
-    })
+    }))
 }
