@@ -241,6 +241,42 @@ fn frames_at_stamps_come_through_the_index_in_the_order_asked() {
     assert!(msg.contains("b.mcap") && msg.contains("no frame"), "{msg}");
 }
 
+/// A season reads a drive frame by frame: one reader makes the bag's GNSS pass once and
+/// gives every frame, pose included, as a fresh read does.
+#[test]
+fn one_reader_reads_a_drives_gnss_once_for_all_its_frames() {
+    let dir = common::tempdir();
+    let path = dir.path().join("b.mcap");
+    write_s21(
+        &path,
+        4,
+        32,
+        16,
+        ColorEncoding::Rgb8,
+        DepthEncoding::Float32Metres,
+    );
+    let reader = haulm::bag::read::BagReader::default();
+    let opts = ReadOptions::default();
+    for k in [2, 0, 3, 1] {
+        let got = reader.read_frames_at(&path, &opts, &[stamp(k)]).unwrap();
+        let want = read_frames_at(&path, &opts, &[stamp(k)]).unwrap();
+        assert_same_pixels(&got[0], &want[0]);
+        assert_eq!(got[0].position, want[0].position);
+        assert_eq!(got[0].heading, want[0].heading);
+        assert_eq!(got[0].intrinsics, want[0].intrinsics);
+    }
+    assert_eq!(reader.gnss_passes(), 1);
+    // Other options (another GNSS topic) make a pass of their own.
+    let mut other = ReadOptions {
+        require_gnss: false,
+        ..ReadOptions::default()
+    };
+    other.topics.gnss = "/other/fix".into();
+    let got = reader.read_frames_at(&path, &other, &[stamp(1)]).unwrap();
+    assert!(got[0].position.is_none());
+    assert_eq!(reader.gnss_passes(), 2);
+}
+
 #[test]
 fn report_intrinsics_only_on_request() {
     let dir = common::tempdir();

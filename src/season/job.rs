@@ -38,7 +38,7 @@ use super::statics::DriveMasks;
 use super::store::{self, EstimateRecord, Provenance};
 use super::{SeasonParams, SeasonRow, season_table};
 use crate::archive::{Archive, BagKind, FrameFilter, FrameRecord};
-use crate::bag::read::{ReadOptions, read_frames_at};
+use crate::bag::read::{BagReader, ReadOptions};
 use crate::frame::Frame;
 use crate::pipeline::PipelineParams;
 use crate::{Error, Result};
@@ -295,9 +295,12 @@ pub fn run_estimates<M: DryMatterModel>(
             }
         }
     }
+    // Each drive's GNSS track read once for all its frames (and its robot mask's).
+    let reader = BagReader::default();
     let load = |j: &FrameJob| -> Result<Frame> {
         let o = opts.get(&j.bag_path).cloned().unwrap_or_default();
-        read_frames_at(&j.bag_path, &o, &[j.stamp_ns])?
+        reader
+            .read_frames_at(&j.bag_path, &o, &[j.stamp_ns])?
             .pop()
             .ok_or_else(|| Error::bag(&j.bag_path, format!("no frame at stamp {}", j.stamp_ns)))
     };
@@ -310,7 +313,7 @@ pub fn run_estimates<M: DryMatterModel>(
             .collect()
     };
     let planned: Vec<std::path::PathBuf> = plan.work.iter().flat_map(bags_of).collect();
-    masks.find(planned.iter().map(|b| b.as_path()));
+    masks.find(planned.iter().map(|b| b.as_path()), &reader);
     for plot in &plan.work {
         let cx = EstimateContext {
             engine,
@@ -334,7 +337,7 @@ pub fn run_estimates<M: DryMatterModel>(
             Some(rid) => {
                 let (fix, again) = reference_fix_work(archive, prov, plot, rid, &first.seen())?;
                 // The weeks done before that a correction re-registers: their drives' masks.
-                masks.find(again.iter().map(|j| j.bag_path.as_path()));
+                masks.find(again.iter().map(|j| j.bag_path.as_path()), &reader);
                 Fixing { fix, again }
             }
             None => Fixing::default(),

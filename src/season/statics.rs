@@ -21,7 +21,7 @@ use rayon::prelude::*;
 
 use crate::Result;
 use crate::archive::{Archive, BagKind, FrameFilter};
-use crate::bag::read::{ReadOptions, read_frames_at};
+use crate::bag::read::{BagReader, ReadOptions};
 use crate::canopy::estimate::NotField;
 use crate::pipeline::mask::{self, MaskParams, PixelMask};
 
@@ -78,7 +78,7 @@ impl DriveMasks {
     /// Find the masks of `bags` not found yet (each read once, the first time it is asked
     /// for), the bags in parallel. Call it before the frames of those bags are estimated,
     /// outside the parallel estimate ([`NotField::get`] only looks up).
-    pub fn find<'a>(&self, bags: impl IntoIterator<Item = &'a Path>) {
+    pub fn find<'a>(&self, bags: impl IntoIterator<Item = &'a Path>, reader: &BagReader) {
         // Each drive once: a bag initialised by two tasks would block one on the other.
         let due: BTreeMap<&Path, &Drive> = bags
             .into_iter()
@@ -89,7 +89,7 @@ impl DriveMasks {
         due.into_par_iter().for_each(|(bag, drive)| {
             drive.mask.get_or_init(|| {
                 let stamps = drive.stamps.as_ref()?;
-                let frames = read_frames_at(bag, &drive.opts, stamps).ok()?;
+                let frames = reader.read_frames_at(bag, &drive.opts, stamps).ok()?;
                 let refs: Vec<_> = frames.iter().collect();
                 (refs.len() == stamps.len())
                     .then(|| mask::static_pixels(&refs, &self.params))

@@ -46,6 +46,7 @@ mod sqlite;
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use serde::Serialize;
 
@@ -234,12 +235,83 @@ pub fn for_each_frame(
 /// index to read only the chunks around the stamps; falls back to a scan when the bag has
 /// no index or the window misses a frame. A stamp with no frame is an error.
 pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Result<Vec<Frame>> {
-    if stamps_ns.is_empty() {
-        return Ok(Vec::new());
+    BagReader::default().read_frames_at(path, opts, stamps_ns)
+}
+
+/// [`read_frames_at`] for many reads of the same bags (a season): each bag's GNSS pass is
+/// made once, at its first read, and shared by the later ones. A recorder interleaves the
+/// fixes with the images in its chunks, so the GNSS pass of an indexed MCAP decompresses
+/// most chunks of the drive; made again for every frame, a drive of n frames would be
+/// decompressed n times. The frames are those [`read_frames_at`] gives.
+#[derive(Default)]
+pub struct BagReader {
+    passes: std::sync::Mutex<Passes>,
+}
+
+/// Per bag: the options its GNSS pass was made with, and the pass.
+type Passes = HashMap<PathBuf, Vec<(ReadOptions, Arc<Prescan>)>>;
+
+impl BagReader {
+    /// See [`read_frames_at`].
+    ///
+    /// # Errors
+    /// As [`read_frames_at`].
+    pub fn read_frames_at(
+        &self,
+        path: &Path,
+        opts: &ReadOptions,
+        stamps_ns: &[i64],
+    ) -> Result<Vec<Frame>> {
+        if stamps_ns.is_empty() {
+            return Ok(Vec::new());
+        }
+        let mut bag = Source::open(path)?;
+        let pre = self.prescan(path, &mut bag, opts)?;
+        frames_at(path, &mut bag, &pre, opts, stamps_ns)
     }
+
+    /// GNSS passes made so far (one per bag and options).
+    pub fn gnss_passes(&self) -> usize {
+        let passes = self.passes.lock().unwrap_or_else(|e| e.into_inner());
+        passes.values().map(Vec::len).sum()
+    }
+
+    fn prescan(&self, path: &Path, bag: &mut Source, opts: &ReadOptions) -> Result<Arc<Prescan>> {
+        let known = |passes: &Passes| {
+            passes
+                .get(path)?
+                .iter()
+                .find(|(o, _)| o == opts)
+                .map(|(_, p)| p.clone())
+        };
+        // A poisoned lock only means another read panicked: the passes stored are whole.
+        let lock = || self.passes.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(p) = known(&lock()) {
+            return Ok(p);
+        }
+        // Made outside the lock, so that other bags' reads go on meanwhile; two threads
+        // that both miss make the same pass.
+        let pre = Arc::new(bag.prescan(opts)?);
+        let mut passes = lock();
+        if let Some(p) = known(&passes) {
+            return Ok(p);
+        }
+        passes
+            .entry(path.to_path_buf())
+            .or_default()
+            .push((opts.clone(), pre.clone()));
+        Ok(pre)
+    }
+}
+
+fn frames_at(
+    path: &Path,
+    bag: &mut Source,
+    pre: &Prescan,
+    opts: &ReadOptions,
+    stamps_ns: &[i64],
+) -> Result<Vec<Frame>> {
     let wanted: BTreeSet<i64> = stamps_ns.iter().copied().collect();
-    let mut bag = Source::open(path)?;
-    let pre = bag.prescan(opts)?;
     let mut found: HashMap<i64, Frame> = HashMap::new();
     let mut keep = |fr: Frame| {
         found.insert(fr.stamp_ns, fr);
@@ -260,7 +332,7 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
     }
     let mut indexed = true;
     for run in &runs {
-        indexed = bag.indexed_window(opts, &pre, run, &mut keep)?;
+        indexed = bag.indexed_window(opts, pre, run, &mut keep)?;
         if !indexed {
             break;
         }
@@ -275,7 +347,7 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
             found.insert(fr.stamp_ns, fr);
             Ok(())
         };
-        let mut asm = Assembler::new(path, opts, &pre, Some(missing))?;
+        let mut asm = Assembler::new(path, opts, pre, Some(missing))?;
         bag.scan(|ch, m| asm.message(ch, m.data, &mut keep))?;
         asm.finish(&mut keep)?;
     }
