@@ -102,6 +102,11 @@ impl ChangeEngine for PipelineEngine {
         self.change_at(scan, reference, located)
     }
 
+    fn ready_reference(&self, reference: &PreparedFrame) {
+        self.fixed(reference)
+            .ready_texture(&reference.frame, &self.params);
+    }
+
     fn locate(
         &self,
         scan: &PreparedFrame,

@@ -349,6 +349,15 @@ impl FixedFrame {
     pub fn mask(&self) -> AlignMask {
         self.mask
     }
+
+    /// Make its soil texture raster now, for the season's texture registration (`after`
+    /// and `p` as it was built with; nothing when the season registers without texture).
+    pub fn ready_texture(&self, after: &Prepared, p: &PipelineParams) {
+        if p.texture.season && self.texture_params == p.texture {
+            self.texture
+                .get_or_init(|| texture::fixed_raster(&after.cloud, &p.texture));
+        }
+    }
 }
 
 /// Sections 3.2.1–3.2.3: align `before` onto `after`, indexed once as `fixed` (built from

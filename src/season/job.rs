@@ -31,8 +31,8 @@ use serde::Serialize;
 
 use super::engine::PipelineEngine;
 use super::estimate::{
-    DryMatterModel, EstimateContext, FirstPass, Fixing, FrameJob, FrameOutcome, PlotWork,
-    ReferenceFix, Registration, RowAxis, SampledArea, reference_fix,
+    DryMatterModel, EstimateContext, FirstPass, Fixing, FrameJob, FrameOutcome, PlotReference,
+    PlotWork, ReferenceFix, Registration, RowAxis, SampledArea, reference_fix,
 };
 use super::statics::DriveMasks;
 use super::store::{self, EstimateRecord, Provenance};
@@ -314,7 +314,9 @@ pub fn run_estimates<M: DryMatterModel>(
     };
     let planned: Vec<std::path::PathBuf> = plan.work.iter().flat_map(bags_of).collect();
     masks.find(planned.iter().map(|b| b.as_path()), &reader);
-    for plot in &plan.work {
+    // The next plot's reference is loaded while this plot's frames are estimated.
+    let mut next: Option<PlotReference<_>> = None;
+    for (k, plot) in plan.work.iter().enumerate() {
         let cx = EstimateContext {
             engine,
             model,
@@ -331,7 +333,18 @@ pub fn run_estimates<M: DryMatterModel>(
             None => f(),
         };
         let mut first = None;
-        install(&mut || first = Some(FirstPass::of(plot, &cx)));
+        let mut reference = next.take();
+        install(&mut || {
+            let reference = reference
+                .take()
+                .unwrap_or_else(|| PlotReference::load(plot, &cx));
+            let (f, n) = rayon::join(
+                || FirstPass::with(plot, reference, &cx),
+                || plan.work.get(k + 1).map(|p| PlotReference::load(p, &cx)),
+            );
+            first = Some(f);
+            next = n;
+        });
         let first = first.ok_or_else(|| Error::Other("the first pass did not run".into()))?;
         let fixing = match ref_id.filter(|_| fused) {
             Some(rid) => {

@@ -75,7 +75,7 @@ use crate::pipeline::PixelMask;
 use crate::pipeline::observe::{Observability, PosePrior};
 use crate::pipeline::texture::TextureReport;
 
-pub use passes::{FirstPass, Fixing, PlotOutcomes, estimate_plots};
+pub use passes::{FirstPass, Fixing, PlotOutcomes, PlotReference, estimate_plots};
 pub use plot::net_area_m2;
 pub use predict::{DmPrediction, DryMatterModel};
 pub use qa::{AlignMethod, AlignmentQa, HeadingSource, IcpQa};
@@ -375,6 +375,11 @@ pub trait ChangeEngine: Sync {
     ) -> crate::Result<ChangeColumns> {
         let _ = prior;
         self.change(scan, reference, init, true)
+    }
+    /// Make now what every scan compared with `reference` shares of it (an index built on
+    /// first use), so that no scan waits for another to build it. The default has none.
+    fn ready_reference(&self, reference: &Self::Prepared) {
+        let _ = reference;
     }
     /// [`ChangeEngine::register`]'s registration, its change cloud left for
     /// [`ChangeEngine::change_at`]: the season defers the change cloud of a week GNSS placed

@@ -26,7 +26,7 @@ pub fn estimate_plots<E: ChangeEngine, M: DryMatterModel>(
         .collect()
 }
 
-/// What the season decides between a plot's two passes ([`estimate_plot_fixing`]).
+/// What the season decides between a plot's two passes ([`FirstPass`]).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Fixing {
     /// The reference fix's correction the held weeks are registered with (`None`: the raw
@@ -64,13 +64,42 @@ pub struct FirstPass<'p, P> {
     passes: Vec<Pass<P>>,
 }
 
+/// A plot's reference, loaded and prepared for its scans ([`PlotReference::load`]), or why
+/// it could not be.
+pub struct PlotReference<P>(LoadedReference<P>);
+
+impl<P: Send + Sync> PlotReference<P> {
+    /// Load and prepare `plot`'s reference, and what its scans share of it
+    /// ([`ChangeEngine::ready_reference`]). The season loads the next plot's while the
+    /// current plot's frames are estimated, so neither core waits for it.
+    pub fn load<E: ChangeEngine<Prepared = P>, M: DryMatterModel>(
+        plot: &PlotWork,
+        cx: &EstimateContext<'_, E, M>,
+    ) -> Self {
+        let loaded = load_reference(plot, cx);
+        if let Some(Ok((_, prepared))) = &loaded {
+            cx.engine.ready_reference(prepared);
+        }
+        PlotReference(loaded)
+    }
+}
+
 impl<'p, P: Send + Sync> FirstPass<'p, P> {
     /// The first pass of `plot`'s frames.
     pub fn of<E: ChangeEngine<Prepared = P>, M: DryMatterModel>(
         plot: &'p PlotWork,
         cx: &EstimateContext<'_, E, M>,
     ) -> Self {
-        let reference = load_reference(plot, cx);
+        Self::with(plot, PlotReference::load(plot, cx), cx)
+    }
+
+    /// The first pass of `plot`'s frames against its `reference`, loaded before.
+    pub fn with<E: ChangeEngine<Prepared = P>, M: DryMatterModel>(
+        plot: &'p PlotWork,
+        reference: PlotReference<P>,
+        cx: &EstimateContext<'_, E, M>,
+    ) -> Self {
+        let reference = reference.0;
         let defer = cx.params.registration == Registration::Fused;
         let passes = plot
             .frames
