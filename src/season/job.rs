@@ -328,24 +328,15 @@ pub fn run_estimates<M: DryMatterModel>(
         };
         let ref_id = plot.reference.as_ref().map(|r| r.frame_id);
         let fused = params.estimate.registration == Registration::Fused;
-        let install = |f: &mut (dyn FnMut() + Send)| match pool {
-            Some(p) => p.install(f),
-            None => f(),
-        };
-        let mut first = None;
-        let mut reference = next.take();
-        install(&mut || {
-            let reference = reference
-                .take()
-                .unwrap_or_else(|| PlotReference::load(plot, &cx));
-            let (f, n) = rayon::join(
+        let reference = next.take();
+        let (first, ahead) = on_pool(pool, || {
+            let reference = reference.unwrap_or_else(|| PlotReference::load(plot, &cx));
+            rayon::join(
                 || FirstPass::with(plot, reference, &cx),
                 || plan.work.get(k + 1).map(|p| PlotReference::load(p, &cx)),
-            );
-            first = Some(f);
-            next = n;
+            )
         });
-        let first = first.ok_or_else(|| Error::Other("the first pass did not run".into()))?;
+        next = ahead;
         let fixing = match ref_id.filter(|_| fused) {
             Some(rid) => {
                 let (fix, again) = reference_fix_work(archive, prov, plot, rid, &first.seen())?;
@@ -355,15 +346,7 @@ pub fn run_estimates<M: DryMatterModel>(
             }
             None => Fixing::default(),
         };
-        let mut finished = None;
-        let mut first = Some(first);
-        let mut fixing = Some(fixing);
-        install(&mut || {
-            if let (Some(f), Some(x)) = (first.take(), fixing.take()) {
-                finished = Some(f.finish(x, &cx));
-            }
-        });
-        let done = finished.ok_or_else(|| Error::Other("the second pass did not run".into()))?;
+        let done = on_pool(pool, || first.finish(fixing, &cx));
         let tag = ReferenceFix::tag(done.fixing.fix.as_ref());
         // A week GNSS placed is registered with the correction when there is one. Without
         // one, a rejected week's row says it was GNSS-placed (its outcome cannot), so that a
@@ -429,6 +412,14 @@ pub fn run_estimates<M: DryMatterModel>(
     }
     summary.masked_drives = masks.found().count();
     Ok(summary)
+}
+
+/// `f` on `pool`, else on the global one.
+fn on_pool<R: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
+    match pool {
+        Some(p) => p.install(f),
+        None => f(),
+    }
 }
 
 /// The plot's reference-fix correction from its weeks' residuals (the rows done before
