@@ -348,19 +348,13 @@ pub fn run_estimates<M: DryMatterModel>(
         };
         let done = on_pool(pool, || first.finish(fixing, &cx));
         let tag = ReferenceFix::tag(done.fixing.fix.as_ref());
-        // A week GNSS placed is registered with the correction when there is one. Without
-        // one, a rejected week's row says it was GNSS-placed (its outcome cannot), so that a
-        // correction found later registers it again, as a full recompute would.
         let georefs: Vec<String> = done
             .held
             .iter()
             .zip(&done.outcomes)
-            .map(|(&held, o)| match (held, o) {
-                (false, _) => String::new(),
-                (true, FrameOutcome::Rejected(_)) if done.fixing.fix.is_none() => {
-                    ReferenceFix::UNCORRECTED_GNSS_PLACED.to_string()
-                }
-                (true, _) => tag.clone(),
+            .map(|(&held, o)| {
+                let rejected = matches!(o, FrameOutcome::Rejected(_));
+                georef_of(held, rejected, done.fixing.fix.as_ref())
             })
             .collect();
         summary.refixed += done.again.len()
@@ -412,6 +406,18 @@ pub fn run_estimates<M: DryMatterModel>(
     }
     summary.masked_drives = masks.found().count();
     Ok(summary)
+}
+
+/// The `georef` a week of this run is stored under. A week GNSS placed (`held`) is
+/// registered with the correction when there is one. Without one, a rejected week's row
+/// says it was GNSS-placed (its outcome cannot), so that a correction found later registers
+/// it again, as a full recompute would; an accepted one's alignment says so itself.
+fn georef_of(held: bool, rejected: bool, fix: Option<&ReferenceFix>) -> String {
+    match (held, rejected, fix) {
+        (false, _, _) => String::new(),
+        (true, true, None) => ReferenceFix::UNCORRECTED_GNSS_PLACED.to_string(),
+        (true, _, fix) => ReferenceFix::tag(fix),
+    }
 }
 
 /// `f` on `pool`, else on the global one.
@@ -521,6 +527,27 @@ pub fn season_rows(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_gnss_placed_weeks_row_names_its_correction_or_that_it_had_none() {
+        let fix = ReferenceFix {
+            offset_m: [0.01, -0.02],
+            sigma_m: 0.008,
+            drives: 3,
+        };
+        let tag = ReferenceFix::tag(Some(&fix));
+        // Weeks texture or geometry placed keep the raw fixes, whatever the correction.
+        assert_eq!(georef_of(false, false, Some(&fix)), "");
+        assert_eq!(georef_of(false, true, None), "");
+        // GNSS-placed weeks take the correction, accepted or not.
+        assert_eq!(georef_of(true, false, Some(&fix)), tag);
+        assert_eq!(georef_of(true, true, Some(&fix)), tag);
+        // Without one: an accepted week's alignment says it was GNSS-placed; a rejected
+        // week's row must, and a later correction's tag differs from it.
+        assert_eq!(georef_of(true, false, None), "");
+        let marked = georef_of(true, true, None);
+        assert!(!marked.is_empty() && marked != tag);
+    }
 
     /// A 1 × 1.5 m plot turned to `deg`, as the simulator and a trial lay them out.
     fn plot_ring(deg: f64) -> Vec<[f64; 2]> {
