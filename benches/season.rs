@@ -281,6 +281,8 @@ fn main() {
         require_gnss: false,
         ..Default::default()
     };
+    // As the season reads the archive: one GNSS pass per bag for all its reads.
+    let reader = haulm::bag::read::BagReader::default();
     let load = |j: &FrameJob| -> haulm::Result<Frame> {
         let f = frames
             .get(&j.stamp_ns)
@@ -288,10 +290,10 @@ fn main() {
         let Some(path) = &bag else {
             return Ok(f.clone());
         };
-        let mut read =
-            haulm::bag::read::read_frames_at(path, &read_opts, &[bag_stamp(j.stamp_ns)])?
-                .pop()
-                .ok_or_else(|| haulm::Error::Other("no frame in the bag".into()))?;
+        let mut read = reader
+            .read_frames_at(path, &read_opts, &[bag_stamp(j.stamp_ns)])?
+            .pop()
+            .ok_or_else(|| haulm::Error::Other("no frame in the bag".into()))?;
         read.stamp_ns = f.stamp_ns;
         read.position = f.position;
         read.heading = f.heading;
