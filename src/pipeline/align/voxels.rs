@@ -31,10 +31,13 @@ fn soil_away_from_plants(cloud: &Cloud) -> Cloud {
         (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
     }
     let r = BUFFER_CELLS;
-    let (w, h) = (
-        (x1 - x0 + 1 + 2 * r).max(0) as u64,
-        (y1 - y0 + 1 + 2 * r).max(0) as u64,
-    );
+    // In i128: with no green point the bounds are still i64::MAX/MIN, and outliers' cells
+    // can be far apart; neither may overflow (the size test below turns both away).
+    let span = |lo: i64, hi: i64| {
+        (i128::from(hi) - i128::from(lo) + 1 + 2 * i128::from(r)).clamp(0, i128::from(u64::MAX))
+            as u64
+    };
+    let (w, h) = (span(x0, x1), span(y0, y1));
     // A buffer grid only where plants are, and of a sane size (outliers far away: no buffer).
     let buffer = (!green.is_empty() && w.saturating_mul(h) <= 1 << 24).then(|| {
         let (w, h) = (w as usize, h as usize);
