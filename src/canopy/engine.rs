@@ -88,7 +88,11 @@ impl ChangeEngine for PipelineEngine {
         init: &Isometry3<f64>,
         refine: bool,
     ) -> crate::Result<ChangeColumns> {
-        self.change_with(scan, reference, init, refine.then(PosePrior::none))
+        if refine {
+            self.register(scan, reference, init, &PosePrior::none())
+        } else {
+            self.at_init(scan, reference, init)
+        }
     }
 
     fn register(
@@ -115,7 +119,7 @@ impl ChangeEngine for PipelineEngine {
         prior: &PosePrior,
     ) -> crate::Result<Located> {
         let fixed = self.fixed(reference);
-        let guess = self.guess(init, Some(*prior));
+        let guess = self.guess(init, prior);
         let (icp, texture) =
             pipeline::locate_against(&scan.frame, &reference.frame, fixed, &guess, &self.params)?;
         let mut found = Self::columns(None, &icp, true, [&scan.frame, &reference.frame]);
@@ -157,47 +161,30 @@ impl PipelineEngine {
         })
     }
 
-    fn guess(&self, init: &Isometry3<f64>, prior: Option<PosePrior>) -> pipeline::Guess {
+    fn guess(&self, init: &Isometry3<f64>, prior: &PosePrior) -> pipeline::Guess {
         pipeline::Guess {
             init: *init,
-            prior: prior.unwrap_or_else(PosePrior::none),
+            prior: *prior,
             // The earlier ICP-alone method (no prior) stays as it was: no texture.
-            texture: self.params.texture.season && prior.is_some_and(|p| !p.is_none()),
+            texture: self.params.texture.season && !prior.is_none(),
         }
     }
 
-    /// The change cloud at `init` (`prior` `None`), or registered from it under `prior`.
-    fn change_with(
+    /// The change cloud at `init` itself. No ICP step and no coarse search: the alignment
+    /// returns `init` as is. Every point takes part only in the (ignored) fitness figures,
+    /// so a canopy without visible soil cannot make this path fail.
+    fn at_init(
         &self,
         scan: &PreparedFrame,
         reference: &PreparedFrame,
         init: &Isometry3<f64>,
-        prior: Option<PosePrior>,
     ) -> crate::Result<ChangeColumns> {
-        let frames = [&scan.frame, &reference.frame];
-        if prior.is_some() {
-            let fixed = self.fixed(reference);
-            let guess = self.guess(init, prior);
-            let (change, icp, detail) = pipeline::change_against_guided(
-                &scan.frame,
-                &reference.frame,
-                fixed,
-                &guess,
-                &self.params,
-            )?;
-            let mut columns = self.columns_of(change, &icp, true, frames);
-            columns.texture = detail.texture;
-            return Ok(columns);
-        }
-        // No ICP step and no coarse search: the alignment returns `init` as is. Every
-        // point takes part only in the (ignored) fitness figures, so a canopy without
-        // visible soil cannot make this path fail.
         let mut p = self.params.clone();
         p.align.max_iterations = 0;
         p.align.coarse = false;
         let (change, icp, _) =
             pipeline::change_between(&scan.frame, &reference.frame, init, AlignMask::All, &p)?;
-        Ok(self.columns_of(change, &icp, false, frames))
+        Ok(self.columns_of(change, &icp, false, [&scan.frame, &reference.frame]))
     }
 
     /// The season's columns of a change cloud: segmented (section 3.3) and its soil marked.
@@ -415,17 +402,27 @@ mod tests {
         );
         assert!(c.icp.is_none());
 
-        // Registered in two steps (the season's deferral), the same columns bit for bit;
-        // the first step made no change cloud.
+        // Registered in two steps (the season's deferral), the change cloud of the
+        // pipeline's one-step call bit for bit; the first step made no change cloud.
         let prior = PosePrior::levelled().with_xy(0.02, crate::pipeline::Source::Gnss);
-        let whole = engine.register(&sp, &rp, &init, &prior).unwrap();
+        let params = &engine.params;
+        let fixed = crate::pipeline::FixedFrame::new(&rp.frame, AlignMask::SoilOnly, params);
+        let guess = crate::pipeline::Guess {
+            init,
+            prior,
+            texture: params.texture.season,
+        };
+        let (whole, icp, detail) =
+            pipeline::change_against_guided(&sp.frame, &rp.frame, &fixed, &guess, params).unwrap();
         let located = engine.locate(&sp, &rp, &init, &prior).unwrap();
         assert!(located.found.xy.is_empty() && located.pose.is_some());
-        assert_eq!(located.found.reference_from_scan, whole.reference_from_scan);
-        assert_eq!(located.found.observability, whole.observability);
+        assert_eq!(located.found.reference_from_scan, icp.isometry());
+        assert_eq!(located.found.observability, icp.observability);
         let split = engine.change_at(&sp, &rp, located).unwrap();
-        assert_eq!(split, whole);
+        assert_eq!((&split.xy, &split.dz), (&whole.xy, &whole.dz));
+        assert_eq!(split.texture, detail.texture);
         assert!(!split.xy.is_empty());
+        assert_eq!(split, engine.register(&sp, &rp, &init, &prior).unwrap());
     }
 
     #[test]

@@ -353,10 +353,23 @@ impl FixedFrame {
     /// Make its soil texture raster now, for the season's texture registration (`after`
     /// and `p` as it was built with; nothing when the season registers without texture).
     pub fn ready_texture(&self, after: &Prepared, p: &PipelineParams) {
-        if p.texture.season && self.texture_params == p.texture {
-            self.texture
-                .get_or_init(|| texture::fixed_raster(&after.cloud, &p.texture));
+        if p.texture.season {
+            self.texture_raster(after, p);
         }
+    }
+
+    /// Its soil texture raster (made at first use; inner `None`: no soil texture in view),
+    /// when it was built with `p`'s texture parameters.
+    fn texture_raster(
+        &self,
+        after: &Prepared,
+        p: &PipelineParams,
+    ) -> Option<Option<&texture::Raster>> {
+        (self.texture_params == p.texture).then(|| {
+            self.texture
+                .get_or_init(|| texture::fixed_raster(&after.cloud, &p.texture))
+                .as_ref()
+        })
     }
 }
 
@@ -474,13 +487,8 @@ fn with_texture(
     let xy = guess.prior.axes[0].sigma.max(guess.prior.axes[1].sigma);
     let window = (3.0 * xy).min(p.align.coarse_search_m);
     // The fixed frame's raster once, when it was built for these texture parameters.
-    let tr = match fixed.filter(|f| f.texture_params == p.texture) {
-        Some(f) => {
-            let rf = f
-                .texture
-                .get_or_init(|| texture::fixed_raster(&after.cloud, &p.texture));
-            texture::register_onto(&before.cloud, rf.as_ref(), &guess.init, window, &p.texture)
-        }
+    let tr = match fixed.and_then(|f| f.texture_raster(after, p)) {
+        Some(rf) => texture::register_onto(&before.cloud, rf, &guess.init, window, &p.texture),
         None => texture::register(&before.cloud, &after.cloud, &guess.init, window, &p.texture),
     };
     let mut g = *guess;

@@ -75,7 +75,7 @@ use super::weekly::{WeekKey, WeeklyValue, spread};
 use crate::stats::median;
 
 /// √(π/2): the median's standard error relative to the mean's, for normal data.
-const MEDIAN_SE_FACTOR: f64 = 1.253_314_137_315_500_3;
+pub(super) const MEDIAN_SE_FACTOR: f64 = 1.253_314_137_315_500_3;
 
 /// Flag rule parameters. The report has no flag rule (its section 5 only says "a
 /// deceleration in new growth could indicate plant stress"); with normal noise a healthy
@@ -688,33 +688,14 @@ fn cover_reason(flag: Flag, c: &CoverFall, since: WeekKey) -> String {
 
 #[cfg(test)]
 mod tests {
+    use super::super::weekly::test_week;
     use super::*;
-    use chrono::NaiveDate;
 
     /// A plot scanned weekly, dm given per week, σ fixed.
     fn plot(id: &str, dm: &[f64], sigma: f64) -> Vec<WeeklyValue> {
         dm.iter()
             .enumerate()
-            .map(|(i, &d)| WeeklyValue {
-                plot_id: id.into(),
-                week: WeekKey {
-                    year: 2026,
-                    week: 22 + i as u32,
-                },
-                date: NaiveDate::from_ymd_opt(2026, 6, 1).unwrap()
-                    + chrono::Duration::days(7 * i as i64),
-                t_days: 7.0 * i as f64,
-                frames_used: 2,
-                frames_rejected: 0,
-                dm_g_m2: d,
-                sigma_random_g_m2: sigma,
-                spread_g_m2: sigma,
-                low_g_m2: d - 2.0 * sigma,
-                high_g_m2: d + 2.0 * sigma,
-                net_area_m2: 6.0,
-                weak: false,
-                canopy_cover: None,
-            })
+            .map(|(i, &d)| test_week(id, i, d, sigma))
             .collect()
     }
 

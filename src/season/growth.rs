@@ -159,31 +159,16 @@ pub fn growth(series: &[WeeklyValue]) -> Vec<Growth> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::season::weekly::WeekKey;
-    use chrono::NaiveDate;
+    use crate::season::weekly::test_week;
 
     fn series(values: &[(f64, f64, f64)]) -> Vec<WeeklyValue> {
         values
             .iter()
             .enumerate()
             .map(|(i, &(t, d, s))| WeeklyValue {
-                plot_id: "A".into(),
-                week: WeekKey {
-                    year: 2026,
-                    week: 20 + i as u32,
-                },
-                date: NaiveDate::from_ymd_opt(2026, 5, 11).unwrap(),
                 t_days: t,
                 frames_used: if d.is_nan() { 0 } else { 2 },
-                frames_rejected: 0,
-                dm_g_m2: d,
-                sigma_random_g_m2: s,
-                spread_g_m2: s,
-                low_g_m2: d - 2.0 * s,
-                high_g_m2: d + 2.0 * s,
-                net_area_m2: 6.0,
-                weak: false,
-                canopy_cover: None,
+                ..test_week("A", i, d, s)
             })
             .collect()
     }

@@ -440,7 +440,7 @@ fn reference_fix_work(
     prov: &Provenance,
     plot: &PlotWork,
     reference_frame_id: i64,
-    outcomes: &[Option<FrameOutcome>],
+    outcomes: &[Option<&FrameOutcome>],
 ) -> Result<(Option<ReferenceFix>, Vec<FrameJob>)> {
     // One drive per UTC day: a plot is scanned once a week.
     let drive = |stamp_ns: i64| stamp_ns.div_euclid(86_400_000_000_000);

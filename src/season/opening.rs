@@ -36,7 +36,7 @@
 
 use std::collections::HashMap;
 
-use super::flags::FlagParams;
+use super::flags::{FlagParams, MEDIAN_SE_FACTOR};
 use super::weekly::{WeekKey, WeeklyValue, spread};
 use crate::stats::median;
 
@@ -122,7 +122,7 @@ impl<'a> FieldCover<'a> {
         }
         let field = median(&others);
         let n = others.len() as f64;
-        let sigma = spread(&others) * (1.0 + std::f64::consts::FRAC_PI_2 / n).sqrt();
+        let sigma = spread(&others) * (1.0 + MEDIAN_SE_FACTOR.powi(2) / n).sqrt();
         let fall = now - then - field;
         Some(CoverFall {
             since: r,
@@ -157,8 +157,8 @@ fn cover(w: &WeeklyValue) -> Option<f64> {
 
 #[cfg(test)]
 mod tests {
+    use super::super::weekly::test_week;
     use super::*;
-    use chrono::NaiveDate;
 
     /// A plot's weekly series with these covers (dry matter constant: only cover matters).
     fn plot(id: &str, covers: &[Option<f64>]) -> Vec<WeeklyValue> {
@@ -166,24 +166,8 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, &c)| WeeklyValue {
-                plot_id: id.into(),
-                week: WeekKey {
-                    year: 2026,
-                    week: 28 + i as u32,
-                },
-                date: NaiveDate::from_ymd_opt(2026, 7, 6).unwrap()
-                    + chrono::Duration::days(7 * i as i64),
-                t_days: 7.0 * i as f64,
-                frames_used: 2,
-                frames_rejected: 0,
-                dm_g_m2: 500.0,
-                sigma_random_g_m2: 20.0,
-                spread_g_m2: 20.0,
-                low_g_m2: 460.0,
-                high_g_m2: 540.0,
-                net_area_m2: 1.5,
-                weak: false,
                 canopy_cover: c,
+                ..test_week(id, i, 500.0, 20.0)
             })
             .collect()
     }

@@ -332,6 +332,32 @@ fn one_week(
     w
 }
 
+/// A plot-week for tests: plot `plot_id`'s week `i` of a weekly series from 1 June 2026,
+/// `dm` ± 2σ g/m² from two frames, a 6 m² net plot, no cover.
+#[cfg(test)]
+pub(crate) fn test_week(plot_id: &str, i: usize, dm: f64, sigma: f64) -> WeeklyValue {
+    WeeklyValue {
+        plot_id: plot_id.into(),
+        week: WeekKey {
+            year: 2026,
+            week: 22 + i as u32,
+        },
+        date: chrono::NaiveDate::from_ymd_opt(2026, 6, 1).unwrap()
+            + chrono::Duration::days(7 * i as i64),
+        t_days: 7.0 * i as f64,
+        frames_used: 2,
+        frames_rejected: 0,
+        dm_g_m2: dm,
+        sigma_random_g_m2: sigma,
+        spread_g_m2: sigma,
+        low_g_m2: dm - 2.0 * sigma,
+        high_g_m2: dm + 2.0 * sigma,
+        net_area_m2: 6.0,
+        weak: false,
+        canopy_cover: None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

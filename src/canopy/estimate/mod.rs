@@ -572,8 +572,13 @@ pub fn estimate_prepared<E: ChangeEngine, M: DryMatterModel>(
         params,
         field,
     };
-    // Without deferral every frame has an outcome.
-    step(&cx, plot, &pair, false).unwrap_or_else(|| {
+    undeferred(step(&cx, plot, &pair, false))
+}
+
+/// The outcome of a step run without deferral, which always has one (`None` cannot come
+/// back; it is a rejection rather than a panic).
+fn undeferred(outcome: Option<FrameOutcome>) -> FrameOutcome {
+    outcome.unwrap_or_else(|| {
         FrameOutcome::Rejected(Rejection::Pipeline {
             message: "registration deferred where no deferral was asked for".into(),
         })
@@ -1520,19 +1525,25 @@ mod tests {
         assert_eq!(accepted(back).weak.as_deref(), weak.weak.as_deref());
     }
 
-    #[test]
-    fn estimate_plots_prepares_each_reference_once_and_is_thread_count_independent() {
-        let (scene, mut plot, scan, reference) = setup(good_icp(), 0.05);
+    /// Six weekly copies of `scan` (stamps `WEEK + k`, plants growing 5 cm a week, week 3
+    /// below the valid-depth gate) as `plot`'s frames, and `reference` as its reference; the
+    /// frames by stamp, for a loader.
+    fn six_weeks(
+        scene: &mut Scene,
+        plot: &mut PlotWork,
+        scan: &Frame,
+        reference: &Frame,
+    ) -> HashMap<i64, Frame> {
         let mut frames: HashMap<i64, Frame> = [(REF, reference.clone())].into();
-        let mut truth = scene.truth.clone();
-        let mut plants = scene.plants.clone();
         for k in 0..6 {
             let stamp = WEEK + k;
             let mut f = scan.clone();
             f.stamp_ns = stamp;
             frames.insert(stamp, f);
-            truth.insert(stamp, truth[&WEEK]);
-            plants.insert(stamp, ([99.5, 49.8, 100.0, 50.2], 0.05 * (k + 1) as f64));
+            scene.truth.insert(stamp, scene.truth[&WEEK]);
+            scene
+                .plants
+                .insert(stamp, ([99.5, 49.8, 100.0, 50.2], 0.05 * (k + 1) as f64));
             plot.frames.push(FrameJob {
                 frame_id: stamp,
                 stamp_ns: stamp,
@@ -1546,15 +1557,17 @@ mod tests {
             bag_path: "r.mcap".into(),
             valid_depth_fraction: Some(1.0),
         });
+        frames
+    }
+
+    #[test]
+    fn estimate_plots_prepares_each_reference_once_and_is_thread_count_independent() {
+        let (mut scene, mut plot, scan, reference) = setup(good_icp(), 0.05);
+        let frames = six_weeks(&mut scene, &mut plot, &scan, &reference);
         let no_ref = PlotWork {
             plot_id: "P2".into(),
             reference: None,
             ..plot.clone()
-        };
-        let scene = Scene {
-            truth,
-            plants,
-            ..scene
         };
         let load = |j: &FrameJob| -> crate::Result<Frame> {
             frames
@@ -1624,31 +1637,9 @@ mod tests {
         // No ICP: the registration is the GNSS placement, which the correction moves.
         let (mut scene, mut plot, scan, reference) = setup(None, 0.03);
         scene.observability = Some(observed(&[]));
-        let mut frames: HashMap<i64, Frame> = [(REF, reference.clone())].into();
-        for k in 0..6 {
-            let stamp = WEEK + k;
-            let mut f = scan.clone();
-            f.stamp_ns = stamp;
-            frames.insert(stamp, f);
-            scene.truth.insert(stamp, scene.truth[&WEEK]);
-            scene
-                .plants
-                .insert(stamp, ([99.5, 49.8, 100.0, 50.2], 0.05 * (k + 1) as f64));
-            plot.frames.push(FrameJob {
-                frame_id: stamp,
-                stamp_ns: stamp,
-                bag_path: "x.mcap".into(),
-                valid_depth_fraction: Some(if k == 3 { 0.1 } else { 0.9 }),
-            });
-        }
+        let frames = six_weeks(&mut scene, &mut plot, &scan, &reference);
         // Weeks 1 and 4 GNSS placed; week 3 is rejected before it is loaded.
         scene.gnss_placed = vec![WEEK + 1, WEEK + 4];
-        plot.reference = Some(FrameJob {
-            frame_id: REF,
-            stamp_ns: REF,
-            bag_path: "r.mcap".into(),
-            valid_depth_fraction: Some(1.0),
-        });
         let load = |j: &FrameJob| -> crate::Result<Frame> {
             frames
                 .get(&j.stamp_ns)
@@ -1680,12 +1671,12 @@ mod tests {
                 .unwrap()
                 .install(|| {
                     let first = FirstPass::of(&plot, &cx);
-                    let seen = first.seen();
+                    let held: Vec<bool> = first.seen().iter().map(Option::is_none).collect();
                     let fixing = Fixing {
                         fix: Some(fix),
                         again: vec![plot.frames[1].clone()],
                     };
-                    (seen, first.finish(fixing, &cx))
+                    (held, first.finish(fixing, &cx))
                 })
         };
         let clouds = |scene: &Scene| std::mem::take(&mut *scene.clouds.lock().unwrap());
@@ -1694,8 +1685,8 @@ mod tests {
         assert_eq!(clouds(&scene), 6);
         assert_eq!(*ticks.lock().unwrap(), 7);
         assert_eq!(two.held, [false, true, false, false, true, false]);
-        for (k, s) in seen.iter().enumerate() {
-            assert_eq!(s.is_none(), two.held[k], "week {k}");
+        for (k, h) in seen.iter().enumerate() {
+            assert_eq!(*h, two.held[k], "week {k}");
         }
         let raw = estimate_plots(std::slice::from_ref(&plot), &cx).remove(0);
         let fixed_work = PlotWork {

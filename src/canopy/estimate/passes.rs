@@ -6,7 +6,7 @@ use rayon::prelude::*;
 
 use super::{
     ChangeEngine, DryMatterModel, EstimateContext, FrameJob, FrameOutcome, PlotWork, ReferenceFix,
-    Registration, Rejection, Steps, below, registration, step,
+    Registration, Rejection, Steps, below, registration, step, undeferred,
 };
 use crate::frame::Frame;
 use crate::pipeline::PixelMask;
@@ -76,11 +76,7 @@ impl<P: Send + Sync> PlotReference<P> {
         plot: &PlotWork,
         cx: &EstimateContext<'_, E, M>,
     ) -> Self {
-        let loaded = load_reference(plot, cx);
-        if let Some(Ok((_, prepared))) = &loaded {
-            cx.engine.ready_reference(prepared);
-        }
-        PlotReference(loaded)
+        PlotReference(load_reference(plot, cx))
     }
 }
 
@@ -120,11 +116,11 @@ impl<'p, P: Send + Sync> FirstPass<'p, P> {
     }
 
     /// Per frame, its outcome; `None` for a frame held for the second pass.
-    pub fn seen(&self) -> Vec<Option<FrameOutcome>> {
+    pub fn seen(&self) -> Vec<Option<&FrameOutcome>> {
         self.passes
             .iter()
             .map(|p| match p {
-                Pass::Done(o) => Some(o.clone()),
+                Pass::Done(o) => Some(o),
                 Pass::Held(_) => None,
             })
             .collect()
@@ -189,6 +185,7 @@ fn load_reference<E: ChangeEngine, M: DryMatterModel>(
             .map_err(|e| Rejection::Pipeline {
                 message: format!("reference: {e}"),
             })?;
+        cx.engine.ready_reference(&prepared);
         Ok::<_, Rejection>((frame, prepared))
     })
 }
@@ -299,11 +296,7 @@ fn finish_held<E: ChangeEngine, M: DryMatterModel>(
     reference: Option<&Result<(Frame, E::Prepared), Rejection>>,
     cx: &EstimateContext<'_, E, M>,
 ) -> FrameOutcome {
-    estimate_held(plot, &held, reference, cx, false).unwrap_or_else(|| {
-        FrameOutcome::Rejected(Rejection::Pipeline {
-            message: "registration deferred where no deferral was asked for".into(),
-        })
-    })
+    undeferred(estimate_held(plot, &held, reference, cx, false))
 }
 
 /// The estimate of a prepared frame (`None`: deferred, with `defer`).
