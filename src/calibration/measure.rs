@@ -20,9 +20,7 @@ use super::search::{SampleVolumes, SearchParams, Selection, VolumeMethod};
 use crate::Result;
 use crate::frame::{Frame, GeoPosition, Heading};
 use crate::geo::{GroundPose, LocalFrame};
-use crate::pipeline::{
-    self, AlignMask, ChangeCloud, Clusters, PipelineParams, SegmentParams, Segmentation,
-};
+use crate::pipeline::{self, ChangeCloud, Clusters, PipelineParams, SegmentParams, Segmentation};
 
 /// A sample's change cloud and what the report's fig. 11 needs.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,29 +36,22 @@ pub struct SampleCloud {
     pub top: crate::canopy::TopView,
 }
 
-/// Run the report's pipeline up to the change cloud on a before/after sample pair
-/// (§3.2.1: from the identity, the centre ignored).
+/// A before/after sample pair up to the change cloud, as `haulm volume` takes it
+/// ([`pipeline::pair_change`]: static robot parts masked, the GNSS guess, texture, ICP under
+/// the prior, the views' visibility; from the identity, the report's way, when the bags
+/// carry no GNSS). A moving pair registered from the identity alone can snap a plant
+/// spacing off, and the sample's volume with it.
 ///
 /// # Errors
 /// The pipeline's error when a frame has no usable ground or the alignment fails.
 pub fn change_cloud(before: &Frame, after: &Frame, p: &PipelineParams) -> Result<SampleCloud> {
-    p.validate()?;
-    let (b, a) = rayon::join(
-        || pipeline::prepare(before, p),
-        || pipeline::prepare(after, p),
-    );
-    let (b, a) = (b?, a?);
-    let mask = AlignMask::ExcludeCentre {
-        radius_m: p.align.sample_centre_radius_m,
-    };
-    let (change, icp, _) =
-        pipeline::change_between(&b, &a, &nalgebra::Isometry3::identity(), mask, p)?;
-    let unsegmented_l = pipeline::sum_of_columns_l(&change, 0..change.len());
-    let top = crate::canopy::TopView::new(&b.cloud, &icp.isometry());
+    let pc = pipeline::pair_change(before, after, p, &mut pipeline::StageTimes::new())?;
+    let unsegmented_l = pipeline::sum_of_columns_l(&pc.change, 0..pc.change.len());
+    let top = crate::canopy::TopView::new(&pc.before.cloud, &pc.icp.isometry());
     Ok(SampleCloud {
-        change,
+        change: pc.change,
         unsegmented_l,
-        icp_rmse_m: icp.inlier_rmse_m,
+        icp_rmse_m: pc.icp.inlier_rmse_m,
         top,
     })
 }

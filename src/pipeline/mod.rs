@@ -29,6 +29,7 @@ pub mod hull;
 pub mod keys;
 pub mod mask;
 pub mod observe;
+mod pair;
 pub mod ply;
 pub mod resample;
 pub(crate) mod rng;
@@ -51,6 +52,7 @@ pub use cloud::{Cloud, CloudParams, CloudStats};
 pub use ground::{BandMeasure, GroundParams, GroundReport, Plane};
 pub use mask::{MaskParams, PixelMask};
 pub use observe::{Observability, PosePrior, Source};
+pub use pair::{PairChange, PairResult, pair_change, run_pair, run_pair_full, run_pair_timed};
 pub use resample::{ColumnRule, GridCloud, ResampleParams};
 pub use segment::{Clusters, SegmentParams, Segmentation, cluster, segment, segment_clusters};
 pub use subtract::{ChangeCloud, SubtractParams};
@@ -698,142 +700,6 @@ fn change_at_inner(
         ),
     });
     (change, resampled)
-}
-
-/// A sample pair through the whole pipeline.
-#[derive(Debug, Clone, PartialEq)]
-pub struct PairResult {
-    /// The change cloud (after's ground frame).
-    pub change: ChangeCloud,
-    /// The segmented plant.
-    pub segmentation: Segmentation,
-    /// Its volumes.
-    pub volumes: Volumes,
-    /// Alignment QA.
-    pub icp: IcpReport,
-    /// Ground QA of "before".
-    pub ground_before: GroundReport,
-    /// Ground QA of "after".
-    pub ground_after: GroundReport,
-    /// Point counts.
-    pub counts: Counts,
-    /// The texture registration, when it ran.
-    pub texture: Option<texture::TextureReport>,
-    /// Pixels left out as static robot parts ([`mask`]).
-    pub static_mask_px: usize,
-    /// What the initial transform came from ([`guess`]).
-    pub guess_note: String,
-}
-
-/// Sample mode: the whole pipeline on a before/after pair, the centre ignored (section
-/// 3.2.1). *Decision*: the report starts its ICP at the identity; here static robot parts are
-/// masked first ([`mask`]), the frames' GNSS gives the initial transform and a prior
-/// ([`guess`]), texture measures the horizontal shift ([`texture`]), then ICP under that
-/// prior. A pair without GNSS, texture or parameters for them is the report's.
-pub fn run_pair(before: &Frame, after: &Frame, p: &PipelineParams) -> Result<PairResult> {
-    run_pair_full(before, after, p).map(|r| r.0)
-}
-
-/// [`run_pair`], also returning both prepared frames (for dumps).
-pub fn run_pair_full(
-    before: &Frame,
-    after: &Frame,
-    p: &PipelineParams,
-) -> Result<(PairResult, Prepared, Prepared)> {
-    run_pair_timed(before, after, p, &mut StageTimes::new())
-}
-
-/// [`run_pair_full`], adding the wall time of every stage to `times`: the per-frame stages
-/// (cloud, ground, level) summed over both frames, which run in parallel; then "prepare
-/// (wall, both frames)", the later stages, and "total".
-pub fn run_pair_timed(
-    before: &Frame,
-    after: &Frame,
-    p: &PipelineParams,
-    times: &mut StageTimes,
-) -> Result<(PairResult, Prepared, Prepared)> {
-    p.validate()?;
-    let t0 = timing::Mark::now();
-    let (guess, mut guess_note) = guess::pair_guess(before, after, p.texture.pairs);
-    // Static robot parts are observable only where the camera moved ([`mask::wanted`]).
-    let moved = guess::moved(&guess);
-    let depth = mask::ground_depth(after).unwrap_or(f64::NAN);
-    let (on, why) = mask::wanted(&p.mask, moved, depth, after.intrinsics.fx);
-    guess_note.push_str("; ");
-    guess_note.push_str(&why);
-    let statics = on
-        .then(|| {
-            let mp = MaskParams {
-                detect_static: Some(true),
-                ..p.mask.clone()
-            };
-            mask::static_pixels(&[before, after], &mp)
-        })
-        .flatten();
-    let t_mask = t0.ms();
-    let (mut tb, mut ta) = (StageTimes::new(), StageTimes::new());
-    // Both grounds first: one rigid mount, so a frame whose plane its soil cannot fix is
-    // levelled as the other ([`ground::reconcile`]).
-    let fit = |frame: &Frame, t: &mut StageTimes| -> Result<_> {
-        let (cloud, stats) = t.time("cloud", || {
-            cloud::back_project_masked(frame, &p.cloud, statics.as_ref())
-        })?;
-        let ground = t.time("ground", || ground::fit_ground(&cloud, &p.ground));
-        Ok((cloud, stats, ground))
-    };
-    let (b, a) = rayon::join(|| fit(before, &mut tb), || fit(after, &mut ta));
-    let ((mut cb, sb, gb), (mut ca, sa, ga)) = (b?, a?);
-    let (gb, ga) = ground::reconcile(gb, ga, &p.ground)?;
-    rayon::join(
-        || tb.time("level", || cb.transform(&gb.isometry())),
-        || ta.time("level", || ca.transform(&ga.isometry())),
-    );
-    let b = Prepared {
-        cloud: cb,
-        ground: gb,
-        stats: sb,
-    };
-    let a = Prepared {
-        cloud: ca,
-        ground: ga,
-        stats: sa,
-    };
-    times.absorb(&tb);
-    times.absorb(&ta);
-    times.add("mask", t_mask);
-    times.since("prepare (wall, both frames)", t0);
-    let mask = AlignMask::ExcludeCentre {
-        radius_m: p.align.sample_centre_radius_m,
-    };
-    let (change, icp, detail) =
-        change_inner(&b, &a, None, Some((before, after)), &guess, mask, p, times)?;
-    let segmentation = times.time("segment", || segment(&change, &p.segment));
-    let volumes = times.time("volume", || volumes(&change, &segmentation, &p.volume));
-    times.since("total", t0);
-    let counts = Counts {
-        before_points: b.stats.points,
-        after_points: a.stats.points,
-        before_invalid_depth: b.stats.invalid_depth,
-        after_invalid_depth: a.stats.invalid_depth,
-        before_resampled: detail.resampled.0,
-        after_resampled: detail.resampled.1,
-        change_points: change.len(),
-        thresholded_points: segmentation.thresholded,
-        segmented_points: segmentation.selected.len(),
-    };
-    let result = PairResult {
-        change,
-        segmentation,
-        volumes,
-        icp,
-        ground_before: b.ground.clone(),
-        ground_after: a.ground.clone(),
-        counts,
-        texture: detail.texture,
-        static_mask_px: statics.as_ref().map_or(0, PixelMask::count),
-        guess_note,
-    };
-    Ok((result, b, a))
 }
 
 #[cfg(test)]
