@@ -418,8 +418,8 @@ impl StandCalibration {
                 x.screened = true;
                 x.note = format!(
                     "left out of the ratio: its dry matter is {z:.1} robust σ from what its \
-                     green canopy holds at the other samples' ratio (a canopy gone brown, \
-                     senescent or blighted, which no green-canopy volume sees; or a bad pair)"
+                     canopy holds at the other samples' ratio (the plants miscounted, the \
+                     cell's canopy unlike the cut plants', or a bad pair)"
                 );
             }
         }
@@ -591,8 +591,8 @@ mod tests {
 
     #[test]
     fn a_share_far_off_the_ratio_is_screened_out_of_the_fit() {
-        // Eight shares on DM = 1.4·V with a few per cent of scatter, and a senesced sample:
-        // 9 L of green canopy holding 134 g.
+        // Eight shares on DM = 1.4·V with a few per cent of scatter, and a bad pair: 9 L of
+        // canopy holding 134 g.
         let v = [180.0, 97.0, 109.0, 98.0, 193.0, 102.0, 207.0, 99.0, 9.0];
         let dm = [
             238.0, 136.0, 160.0, 134.0, 261.0, 150.0, 290.0, 141.0, 134.0,

@@ -30,15 +30,19 @@
 //!   is a mean per column, as a plot's density is ([`estimate`], step 4): the share of the
 //!   3 mm grid a scan fills depends on where in the view the canopy lies (a cut plant under
 //!   the camera fills more of it than a plot seen obliquely), so neither carries the fill;
-//! - `d`: how far the before scan's green canopy top over the whole cell lies below its top
+//! - `d`: how far the before scan's canopy top over the whole cell lies below its top
 //!   over the exposed soil. The exposed soil is the cut plants' core, where the canopy is at
 //!   its tallest; the cell also holds the lower canopy round it (between plants, over the
 //!   furrow). Both tops come from the same before scan, so no soil height is needed for it;
 //!   what it assumes is that the soil under the cell is as high as under the core (on ridges
 //!   the furrow's soil is lower, so `d` takes a little of the furrow's depth as canopy);
 //! - `c`: the canopy cover of the cell *before* the cut — the share of the observed 1 cm
-//!   cells of the before scan whose top point is green (ExGR ≥ 0, Eq. 6), which is what the
-//!   season's measurement against a bare-soil reference counts as plant columns;
+//!   cells of the before scan whose top stands more than [`COVER_HEIGHT_M`] above the soil
+//!   the cut exposed (its level: the core's mean top less `h̄`), the height rule the
+//!   season's plot cover uses against a bare-soil reference. Not the top's colour: a
+//!   senescent or browned canopy is as tall as a green one and reads as soil to ExGR (on
+//!   ridged-rtk seed 21 the three September samples' canopy was 4 % green and 93 % taller
+//!   than 2 cm, and their shares came out 4–13 L for 48–131 L cut);
 //! - `A`: the owned area, `plants` in-row spacings by one row spacing; the same cell is
 //!   mapped to the field for the reference share and the season's sampled-area mask
 //!   ([`crate::calibration::stand::cell_in_field`]).
@@ -77,8 +81,14 @@ pub const EXPOSED_CELL_M: f64 = 0.005;
 
 pub use crate::geo::PlantSpacing;
 
+/// A before scan's top counts as canopy when it stands more than this above the exposed
+/// soil's level, metres: the season's plot cover height
+/// ([`estimate::EstimateParams::cover_height_m`]'s default), depth noise and the columns'
+/// quantisation together.
+pub const COVER_HEIGHT_M: f64 = 0.02;
+
 /// The before scan seen from above in the after scan's ground frame: per occupied
-/// [`TOP_CELL_M`] cell, whether its highest point is green.
+/// [`TOP_CELL_M`] cell, the height and ExGR of its highest point.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TopView {
     /// Occupied cells `(i, j)` (cell = floor(x / TOP_CELL_M), …) with the height and ExGR of
@@ -110,38 +120,34 @@ impl TopView {
         TopView { cells }
     }
 
-    /// (observed cells, green-topped cells, Σ top height of the green ones) whose centre lies
-    /// in `ring` (closed, ground frame).
-    pub fn cover_counts(&self, ring: &[[f64; 2]]) -> (usize, usize, f64) {
-        let (mut seen, mut green, mut zsum) = (0, 0, 0.0);
+    /// (observed cells, cells topped above `canopy_above_m`, Σ top height of those) whose
+    /// centre lies in `ring` (closed, ground frame).
+    pub fn cover_counts(&self, ring: &[[f64; 2]], canopy_above_m: f64) -> (usize, usize, f64) {
+        let (mut seen, mut canopy, mut zsum) = (0, 0, 0.0);
         let b = polygon::bounds(ring);
-        for &((i, j), z, e) in &self.cells {
+        for &((i, j), z, _) in &self.cells {
             let c = [(i as f64 + 0.5) * TOP_CELL_M, (j as f64 + 0.5) * TOP_CELL_M];
             if c[0] < b[0] || c[1] < b[1] || c[0] > b[2] || c[1] > b[3] {
                 continue;
             }
             if polygon::contains(ring, c) {
                 seen += 1;
-                if e >= 0.0 {
-                    green += 1;
+                if z > canopy_above_m {
+                    canopy += 1;
                     zsum += z;
                 }
             }
         }
-        (seen, green, zsum)
+        (seen, canopy, zsum)
     }
 
-    /// Mean top height of the green-topped cells among `cells`, or `None` when none of them
-    /// is observed and green.
-    pub fn green_mean_z(&self, cells: &[(i64, i64)]) -> Option<f64> {
+    /// Mean top height of the observed cells among `cells`, or `None` when none is observed.
+    pub fn mean_z(&self, cells: &[(i64, i64)]) -> Option<f64> {
         let (mut n, mut zsum) = (0usize, 0.0);
         for c in cells {
             if let Ok(k) = self.cells.binary_search_by(|probe| probe.0.cmp(c)) {
-                let (_, z, e) = self.cells[k];
-                if e >= 0.0 {
-                    n += 1;
-                    zsum += z;
-                }
+                n += 1;
+                zsum += self.cells[k].1;
             }
         }
         (n > 0).then(|| zsum / n as f64)
@@ -177,8 +183,8 @@ pub struct PairShare {
     pub mean_height_m: f64,
     /// `f`, the share of the 3 mm grid the before scan fills over the exposed soil.
     pub fill: f64,
-    /// How far the before scan's green canopy top over the whole cell lies below its top
-    /// over the exposed soil, m (negative when the cell's canopy stands taller).
+    /// How far the before scan's canopy top over the whole cell lies below its top over the
+    /// exposed soil, m (negative when the cell's canopy stands taller).
     pub top_drop_m: f64,
     /// The cell's canopy density, m: its mean canopy height `h̄ − drop`, as a plot's volume
     /// counts it (per linked column, so the grid's fill does not enter).
@@ -236,16 +242,20 @@ pub fn pair_share(
     if n == 0 {
         return Err("no segmented column inside the cut plants' cell".into());
     }
-    let (seen, green, zsum) = top.cover_counts(cell);
+    let mean_height_m = sum / n as f64;
+    // The exposed soil's level: the core's top less the canopy height the cut showed there
+    // (the levelled plane, z = 0, where the top view does not see the core).
+    let core_top = top.mean_z(&core);
+    let soil_m = core_top.map_or(0.0, |zc| zc - mean_height_m);
+    let (seen, canopy, zsum) = top.cover_counts(cell, soil_m + COVER_HEIGHT_M);
     if seen == 0 {
         return Err("the before scan does not see the cut plants' cell".into());
     }
-    let mean_height_m = sum / n as f64;
-    let cover = green as f64 / seen as f64;
+    let cover = canopy as f64 / seen as f64;
     // How far the canopy top over the cell lies below its top over the exposed core, both
-    // from the before scan's top view (the same frame, no soil needed).
-    let top_drop_m = match top.green_mean_z(&core) {
-        Some(zc) if green > 0 => zc - zsum / green as f64,
+    // from the before scan's top view (the same frame).
+    let top_drop_m = match core_top {
+        Some(zc) if canopy > 0 => zc - zsum / canopy as f64,
         _ => 0.0,
     };
     let d2 = change.delta_m * change.delta_m;
@@ -359,15 +369,16 @@ mod tests {
         assert_eq!(infer_plants(&[], &s), 1);
     }
 
-    /// A 0.2 m × 0.2 m cut 0.3 m tall; the cell of 0.16 m² around it is green-topped on
-    /// `green` of its width (x), soil beyond.
-    fn scene(green_to_x: f64) -> (ChangeCloud, Segmentation, TopView) {
-        scene_with_top(green_to_x, |_, _| 0.3)
+    /// A 0.2 m × 0.2 m cut 0.3 m tall on soil at z = 0; the cell of 0.16 m² around it is
+    /// canopy (green, 0.3 m tall) for x below `canopy_to_x`, bare soil beyond.
+    fn scene(canopy_to_x: f64) -> (ChangeCloud, Segmentation, TopView) {
+        scene_with_top(canopy_to_x, 0.4, |_, _| 0.3)
     }
 
-    /// [`scene`] with the before scan's canopy top at `top(x, y)`.
+    /// [`scene`] with the before scan's canopy top at `top(x, y)` and of ExGR `exgr`.
     fn scene_with_top(
-        green_to_x: f64,
+        canopy_to_x: f64,
+        exgr: f32,
         top: impl Fn(f64, f64) -> f64,
     ) -> (ChangeCloud, Segmentation, TopView) {
         let d = 0.003;
@@ -397,9 +408,12 @@ mod tests {
         for i in -30..30 {
             for j in -30..30 {
                 let (x, y) = ((i as f64 + 0.5) * 0.01, (j as f64 + 0.5) * 0.01);
-                cloud.xyz.push([x, y, top(x, y)]);
+                let canopy = x < canopy_to_x;
+                cloud
+                    .xyz
+                    .push([x, y, if canopy { top(x, y) } else { 0.001 }]);
                 cloud.rgb.push([0, 0, 0]);
-                cloud.exgr.push(if x < green_to_x { 0.4 } else { -0.2 });
+                cloud.exgr.push(if canopy { exgr } else { -0.2 });
             }
         }
         let top = TopView::new(&cloud, &nalgebra::Isometry3::identity());
@@ -442,7 +456,7 @@ mod tests {
         // The cut plant's core stands 0.3 m tall over the 0.2 m square it exposed; round it
         // the canopy of the 0.4 m cell is 0.15 m tall. The cell's mean height is
         // (0.04·0.3 + 0.12·0.15) / 0.16 = 0.1875 m, so 30 L, not the core's 48 L.
-        let (c, seg, top) = scene_with_top(1.0, |x, y| {
+        let (c, seg, top) = scene_with_top(1.0, 0.4, |x, y| {
             if x.abs() < 0.1 && y.abs() < 0.1 {
                 0.3
             } else {
@@ -457,13 +471,35 @@ mod tests {
     }
 
     #[test]
+    fn a_brown_canopy_covers_as_a_green_one_does() {
+        // Senescent or blighted leaves are soil-coloured to ExGR but stand as tall: the
+        // cover is by height above the exposed soil, and the share is the green canopy's.
+        let cell = rect(-0.2, -0.2, 0.2, 0.2);
+        let (c, seg, green) = scene(0.1);
+        let (_, _, brown) = scene_with_top(0.1, -0.25, |_, _| 0.3);
+        let (g, b) = (
+            pair_share(&c, &seg, &green, &cell).unwrap(),
+            pair_share(&c, &seg, &brown, &cell).unwrap(),
+        );
+        assert_eq!(g, b);
+        assert!((b.cover - 0.75).abs() < 0.03, "{b:?}");
+        // On a ridge the exposed soil stands above the plane: a furrow at the plane is
+        // not canopy, the ridge's canopy is.
+        // The cut's 0.3 m stands on soil 0.15 m up the ridge.
+        let (_, _, ridge) = scene_with_top(0.1, 0.4, |_, _| 0.45);
+        let r = pair_share(&c, &seg, &ridge, &cell).unwrap();
+        assert!((r.cover - 0.75).abs() < 0.03, "{r:?}");
+    }
+
+    #[test]
     fn an_open_canopy_share_counts_only_its_cover() {
-        // Green on x < 0: half of the 0.4 m × 0.4 m cell (centred on 0).
-        let (c, seg, top) = scene(0.0);
+        // Canopy on x < 0.1 (the cut and the strip beside it): three quarters of the
+        // 0.4 m × 0.4 m cell (centred on 0), bare soil beyond.
+        let (c, seg, top) = scene(0.1);
         let cell = rect(-0.2, -0.2, 0.2, 0.2);
         let s = pair_share(&c, &seg, &top, &cell).unwrap();
-        assert!((s.cover - 0.5).abs() < 0.03, "{s:?}");
-        assert!((s.share_l - 24.0).abs() < 1.5, "{s:?}");
+        assert!((s.cover - 0.75).abs() < 0.03, "{s:?}");
+        assert!((s.share_l - 36.0).abs() < 1.5, "{s:?}");
         // Nothing cut: the reason, not a zero.
         let none = Segmentation {
             selected: Vec::new(),
