@@ -9,13 +9,16 @@ use std::process::{Command, Output};
 use haulm::sim::truth::Truth;
 
 /// Run the `haulm` binary with `args` on `archive` (if any); panic with its stderr unless
-/// `accept(exit code)` says the outcome is one the bench measures.
+/// `accept(exit code)` says the outcome is one the bench measures. `HAULM_BIN` names another
+/// build to run instead (an older one, for a before/after on the same seasons).
 pub fn run(
     args: &[String],
     archive: Option<&Path>,
     accept: impl Fn(Option<i32>) -> bool,
 ) -> Output {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_haulm"));
+    let bin = std::env::var_os("HAULM_BIN")
+        .unwrap_or_else(|| std::ffi::OsString::from(env!("CARGO_BIN_EXE_haulm")));
+    let mut c = Command::new(bin);
     if let Some(a) = archive {
         c.arg("--archive").arg(a);
     }
