@@ -15,7 +15,8 @@
 //! - for each blighted plot (kind and onset), the scan at which it was first flagged
 //!   (`watch` or `alert`), counted from the first scan on or after the onset;
 //! - for each healthy plot, its `watch` weeks and any `alert` before senescence;
-//! - the calibration versions made and the current one's test RMSE.
+//! - the calibration versions made and the current one's test RMSE, of the removal line
+//!   and of the stand model (the ratio the season applies when it is fitted).
 //!
 //! Options: `--preset NAME` (repeatable), `--seeds 11,12`, `--plots N`, `--weeks N`,
 //! `--keep DIR` (keep the seasons and archives).
@@ -230,11 +231,12 @@ fn season(name: &str, sim: &Path, arch: &Path) {
         .and_then(|a| a.iter().find(|c| c["current"] == true).or(a.last()))
         .cloned()
         .unwrap_or_default();
+    let g = |v: &serde_json::Value| v.as_f64().map_or("–".into(), |x| format!("{x:.1}"));
     println!(
-        "{name}: calibration versions {versions}; current test RMSE {} g",
-        current["test"]["rmse_g"]
-            .as_f64()
-            .map_or("–".into(), |x| format!("{x:.1}"))
+        "{name}: calibration versions {versions}; current test RMSE {} g (removal line), {} g \
+         (stand model)",
+        g(&current["test"]["rmse_g"]),
+        g(&current["stand"]["test"]["rmse_g"])
     );
 }
 
