@@ -10,7 +10,8 @@
 //! prints, per season:
 //!
 //! - the weekly dry matter's median |error| over the monitored plots, per week, and the
-//!   median of those from the third week on;
+//!   median of those from the third week on; the healthy plots' median signed error per
+//!   week;
 //! - plot-weeks with a frame over the plot against plot-weeks with a value;
 //! - for each blighted plot (kind and onset), the scan at which it was first flagged
 //!   (`watch` or `alert`), counted from the first scan on or after the onset;
@@ -109,8 +110,10 @@ fn season(name: &str, sim: &Path, arch: &Path) {
     }
     let rows = season_rows(arch);
 
-    // Dry matter per week over the monitored plots (sampling plots are in no week's plots).
-    let mut weekly = Vec::new();
+    // Dry matter per week over the monitored plots (sampling plots are in no week's plots),
+    // and the healthy plots' median signed error (a bias the |error| hides: senescence).
+    let blighted_plots: BTreeSet<&str> = truth.blight.iter().map(|b| b.plot_id.as_str()).collect();
+    let (mut weekly, mut healthy_bias) = (Vec::new(), Vec::new());
     let (mut with_frame, mut with_value) = (0usize, 0usize);
     let mut missing = Vec::new();
     for w in &truth.weeks {
@@ -119,7 +122,7 @@ fn season(name: &str, sim: &Path, arch: &Path) {
             .iter()
             .filter_map(|f| f.plot_id.as_deref())
             .collect();
-        let mut ape = Vec::new();
+        let (mut ape, mut signed) = (Vec::new(), Vec::new());
         for p in &w.plots {
             let r = rows.get(&(p.plot_id.clone(), w.date.clone()));
             let value = r.map(|r| r.dm_g_m2).filter(|v| v.is_finite());
@@ -133,9 +136,13 @@ fn season(name: &str, sim: &Path, arch: &Path) {
             }
             if let Some(v) = value.filter(|_| p.dm_g_m2 > 0.0) {
                 ape.push(100.0 * (v - p.dm_g_m2).abs() / p.dm_g_m2);
+                if !blighted_plots.contains(p.plot_id.as_str()) {
+                    signed.push(100.0 * (v - p.dm_g_m2) / p.dm_g_m2);
+                }
             }
         }
         weekly.push(median(&ape));
+        healthy_bias.push(median(&signed));
     }
     let from3: Vec<f64> = weekly
         .iter()
@@ -154,6 +161,14 @@ fn season(name: &str, sim: &Path, arch: &Path) {
         from3.iter().copied().fold(f64::NAN, f64::max)
     );
     println!(
+        "{name}: healthy plots' weekly DM median signed error {} (%)",
+        healthy_bias
+            .iter()
+            .map(|e| format!("{e:+.1}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+    println!(
         "{name}: plot-weeks with a frame {with_frame}, with a value {with_value}{}",
         if missing.is_empty() {
             String::new()
@@ -168,7 +183,7 @@ fn season(name: &str, sim: &Path, arch: &Path) {
             .map_or("-", |r| r.flag.as_str())
             .to_string()
     };
-    let blighted: BTreeSet<&str> = truth.blight.iter().map(|b| b.plot_id.as_str()).collect();
+    let blighted = &blighted_plots;
     for b in &truth.blight {
         let after: Vec<&str> = truth
             .weeks

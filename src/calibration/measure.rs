@@ -609,4 +609,36 @@ mod tests {
         let d = 0.003f64;
         assert!((area - 29.0 * 19.0 * d * d).abs() < 1e-12, "{area}");
     }
+
+    #[test]
+    fn a_moving_georeferenced_pair_is_measured_as_haulm_volume_measures_it() {
+        // The robot moved 0.3 m along the row for the "after" frame, and its GNSS says so:
+        // the calibration's change cloud is `haulm volume`'s, bit for bit, and its volume
+        // the removed dome's.
+        use crate::geo::LocalFrame;
+        use crate::pipeline::synthetic::{Camera, Noise, georeferenced, plant_pair};
+        let noise = Noise {
+            depth_sigma_m: 0.003,
+            missing: 0.03,
+            seed: 3,
+        };
+        let moved = Camera {
+            y: 0.3,
+            ..Camera::s21()
+        };
+        let (b, a, truth_l) = plant_pair(&noise, &moved);
+        let field = LocalFrame::new(55.3264, 11.3916, 40.0);
+        let b = georeferenced(b, &Camera::s21(), &field, 1);
+        let a = georeferenced(a, &moved, &field, 2);
+        let p = PipelineParams::default();
+        let sample = change_cloud(&b, &a, &p).unwrap();
+        let volume = pipeline::run_pair(&b, &a, &p).unwrap();
+        assert_eq!(sample.change, volume.change);
+        let err = sample.unsegmented_l / truth_l - 1.0;
+        assert!(
+            err.abs() < 0.1,
+            "{} L for {truth_l} L",
+            sample.unsegmented_l
+        );
+    }
 }
