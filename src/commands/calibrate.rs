@@ -145,6 +145,15 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
          [{:.3}, {:.3}] L",
         f.intercept, f.se_intercept, f.slope, f.se_slope, f.sigma, f.x_min, f.x_max
     );
+    // A dry-matter range the training volumes barely span leaves the line's slope to noise:
+    // say so, rather than let its test error speak for the pipeline.
+    if f.slope.abs() < 2.0 * f.se_slope {
+        println!(
+            "  the slope is within two standard errors of zero: the training volumes span \
+             {:.0}–{:.0} L, too little to fix a line; the intercept carries the prediction",
+            f.x_min, f.x_max
+        );
+    }
     println!(
         "train: n = {}, R² = {}, RMSE = {} g;  test: n = {}, R² = {}, RMSE = {} g",
         c.train.n,
