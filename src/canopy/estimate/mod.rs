@@ -200,7 +200,7 @@ impl Default for EstimateParams {
             min_soil_columns: 5000,
             max_soil_offset_m: 0.10,
             fallback_accepts_poor_heading: false,
-            cover_height_m: 0.02,
+            cover_height_m: super::COVER_HEIGHT_M,
         }
     }
 }
