@@ -333,15 +333,15 @@ fn main() {
         .iter()
         .map(|plot| {
             let first = FirstPass::of(plot, &cx);
-            let day = |ns: i64| ns.div_euclid(86_400_000_000_000);
             let residuals: Vec<_> = plot
                 .frames
                 .iter()
                 .zip(first.seen())
                 .filter_map(|(j, o)| match o {
-                    Some(FrameOutcome::Accepted(e)) => {
-                        e.alignment.gnss_residual.map(|r| (day(j.stamp_ns), r))
-                    }
+                    Some(FrameOutcome::Accepted(e)) => e
+                        .alignment
+                        .gnss_residual
+                        .map(|r| (reference_fix::drive_of(j.stamp_ns), r)),
                     _ => None,
                 })
                 .collect();

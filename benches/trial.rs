@@ -112,7 +112,7 @@ fn season(name: &str, sim: &Path, arch: &Path) {
 
     // Dry matter per week over the monitored plots (sampling plots are in no week's plots),
     // and the healthy plots' median signed error (a bias the |error| hides: senescence).
-    let blighted_plots: BTreeSet<&str> = truth.blight.iter().map(|b| b.plot_id.as_str()).collect();
+    let blighted: BTreeSet<&str> = truth.blight.iter().map(|b| b.plot_id.as_str()).collect();
     let (mut weekly, mut healthy_bias) = (Vec::new(), Vec::new());
     let (mut with_frame, mut with_value) = (0usize, 0usize);
     let mut missing = Vec::new();
@@ -136,7 +136,7 @@ fn season(name: &str, sim: &Path, arch: &Path) {
             }
             if let Some(v) = value.filter(|_| p.dm_g_m2 > 0.0) {
                 ape.push(100.0 * (v - p.dm_g_m2).abs() / p.dm_g_m2);
-                if !blighted_plots.contains(p.plot_id.as_str()) {
+                if !blighted.contains(p.plot_id.as_str()) {
                     signed.push(100.0 * (v - p.dm_g_m2) / p.dm_g_m2);
                 }
             }
@@ -183,7 +183,6 @@ fn season(name: &str, sim: &Path, arch: &Path) {
             .map_or("-", |r| r.flag.as_str())
             .to_string()
     };
-    let blighted = &blighted_plots;
     for b in &truth.blight {
         let after: Vec<&str> = truth
             .weeks

@@ -64,7 +64,7 @@ impl Intrinsics {
 }
 
 /// A packed 8-bit RGB image.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct ColorImage {
     /// Columns.
     pub width: u32,
@@ -84,7 +84,7 @@ impl ColorImage {
 }
 
 /// A depth image in metres; `NaN` marks no data.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct DepthImage {
     /// Columns.
     pub width: u32,
@@ -113,18 +113,9 @@ impl Frame {
     /// The frame without its images: its stamp, intrinsics and georeference (what the
     /// season's registration reads of a frame it holds between passes).
     pub fn without_images(&self) -> Frame {
-        let (w, h) = (0, 0);
         Frame {
-            color: ColorImage {
-                width: w,
-                height: h,
-                rgb: Vec::new(),
-            },
-            depth: DepthImage {
-                width: w,
-                height: h,
-                metres: Vec::new(),
-            },
+            color: ColorImage::default(),
+            depth: DepthImage::default(),
             ..*self
         }
     }

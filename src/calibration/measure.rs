@@ -633,7 +633,13 @@ mod tests {
         let p = PipelineParams::default();
         let sample = change_cloud(&b, &a, &p).unwrap();
         let volume = pipeline::run_pair(&b, &a, &p).unwrap();
-        assert_eq!(sample.change, volume.change);
+        // (Compared whole, but not printed: a change cloud is 10⁵ points.)
+        assert!(
+            sample.change == volume.change,
+            "the calibration's change cloud ({} points) is not haulm volume's ({})",
+            sample.change.len(),
+            volume.change.len()
+        );
         let err = sample.unsegmented_l / truth_l - 1.0;
         assert!(
             err.abs() < 0.1,

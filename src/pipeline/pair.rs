@@ -6,9 +6,9 @@
 
 use super::texture::TextureReport;
 use super::{
-    AlignMask, ChangeCloud, Frame, GroundReport, IcpReport, MaskParams, PipelineParams, PixelMask,
-    Prepared, Result, Segmentation, StageTimes, Volumes, change_inner, cloud, ground, guess, mask,
-    segment, timing, volumes,
+    AlignMask, ChangeCloud, ChangeDetail, Frame, GroundReport, IcpReport, MaskParams,
+    PipelineParams, PixelMask, Prepared, Result, Segmentation, StageTimes, Volumes, change_inner,
+    cloud, ground, guess, mask, segment, timing, volumes,
 };
 
 /// A sample pair's change cloud and what it was made from ([`pair_change`]).
@@ -22,10 +22,8 @@ pub struct PairChange {
     pub before: Prepared,
     /// "After", prepared.
     pub after: Prepared,
-    /// Resampled point counts (before, after).
-    pub resampled: (usize, usize),
-    /// The texture registration, when it ran.
-    pub texture: Option<TextureReport>,
+    /// Resampled point counts and the texture registration.
+    pub detail: ChangeDetail,
     /// Pixels left out as static robot parts ([`mask`]).
     pub static_mask_px: usize,
     /// What the initial transform came from ([`guess`]).
@@ -106,8 +104,7 @@ pub fn pair_change(
         icp,
         before: b,
         after: a,
-        resampled: detail.resampled,
-        texture: detail.texture,
+        detail,
         static_mask_px: statics.as_ref().map_or(0, PixelMask::count),
         guess_note,
     })
@@ -171,8 +168,8 @@ pub fn run_pair_timed(
         after_points: a.stats.points,
         before_invalid_depth: b.stats.invalid_depth,
         after_invalid_depth: a.stats.invalid_depth,
-        before_resampled: pc.resampled.0,
-        after_resampled: pc.resampled.1,
+        before_resampled: pc.detail.resampled.0,
+        after_resampled: pc.detail.resampled.1,
         change_points: pc.change.len(),
         thresholded_points: segmentation.thresholded,
         segmented_points: segmentation.selected.len(),
@@ -185,7 +182,7 @@ pub fn run_pair_timed(
         ground_before: b.ground.clone(),
         ground_after: a.ground.clone(),
         counts,
-        texture: pc.texture,
+        texture: pc.detail.texture,
         static_mask_px: pc.static_mask_px,
         guess_note: pc.guess_note,
     };

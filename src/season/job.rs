@@ -442,8 +442,6 @@ fn reference_fix_work(
     reference_frame_id: i64,
     outcomes: &[Option<&FrameOutcome>],
 ) -> Result<(Option<ReferenceFix>, Vec<FrameJob>)> {
-    // One drive per UTC day: a plot is scanned once a week.
-    let drive = |stamp_ns: i64| stamp_ns.div_euclid(86_400_000_000_000);
     // This run's weeks as the reference fix reads them, once.
     let weeks: Vec<Option<reference_fix::WeekAlignment>> = outcomes
         .iter()
@@ -468,7 +466,7 @@ fn reference_fix_work(
                 .zip(&weeks)
                 .map(|(j, w)| (j.frame_id, j.stamp_ns, w.as_ref())),
         )
-        .filter_map(|(id, stamp, w)| Some((id, drive(stamp), w?.gnss_residual?)))
+        .filter_map(|(id, stamp, w)| Some((id, reference_fix::drive_of(stamp), w?.gnss_residual?)))
         .collect();
     residuals.sort_by_key(|r| r.0);
     let list: Vec<(i64, reference_fix::GnssResidual)> =

@@ -1049,23 +1049,9 @@ mod tests {
         };
         plot.reference = Some(job(REF));
         plot.frames = weeks.iter().map(|&w| job(w)).collect();
-        let load = |j: &FrameJob| -> crate::Result<Frame> {
-            frames
-                .get(&j.stamp_ns)
-                .cloned()
-                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
-        };
-        let (params, f) = (EstimateParams::default(), field());
-        let cx = EstimateContext {
-            engine: scene,
-            model: &Linear,
-            params: &params,
-            field: &f,
-            load: &load,
-            not_field: &BTreeMap::<PathBuf, PixelMask>::new(),
-            tick: &|| {},
-        };
-        estimate_plots(std::slice::from_ref(plot), &cx)
+        in_context(scene, frames, |cx, _| {
+            estimate_plots(std::slice::from_ref(plot), cx)
+        })
     }
 
     fn accepted(o: FrameOutcome) -> FrameEstimate {
@@ -1569,39 +1555,22 @@ mod tests {
             reference: None,
             ..plot.clone()
         };
-        let load = |j: &FrameJob| -> crate::Result<Frame> {
-            frames
-                .get(&j.stamp_ns)
-                .cloned()
-                .ok_or_else(|| crate::Error::bag(&j.bag_path, "no such frame"))
-        };
-        let ticks = Mutex::new(0usize);
-        let tick = || *ticks.lock().unwrap() += 1;
-        let params = EstimateParams::default();
-        let f = field();
-        let cx = EstimateContext {
-            engine: &scene,
-            model: &Linear,
-            params: &params,
-            field: &f,
-            load: &load,
-            not_field: &BTreeMap::<PathBuf, PixelMask>::new(),
-            tick: &tick,
-        };
         let work = [plot, no_ref];
-        let run_on = |threads| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| estimate_plots(&work, &cx))
-        };
-        let one = run_on(1);
-        // 1 reference + 5 frames prepared (the low-depth one is rejected before loading).
-        assert_eq!(*scene.calls.lock().unwrap(), 6);
-        let two = run_on(2);
-        assert_eq!(one, two);
-        assert_eq!(*ticks.lock().unwrap(), 24);
+        let one = in_context(&scene, &frames, |cx, ticks| {
+            let run_on = |threads| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap()
+                    .install(|| estimate_plots(&work, cx))
+            };
+            let one = run_on(1);
+            // 1 reference + 5 frames prepared (the low-depth one is rejected before loading).
+            assert_eq!(*scene.calls.lock().unwrap(), 6);
+            assert_eq!(one, run_on(2));
+            assert_eq!(*ticks.lock().unwrap(), 24);
+            one
+        });
         let volumes: Vec<f64> = one[0]
             .iter()
             .map(|o| match o {
@@ -1640,6 +1609,66 @@ mod tests {
         let frames = six_weeks(&mut scene, &mut plot, &scan, &reference);
         // Weeks 1 and 4 GNSS placed; week 3 is rejected before it is loaded.
         scene.gnss_placed = vec![WEEK + 1, WEEK + 4];
+        in_context(&scene, &frames, |cx, ticks| {
+            let fix = ReferenceFix {
+                offset_m: [0.004, -0.012],
+                sigma_m: 0.009,
+                drives: 3,
+            };
+            let passes = |threads| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap()
+                    .install(|| {
+                        let first = FirstPass::of(&plot, cx);
+                        let held: Vec<bool> = first.seen().iter().map(Option::is_none).collect();
+                        let fixing = Fixing {
+                            fix: Some(fix),
+                            again: vec![plot.frames[1].clone()],
+                        };
+                        (held, first.finish(fixing, cx))
+                    })
+            };
+            let clouds = |scene: &Scene| std::mem::take(&mut *scene.clouds.lock().unwrap());
+            let (seen, two) = passes(1);
+            // 5 weeks loaded: 5 change clouds, and one more for the week estimated again.
+            assert_eq!(clouds(&scene), 6);
+            assert_eq!(*ticks.lock().unwrap(), 7);
+            assert_eq!(two.held, [false, true, false, false, true, false]);
+            for (k, h) in seen.iter().enumerate() {
+                assert_eq!(*h, two.held[k], "week {k}");
+            }
+            let raw = estimate_plots(std::slice::from_ref(&plot), cx).remove(0);
+            let fixed_work = PlotWork {
+                reference_fix: Some(fix),
+                ..plot.clone()
+            };
+            let fixed = estimate_plots(std::slice::from_ref(&fixed_work), cx).remove(0);
+            clouds(&scene);
+            for k in 0..6 {
+                let want = if two.held[k] { &fixed[k] } else { &raw[k] };
+                assert_eq!(&two.outcomes[k], want, "week {k}");
+            }
+            assert_eq!(two.again, [fixed[1].clone()]);
+            // The correction moved the held weeks' registration, not the others'.
+            let t = |o: &FrameOutcome| accepted(o.clone()).alignment.transform.unwrap();
+            assert_ne!(t(&two.outcomes[1]), t(&raw[1]));
+            assert_eq!(
+                accepted(two.outcomes[1].clone()).alignment.reference_fix,
+                Some(fix)
+            );
+            assert_eq!(two, passes(2).1);
+        });
+    }
+
+    /// `frames` (by stamp) as the loader of a context on `scene` with the default gates;
+    /// `f` runs in it and sees the count of finished frames.
+    fn in_context<R>(
+        scene: &Scene,
+        frames: &HashMap<i64, Frame>,
+        f: impl FnOnce(&EstimateContext<'_, Scene, Linear>, &Mutex<usize>) -> R,
+    ) -> R {
         let load = |j: &FrameJob| -> crate::Result<Frame> {
             frames
                 .get(&j.stamp_ns)
@@ -1649,64 +1678,16 @@ mod tests {
         let ticks = Mutex::new(0usize);
         let tick = || *ticks.lock().unwrap() += 1;
         let params = EstimateParams::default();
-        let f = field();
+        let field = field();
         let cx = EstimateContext {
-            engine: &scene,
+            engine: scene,
             model: &Linear,
             params: &params,
-            field: &f,
+            field: &field,
             load: &load,
             not_field: &BTreeMap::<PathBuf, PixelMask>::new(),
             tick: &tick,
         };
-        let fix = ReferenceFix {
-            offset_m: [0.004, -0.012],
-            sigma_m: 0.009,
-            drives: 3,
-        };
-        let passes = |threads| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| {
-                    let first = FirstPass::of(&plot, &cx);
-                    let held: Vec<bool> = first.seen().iter().map(Option::is_none).collect();
-                    let fixing = Fixing {
-                        fix: Some(fix),
-                        again: vec![plot.frames[1].clone()],
-                    };
-                    (held, first.finish(fixing, &cx))
-                })
-        };
-        let clouds = |scene: &Scene| std::mem::take(&mut *scene.clouds.lock().unwrap());
-        let (seen, two) = passes(1);
-        // 5 weeks loaded: 5 change clouds, and one more for the week estimated again.
-        assert_eq!(clouds(&scene), 6);
-        assert_eq!(*ticks.lock().unwrap(), 7);
-        assert_eq!(two.held, [false, true, false, false, true, false]);
-        for (k, h) in seen.iter().enumerate() {
-            assert_eq!(*h, two.held[k], "week {k}");
-        }
-        let raw = estimate_plots(std::slice::from_ref(&plot), &cx).remove(0);
-        let fixed_work = PlotWork {
-            reference_fix: Some(fix),
-            ..plot.clone()
-        };
-        let fixed = estimate_plots(std::slice::from_ref(&fixed_work), &cx).remove(0);
-        clouds(&scene);
-        for k in 0..6 {
-            let want = if two.held[k] { &fixed[k] } else { &raw[k] };
-            assert_eq!(&two.outcomes[k], want, "week {k}");
-        }
-        assert_eq!(two.again, [fixed[1].clone()]);
-        // The correction moved the held weeks' registration, not the others'.
-        let t = |o: &FrameOutcome| accepted(o.clone()).alignment.transform.unwrap();
-        assert_ne!(t(&two.outcomes[1]), t(&raw[1]));
-        assert_eq!(
-            accepted(two.outcomes[1].clone()).alignment.reference_fix,
-            Some(fix)
-        );
-        assert_eq!(two, passes(2).1);
+        f(&cx, &ticks)
     }
 }

@@ -206,8 +206,14 @@ fn placed_xy(sources: impl Iterator<Item = Source>, overruled: &[String]) -> boo
     sources.take(2).any(|s| s == Source::Gnss) || overruled.iter().any(|n| n == "x" || n == "y")
 }
 
+/// The drive a frame stamped `stamp_ns` belongs to, as [`estimate`] groups residuals: its
+/// UTC day (a plot is scanned once a week, so a day holds one drive of it).
+pub fn drive_of(stamp_ns: i64) -> i64 {
+    stamp_ns.div_euclid(86_400_000_000_000)
+}
+
 /// The correction from the weeks' residuals, `(drive key, residual)` in frame order (the
-/// key groups the frames of one drive, e.g. its UTC day); `None` below [`MIN_DRIVES`].
+/// key groups the frames of one drive, [`drive_of`]); `None` below [`MIN_DRIVES`].
 pub fn estimate(residuals: &[(i64, GnssResidual)]) -> Option<ReferenceFix> {
     // Per drive: the mean offset; its variance is the drive's fix error (shared by its
     // frames) plus the registrations' own, averaged.
