@@ -943,6 +943,7 @@ mod tests {
 
 #[cfg(test)]
 mod monte_carlo {
+    use super::super::weekly::test_week;
     use super::*;
     use chrono::NaiveDate;
 
@@ -977,23 +978,12 @@ mod monte_carlo {
             let sigma = rel * truth;
             let d = truth + sigma * rng.normal();
             out.push(WeeklyValue {
-                plot_id: id.into(),
                 week: WeekKey {
                     year: 2026,
                     week: 20 + i as u32,
                 },
                 date: NaiveDate::from_ymd_opt(2026, 5, 11).unwrap(),
-                t_days: 7.0 * i as f64,
-                frames_used: 2,
-                frames_rejected: 0,
-                dm_g_m2: d,
-                sigma_random_g_m2: sigma,
-                spread_g_m2: sigma,
-                low_g_m2: d - 2.0 * sigma,
-                high_g_m2: d + 2.0 * sigma,
-                net_area_m2: 6.0,
-                weak: false,
-                canopy_cover: None,
+                ..test_week(id, i, d, sigma)
             });
         }
         out
