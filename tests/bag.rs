@@ -277,6 +277,95 @@ fn one_reader_reads_a_drives_gnss_once_for_all_its_frames() {
     assert_eq!(reader.gnss_passes(), 2);
 }
 
+/// The chunks of `path` that hold a message on `topic` logged at `t` (the writer logs at
+/// the stamp), and those that hold GNSS fixes.
+fn chunks_at(path: &Path, topics: &[&str], t: Option<i64>) -> Vec<(u64, u64)> {
+    let mut f = File::open(path).unwrap();
+    let size = f.metadata().unwrap().len();
+    let summary = raw::read_summary(&mut f, size).unwrap().unwrap();
+    let ids: Vec<u16> = summary
+        .channels
+        .values()
+        .filter(|c| topics.contains(&c.topic.as_str()))
+        .map(|c| c.id)
+        .collect();
+    summary
+        .chunk_indexes
+        .iter()
+        .filter(|c| {
+            ids.iter()
+                .any(|id| c.message_index_offsets.contains_key(id))
+        })
+        .filter(|c| {
+            t.is_none_or(|t| c.message_start_time <= t as u64 && t as u64 <= c.message_end_time)
+        })
+        .map(|c| (c.chunk_start_offset, c.uncompressed_size))
+        .collect()
+}
+
+/// Reading one frame of a drive decompresses its own chunks and the GNSS pass's, not the
+/// next frames' in the window nor (a camera_info with every frame) any chunk twice; a
+/// camera_info sent once at the start of the drive is walked back to, and is the one in
+/// force. The count is of chunks decompressed, not of time.
+#[test]
+fn one_frame_is_read_from_its_own_chunks() {
+    let dir = common::tempdir();
+    let t = Topics::default();
+    let images = [t.color.as_str(), t.depth.as_str()];
+    // two reader threads, as on the machines haulm runs on: the first batch is one chunk each
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    for once in [false, true] {
+        let path = dir.path().join(format!("once-{once}.mcap"));
+        let n = 4;
+        let want: Vec<Frame> = (0..n)
+            // full size: colour and depth each fill a chunk of the writer's
+            .map(|k| frame(k, 1024, 544, DepthEncoding::Float32Metres))
+            .collect();
+        let mut bw = BagWriter::create(&path, &t).unwrap();
+        let mut next = 0;
+        for (ts, fix) in fixes(n) {
+            while next < n && want[next].stamp_ns <= ts {
+                let f = &want[next];
+                if !once || next == 0 {
+                    bw.write_camera_info(f.stamp_ns, &f.intrinsics).unwrap();
+                }
+                bw.write_color(f.stamp_ns, &f.color, ColorEncoding::Rgb8)
+                    .unwrap();
+                bw.write_depth(f.stamp_ns, &f.depth, f.depth_encoding)
+                    .unwrap();
+                next += 1;
+            }
+            bw.write_fix(ts, &fix).unwrap();
+        }
+        bw.finish().unwrap();
+        let gnss = chunks_at(&path, &[t.gnss.as_str()], None);
+        for k in [2, 1] {
+            let reader = haulm::bag::read::BagReader::default();
+            let got = pool
+                .install(|| reader.read_frames_at(&path, &ReadOptions::default(), &[stamp(k)]))
+                .unwrap();
+            assert_same_pixels(&got[0], &want[k]);
+            assert_eq!(got[0].intrinsics, want[k].intrinsics, "once {once}");
+            let mut need = gnss.clone();
+            need.extend(chunks_at(&path, &images, Some(stamp(k))));
+            if once {
+                // frame 0's colour chunk, for the camera_info
+                need.extend(chunks_at(&path, &[t.color.as_str()], Some(stamp(0))));
+            }
+            let bytes: u64 = need.iter().map(|c| c.1).sum();
+            let d = reader.decompressed();
+            assert_eq!(
+                (d.chunks, d.bytes),
+                (need.len() as u64, bytes),
+                "frame {k}, camera_info once: {once}"
+            );
+        }
+    }
+}
+
 #[test]
 fn report_intrinsics_only_on_request() {
     let dir = common::tempdir();

@@ -20,6 +20,7 @@ use mcap::sans_io::{
 };
 
 use super::RECORD_LIMIT;
+use super::read::Decompressed;
 use crate::{Error, Result};
 
 /// One message with its channel and schema resolved.
@@ -186,7 +187,8 @@ pub fn index_is_usable(summary: &mcap::Summary) -> bool {
 }
 
 /// Messages through the chunk index of `summary` (order, topics and time bounds from
-/// `options`), reading only the chunks needed; `f` returns false to stop early.
+/// `options`), reading only the chunks needed; `f` returns false to stop early. Returns
+/// what was decompressed.
 pub(crate) fn indexed_messages(
     path: &Path,
     file: &mut File,
@@ -194,10 +196,11 @@ pub(crate) fn indexed_messages(
     summary: &mcap::Summary,
     options: IndexedReaderOptions,
     mut f: impl FnMut(&MessageHeader, &[u8]) -> Result<bool>,
-) -> Result<()> {
+) -> Result<Decompressed> {
     let mut reader = IndexedReader::new_with_options(summary, options)
         .map_err(|e| Error::bag(path, format!("chunk index unusable: {e}")))?;
     let mut buf = Vec::new();
+    let mut done = Decompressed::default();
     while let Some(ev) = reader.next_event() {
         let mut request = None;
         match ev.map_err(|e| Error::bag(path, format!("corrupt chunk: {e}")))? {
@@ -206,7 +209,7 @@ pub(crate) fn indexed_messages(
             }
             IndexedReadEvent::Message { header, data } => {
                 if !f(&header, data)? {
-                    return Ok(());
+                    return Ok(done);
                 }
             }
         }
@@ -227,9 +230,15 @@ pub(crate) fn indexed_messages(
             reader
                 .insert_chunk_record_data(offset, &buf)
                 .map_err(|e| Error::bag(path, format!("corrupt chunk: {e}")))?;
+            done.chunks += 1;
+            done.bytes += summary
+                .chunk_indexes
+                .iter()
+                .find(|c| c.compressed_data_offset().ok() == Some(offset))
+                .map_or(0, |c| c.uncompressed_size);
         }
     }
-    Ok(())
+    Ok(done)
 }
 
 /// Every message in log-time order (ties in file order) through the chunk index, as an

@@ -6,7 +6,9 @@
 //! it directly. Colour and depth with equal `header.stamp` are paired in a small pending
 //! map ([`MAX_PENDING`] stamps; older unpaired images are reported and dropped). The
 //! intrinsics in force are those of the latest `camera_info` stamped at or before the
-//! frame; frames before the first one wait for it (at most [`MAX_HELD`]).
+//! frame; frames before the first one wait for it (at most [`MAX_HELD`]). A reader of
+//! frames at given stamps ([`Assembler::hold_until_finish`]) holds every frame to the
+//! end instead, so that camera_infos met in any order, or looked for afterwards, are in.
 //!
 //! Topics: colour is `topics.color` (`Image`), else `<color>/compressed`
 //! (`CompressedImage`, as image_transport publishes it), the raw one preferred when both
@@ -100,7 +102,11 @@ pub(super) struct Assembler<'a> {
     baseline_m: Option<f64>,
     pending: BTreeMap<i64, Pending>,
     held: VecDeque<(i64, ColorImage, DepthImage, DepthEncoding)>,
+    /// Hold every complete frame until [`Self::finish`].
+    hold_all: bool,
     wanted: Option<BTreeSet<i64>>,
+    /// Stamps paired so far (held or emitted).
+    paired: usize,
     frames: Vec<FrameInfo>,
     unpaired: usize,
     first_unpaired: Option<i64>,
@@ -207,7 +213,9 @@ impl<'a> Assembler<'a> {
             baseline_m: None,
             pending: BTreeMap::new(),
             held: VecDeque::new(),
+            hold_all: false,
             wanted,
+            paired: 0,
             frames: Vec::new(),
             unpaired: 0,
             first_unpaired: None,
@@ -224,6 +232,23 @@ impl<'a> Assembler<'a> {
         &self.images
     }
 
+    /// Hold every frame until [`Self::finish`] and give it the intrinsics in force then:
+    /// for a reader that meets camera_infos out of stamp order (a window of chunks, then a
+    /// walk back for the one in force at its first frame).
+    pub(super) fn hold_until_finish(&mut self) {
+        self.hold_all = true;
+    }
+
+    /// Whether every wanted stamp has both its images (false when no stamps were named).
+    pub(super) fn has_all_wanted(&self) -> bool {
+        self.wanted.as_ref().is_some_and(|w| self.paired >= w.len())
+    }
+
+    /// Whether a left camera_info stamped at or before `stamp` has been met.
+    pub(super) fn has_info_by(&self, stamp: i64) -> bool {
+        self.infos.first().is_some_and(|(s, _)| *s <= stamp)
+    }
+
     /// One message: `data` is the CDR bytes of a message on `ch`. Messages on topics the
     /// assembler does not use are ignored.
     pub(super) fn message(
@@ -235,7 +260,9 @@ impl<'a> Assembler<'a> {
         let t = &self.opts.topics;
         let is_color = ch.topic == self.images.color;
         if is_color || ch.topic == self.images.depth {
-            self.release_held(out)?;
+            if !self.hold_all {
+                self.release_held(out)?;
+            }
             let undecodable =
                 |e: Error| Error::bag(self.path, format!("{} message undecodable: {e}", ch.topic));
             let compressed = if is_color {
@@ -304,23 +331,37 @@ impl<'a> Assembler<'a> {
             }
             let stamp = ci.header.stamp.to_ns();
             let k = intrinsics_from(&ci).map_err(|e| self.err(&ch.topic, stamp, e))?;
-            if self.infos.last().is_none_or(|(_, last)| *last != k) {
-                self.infos.push((stamp, k));
-                if self.infos.len() > 64 {
-                    self.infos.remove(0);
+            self.add_info(stamp, k);
+            if !self.hold_all {
+                for h in &self.held {
+                    self.late_info |= stamp > h.0;
                 }
-            }
-            for h in &self.held {
-                self.late_info |= stamp > h.0;
             }
         }
         Ok(())
     }
 
+    /// Keep `k` as in force from `stamp` on, in stamp order whatever the order met; a run
+    /// of equal intrinsics keeps only its earliest stamp. At most 64 kept (the earliest go).
+    fn add_info(&mut self, stamp: i64, k: Intrinsics) {
+        let i = self.infos.partition_point(|(s, _)| *s <= stamp);
+        if i > 0 && self.infos[i - 1].1 == k {
+            return;
+        }
+        if self.infos.get(i).is_some_and(|(_, next)| *next == k) {
+            self.infos[i].0 = stamp;
+        } else {
+            self.infos.insert(i, (stamp, k));
+        }
+        if self.infos.len() > 64 {
+            self.infos.remove(0);
+        }
+    }
+
     /// Emit the frames that waited for the first camera_info, once it is there. Called on
     /// the next image after it (so a right camera_info sent with it is in too) and at the end.
     fn release_held(&mut self, out: &mut impl FnMut(Frame) -> Result<()>) -> Result<()> {
-        if self.infos.is_empty() {
+        if self.infos.is_empty() && self.opts.intrinsics == IntrinsicsSource::CameraInfo {
             return Ok(());
         }
         while let Some((s, c, d, enc)) = self.held.pop_front() {
@@ -346,6 +387,11 @@ impl<'a> Assembler<'a> {
                     c.width, c.height, d.width, d.height
                 ),
             ));
+        }
+        self.paired += 1;
+        if self.hold_all {
+            self.held.push_back((stamp, c, d, enc));
+            return Ok(());
         }
         let need_info = self.opts.intrinsics == IntrinsicsSource::CameraInfo;
         if need_info && self.infos.is_empty() {
@@ -647,6 +693,54 @@ mod tests {
         let w = report.warnings.join("\n");
         assert!(w.contains("1 image stamps without a partner"), "{w}");
         assert!(w.contains("comes after the first frame"), "{w}");
+    }
+
+    /// A reader of stamps meets camera_infos in any order (the window, then the walk back):
+    /// each frame still gets the latest stamped at or before it, and all come at the end.
+    #[test]
+    fn held_to_the_end_frames_take_the_camera_info_in_force_whatever_the_order_met() {
+        let t = Topics::default();
+        let pre = prescan(&[
+            (&t.color, ros::IMAGE_SCHEMA),
+            (&t.depth16, ros::IMAGE_SCHEMA),
+            (&t.camera_info, ros::CAMERA_INFO_SCHEMA),
+        ]);
+        let o = opts();
+        let wanted = BTreeSet::from([1_000, 3_000]);
+        let mut asm = Assembler::new(Path::new("events"), &o, &pre, Some(wanted)).unwrap();
+        asm.hold_until_finish();
+        let (c, d, i) = (
+            chan(&t.color, ros::IMAGE_SCHEMA),
+            chan(&t.depth16, ros::IMAGE_SCHEMA),
+            chan(&t.camera_info, ros::CAMERA_INFO_SCHEMA),
+        );
+        let frames = std::cell::RefCell::new(Vec::<Frame>::new());
+        let mut out = |f: Frame| {
+            frames.borrow_mut().push(f);
+            Ok(())
+        };
+        asm.message(&i, &info(2_500, 600.0), &mut out).unwrap();
+        asm.message(&c, &color(1_000, 10), &mut out).unwrap();
+        asm.message(&d, &depth16(1_000, 1.5), &mut out).unwrap();
+        assert!(!asm.has_all_wanted());
+        asm.message(&c, &color(3_000, 20), &mut out).unwrap();
+        asm.message(&d, &depth16(3_000, 2.0), &mut out).unwrap();
+        assert!(
+            asm.has_all_wanted() && frames.borrow().is_empty(),
+            "held to the end"
+        );
+        assert!(!asm.has_info_by(1_000));
+        // the walk back finds the one in force at the first frame, then an older one
+        asm.message(&i, &info(900, 500.0), &mut out).unwrap();
+        asm.message(&i, &info(100, 500.0), &mut out).unwrap();
+        assert!(asm.has_info_by(1_000));
+        asm.finish(&mut out).unwrap();
+        let got: Vec<(i64, f64)> = frames
+            .borrow()
+            .iter()
+            .map(|f| (f.stamp_ns, f.intrinsics.fx))
+            .collect();
+        assert_eq!(got, vec![(1_000, 500.0), (3_000, 600.0)]);
     }
 
     #[test]

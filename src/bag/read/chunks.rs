@@ -5,11 +5,13 @@
 //! The summary's chunk index says where every chunk lies, how it is compressed and how
 //! large it is once decompressed, so chunks need not be read one after another as a
 //! streaming reader must. The chunks wanted are taken in file order in batches (at most
-//! [`BATCH_BYTES`] decompressed, or a few per thread); within a batch each chunk is read
-//! with a positional read and decompressed on its own rayon task straight into a buffer of
-//! its decompressed size (zstd, lz4 or none; a non-zero CRC is checked); then the batch's
-//! records are walked in file order and every message handed out as a slice of its
-//! chunk's buffer — no per-message copy. Buffers are reused from batch to batch.
+//! [`BATCH_BYTES`] decompressed, or a few per thread; the first batch is one chunk per
+//! thread, since a reader looking for one frame usually stops after it); within a batch
+//! each chunk is read with a positional read and decompressed on its own rayon task
+//! straight into a buffer of its decompressed size (zstd, lz4 or none; a non-zero CRC is
+//! checked); then the batch's records are walked in file order and every message handed
+//! out as a slice of its chunk's buffer — no per-message copy. Buffers are reused from
+//! batch to batch.
 //!
 //! Messages come out in file order, exactly as a linear scan of the chunks meets them.
 //! Memory: one batch of decompressed chunks.
@@ -30,6 +32,23 @@ use rayon::prelude::*;
 
 use super::super::RECORD_LIMIT;
 use crate::{Error, Result};
+
+/// What reading cost: chunks decompressed and their bytes once decompressed. Counted so
+/// that tests and benches can say how much of a bag a read touched without timing it.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Decompressed {
+    /// Chunks decompressed.
+    pub chunks: u64,
+    /// Their decompressed size, bytes.
+    pub bytes: u64,
+}
+
+impl std::ops::AddAssign for Decompressed {
+    fn add_assign(&mut self, o: Self) {
+        self.chunks += o.chunks;
+        self.bytes += o.bytes;
+    }
+}
 
 /// Decompressed bytes held at once, at most (one chunk larger than this is read alone).
 pub const BATCH_BYTES: u64 = 64 << 20;
@@ -195,7 +214,9 @@ fn load_chunk(
 }
 
 /// Walk the records of one decompressed chunk, handing each message `want` accepts to `f`;
-/// false from `f` stops (returned as false).
+/// false from `f` asks to stop once this chunk is walked (returned as false). The rest of
+/// the chunk is still handed out: a reader that has its frames may still want the
+/// camera_info logged beside them, and the chunk is decompressed already.
 fn walk(
     path: &Path,
     ci: &ChunkIndex,
@@ -210,6 +231,7 @@ fn walk(
         )
     };
     let mut at = 0usize;
+    let mut more = true;
     while at < buf.len() {
         if buf.len() - at < 9 {
             return Err(bad("a record header runs past the chunk".into()));
@@ -237,14 +259,15 @@ fn walk(
             publish_time: u64_at(body, 14),
         };
         if want(&header) && !f(&header, &body[22..])? {
-            return Ok(false);
+            more = false;
         }
     }
-    Ok(true)
+    Ok(more)
 }
 
 /// The messages of `chunks` that `want` accepts, in file order, each as a slice of its
-/// decompressed chunk; `f` returns false to stop early. See the module docs.
+/// decompressed chunk; `f` returns false to stop at the end of the chunk it is in. Returns
+/// what was decompressed. See the module docs.
 pub fn for_each_message(
     path: &Path,
     file: &File,
@@ -252,10 +275,12 @@ pub fn for_each_message(
     chunks: &[&ChunkIndex],
     want: impl Fn(&MessageHeader) -> bool,
     mut f: impl FnMut(&MessageHeader, &[u8]) -> Result<bool>,
-) -> Result<()> {
+) -> Result<Decompressed> {
     let mut order: Vec<&ChunkIndex> = chunks.to_vec();
     order.sort_by_key(|c| c.chunk_start_offset);
-    let per_batch = 2 * rayon::current_num_threads().max(1);
+    let threads = rayon::current_num_threads().max(1);
+    let mut per_batch = threads;
+    let mut done = Decompressed::default();
     // (compressed, decompressed) buffers, one pair per chunk of a batch, reused.
     let mut bufs: Vec<(Vec<u8>, Vec<u8>)> = Vec::new();
     let mut i = 0;
@@ -275,13 +300,23 @@ pub fn for_each_message(
             .zip(bufs.par_iter_mut())
             .map(|(ci, (raw, out))| load_chunk(path, file, size, ci, raw, out))
             .collect();
+        // the whole batch was decompressed, whether or not the walk gets to all of it
+        for (r, (_, out)) in loaded.iter().zip(&bufs) {
+            if r.is_ok() {
+                done += Decompressed {
+                    chunks: 1,
+                    bytes: out.len() as u64,
+                };
+            }
+        }
         for ((ci, r), (_, out)) in batch.iter().zip(loaded).zip(&bufs) {
             r?;
             if !walk(path, ci, out, &want, &mut f)? {
-                return Ok(());
+                return Ok(done);
             }
         }
         i = j;
+        per_batch = 2 * threads;
     }
-    Ok(())
+    Ok(done)
 }

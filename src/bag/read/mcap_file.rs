@@ -18,7 +18,7 @@ use super::super::RECORD_LIMIT;
 use super::super::raw;
 use super::super::ros::CameraInfo;
 use super::assemble::Assembler;
-use super::chunks;
+use super::chunks::{self, Decompressed};
 use super::prescan::FixCollector;
 use super::{BagStats, Chan, Msg, Prescan, ReadOptions, Storage, TopicInfo};
 use crate::frame::Frame;
@@ -40,6 +40,8 @@ pub(super) struct McapBag {
     summary_warning: Option<String>,
     /// Whether every message lies in an indexed chunk, once looked at.
     all_chunked: Option<bool>,
+    /// What the reads so far decompressed.
+    decompressed: Decompressed,
 }
 
 fn mcap_err(path: &Path, what: &str, e: impl std::fmt::Display) -> Error {
@@ -90,6 +92,7 @@ impl McapBag {
             end: None,
             summary_warning,
             all_chunked: None,
+            decompressed: Decompressed::default(),
         })
     }
 
@@ -144,13 +147,7 @@ impl McapBag {
             *n += 1;
             self.start = Some(self.start.map_or(m.log_time, |s| s.min(m.log_time)));
             self.end = Some(self.end.map_or(m.log_time, |s| s.max(m.log_time)));
-            f(
-                ch,
-                Msg {
-                    log_time: m.log_time,
-                    data: &m.data,
-                },
-            )?;
+            f(ch, Msg { data: &m.data })?;
         }
         for (ch, n) in chans.into_values() {
             *self
@@ -202,7 +199,7 @@ impl McapBag {
         let mut counts: HashMap<u16, u64> = HashMap::new();
         let (mut start, mut end) = (None::<u64>, None::<u64>);
         let path = self.path.clone();
-        chunks::for_each_message(
+        self.decompressed += chunks::for_each_message(
             &path,
             &self.file,
             self.size,
@@ -215,13 +212,7 @@ impl McapBag {
                     start = Some(start.map_or(h.log_time, |s| s.min(h.log_time)));
                     end = Some(end.map_or(h.log_time, |s| s.max(h.log_time)));
                 }
-                f(
-                    ch,
-                    Msg {
-                        log_time: h.log_time,
-                        data,
-                    },
-                )
+                f(ch, Msg { data })
             },
         )?;
         if whole {
@@ -249,7 +240,7 @@ impl McapBag {
             return Ok(());
         };
         let chans = channels(summary, |_| true);
-        raw::indexed_messages(
+        self.decompressed += raw::indexed_messages(
             &self.path,
             &mut self.file,
             self.size,
@@ -262,15 +253,10 @@ impl McapBag {
                         format!("message on unknown channel {}", header.channel_id),
                     ));
                 };
-                f(
-                    ch,
-                    Msg {
-                        log_time: header.log_time,
-                        data,
-                    },
-                )
+                f(ch, Msg { data })
             },
-        )
+        )?;
+        Ok(())
     }
 
     /// The channel list and the GNSS track.
@@ -326,11 +312,12 @@ impl McapBag {
         ))
     }
 
-    /// Assemble the frames at `wanted` from the chunks around them. Returns false when the
-    /// bag has no index to do it with.
     /// Read the frames at `wanted` from the chunks logged between [`BEFORE_NS`] before the
-    /// first and [`AFTER_NS`] after the last (every chunk between is decompressed: callers
-    /// split stamps far apart into several windows).
+    /// first and [`AFTER_NS`] after the last, stopping after the chunk that completes the
+    /// last of them (callers split stamps far apart into several windows). The camera_infos
+    /// come from the same chunks; only when none there is stamped at or before the first
+    /// frame are earlier chunks walked back for the one in force. Returns false when the
+    /// bag has no index to do it with.
     pub(super) fn indexed_window(
         &mut self,
         opts: &ReadOptions,
@@ -350,35 +337,12 @@ impl McapBag {
         let end = hi.saturating_add(AFTER_NS).max(0) as u64;
         let path = self.path.clone();
         let mut asm = Assembler::new(&path, opts, pre, Some(wanted.clone()))?;
-        // The camera_infos in force: walk back from the window's end to the first one
-        // stamped at or before the earliest frame.
-        let infos: Vec<&String> = [&t.camera_info, &t.right_camera_info]
+        asm.hold_until_finish();
+        let infos: Vec<String> = [&t.camera_info, &t.right_camera_info]
             .into_iter()
             .filter(|x| have(x))
+            .cloned()
             .collect();
-        if !infos.is_empty() {
-            let mut got: Vec<(u64, Vec<u8>, Chan)> = Vec::new();
-            let o = IndexedReaderOptions::new()
-                .include_topics(infos.iter().map(|s| s.to_string()))
-                .with_order(ReadOrder::ReverseLogTime)
-                .ending_at(end)
-                .with_record_length_limit(RECORD_LIMIT);
-            let left = t.camera_info.clone();
-            let mut left_found = false;
-            self.indexed(o, |ch, m| {
-                got.push((m.log_time, m.data.to_vec(), ch.clone()));
-                if ch.topic == left
-                    && let Ok(ci) = CameraInfo::decode(m.data)
-                    && ci.header.stamp.to_ns() <= lo
-                {
-                    left_found = true;
-                }
-                Ok(!left_found)
-            })?;
-            for (_, data, ch) in got.iter().rev() {
-                asm.message(ch, data, keep)?;
-            }
-        }
         let it = asm.image_topics();
         let images: Vec<String> = [&it.color, &it.depth]
             .into_iter()
@@ -389,26 +353,52 @@ impl McapBag {
         if images.is_empty() {
             return Ok(true);
         }
+        let topics: BTreeSet<String> = images.iter().chain(&infos).cloned().collect();
         if self.chunked() {
-            let topics: BTreeSet<String> = images.into_iter().collect();
             self.scan_chunks(Some((&topics, start, end)), &mut |ch, m| {
                 asm.message(ch, m.data, keep)?;
-                Ok(true)
+                Ok(!asm.has_all_wanted())
             })?;
         } else {
             let o = IndexedReaderOptions::new()
-                .include_topics(images)
+                .include_topics(topics.iter().cloned())
                 .with_order(ReadOrder::File)
                 .starting_at(start)
                 .ending_at(end)
                 .with_record_length_limit(RECORD_LIMIT);
+            // (the indexed reader stops at once, not at a chunk's end: read the window whole)
             self.indexed(o, |ch, m| {
                 asm.message(ch, m.data, keep)?;
                 Ok(true)
             })?;
         }
+        // The camera_info in force at the first frame was published before the window:
+        // walk back from the window's start to it (a bag may send camera_info once).
+        if have(&t.camera_info) && !asm.has_info_by(lo) && start > 0 {
+            let mut got: Vec<(Vec<u8>, Chan)> = Vec::new();
+            let o = IndexedReaderOptions::new()
+                .include_topics(infos.iter().cloned())
+                .with_order(ReadOrder::ReverseLogTime)
+                .ending_at(start)
+                .with_record_length_limit(RECORD_LIMIT);
+            let left = t.camera_info.clone();
+            self.indexed(o, |ch, m| {
+                got.push((m.data.to_vec(), ch.clone()));
+                let found = ch.topic == left
+                    && CameraInfo::decode(m.data).is_ok_and(|ci| ci.header.stamp.to_ns() <= lo);
+                Ok(!found)
+            })?;
+            for (data, ch) in got.iter().rev() {
+                asm.message(ch, data, keep)?;
+            }
+        }
         asm.finish(keep)?;
         Ok(true)
+    }
+
+    /// What the reads so far decompressed.
+    pub(super) fn decompressed(&self) -> Decompressed {
+        self.decompressed
     }
 
     /// What the scan learned, for [`BagInfo`](super::BagInfo).

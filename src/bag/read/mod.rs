@@ -60,6 +60,7 @@ use mcap_file::McapBag;
 use sqlite::SqliteSource;
 
 pub use assemble::{ImageTopics, MAX_HELD, MAX_PENDING};
+pub use chunks::Decompressed;
 pub use pixels::{
     DecodedColor, color_from_compressed, color_from_image, depth_from_compressed, depth_from_image,
     intrinsics_from,
@@ -246,6 +247,7 @@ pub fn read_frames_at(path: &Path, opts: &ReadOptions, stamps_ns: &[i64]) -> Res
 #[derive(Default)]
 pub struct BagReader {
     passes: std::sync::Mutex<Passes>,
+    decompressed: std::sync::Mutex<Decompressed>,
 }
 
 /// Per bag: the options its GNSS pass was made with, and the pass.
@@ -266,8 +268,16 @@ impl BagReader {
             return Ok(Vec::new());
         }
         let mut bag = Source::open(path)?;
-        let pre = self.prescan(path, &mut bag, opts)?;
-        frames_at(path, &mut bag, &pre, opts, stamps_ns)
+        let got = self
+            .prescan(path, &mut bag, opts)
+            .and_then(|pre| frames_at(path, &mut bag, &pre, opts, stamps_ns));
+        *self.decompressed.lock().unwrap_or_else(|e| e.into_inner()) += bag.decompressed();
+        got
+    }
+
+    /// What the reads so far decompressed, GNSS passes included.
+    pub fn decompressed(&self) -> Decompressed {
+        *self.decompressed.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// GNSS passes made so far (one per bag and options).
@@ -390,7 +400,6 @@ pub struct Chan {
 
 /// One message as a source streams it.
 struct Msg<'a> {
-    log_time: u64,
     data: &'a [u8],
 }
 
@@ -458,6 +467,13 @@ impl Source {
         match self {
             Source::Mcap(b) => b.indexed_window(opts, pre, wanted, keep),
             Source::Sqlite(_) => Ok(false),
+        }
+    }
+
+    fn decompressed(&self) -> Decompressed {
+        match self {
+            Source::Mcap(b) => b.decompressed(),
+            Source::Sqlite(_) => Decompressed::default(),
         }
     }
 

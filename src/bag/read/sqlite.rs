@@ -48,13 +48,7 @@ impl SqliteSource {
             let t = m.timestamp.max(0) as u64;
             start = Some(start.map_or(t, |s| s.min(t)));
             end = Some(end.map_or(t, |s| s.max(t)));
-            f(
-                ch,
-                Msg {
-                    log_time: t,
-                    data: m.data,
-                },
-            )
+            f(ch, Msg { data: m.data })
         })?;
         self.counts = chans
             .into_values()
