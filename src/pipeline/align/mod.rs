@@ -17,7 +17,10 @@
 //! 4. ICP (Besl & McKay, 1992), point-to-point: nearest neighbours in the fixed cloud through
 //!    a kiddo k-d tree, pairs farther than `max_correspondence_m` rejected, the rigid update by
 //!    Kabsch/SVD. It stops when an update moves less than `stop_translation_m` and
-//!    `stop_rotation_rad`, or after `max_iterations`.
+//!    `stop_rotation_rad`, when it comes back to a transform it left a few updates before
+//!    with the same correspondences (a cycle: nearest neighbours that flip between two sets,
+//!    common on a few hundred soil voxels, would repeat the same updates to the end), or
+//!    after `max_iterations`.
 //!    *Decision*: the default metric is point-to-plane (Chen & Medioni, 1992). Both clouds are
 //!    27 mm voxel centroids of different pixel samplings, so point pairs are offset along
 //!    the surface by up to half a voxel; point-to-point ICP then slides slowly and stops in
@@ -572,6 +575,48 @@ pub fn icp(
     )
 }
 
+/// Iterates remembered to see a cycle (cycles of up to this many updates are seen).
+const CYCLE_MEMORY: usize = 4;
+
+/// The last few ICP iterates, to see the iteration come back to one. An update depends on
+/// the transform and its correspondences alone, so back at an earlier pair of both (within
+/// the stop tolerances), the updates that followed it would follow again, and every
+/// transform they reach is already among those visited.
+struct CycleWatch {
+    recent: std::collections::VecDeque<(u64, Isometry3<f64>)>,
+    tol_m: f64,
+    tol_rad: f64,
+}
+
+impl CycleWatch {
+    fn new(p: &AlignParams) -> Self {
+        CycleWatch {
+            recent: Default::default(),
+            tol_m: p.stop_translation_m,
+            tol_rad: p.stop_rotation_rad,
+        }
+    }
+
+    /// Whether `pairs` at `t` repeat one of the last [`CYCLE_MEMORY`] iterates; remembered.
+    fn returned(&mut self, pairs: &[(usize, usize)], t: &Isometry3<f64>) -> bool {
+        use std::hash::{Hash, Hasher};
+        // DefaultHasher::new() has fixed keys: the same sets hash alike in every run
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        pairs.hash(&mut h);
+        let key = h.finish();
+        let back = self.recent.iter().any(|(k, u)| {
+            *k == key
+                && (u.translation.vector - t.translation.vector).norm() < self.tol_m
+                && u.rotation.angle_to(&t.rotation) < self.tol_rad
+        });
+        if self.recent.len() == CYCLE_MEMORY {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((key, *t));
+        back
+    }
+}
+
 /// The σ beyond which an axis counts as unconstrained.
 fn limits(p: &AlignParams) -> Limits {
     Limits {
@@ -701,6 +746,7 @@ fn icp_solve(
     let mut converged = false;
     let mut iterations = 0;
     let mut m = correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d);
+    let mut cycle = CycleWatch::new(p);
     for _ in 0..p.max_iterations {
         if m.cost < best.0 {
             best = (m.cost, cur, m.fitness, m.rmse);
@@ -728,6 +774,10 @@ fn icp_solve(
         if step.translation.vector.norm() < p.stop_translation_m
             && step.rotation.angle() < p.stop_rotation_rad
         {
+            converged = true;
+            break;
+        }
+        if cycle.returned(&m.pairs, &cur) {
             converged = true;
             break;
         }
