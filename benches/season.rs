@@ -401,7 +401,10 @@ fn main() {
     println!("plot P00 weekly g/m² (first view): {}", vols.join(", "));
 
     // Where one pair's time goes (the last week: the densest canopy), on the bench's
-    // threads, as the engine runs it (the reference indexed once per plot).
+    // threads, the reference indexed once per plot. Aligned from the identity without the
+    // GNSS prior, so without the texture step the season's fused registration runs: the
+    // run above includes it, this breakdown does not.
+    println!("one pair (ICP from the identity: no GNSS prior, so no texture step):");
     let (r, s) = (&frames[&0], &frames[&per_plot]);
     let p = &engine.inner.params;
     let time = |what: &str, f: &mut dyn FnMut()| {

@@ -267,3 +267,64 @@ pub(super) fn plot_volume(
         plot_volume_l: 1e3 * canopy_m3 / observed * net_area,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 1 m square plot at negative coordinates (the coverage keys straddle zero) seen
+    /// whole on a 1 cm grid, with canopy 0.3 m tall over its left half and a soil-coloured
+    /// bump 5 cm up beside it, and columns outside the plot.
+    fn columns(x0: f64, y0: f64) -> ChangeColumns {
+        let mut c = ChangeColumns {
+            cell_m: 0.01,
+            xy: Vec::new(),
+            dz: Vec::new(),
+            plant: Vec::new(),
+            soil: Vec::new(),
+            reference_from_scan: nalgebra::Isometry3::identity(),
+            icp: None,
+            observability: None,
+            grounds: None,
+            texture: None,
+        };
+        for i in -20..120 {
+            for j in 0..100 {
+                let (x, y) = (0.005 + 0.01 * f64::from(i), 0.005 + 0.01 * f64::from(j));
+                let plant = (0.0..0.5).contains(&x);
+                c.xy.push([x0 + x, y0 + y]);
+                c.dz.push(if plant { 0.3 } else { 0.05 });
+                c.plant.push(plant);
+                c.soil.push(false);
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn a_half_covered_plot_holds_half_its_area_of_canopy() {
+        let (x0, y0) = (-0.4, -0.7);
+        let square = |a: f64, b: f64| vec![[a, y0], [b, y0], [b, y0 + 1.0], [a, y0 + 1.0], [a, y0]];
+        let region = PlotRegion {
+            polygon: square(x0, x0 + 1.0),
+            masks: Vec::new(),
+            net_area_m2: 1.0,
+        };
+        let v = plot_volume(&region, &columns(x0, y0), 0.01, &EstimateParams::default()).unwrap();
+        // 0.5 m² of canopy 0.29 m above the soil level: 145 L, by the columns and by density
+        assert!((v.volume_l - 145.0).abs() < 1e-6, "{v:?}");
+        assert!((v.plot_volume_l - 145.0).abs() < 1e-6, "{v:?}");
+        assert!((v.observed_area_m2 - 1.0).abs() < 1e-9, "{v:?}");
+        // both the canopy and the 5 cm bump stand above the 2 cm cover height
+        assert!((v.canopy_cover - 1.0).abs() < 1e-12, "{v:?}");
+        // A sampled footprint over the right half leaves the canopy's half in the net area.
+        let masked = PlotRegion {
+            masks: vec![square(x0 + 0.5, x0 + 1.0)],
+            net_area_m2: 0.5,
+            ..region
+        };
+        let m = plot_volume(&masked, &columns(x0, y0), 0.01, &EstimateParams::default()).unwrap();
+        assert!((m.volume_l - 145.0).abs() < 1e-6, "{m:?}");
+        assert!((m.plot_volume_l - 145.0).abs() < 1.0, "{m:?}");
+    }
+}
