@@ -6,10 +6,18 @@
 //! for blight is not a slow plot — plots differ in vigour all season — but a plot that *slows
 //! down more than its neighbours do*. So the rule compares each plot's change of growth rate
 //! with the change of the **field's** growth rate: the median rate of the *other* plots
-//! scanned the same weeks, scaled to this plot's size (its dry matter over the field's median
-//! dry matter, at the earlier of the two weeks compared), so a vigorous plot that slows in
-//! proportion with the field stays in step. A whole field that slows (the season turning,
-//! senescence, drought) moves that median too; one plot falling behind does not.
+//! scanned the same weeks, scaled to the light this plot's canopy intercepts (its canopy
+//! cover over the field's median cover, at the earlier of the two weeks compared). A crop
+//! grows by the radiation its canopy intercepts (Monteith 1977: growth = RUE × PAR × the
+//! share intercepted, which the ground cover approximates), so while canopies are open a
+//! plot with more cover grows faster, and once they close every plot gains about alike,
+//! whatever its dry matter. Scaled by dry matter instead, a vigorous plot was expected to
+//! gain in proportion to its size after canopy closure, and fell "behind" while growing as
+//! fast as the rest (rows-97 seed 22: two healthy plots on alert in July). A field that
+//! *loses* dry matter (senescence: leaves shed) loses in proportion to what stands, so
+//! there the dry matter ratio scales; so it does where cover was not measured (or is under
+//! [`MIN_COVER`]). A whole field that slows (the season turning, senescence, drought) moves
+//! that median too; one plot falling behind does not.
 //!
 //! A plot's **drop** this week is the change of its growth rate since one or two scans ago,
 //! minus the field's (scaled) change over the same scans — whichever of the two spans shows
@@ -37,8 +45,8 @@
 //!   either its pace is still more than `k_sigma` σ (and the minimum drop) below the pace it
 //!   had before the drop, or it has *lost ground*: since the week before the drop it gained
 //!   more than `k_sigma` σ (and the minimum drop times the days) less dry matter than the
-//!   other plots' median gain predicts for a plot of its size (`d_r / m_r · m_i` against
-//!   `d_i`). The second test keeps a plot whose dry matter collapsed in one week and then went
+//!   other plots' median gain predicts for a plot of its cover (`k·(m_i − m_r)` against
+//!   `d_i − d_r`, `k` the cover ratio). The second test keeps a plot whose dry matter collapsed in one week and then went
 //!   on falling more slowly on alert — its pace no longer drops, but it stays behind. Reads:
 //!   *this plot is falling behind its neighbours — possible blight or another local stress;
 //!   go and look.*
@@ -70,9 +78,17 @@ use std::collections::HashMap;
 use serde::{Deserialize, Serialize};
 
 use super::growth::{LinComb, rate_combinations};
-use super::opening::{CoverFall, FieldCover};
+use super::opening::{CoverFall, FieldCover, cover};
 use super::weekly::{WeekKey, WeeklyValue, spread};
 use crate::stats::median;
+
+/// Smallest canopy cover (share of the plot) that scales a plot's expected growth; below
+/// it the dry matter ratio does (a few seedlings' cover is mostly noise).
+pub const MIN_COVER: f64 = 0.05;
+
+/// One-sigma noise of a week's canopy cover, as a share of the plot: twice the 0–1 point
+/// week-to-week change of a healthy closed canopy ([`FlagParams::min_cover_drop`]).
+const COVER_SIGMA: f64 = 0.02;
 
 /// √(π/2): the median's standard error relative to the mean's, for normal data.
 pub(super) const MEDIAN_SE_FACTOR: f64 = 1.253_314_137_315_500_3;
@@ -197,6 +213,8 @@ struct PlotWeek {
     delta: f64,
     dm: f64,
     dm_var: f64,
+    /// Its canopy cover, when measured.
+    cover: Option<f64>,
 }
 
 /// What the other plots of the field did in one week.
@@ -212,6 +230,8 @@ struct FieldMedian {
     dm: f64,
     /// The variance of that median.
     dm_var: f64,
+    /// Their median canopy cover, when every one of them measured it.
+    cover: Option<f64>,
 }
 
 /// The field comparison for one plot and week (`None`: too few other plots).
@@ -252,6 +272,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
                     delta,
                     dm: s.d[i],
                     dm_var: s.sigma[i] * s.sigma[i],
+                    cover: cover(&s.series[i]),
                 });
                 prev = Some(r);
             } else if s.series[i].has_value() {
@@ -271,6 +292,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
         let vars: Vec<f64> = others.iter().map(|o| o.rate_var).collect();
         let dms: Vec<f64> = others.iter().map(|o| o.dm).collect();
         let dm_vars: Vec<f64> = others.iter().map(|o| o.dm_var).collect();
+        let covers: Option<Vec<f64>> = others.iter().map(|o| o.cover).collect();
         let n = others.len() as f64;
         FieldWeek {
             others: Some(FieldMedian {
@@ -279,6 +301,7 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
                 plots: others.len(),
                 dm: median(&dms),
                 dm_var: MEDIAN_SE_FACTOR.powi(2) * median(&dm_vars) / n,
+                cover: covers.map(|c| median(&c)),
             }),
         }
     };
@@ -369,13 +392,56 @@ struct FieldContext<'a> {
 #[derive(Debug, Clone, Copy)]
 struct Shortfall {
     since: usize,
-    /// `(d_i − d_r) − k·(m_i − m_r) = d_i − k·m_i`, `k = d_r / m_r`: the plot's gain less
-    /// the gain the other plots' median predicts for its size, g/m² (negative: behind).
+    /// `(d_i − d_r) − k·(m_i − m_r)`, `k` the [`Scale`] (`d_r / m_r` by dry matter, where
+    /// it equals `d_i − k·m_i`): the plot's gain less the gain the other plots' median
+    /// predicts for its light, g/m² (negative: behind).
     g_m2: f64,
     sigma: f64,
     z: f64,
     days: f64,
     plots: usize,
+}
+
+/// How a plot's growth compares with the field's: the factor `k` the field's gains and
+/// changes of pace are scaled by for this plot, from week `r`, and its σ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Scale {
+    /// The plot's canopy cover over the field's median: the light each intercepts.
+    Cover { k: f64, sigma: f64 },
+    /// The plot's dry matter over the field's median, where cover was not measured.
+    DryMatter { k: f64, sigma: f64 },
+}
+
+impl Scale {
+    fn k_sigma(self) -> (f64, f64) {
+        match self {
+            Scale::Cover { k, sigma } | Scale::DryMatter { k, sigma } => (k, sigma),
+        }
+    }
+}
+
+/// [`Scale`] of plot-week `r` against the field's median `fr` (module docs), for a field
+/// that is `growing` (gaining dry matter) or losing it; `None` when neither cover nor dry
+/// matter gives one.
+fn scale(s: &PlotSeries, r: usize, fr: &FieldMedian, growing: bool) -> Option<Scale> {
+    if growing
+        && let (Some(c), Some(fc)) = (cover(&s.series[r]), fr.cover)
+        && c >= MIN_COVER
+        && fc >= MIN_COVER
+    {
+        let k = c / fc;
+        return Some(Scale::Cover {
+            k,
+            sigma: k * COVER_SIGMA / c,
+        });
+    }
+    (fr.dm > 0.0 && s.d[r] > 0.0).then(|| {
+        let k = s.d[r] / fr.dm;
+        Scale::DryMatter {
+            k,
+            sigma: k * s.sigma[r] / s.d[r],
+        }
+    })
 }
 
 /// The shortfall with its σ from the weekly values' modelled uncertainties alone.
@@ -387,17 +453,28 @@ fn shortfall_model(
     fw_r: &FieldWeek,
 ) -> Option<Shortfall> {
     let (fi, fr) = (fw_i.others?, fw_r.others?);
-    if !(fr.dm > 0.0 && s.d[r] > 0.0) {
-        return None;
-    }
-    let k = s.d[r] / fr.dm;
-    // g = d_i − d_r·m_i/m_r; first-order propagation of the four independent errors.
-    let g = s.d[i] - k * fi.dm;
-    let ratio = fi.dm / fr.dm;
-    let var = s.sigma[i].powi(2)
-        + (ratio * s.sigma[r]).powi(2)
-        + k * k * fi.dm_var
-        + (k * ratio).powi(2) * fr.dm_var;
+    let (g, var) = match scale(s, r, &fr, fi.dm > fr.dm)? {
+        Scale::Cover { k, sigma: sk } => {
+            // g = (d_i − d_r) − k·(m_i − m_r); first-order propagation, k's noise its own.
+            let field_gain = fi.dm - fr.dm;
+            let g = s.d[i] - s.d[r] - k * field_gain;
+            let var = s.sigma[i].powi(2)
+                + s.sigma[r].powi(2)
+                + k * k * (fi.dm_var + fr.dm_var)
+                + (sk * field_gain).powi(2);
+            (g, var)
+        }
+        Scale::DryMatter { k, .. } => {
+            // g = d_i − d_r·m_i/m_r; first-order propagation of the four independent errors.
+            let g = s.d[i] - k * fi.dm;
+            let ratio = fi.dm / fr.dm;
+            let var = s.sigma[i].powi(2)
+                + (ratio * s.sigma[r]).powi(2)
+                + k * k * fi.dm_var
+                + (k * ratio).powi(2) * fr.dm_var;
+            (g, var)
+        }
+    };
     let sigma = var.sqrt();
     let days = s.series[i].t_days - s.series[r].t_days;
     (sigma > 0.0 && days > 0.0).then_some(Shortfall {
@@ -486,13 +563,9 @@ fn flag_plot(
             let mut var = comb.variance(&s.sigma);
             let mut n_field = 0;
             if let (Some(fi), Some(fr)) = (fw_i.others, fw_r.others) {
-                // The plot's size relative to the field at week r, and its noise.
-                let (size, size_sigma) = if fr.dm > 0.0 && s.d[r] > 0.0 {
-                    let k = s.d[r] / fr.dm;
-                    (k, k * s.sigma[r] / s.d[r])
-                } else {
-                    (1.0, 0.0)
-                };
+                // The plot's growth relative to the field's at week r, and its noise.
+                let (size, size_sigma) = scale(s, r, &fr, fi.rate > 0.0 && fr.rate > 0.0)
+                    .map_or((1.0, 0.0), Scale::k_sigma);
                 let field_change = fi.rate - fr.rate;
                 drop -= size * field_change;
                 var +=
@@ -764,6 +837,66 @@ mod tests {
         assert_eq!(b[7].flag, Flag::Alert, "{:?}", b[7]);
         for (p, fp) in f.iter().take(4).enumerate() {
             assert!(fp.iter().all(|d| d.flag == Flag::None), "healthy plot {p}");
+        }
+    }
+
+    /// Closed canopies gain alike, whatever their dry matter (each intercepts the same
+    /// light): six plots that differ threefold in dry matter after canopy closure, all
+    /// gaining 70 g/m² a week, stay quiet when their cover (all 95–99 %) scales the field's
+    /// gain. Scaled by dry matter (no cover measured), the largest plot is expected to gain
+    /// half as much again as the field, and falls "behind" while growing as fast.
+    #[test]
+    fn closed_canopies_that_gain_alike_stay_quiet_whatever_their_size() {
+        let bases = [250.0, 320.0, 380.0, 450.0, 600.0, 750.0];
+        let series = |with_cover: bool| -> Vec<Vec<WeeklyValue>> {
+            bases
+                .iter()
+                .enumerate()
+                .map(|(k, &b)| {
+                    let dm: Vec<f64> = (0..8).map(|i| b + 70.0 * i as f64).collect();
+                    let mut p = plot(&format!("P{k}"), &dm, 8.0);
+                    for (i, w) in p.iter_mut().enumerate() {
+                        w.canopy_cover = with_cover.then_some(0.95 + 0.005 * ((i + k) % 5) as f64);
+                    }
+                    p
+                })
+                .collect()
+        };
+        let f = flags(&series(true));
+        for (k, fp) in f.iter().enumerate() {
+            for d in fp {
+                assert_eq!(d.flag, Flag::None, "plot {k}: {}", d.reason);
+            }
+        }
+        let by_dm = flags(&series(false));
+        assert!(
+            by_dm[5].iter().any(|d| d.flag != Flag::None),
+            "the dry matter ratio expects the largest plot to gain more: {:?}",
+            by_dm[5].iter().map(|d| &d.reason).collect::<Vec<_>>()
+        );
+    }
+
+    /// A field losing dry matter (senescence) loses in proportion to what stands: there the
+    /// dry matter ratio scales, not the cover, so plots of different size that each shed the
+    /// same share stay quiet.
+    #[test]
+    fn a_field_shedding_alike_in_proportion_stays_quiet() {
+        let plots: Vec<Vec<WeeklyValue>> = [300.0, 400.0, 500.0, 650.0, 800.0]
+            .iter()
+            .enumerate()
+            .map(|(k, &peak)| {
+                let dm: Vec<f64> = (0..8).map(|i| peak * 0.93f64.powi(i)).collect();
+                let mut p = plot(&format!("P{k}"), &dm, 6.0);
+                for w in &mut p {
+                    w.canopy_cover = Some(0.97);
+                }
+                p
+            })
+            .collect();
+        for (k, fp) in flags(&plots).iter().enumerate() {
+            for d in fp {
+                assert_eq!(d.flag, Flag::None, "plot {k}: {}", d.reason);
+            }
         }
     }
 

@@ -151,7 +151,8 @@ fn same_area(a: &WeeklyValue, b: &WeeklyValue) -> bool {
     (a.net_area_m2 - b.net_area_m2).abs() <= 1e-6 * a.net_area_m2.abs().max(b.net_area_m2.abs())
 }
 
-fn cover(w: &WeeklyValue) -> Option<f64> {
+/// A plot-week's canopy cover, when it has a value and the cover was measured.
+pub(super) fn cover(w: &WeeklyValue) -> Option<f64> {
     w.canopy_cover.filter(|c| c.is_finite() && w.has_value())
 }
 
