@@ -59,9 +59,11 @@ use super::observe::{self, Limits, Observability, PosePrior};
 use crate::{Error, Result};
 
 mod coarse;
+mod cycle;
 mod voxels;
 
 use coarse::{FixedRaster, coarse_shift};
+use cycle::CycleWatch;
 pub use voxels::voxel_average;
 
 /// Highest a soil point of a season pair may stand above its ground plane, metres: potato
@@ -573,48 +575,6 @@ pub fn icp(
         &PosePrior::none(),
         p,
     )
-}
-
-/// Iterates remembered to see a cycle (cycles of up to this many updates are seen).
-const CYCLE_MEMORY: usize = 4;
-
-/// The last few ICP iterates, to see the iteration come back to one. An update depends on
-/// the transform and its correspondences alone, so back at an earlier pair of both (within
-/// the stop tolerances), the updates that followed it would follow again, and every
-/// transform they reach is already among those visited.
-struct CycleWatch {
-    recent: std::collections::VecDeque<(u64, Isometry3<f64>)>,
-    tol_m: f64,
-    tol_rad: f64,
-}
-
-impl CycleWatch {
-    fn new(p: &AlignParams) -> Self {
-        CycleWatch {
-            recent: Default::default(),
-            tol_m: p.stop_translation_m,
-            tol_rad: p.stop_rotation_rad,
-        }
-    }
-
-    /// Whether `pairs` at `t` repeat one of the last [`CYCLE_MEMORY`] iterates; remembered.
-    fn returned(&mut self, pairs: &[(usize, usize)], t: &Isometry3<f64>) -> bool {
-        use std::hash::{Hash, Hasher};
-        // DefaultHasher::new() has fixed keys: the same sets hash alike in every run
-        let mut h = std::collections::hash_map::DefaultHasher::new();
-        pairs.hash(&mut h);
-        let key = h.finish();
-        let back = self.recent.iter().any(|(k, u)| {
-            *k == key
-                && (u.translation.vector - t.translation.vector).norm() < self.tol_m
-                && u.rotation.angle_to(&t.rotation) < self.tol_rad
-        });
-        if self.recent.len() == CYCLE_MEMORY {
-            self.recent.pop_front();
-        }
-        self.recent.push_back((key, *t));
-        back
-    }
 }
 
 /// The σ beyond which an axis counts as unconstrained.

@@ -258,28 +258,3 @@ fn geometry_far_from_a_tight_prior_is_overruled_once_per_axis_and_the_solve_ends
         r.isometry()
     );
 }
-
-/// A 2-cycle (correspondences flipping between two sets, as on a few hundred soil voxels) is
-/// seen when the iteration is back at a transform and set it had; the same set at another
-/// transform, or another set at the same transform, is not a return.
-#[test]
-fn the_cycle_watch_sees_an_iteration_come_back() {
-    let p = AlignParams::default();
-    let mut w = CycleWatch::new(&p);
-    let a = Isometry3::new(Vector3::new(0.01, 0.0, 0.0), Vector3::zeros());
-    let b = Isometry3::new(
-        Vector3::new(0.01, 0.0029, 0.0),
-        Vector3::new(0.0, 0.0, 1e-3),
-    );
-    let (sa, sb) = (vec![(0, 1), (1, 2)], vec![(0, 1), (1, 3)]);
-    assert!(!w.returned(&sa, &a));
-    assert!(!w.returned(&sb, &b));
-    // the same set at a transform 0.1 mm on: not back
-    let a2 = Isometry3::new(Vector3::new(0.0101, 0.0, 0.0), Vector3::zeros());
-    assert!(!w.returned(&sa, &a2));
-    // another set where a was: not back
-    assert!(!w.returned(&sb, &a));
-    // a again, up to round-off, with its set: back
-    let a3 = Isometry3::new(Vector3::new(0.01 + 1e-12, 0.0, 0.0), Vector3::zeros());
-    assert!(w.returned(&sa, &a3));
-}
