@@ -235,6 +235,7 @@ pub(crate) fn to_rows(iso: &Isometry3<f64>) -> [[f64; 4]; 4] {
 }
 
 /// Correspondence statistics of `moving` under `m` against the tree.
+#[derive(Clone)]
 struct Matches {
     pairs: Vec<(usize, usize)>,
     /// Σ min(d², c²) / n: the score that decides "best".
@@ -705,7 +706,12 @@ fn icp_solve(
     let mut cur = start;
     let mut converged = false;
     let mut iterations = 0;
-    let mut m = correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d);
+    // (no coarse shift: the start is the initial transform, already matched)
+    let mut m = if cur == *init {
+        first.clone()
+    } else {
+        correspond(tree, foot, nrm, fx, mv, &cur.to_homogeneous(), max_d)
+    };
     let mut cycle = CycleWatch::new(p);
     for _ in 0..p.max_iterations {
         if m.cost < best.0 {
@@ -767,7 +773,14 @@ fn icp_solve(
     // Observability at the result: the geometry's information from its correspondences.
     let observability = (p.method == IcpMethod::PointToPlane).then(|| {
         let bm = best.1.to_homogeneous();
-        let at = correspond(tree, foot, nrm, fx, mv, &bm, max_d);
+        // The last iterate's matches when it is the result (the usual case).
+        let at_best;
+        let at = if best.1 == cur {
+            &m
+        } else {
+            at_best = correspond(tree, foot, nrm, fx, mv, &bm, max_d);
+            &at_best
+        };
         let a: Vec<[f64; 3]> = at.pairs.iter().map(|&(i, _)| apply(&bm, mv[i])).collect();
         let n: Vec<Vector3<f64>> = at.pairs.iter().map(|&(_, j)| nrm[j]).collect();
         let residual = at.rmse.max(p.min_residual_m);
