@@ -55,6 +55,10 @@ pub const MIGRATIONS: &[Migration] = &[
         "0009_season_reference_fix",
         include_str!("../../schema/0009_season_reference_fix.sql"),
     ),
+    (
+        "0010_calibration_through_origin",
+        include_str!("../../schema/0010_calibration_through_origin.sql"),
+    ),
 ];
 
 /// The schema version this haulm writes: the number of migrations it knows.

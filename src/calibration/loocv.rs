@@ -7,6 +7,10 @@
 //! `e_(i) = y_i − ŷ_(i) = e_i / (1 − h_ii)`. The whole LOOCV of one candidate is therefore one
 //! O(n) pass, which is what makes the 340-candidate search cheap once the volumes are known.
 //!
+//! The removal line may be fitted through the origin ([`LinearFit::fit_removal`]); its
+//! leverage is then `x_i²/Σx²`, and the choice between the two, made on all the training
+//! volumes, is held in every fold.
+//!
 //! The report scores a candidate by "the average RMSE of the cross validation". With one
 //! sample per fold a fold's RMSE is |e_(i)|, so that phrase reads either as the mean of
 //! |e_(i)| or as the RMSE of all held-out predictions, `√(Σe_(i)²/n)` (√(PRESS/n)). haulm
@@ -36,13 +40,10 @@ pub struct Loocv {
 ///
 /// `None` when the full fit is degenerate or some `h_ii` is 1 (see the module docs).
 pub fn residuals(x: &[f64], y: &[f64]) -> Option<Vec<f64>> {
-    let fit = LinearFit::fit(x, y).ok()?;
-    let nf = fit.n as f64;
+    let fit = LinearFit::fit_removal(x, y).ok()?;
     let mut out = Vec::with_capacity(fit.n);
     for (xi, yi) in x.iter().zip(y) {
-        let dx = xi - fit.x_mean;
-        let h = 1.0 / nf + dx * dx / fit.sxx;
-        let one_minus_h = 1.0 - h;
+        let one_minus_h = 1.0 - fit.leverage(*xi);
         // h → 1 means the other n−1 volumes are all equal: the refit has no slope.
         if one_minus_h.is_nan() || one_minus_h <= 1e-9 {
             return None;
@@ -78,30 +79,42 @@ mod tests {
     #[test]
     fn closed_form_equals_brute_force_refits() {
         let mut s = 7u64;
-        for n in [3usize, 4, 7, 20] {
-            let x: Vec<f64> = (0..n).map(|_| 0.2 + 2.0 * uniform(&mut s)).collect();
-            let y: Vec<f64> = x
-                .iter()
-                .map(|v| 8.0 + 45.0 * v + 10.0 * (uniform(&mut s) - 0.5))
-                .collect();
-            let fast = residuals(&x, &y).unwrap();
-            for i in 0..n {
-                let xs: Vec<f64> = (0..n).filter(|&j| j != i).map(|j| x[j]).collect();
-                let ys: Vec<f64> = (0..n).filter(|&j| j != i).map(|j| y[j]).collect();
-                // Two points are enough to predict; fit them directly when n − 1 = 2.
-                let (b, a) = if xs.len() == 2 {
-                    let b = (ys[1] - ys[0]) / (xs[1] - xs[0]);
-                    (b, ys[0] - b * xs[0])
-                } else {
-                    let f = LinearFit::fit(&xs, &ys).unwrap();
-                    (f.slope, f.intercept)
-                };
-                let brute = y[i] - (a + b * x[i]);
+        // Volumes spread from near zero (a line), then all alike (through the origin: the
+        // folds hold the model chosen on all of them).
+        for (lo, span) in [(0.2, 2.0), (9.0, 1.0)] {
+            for n in [3usize, 4, 7, 20] {
+                let x: Vec<f64> = (0..n).map(|_| lo + span * uniform(&mut s)).collect();
+                let y: Vec<f64> = x
+                    .iter()
+                    .map(|v| 8.0 + 45.0 * v + 10.0 * (uniform(&mut s) - 0.5))
+                    .collect();
+                let fast = residuals(&x, &y).unwrap();
+                let origin = LinearFit::fit_removal(&x, &y).unwrap().through_origin;
                 assert!(
-                    (fast[i] - brute).abs() <= 1e-9 * (1.0 + brute.abs()),
-                    "n = {n}, i = {i}: closed form {} vs refit {brute}",
-                    fast[i]
+                    origin || lo < 1.0,
+                    "n = {n}: volumes all alike fit through zero"
                 );
+                for i in 0..n {
+                    let xs: Vec<f64> = (0..n).filter(|&j| j != i).map(|j| x[j]).collect();
+                    let ys: Vec<f64> = (0..n).filter(|&j| j != i).map(|j| y[j]).collect();
+                    // Two points are enough to predict; fit them directly when n − 1 = 2.
+                    let (b, a) = if origin {
+                        let sxy: f64 = xs.iter().zip(&ys).map(|(a, b)| a * b).sum();
+                        (sxy / xs.iter().map(|v| v * v).sum::<f64>(), 0.0)
+                    } else if xs.len() == 2 {
+                        let b = (ys[1] - ys[0]) / (xs[1] - xs[0]);
+                        (b, ys[0] - b * xs[0])
+                    } else {
+                        let f = LinearFit::fit(&xs, &ys).unwrap();
+                        (f.slope, f.intercept)
+                    };
+                    let brute = y[i] - (a + b * x[i]);
+                    assert!(
+                        (fast[i] - brute).abs() <= 1e-9 * (1.0 + brute.abs()),
+                        "n = {n}, i = {i}: closed form {} vs refit {brute}",
+                        fast[i]
+                    );
+                }
             }
         }
     }

@@ -204,7 +204,7 @@ pub fn calibrate(
     let volumes = table.column(&chosen).ok_or_else(|| {
         Error::Calibration("the chosen candidate is not on the volume table".into())
     })?;
-    let fit = LinearFit::fit(&pick(&train, &volumes), &dry_train)?;
+    let fit = LinearFit::fit_removal(&pick(&train, &volumes), &dry_train)?;
     if fit.slope.is_nan() || fit.slope <= 0.0 {
         // Eligible candidates have rising lines; this guards the invariant.
         return Err(Error::Calibration(format!(
@@ -215,7 +215,7 @@ pub fn calibrate(
     let train_m = fit.evaluate(&pick(&train, &volumes), &dry_train);
     let test_m = fit.evaluate(&pick(&test, &volumes), &dry_test);
 
-    let unseg_fit = LinearFit::fit(&pick(&train, unsegmented_l), &dry_train);
+    let unseg_fit = LinearFit::fit_removal(&pick(&train, unsegmented_l), &dry_train);
     let unsegmented = match unseg_fit {
         Ok(f) => Unsegmented {
             train: f.evaluate(&pick(&train, unsegmented_l), &dry_train),
@@ -282,7 +282,7 @@ pub fn lodo_rmse(volumes: &[f64], train: &[usize], obs: &[Observation]) -> Optio
         if fit_x.len() < 3 {
             return None;
         }
-        let f = LinearFit::fit(&fit_x, &fit_y).ok()?;
+        let f = LinearFit::fit_removal(&fit_x, &fit_y).ok()?;
         if f.slope.is_nan() || f.slope <= 0.0 {
             return None;
         }

@@ -10,6 +10,16 @@
 //! A new observation at `x₀` has the 95 % prediction interval
 //! `ŷ₀ ± t(0.975, n−2)·s·√(1 + 1/n + (x₀−x̄)²/Sxx)`.
 //!
+//! **Through the origin** (*decision*, not in the report; [`LinearFit::fit_removal`]): a
+//! line fixes its intercept by extrapolating to zero volume, which the data can support only
+//! when zero lies near them. Training cuts that are all alike (the sampling-plot layouts: two
+//! plants of 90–100 L each) put zero 19 standard deviations of their volumes away; the line
+//! through them read DM = −459 + 7.7·V and predicted −246 and −353 g for the next date's
+//! smaller cuts. When zero lies more than [`ORIGIN_SDS`] standard deviations from the mean
+//! training volume, the removal line is fitted through the origin instead, `DM = b·V` —
+//! no volume, no plant — with `b = Σxy/Σx²`, `s² = SSE/(n−1)`, `Var(b) = s²/Σx²` and the
+//! prediction interval `ŷ₀ ± t(0.975, n−1)·s·√(1 + x₀²/Σx²)`.
+//!
 //! R² is `1 − SSE/SST` and RMSE is `√(SSE/n)` — the report's figures 10–11 metrics. On held-out
 //! data ([`LinearFit::evaluate`]) the same two formulas are applied to the predictions, so a
 //! test R² can be negative when the model predicts worse than the test mean.
@@ -27,6 +37,11 @@ use serde::{Deserialize, Serialize};
 
 use super::stats::student_t_quantile;
 use crate::{Error, Result};
+
+/// A removal line whose origin lies farther than this many standard deviations of the
+/// training volumes from their mean is fitted through the origin (module docs): three, the
+/// usual bound on extrapolating a fitted line.
+pub const ORIGIN_SDS: f64 = 3.0;
 
 /// The fitted line with everything a prediction interval needs (and nothing else, so it can be
 /// stored as is; R² and RMSE come from [`LinearFit::evaluate`]).
@@ -58,6 +73,11 @@ pub struct LinearFit {
     /// Largest fitted volume, L: above it a prediction is an extrapolation.
     #[serde(rename = "volume_max_l")]
     pub x_max: f64,
+    /// Fitted through the origin (`a` = 0): the training volumes lie too far from zero to
+    /// fix an intercept ([`LinearFit::fit_removal`]). `x_mean` and `sxx` stay those of the
+    /// volumes.
+    #[serde(default)]
+    pub through_origin: bool,
 }
 
 /// Metrics of a fit on a set of points (fitted or held out).
@@ -149,7 +169,66 @@ impl LinearFit {
             sxx,
             x_min,
             x_max,
+            through_origin: false,
         })
+    }
+
+    /// The removal line: [`Self::fit`], or through the origin when zero volume lies more
+    /// than [`ORIGIN_SDS`] standard deviations of the volumes from their mean (module docs).
+    ///
+    /// # Errors
+    /// As [`Self::fit`].
+    pub fn fit_removal(x: &[f64], y: &[f64]) -> Result<Self> {
+        let line = Self::fit(x, y)?;
+        let sd = (line.sxx / (line.n as f64 - 1.0)).sqrt();
+        if line.x_mean.abs() <= ORIGIN_SDS * sd {
+            return Ok(line);
+        }
+        Self::fit_through_origin(x, y)
+    }
+
+    /// `DM = b·V` by least squares (module docs), whatever the volumes' spread.
+    ///
+    /// # Errors
+    /// As [`Self::fit`].
+    pub fn fit_through_origin(x: &[f64], y: &[f64]) -> Result<Self> {
+        let line = Self::fit(x, y)?;
+        let nf = line.n as f64;
+        let sxx0: f64 = x.iter().map(|v| v * v).sum();
+        let sxy0: f64 = x.iter().zip(y).map(|(a, b)| a * b).sum();
+        let slope = sxy0 / sxx0;
+        let sse: f64 = x
+            .iter()
+            .zip(y)
+            .map(|(xi, yi)| (yi - slope * xi).powi(2))
+            .sum();
+        let s2 = sse / (nf - 1.0);
+        Ok(LinearFit {
+            slope,
+            intercept: 0.0,
+            se_slope: (s2 / sxx0).sqrt(),
+            se_intercept: 0.0,
+            sigma: s2.sqrt(),
+            through_origin: true,
+            ..line
+        })
+    }
+
+    /// `Σx²` of the fitted volumes, from their mean and `Sxx`.
+    fn sum_sq(&self) -> f64 {
+        self.sxx + self.n as f64 * self.x_mean * self.x_mean
+    }
+
+    /// The leverage of a volume `x`: a new prediction's variance there is `s²·h`, and a
+    /// fitted point's leave-one-out residual is its residual over `1 − h`. `1/n + (x−x̄)²/Sxx`
+    /// for a line, `x²/Σx²` through the origin.
+    pub fn leverage(&self, x: f64) -> f64 {
+        if self.through_origin {
+            x * x / self.sum_sq()
+        } else {
+            let dx = x - self.x_mean;
+            1.0 / self.n as f64 + dx * dx / self.sxx
+        }
     }
 
     /// ŷ at volume `x`, g.
@@ -157,14 +236,17 @@ impl LinearFit {
         self.intercept + self.slope * x
     }
 
-    /// `Cov(a, b) = −x̄·s²/Sxx`.
+    /// `Cov(a, b) = −x̄·s²/Sxx` (0 through the origin: `a` is not estimated).
     pub fn cov_intercept_slope(&self) -> f64 {
+        if self.through_origin {
+            return 0.0;
+        }
         -self.x_mean * self.sigma * self.sigma / self.sxx
     }
 
-    /// Residual degrees of freedom `n − 2`.
+    /// Residual degrees of freedom: `n − 2`, `n − 1` through the origin.
     pub fn df(&self) -> f64 {
-        self.n as f64 - 2.0
+        self.n as f64 - if self.through_origin { 1.0 } else { 2.0 }
     }
 
     /// The two-sided t quantile for [`PREDICTION_LEVEL`] at this fit's degrees of freedom.
@@ -175,9 +257,7 @@ impl LinearFit {
     /// ŷ and its 95 % prediction interval for one new observation at volume `x`.
     pub fn prediction_interval(&self, x: f64) -> Interval {
         let mean = self.predict(x);
-        let nf = self.n as f64;
-        let dx = x - self.x_mean;
-        let half = self.t_quantile() * self.sigma * (1.0 + 1.0 / nf + dx * dx / self.sxx).sqrt();
+        let half = self.t_quantile() * self.sigma * (1.0 + self.leverage(x)).sqrt();
         Interval {
             mean,
             low: mean - half,
@@ -311,6 +391,46 @@ mod tests {
         close(f.intercept, 3.0, 1e-12, "intercept");
         close(f.evaluate(&x, &y).r2.unwrap(), 1.0, 1e-15, "R²");
         close(f.sigma, 0.0, 1e-12, "s");
+    }
+
+    /// Cuts all alike (90–100 L: zero lies 19 sd from their mean): the removal line goes
+    /// through the origin, worked by hand below.
+    #[test]
+    fn a_tight_cluster_of_volumes_is_fitted_through_the_origin() {
+        let x = [90.0, 100.0, 95.0];
+        let y = [270.0, 310.0, 280.0];
+        let line = LinearFit::fit(&x, &y).unwrap();
+        assert!(line.intercept < -50.0, "{line:?}");
+        let f = LinearFit::fit_removal(&x, &y).unwrap();
+        assert!(f.through_origin && f.intercept == 0.0 && f.se_intercept == 0.0);
+        // Σx² = 8100 + 10000 + 9025 = 27125; Σxy = 24300 + 31000 + 26600 = 81900.
+        let b = 81_900.0 / 27_125.0;
+        close(f.slope, b, 1e-12, "b = Σxy/Σx²");
+        let sse: f64 = x.iter().zip(&y).map(|(a, c)| (c - b * a).powi(2)).sum();
+        close(f.sigma, (sse / 2.0).sqrt(), 1e-12, "s² = SSE/(n−1)");
+        close(f.se_slope, (sse / 2.0 / 27_125.0).sqrt(), 1e-12, "se(b)");
+        assert_eq!((f.df(), f.cov_intercept_slope()), (2.0, 0.0));
+        close(f.leverage(50.0), 2500.0 / 27_125.0, 1e-12, "h = x²/Σx²");
+        // The next date's smaller cut: positive, and the interval says how far it reaches.
+        let pi = f.prediction_interval(20.0);
+        assert!(pi.mean > 0.0 && line.predict(20.0) < 0.0);
+        close(pi.mean, 20.0 * b, 1e-9, "ŷ(20)");
+        let t2 = student_t_quantile(0.975, 2.0);
+        close(
+            pi.high - pi.mean,
+            t2 * f.sigma * (1.0f64 + 400.0 / 27_125.0).sqrt(),
+            1e-9,
+            "half width",
+        );
+        // The report-like spread keeps its line: Anscombe's zero lies 2.7 sd from x̄.
+        let ax = [10.0, 8.0, 13.0, 9.0, 11.0, 14.0, 6.0, 4.0, 12.0, 7.0, 5.0];
+        let ay = [
+            8.04, 6.95, 7.58, 8.81, 8.33, 9.96, 7.24, 4.26, 10.84, 4.82, 5.68,
+        ];
+        assert_eq!(
+            LinearFit::fit_removal(&ax, &ay).unwrap(),
+            LinearFit::fit(&ax, &ay).unwrap()
+        );
     }
 
     #[test]

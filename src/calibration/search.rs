@@ -445,7 +445,7 @@ pub fn score_candidates(
             let (cv, slope) = match &x {
                 Some(x) => (
                     loocv::score(x, dry_g),
-                    LinearFit::fit(x, dry_g).ok().map(|f| f.slope),
+                    LinearFit::fit_removal(x, dry_g).ok().map(|f| f.slope),
                 ),
                 None => (None, None),
             };

@@ -271,9 +271,10 @@ fn insert_version_in(
         "INSERT INTO calibration_version (version, created_at_utc, haulm_version, exgr_th, c_th, \
          volume_method, small_clusters, slope_g_per_l, intercept_g, se_slope_g_per_l, \
          se_intercept_g, sigma_g, n_train, volume_mean_l, sxx_l2, volume_min_l, volume_max_l, \
-         loocv_rmse_g, train_r2, train_rmse_g, n_test, test_r2, test_rmse_g, detail_json, run_id) \
+         loocv_rmse_g, train_r2, train_rmse_g, n_test, test_r2, test_rmse_g, detail_json, run_id, \
+         through_origin) \
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, \
-         ?19, ?20, ?21, ?22, ?23, ?24, ?25)",
+         ?19, ?20, ?21, ?22, ?23, ?24, ?25, ?26)",
         params![
             v.version,
             v.created_at,
@@ -300,6 +301,7 @@ fn insert_version_in(
             c.test.rmse_g,
             detail,
             run_id,
+            f.through_origin,
         ],
     )?;
     let mut ins = conn.prepare_cached(
@@ -336,8 +338,8 @@ fn insert_version_in(
 /// The columns that hold the line exactly (JSON text round-trips a float only to the last
 /// unit or so; SQLite REAL is the f64 itself, and predictions must be bit-for-bit the same).
 const FIT_COLUMNS: &str = "version, detail_json, slope_g_per_l, intercept_g, se_slope_g_per_l, \
-     se_intercept_g, sigma_g, n_train, volume_mean_l, sxx_l2, volume_min_l, volume_max_l \
-     FROM calibration_version";
+     se_intercept_g, sigma_g, n_train, volume_mean_l, sxx_l2, volume_min_l, volume_max_l, \
+     through_origin FROM calibration_version";
 
 fn version_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<(i64, String, LinearFit)> {
     let n: i64 = r.get(7)?;
@@ -355,6 +357,7 @@ fn version_from_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<(i64, String, Lin
             sxx: r.get(9)?,
             x_min: r.get(10)?,
             x_max: r.get(11)?,
+            through_origin: r.get(12)?,
         },
     ))
 }

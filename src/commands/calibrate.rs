@@ -140,11 +140,25 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
             "  on the grid's edge: {e}; the best value may lie beyond it (widen the grid in --params)"
         );
     }
-    println!(
-        "DM [g] = {:.2} (± {:.2}) + {:.2} (± {:.2}) g/L · V [L], s = {:.2} g, fitted on V in \
-         [{:.3}, {:.3}] L",
-        f.intercept, f.se_intercept, f.slope, f.se_slope, f.sigma, f.x_min, f.x_max
-    );
+    if f.through_origin {
+        println!(
+            "DM [g] = {:.2} (± {:.2}) g/L · V [L], through the origin, s = {:.2} g, fitted on V \
+             in [{:.3}, {:.3}] L",
+            f.slope, f.se_slope, f.sigma, f.x_min, f.x_max
+        );
+        println!(
+            "  through the origin: zero volume lies more than {} standard deviations from the \
+             training volumes, too far for a line to fix an intercept (a line through them \
+             would extrapolate it); cut plants of other sizes on a later date would fix one",
+            crate::calibration::ols::ORIGIN_SDS
+        );
+    } else {
+        println!(
+            "DM [g] = {:.2} (± {:.2}) + {:.2} (± {:.2}) g/L · V [L], s = {:.2} g, fitted on V \
+             in [{:.3}, {:.3}] L",
+            f.intercept, f.se_intercept, f.slope, f.se_slope, f.sigma, f.x_min, f.x_max
+        );
+    }
     // A dry-matter range the training volumes barely span leaves the line's slope to noise:
     // say so, rather than let its test error speak for the pipeline.
     if f.slope.abs() < 2.0 * f.se_slope {
