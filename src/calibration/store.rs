@@ -790,6 +790,8 @@ mod tests {
         assert_eq!(v1.version, 1);
         let mut cal2 = cal.clone();
         cal2.samples.retain(|s| s.sample_id != "S4");
+        // a line through the origin keeps that it is one
+        cal2.fit.through_origin = true;
         let v2 = insert_version_in(
             &c,
             cal2,
@@ -807,6 +809,7 @@ mod tests {
         assert!(!all[0].current && all[1].current);
         // Round trip: the line is stored to the bit; the rest through JSON to ~1 ulp.
         assert_eq!(all[0].calibration.fit, cal.fit);
+        assert!(!all[0].calibration.fit.through_origin && all[1].calibration.fit.through_origin);
         assert_eq!(all[0].calibration.params, cal.params);
         assert_eq!(all[0].calibration.candidates.len(), cal.candidates.len());
         let (a, b) = (&all[0].calibration.samples[4], &cal.samples[4]);
