@@ -17,9 +17,11 @@
 //!    depth) and the 16-bit one is ignored. Colour may be a raw `Image` or image_transport's
 //!    `CompressedImage` (the raw topic wins when both are there); see [`pixels`].
 //! 4. **Random access** ([`read_frames_at`]): in an indexed MCAP, the same assembly over
-//!    only the chunks whose log times lie around the wanted stamps, plus the latest
-//!    `camera_info` before them (read backwards through the index); otherwise, or when
-//!    that window misses a frame, a scan that decodes only the wanted frames' pixels.
+//!    only the chunks whose log times lie around the wanted stamps, stopping after the
+//!    chunk that completes the last of them, with the `camera_info`s of those chunks; the
+//!    latest one before them is read backwards through the index only when none there is
+//!    in force at the first frame. Otherwise, or when that window misses a frame, a scan
+//!    that decodes only the wanted frames' pixels.
 //!
 //! Positions and headings come from the track ([`super::gnss`]); a frame more than
 //! [`TrackParams::max_extrapolation_s`] outside the track has neither (with a warning).
