@@ -277,6 +277,58 @@ fn one_reader_reads_a_drives_gnss_once_for_all_its_frames() {
     assert_eq!(reader.gnss_passes(), 2);
 }
 
+/// A driver may log camera_info just after the images (in the next chunk, at full size):
+/// once at the start of the drive, or with every frame and changing. Each frame read alone
+/// still gets the camera_info in force at its stamp.
+#[test]
+fn a_camera_info_logged_after_its_images_is_still_found() {
+    let dir = common::tempdir();
+    let t = Topics::default();
+    for once in [true, false] {
+        let path = dir.path().join(format!("after-{once}.mcap"));
+        let n = 3;
+        let want: Vec<Frame> = (0..n)
+            .map(|k| {
+                let mut f = frame(k, 1024, 544, DepthEncoding::Float32Metres);
+                if !once {
+                    f.intrinsics.fx += k as f64;
+                }
+                f
+            })
+            .collect();
+        let mut bw = BagWriter::create(&path, &t).unwrap();
+        let mut next = 0;
+        for (ts, fix) in fixes(n) {
+            while next < n && want[next].stamp_ns <= ts {
+                let f = &want[next];
+                bw.write_color(f.stamp_ns, &f.color, ColorEncoding::Rgb8)
+                    .unwrap();
+                bw.write_depth(f.stamp_ns, &f.depth, f.depth_encoding)
+                    .unwrap();
+                if !once || next == 0 {
+                    bw.write_camera_info(f.stamp_ns, &f.intrinsics).unwrap();
+                }
+                next += 1;
+            }
+            bw.write_fix(ts, &fix).unwrap();
+        }
+        bw.finish().unwrap();
+        for k in [0, 2, 1] {
+            let got = read_frames_at(&path, &ReadOptions::default(), &[stamp(k)]).unwrap();
+            assert_same_pixels(&got[0], &want[k]);
+            let fx = if once {
+                want[0].intrinsics.fx
+            } else {
+                want[k].intrinsics.fx
+            };
+            assert_eq!(
+                got[0].intrinsics.fx, fx,
+                "frame {k}, camera_info once: {once}"
+            );
+        }
+    }
+}
+
 /// The chunks of `path` that hold a message on `topic` logged at `t` (the writer logs at
 /// the stamp), and those that hold GNSS fixes.
 fn chunks_at(path: &Path, topics: &[&str], t: Option<i64>) -> Vec<(u64, u64)> {

@@ -201,6 +201,12 @@ pub(crate) fn indexed_messages(
         .map_err(|e| Error::bag(path, format!("chunk index unusable: {e}")))?;
     let mut buf = Vec::new();
     let mut done = Decompressed::default();
+    // chunk data offset → decompressed size, for the count
+    let sizes: std::collections::HashMap<u64, u64> = summary
+        .chunk_indexes
+        .iter()
+        .filter_map(|c| Some((c.compressed_data_offset().ok()?, c.uncompressed_size)))
+        .collect();
     while let Some(ev) = reader.next_event() {
         let mut request = None;
         match ev.map_err(|e| Error::bag(path, format!("corrupt chunk: {e}")))? {
@@ -231,11 +237,7 @@ pub(crate) fn indexed_messages(
                 .insert_chunk_record_data(offset, &buf)
                 .map_err(|e| Error::bag(path, format!("corrupt chunk: {e}")))?;
             done.chunks += 1;
-            done.bytes += summary
-                .chunk_indexes
-                .iter()
-                .find(|c| c.compressed_data_offset().ok() == Some(offset))
-                .map_or(0, |c| c.uncompressed_size);
+            done.bytes += sizes.get(&offset).copied().unwrap_or(0);
         }
     }
     Ok(done)

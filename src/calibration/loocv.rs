@@ -94,6 +94,11 @@ mod tests {
                     origin || lo < 1.0,
                     "n = {n}: volumes all alike fit through zero"
                 );
+                // 20 volumes spread from near zero fix their line's intercept
+                assert!(
+                    !origin || lo > 1.0 || n < 20,
+                    "n = {n}: a spread keeps its line"
+                );
                 for i in 0..n {
                     let xs: Vec<f64> = (0..n).filter(|&j| j != i).map(|j| x[j]).collect();
                     let ys: Vec<f64> = (0..n).filter(|&j| j != i).map(|j| y[j]).collect();

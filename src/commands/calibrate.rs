@@ -161,7 +161,7 @@ fn print_summary(v: &CalibrationVersion, t: &Timing) {
     }
     // A dry-matter range the training volumes barely span leaves the line's slope to noise:
     // say so, rather than let its test error speak for the pipeline.
-    if f.slope.abs() < 2.0 * f.se_slope {
+    if !f.through_origin && f.slope.abs() < 2.0 * f.se_slope {
         println!(
             "  the slope is within two standard errors of zero: the training volumes span \
              {:.0}–{:.0} L, too little to fix a line; the intercept carries the prediction",

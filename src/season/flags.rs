@@ -344,6 +344,10 @@ pub fn flag_field(plots: &[&[WeeklyValue]], params: &FlagParams) -> Vec<Vec<Flag
             .enumerate()
             .filter_map(|(j, s)| {
                 let (&i, &r) = (index[j].get(&wi)?, index[j].get(&wr)?);
+                // relative to the dry matter: none yet, no relative shortfall
+                if s.d[r] <= 0.0 || s.d[r].is_nan() {
+                    return None;
+                }
                 let sf = shortfall_model(s, i, r, &field(j, wi), &field(j, wr))?;
                 Some(sf.g_m2 / s.d[r])
             })
@@ -505,7 +509,8 @@ fn shortfall(
 ) -> Option<Shortfall> {
     let (wi, wr) = (s.series[i].week, s.series[r].week);
     let mut sf = shortfall_model(s, i, r, &(ctx.field)(p, wi), &(ctx.field)(p, wr))?;
-    if let Some(sc) = (ctx.scatter)(wi, wr) {
+    // The field's scatter is relative to dry matter: it says nothing of a plot without any.
+    if let Some(sc) = (ctx.scatter)(wi, wr).filter(|_| s.d[r] > 0.0) {
         let n = sc.plots as f64;
         let w = params.model_weight_plots.max(0.0);
         let field_var = (sc.rel_sigma * s.d[r]).powi(2);

@@ -106,7 +106,9 @@ pub(super) struct Assembler<'a> {
     hold_all: bool,
     wanted: Option<BTreeSet<i64>>,
     /// Stamps paired so far (held or emitted).
-    paired: usize,
+    paired: BTreeSet<i64>,
+    /// The latest stamp of a left camera_info met (merged or not).
+    newest_info: Option<i64>,
     frames: Vec<FrameInfo>,
     unpaired: usize,
     first_unpaired: Option<i64>,
@@ -215,7 +217,8 @@ impl<'a> Assembler<'a> {
             held: VecDeque::new(),
             hold_all: false,
             wanted,
-            paired: 0,
+            paired: BTreeSet::new(),
+            newest_info: None,
             frames: Vec::new(),
             unpaired: 0,
             first_unpaired: None,
@@ -241,7 +244,14 @@ impl<'a> Assembler<'a> {
 
     /// Whether every wanted stamp has both its images (false when no stamps were named).
     pub(super) fn has_all_wanted(&self) -> bool {
-        self.wanted.as_ref().is_some_and(|w| self.paired >= w.len())
+        self.wanted
+            .as_ref()
+            .is_some_and(|w| w.iter().all(|s| self.paired.contains(s)))
+    }
+
+    /// Whether a left camera_info stamped at or after `stamp` has been met.
+    pub(super) fn has_info_by_or_after(&self, stamp: i64) -> bool {
+        self.newest_info.is_some_and(|s| s >= stamp)
     }
 
     /// Whether a left camera_info stamped at or before `stamp` has been met.
@@ -332,6 +342,7 @@ impl<'a> Assembler<'a> {
             let stamp = ci.header.stamp.to_ns();
             let k = intrinsics_from(&ci).map_err(|e| self.err(&ch.topic, stamp, e))?;
             self.add_info(stamp, k);
+            self.newest_info = Some(self.newest_info.map_or(stamp, |s| s.max(stamp)));
             if !self.hold_all {
                 for h in &self.held {
                     self.late_info |= stamp > h.0;
@@ -388,7 +399,7 @@ impl<'a> Assembler<'a> {
                 ),
             ));
         }
-        self.paired += 1;
+        self.paired.insert(stamp);
         if self.hold_all {
             self.held.push_back((stamp, c, d, enc));
             return Ok(());

@@ -213,17 +213,29 @@ fn load_chunk(
     Ok(())
 }
 
-/// Walk the records of one decompressed chunk, handing each message `want` accepts to `f`;
-/// false from `f` asks to stop once this chunk is walked (returned as false). The rest of
-/// the chunk is still handed out: a reader that has its frames may still want the
-/// camera_info logged beside them, and the chunk is decompressed already.
+/// What a reader wants after a message ([`for_each_message`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Next {
+    /// Go on.
+    More,
+    /// Go on only through chunks whose first message is logged at or before this time, ns.
+    Until(u64),
+    /// Stop once this chunk is walked.
+    Stop,
+}
+
+/// Walk the records of one decompressed chunk, handing each message `want` accepts to `f`,
+/// and fold what `f` said into `next`. A `Stop` still hands out the rest of the chunk: a
+/// reader that has its frames may still want the camera_info logged beside them, and the
+/// chunk is decompressed already.
 fn walk(
     path: &Path,
     ci: &ChunkIndex,
     buf: &[u8],
     want: &impl Fn(&MessageHeader) -> bool,
-    f: &mut impl FnMut(&MessageHeader, &[u8]) -> Result<bool>,
-) -> Result<bool> {
+    f: &mut impl FnMut(&MessageHeader, &[u8]) -> Result<Next>,
+    next: &mut Next,
+) -> Result<()> {
     let bad = |why: String| {
         Error::bag(
             path,
@@ -231,7 +243,6 @@ fn walk(
         )
     };
     let mut at = 0usize;
-    let mut more = true;
     while at < buf.len() {
         if buf.len() - at < 9 {
             return Err(bad("a record header runs past the chunk".into()));
@@ -258,23 +269,28 @@ fn walk(
             log_time: u64_at(body, 6),
             publish_time: u64_at(body, 14),
         };
-        if want(&header) && !f(&header, &body[22..])? {
-            more = false;
+        if want(&header) {
+            *next = match (*next, f(&header, &body[22..])?) {
+                (Next::Stop, _) | (_, Next::Stop) => Next::Stop,
+                (Next::Until(a), Next::Until(b)) => Next::Until(a.min(b)),
+                (Next::Until(a), Next::More) | (Next::More, Next::Until(a)) => Next::Until(a),
+                (Next::More, Next::More) => Next::More,
+            };
         }
     }
-    Ok(more)
+    Ok(())
 }
 
 /// The messages of `chunks` that `want` accepts, in file order, each as a slice of its
-/// decompressed chunk; `f` returns false to stop at the end of the chunk it is in. Returns
-/// what was decompressed. See the module docs.
+/// decompressed chunk; `f` says whether to go on ([`Next`]). Returns what was
+/// decompressed. See the module docs.
 pub fn for_each_message(
     path: &Path,
     file: &File,
     size: u64,
     chunks: &[&ChunkIndex],
     want: impl Fn(&MessageHeader) -> bool,
-    mut f: impl FnMut(&MessageHeader, &[u8]) -> Result<bool>,
+    mut f: impl FnMut(&MessageHeader, &[u8]) -> Result<Next>,
 ) -> Result<Decompressed> {
     let mut order: Vec<&ChunkIndex> = chunks.to_vec();
     order.sort_by_key(|c| c.chunk_start_offset);
@@ -283,11 +299,21 @@ pub fn for_each_message(
     let mut done = Decompressed::default();
     // (compressed, decompressed) buffers, one pair per chunk of a batch, reused.
     let mut bufs: Vec<(Vec<u8>, Vec<u8>)> = Vec::new();
+    let mut next = Next::More;
+    // A chunk logged after the reader's limit ends the walk (whatever the batch held).
+    let within = |next: Next, c: &ChunkIndex| match next {
+        Next::Until(t) => c.message_start_time <= t,
+        _ => true,
+    };
     let mut i = 0;
-    while i < order.len() {
+    while i < order.len() && within(next, order[i]) {
         let mut j = i;
         let mut bytes = 0u64;
-        while j < order.len() && j - i < per_batch && (j == i || bytes < BATCH_BYTES) {
+        while j < order.len()
+            && j - i < per_batch
+            && (j == i || bytes < BATCH_BYTES)
+            && within(next, order[j])
+        {
             bytes = bytes.saturating_add(order[j].uncompressed_size);
             j += 1;
         }
@@ -311,7 +337,11 @@ pub fn for_each_message(
         }
         for ((ci, r), (_, out)) in batch.iter().zip(loaded).zip(&bufs) {
             r?;
-            if !walk(path, ci, out, &want, &mut f)? {
+            if !within(next, ci) {
+                return Ok(done);
+            }
+            walk(path, ci, out, &want, &mut f, &mut next)?;
+            if next == Next::Stop {
                 return Ok(done);
             }
         }

@@ -18,9 +18,9 @@ use super::super::RECORD_LIMIT;
 use super::super::raw;
 use super::super::ros::CameraInfo;
 use super::assemble::Assembler;
-use super::chunks::{self, Decompressed};
+use super::chunks::{self, Decompressed, Next};
 use super::prescan::FixCollector;
-use super::{BagStats, Chan, Msg, Prescan, ReadOptions, Storage, TopicInfo};
+use super::{BagStats, Chan, IntrinsicsSource, Msg, Prescan, ReadOptions, Storage, TopicInfo};
 use crate::frame::Frame;
 use crate::{Error, Result};
 
@@ -28,6 +28,9 @@ use crate::{Error, Result};
 pub(super) const BEFORE_NS: i64 = 1_000_000_000;
 /// How much later: recorders log a message shortly after its stamp; a generous window.
 pub(super) const AFTER_NS: i64 = 10_000_000_000;
+/// How long after the message that completes the wanted frames a window read goes on for
+/// their camera_info, ns: a driver publishes it beside the images, maybe just after them.
+const INFO_AFTER_NS: u64 = 1_000_000_000;
 
 pub(super) struct McapBag {
     path: PathBuf,
@@ -107,7 +110,7 @@ impl McapBag {
         if self.chunked() {
             return self.scan_chunks(None, &mut |ch, m| {
                 f(ch, m)?;
-                Ok(true)
+                Ok(Next::More)
             });
         }
         self.file
@@ -147,7 +150,13 @@ impl McapBag {
             *n += 1;
             self.start = Some(self.start.map_or(m.log_time, |s| s.min(m.log_time)));
             self.end = Some(self.end.map_or(m.log_time, |s| s.max(m.log_time)));
-            f(ch, Msg { data: &m.data })?;
+            f(
+                ch,
+                Msg {
+                    log_time: m.log_time,
+                    data: &m.data,
+                },
+            )?;
         }
         for (ch, n) in chans.into_values() {
             *self
@@ -169,12 +178,12 @@ impl McapBag {
 
     /// The messages of the chunks that hold any of `topics` (all, for `None`) and overlap
     /// `window` (log times, inclusive), in file order, through the parallel chunk reader;
-    /// counted into the bag's statistics as [`Self::scan`] counts them. `f` returns false
-    /// to stop.
+    /// counted into the bag's statistics as [`Self::scan`] counts them. `f` says whether to
+    /// go on ([`Next`]).
     fn scan_chunks(
         &mut self,
         filter: Option<(&BTreeSet<String>, u64, u64)>,
-        f: &mut dyn FnMut(&Chan, Msg) -> Result<bool>,
+        f: &mut dyn FnMut(&Chan, Msg) -> Result<Next>,
     ) -> Result<()> {
         let Some(summary) = &self.summary else {
             return Ok(());
@@ -212,7 +221,13 @@ impl McapBag {
                     start = Some(start.map_or(h.log_time, |s| s.min(h.log_time)));
                     end = Some(end.map_or(h.log_time, |s| s.max(h.log_time)));
                 }
-                f(ch, Msg { data })
+                f(
+                    ch,
+                    Msg {
+                        log_time: h.log_time,
+                        data,
+                    },
+                )
             },
         )?;
         if whole {
@@ -253,7 +268,13 @@ impl McapBag {
                         format!("message on unknown channel {}", header.channel_id),
                     ));
                 };
-                f(ch, Msg { data })
+                f(
+                    ch,
+                    Msg {
+                        log_time: header.log_time,
+                        data,
+                    },
+                )
             },
         )?;
         Ok(())
@@ -313,11 +334,12 @@ impl McapBag {
     }
 
     /// Read the frames at `wanted` from the chunks logged between [`BEFORE_NS`] before the
-    /// first and [`AFTER_NS`] after the last, stopping after the chunk that completes the
-    /// last of them (callers split stamps far apart into several windows). The camera_infos
-    /// come from the same chunks; only when none there is stamped at or before the first
-    /// frame are earlier chunks walked back for the one in force. Returns false when the
-    /// bag has no index to do it with.
+    /// first and [`AFTER_NS`] after the last, stopping soon after the chunk that completes
+    /// the last of them (callers split stamps far apart into several windows). The
+    /// camera_infos come from the same chunks; only when none there is stamped at or before
+    /// the first frame are earlier chunks walked back for the one in force. Returns false
+    /// (the caller scans) when the bag has no index to do it with, or no camera_info in or
+    /// before the window.
     pub(super) fn indexed_window(
         &mut self,
         opts: &ReadOptions,
@@ -354,10 +376,28 @@ impl McapBag {
             return Ok(true);
         }
         let topics: BTreeSet<String> = images.iter().chain(&infos).cloned().collect();
+        // Once the frames are complete the read stops after the chunk where their camera_info
+        // is in (one stamped at or after the last frame), else goes on only through the
+        // chunks logged within INFO_AFTER_NS of the message that completed them (a driver
+        // may log camera_info just after the images); then, with none in force at the first
+        // frame, it walks back.
+        let report = opts.intrinsics == IntrinsicsSource::Report;
+        let mut done_at: Option<u64> = None;
+        let mut next = |asm: &Assembler, log_time: u64| -> Next {
+            if !asm.has_all_wanted() {
+                return Next::More;
+            }
+            let at = *done_at.get_or_insert(log_time);
+            if report || asm.has_info_by_or_after(hi) {
+                Next::Stop
+            } else {
+                Next::Until(at.saturating_add(INFO_AFTER_NS))
+            }
+        };
         if self.chunked() {
             self.scan_chunks(Some((&topics, start, end)), &mut |ch, m| {
                 asm.message(ch, m.data, keep)?;
-                Ok(!asm.has_all_wanted())
+                Ok(next(&asm, m.log_time))
             })?;
         } else {
             let o = IndexedReaderOptions::new()
@@ -374,12 +414,12 @@ impl McapBag {
         }
         // The camera_info in force at the first frame was published before the window:
         // walk back from the window's start to it (a bag may send camera_info once).
-        if have(&t.camera_info) && !asm.has_info_by(lo) && start > 0 {
+        if !report && have(&t.camera_info) && !asm.has_info_by(lo) && start > 0 {
             let mut got: Vec<(Vec<u8>, Chan)> = Vec::new();
             let o = IndexedReaderOptions::new()
                 .include_topics(infos.iter().cloned())
                 .with_order(ReadOrder::ReverseLogTime)
-                .ending_at(start)
+                .ending_before(start)
                 .with_record_length_limit(RECORD_LIMIT);
             let left = t.camera_info.clone();
             self.indexed(o, |ch, m| {
@@ -391,6 +431,11 @@ impl McapBag {
             for (data, ch) in got.iter().rev() {
                 asm.message(ch, data, keep)?;
             }
+        }
+        // No camera_info around the frames nor before them (one logged later in the bag):
+        // the caller's scan finds it as a streaming read does.
+        if !report && !asm.has_info_by(i64::MAX) {
+            return Ok(false);
         }
         asm.finish(keep)?;
         Ok(true)

@@ -402,6 +402,8 @@ pub struct Chan {
 
 /// One message as a source streams it.
 struct Msg<'a> {
+    /// Log time, ns.
+    log_time: u64,
     data: &'a [u8],
 }
 

@@ -48,7 +48,13 @@ impl SqliteSource {
             let t = m.timestamp.max(0) as u64;
             start = Some(start.map_or(t, |s| s.min(t)));
             end = Some(end.map_or(t, |s| s.max(t)));
-            f(ch, Msg { data: m.data })
+            f(
+                ch,
+                Msg {
+                    log_time: t,
+                    data: m.data,
+                },
+            )
         })?;
         self.counts = chans
             .into_values()
