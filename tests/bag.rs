@@ -277,13 +277,46 @@ fn one_reader_reads_a_drives_gnss_once_for_all_its_frames() {
     assert_eq!(reader.gnss_passes(), 2);
 }
 
+/// Where a drive's camera_info is logged beside its frame's images.
+#[derive(Clone, Copy, PartialEq)]
+enum Info {
+    BeforeImages,
+    AfterImages,
+}
+
+/// A drive of `frames` (rgb8) with the GNSS fixes of [`fixes`] between them; camera_info
+/// with the first frame only when `once`, else with every frame, placed as `info` says.
+fn write_drive(path: &Path, frames: &[Frame], once: bool, info: Info) {
+    let n = frames.len();
+    let mut bw = BagWriter::create(path, &Topics::default()).unwrap();
+    let mut next = 0;
+    for (ts, fix) in fixes(n) {
+        while next < n && frames[next].stamp_ns <= ts {
+            let f = &frames[next];
+            let with_info = !once || next == 0;
+            if with_info && info == Info::BeforeImages {
+                bw.write_camera_info(f.stamp_ns, &f.intrinsics).unwrap();
+            }
+            bw.write_color(f.stamp_ns, &f.color, ColorEncoding::Rgb8)
+                .unwrap();
+            bw.write_depth(f.stamp_ns, &f.depth, f.depth_encoding)
+                .unwrap();
+            if with_info && info == Info::AfterImages {
+                bw.write_camera_info(f.stamp_ns, &f.intrinsics).unwrap();
+            }
+            next += 1;
+        }
+        bw.write_fix(ts, &fix).unwrap();
+    }
+    bw.finish().unwrap();
+}
+
 /// A driver may log camera_info just after the images (in the next chunk, at full size):
 /// once at the start of the drive, or with every frame and changing. Each frame read alone
 /// still gets the camera_info in force at its stamp.
 #[test]
 fn a_camera_info_logged_after_its_images_is_still_found() {
     let dir = common::tempdir();
-    let t = Topics::default();
     for once in [true, false] {
         let path = dir.path().join(format!("after-{once}.mcap"));
         let n = 3;
@@ -296,23 +329,7 @@ fn a_camera_info_logged_after_its_images_is_still_found() {
                 f
             })
             .collect();
-        let mut bw = BagWriter::create(&path, &t).unwrap();
-        let mut next = 0;
-        for (ts, fix) in fixes(n) {
-            while next < n && want[next].stamp_ns <= ts {
-                let f = &want[next];
-                bw.write_color(f.stamp_ns, &f.color, ColorEncoding::Rgb8)
-                    .unwrap();
-                bw.write_depth(f.stamp_ns, &f.depth, f.depth_encoding)
-                    .unwrap();
-                if !once || next == 0 {
-                    bw.write_camera_info(f.stamp_ns, &f.intrinsics).unwrap();
-                }
-                next += 1;
-            }
-            bw.write_fix(ts, &fix).unwrap();
-        }
-        bw.finish().unwrap();
+        write_drive(&path, &want, once, Info::AfterImages);
         for k in [0, 2, 1] {
             let got = read_frames_at(&path, &ReadOptions::default(), &[stamp(k)]).unwrap();
             assert_same_pixels(&got[0], &want[k]);
@@ -376,23 +393,7 @@ fn one_frame_is_read_from_its_own_chunks() {
             // full size: colour and depth each fill a chunk of the writer's
             .map(|k| frame(k, 1024, 544, DepthEncoding::Float32Metres))
             .collect();
-        let mut bw = BagWriter::create(&path, &t).unwrap();
-        let mut next = 0;
-        for (ts, fix) in fixes(n) {
-            while next < n && want[next].stamp_ns <= ts {
-                let f = &want[next];
-                if !once || next == 0 {
-                    bw.write_camera_info(f.stamp_ns, &f.intrinsics).unwrap();
-                }
-                bw.write_color(f.stamp_ns, &f.color, ColorEncoding::Rgb8)
-                    .unwrap();
-                bw.write_depth(f.stamp_ns, &f.depth, f.depth_encoding)
-                    .unwrap();
-                next += 1;
-            }
-            bw.write_fix(ts, &fix).unwrap();
-        }
-        bw.finish().unwrap();
+        write_drive(&path, &want, once, Info::BeforeImages);
         let gnss = chunks_at(&path, &[t.gnss.as_str()], None);
         for k in [2, 1] {
             let reader = haulm::bag::read::BagReader::default();

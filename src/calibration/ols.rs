@@ -184,17 +184,14 @@ impl LinearFit {
         if line.x_mean.abs() <= ORIGIN_SDS * sd {
             return Ok(line);
         }
-        Self::fit_through_origin(x, y)
+        Ok(line.through_origin_on(x, y))
     }
 
-    /// `DM = b·V` by least squares (module docs), whatever the volumes' spread.
-    ///
-    /// # Errors
-    /// As [`Self::fit`].
-    pub fn fit_through_origin(x: &[f64], y: &[f64]) -> Result<Self> {
-        let line = Self::fit(x, y)?;
-        let nf = line.n as f64;
-        let sxx0: f64 = x.iter().map(|v| v * v).sum();
+    /// `DM = b·V` by least squares on the points `self` was fitted to (module docs): its
+    /// checks passed, its `x_mean` and `Sxx` give `Σx²`.
+    fn through_origin_on(self, x: &[f64], y: &[f64]) -> Self {
+        let nf = self.n as f64;
+        let sxx0 = self.sum_sq();
         let sxy0: f64 = x.iter().zip(y).map(|(a, b)| a * b).sum();
         let slope = sxy0 / sxx0;
         let sse: f64 = x
@@ -203,15 +200,15 @@ impl LinearFit {
             .map(|(xi, yi)| (yi - slope * xi).powi(2))
             .sum();
         let s2 = sse / (nf - 1.0);
-        Ok(LinearFit {
+        LinearFit {
             slope,
             intercept: 0.0,
             se_slope: (s2 / sxx0).sqrt(),
             se_intercept: 0.0,
             sigma: s2.sqrt(),
             through_origin: true,
-            ..line
-        })
+            ..self
+        }
     }
 
     /// `Σx²` of the fitted volumes, from their mean and `Sxx`.

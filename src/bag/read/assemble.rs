@@ -105,8 +105,6 @@ pub(super) struct Assembler<'a> {
     /// Hold every complete frame until [`Self::finish`].
     hold_all: bool,
     wanted: Option<BTreeSet<i64>>,
-    /// Stamps paired so far (held or emitted).
-    paired: BTreeSet<i64>,
     /// The latest stamp of a left camera_info met (merged or not).
     newest_info: Option<i64>,
     frames: Vec<FrameInfo>,
@@ -217,7 +215,6 @@ impl<'a> Assembler<'a> {
             held: VecDeque::new(),
             hold_all: false,
             wanted,
-            paired: BTreeSet::new(),
             newest_info: None,
             frames: Vec::new(),
             unpaired: 0,
@@ -246,7 +243,12 @@ impl<'a> Assembler<'a> {
     pub(super) fn has_all_wanted(&self) -> bool {
         self.wanted
             .as_ref()
-            .is_some_and(|w| w.iter().all(|s| self.paired.contains(s)))
+            .is_some_and(|w| w.iter().all(|&s| self.has_paired(s)))
+    }
+
+    /// Whether both images of `stamp` have come: a frame held or emitted.
+    fn has_paired(&self, stamp: i64) -> bool {
+        self.held.iter().any(|h| h.0 == stamp) || self.frames.iter().any(|f| f.stamp_ns == stamp)
     }
 
     /// Whether a left camera_info stamped at or after `stamp` has been met.
@@ -399,7 +401,6 @@ impl<'a> Assembler<'a> {
                 ),
             ));
         }
-        self.paired.insert(stamp);
         if self.hold_all {
             self.held.push_back((stamp, c, d, enc));
             return Ok(());
@@ -643,6 +644,19 @@ mod tests {
         .unwrap()
     }
 
+    /// A bag of colour, 16-bit depth and camera_info: its prescan and the three channels.
+    fn colour_depth16_info(t: &Topics) -> (Prescan, [Chan; 3]) {
+        let topics = [
+            (t.color.as_str(), ros::IMAGE_SCHEMA),
+            (t.depth16.as_str(), ros::IMAGE_SCHEMA),
+            (t.camera_info.as_str(), ros::CAMERA_INFO_SCHEMA),
+        ];
+        (
+            prescan(&topics),
+            topics.map(|(topic, schema)| chan(topic, schema)),
+        )
+    }
+
     fn opts() -> ReadOptions {
         ReadOptions {
             require_gnss: false,
@@ -653,19 +667,10 @@ mod tests {
     #[test]
     fn pairs_by_stamp_in_any_order_and_waits_for_the_first_camera_info() {
         let t = Topics::default();
-        let pre = prescan(&[
-            (&t.color, ros::IMAGE_SCHEMA),
-            (&t.depth16, ros::IMAGE_SCHEMA),
-            (&t.camera_info, ros::CAMERA_INFO_SCHEMA),
-        ]);
+        let (pre, [c, d, i]) = colour_depth16_info(&t);
         let o = opts();
         let path = Path::new("events");
         let mut asm = Assembler::new(path, &o, &pre, None).unwrap();
-        let (c, d, i) = (
-            chan(&t.color, ros::IMAGE_SCHEMA),
-            chan(&t.depth16, ros::IMAGE_SCHEMA),
-            chan(&t.camera_info, ros::CAMERA_INFO_SCHEMA),
-        );
         let mut frames: Vec<Frame> = Vec::new();
         let mut out = |f: Frame| {
             frames.push(f);
@@ -711,20 +716,11 @@ mod tests {
     #[test]
     fn held_to_the_end_frames_take_the_camera_info_in_force_whatever_the_order_met() {
         let t = Topics::default();
-        let pre = prescan(&[
-            (&t.color, ros::IMAGE_SCHEMA),
-            (&t.depth16, ros::IMAGE_SCHEMA),
-            (&t.camera_info, ros::CAMERA_INFO_SCHEMA),
-        ]);
+        let (pre, [c, d, i]) = colour_depth16_info(&t);
         let o = opts();
         let wanted = BTreeSet::from([1_000, 3_000]);
         let mut asm = Assembler::new(Path::new("events"), &o, &pre, Some(wanted)).unwrap();
         asm.hold_until_finish();
-        let (c, d, i) = (
-            chan(&t.color, ros::IMAGE_SCHEMA),
-            chan(&t.depth16, ros::IMAGE_SCHEMA),
-            chan(&t.camera_info, ros::CAMERA_INFO_SCHEMA),
-        );
         let frames = std::cell::RefCell::new(Vec::<Frame>::new());
         let mut out = |f: Frame| {
             frames.borrow_mut().push(f);

@@ -6,6 +6,7 @@ use super::{ChangeColumns, EstimateParams, PlotWork, Rejection, SampledArea, bel
 use crate::canopy::register;
 use crate::geo::GroundPose;
 use crate::geo::polygon::{self, bounds};
+use crate::pipeline::resample::ColumnIndex;
 
 /// Sub-points per side of an occupancy cell for its share inside the plot.
 const COVERAGE_SUBSAMPLES: usize = 8;
@@ -109,57 +110,6 @@ pub(super) struct PlotVolume {
     pub plot_volume_l: f64,
 }
 
-/// The coverage cells (`cc` squares keyed by `floor(x / cc)`, `floor(y / cc)`) over the
-/// bounds `[x0, y0, x1, y1]`, numbered in key order (x key, then y key).
-struct CoverageCells {
-    k0: (i64, i64),
-    ny: usize,
-    n: usize,
-    cc: f64,
-}
-
-impl CoverageCells {
-    /// Empty for empty (or non-finite) bounds.
-    fn new(b: [f64; 4], cc: f64) -> Self {
-        if !(b[0] <= b[2] && b[1] <= b[3]) {
-            return CoverageCells {
-                k0: (0, 0),
-                ny: 1,
-                n: 0,
-                cc,
-            };
-        }
-        let key = |v: f64| (v / cc).floor() as i64;
-        let k0 = (key(b[0]), key(b[1]));
-        let nx = (key(b[2]) - k0.0 + 1).max(0) as usize;
-        let ny = (key(b[3]) - k0.1 + 1).max(0) as usize;
-        CoverageCells {
-            k0,
-            ny,
-            n: nx * ny,
-            cc,
-        }
-    }
-
-    fn len(&self) -> usize {
-        self.n
-    }
-
-    /// The cell of a point within the bounds.
-    fn index(&self, x: f64, y: f64) -> usize {
-        let kx = ((x / self.cc).floor() as i64 - self.k0.0) as usize;
-        let ky = ((y / self.cc).floor() as i64 - self.k0.1) as usize;
-        kx * self.ny + ky
-    }
-
-    fn key(&self, i: usize) -> (i64, i64) {
-        (
-            self.k0.0 + (i / self.ny) as i64,
-            self.k0.1 + (i % self.ny) as i64,
-        )
-    }
-}
-
 /// Step 4: sum the plant columns inside `region`, less `level`; reject a frame that sees
 /// too little of the plot.
 ///
@@ -183,34 +133,12 @@ pub(super) fn plot_volume(
     let cell2 = columns.cell_m * columns.cell_m;
     let mut volume_m3 = 0.0f64;
     let cc = params.coverage_cell_m;
-    // Per coverage cell: linked columns and Σ (Δz − level) of its plant columns, on a
-    // dense grid over the polygon's bounds within the view's (thousands of cells).
-    let seen = columns.xy.iter().fold(
-        [
-            f64::INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NEG_INFINITY,
-        ],
-        |a, p| {
-            [
-                a[0].min(p[0]),
-                a[1].min(p[1]),
-                a[2].max(p[0]),
-                a[3].max(p[1]),
-            ]
-        },
-    );
-    let cells = CoverageCells::new(
-        [
-            b[0].max(seen[0]),
-            b[1].max(seen[1]),
-            b[2].min(seen[2]),
-            b[3].min(seen[3]),
-        ],
-        cc,
-    );
-    let mut occupied = vec![(0usize, 0.0f64); cells.len()];
+    // Per coverage cell: linked columns and Σ (Δz − level) of its plant columns. The cells
+    // are found through a column index over the polygon's key bounds (dense for a plot, a
+    // map for an absurd polygon) instead of hashing every column.
+    let key = |v: f64| (v / cc).floor() as i64;
+    let mut index = ColumnIndex::new([key(b[0]), key(b[1]), key(b[2]), key(b[3])], 1 << 12);
+    let mut cells: Vec<((i64, i64), (usize, f64))> = Vec::new();
     // Columns above the cover height: by height alone, not by the segmentation, so a gap
     // reads as a gap whether its floor is soil or a weed the colour test keeps.
     let mut covered = 0usize;
@@ -221,7 +149,16 @@ pub(super) fn plot_volume(
         if masks.iter().any(|m| polygon::contains(m, [x, y])) {
             continue;
         }
-        let slot = &mut occupied[cells.index(x, y)];
+        let k = (key(x), key(y));
+        let at = match index.get(k.0, k.1) {
+            Some(at) => at as usize,
+            None => {
+                index.set(k.0, k.1, cells.len() as u32);
+                cells.push((k, (0, 0.0)));
+                cells.len() - 1
+            }
+        };
+        let slot = &mut cells[at].1;
         slot.0 += 1;
         covered += usize::from(dz - level > params.cover_height_m);
         if plant && dz.is_finite() {
@@ -230,13 +167,8 @@ pub(super) fn plot_volume(
             slot.1 += dz - level;
         }
     }
-    // In key order, so the float sums, and so every estimate, are bit-identical run to run.
-    let cells: Vec<((i64, i64), (usize, f64))> = occupied
-        .into_iter()
-        .enumerate()
-        .filter(|(_, (n, _))| *n > 0)
-        .map(|(i, c)| (cells.key(i), c))
-        .collect();
+    // A fixed order keeps the float sums, and so every estimate, bit-identical run to run.
+    cells.sort_unstable_by_key(|c| c.0);
     let keys: Vec<(i64, i64)> = cells.iter().map(|c| c.0).collect();
     let areas = observed_areas_m2(&keys, cc, poly, masks);
     let observed: f64 = areas.iter().sum();
