@@ -165,12 +165,15 @@ fn main() {
             });
             let kb = resample::key_cloud(&b.cloud, Some(&m), d).expect("keys");
             let ka = resample::key_cloud(&a.cloud, None, d).expect("keys");
+            // A season pair's eyes: no visibility tests, so no parallax.
+            let (eye_b, eye_a) = (Some(b.eye(&icp.isometry(), 0.0)), Some(a.eye(&id, 0.0)));
             time("resample::column_grid (one cloud)", reps, &mut || {
                 std::hint::black_box(resample::column_grid(
                     &b.cloud,
                     &kb,
                     ka.xy_bounds(),
                     &p.resample,
+                    eye_b,
                 ));
             });
             // The way of the rule `every` and of extents too large for the column arrays
@@ -188,10 +191,10 @@ fn main() {
                     ));
                 },
             );
-            let cb =
-                resample::column_grid(&b.cloud, &kb, ka.xy_bounds(), &p.resample).expect("dense");
-            let ca =
-                resample::column_grid(&a.cloud, &ka, kb.xy_bounds(), &p.resample).expect("dense");
+            let cb = resample::column_grid(&b.cloud, &kb, ka.xy_bounds(), &p.resample, eye_b)
+                .expect("dense");
+            let ca = resample::column_grid(&a.cloud, &ka, kb.xy_bounds(), &p.resample, eye_a)
+                .expect("dense");
             time("subtract::subtract_columns", reps, &mut || {
                 std::hint::black_box(subtract::subtract_columns(&cb, &ca, &p.subtract));
             });

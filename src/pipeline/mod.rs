@@ -139,12 +139,26 @@ pub struct Prepared {
     pub ground: GroundReport,
     /// What back-projection kept.
     pub stats: CloudStats,
+    /// The frame's stereo baseline where its bag gives one (the shadows of
+    /// [`resample::Eye`]).
+    pub baseline_m: Option<f64>,
 }
 
 impl Prepared {
     /// The camera's optical centre in the ground frame.
     pub fn camera_in_ground(&self) -> nalgebra::Point3<f64> {
         self.ground.isometry() * nalgebra::Point3::origin()
+    }
+
+    /// Where this frame's camera saw its cloud from once the cloud is moved onto a grid by
+    /// `to_grid`, for the shadow rule of the gap filling ([`resample::Eye`]).
+    pub fn eye(&self, to_grid: &nalgebra::Isometry3<f64>, parallax_m: f64) -> resample::Eye {
+        let c = to_grid * self.camera_in_ground();
+        resample::Eye {
+            centre: [c.x, c.y, c.z],
+            baseline_m: self.baseline_m.unwrap_or(0.0),
+            parallax_m,
+        }
     }
 
     /// The same frame levelled with `ground` (another frame's of the same mount) instead of
@@ -159,6 +173,7 @@ impl Prepared {
                 ..ground.clone()
             },
             stats: self.stats,
+            baseline_m: self.baseline_m,
         }
     }
 }
@@ -193,6 +208,7 @@ pub fn prepare_timed(
         cloud,
         ground,
         stats,
+        baseline_m: frame.intrinsics.baseline_m,
     })
 }
 
@@ -224,6 +240,7 @@ pub fn prepare_levelled_or_as(
         cloud,
         ground,
         stats,
+        baseline_m: frame.intrinsics.baseline_m,
     };
     Ok((prepared, failed))
 }
@@ -651,12 +668,23 @@ fn change_at_inner(
         },
     );
     let ka = cached.unwrap_or(ka_own.as_ref());
+    // Each camera's centre on the grid, for the shadows its rays leave, and how far apart
+    // the two are where "after" holds the same standing canopy: a sample pair, the one
+    // caller that gives the frames. A season pair's bare-soil reference casts no canopy
+    // shadows to disagree with.
+    let to_grid = icp.isometry();
+    let parallax_m = match frames {
+        Some(_) => (to_grid * before.camera_in_ground() - after.camera_in_ground()).norm(),
+        None => 0.0,
+    };
+    let eye_b = Some(before.eye(&to_grid, parallax_m));
+    let eye_a = Some(after.eye(&nalgebra::Isometry3::identity(), parallax_m));
     // The column arrays of both clouds where they apply (every real frame), subtracted
     // directly; otherwise the grid clouds of the general path. The same change cloud.
     let columns = match (&kb, ka) {
         (Some(kb), Some(ka)) => match rayon::join(
-            || resample::column_grid(&before.cloud, kb, ka.xy_bounds(), &p.resample),
-            || resample::column_grid(&after.cloud, ka, kb.xy_bounds(), &p.resample),
+            || resample::column_grid(&before.cloud, kb, ka.xy_bounds(), &p.resample, eye_b),
+            || resample::column_grid(&after.cloud, ka, kb.xy_bounds(), &p.resample, eye_a),
         ) {
             (Some(gb), Some(ga)) => Some((gb, ga)),
             _ => None,

@@ -84,11 +84,13 @@ pub fn pair_change(
         cloud: cb,
         ground: gb,
         stats: sb,
+        baseline_m: before.intrinsics.baseline_m,
     };
     let a = Prepared {
         cloud: ca,
         ground: ga,
         stats: sa,
+        baseline_m: after.intrinsics.baseline_m,
     };
     times.absorb(&tb);
     times.absorb(&ta);

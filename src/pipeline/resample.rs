@@ -38,6 +38,28 @@
 //! stays within 2–3 %). Applies to the [`ColumnRule::Highest`] rule on the dense index
 //! (every 544 × 1024 frame); 0 is the report's reading.
 //!
+//! *Decision* — shadows the camera leaves (`fill_shadows`, on). A fixed run length cannot
+//! follow the camera: behind a leaf edge `Δz` above the surface below it, at range
+//! `H − z_h` from a camera `H` up and `r` from its nadir, the left camera's ray reaches the
+//! lower surface `Δz·r/(H − z_h)` further on, and the right camera, the baseline `B` away,
+//! leaves another `Δz·B/(H − z_h)` without depth. Both grow as the camera comes down. So a
+//! longer run is filled too when it is no longer than that shadow of the step between its
+//! two ends, with `B` from the bag's right `camera_info` (0 without one: a time-of-flight
+//! camera has no stereo shadow). The interpolation is the grazing ray, the top the
+//! surface's unseen part is bounded by. From two viewpoints over the same standing canopy
+//! (a sample pair whose robot moved: the neighbours stand in both frames) a shadow is seen
+//! from the other camera `p` away with its outline moved by `Δz·p/(H − z_h)`; where that is
+//! more than the flat rule's run the two views bridge different columns and their
+//! difference would count the parallax as change, so the rule holds only within it (a
+//! standing pair's levelling and registration put its cameras 1–1.5 cm apart, which
+//! passes). Against a bare-soil reference (a season pair) nothing in the other view casts
+//! a canopy shadow, and the rule holds whatever the parallax. Measured with `haulm volume`
+//! on the simulator's destructive samples, against their truth in view (standing pairs,
+//! median |error|):
+//! camera at 1.1 m 19.3 → 5.9 % and 17.3 → 1.2 % (two seeds), 1.4 m 7.9 → 1.0 % and
+//! 9.5 → 0.3 %, 1.7 m 4.4 → 1.7 %, 4.1 → 2.1 %, 3.1 → 2.2 % and 3.6 → 1.5 %; the 1.1 m
+//! moving pairs stay 19–24 % short, which this rule does not reach.
+//!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 //!
 //! # One path
@@ -94,6 +116,10 @@ pub struct ResampleParams {
     /// Fill runs of at most this many empty columns by interpolation (see the module
     /// docs; 0 = off, the report's reading). Default 6.
     pub fill_gap_cells: u32,
+    /// Also fill a longer run where the camera's rays could have left it unseen: the
+    /// shadow of the step between its two ends (see the module docs; not in the report).
+    /// Default true.
+    pub fill_shadows: bool,
 }
 
 impl Default for ResampleParams {
@@ -102,6 +128,7 @@ impl Default for ResampleParams {
             delta_m: 0.003,
             columns: ColumnRule::Highest,
             fill_gap_cells: 6,
+            fill_shadows: true,
         }
     }
 }
@@ -367,6 +394,70 @@ struct DenseGrid {
     ny: usize,
 }
 
+/// Where a cloud was seen from, for the shadow rule of gap filling: the camera's optical
+/// centre in the grid's frame (metres) and its stereo baseline (0 for one viewpoint, as a
+/// time-of-flight camera).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Eye {
+    /// Optical centre, grid frame, metres.
+    pub centre: [f64; 3],
+    /// Stereo baseline, metres.
+    pub baseline_m: f64,
+    /// How far the other frame's camera is, where the pair's difference is tested against
+    /// what each view saw ([`super::visibility`]); 0 where it is not.
+    pub parallax_m: f64,
+}
+
+/// Which runs of empty columns are filled: up to `cells`, and with an [`Eye`] a longer run
+/// its camera could not have seen, behind the higher of its two ends.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Bridge {
+    cells: usize,
+    eye: Option<Eye>,
+    delta_m: f64,
+}
+
+impl Bridge {
+    pub(crate) fn new(p: &ResampleParams, eye: Option<Eye>) -> Bridge {
+        Bridge {
+            cells: p.fill_gap_cells as usize,
+            eye: eye.filter(|_| p.fill_shadows && p.fill_gap_cells > 0),
+            delta_m: p.delta_m,
+        }
+    }
+
+    fn any(&self) -> bool {
+        self.cells > 0
+    }
+
+    /// Whether the `n` empty columns between the occupied ones `a` and `b` (x, y, z keys)
+    /// are filled. A ray from the camera grazing the higher end at height `z_h`, `r` from
+    /// the nadir, meets the lower end's height `Δz` further down `Δz·r/(H − z_h)` beyond it;
+    /// the right camera, `B` along the row, adds `Δz·B/(H − z_h)`: a run no longer than that
+    /// may be the step's shadow, whose top the grazing ray — the interpolation — bounds.
+    #[inline]
+    fn bridges(&self, n: usize, a: [i64; 3], b: [i64; 3]) -> bool {
+        if n <= self.cells {
+            return true;
+        }
+        let Some(e) = self.eye else {
+            return false;
+        };
+        let d = self.delta_m;
+        let hi = if a[2] >= b[2] { a } else { b };
+        let dz = (a[2] - b[2]).abs() as f64 * d;
+        let range = e.centre[2] - hi[2] as f64 * d;
+        if range <= 0.0 {
+            return false;
+        }
+        let r = (hi[0] as f64 * d - e.centre[0]).hypot(hi[1] as f64 * d - e.centre[1]);
+        // Seen from the other camera the shadow's outline moves by `Δz·parallax/range`:
+        // beyond a column the other view measures (or bridges) other columns.
+        n as f64 * d <= dz * (r + e.baseline_m) / range
+            && dz * e.parallax_m <= self.cells as f64 * d * range
+    }
+}
+
 /// Interpolated points' colour and ExGR, payloads numbered after the `n` original points.
 struct Filled {
     n: usize,
@@ -375,6 +466,22 @@ struct Filled {
 }
 
 impl Filled {
+    fn new(n: usize) -> Filled {
+        Filled {
+            n,
+            rgb: Vec::new(),
+            exgr: Vec::new(),
+        }
+    }
+
+    /// A filled column's payload, for colour `c` and ExGR `e`.
+    fn push(&mut self, c: [u8; 3], e: f32) -> u32 {
+        let id = (self.n + self.rgb.len()) as u32;
+        self.rgb.push(c);
+        self.exgr.push(e);
+        id
+    }
+
     #[inline]
     fn colour(&self, cloud: &Cloud, v: u32) -> ([u8; 3], f32) {
         let i = v as usize;
@@ -535,6 +642,7 @@ pub fn column_grid<'a>(
     keyed: &KeyedCloud,
     limits: Option<[i64; 4]>,
     p: &ResampleParams,
+    eye: Option<Eye>,
 ) -> Option<ColumnGrid<'a>> {
     let n = cloud.len();
     if p.columns != ColumnRule::Highest || n >= 1 << 28 || keyed.offsets.len() != n {
@@ -551,11 +659,7 @@ pub fn column_grid<'a>(
         },
         z0: 0,
         cells: Vec::new(),
-        fill: Filled {
-            n,
-            rgb: Vec::new(),
-            exgr: Vec::new(),
-        },
+        fill: Filled::new(n),
         occupied: 0,
     };
     let Some(kb) = keyed.bounds else {
@@ -633,20 +737,10 @@ pub fn column_grid<'a>(
         .with_min_len(4 * POINT_BLOCK)
         .filter(|&&v| v != 0)
         .count();
-    let mut fill = Filled {
-        n,
-        rgb: Vec::new(),
-        exgr: Vec::new(),
-    };
-    if p.fill_gap_cells > 0 {
-        fill_gaps_packed(
-            cloud,
-            &g,
-            z0,
-            &mut cells,
-            &mut fill,
-            p.fill_gap_cells as usize,
-        );
+    let mut fill = Filled::new(n);
+    let bridge = Bridge::new(p, eye);
+    if bridge.any() {
+        fill_gaps_packed(cloud, &g, z0, &mut cells, &mut fill, &bridge);
     }
     Some(ColumnGrid {
         delta_m: p.delta_m,
@@ -691,7 +785,7 @@ pub fn resample_moved(
     p: &ResampleParams,
 ) -> GridCloud {
     if let Some(k) = key_cloud(cloud, m, p.delta_m)
-        && let Some(c) = column_grid(cloud, &k, limits, p)
+        && let Some(c) = column_grid(cloud, &k, limits, p, None)
     {
         return c.to_grid_cloud();
     }
@@ -721,9 +815,12 @@ fn fill_gaps_packed(
     z0: i64,
     cells: &mut [u64],
     fill: &mut Filled,
-    g: usize,
+    bridge: &Bridge,
 ) {
     let nx = grid.nx;
+    let key = |v: u64, col: usize, row: usize| {
+        [grid.x0 + col as i64, grid.y0 + row as i64, z0 + unpack(v).0]
+    };
     // Fill the `len − 1` cells between packed ends `a` and `b` (`len` steps apart), writing
     // cell `q` (1 ≤ q < len) through `put` (generic, so inlined at both call sites).
     fn gap(
@@ -741,14 +838,12 @@ fn fill_gaps_packed(
             let t = q as f64 / len as f64;
             // Rounded in absolute keys, as the oracle does: the same float for the same column.
             let z = round_f64((za + z0) as f64 + t * (zb - za) as f64) as i64 - z0;
-            let id = (fill.n + fill.rgb.len()) as u32;
-            fill.rgb.push(if t < 0.5 { ca } else { cb });
-            fill.exgr.push(ea + t as f32 * (eb - ea));
+            let id = fill.push(if t < 0.5 { ca } else { cb }, ea + t as f32 * (eb - ea));
             put(q, pack(z, id));
         }
     }
     // Along rows (x).
-    for row in cells.chunks_exact_mut(nx) {
+    for (r, row) in cells.chunks_exact_mut(nx).enumerate() {
         let mut last: Option<usize> = None;
         for col in 0..nx {
             if row[col] == 0 {
@@ -756,7 +851,7 @@ fn fill_gaps_packed(
             }
             if let Some(lc) = last
                 && col - lc > 1
-                && col - lc - 1 <= g
+                && bridge.bridges(col - lc - 1, key(row[lc], lc, r), key(row[col], col, r))
             {
                 let ends = (row[lc], row[col]);
                 gap(cloud, z0, fill, ends, col - lc, |q, v| row[lc + q] = v);
@@ -773,7 +868,14 @@ fn fill_gaps_packed(
                 continue;
             }
             let lr = last_row[col];
-            if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
+            if lr != usize::MAX
+                && row - lr > 1
+                && bridge.bridges(
+                    row - lr - 1,
+                    key(cells[lr * nx + col], col, lr),
+                    key(cells[s], col, row),
+                )
+            {
                 let ends = (cells[lr * nx + col], cells[s]);
                 gap(cloud, z0, fill, ends, row - lr, |q, v| {
                     cells[(lr + q) * nx + col] = v

@@ -458,8 +458,8 @@ mod tests {
             key_cloud(&before, None, d).unwrap(),
             key_cloud(&after, None, d).unwrap(),
         );
-        let cb = column_grid(&before, &kb, ka.xy_bounds(), &rp).unwrap();
-        let ca = column_grid(&after, &ka, kb.xy_bounds(), &rp).unwrap();
+        let cb = column_grid(&before, &kb, ka.xy_bounds(), &rp, None).unwrap();
+        let ca = column_grid(&after, &ka, kb.xy_bounds(), &rp, None).unwrap();
         for p in [
             SubtractParams::default(),
             SubtractParams {

@@ -13,6 +13,7 @@ pub(super) fn resample_keys_dense(
     keys: &[[i64; 3]],
     limits: Option<[i64; 4]>,
     p: &ResampleParams,
+    eye: Option<Eye>,
 ) -> GridCloud {
     assert_eq!(p.columns, ColumnRule::Highest);
     let inside = |k: &[i64; 3]| inside_limits(k, limits);
@@ -40,7 +41,7 @@ pub(super) fn resample_keys_dense(
         inside,
         &grid,
         &mut cells,
-        p.fill_gap_cells,
+        &Bridge::new(p, eye),
         &mut out,
     );
     out
@@ -58,7 +59,7 @@ fn highest_dense(
     inside: impl Fn(&[i64; 3]) -> bool,
     g: &DenseGrid,
     cells: &mut [u32],
-    fill_gap_cells: u32,
+    bridge: &Bridge,
     out: &mut GridCloud,
 ) {
     let mut top = vec![i64::MIN; cells.len()];
@@ -78,20 +79,9 @@ fn highest_dense(
         cells[s] = i as u32;
         top[s] = k[2];
     }
-    let mut fill = Filled {
-        n: keys.len(),
-        rgb: Vec::new(),
-        exgr: Vec::new(),
-    };
-    if fill_gap_cells > 0 {
-        fill_gaps(
-            cloud,
-            g,
-            cells,
-            &mut top,
-            &mut fill,
-            fill_gap_cells as usize,
-        );
+    let mut fill = Filled::new(keys.len());
+    if bridge.any() {
+        fill_gaps(cloud, g, cells, &mut top, &mut fill, bridge);
     }
     out.filled = fill.rgb.len();
     let n = occupied + out.filled;
@@ -123,18 +113,23 @@ fn fill_gaps(
     cells: &mut [u32],
     top: &mut [i64],
     fill: &mut Filled,
-    g: usize,
+    bridge: &Bridge,
 ) {
     let nx = grid.nx;
+    let key = |top: &[i64], col: usize, row: usize| {
+        [
+            grid.x0 + col as i64,
+            grid.y0 + row as i64,
+            top[row * nx + col],
+        ]
+    };
     // Interpolate between the columns at slots `a` and `b`, fraction `t` from `a`.
     let push = |fill: &mut Filled, top: &[i64], cells: &[u32], a: usize, b: usize, t: f64| {
         let (ca, ea) = fill.colour(cloud, cells[a]);
         let (cb, eb) = fill.colour(cloud, cells[b]);
         let (za, zb) = (top[a], top[b]);
         let z = (za as f64 + t * (zb - za) as f64).round() as i64;
-        let id = (fill.n + fill.rgb.len()) as u32;
-        fill.rgb.push(if t < 0.5 { ca } else { cb });
-        fill.exgr.push(ea + t as f32 * (eb - ea));
+        let id = fill.push(if t < 0.5 { ca } else { cb }, ea + t as f32 * (eb - ea));
         (id, z)
     };
     // Along rows (x).
@@ -147,7 +142,7 @@ fn fill_gaps(
             }
             if let Some(lc) = last
                 && col - lc > 1
-                && col - lc - 1 <= g
+                && bridge.bridges(col - lc - 1, key(top, lc, row), key(top, col, row))
             {
                 for q in lc + 1..col {
                     let t = (q - lc) as f64 / (col - lc) as f64;
@@ -168,7 +163,10 @@ fn fill_gaps(
                 continue;
             }
             let lr = last_row[col];
-            if lr != usize::MAX && row - lr > 1 && row - lr - 1 <= g {
+            if lr != usize::MAX
+                && row - lr > 1
+                && bridge.bridges(row - lr - 1, key(top, col, lr), key(top, col, row))
+            {
                 for q in lr + 1..row {
                     let t = (q - lr) as f64 / (row - lr) as f64;
                     let (id, z) = push(fill, top, cells, lr * nx + col, s, t);

@@ -82,6 +82,57 @@ fn gaps_of_two_columns_are_interpolated_wider_ones_and_the_outline_are_not() {
     assert_eq!(resample(&cloud(&pts), None, &off).len(), 3);
 }
 
+/// A box top 0.3 m high ending `r` = 0.3 m from the nadir of a camera 1.1 m up with a
+/// 0.21 m baseline, then `gap` empty columns, then soil: the columns filled by the
+/// shadow rule, with the other view's camera `parallax_m` away.
+fn filled_behind_a_box(gap: usize, parallax_m: f64) -> usize {
+    let d = 0.003;
+    let mut pts: Vec<[f64; 3]> = (0..=100).map(|i| [i as f64 * d, 0.0, 0.3]).collect();
+    let soil = 101 + gap;
+    pts.extend((soil..soil + 50).map(|i| [i as f64 * d, 0.0, 0.0]));
+    let c = cloud(&pts);
+    let k = key_cloud(&c, None, d).unwrap();
+    let eye = Eye {
+        centre: [0.0, 0.0, 1.1],
+        baseline_m: 0.21,
+        parallax_m,
+    };
+    let g = column_grid(&c, &k, None, &ResampleParams::default(), Some(eye)).unwrap();
+    assert_eq!(g.len(), pts.len() + g.filled());
+    g.filled()
+}
+
+#[test]
+fn a_shadow_as_wide_as_the_rays_leave_is_bridged_and_no_wider() {
+    // The ray over the box's edge (x = 0.3 m, 0.8 m below the camera) reaches the soil
+    // 0.3·(0.3 + 0.21)/0.8 = 0.191 m further on (63.75 columns).
+    assert_eq!(filled_behind_a_box(63, 0.0), 63);
+    assert_eq!(filled_behind_a_box(64, 0.0), 0);
+    assert_eq!(filled_behind_a_box(6, 0.0), 6, "the flat rule still holds");
+    // Another view 0.2 m away sees the shadow's outline 0.3·0.2/0.8 = 75 mm further on,
+    // more than the flat rule's 18 mm: the views would differ over the shadow.
+    assert_eq!(filled_behind_a_box(63, 0.2), 0);
+    // 45 mm away the outline moves 16.9 mm, within the flat rule's run.
+    assert_eq!(filled_behind_a_box(63, 0.045), 63);
+    // Without an eye, only the flat rule.
+    let off = ResampleParams {
+        fill_shadows: false,
+        ..Default::default()
+    };
+    let d = 0.003;
+    let pts: Vec<[f64; 3]> = [[0.0, 0.0, 0.3], [20.0 * d, 0.0, 0.0]].to_vec();
+    let c = cloud(&pts);
+    let k = key_cloud(&c, None, d).unwrap();
+    let eye = Some(Eye {
+        centre: [0.0, 0.0, 1.1],
+        baseline_m: 0.21,
+        parallax_m: 0.0,
+    });
+    assert_eq!(column_grid(&c, &k, None, &off, eye).unwrap().filled(), 0);
+    let on = column_grid(&c, &k, None, &ResampleParams::default(), eye).unwrap();
+    assert_eq!(on.filled(), 19);
+}
+
 #[test]
 fn limits_discard_points_outside_the_other_cloud() {
     let pts = [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.1, 0.0]];
@@ -151,7 +202,18 @@ fn column_grid_equals_the_oracle_bit_for_bit() {
         nalgebra::Vector3::new(0.0, 0.0, 0.02),
     )
     .to_homogeneous();
-    for fill_gap_cells in [0, 2, 6] {
+    let eye = Eye {
+        centre: [0.05, -0.02, 0.4],
+        baseline_m: 0.21,
+        parallax_m: 0.0,
+    };
+    for (fill_gap_cells, eye) in [
+        (0, None),
+        (2, None),
+        (6, None),
+        (2, Some(eye)),
+        (6, Some(eye)),
+    ] {
         let p = ResampleParams {
             fill_gap_cells,
             ..Default::default()
@@ -162,26 +224,34 @@ fn column_grid_equals_the_oracle_bit_for_bit() {
             (Some(&m), Some([100, 100, 200, 200])),
         ] {
             let keys = grid_keys(&c, mm, p.delta_m);
-            let want = super::oracle::resample_keys_dense(&c, &keys, limits, &p);
+            let want = super::oracle::resample_keys_dense(&c, &keys, limits, &p, eye);
             let k = key_cloud(&c, mm, p.delta_m).unwrap();
             assert_eq!(k.xy_bounds(), key_bounds(&keys));
-            let got = column_grid(&c, &k, limits, &p).unwrap();
+            let got = column_grid(&c, &k, limits, &p, eye).unwrap();
             assert_eq!(got.len(), want.len());
             assert_eq!(got.filled(), want.filled);
             assert_eq!(
                 got.to_grid_cloud(),
                 want,
-                "fill {fill_gap_cells}, {limits:?}"
+                "fill {fill_gap_cells}, {eye:?}, {limits:?}"
             );
         }
     }
+    // The eye bridges what the flat rule leaves: the 20 mm gap, the sine's flanks.
+    let p = ResampleParams::default();
+    let k = key_cloud(&c, None, p.delta_m).unwrap();
+    let (flat, shadows) = (
+        column_grid(&c, &k, None, &p, None).unwrap().filled(),
+        column_grid(&c, &k, None, &p, Some(eye)).unwrap().filled(),
+    );
+    assert!(shadows > flat + 100, "{shadows} against {flat}");
     // Every rule and absurd extents are not for the column arrays.
     let every = ResampleParams {
         columns: ColumnRule::Every,
         ..Default::default()
     };
     let k = key_cloud(&c, None, 0.003).unwrap();
-    assert!(column_grid(&c, &k, None, &every).is_none());
+    assert!(column_grid(&c, &k, None, &every, None).is_none());
     let far = cloud(&[[0.0, 0.0, 0.0], [1.0e7, 0.0, 0.0]]);
     assert!(
         key_cloud(&far, None, 0.003).is_none(),
@@ -202,20 +272,20 @@ fn column_grid_sizes_on_the_points_inside_the_limits() {
     let p = ResampleParams::default();
     let keys = grid_keys(&c, None, p.delta_m);
     let k = key_cloud(&c, None, p.delta_m).unwrap();
-    let got = column_grid(&c, &k, limits, &p).expect("dense on the kept points' bounds");
-    let want = super::oracle::resample_keys_dense(&c, &keys, limits, &p);
+    let got = column_grid(&c, &k, limits, &p, None).expect("dense on the kept points' bounds");
+    let want = super::oracle::resample_keys_dense(&c, &keys, limits, &p, None);
     assert!(want.filled > 0);
     assert_eq!(got.to_grid_cloud(), want);
     // Kept far out, the outlier makes the extent too large: the hash index, one point per
     // column, no gap filling.
-    assert!(column_grid(&c, &k, None, &p).is_none());
+    assert!(column_grid(&c, &k, None, &p, None).is_none());
     let sparse = resample(&c, None, &p);
     assert_eq!(sparse.filled, 0);
     let unfilled = ResampleParams {
         fill_gap_cells: 0,
         ..p.clone()
     };
-    let mut dense_unfilled = super::oracle::resample_keys_dense(&c, &keys, limits, &unfilled);
+    let mut dense_unfilled = super::oracle::resample_keys_dense(&c, &keys, limits, &unfilled, None);
     dense_unfilled.keys.push(keys[keys.len() - 1]);
     let mut a = sparse.keys.clone();
     let mut b = dense_unfilled.keys;
