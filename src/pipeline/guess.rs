@@ -22,12 +22,23 @@
 //! Two `good` headings are kept as they are: a robot that drove off, turned at the bed end
 //! and came back faces the other way.
 //!
+//! A track's heading is also the direction the *antenna* moved, not the way the body
+//! points: a robot steers to hold its row and repositions for a sample's "after" frame, and
+//! its body turns from its course by those corrections, which fixes tens of centimetres
+//! apart cannot resolve. Each heading therefore carries [`BODY_YAW_SIGMA_RAD`] beside the
+//! track's own σ; without it a pair whose robot turned by a degree or two had its yaw held
+//! to the track against a geometry that saw the turn.
+//!
 //! Both frames are levelled on their own ground plane, so z, roll and pitch always carry the
 //! ground planes' prior ([`PosePrior::levelled`]).
 
 use nalgebra::Isometry3;
 
 use super::Guess;
+
+/// How far a robot's body may point from the course its GNSS track gives, one frame, 1σ:
+/// a degree, what a row-following robot's steering holds (see the module docs).
+pub const BODY_YAW_SIGMA_RAD: f64 = 0.017_453_292_519_943_295;
 use super::observe::{PosePrior, Source};
 use crate::frame::{Frame, HeadingQuality};
 use crate::geo::{GroundPose, LocalFrame, wrap_angle};
@@ -51,7 +62,14 @@ pub fn pair_guess(before: &Frame, after: &Frame, texture: bool) -> (Guess, Strin
     };
     let (hb, ha) = (heading(before), heading(after));
     let (yb, mut ya, yaw_sigma) = match (hb, ha) {
-        (Some(b), Some(a)) => (b.yaw_rad, a.yaw_rad, b.sigma_rad.hypot(a.sigma_rad)),
+        (Some(b), Some(a)) => {
+            let body = BODY_YAW_SIGMA_RAD * std::f64::consts::SQRT_2;
+            (
+                b.yaw_rad,
+                a.yaw_rad,
+                b.sigma_rad.hypot(a.sigma_rad).hypot(body),
+            )
+        }
         (Some(b), None) => (b.yaw_rad, b.yaw_rad, f64::INFINITY),
         (None, Some(a)) => (a.yaw_rad, a.yaw_rad, f64::INFINITY),
         // No direction at all: any common yaw places the offset in the same ground frame
@@ -191,5 +209,23 @@ mod tests {
         assert!((g.init.rotation.angle() - std::f64::consts::PI).abs() < 1e-6);
         assert!((g.init.translation.vector.y + 0.49).abs() < 1e-3);
         assert!(!note.contains("reversed"), "{note}");
+    }
+
+    #[test]
+    fn the_yaw_prior_carries_the_body_turning_from_its_course() {
+        // Two good headings of 0.01 rad each: the tracks alone would hold the yaw to
+        // 0.81°, but each body may point a degree off its course.
+        let (g, _) = pair(31.0, HeadingQuality::Good);
+        let yaw = g.prior.axes[5];
+        assert_eq!(yaw.source, Source::Gnss);
+        let want = 0.01f64
+            .hypot(0.01)
+            .hypot(BODY_YAW_SIGMA_RAD * std::f64::consts::SQRT_2);
+        assert!(
+            (yaw.sigma - want).abs() < 1e-12,
+            "{} against {want}",
+            yaw.sigma
+        );
+        assert!((yaw.sigma.to_degrees() - 1.63).abs() < 0.01);
     }
 }
