@@ -536,11 +536,20 @@ fn with_texture(
             };
         }
         g.init = nalgebra::Translation3::new(shift[0], shift[1], 0.0) * guess.init;
-        // Fused, the horizontal prior pins a point between the camera and the ground,
-        // nearer the source with more information (exact for the rotation held; the two
-        // sources' disagreement, information on the tilt, is left out).
+        // Fused, the horizontal prior pins a point between the camera and the texture's
+        // ground, nearer the source with more information (exact for the rotation held; the
+        // two sources' disagreement, information on the tilt, is left out). The texture's
+        // point is where its overlap lies: a yaw the ICP then finds turns about it, as the
+        // shift it measured at the initial yaw holds there and not under the camera.
         let share = 0.5 * (kept[0] + kept[1]);
-        g.prior.pivot_m = guess.prior.pivot_m.map(|v| v * share);
+        let seen = match tr.centroid_m {
+            [x, y] if x.is_finite() && y.is_finite() => {
+                guess.init.inverse() * nalgebra::Point3::new(x, y, 0.0)
+            }
+            _ => nalgebra::Point3::origin(),
+        };
+        let (pv, sv) = (guess.prior.pivot_m, seen.coords);
+        g.prior.pivot_m = std::array::from_fn(|k| share * pv[k] + (1.0 - share) * sv[k]);
     }
     (g, tr)
 }

@@ -115,12 +115,22 @@ pub struct TextureReport {
     pub psr: f64,
     /// Cells that overlapped at the peak.
     pub overlap_cells: usize,
+    /// Where the overlap's texture lies: the centroid of its cells at the peak, weighted by
+    /// their high-passed energy, in the fixed frame (the moving cloud at the initial
+    /// transform), metres; NaN when rejected. The shift is that point's: a rotation left to
+    /// the ICP turns about it.
+    #[serde(default = "nan2")]
+    pub centroid_m: [f64; 2],
     /// Whether the correlation one plant spacing along the rows is nearly the peak's.
     pub ambiguous_along_rows: bool,
     /// Whether the shift is used.
     pub accepted: bool,
     /// Why not, when it is not.
     pub note: String,
+}
+
+fn nan2() -> [f64; 2] {
+    [f64::NAN; 2]
 }
 
 impl TextureReport {
@@ -131,6 +141,7 @@ impl TextureReport {
             peak: f64::NAN,
             psr: f64::NAN,
             overlap_cells: 0,
+            centroid_m: nan2(),
             ambiguous_along_rows: false,
             accepted: false,
             note,
@@ -330,6 +341,36 @@ fn ncc(mv: &Raster, fx: &Raster, dx: i64, dy: i64) -> (f64, usize) {
         }
     }
     ncc_of(&[n as f64, sa, sb, saa, sbb, sab])
+}
+
+/// The centroid of the cells of `mv` that overlap `fx` at shift `(dx, dy)`, weighted by
+/// their high-passed energy in both rasters, in metres at `mv`'s own placement.
+fn overlap_centroid(mv: &Raster, fx: &Raster, dx: i64, dy: i64, cell: f64) -> [f64; 2] {
+    let (mut w, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    let ja = (fx.y0 - dy - mv.y0).max(0);
+    let jb = (fx.y0 + fx.h as i64 - dy - mv.y0).min(mv.h as i64);
+    let ia = (fx.x0 - dx - mv.x0).max(0);
+    let ib = (fx.x0 + fx.w as i64 - dx - mv.x0).min(mv.w as i64);
+    for j in ja..jb.max(ja) {
+        let fj = (mv.y0 + j + dy - fx.y0) as usize;
+        let off = mv.x0 + dx - fx.x0;
+        for i in ia..ib.max(ia) {
+            let a = mv.v[j as usize * mv.w + i as usize];
+            let b = fx.v[fj * fx.w + (i + off) as usize];
+            if a.is_nan() || b.is_nan() {
+                continue;
+            }
+            let e = f64::from(a * a + b * b);
+            w += e;
+            sx += e * (mv.x0 + i) as f64;
+            sy += e * (mv.y0 + j) as f64;
+        }
+    }
+    if w > 0.0 {
+        [(sx / w + 0.5) * cell, (sy / w + 0.5) * cell]
+    } else {
+        nan2()
+    }
 }
 
 /// NCC over a square of shifts around `centre` (radius `r` cells); row-major in (dy, dx).
@@ -557,6 +598,7 @@ fn register_rasters(rm: &Raster, rf: &Raster, window_m: f64, p: &TextureParams) 
         peak: p1,
         psr,
         overlap_cells: n1,
+        centroid_m: overlap_centroid(rm, rf, dx, dy, cell),
         ambiguous_along_rows: false,
         accepted: false,
         note: String::new(),
@@ -640,6 +682,33 @@ mod tests {
             })
             .collect();
         Raster::new(x0, y0, w, h, v)
+    }
+
+    #[test]
+    fn the_texture_is_placed_where_its_energy_overlaps() {
+        // The moving raster has texture only in cells x 30..40, y 5..9 of its own cells
+        // (origin 10, −5): at any shift that keeps that block inside the fixed raster the
+        // centroid is the block's centre, (10 + 35, −5 + 7) cells.
+        let (w, h) = (60usize, 20usize);
+        let v: Vec<f32> = (0..w * h)
+            .map(|k| {
+                let (i, j) = (k % w, k / w);
+                if (30..40).contains(&i) && (5..9).contains(&j) {
+                    if (i + j) % 2 == 0 { 1.0 } else { -1.0 }
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mv = Raster::new(10, -5, w, h, v);
+        let fx = Raster::new(0, -20, 100, 50, vec![0.0; 5000]);
+        for (dx, dy) in [(0, 0), (3, -2)] {
+            let c = overlap_centroid(&mv, &fx, dx, dy, 0.012);
+            assert!((c[0] - 45.0 * 0.012).abs() < 1e-9, "{c:?}");
+            assert!((c[1] - 2.0 * 0.012).abs() < 1e-9, "{c:?}");
+        }
+        // No overlap: no centroid.
+        assert!(overlap_centroid(&mv, &fx, 500, 0, 0.012)[0].is_nan());
     }
 
     #[test]
