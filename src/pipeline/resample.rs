@@ -55,10 +55,9 @@
 //! passes). Against a bare-soil reference (a season pair) nothing in the other view casts
 //! a canopy shadow, and the rule holds whatever the parallax. Measured with `haulm volume`
 //! on the simulator's destructive samples, against their truth in view (standing pairs,
-//! median |error|):
-//! camera at 1.1 m 19.3 → 5.9 % and 17.3 → 1.2 % (two seeds), 1.4 m 7.9 → 1.0 % and
-//! 9.5 → 0.3 %, 1.7 m 4.4 → 1.7 %, 4.1 → 2.1 %, 3.1 → 2.2 % and 3.6 → 1.5 %; the 1.1 m
-//! moving pairs stay 19–24 % short, which this rule does not reach.
+//! median |error|): camera at 1.1 m 19.3 → 5.9 % and 17.3 → 1.2 % (two seeds), 1.4 m
+//! 7.9 → 1.0 % and 9.5 → 0.3 %, 1.7 m 4.4 → 1.7 %, 4.1 → 2.1 %, 3.1 → 2.2 % and
+//! 3.6 → 1.5 %; the 1.1 m moving pairs stay 19–24 % short, which this rule does not reach.
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 //!
@@ -403,8 +402,8 @@ pub struct Eye {
     pub centre: [f64; 3],
     /// Stereo baseline, metres.
     pub baseline_m: f64,
-    /// How far the other frame's camera is, where the pair's difference is tested against
-    /// what each view saw ([`super::visibility`]); 0 where it is not.
+    /// How far the other frame's camera is where that frame holds the same standing canopy
+    /// (a sample pair's); 0 against a bare-soil reference, which casts no canopy shadows.
     pub parallax_m: f64,
 }
 
