@@ -51,8 +51,8 @@
 //! from the other camera `p` away with its outline moved by `Δz·p/(H − z_h)`; where that is
 //! more than the flat rule's run the two views bridge different columns and their
 //! difference would count the parallax as change, so the rule holds only within it (a
-//! standing pair's levelling and registration put its cameras 1–1.5 cm apart, which
-//! passes). Against a bare-soil reference (a season pair) nothing in the other view casts
+//! standing pair's levelling and registration put its cameras 0–4 mm apart at 1.4–1.7 m
+//! and 6–22 mm at 1.1 m on the simulator's samples, which passes). Against a bare-soil reference (a season pair) nothing in the other view casts
 //! a canopy shadow, and the rule holds whatever the parallax. Measured with `haulm volume`
 //! on the simulator's destructive samples, against their truth in view (standing pairs,
 //! median |error|): camera at 1.1 m 19.3 → 5.9 % and 17.3 → 1.2 % (two seeds), 1.4 m

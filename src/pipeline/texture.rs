@@ -312,60 +312,63 @@ fn coarsen(r: &Raster, f: i64) -> Raster {
 /// Masked NCC of `mv` shifted by (dx, dy) cells against `fx`; (ncc, overlap).
 fn ncc(mv: &Raster, fx: &Raster, dx: i64, dy: i64) -> (f64, usize) {
     let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+    if !overlap(mv, fx, dx, dy, |_, _, a, b| {
+        let (a, b) = (f64::from(a), f64::from(b));
+        n += 1;
+        sa += a;
+        sb += b;
+        saa += a * a;
+        sbb += b * b;
+        sab += a * b;
+    }) {
+        return (f64::NAN, 0);
+    }
+    ncc_of(&[n as f64, sa, sb, saa, sbb, sab])
+}
+
+/// Visit the cells where `mv`, shifted by `(dx, dy)`, and `fx` both hold a value, in `mv`'s
+/// row-major order: `f(i, j, a, b)` with `(i, j)` the cell in `mv` and `a`, `b` the two
+/// values. `false` when the rasters' extents do not overlap at all.
+fn overlap(
+    mv: &Raster,
+    fx: &Raster,
+    dx: i64,
+    dy: i64,
+    mut f: impl FnMut(i64, i64, f32, f32),
+) -> bool {
     // Rows of the moving raster whose shifted row lies in the fixed one.
     let ja = (fx.y0 - dy - mv.y0).max(0);
     let jb = (fx.y0 + fx.h as i64 - dy - mv.y0).min(mv.h as i64);
     let ia = (fx.x0 - dx - mv.x0).max(0);
     let ib = (fx.x0 + fx.w as i64 - dx - mv.x0).min(mv.w as i64);
     if ja >= jb || ia >= ib {
-        return (f64::NAN, 0);
+        return false;
     }
+    let off = mv.x0 + dx - fx.x0;
     for j in ja..jb {
         let fj = (mv.y0 + j + dy - fx.y0) as usize;
         let mrow = &mv.v[j as usize * mv.w..(j as usize + 1) * mv.w];
         let frow = &fx.v[fj * fx.w..(fj + 1) * fx.w];
-        let off = mv.x0 + dx - fx.x0;
         for i in ia..ib {
-            let a = mrow[i as usize];
-            let b = frow[(i + off) as usize];
-            if a.is_nan() || b.is_nan() {
-                continue;
+            let (a, b) = (mrow[i as usize], frow[(i + off) as usize]);
+            if !a.is_nan() && !b.is_nan() {
+                f(i, j, a, b);
             }
-            let (a, b) = (f64::from(a), f64::from(b));
-            n += 1;
-            sa += a;
-            sb += b;
-            saa += a * a;
-            sbb += b * b;
-            sab += a * b;
         }
     }
-    ncc_of(&[n as f64, sa, sb, saa, sbb, sab])
+    true
 }
 
 /// The centroid of the cells of `mv` that overlap `fx` at shift `(dx, dy)`, weighted by
 /// their high-passed energy in both rasters, in metres at `mv`'s own placement.
 fn overlap_centroid(mv: &Raster, fx: &Raster, dx: i64, dy: i64, cell: f64) -> [f64; 2] {
     let (mut w, mut sx, mut sy) = (0.0, 0.0, 0.0);
-    let ja = (fx.y0 - dy - mv.y0).max(0);
-    let jb = (fx.y0 + fx.h as i64 - dy - mv.y0).min(mv.h as i64);
-    let ia = (fx.x0 - dx - mv.x0).max(0);
-    let ib = (fx.x0 + fx.w as i64 - dx - mv.x0).min(mv.w as i64);
-    for j in ja..jb.max(ja) {
-        let fj = (mv.y0 + j + dy - fx.y0) as usize;
-        let off = mv.x0 + dx - fx.x0;
-        for i in ia..ib.max(ia) {
-            let a = mv.v[j as usize * mv.w + i as usize];
-            let b = fx.v[fj * fx.w + (i + off) as usize];
-            if a.is_nan() || b.is_nan() {
-                continue;
-            }
-            let e = f64::from(a * a + b * b);
-            w += e;
-            sx += e * (mv.x0 + i) as f64;
-            sy += e * (mv.y0 + j) as f64;
-        }
-    }
+    overlap(mv, fx, dx, dy, |i, j, a, b| {
+        let e = f64::from(a * a + b * b);
+        w += e;
+        sx += e * (mv.x0 + i) as f64;
+        sy += e * (mv.y0 + j) as f64;
+    });
     if w > 0.0 {
         [(sx / w + 0.5) * cell, (sy / w + 0.5) * cell]
     } else {
