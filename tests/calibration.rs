@@ -14,7 +14,7 @@ use haulm::bag::write::{BagWriter, ColorEncoding, Fix};
 use haulm::frame::Frame;
 use haulm::pipeline::synthetic::{self, Camera, GREEN, Noise, Scene, Solid, Terrain};
 
-use crate::common::{on, tempdir};
+use crate::common::{fixture_dir, on, tempdir};
 
 /// Truth of the synthetic sheet: dry matter = A + B · true volume.
 const TRUE_INTERCEPT_G: f64 = 6.0;
@@ -45,7 +45,6 @@ struct SampleBags {
 }
 
 struct Fixture {
-    _dir: tempfile::TempDir,
     root: PathBuf,
     plots: PathBuf,
     samples: Vec<SampleBags>,
@@ -70,8 +69,7 @@ fn write_bag(path: &Path, frame: &Frame) {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempdir();
-        let root = dir.path().to_path_buf();
+        let root = fixture_dir("calibration-fixture");
         std::fs::create_dir_all(root.join("bags")).unwrap();
         // Six removals of growing plants; the last two on a later date (the test set).
         let plants = [
@@ -144,7 +142,6 @@ fn fixture() -> &'static Fixture {
         let plots = root.join("plots.geojson");
         std::fs::write(&plots, plot_geojson()).unwrap();
         Fixture {
-            _dir: dir,
             root,
             plots,
             samples,

@@ -14,7 +14,7 @@ use haulm::season::estimate::{
 };
 use haulm::season::store::{EstimateRecord, Provenance, insert};
 
-use crate::common::{haulm, on, tempdir};
+use crate::common::{copy_archive, haulm, on, tempdir};
 
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
@@ -464,13 +464,7 @@ fn simulated_season_tracks_truth_and_flags_the_blight() {
 
     // A copy of the archive before estimating, for the one-thread run.
     let copy = d.path().join("copy");
-    let st = std::process::Command::new("cp")
-        .arg("-r")
-        .arg(&arch)
-        .arg(&copy)
-        .status()
-        .unwrap();
-    assert!(st.success());
+    copy_archive(&arch, &copy);
 
     // Exit 3 when any frame was rejected (each with its reason); a few may be.
     let estimate = |arch: &Path| -> serde_json::Value {

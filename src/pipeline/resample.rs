@@ -52,12 +52,17 @@
 //! more than the flat rule's run the two views bridge different columns and their
 //! difference would count the parallax as change, so the rule holds only within it (a
 //! standing pair's levelling and registration put its cameras 0–4 mm apart at 1.4–1.7 m
-//! and 6–22 mm at 1.1 m on the simulator's samples, which passes). Against a bare-soil reference (a season pair) nothing in the other view casts
-//! a canopy shadow, and the rule holds whatever the parallax. Measured with `haulm volume`
-//! on the simulator's destructive samples, against their truth in view (standing pairs,
-//! median |error|): camera at 1.1 m 19.3 → 5.9 % and 17.3 → 1.2 % (two seeds), 1.4 m
-//! 7.9 → 1.0 % and 9.5 → 0.3 %, 1.7 m 4.4 → 1.7 %, 4.1 → 2.1 %, 3.1 → 2.2 % and
-//! 3.6 → 1.5 %; the 1.1 m moving pairs stay 19–24 % short, which this rule does not reach.
+//! and 6–22 mm at 1.1 m on the simulator's samples, which passes). Against a bare-soil
+//! reference (a season pair) nothing in the other view casts a canopy shadow, and the rule
+//! holds whatever the parallax. Each shadow's columns remember their occluder, the run's
+//! higher end ([`ColumnGrid::occluder`]): the fill is a bound on what neither frame saw,
+//! and [`super::subtract`] counts it only where the occluder itself changed.
+//!
+//! Measured with `haulm volume` on the simulator's destructive samples, against their
+//! truth in view (standing pairs, median |error|, fixed 6-cell fill → this rule): camera at
+//! 1.1 m 19.3 → 8.9 % and 17.3 → 2.6 % (two seeds), 1.4 m 9.5 → 1.0 % and 9.1 → 2.3 %,
+//! 1.7 m 4.4 → 1.1 %, 4.1 → 0.9 % and 3.1 → 1.7 %, 2.0 m (a robot part in view) 2.2 → 0.8 %;
+//! the 1.1 m moving pairs stay 13–23 % off, which this rule does not reach.
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 //!
@@ -429,32 +434,54 @@ impl Bridge {
         self.cells > 0
     }
 
-    /// Whether the `n` empty columns between the occupied ones `a` and `b` (x, y, z keys)
-    /// are filled. A ray from the camera grazing the higher end at height `z_h`, `r` from
-    /// the nadir, meets the lower end's height `Δz` further down `Δz·r/(H − z_h)` beyond it;
+    /// Whether the `n` empty columns between the occupied ones `a` and `b` are filled.
+    #[cfg(test)]
+    fn bridges(&self, n: usize, a: [i64; 3], b: [i64; 3]) -> bool {
+        self.span(n, a, b) != Span::Open
+    }
+
+    /// How the `n` empty columns between the occupied ones `a` and `b` (x, y, z keys) are
+    /// bridged. A ray from the camera grazing the higher end at height `z_h`, `r` from the
+    /// nadir, meets the lower end's height `Δz` further down `Δz·r/(H − z_h)` beyond it;
     /// the right camera, `B` along the row, adds `Δz·B/(H − z_h)`: a run no longer than that
     /// may be the step's shadow, whose top the grazing ray — the interpolation — bounds.
     #[inline]
-    fn bridges(&self, n: usize, a: [i64; 3], b: [i64; 3]) -> bool {
+    fn span(&self, n: usize, a: [i64; 3], b: [i64; 3]) -> Span {
         if n <= self.cells {
-            return true;
+            return Span::Gap;
         }
         let Some(e) = self.eye else {
-            return false;
+            return Span::Open;
         };
         let d = self.delta_m;
         let hi = if a[2] >= b[2] { a } else { b };
         let dz = (a[2] - b[2]).abs() as f64 * d;
         let range = e.centre[2] - hi[2] as f64 * d;
         if range <= 0.0 {
-            return false;
+            return Span::Open;
         }
         let r = (hi[0] as f64 * d - e.centre[0]).hypot(hi[1] as f64 * d - e.centre[1]);
         // Seen from the other camera the shadow's outline moves by `Δz·parallax/range`:
         // beyond a column the other view measures (or bridges) other columns.
-        n as f64 * d <= dz * (r + e.baseline_m) / range
+        if n as f64 * d <= dz * (r + e.baseline_m) / range
             && dz * e.parallax_m <= self.cells as f64 * d * range
+        {
+            Span::Shadow([hi[0], hi[1]])
+        } else {
+            Span::Open
+        }
     }
+}
+
+/// What [`Bridge::span`] makes of a run of empty columns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Span {
+    /// Left empty.
+    Open,
+    /// A short gap (`fill_gap_cells`), interpolated as the report's resampling does.
+    Gap,
+    /// The shadow of the occluder whose column has these x, y keys.
+    Shadow([i64; 2]),
 }
 
 /// Interpolated points' colour and ExGR, payloads numbered after the `n` original points.
@@ -462,6 +489,8 @@ struct Filled {
     n: usize,
     rgb: Vec<[u8; 3]>,
     exgr: Vec<f32>,
+    /// Per filled column: the x, y keys of the occluder whose shadow it is, if it is one.
+    occluder: Vec<Option<[i64; 2]>>,
 }
 
 impl Filled {
@@ -470,15 +499,28 @@ impl Filled {
             n,
             rgb: Vec::new(),
             exgr: Vec::new(),
+            occluder: Vec::new(),
         }
     }
 
-    /// A filled column's payload, for colour `c` and ExGR `e`.
-    fn push(&mut self, c: [u8; 3], e: f32) -> u32 {
+    /// A filled column's payload, for colour `c` and ExGR `e`, in the shadow of `occluder`.
+    fn push(&mut self, c: [u8; 3], e: f32, occluder: Option<[i64; 2]>) -> u32 {
         let id = (self.n + self.rgb.len()) as u32;
         self.rgb.push(c);
         self.exgr.push(e);
+        self.occluder.push(occluder);
         id
+    }
+
+    /// The occluder of the column with payload `v`: none for a measured or a gap-filled one.
+    #[inline]
+    fn occluder(&self, v: u32) -> Option<[i64; 2]> {
+        let i = v as usize;
+        if i < self.n {
+            None
+        } else {
+            self.occluder[i - self.n]
+        }
     }
 
     #[inline]
@@ -536,6 +578,26 @@ impl ColumnGrid<'_> {
             let (c, e) = self.fill.colour(self.cloud, payload);
             (self.z0 + dz, c, e)
         })
+    }
+    /// Where column (x, y) was filled as a shadow ([`ResampleParams::fill_shadows`]): the
+    /// x, y keys of its occluder, the higher end of the run it bridged. None for a measured
+    /// column, a short gap's and an empty one.
+    #[inline]
+    pub fn occluder(&self, x: i64, y: i64) -> Option<[i64; 2]> {
+        let (i, j) = (x.wrapping_sub(self.g.x0), y.wrapping_sub(self.g.y0));
+        if i < 0 || j < 0 || i as u64 >= self.g.nx as u64 || j as u64 >= self.g.ny as u64 {
+            return None;
+        }
+        let v = self.cells[j as usize * self.g.nx + i as usize];
+        if v == 0 {
+            return None;
+        }
+        self.fill.occluder(unpack(v).1)
+    }
+    /// The occluder of the column with payload `payload` (see [`ColumnGrid::occluder`]).
+    #[inline]
+    pub(crate) fn occluder_of(&self, payload: u32) -> Option<[i64; 2]> {
+        self.fill.occluder(payload)
     }
     /// The z key of column (x, y), if occupied.
     #[inline]
@@ -821,23 +883,34 @@ fn fill_gaps_packed(
         [grid.x0 + col as i64, grid.y0 + row as i64, z0 + unpack(v).0]
     };
     // Fill the `len − 1` cells between packed ends `a` and `b` (`len` steps apart), writing
-    // cell `q` (1 ≤ q < len) through `put` (generic, so inlined at both call sites).
+    // cell `q` (1 ≤ q < len) through `put` (generic, so inlined at both call sites). A
+    // shadow's cells name its occluder: the higher end, or that end's own occluder when the
+    // row pass filled it as a shadow too (the column pass then extends the same shadow);
+    // a short gap between a shadow's cells and another column is part of that shadow.
     fn gap(
         cloud: &Cloud,
         z0: i64,
         fill: &mut Filled,
         (a, b): (u64, u64),
         len: usize,
+        span: Span,
         mut put: impl FnMut(usize, u64),
     ) {
         let ((za, pa), (zb, pb)) = (unpack(a), unpack(b));
         let (ca, ea) = fill.colour(cloud, pa);
         let (cb, eb) = fill.colour(cloud, pb);
+        let (hi, lo) = if za >= zb { (pa, pb) } else { (pb, pa) };
+        let occluder = match span {
+            Span::Shadow(at) => fill.occluder(hi).or(Some(at)),
+            // A short gap beside a shadow's cells continues that shadow.
+            _ => fill.occluder(hi).or_else(|| fill.occluder(lo)),
+        };
         for q in 1..len {
             let t = q as f64 / len as f64;
             // Rounded in absolute keys, as the oracle does: the same float for the same column.
             let z = round_f64((za + z0) as f64 + t * (zb - za) as f64) as i64 - z0;
-            let id = fill.push(if t < 0.5 { ca } else { cb }, ea + t as f32 * (eb - ea));
+            let colour = if t < 0.5 { ca } else { cb };
+            let id = fill.push(colour, ea + t as f32 * (eb - ea), occluder);
             put(q, pack(z, id));
         }
     }
@@ -850,10 +923,14 @@ fn fill_gaps_packed(
             }
             if let Some(lc) = last
                 && col - lc > 1
-                && bridge.bridges(col - lc - 1, key(row[lc], lc, r), key(row[col], col, r))
             {
-                let ends = (row[lc], row[col]);
-                gap(cloud, z0, fill, ends, col - lc, |q, v| row[lc + q] = v);
+                let span = bridge.span(col - lc - 1, key(row[lc], lc, r), key(row[col], col, r));
+                if span != Span::Open {
+                    let ends = (row[lc], row[col]);
+                    gap(cloud, z0, fill, ends, col - lc, span, |q, v| {
+                        row[lc + q] = v
+                    });
+                }
             }
             last = Some(col);
         }
@@ -867,18 +944,15 @@ fn fill_gaps_packed(
                 continue;
             }
             let lr = last_row[col];
-            if lr != usize::MAX
-                && row - lr > 1
-                && bridge.bridges(
-                    row - lr - 1,
-                    key(cells[lr * nx + col], col, lr),
-                    key(cells[s], col, row),
-                )
-            {
-                let ends = (cells[lr * nx + col], cells[s]);
-                gap(cloud, z0, fill, ends, row - lr, |q, v| {
-                    cells[(lr + q) * nx + col] = v
-                });
+            if lr != usize::MAX && row - lr > 1 {
+                let (ka, kb) = (key(cells[lr * nx + col], col, lr), key(cells[s], col, row));
+                let span = bridge.span(row - lr - 1, ka, kb);
+                if span != Span::Open {
+                    let ends = (cells[lr * nx + col], cells[s]);
+                    gap(cloud, z0, fill, ends, row - lr, span, |q, v| {
+                        cells[(lr + q) * nx + col] = v
+                    });
+                }
             }
             last_row[col] = row;
         }

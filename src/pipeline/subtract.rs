@@ -17,9 +17,22 @@
 //! √2·δ ≈ 4.24 mm; the highest point among equally near columns), which keeps the strict rule
 //! wherever it finds a candidate. `empty_column_fallback_m = 0` is the report's literal rule.
 //!
+//! *Decision* — shadows. A column the resampling filled as the shadow of an occluder
+//! ([`super::resample::ColumnGrid::occluder`]) was seen by neither frame's camera: its top
+//! is a bound, not a measurement. Behind a neighbour plant, a robot part or a clod that
+//! both frames hold, the two frames' bounds differ only by noise and by where each run
+//! happened to end (measured: a standing pair 2.0 m up with a robot part 0.55–0.75 m high
+//! in view had ramps up to 0.47 m high in one frame over soil in the other, and read +9.9 %
+//! of its removed volume against +2.2 % without shadow fills; +5.4 % with this rule). So
+//! a shadow's column changes only with its occluder: a "before" shadow counts where its
+//! occluder stands higher than anything "after" holds within [`OCCLUDER_REACH`] columns
+//! (the plant that was cut, and what it hid), and an "after" shadow is taken as unseen
+//! unless its occluder rose. The test's tolerance is `visibility_tolerance_m`.
+//!
 //! [`subtract_columns`] is the same rule on the dense column arrays of
 //! [`super::resample::column_grid`] (the pipeline's path for real frames): "after"'s array
-//! is its column index, and "before" is walked in parallel bands of grid rows.
+//! is its column index, and "before" is walked in parallel bands of grid rows. A grid
+//! cloud carries no occluders: [`subtract`] counts every filled column as measured.
 //!
 //! # Frames and units
 //!
@@ -46,8 +59,9 @@ pub struct SubtractParams {
     /// only where a view's ray shows it ([`super::visibility`]; not in the report, whose
     /// pairs share one viewpoint; `false` is its reading). Default true.
     pub visibility: bool,
-    /// Depth tolerance of those tests, metres: depth noise and the 3 mm columns, about
-    /// three times their sum at 1–2 m ([`super::visibility`]). Default 0.02.
+    /// Depth tolerance of those tests and of whether a shadow's occluder changed (module
+    /// docs), metres: depth noise and the 3 mm columns, about three times their sum at
+    /// 1–2 m ([`super::visibility`]). Default 0.02.
     pub visibility_tolerance_m: f64,
 }
 
@@ -136,6 +150,11 @@ fn link_offsets(p: &SubtractParams, d: f64) -> (Vec<(i64, i64)>, Rings) {
     (offsets, rings)
 }
 
+/// How far, in columns, the other frame's surface is looked for around a shadow's occluder
+/// to tell whether the occluder stayed ([`subtract_columns_seen`]): 3 columns, 9 mm, a few
+/// pixels of a canopy edge at 1–2 m and a standing pair's pose difference.
+const OCCLUDER_REACH: i64 = 3;
+
 /// [`subtract`] on the column arrays of both resampled clouds ([`ColumnGrid`], rule
 /// [`super::ColumnRule::Highest`]): the same change cloud, bit for bit, without listing
 /// either grid cloud or indexing "after" again — its array is the column index. "Before"
@@ -175,9 +194,36 @@ pub fn subtract_columns_seen(
     let link = |x: i64, y: i64| {
         highest_of(x, y, &offsets).or_else(|| rings.iter().find_map(|r| highest_of(x, y, &r.1)))
     };
-    // One "before" column's change point: its Δz key and the "after" ExGR, or none.
-    let point = |kb: [i64; 3]| -> Option<(i64, f32)> {
-        let linked = link(kb[0], kb[1]);
+    // Whether the occluder at `o` of a shadow filled in `this` grid is itself a change
+    // against `other`: higher than anything `other` holds within `OCCLUDER_REACH` columns
+    // (gone from "before", risen in "after"). An edge's 3 mm column moves with a pixel or a
+    // millimetre of the pose; a surface that stayed has its top near it in both frames.
+    let tol = p.visibility_tolerance_m;
+    let changed = |this: &ColumnGrid<'_>, other: &ColumnGrid<'_>, o: [i64; 2]| {
+        let Some(zt) = this.z(o[0], o[1]) else {
+            return true;
+        };
+        let r = OCCLUDER_REACH;
+        let near = (-r..=r)
+            .flat_map(|dj| (-r..=r).map(move |di| (di, dj)))
+            .filter_map(|(di, dj)| other.z(o[0] + di, o[1] + dj))
+            .max();
+        near.is_none_or(|zo| (zt - zo) as f64 * d > tol)
+    };
+    // One "before" column's change point (payload `pb`): its Δz key and the "after" ExGR,
+    // or none. A shadow changes only with its occluder: behind a neighbour, a robot part or
+    // anything else both frames hold, neither saw, and the two fills are guesses.
+    let point = |kb: [i64; 3], pb: u32| -> Option<(i64, f32)> {
+        if let Some(o) = before.occluder_of(pb)
+            && !changed(before, after, o)
+        {
+            return None;
+        }
+        let linked = link(kb[0], kb[1]).filter(|&(xa, ya, _)| {
+            after
+                .occluder(xa, ya)
+                .is_none_or(|o| changed(after, before, o))
+        });
         let Some(vis) = vis else {
             let (xa, ya, _) = linked?;
             let (za, _, ea) = after.get(xa, ya)?; // linked columns are occupied
@@ -194,7 +240,7 @@ pub fn subtract_columns_seen(
             .map(|&rows| {
                 let mut v = Vec::new();
                 before.for_each_in(rows, |kb, payload| {
-                    if let Some((dk, ea)) = point(kb) {
+                    if let Some((dk, ea)) = point(kb, payload) {
                         let eb = before.colour(payload).1;
                         v.push(([kb[0], kb[1], dk], f64::from(eb) - f64::from(ea)));
                     }
@@ -223,7 +269,7 @@ pub fn subtract_columns_seen(
         .par_iter()
         .map(|&rows| {
             let mut n = 0;
-            before.for_each_in(rows, |k, _| n += usize::from(point(k).is_some()));
+            before.for_each_in(rows, |k, pb| n += usize::from(point(k, pb).is_some()));
             n
         })
         .collect();
@@ -235,7 +281,7 @@ pub fn subtract_columns_seen(
         .for_each(|(&rows, (xy, dz, dexgr, cell))| {
             let mut o = 0;
             before.for_each_in(rows, |kb, payload| {
-                let Some((dk, ea)) = point(kb) else {
+                let Some((dk, ea)) = point(kb, payload) else {
                     return;
                 };
                 let eb = before.colour(payload).1;
@@ -476,5 +522,67 @@ mod tests {
             assert!(want.len() > 1000);
             assert_eq!(subtract_columns(&cb, &ca, &p), want, "{p:?}");
         }
+    }
+
+    /// Rows of a field seen from a camera 1.1 m up at x = 0 (0.21 m baseline): soil, a
+    /// neighbour 0.3 m high at x = 0.30–0.45 m that both frames hold, and a plant 0.2 m high
+    /// at x = 0.60–0.70 m that "after" lost. Each leaves a shadow behind it in "before"; in
+    /// "after" a speck of soil seen through the neighbour's splits its shadow, so the two
+    /// frames fill that shadow differently.
+    #[test]
+    fn a_shadow_changes_with_its_occluder_only() {
+        use crate::pipeline::resample::{Eye, column_grid, key_cloud, tests::cloud};
+        let d = 0.003;
+        let field = |before: bool| {
+            let mut pts = Vec::new();
+            for j in 0..10 {
+                for i in 0..=333i64 {
+                    let z = match i {
+                        100..=150 => Some(0.3),
+                        151..=190 if before || i != 171 => None,
+                        200..=233 if before => Some(0.2),
+                        234..=263 if before => None,
+                        _ => Some(0.0),
+                    };
+                    if let Some(z) = z {
+                        pts.push([i as f64 * d, j as f64 * d, z]);
+                    }
+                }
+            }
+            cloud(&pts)
+        };
+        let (before, after) = (field(true), field(false));
+        let (kb, ka) = (
+            key_cloud(&before, None, d).unwrap(),
+            key_cloud(&after, None, d).unwrap(),
+        );
+        let eye = Some(Eye {
+            centre: [0.0, 0.0, 1.1],
+            baseline_m: 0.21,
+            parallax_m: 0.0,
+        });
+        let rp = crate::pipeline::ResampleParams::default();
+        let cb = column_grid(&before, &kb, ka.xy_bounds(), &rp, eye).unwrap();
+        let ca = column_grid(&after, &ka, kb.xy_bounds(), &rp, eye).unwrap();
+        // Both shadows bridged in "before", the neighbour's near half only in "after".
+        assert_eq!(cb.filled(), 10 * (40 + 30));
+        assert_eq!(ca.filled(), 10 * 20);
+        assert_eq!(cb.occluder(160, 4), Some([150, 4]));
+        assert_eq!(cb.occluder(240, 4), Some([233, 4]));
+        let c = subtract_columns(&cb, &ca, &SubtractParams::default());
+        let row: f64 = (0..c.len())
+            .filter(|&k| c.cell[k][1] == 4)
+            .map(|k| c.dz[k])
+            .sum();
+        // The plant (34 columns at its 0.201 m key) and its shadow, the grazing ray from
+        // its 67-key top down to the soil over 31 steps (Σ round(67·(1 − q/31)) = 1005
+        // keys): 9.849 m of Δz a row. Behind the neighbour nothing changed, though the two
+        // frames' fills there differ by up to 0.15 m.
+        let want = 34.0 * 0.201 + 1005.0 * d;
+        assert!((row - want).abs() < 1e-9, "{row} m, want {want}");
+        assert!(
+            (0..c.len()).all(|k| !(151..=190).contains(&c.cell[k][0]) || c.dz[k] == 0.0),
+            "no change behind the neighbour"
+        );
     }
 }

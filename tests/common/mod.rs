@@ -78,6 +78,44 @@ pub fn tempdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("tempdir")
 }
 
+/// A directory under Cargo's per-target temporary folder for a fixture held in a
+/// `static` (which is never dropped, so a `TempDir` there would outlive every run). It is
+/// emptied when made, so at most one copy is ever left behind.
+pub fn fixture_dir(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("fixture dir");
+    dir
+}
+
+/// Copy archive `from` to `to` for a second run on the same state. Its bags are
+/// content-addressed and never written after ingest, so they are hard-linked (copied only
+/// where the file system cannot link); the database and everything else is copied, since
+/// the runs write to it. A season's bags are most of its size, and CI disks can be small.
+pub fn copy_archive(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("archive copy");
+    for entry in std::fs::read_dir(from).expect("read archive") {
+        let entry = entry.expect("archive entry");
+        let (src, dst) = (entry.path(), to.join(entry.file_name()));
+        if entry.file_type().expect("file type").is_dir() {
+            if entry.file_name() == "bags" {
+                std::fs::create_dir_all(&dst).expect("bags dir");
+                for bag in std::fs::read_dir(&src).expect("read bags") {
+                    let bag = bag.expect("bag entry").path();
+                    let link = dst.join(bag.file_name().expect("bag name"));
+                    if bag.is_file() && std::fs::hard_link(&bag, &link).is_err() {
+                        std::fs::copy(&bag, &link).expect("copy bag");
+                    }
+                }
+            } else {
+                copy_archive(&src, &dst);
+            }
+        } else {
+            std::fs::copy(&src, &dst).expect("copy archive file");
+        }
+    }
+}
+
 /// Assert `got` is within `tol` of `want`, naming `what`.
 #[track_caller]
 pub fn assert_close(got: f64, want: f64, tol: f64, what: &str) {

@@ -129,7 +129,11 @@ fn fill_gaps(
         let (cb, eb) = fill.colour(cloud, cells[b]);
         let (za, zb) = (top[a], top[b]);
         let z = (za as f64 + t * (zb - za) as f64).round() as i64;
-        let id = fill.push(if t < 0.5 { ca } else { cb }, ea + t as f32 * (eb - ea));
+        let id = fill.push(
+            if t < 0.5 { ca } else { cb },
+            ea + t as f32 * (eb - ea),
+            None,
+        );
         (id, z)
     };
     // Along rows (x).

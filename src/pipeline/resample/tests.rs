@@ -1,6 +1,6 @@
 use super::*;
 
-fn cloud(pts: &[[f64; 3]]) -> Cloud {
+pub(crate) fn cloud(pts: &[[f64; 3]]) -> Cloud {
     Cloud {
         xyz: pts.to_vec(),
         rgb: (0..pts.len()).map(|i| [i as u8, 0, 0]).collect(),
