@@ -42,7 +42,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::keys::cell;
+use super::keys::{cell, round_f64};
 use super::resample::{ColumnGrid, ColumnIndex, GridCloud};
 use super::visibility::{Seen, Visibility};
 
@@ -229,7 +229,7 @@ pub fn subtract_columns_seen(
             let (za, _, ea) = after.get(xa, ya)?; // linked columns are occupied
             return Some((kb[2] - za, ea));
         };
-        visible_change(after, vis, kb, linked)
+        visible_change(before, after, vis, kb, linked)
     };
     let bands = before.row_bands();
     if vis.is_some() {
@@ -298,6 +298,7 @@ pub fn subtract_columns_seen(
 /// The rules of [`super::visibility`] for one "before" column `kb`, linked to the "after"
 /// column `linked` (x, y, z keys) or to none: its Δz key and the "after" ExGR, or none.
 fn visible_change(
+    before: &ColumnGrid<'_>,
     after: &ColumnGrid<'_>,
     vis: &Visibility<'_>,
     kb: [i64; 3],
@@ -312,8 +313,13 @@ fn visible_change(
             let dk = kb[2] - za;
             let dz = dk as f64 * d;
             let shown = if dz > tol {
-                // "After" saw a surface where the "before" top is: it did not go.
-                vis.after.look(pb, tol) != Seen::Present
+                // "After" saw a surface where the "before" top is: it did not go. Where the
+                // top lies outside "after"'s image, the surface it belongs to tells.
+                match vis.after.look(pb, tol) {
+                    Seen::Present => false,
+                    Seen::OutOfView => seen_gone_inward(before, after, vis, kb),
+                    _ => true,
+                }
             } else if dz < -tol {
                 // Something rose only if "before" saw through where it now is.
                 matches!(vis.before.look(at([xa, ya, za]), tol), Seen::Free { .. })
@@ -330,6 +336,57 @@ fn visible_change(
         },
     }
 }
+
+/// Whether the "before" surface whose top `kb` lies outside "after"'s image went, as far
+/// as "after" saw it: walking from `kb` towards "after"'s nadir over "before" columns that
+/// stand above "after"'s (the same raised surface), the first top inside "after"'s image
+/// decides — gone where "after" saw through it or has no depth there, stayed where it saw
+/// it or something nearer. A surface that ends before coming into view stays unknown, and
+/// its columns unchanged. Near "after"'s image border a column's low parts are in view and
+/// its top is not (the band is `W·Δz/f` wide: 0.3 m at 2.0 m for a 0.35 m plant): there
+/// the lower "after" column is what "after" could see, not the top's absence — a
+/// neighbour's, unless the surface it belongs to is seen gone inside the view.
+fn seen_gone_inward(
+    before: &ColumnGrid<'_>,
+    after: &ColumnGrid<'_>,
+    vis: &Visibility<'_>,
+    kb: [i64; 3],
+) -> bool {
+    let d = after.delta_m;
+    let tol = vis.tolerance_m;
+    let c = vis.after.centre();
+    let (dx, dy) = (c[0] / d - kb[0] as f64, c[1] / d - kb[1] as f64);
+    let len = dx.hypot(dy);
+    if len < 1.0 {
+        return false;
+    }
+    let (ux, uy) = (dx / len, dy / len);
+    let steps = (INWARD_REACH_M / d).ceil().min(len) as i64;
+    for s in 1..=steps {
+        let x = kb[0] + round_f64(ux * s as f64) as i64;
+        let y = kb[1] + round_f64(uy * s as f64) as i64;
+        let (Some(zb), Some(za)) = (before.z(x, y), after.z(x, y)) else {
+            continue;
+        };
+        if (zb - za) as f64 * d <= tol {
+            return false;
+        }
+        match vis
+            .after
+            .look([x as f64 * d, y as f64 * d, zb as f64 * d], tol)
+        {
+            Seen::OutOfView => continue,
+            Seen::Free { .. } | Seen::NoDepth => return true,
+            Seen::Present | Seen::Hidden => return false,
+        }
+    }
+    false
+}
+
+/// How far [`seen_gone_inward`] walks for a surface's first top in view, metres: wider
+/// than the band of columns whose low parts a camera sees and tops it does not
+/// (`W·Δz/f` ≤ 0.55 m for a 0.6 m plant at the S21's widest half-angle).
+const INWARD_REACH_M: f64 = 0.6;
 
 /// One band's share of a [`ChangeCloud`]'s arrays: xy, Δz, ΔExGR and cell keys.
 type BandSlices<'a> = (
@@ -584,5 +641,60 @@ mod tests {
             (0..c.len()).all(|k| !(151..=190).contains(&c.cell[k][0]) || c.dz[k] == 0.0),
             "no change behind the neighbour"
         );
+    }
+
+    /// A box 0.3 m high at x = 0.40–0.60 m "before", under a camera 1.0 m up at x = 0 (the
+    /// visibility tests' 64 × 48 px view, f = 50 px): its top leaves the image at
+    /// x ≈ 0.44 m, while the columns' lower parts stay in it. If the box stayed, "after"
+    /// saw its top up to there and only its lower parts (0.1 m) beyond; if it was cut,
+    /// "after" saw the soil through where it stood.
+    #[test]
+    fn a_top_outside_the_second_image_changes_as_its_surface_in_view_does() {
+        use crate::pipeline::resample::{column_grid, key_cloud, tests::cloud};
+        use crate::pipeline::visibility::{View, tests::view_frame};
+        let d = 0.003;
+        let in_view = |i: i64| round_f64(32.0 + 50.0 * (i as f64 * d) / 0.7) < 64.0;
+        let field = |z: &dyn Fn(i64) -> f64| {
+            let pts: Vec<[f64; 3]> = (0..10)
+                .flat_map(|j| (0..=230i64).map(move |i| (i, j)))
+                .map(|(i, j)| [i as f64 * d, j as f64 * d, z(i)])
+                .collect();
+            cloud(&pts)
+        };
+        let boxed = |i: i64| (134..=200).contains(&i);
+        let before = field(&|i| if boxed(i) { 0.3 } else { 0.0 });
+        let stayed = field(&|i| match i {
+            _ if !boxed(i) => 0.0,
+            _ if in_view(i) => 0.3,
+            _ => 0.1,
+        });
+        let cut = field(&|_| 0.0);
+        let rp = crate::pipeline::ResampleParams::default();
+        let kb = key_cloud(&before, None, d).unwrap();
+        let cb = column_grid(&before, &kb, None, &rp, None).unwrap();
+        let row_sum = |after: &crate::pipeline::cloud::Cloud, block: std::ops::Range<u32>| {
+            let ka = key_cloud(after, None, d).unwrap();
+            let ca = column_grid(after, &ka, None, &rp, None).unwrap();
+            let (fb, pose) = view_frame(0..0);
+            let (fa, _) = view_frame(block);
+            let vis = Visibility {
+                before: View::new(&fb, &pose),
+                after: View::new(&fa, &pose),
+                tolerance_m: 0.02,
+            };
+            let c = subtract_columns_seen(&cb, &ca, &SubtractParams::default(), Some(&vis));
+            (0..c.len())
+                .filter(|&k| c.cell[k][1] == 4)
+                .map(|k| c.dz[k])
+                .sum::<f64>()
+        };
+        // Stayed: the top in view is there (depth 0.7 m at its pixels, 60–63), so the
+        // band beyond, 0.2 m above what "after" saw of it, is not a change.
+        assert!(in_view(146) && !in_view(147));
+        assert_eq!(row_sum(&stayed, 60..64), 0.0);
+        // Cut: "after" saw through the top in view, so the whole box went, the part
+        // outside its image too (67 columns at 0.3 m).
+        let got = row_sum(&cut, 0..0);
+        assert!((got - 67.0 * 0.3).abs() < 1e-9, "{got}");
     }
 }
