@@ -12,7 +12,8 @@
 //!
 //! Two uses:
 //! - **sample pairs** ([`run_pair`]): before/after a destructive sample, aligned from the
-//!   identity (plus the coarse search for a moving robot), the centre 1.5 m ignored;
+//!   identity (plus the coarse search for a moving robot), what changed between them
+//!   ignored ([`align::changed`]; the report's centre 1.5 m is `[align] sample_mask`);
 //! - **season pairs**: [`prepare`] once per frame, then [`change_between`] with an initial
 //!   transform from GNSS and [`AlignMask::SoilOnly`] — or, for many scans against one
 //!   reference, [`FixedFrame::new`] once and [`change_against`] per scan (the reference's
@@ -47,7 +48,7 @@ pub mod volume;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-pub use align::{AlignMask, AlignParams, IcpReport};
+pub use align::{AlignMask, AlignParams, IcpReport, SampleMask};
 pub use cloud::{Cloud, CloudParams, CloudStats};
 pub use ground::{BandMeasure, GroundParams, GroundReport, Plane};
 pub use mask::{MaskParams, PixelMask};

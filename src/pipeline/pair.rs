@@ -7,8 +7,8 @@
 use super::texture::TextureReport;
 use super::{
     AlignMask, ChangeCloud, ChangeDetail, Frame, GroundReport, IcpReport, MaskParams,
-    PipelineParams, PixelMask, Prepared, Result, Segmentation, StageTimes, Volumes, change_inner,
-    cloud, ground, guess, mask, segment, timing, volumes,
+    PipelineParams, PixelMask, Prepared, Result, SampleMask, Segmentation, StageTimes, Volumes,
+    change_inner, cloud, ground, guess, mask, segment, timing, volumes,
 };
 
 /// A sample pair's change cloud and what it was made from ([`pair_change`]).
@@ -96,8 +96,11 @@ pub fn pair_change(
     times.absorb(&ta);
     times.add("mask", t_mask);
     times.since("prepare (wall, both frames)", t0);
-    let mask = AlignMask::ExcludeCentre {
-        radius_m: p.align.sample_centre_radius_m,
+    let mask = match p.align.sample_mask {
+        SampleMask::Changed => AlignMask::ExcludeChanged,
+        SampleMask::Centre => AlignMask::ExcludeCentre {
+            radius_m: p.align.sample_centre_radius_m,
+        },
     };
     let (change, icp, detail) =
         change_inner(&b, &a, None, Some((before, after)), &guess, mask, p, times)?;

@@ -2,9 +2,10 @@
 //!
 //! # Method
 //!
-//! 1. Mask ([`AlignMask`]): a sample pair ignores the centre 1.5 m of each cloud (the removed
-//!    plant must not pull the fit; section 3.2.1); a season pair, where the plants grow
-//!    everywhere, uses soil points only (ExGR < 0).
+//! 1. Mask ([`AlignMask`]): a sample pair ignores what changed between its clouds at the
+//!    initial pose ([`changed`]; the report ignores the centre 1.5 m of each cloud, section
+//!    3.2.1, so that the removed plant does not pull the fit: [`SampleMask::Centre`]); a
+//!    season pair, where the plants grow everywhere, uses soil points only (ExGR < 0).
 //! 2. Both clouds are averaged on a 27 mm voxel grid (3.2.1): the centroid of each occupied
 //!    voxel, so ICP runs on ~10⁴ points instead of ~5·10⁵.
 //! 3. Coarse alignment (*decision*: not in the report). The report's ICP starts at the
@@ -58,6 +59,8 @@ use super::keys::{KeyMap, cell, key_map};
 use super::observe::{self, Limits, Observability, PosePrior};
 use crate::{Error, Result};
 
+pub mod changed;
+pub use changed::SampleMask;
 mod coarse;
 mod cycle;
 mod voxels;
@@ -81,6 +84,9 @@ pub enum AlignMask {
         /// Radius of the ignored disc, metres.
         radius_m: f64,
     },
+    /// Ignore the columns that changed between the two clouds at the initial pose
+    /// ([`changed`]): sample pairs, the cut plant left out at any camera height.
+    ExcludeChanged,
     /// Soil points only (ExGR < 0): season pairs, where the plants are what changes.
     SoilOnly,
     /// Every point.
@@ -96,7 +102,8 @@ impl AlignMask {
             // Soil-coloured points above any ridge crest are leaves in shade or browned by
             // blight: they move between scans, and would pull the fit along the rows.
             AlignMask::SoilOnly => exgr < 0.0 && p[2] <= SOIL_MAX_HEIGHT_M,
-            AlignMask::All => true,
+            // Decided on both clouds' voxels together, in [`align`].
+            AlignMask::ExcludeChanged | AlignMask::All => true,
         }
     }
 }
@@ -118,8 +125,10 @@ pub enum IcpMethod {
 pub struct AlignParams {
     /// Averaging-grid cell (3.2.1), metres. Default 0.027.
     pub voxel_m: f64,
-    /// Radius ignored around the nadir for sample pairs (3.2.1, "the centre 1.5 m"), metres.
-    /// Default 0.75.
+    /// What a sample pair's alignment leaves out. Default [`SampleMask::Changed`].
+    pub sample_mask: SampleMask,
+    /// Radius ignored around the nadir for sample pairs under [`SampleMask::Centre`] (3.2.1,
+    /// "the centre 1.5 m"), metres. Default 0.75.
     pub sample_centre_radius_m: f64,
     /// ICP iterations at most (3.2.1 "maximum number of iterations"; none given). Default 50.
     pub max_iterations: usize,
@@ -162,6 +171,7 @@ impl Default for AlignParams {
     fn default() -> Self {
         AlignParams {
             voxel_m: 0.027,
+            sample_mask: SampleMask::Changed,
             sample_centre_radius_m: 0.75,
             max_iterations: 50,
             method: IcpMethod::PointToPlane,
@@ -531,6 +541,14 @@ pub fn align(
     mask: AlignMask,
     p: &AlignParams,
 ) -> Result<IcpReport> {
+    if mask == AlignMask::ExcludeChanged {
+        let (mv, fx) = rayon::join(
+            || voxel_average(moving, mask, p.voxel_m),
+            || voxel_average(fixed, mask, p.voxel_m),
+        );
+        let (mv, fx) = changed::unchanged(mv, fx, init, p);
+        return icp_onto(&mv, &FixedVoxels::from_voxels(fx, p), init, prior, p);
+    }
     let (mv, fx) = rayon::join(
         || voxel_average(moving, mask, p.voxel_m),
         || FixedVoxels::new(fixed, mask, p),
@@ -548,7 +566,8 @@ pub fn align_onto(
     mask: AlignMask,
     p: &AlignParams,
 ) -> Result<IcpReport> {
-    if fixed.mask != Some(mask) || fixed.voxel_m != p.voxel_m || fixed.method != p.method {
+    let indexed = fixed.mask == Some(mask) && mask != AlignMask::ExcludeChanged;
+    if !indexed || fixed.voxel_m != p.voxel_m || fixed.method != p.method {
         return Err(Error::Pipeline(
             "align: the fixed cloud was indexed with another mask or parameters".into(),
         ));
