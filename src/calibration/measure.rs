@@ -373,8 +373,23 @@ pub fn source<'a>(
 /// whole plot from the season).
 pub const FOOTPRINT_MIN_DZ_M: f64 = 0.05;
 
+/// Side of the patches a footprint's points are joined in, metres: 2 cm, a leaf's width,
+/// so that the columns one cut plant leaves bare (a few holes from missing depth included)
+/// join into one patch and a stray leaf fragment or a neighbour's stereo edge stays apart.
+pub const FOOTPRINT_PATCH_M: f64 = 0.02;
+
+/// A patch of the footprint counts when it holds at least this share of the largest one's
+/// points: a second cut plant's patch (a sample of two plants not side by side) is about
+/// as large as the first, while fragments are a few percent of it.
+pub const FOOTPRINT_PATCH_SHARE: f64 = 0.25;
+
 /// The removed footprint: the convex ring (closed) of the segmented points that lost at least
-/// [`FOOTPRINT_MIN_DZ_M`] of height, and its area.
+/// [`FOOTPRINT_MIN_DZ_M`] of height, and its area. The ring is taken over the patches those
+/// points form ([`FOOTPRINT_PATCH_M`], 8-connected) that hold at least
+/// [`FOOTPRINT_PATCH_SHARE`] of the largest one's points: a convex ring is stretched by any
+/// point outside the cut, and the segmentation's small clusters and a neighbour's edge left
+/// a few (measured: a one-plant sample's ring 0.326 m² with them and 0.167 m² without, its
+/// points' 1st percentile 0.2–0.4 m inside their extreme).
 pub fn footprint(cloud: &ChangeCloud, seg: &Segmentation) -> (Vec<[f64; 2]>, f64) {
     let keys: Vec<[i64; 2]> = seg
         .selected
@@ -383,6 +398,7 @@ pub fn footprint(cloud: &ChangeCloud, seg: &Segmentation) -> (Vec<[f64; 2]>, f64
         .map(|&i| [cloud.cell[i][0], cloud.cell[i][1]])
         .collect();
     let d = cloud.delta_m;
+    let keys = main_patches(&keys, d);
     let mut ring: Vec<[f64; 2]> = pipeline::hull::hull_2d(&keys)
         .into_iter()
         .map(|k| [k[0] as f64 * d, k[1] as f64 * d])
@@ -392,6 +408,46 @@ pub fn footprint(cloud: &ChangeCloud, seg: &Segmentation) -> (Vec<[f64; 2]>, f64
         ring.push(first);
     }
     (ring, area)
+}
+
+/// The keys (cells of step `d`) of the patches [`footprint`] keeps.
+fn main_patches(keys: &[[i64; 2]], d: f64) -> Vec<[i64; 2]> {
+    let per = (FOOTPRINT_PATCH_M / d).round().max(1.0) as i64;
+    let patch = |k: &[i64; 2]| (k[0].div_euclid(per), k[1].div_euclid(per));
+    // Points per patch, then the 8-connected components of the patches (a flood fill in
+    // sorted order: deterministic).
+    let mut count: std::collections::BTreeMap<(i64, i64), usize> = Default::default();
+    for k in keys {
+        *count.entry(patch(k)).or_default() += 1;
+    }
+    let mut comp: std::collections::BTreeMap<(i64, i64), usize> = Default::default();
+    let mut sizes: Vec<usize> = Vec::new();
+    for &start in count.keys() {
+        if comp.contains_key(&start) {
+            continue;
+        }
+        let id = sizes.len();
+        let (mut stack, mut n) = (vec![start], 0usize);
+        comp.insert(start, id);
+        while let Some(c) = stack.pop() {
+            n += count[&c];
+            for dj in -1..=1 {
+                for di in -1..=1 {
+                    let q = (c.0 + di, c.1 + dj);
+                    if count.contains_key(&q) && !comp.contains_key(&q) {
+                        comp.insert(q, id);
+                        stack.push(q);
+                    }
+                }
+            }
+        }
+        sizes.push(n);
+    }
+    let largest = sizes.iter().copied().max().unwrap_or(0) as f64;
+    keys.iter()
+        .copied()
+        .filter(|k| sizes[comp[&patch(k)]] as f64 >= FOOTPRINT_PATCH_SHARE * largest)
+        .collect()
 }
 
 /// A ground-frame ring in the field frame, when the frame has a GNSS position and heading.
@@ -589,6 +645,41 @@ mod tests {
                 .abs()
                 < 1e-15
         );
+    }
+
+    /// A cut plant's patch (a 0.3 × 0.2 m square of 3 mm columns, 0.2 m deep) and, 0.3 m
+    /// away, a 6 cm patch 9 cm deep that the segmentation keeps too (a neighbour's edge the
+    /// pose leaves, 400 points, a large cluster): the ring is the plant's alone.
+    #[test]
+    fn stray_points_do_not_stretch_the_footprint() {
+        let d = 0.003;
+        let mut cells = Vec::new();
+        for j in 0..67 {
+            for i in 0..100 {
+                cells.push([i, j, 67]);
+            }
+        }
+        for j in 0..20 {
+            for i in 0..20 {
+                cells.push([200 + i, -120 + j, 30]);
+            }
+        }
+        let n = cells.len();
+        let cloud = ChangeCloud {
+            delta_m: d,
+            xy: cells
+                .iter()
+                .map(|c| [c[0] as f64 * d, c[1] as f64 * d])
+                .collect(),
+            dz: cells.iter().map(|c| c[2] as f64 * d).collect(),
+            dexgr: vec![0.5; n],
+            cell: cells.clone(),
+        };
+        let seg = pipeline::segment(&cloud, &SegmentParams::default());
+        assert_eq!(seg.selected.len(), n, "the strays are selected");
+        let (_, area) = footprint(&cloud, &seg);
+        let want = 99.0 * 66.0 * d * d;
+        assert!((area - want).abs() < 1e-12, "{area} m², want {want}");
     }
 
     #[test]
