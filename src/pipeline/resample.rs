@@ -93,9 +93,15 @@ use serde::{Deserialize, Serialize};
 use super::cloud::Cloud;
 use super::keys::{KeyMap, cell, key_map, round_f64};
 
+mod filled;
 mod general;
 #[cfg(test)]
 mod oracle;
+mod shadow;
+
+use filled::{Filled, NO_OCCLUDER};
+pub use shadow::Eye;
+use shadow::{Bridge, Span};
 
 pub use general::resample_keys;
 
@@ -398,142 +404,6 @@ struct DenseGrid {
     ny: usize,
 }
 
-/// Where a cloud was seen from, for the shadow rule of gap filling: the camera's optical
-/// centre in the grid's frame (metres) and its stereo baseline (0 for one viewpoint, as a
-/// time-of-flight camera).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Eye {
-    /// Optical centre, grid frame, metres.
-    pub centre: [f64; 3],
-    /// Stereo baseline, metres.
-    pub baseline_m: f64,
-    /// How far the other frame's camera is where that frame holds the same standing canopy
-    /// (a sample pair's); 0 against a bare-soil reference, which casts no canopy shadows.
-    pub parallax_m: f64,
-}
-
-/// Which runs of empty columns are filled: up to `cells`, and with an [`Eye`] a longer run
-/// its camera could not have seen, behind the higher of its two ends.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct Bridge {
-    cells: usize,
-    eye: Option<Eye>,
-    delta_m: f64,
-}
-
-impl Bridge {
-    pub(crate) fn new(p: &ResampleParams, eye: Option<Eye>) -> Bridge {
-        Bridge {
-            cells: p.fill_gap_cells as usize,
-            eye: eye.filter(|_| p.fill_shadows && p.fill_gap_cells > 0),
-            delta_m: p.delta_m,
-        }
-    }
-
-    fn any(&self) -> bool {
-        self.cells > 0
-    }
-
-    /// Whether the `n` empty columns between the occupied ones `a` and `b` are filled.
-    #[cfg(test)]
-    fn bridges(&self, n: usize, a: [i64; 3], b: [i64; 3]) -> bool {
-        self.span(n, a, b) != Span::Open
-    }
-
-    /// How the `n` empty columns between the occupied ones `a` and `b` (x, y, z keys) are
-    /// bridged. A ray from the camera grazing the higher end at height `z_h`, `r` from the
-    /// nadir, meets the lower end's height `Δz` further down `Δz·r/(H − z_h)` beyond it;
-    /// the right camera, `B` along the row, adds `Δz·B/(H − z_h)`: a run no longer than that
-    /// may be the step's shadow, whose top the grazing ray — the interpolation — bounds.
-    #[inline]
-    fn span(&self, n: usize, a: [i64; 3], b: [i64; 3]) -> Span {
-        if n <= self.cells {
-            return Span::Gap;
-        }
-        let Some(e) = self.eye else {
-            return Span::Open;
-        };
-        let d = self.delta_m;
-        let hi = if a[2] >= b[2] { a } else { b };
-        let dz = (a[2] - b[2]).abs() as f64 * d;
-        let range = e.centre[2] - hi[2] as f64 * d;
-        if range <= 0.0 {
-            return Span::Open;
-        }
-        let r = (hi[0] as f64 * d - e.centre[0]).hypot(hi[1] as f64 * d - e.centre[1]);
-        // Seen from the other camera the shadow's outline moves by `Δz·parallax/range`:
-        // beyond a column the other view measures (or bridges) other columns.
-        if n as f64 * d <= dz * (r + e.baseline_m) / range
-            && dz * e.parallax_m <= self.cells as f64 * d * range
-        {
-            Span::Shadow([hi[0], hi[1]])
-        } else {
-            Span::Open
-        }
-    }
-}
-
-/// What [`Bridge::span`] makes of a run of empty columns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Span {
-    /// Left empty.
-    Open,
-    /// A short gap (`fill_gap_cells`), interpolated as the report's resampling does.
-    Gap,
-    /// The shadow of the occluder whose column has these x, y keys.
-    Shadow([i64; 2]),
-}
-
-/// Interpolated points' colour and ExGR, payloads numbered after the `n` original points.
-struct Filled {
-    n: usize,
-    rgb: Vec<[u8; 3]>,
-    exgr: Vec<f32>,
-    /// Per filled column: the x, y keys of the occluder whose shadow it is, if it is one.
-    occluder: Vec<Option<[i64; 2]>>,
-}
-
-impl Filled {
-    fn new(n: usize) -> Filled {
-        Filled {
-            n,
-            rgb: Vec::new(),
-            exgr: Vec::new(),
-            occluder: Vec::new(),
-        }
-    }
-
-    /// A filled column's payload, for colour `c` and ExGR `e`, in the shadow of `occluder`.
-    fn push(&mut self, c: [u8; 3], e: f32, occluder: Option<[i64; 2]>) -> u32 {
-        let id = (self.n + self.rgb.len()) as u32;
-        self.rgb.push(c);
-        self.exgr.push(e);
-        self.occluder.push(occluder);
-        id
-    }
-
-    /// The occluder of the column with payload `v`: none for a measured or a gap-filled one.
-    #[inline]
-    fn occluder(&self, v: u32) -> Option<[i64; 2]> {
-        let i = v as usize;
-        if i < self.n {
-            None
-        } else {
-            self.occluder[i - self.n]
-        }
-    }
-
-    #[inline]
-    fn colour(&self, cloud: &Cloud, v: u32) -> ([u8; 3], f32) {
-        let i = v as usize;
-        if i < self.n {
-            (cloud.rgb[i], cloud.exgr[i])
-        } else {
-            (self.rgb[i - self.n], self.exgr[i - self.n])
-        }
-    }
-}
-
 /// A cloud resampled under [`ColumnRule::Highest`] as a dense array of columns — what
 /// [`resample_keys`] gives, before it is listed as a [`GridCloud`]: [`subtract`] reads it
 /// directly (its column index is this array), so neither the grid cloud nor a second index
@@ -592,12 +462,31 @@ impl ColumnGrid<'_> {
         if v == 0 {
             return None;
         }
-        self.fill.occluder(unpack(v).1)
+        self.fill.occluder(unpack(v).1).map(|s| self.slot_key(s))
+    }
+    /// The x, y keys of dense slot `s`.
+    #[inline]
+    fn slot_key(&self, s: u32) -> [i64; 2] {
+        let (s, nx) = (s as usize, self.g.nx);
+        [self.g.x0 + (s % nx) as i64, self.g.y0 + (s / nx) as i64]
+    }
+    /// The distinct occluders of this grid's shadow fills, x, y keys in ascending (y, x).
+    pub(crate) fn occluders(&self) -> Vec<[i64; 2]> {
+        let mut slots: Vec<u32> = self
+            .fill
+            .occluder
+            .iter()
+            .copied()
+            .filter(|&s| s != NO_OCCLUDER)
+            .collect();
+        slots.sort_unstable();
+        slots.dedup();
+        slots.into_iter().map(|s| self.slot_key(s)).collect()
     }
     /// The occluder of the column with payload `payload` (see [`ColumnGrid::occluder`]).
     #[inline]
     pub(crate) fn occluder_of(&self, payload: u32) -> Option<[i64; 2]> {
-        self.fill.occluder(payload)
+        self.fill.occluder(payload).map(|s| self.slot_key(s))
     }
     /// The z key of column (x, y), if occupied.
     #[inline]
@@ -887,8 +776,10 @@ fn fill_gaps_packed(
     // shadow's cells name its occluder: the higher end, or that end's own occluder when the
     // row pass filled it as a shadow too (the column pass then extends the same shadow);
     // a short gap between a shadow's cells and another column is part of that shadow.
+    #[allow(clippy::too_many_arguments)]
     fn gap(
         cloud: &Cloud,
+        grid: &DenseGrid,
         z0: i64,
         fill: &mut Filled,
         (a, b): (u64, u64),
@@ -900,10 +791,15 @@ fn fill_gaps_packed(
         let (ca, ea) = fill.colour(cloud, pa);
         let (cb, eb) = fill.colour(cloud, pb);
         let (hi, lo) = if za >= zb { (pa, pb) } else { (pb, pa) };
+        let slot =
+            |k: [i64; 2]| ((k[1] - grid.y0) as usize * grid.nx + (k[0] - grid.x0) as usize) as u32;
         let occluder = match span {
-            Span::Shadow(at) => fill.occluder(hi).or(Some(at)),
+            Span::Shadow(at) => fill.occluder(hi).unwrap_or(slot(at)),
             // A short gap beside a shadow's cells continues that shadow.
-            _ => fill.occluder(hi).or_else(|| fill.occluder(lo)),
+            _ => fill
+                .occluder(hi)
+                .or_else(|| fill.occluder(lo))
+                .unwrap_or(NO_OCCLUDER),
         };
         for q in 1..len {
             let t = q as f64 / len as f64;
@@ -927,7 +823,7 @@ fn fill_gaps_packed(
                 let span = bridge.span(col - lc - 1, key(row[lc], lc, r), key(row[col], col, r));
                 if span != Span::Open {
                     let ends = (row[lc], row[col]);
-                    gap(cloud, z0, fill, ends, col - lc, span, |q, v| {
+                    gap(cloud, grid, z0, fill, ends, col - lc, span, |q, v| {
                         row[lc + q] = v
                     });
                 }
@@ -949,7 +845,7 @@ fn fill_gaps_packed(
                 let span = bridge.span(row - lr - 1, ka, kb);
                 if span != Span::Open {
                     let ends = (cells[lr * nx + col], cells[s]);
-                    gap(cloud, z0, fill, ends, row - lr, span, |q, v| {
+                    gap(cloud, grid, z0, fill, ends, row - lr, span, |q, v| {
                         cells[(lr + q) * nx + col] = v
                     });
                 }

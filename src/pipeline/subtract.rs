@@ -25,7 +25,7 @@
 //! in view had ramps up to 0.47 m high in one frame over soil in the other, and read +9.9 %
 //! of its removed volume against +2.2 % without shadow fills; +5.4 % with this rule). So
 //! a shadow's column changes only with its occluder: a "before" shadow counts where its
-//! occluder stands higher than anything "after" holds within [`OCCLUDER_REACH`] columns
+//! occluder stands higher than anything "after" holds within `OCCLUDER_REACH` columns
 //! (the plant that was cut, and what it hid), and an "after" shadow is taken as unseen
 //! unless its occluder rose. The test's tolerance is `visibility_tolerance_m`.
 //!
@@ -203,6 +203,13 @@ pub fn subtract_columns_seen(
         let Some(zt) = this.z(o[0], o[1]) else {
             return true;
         };
+        // The occluder's own column first: where it stayed, most often it is there.
+        if other
+            .z(o[0], o[1])
+            .is_some_and(|zo| (zt - zo) as f64 * d <= tol)
+        {
+            return false;
+        }
         let r = OCCLUDER_REACH;
         let near = (-r..=r)
             .flat_map(|dj| (-r..=r).map(move |di| (di, dj)))
@@ -210,20 +217,30 @@ pub fn subtract_columns_seen(
             .max();
         near.is_none_or(|zo| (zt - zo) as f64 * d > tol)
     };
+    // Each grid's distinct occluders, tested once (a shadow's run shares one), in (y, x)
+    // order for a binary search.
+    let tested = |this: &ColumnGrid<'_>, other: &ColumnGrid<'_>| -> Vec<([i64; 2], bool)> {
+        this.occluders()
+            .into_par_iter()
+            .map(|o| (o, changed(this, other, o)))
+            .collect()
+    };
+    let (moved_b, moved_a) = rayon::join(|| tested(before, after), || tested(after, before));
+    let moves = |t: &[([i64; 2], bool)], o: [i64; 2]| {
+        t.binary_search_by(|(k, _)| [k[1], k[0]].cmp(&[o[1], o[0]]))
+            .map_or(true, |i| t[i].1)
+    };
     // One "before" column's change point (payload `pb`): its Δz key and the "after" ExGR,
     // or none. A shadow changes only with its occluder: behind a neighbour, a robot part or
     // anything else both frames hold, neither saw, and the two fills are guesses.
     let point = |kb: [i64; 3], pb: u32| -> Option<(i64, f32)> {
         if let Some(o) = before.occluder_of(pb)
-            && !changed(before, after, o)
+            && !moves(&moved_b, o)
         {
             return None;
         }
-        let linked = link(kb[0], kb[1]).filter(|&(xa, ya, _)| {
-            after
-                .occluder(xa, ya)
-                .is_none_or(|o| changed(after, before, o))
-        });
+        let linked = link(kb[0], kb[1])
+            .filter(|&(xa, ya, _)| after.occluder(xa, ya).is_none_or(|o| moves(&moved_a, o)));
         let Some(vis) = vis else {
             let (xa, ya, _) = linked?;
             let (za, _, ea) = after.get(xa, ya)?; // linked columns are occupied

@@ -8,7 +8,7 @@
 //! moving pair is registered by — are left out with the plant. Here the part left out is
 //! the part that changed: both clouds' voxel centroids are rastered on the voxel grid, the
 //! moving one at the initial pose, and a column whose highest centroid is more than
-//! `max_correspondence_m` from every top of the other cloud within [`DILATE_CELLS`] (what
+//! `max_correspondence_m` from every top of the other cloud within `DILATE_CELLS` (what
 //! the initial pose may be off) is the plant that went, or what came; those columns are
 //! left out with the same margin. Everything else — soil, the neighbours, the stakes — is
 //! what the fit holds on to, whatever the camera's height.

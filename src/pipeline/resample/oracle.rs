@@ -132,7 +132,7 @@ fn fill_gaps(
         let id = fill.push(
             if t < 0.5 { ca } else { cb },
             ea + t as f32 * (eb - ea),
-            None,
+            NO_OCCLUDER,
         );
         (id, z)
     };
