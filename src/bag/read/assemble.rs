@@ -34,6 +34,9 @@ use crate::{Error, Result};
 pub const MAX_PENDING: usize = 8;
 /// Complete frames kept while waiting for the first `camera_info`.
 pub const MAX_HELD: usize = 4;
+/// Distinct intrinsics kept while reading a stream (a camera whose calibration changes with
+/// every message would otherwise grow the list with the bag).
+pub const MAX_INFOS: usize = 64;
 
 /// The image topics a bag's frames come from, and how each is carried.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -355,7 +358,11 @@ impl<'a> Assembler<'a> {
     }
 
     /// Keep `k` as in force from `stamp` on, in stamp order whatever the order met; a run
-    /// of equal intrinsics keeps only its earliest stamp. At most 64 kept (the earliest go).
+    /// of equal intrinsics keeps only its earliest stamp. Reading a stream, at most
+    /// [`MAX_INFOS`] are kept (the earliest go: their frames were emitted long before).
+    /// Holding every frame to the end (a reader of stamps, whose walk back meets the one in
+    /// force at its first frame last, and older than all the others), none is dropped: a
+    /// window's reads bound them, and dropping the earliest would drop that very one.
     fn add_info(&mut self, stamp: i64, k: Intrinsics) {
         let i = self.infos.partition_point(|(s, _)| *s <= stamp);
         if i > 0 && self.infos[i - 1].1 == k {
@@ -366,7 +373,7 @@ impl<'a> Assembler<'a> {
         } else {
             self.infos.insert(i, (stamp, k));
         }
-        if self.infos.len() > 64 {
+        if self.infos.len() > MAX_INFOS && !self.hold_all {
             self.infos.remove(0);
         }
     }
@@ -748,6 +755,38 @@ mod tests {
             .map(|f| (f.stamp_ns, f.intrinsics.fx))
             .collect();
         assert_eq!(got, vec![(1_000, 500.0), (3_000, 600.0)]);
+    }
+
+    /// Held to the end, a camera whose intrinsics change with every message (more of them
+    /// than a stream keeps) still gives its first frame the one the walk back finds.
+    #[test]
+    fn the_walk_backs_camera_info_is_kept_however_many_came_after_it() {
+        let t = Topics::default();
+        let (pre, [c, d, i]) = colour_depth16_info(&t);
+        let o = opts();
+        let wanted = BTreeSet::from([1_000]);
+        let mut asm = Assembler::new(Path::new("events"), &o, &pre, Some(wanted)).unwrap();
+        asm.hold_until_finish();
+        let frames = std::cell::RefCell::new(Vec::<Frame>::new());
+        let mut out = |f: Frame| {
+            frames.borrow_mut().push(f);
+            Ok(())
+        };
+        for n in 0..(MAX_INFOS as i64 + 10) {
+            let stamp = 2_000 + n;
+            asm.message(&i, &info(stamp, 600.0 + n as f64), &mut out)
+                .unwrap();
+        }
+        asm.message(&c, &color(1_000, 10), &mut out).unwrap();
+        asm.message(&d, &depth16(1_000, 1.5), &mut out).unwrap();
+        assert!(!asm.has_info_by(1_000));
+        asm.message(&i, &info(900, 500.0), &mut out).unwrap();
+        assert!(
+            asm.has_info_by(1_000),
+            "the walk back's camera_info is kept"
+        );
+        asm.finish(&mut out).unwrap();
+        assert_eq!(frames.borrow()[0].intrinsics.fx, 500.0);
     }
 
     #[test]
