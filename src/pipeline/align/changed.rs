@@ -16,8 +16,10 @@
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
+use super::super::cloud::apply;
 use super::super::keys::{KeyMap, cell};
 use super::AlignParams;
+use super::coarse::raster;
 
 /// What a sample pair's alignment leaves out (the cut plant must not pull the fit).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -45,33 +47,22 @@ pub(super) fn unchanged(
     p: &AlignParams,
 ) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
     let v = p.voxel_m;
-    let at = |q: [f64; 3]| -> [f64; 3] {
-        let w = init * nalgebra::Point3::from(q);
-        [w.x, w.y, w.z]
-    };
-    let col = |q: [f64; 3]| (cell(q[0], 0.0, v), cell(q[1], 0.0, v));
-    // The highest centroid of each column, both clouds in the fixed frame.
-    let top = |pts: &mut dyn Iterator<Item = [f64; 3]>| {
-        let mut m: KeyMap<(i64, i64), f64> = KeyMap::default();
-        for q in pts {
-            let z = m.entry(col(q)).or_insert(f64::NEG_INFINITY);
-            *z = z.max(q[2]);
-        }
-        m
-    };
-    let moved: Vec<[f64; 3]> = mv.iter().map(|&q| at(q)).collect();
+    let m = init.to_homogeneous();
+    let col = |q: [f64; 3]| [cell(q[0], 0.0, v), cell(q[1], 0.0, v)];
+    // The highest centroid of each column, both clouds in the fixed frame (the coarse
+    // search's rasters).
     let (tm, tf) = (
-        top(&mut moved.iter().copied()),
-        top(&mut fx.iter().copied()),
+        raster(&mv, &m, v),
+        raster(&fx, &nalgebra::Matrix4::identity(), v),
     );
     // A column changed when the other cloud has columns near it, within what the initial
     // pose may be off, and none of them tops out within the tolerance of its top.
     let r = DILATE_CELLS;
-    let changed_in = |c: (i64, i64), z: f64, other: &KeyMap<(i64, i64), f64>| {
+    let changed_in = |c: [i64; 2], z: f64, other: &KeyMap<[i64; 2], f64>| {
         let mut near = false;
         for dj in -r..=r {
             for di in -r..=r {
-                if let Some(&zo) = other.get(&(c.0 + di, c.1 + dj)) {
+                if let Some(&zo) = other.get(&[c[0] + di, c[1] + dj]) {
                     if (z - zo).abs() <= p.max_correspondence_m {
                         return false;
                     }
@@ -81,8 +72,8 @@ pub(super) fn unchanged(
         }
         near
     };
-    let mut changed: KeyMap<(i64, i64), ()> = KeyMap::default();
-    let seeds: Vec<(i64, i64)> = tm
+    let mut changed: KeyMap<[i64; 2], ()> = KeyMap::default();
+    let seeds: Vec<[i64; 2]> = tm
         .iter()
         .filter(|&(&c, &z)| changed_in(c, z, &tf))
         .chain(tf.iter().filter(|&(&c, &z)| changed_in(c, z, &tm)))
@@ -91,15 +82,13 @@ pub(super) fn unchanged(
     for c in seeds {
         for dj in -r..=r {
             for di in -r..=r {
-                changed.insert((c.0 + di, c.1 + dj), ());
+                changed.insert([c[0] + di, c[1] + dj], ());
             }
         }
     }
     let keep_mv = mv
         .into_iter()
-        .zip(&moved)
-        .filter(|(_, w)| !changed.contains_key(&col(**w)))
-        .map(|(q, _)| q)
+        .filter(|&q| !changed.contains_key(&col(apply(&m, q))))
         .collect();
     let keep_fx = fx
         .into_iter()
