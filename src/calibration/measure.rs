@@ -665,16 +665,7 @@ mod tests {
             }
         }
         let n = cells.len();
-        let cloud = ChangeCloud {
-            delta_m: d,
-            xy: cells
-                .iter()
-                .map(|c| [c[0] as f64 * d, c[1] as f64 * d])
-                .collect(),
-            dz: cells.iter().map(|c| c[2] as f64 * d).collect(),
-            dexgr: vec![0.5; n],
-            cell: cells.clone(),
-        };
+        let cloud = pipeline::segment::tests::change(&cells, &vec![0.5; n]);
         let seg = pipeline::segment(&cloud, &SegmentParams::default());
         assert_eq!(seg.selected.len(), n, "the strays are selected");
         let (_, area) = footprint(&cloud, &seg);

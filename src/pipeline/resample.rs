@@ -59,10 +59,12 @@
 //! and [`super::subtract`] counts it only where the occluder itself changed.
 //!
 //! Measured with `haulm volume` on the simulator's destructive samples, against their
-//! truth in view (standing pairs, median |error|, fixed 6-cell fill → this rule): camera at
-//! 1.1 m 19.3 → 8.9 % and 17.3 → 2.6 % (two seeds), 1.4 m 9.5 → 1.0 % and 9.1 → 2.3 %,
-//! 1.7 m 4.4 → 1.1 %, 4.1 → 0.9 % and 3.1 → 1.7 %, 2.0 m (a robot part in view) 2.2 → 0.8 %;
-//! the 1.1 m moving pairs stay 13–23 % off, which this rule does not reach.
+//! truth in view (standing pairs, median |error|, `fill_shadows = false` → true, one
+//! build): camera at 1.1 m 19.7 → 8.3 %, 19.9 → 1.5 % and 22.0 → 0.3 % (three seeds),
+//! 1.4 m 9.2 → 1.6 %, 8.7 → 2.0 % and 8.2 → 0.8 %, 1.7 m 4.4 → 1.1 % and 4.1 → 0.5 %, 2.0 m
+//! with a robot part in view 2.2 → 0.7 % (its worst pair 2.2 → 5.2 %). Moving pairs' medians
+//! improve at 1.1–1.7 m too (e.g. 16.0 → 11.7 %, 10.5 → 4.2 %); at 2.0 m they go
+//! 5.1 → 7.0 %.
 //!
 //! Keys are `i64` per axis ([`super::keys`]): no extent overflows them.
 //!

@@ -243,11 +243,12 @@ pub fn segment(change: &ChangeCloud, p: &SegmentParams) -> Segmentation {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::pipeline::rng::SplitMix64;
 
-    fn change(cells: &[[i64; 3]], dexgr: &[f64]) -> ChangeCloud {
+    /// A change cloud on the 3 mm grid from its cell keys (x, y, Δz) and ΔExGR.
+    pub(crate) fn change(cells: &[[i64; 3]], dexgr: &[f64]) -> ChangeCloud {
         let d = 0.003;
         ChangeCloud {
             delta_m: d,

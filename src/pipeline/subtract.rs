@@ -23,7 +23,7 @@
 //! both frames hold, the two frames' bounds differ only by noise and by where each run
 //! happened to end (measured: a standing pair 2.0 m up with a robot part 0.55–0.75 m high
 //! in view had ramps up to 0.47 m high in one frame over soil in the other, and read +9.9 %
-//! of its removed volume against +2.2 % without shadow fills; +5.4 % with this rule). So
+//! of its removed volume against +2.2 % without shadow fills; +5.2 % with this rule). So
 //! a shadow's column changes only with its occluder: a "before" shadow counts where its
 //! occluder stands higher than anything "after" holds within `OCCLUDER_REACH` columns
 //! (the plant that was cut, and what it hid), and an "after" shadow is taken as unseen

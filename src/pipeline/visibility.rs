@@ -35,8 +35,9 @@
 //!   is seen gone where it comes into view (the cut plant reaching past "after"'s edge).
 //!   Counting every rise outside the image read the 2.0 m and 1.7 m moving pairs up to
 //!   +24.6 % over (their median +8.8 to +14.3 % on two seasons); following the surface,
-//!   at most +14.1 % and medians 4.2–6.1 %, with the 1.1–1.4 m seasons within a point or
-//!   two of before (`haulm volume` on the simulator's moving samples, truth in view).
+//!   at most +14.1 % and medians 4.2–6.1 %; at 1.1–1.4 m the medians moved by −0.2 to
+//!   +2.4 points, one by 5.4 → 9.0 % (`haulm volume` on the simulator's moving samples,
+//!   truth in view).
 //! - a drop (`Δz < −tolerance`: "after" higher) is counted only where the "after" top is
 //!   free in "before": something rose only if the first view saw through where it now is.
 //!   Otherwise the "after" surface was out of the first view's sight (the side of a plant
