@@ -387,9 +387,9 @@ pub const FOOTPRINT_PATCH_SHARE: f64 = 0.25;
 /// [`FOOTPRINT_MIN_DZ_M`] of height, and its area. The ring is taken over the patches those
 /// points form ([`FOOTPRINT_PATCH_M`], 8-connected) that hold at least
 /// [`FOOTPRINT_PATCH_SHARE`] of the largest one's points: a convex ring is stretched by any
-/// point outside the cut, and the segmentation's small clusters and a neighbour's edge left
-/// a few (measured: a one-plant sample's ring 0.326 m² with them and 0.167 m² without, its
-/// points' 1st percentile 0.2–0.4 m inside their extreme).
+/// point outside the cut, and the segmentation's small clusters and a neighbour's edge
+/// leave a few (measured on the same change clouds, two-plant samples of the blight-kinds
+/// preset: 0.613 → 0.359 m² and 0.519 → 0.424 m²; samples without strays keep their ring).
 pub fn footprint(cloud: &ChangeCloud, seg: &Segmentation) -> (Vec<[f64; 2]>, f64) {
     let keys: Vec<[i64; 2]> = seg
         .selected
