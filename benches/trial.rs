@@ -17,10 +17,12 @@
 //!   (`watch` or `alert`), counted from the first scan on or after the onset;
 //! - for each healthy plot, its `watch` weeks and any `alert` before senescence;
 //! - the calibration versions made and the current one's test RMSE, of the removal line
-//!   and of the stand model (the ratio the season applies when it is fitted).
+//!   and of the stand model (the ratio the season applies when it is fitted); the removal
+//!   line's test RMSE per test date beside its floor: the same line fitted on the true
+//!   in-view volumes of the same training samples.
 //!
 //! Options: `--preset NAME` (repeatable), `--seeds 11,12`, `--plots N`, `--weeks N`,
-//! `--keep DIR` (keep the seasons and archives).
+//! `--samples-per-date N`, `--keep DIR` (keep the seasons and archives).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -251,6 +253,67 @@ fn season(name: &str, sim: &Path, arch: &Path) {
          (stand model)",
         g(&current["test"]["rmse_g"]),
         g(&current["stand"]["test"]["rmse_g"])
+    );
+    removal_by_date(name, &truth, &current);
+}
+
+/// The current removal line's test RMSE per test date, beside the floor a perfect volume
+/// would reach: the same line (`LinearFit::fit_removal`) fitted on the same training
+/// samples' true in-view volumes, predicting the same test samples. What is above the floor
+/// is measurement; the floor itself is how well volume alone predicts these plants' dry
+/// matter (it rises in senescence, where leaves are shed and the canopy's extent is kept).
+fn removal_by_date(name: &str, truth: &Truth, current: &serde_json::Value) {
+    let Some(samples) = current["samples"].as_array() else {
+        return;
+    };
+    let seen = |id: &str| {
+        truth.samples.iter().find(|t| t.sample_id == id).map(|t| {
+            (
+                t.removed_volume_in_view_l.unwrap_or(t.removed_volume_l),
+                t.removed_dm_g,
+            )
+        })
+    };
+    let of_role = |role: &'static str| {
+        samples
+            .iter()
+            .filter(move |x| x["role"] == role)
+            .filter_map(move |x| {
+                let id = x["sample_id"].as_str()?;
+                let (v, dm) = seen(id)?;
+                Some((
+                    x["date"].as_str()?.to_string(),
+                    v,
+                    dm,
+                    x["predicted_g"].as_f64()?,
+                ))
+            })
+    };
+    let (xs, ys): (Vec<f64>, Vec<f64>) = of_role("train").map(|(_, v, dm, _)| (v, dm)).unzip();
+    let Ok(perfect) = haulm::calibration::ols::LinearFit::fit_removal(&xs, &ys) else {
+        return;
+    };
+    let mut by_date: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    for (date, v, dm, predicted) in of_role("test") {
+        let e = by_date.entry(date).or_default();
+        e.0.push(predicted - dm);
+        e.1.push(perfect.predict(v) - dm);
+    }
+    let rmse = |e: &[f64]| (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    let parts: Vec<String> = by_date
+        .iter()
+        .map(|(d, (h, f))| {
+            format!(
+                "{d} (n {}): {:.1} g, floor {:.1} g",
+                h.len(),
+                rmse(h),
+                rmse(f)
+            )
+        })
+        .collect();
+    println!(
+        "{name}: removal line test RMSE by date, haulm against a perfect volume's floor: {}",
+        parts.join("; ")
     );
 }
 

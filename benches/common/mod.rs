@@ -39,13 +39,13 @@ pub fn s(p: &Path) -> String {
 }
 
 /// The benches' options: `--preset NAME` (repeatable), `--seeds 1,2`, `--plots N`,
-/// `--weeks N` (passed on to `simulate`), `--keep DIR`.
+/// `--weeks N`, `--samples-per-date N` (passed on to `simulate`), `--keep DIR`.
 pub struct Options {
     /// The presets named, in order (empty: the bench's default).
     pub presets: Vec<String>,
     /// The seeds.
     pub seeds: Vec<u64>,
-    /// `--plots` and `--weeks` with their values, for `haulm simulate`.
+    /// `--plots`, `--weeks` and `--samples-per-date` with their values, for `haulm simulate`.
     pub simulate_args: Vec<String>,
     /// Where the seasons are kept: `--keep`, else a temporary directory that lives as
     /// long as the options.
@@ -70,7 +70,9 @@ impl Options {
             match args[i].as_str() {
                 "--preset" => presets.push(v),
                 "--seeds" => seeds = v.split(',').map(|x| x.parse().expect("seed")).collect(),
-                "--plots" | "--weeks" => simulate_args.extend([args[i].clone(), v]),
+                "--plots" | "--weeks" | "--samples-per-date" => {
+                    simulate_args.extend([args[i].clone(), v])
+                }
                 "--keep" => keep = Some(PathBuf::from(v)),
                 other => panic!("unknown option {other}"),
             }
@@ -93,7 +95,7 @@ impl Options {
     }
 
     /// `haulm simulate` of `seed` (and `preset`, else the default season) into `sim`, with
-    /// `--plots` and `--weeks` as given.
+    /// `--plots`, `--weeks` and `--samples-per-date` as given.
     pub fn simulate(&self, sim: &Path, seed: u64, preset: Option<&str>) {
         let mut a = vec!["simulate".to_string(), "--out".into(), s(sim)];
         a.extend(["--seed".into(), seed.to_string()]);
