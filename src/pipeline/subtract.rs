@@ -248,66 +248,36 @@ pub fn subtract_columns_seen(
         };
         visible_change(before, after, vis, kb, linked)
     };
-    let bands = before.row_bands();
-    if vis.is_some() {
-        // The visibility tests project points into both images: run them once per column,
-        // each band's points collected in row-major order, then joined in band order.
-        let parts: Vec<Vec<([i64; 3], f64)>> = bands
-            .par_iter()
-            .map(|&rows| {
-                let mut v = Vec::new();
-                before.for_each_in(rows, |kb, payload| {
-                    if let Some((dk, ea)) = point(kb, payload) {
-                        let eb = before.colour(payload).1;
-                        v.push(([kb[0], kb[1], dk], f64::from(eb) - f64::from(ea)));
-                    }
-                });
-                v
-            })
-            .collect();
-        // Each band's points written into its place in the output, in parallel.
-        let lens: Vec<usize> = parts.iter().map(Vec::len).collect();
-        let mut out = ChangeCloud::zeroed(d, lens.iter().sum());
-        let slices = out.bands_mut(&lens);
-        parts
-            .par_iter()
-            .zip(slices)
-            .for_each(|(part, (xy, dz, dexgr, cell))| {
-                for (o, &(k, de)) in part.iter().enumerate() {
-                    xy[o] = [k[0] as f64 * d, k[1] as f64 * d];
-                    dz[o] = k[2] as f64 * d;
-                    dexgr[o] = de;
-                    cell[o] = k;
-                }
-            });
-        return out;
-    }
-    let counts: Vec<usize> = bands
+    // Each band's points collected once, in row-major order (the link search and any
+    // visibility tests run once per column), then written into their places in the output
+    // in band order, in parallel.
+    let parts: Vec<Vec<([i64; 3], f64)>> = before
+        .row_bands()
         .par_iter()
         .map(|&rows| {
-            let mut n = 0;
-            before.for_each_in(rows, |k, pb| n += usize::from(point(k, pb).is_some()));
-            n
+            let mut v = Vec::new();
+            before.for_each_in(rows, |kb, payload| {
+                if let Some((dk, ea)) = point(kb, payload) {
+                    let eb = before.colour(payload).1;
+                    v.push(([kb[0], kb[1], dk], f64::from(eb) - f64::from(ea)));
+                }
+            });
+            v
         })
         .collect();
-    let mut out = ChangeCloud::zeroed(d, counts.iter().sum());
-    let parts = out.bands_mut(&counts);
-    bands
+    let lens: Vec<usize> = parts.iter().map(Vec::len).collect();
+    let mut out = ChangeCloud::zeroed(d, lens.iter().sum());
+    let slices = out.bands_mut(&lens);
+    parts
         .par_iter()
-        .zip(parts)
-        .for_each(|(&rows, (xy, dz, dexgr, cell))| {
-            let mut o = 0;
-            before.for_each_in(rows, |kb, payload| {
-                let Some((dk, ea)) = point(kb, payload) else {
-                    return;
-                };
-                let eb = before.colour(payload).1;
-                xy[o] = [kb[0] as f64 * d, kb[1] as f64 * d];
-                dz[o] = dk as f64 * d;
-                dexgr[o] = f64::from(eb) - f64::from(ea);
-                cell[o] = [kb[0], kb[1], dk];
-                o += 1;
-            });
+        .zip(slices)
+        .for_each(|(part, (xy, dz, dexgr, cell))| {
+            for (o, &(k, de)) in part.iter().enumerate() {
+                xy[o] = [k[0] as f64 * d, k[1] as f64 * d];
+                dz[o] = k[2] as f64 * d;
+                dexgr[o] = de;
+                cell[o] = k;
+            }
         });
     out
 }
