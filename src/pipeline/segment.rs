@@ -94,23 +94,57 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
     i
 }
 
-/// Threshold and cluster (steps 1–2).
-pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Clusters {
-    let n = change.len();
-    let sel: Vec<u32> = (0..n as u32)
-        .filter(|&i| change.dexgr[i as usize] > dexgr_th)
-        .collect();
-    let mut cluster_of = vec![u32::MAX; n];
-    if sel.is_empty() {
-        return Clusters {
-            cluster_of,
-            sizes: Vec::new(),
-            thresholded: 0,
-        };
+/// Join `a` and `b`: the smaller root wins, so labels follow point order.
+#[inline]
+fn unite(parent: &mut [u32], a: u32, b: u32) {
+    let (ra, rb) = (find(parent, a), find(parent, b));
+    if ra != rb {
+        let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+        parent[hi as usize] = lo;
     }
-    let keys: Vec<[i64; 3]> = sel.iter().map(|&i| change.cell[i as usize]).collect();
+}
+
+/// The unions of [`cluster`] for row-major keys, one per column, radius under two cells.
+fn unite_row_major(keys: &[[i64; 3]], r2: f64, parent: &mut [u32]) {
+    // The points of the row below the current one (empty when that row holds none), and
+    // the first of them that may still be a neighbour.
+    let (mut below, mut row_start, mut cursor) = (0..0, 0, 0);
+    for (s, k) in keys.iter().enumerate() {
+        if s > 0 && keys[s - 1][1] != k[1] {
+            below = if keys[s - 1][1] == k[1] - 1 {
+                row_start..s
+            } else {
+                s..s
+            };
+            row_start = s;
+            cursor = below.start;
+        }
+        let near = |t: usize, dxy: i64| {
+            let dk = keys[t][2] - k[2];
+            (dxy + dk * dk) as f64 <= r2
+        };
+        if s > row_start && keys[s - 1][0] == k[0] - 1 && near(s - 1, 1) {
+            unite(parent, s as u32, (s - 1) as u32);
+        }
+        while cursor < below.end && keys[cursor][0] < k[0] - 1 {
+            cursor += 1;
+        }
+        let mut t = cursor;
+        while t < below.end && keys[t][0] <= k[0] + 1 {
+            let di = keys[t][0] - k[0];
+            if near(t, 1 + di * di) {
+                unite(parent, s as u32, t as u32);
+            }
+            t += 1;
+        }
+    }
+}
+
+/// The unions of [`cluster`] for any keys: a dense column index with a list of the points
+/// in each column.
+fn unite_indexed(keys: &[[i64; 3]], r2: f64, radius_cells: f64, parent: &mut [u32]) {
     let mut b = [keys[0][0], keys[0][1], keys[0][0], keys[0][1]];
-    for k in &keys {
+    for k in keys {
         b = [
             b[0].min(k[0]),
             b[1].min(k[1]),
@@ -127,7 +161,6 @@ pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Cluste
         }
         head.set(k[0], k[1], s as u32);
     }
-    let r2 = radius_cells * radius_cells * (1.0 + 1e-9);
     let rc = radius_cells.floor() as i64;
     let mut offsets = Vec::new();
     for dj in -rc..=rc {
@@ -137,17 +170,6 @@ pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Cluste
             }
         }
     }
-    // The change cloud of the column path lists one point per column in row-major order
-    // (y, then x). Then a neighbour listed before a point lies in the row below or to its
-    // left in its own row: only those offsets can pass the `t < s` test below, so the
-    // others are not looked up — the same unions in the same order.
-    let row_major = keys
-        .windows(2)
-        .all(|w| (w[0][1], w[0][0]) < (w[1][1], w[1][0]));
-    if row_major {
-        offsets.retain(|&(di, dj)| dj < 0 || (dj == 0 && di < 0));
-    }
-    let mut parent: Vec<u32> = (0..keys.len() as u32).collect();
     for (s, k) in keys.iter().enumerate() {
         for &(di, dj) in &offsets {
             let mut t = head.get(k[0] + di, k[1] + dj).unwrap_or(u32::MAX);
@@ -156,17 +178,43 @@ pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Cluste
                 if (t as usize) < s {
                     let dk = (keys[t as usize][2] - k[2]) as f64;
                     if dxy + dk * dk <= r2 {
-                        let (ra, rb) = (find(&mut parent, s as u32), find(&mut parent, t));
-                        if ra != rb {
-                            // The smaller root wins: labels follow point order.
-                            let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
-                            parent[hi as usize] = lo;
-                        }
+                        unite(parent, s as u32, t);
                     }
                 }
                 t = next[t as usize];
             }
         }
+    }
+}
+
+/// Threshold and cluster (steps 1–2).
+pub fn cluster(change: &ChangeCloud, dexgr_th: f64, radius_cells: f64) -> Clusters {
+    let n = change.len();
+    let sel: Vec<u32> = (0..n as u32)
+        .filter(|&i| change.dexgr[i as usize] > dexgr_th)
+        .collect();
+    let mut cluster_of = vec![u32::MAX; n];
+    if sel.is_empty() {
+        return Clusters {
+            cluster_of,
+            sizes: Vec::new(),
+            thresholded: 0,
+        };
+    }
+    let keys: Vec<[i64; 3]> = sel.iter().map(|&i| change.cell[i as usize]).collect();
+    let r2 = radius_cells * radius_cells * (1.0 + 1e-9);
+    let mut parent: Vec<u32> = (0..keys.len() as u32).collect();
+    // The change cloud of the column path lists one point per column in row-major order
+    // (y, then x). With a radius under two cells a point's neighbours listed before it are
+    // then the previous point of its row and up to three points of the row below, found by
+    // walking that row alongside: no index over the cloud's bounds.
+    let row_major = keys
+        .windows(2)
+        .all(|w| (w[0][1], w[0][0]) < (w[1][1], w[1][0]));
+    if row_major && radius_cells < 2.0 {
+        unite_row_major(&keys, r2, &mut parent);
+    } else {
+        unite_indexed(&keys, r2, radius_cells, &mut parent);
     }
     let mut label = vec![u32::MAX; keys.len()];
     let mut sizes = Vec::new();
