@@ -594,6 +594,7 @@ fn measure_stand(
     let estimate_params = EstimateParams {
         fallback_accepts_poor_heading: true,
         plants_per_m2: Some(spacing.plants_per_m2()),
+        row_spacing_m: Some(spacing.between_rows_m),
         ..EstimateParams::default()
     };
     let plots: Vec<(&str, &Vec<usize>)> = by_plot.iter().map(|(p, m)| (*p, m)).collect();

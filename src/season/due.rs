@@ -118,10 +118,14 @@ pub fn estimate_due_with(
     let pipeline = cal.pipeline.clone();
     pipeline.validate()?;
     let mut season = season.clone();
-    // The field's plant spacing sets the plants per m² unless the parameters give them; the
-    // provenance records the value, so a changed spacing re-estimates the season.
-    if season.estimate.plants_per_m2.is_none() {
-        season.estimate.plants_per_m2 = Some(archive.plant_spacing()?.plants_per_m2());
+    // The field's plant spacing sets the plants per m² and the row spacing unless the
+    // parameters give them; the provenance records the values, so a changed spacing
+    // re-estimates the season.
+    if season.estimate.plants_per_m2.is_none() || season.estimate.row_spacing_m.is_none() {
+        let spacing = archive.plant_spacing()?;
+        let e = &mut season.estimate;
+        e.plants_per_m2 = e.plants_per_m2.or(Some(spacing.plants_per_m2()));
+        e.row_spacing_m = e.row_spacing_m.or(Some(spacing.between_rows_m));
     }
     let mut prov = Provenance::new(
         &RunParams {

@@ -37,8 +37,11 @@
 //!    each with the share of it inside the plot (and outside sampled footprints) — and the
 //!    canopy's density is each such cell's mean Δz over its linked columns (0 for soil),
 //!    weighted by that area; times the net area, it is the plot's volume, whatever the fill.
-//!    The stand model's shares are measured the same way (`crate::calibration::stand`). Too
-//!    little of the plot in view ([`EstimateParams::min_plot_coverage`]) rejects the frame.
+//!    The stand model's shares are measured the same way (`crate::calibration::stand`). The
+//!    density is taken by row-phase strata ([`strata`]): each place between one row and
+//!    the next weighs as much as the plot holds of it, however unevenly the frame saw the
+//!    plot across its rows. Too little of the plot in view
+//!    ([`EstimateParams::min_plot_coverage`]) rejects the frame.
 //! 5. **Dry matter**: the volume density scaled to the plot's net area, with the plants that
 //!    area holds (report section 2: 0.75 m × 0.33 m), goes through the current calibration
 //!    (its stand ratio, `crate::calibration::stand`), which gives g per plot and its
@@ -61,6 +64,7 @@ mod predict;
 mod qa;
 pub mod reference_fix;
 mod registration;
+mod strata;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -148,6 +152,15 @@ pub struct EstimateParams {
     /// import`); an estimate run records the value it used.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plants_per_m2: Option<f64>,
+    /// Row spacing, metres: the period of the row-phase strata (`row_strata`). Default
+    /// (`None`): the field's, as for `plants_per_m2`, else the report's 0.75 m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub row_spacing_m: Option<f64>,
+    /// Take a plot's canopy density by row-phase strata: each stratum (a place between one
+    /// row and the next) weighed by the plot's area in it, not by how much of it the frame
+    /// observed (`strata`; a low camera sees the furrow under it whole and the outer row's
+    /// flank on its stereo side hardly at all). Default true.
+    pub row_strata: bool,
     /// Cell of the observed-area occupancy grid, metres. Default 0.05 (well above the 3 mm
     /// grid's gaps, well below a plot's size).
     pub coverage_cell_m: f64,
@@ -196,6 +209,8 @@ impl Default for EstimateParams {
             min_plot_coverage: 0.15,
             mount_yaw_rad: 0.0,
             plants_per_m2: None,
+            row_spacing_m: None,
+            row_strata: true,
             coverage_cell_m: 0.05,
             min_soil_columns: 5000,
             max_soil_offset_m: 0.10,
@@ -640,7 +655,20 @@ fn estimate_inner<E: ChangeEngine, M: DryMatterModel>(
     };
     let soil = level::level(&columns, params, &mut alignment)?;
     let region = plot::PlotRegion::in_reference(plot, &reference_pose, pair.scan_frame.stamp_ns);
-    let volume = plot::plot_volume(&region, &columns, soil.correction(), params)?;
+    // The rows in the reference's ground frame (x right, y along its travel): the plot's
+    // row axis, else that travel; their spacing the field's.
+    let rows = params.row_strata.then(|| {
+        let d = plot
+            .row_axis
+            .map_or(0.0, |a| a.axis_rad - reference_pose.yaw_rad);
+        strata::Rows {
+            direction: [-d.sin(), d.cos()],
+            spacing_m: params
+                .row_spacing_m
+                .unwrap_or(crate::canopy::PlantSpacing::default().between_rows_m),
+        }
+    });
+    let volume = plot::plot_volume(&region, &columns, soil.correction(), params, rows)?;
     let p = predict::predict(model, &volume, params)?;
     let change_map = DzRaster::of_plot(
         &plot.polygon_en,
@@ -1026,8 +1054,11 @@ mod tests {
 
     /// The earlier registration: ICP alone, gated, with the GNSS fallback.
     fn run_gated(scene: &Scene, plot: &PlotWork, scan: &Frame, reference: &Frame) -> FrameOutcome {
+        // The scenes hold single boxes, not rows: the density is the plain mean over the
+        // observed area, which the tests work out.
         let p = EstimateParams {
             registration: Registration::IcpGated,
+            row_strata: false,
             ..EstimateParams::default()
         };
         run_with(scene, plot, scan, reference, &p)

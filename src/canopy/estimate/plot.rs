@@ -2,6 +2,7 @@
 //! footprints in the reference's ground frame, and the volume of the columns inside it
 //! (module docs of [`super`], steps 3–4).
 
+use super::strata::Rows;
 use super::{ChangeColumns, EstimateParams, PlotWork, Rejection, SampledArea, below};
 use crate::canopy::register;
 use crate::geo::GroundPose;
@@ -106,7 +107,8 @@ pub(super) struct PlotVolume {
     pub canopy_cover: f64,
     /// The plot's canopy volume: the canopy's density over the observed area (each coverage
     /// cell's mean of `Δz − level` over its linked columns, 0 for soil, times its observed
-    /// area) scaled to the net area, litres.
+    /// area; by row-phase strata where the rows are known, `strata`) scaled to the net
+    /// area, litres.
     pub plot_volume_l: f64,
 }
 
@@ -122,11 +124,14 @@ pub(super) struct PlotVolume {
 /// coverage cell's mean height over its *linked* columns does not depend on the fill. A
 /// cell mixing soil and canopy weights the two by their fills (canopy, nearer the camera,
 /// fills a little more), which touches only the cells along the canopy's edges.
+///
+/// With `rows`, the density is taken by row-phase strata (`strata`).
 pub(super) fn plot_volume(
     region: &PlotRegion,
     columns: &ChangeColumns,
     level: f64,
     params: &EstimateParams,
+    rows: Option<Rows>,
 ) -> Result<PlotVolume, Rejection> {
     let (poly, masks, net_area) = (&region.polygon, &region.masks, region.net_area_m2);
     let b = bounds(poly);
@@ -177,6 +182,14 @@ pub(super) fn plot_volume(
         .zip(&areas)
         .map(|((_, (n, sum)), a)| a * sum / *n as f64)
         .sum();
+    // By row-phase strata where the rows are known: the plot as it holds them, however
+    // unevenly the frame saw it across the rows (`strata`).
+    let density = rows
+        .and_then(|r| {
+            let d: Vec<f64> = cells.iter().map(|(_, (n, sum))| sum / *n as f64).collect();
+            super::strata::density(&keys, &d, &areas, cc, poly, masks, r)
+        })
+        .unwrap_or(canopy_m3 / observed);
     let linked: usize = cells.iter().map(|(_, (n, _))| n).sum();
     let linked_area = linked as f64 * cell2;
     let coverage = if net_area > 0.0 {
@@ -196,7 +209,7 @@ pub(super) fn plot_volume(
         observed_area_m2: observed,
         net_area_m2: net_area,
         canopy_cover: covered as f64 / linked.max(1) as f64,
-        plot_volume_l: 1e3 * canopy_m3 / observed * net_area,
+        plot_volume_l: 1e3 * density * net_area,
     })
 }
 
@@ -242,7 +255,14 @@ mod tests {
             masks: Vec::new(),
             net_area_m2: 1.0,
         };
-        let v = plot_volume(&region, &columns(x0, y0), 0.01, &EstimateParams::default()).unwrap();
+        let v = plot_volume(
+            &region,
+            &columns(x0, y0),
+            0.01,
+            &EstimateParams::default(),
+            None,
+        )
+        .unwrap();
         // 0.5 m² of canopy 0.29 m above the soil level: 145 L, by the columns and by density
         assert!((v.volume_l - 145.0).abs() < 1e-6, "{v:?}");
         assert!((v.plot_volume_l - 145.0).abs() < 1e-6, "{v:?}");
@@ -255,7 +275,14 @@ mod tests {
             net_area_m2: 0.5,
             ..region
         };
-        let m = plot_volume(&masked, &columns(x0, y0), 0.01, &EstimateParams::default()).unwrap();
+        let m = plot_volume(
+            &masked,
+            &columns(x0, y0),
+            0.01,
+            &EstimateParams::default(),
+            None,
+        )
+        .unwrap();
         assert!((m.volume_l - 145.0).abs() < 1e-6, "{m:?}");
         assert!((m.plot_volume_l - 145.0).abs() < 1.0, "{m:?}");
     }
