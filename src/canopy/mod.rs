@@ -341,10 +341,11 @@ pub fn infer_plants(footprint: &[[f64; 2]], spacing: &PlantSpacing) -> u32 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Vec<[f64; 2]> {
+    /// The closed ring of the axis-aligned rectangle from (x0, y0) to (x1, y1).
+    pub(crate) fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Vec<[f64; 2]> {
         vec![[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]
     }
 

@@ -6,8 +6,10 @@
 //! 2. Euclidean clusters: points within √(3δ²) ≈ 5.2 mm of each other are in one cluster —
 //!    exact connected components, not an approximation. The change cloud lives on the δ grid
 //!    in x, y *and* Δz (both z were snapped), so "within √3·δ" is the integer test
-//!    `Δi² + Δj² + Δk² ≤ 3` (the 26-neighbourhood), done with a dense column index and
-//!    union–find. Cluster ids are numbered by their first point: deterministic.
+//!    `Δi² + Δj² + Δk² ≤ 3` (the 26-neighbourhood), done with union–find. The column
+//!    path's clouds (one point per column, row-major) find a point's earlier neighbours by
+//!    walking the row below alongside its row; other clouds through a dense column index.
+//!    Cluster ids are numbered by their first point: deterministic.
 //! 3. Clusters with more than C_th (282) points are large: the sampled plant.
 //! 4. Small clusters whose centre of mass (xy) lies inside the 2-D convex hull of the large
 //!    clusters are added (section 3.3; section 4.2 uses them).

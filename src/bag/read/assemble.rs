@@ -718,14 +718,22 @@ mod tests {
         assert!(w.contains("comes after the first frame"), "{w}");
     }
 
-    /// A reader of stamps meets camera_infos in any order (the window, then the walk back):
-    /// each frame still gets the latest stamped at or before it, and all come at the end.
-    #[test]
-    fn held_to_the_end_frames_take_the_camera_info_in_force_whatever_the_order_met() {
+    /// The frames a reader of stamps' assembler (held to the end, wanting `wanted`) gives
+    /// once finished, after `feed` sent it messages on the colour, depth and camera_info
+    /// channels through the sink it is handed (which collects into the cell it is shown).
+    fn held_to_the_end(
+        wanted: &[i64],
+        feed: impl FnOnce(
+            &mut Assembler<'_>,
+            [&Chan; 3],
+            &mut dyn FnMut(Frame) -> crate::Result<()>,
+            &std::cell::RefCell<Vec<Frame>>,
+        ),
+    ) -> Vec<Frame> {
         let t = Topics::default();
         let (pre, [c, d, i]) = colour_depth16_info(&t);
         let o = opts();
-        let wanted = BTreeSet::from([1_000, 3_000]);
+        let wanted = wanted.iter().copied().collect();
         let mut asm = Assembler::new(Path::new("events"), &o, &pre, Some(wanted)).unwrap();
         asm.hold_until_finish();
         let frames = std::cell::RefCell::new(Vec::<Frame>::new());
@@ -733,24 +741,33 @@ mod tests {
             frames.borrow_mut().push(f);
             Ok(())
         };
-        asm.message(&i, &info(2_500, 600.0), &mut out).unwrap();
-        asm.message(&c, &color(1_000, 10), &mut out).unwrap();
-        asm.message(&d, &depth16(1_000, 1.5), &mut out).unwrap();
-        assert!(!asm.has_all_wanted());
-        asm.message(&c, &color(3_000, 20), &mut out).unwrap();
-        asm.message(&d, &depth16(3_000, 2.0), &mut out).unwrap();
-        assert!(
-            asm.has_all_wanted() && frames.borrow().is_empty(),
-            "held to the end"
-        );
-        assert!(!asm.has_info_by(1_000));
-        // the walk back finds the one in force at the first frame, then an older one
-        asm.message(&i, &info(900, 500.0), &mut out).unwrap();
-        asm.message(&i, &info(100, 500.0), &mut out).unwrap();
-        assert!(asm.has_info_by(1_000));
+        feed(&mut asm, [&c, &d, &i], &mut out, &frames);
         asm.finish(&mut out).unwrap();
+        frames.into_inner()
+    }
+
+    /// A reader of stamps meets camera_infos in any order (the window, then the walk back):
+    /// each frame still gets the latest stamped at or before it, and all come at the end.
+    #[test]
+    fn held_to_the_end_frames_take_the_camera_info_in_force_whatever_the_order_met() {
+        let frames = held_to_the_end(&[1_000, 3_000], |asm, [c, d, i], mut out, frames| {
+            asm.message(i, &info(2_500, 600.0), &mut out).unwrap();
+            asm.message(c, &color(1_000, 10), &mut out).unwrap();
+            asm.message(d, &depth16(1_000, 1.5), &mut out).unwrap();
+            assert!(!asm.has_all_wanted());
+            asm.message(c, &color(3_000, 20), &mut out).unwrap();
+            asm.message(d, &depth16(3_000, 2.0), &mut out).unwrap();
+            assert!(
+                asm.has_all_wanted() && frames.borrow().is_empty(),
+                "held to the end"
+            );
+            assert!(!asm.has_info_by(1_000));
+            // the walk back finds the one in force at the first frame, then an older one
+            asm.message(i, &info(900, 500.0), &mut out).unwrap();
+            asm.message(i, &info(100, 500.0), &mut out).unwrap();
+            assert!(asm.has_info_by(1_000));
+        });
         let got: Vec<(i64, f64)> = frames
-            .borrow()
             .iter()
             .map(|f| (f.stamp_ns, f.intrinsics.fx))
             .collect();
@@ -761,32 +778,22 @@ mod tests {
     /// than a stream keeps) still gives its first frame the one the walk back finds.
     #[test]
     fn the_walk_backs_camera_info_is_kept_however_many_came_after_it() {
-        let t = Topics::default();
-        let (pre, [c, d, i]) = colour_depth16_info(&t);
-        let o = opts();
-        let wanted = BTreeSet::from([1_000]);
-        let mut asm = Assembler::new(Path::new("events"), &o, &pre, Some(wanted)).unwrap();
-        asm.hold_until_finish();
-        let frames = std::cell::RefCell::new(Vec::<Frame>::new());
-        let mut out = |f: Frame| {
-            frames.borrow_mut().push(f);
-            Ok(())
-        };
-        for n in 0..(MAX_INFOS as i64 + 10) {
-            let stamp = 2_000 + n;
-            asm.message(&i, &info(stamp, 600.0 + n as f64), &mut out)
-                .unwrap();
-        }
-        asm.message(&c, &color(1_000, 10), &mut out).unwrap();
-        asm.message(&d, &depth16(1_000, 1.5), &mut out).unwrap();
-        assert!(!asm.has_info_by(1_000));
-        asm.message(&i, &info(900, 500.0), &mut out).unwrap();
-        assert!(
-            asm.has_info_by(1_000),
-            "the walk back's camera_info is kept"
-        );
-        asm.finish(&mut out).unwrap();
-        assert_eq!(frames.borrow()[0].intrinsics.fx, 500.0);
+        let frames = held_to_the_end(&[1_000], |asm, [c, d, i], mut out, _| {
+            for n in 0..(MAX_INFOS as i64 + 10) {
+                let stamp = 2_000 + n;
+                asm.message(i, &info(stamp, 600.0 + n as f64), &mut out)
+                    .unwrap();
+            }
+            asm.message(c, &color(1_000, 10), &mut out).unwrap();
+            asm.message(d, &depth16(1_000, 1.5), &mut out).unwrap();
+            assert!(!asm.has_info_by(1_000));
+            asm.message(i, &info(900, 500.0), &mut out).unwrap();
+            assert!(
+                asm.has_info_by(1_000),
+                "the walk back's camera_info is kept"
+            );
+        });
+        assert_eq!(frames[0].intrinsics.fx, 500.0);
     }
 
     #[test]

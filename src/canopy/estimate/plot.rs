@@ -177,19 +177,22 @@ pub(super) fn plot_volume(
     let keys: Vec<(i64, i64)> = cells.iter().map(|c| c.0).collect();
     let areas = observed_areas_m2(&keys, cc, poly, masks);
     let observed: f64 = areas.iter().sum();
-    let canopy_m3: f64 = cells
-        .iter()
-        .zip(&areas)
-        .map(|((_, (n, sum)), a)| a * sum / *n as f64)
-        .sum();
     // By row-phase strata where the rows are known: the plot as it holds them, however
-    // unevenly the frame saw it across the rows (`strata`).
+    // unevenly the frame saw it across the rows (`strata`); else the mean over the cells
+    // observed.
     let density = rows
         .and_then(|r| {
             let d: Vec<f64> = cells.iter().map(|(_, (n, sum))| sum / *n as f64).collect();
             super::strata::density(&keys, &d, &areas, cc, poly, masks, r)
         })
-        .unwrap_or(canopy_m3 / observed);
+        .unwrap_or_else(|| {
+            let canopy_m3: f64 = cells
+                .iter()
+                .zip(&areas)
+                .map(|((_, (n, sum)), a)| a * sum / *n as f64)
+                .sum();
+            canopy_m3 / observed
+        });
     let linked: usize = cells.iter().map(|(_, (n, _))| n).sum();
     let linked_area = linked as f64 * cell2;
     let coverage = if net_area > 0.0 {
@@ -255,14 +258,10 @@ mod tests {
             masks: Vec::new(),
             net_area_m2: 1.0,
         };
-        let v = plot_volume(
-            &region,
-            &columns(x0, y0),
-            0.01,
-            &EstimateParams::default(),
-            None,
-        )
-        .unwrap();
+        let volume = |r: &PlotRegion| {
+            plot_volume(r, &columns(x0, y0), 0.01, &EstimateParams::default(), None).unwrap()
+        };
+        let v = volume(&region);
         // 0.5 m² of canopy 0.29 m above the soil level: 145 L, by the columns and by density
         assert!((v.volume_l - 145.0).abs() < 1e-6, "{v:?}");
         assert!((v.plot_volume_l - 145.0).abs() < 1e-6, "{v:?}");
@@ -275,14 +274,7 @@ mod tests {
             net_area_m2: 0.5,
             ..region
         };
-        let m = plot_volume(
-            &masked,
-            &columns(x0, y0),
-            0.01,
-            &EstimateParams::default(),
-            None,
-        )
-        .unwrap();
+        let m = volume(&masked);
         assert!((m.volume_l - 145.0).abs() < 1e-6, "{m:?}");
         assert!((m.plot_volume_l - 145.0).abs() < 1.0, "{m:?}");
     }

@@ -24,7 +24,9 @@
 //!
 //! Measured (`cargo bench --bench trial`, thirteen simulated seasons): the weekly dry
 //! matter's median error from week 3 went 18.0 → 16.5 % and 11.9 → 11.1 % at 1.1 m
-//! (camera-low seeds 27 and 8) and moved by −0.6 to +0.2 points on the eleven at 1.7 m.
+//! (camera-low seeds 27 and 8) and moved by −0.6 to +0.2 points on the eleven at 1.7 m;
+//! on three held-out seasons by +0.5 (camera-low seed 9, 1.1 m), −0.5 (rows-97 seed 23,
+//! 1.4 m) and +0.4 points (robot-in-view seed 3, 2.0 m).
 
 use crate::geo::polygon;
 
@@ -113,37 +115,35 @@ mod tests {
         if r.min(0.75 - r) < 0.2 { 0.4 } else { 0.1 }
     }
 
+    /// The plot's 5 cm cells (30 across × 20 along) that `keep(x, j)` keeps, with their
+    /// true density and whole area.
+    fn cells(keep: impl Fn(f64, i32) -> bool) -> (Vec<(i64, i64)>, Vec<f64>, Vec<f64>) {
+        let (mut keys, mut d, mut a) = (Vec::new(), Vec::new(), Vec::new());
+        for i in -15..15 {
+            for j in -10..10 {
+                let x = (f64::from(i) + 0.5) * 0.05;
+                if keep(x, j) {
+                    keys.push((i64::from(i), i64::from(j)));
+                    d.push(truth(x));
+                    a.push(0.0025);
+                }
+            }
+        }
+        (keys, d, a)
+    }
+
     #[test]
     fn unevenly_observed_strata_are_weighed_as_the_plot_holds_them() {
-        let poly = vec![
-            [-0.75, -0.5],
-            [0.75, -0.5],
-            [0.75, 0.5],
-            [-0.75, 0.5],
-            [-0.75, -0.5],
-        ];
+        let poly = crate::canopy::tests::rect(-0.75, -0.5, 0.75, 0.5);
         let rows = Rows {
             direction: [0.0, 1.0],
             spacing_m: 0.75,
         };
-        let (mut keys, mut d, mut a) = (Vec::new(), Vec::new(), Vec::new());
-        let mut whole = (0.0, 0.0);
-        for i in -15..15 {
-            for j in -10..10 {
-                let x = (f64::from(i) + 0.5) * 0.05;
-                whole.0 += truth(x) * 0.0025;
-                whole.1 += 0.0025;
-                // The frame sees the left row only over two cells along it.
-                if (-0.55..-0.2).contains(&x) && !(0..2).contains(&j) {
-                    continue;
-                }
-                keys.push((i64::from(i), i64::from(j)));
-                d.push(truth(x));
-                a.push(0.0025);
-            }
-        }
+        let (all_k, all_d, all_a) = cells(|_, _| true);
+        let mean = all_d.iter().sum::<f64>() / all_d.len() as f64;
+        // The frame sees the left row only over two cells along it.
+        let (keys, d, a) = cells(|x, j| !(-0.55..-0.2).contains(&x) || (0..2).contains(&j));
         let plain = d.iter().zip(&a).map(|(d, a)| d * a).sum::<f64>() / a.iter().sum::<f64>();
-        let mean = whole.0 / whole.1;
         assert!(
             plain < mean - 0.005,
             "the plain mean over-weighs the furrows: {plain} vs {mean}"
@@ -151,16 +151,7 @@ mod tests {
         let got = density(&keys, &d, &a, 0.05, &poly, &[], rows).unwrap();
         assert!((got - mean).abs() < 1e-9, "{got} vs {mean}");
         // Seen whole, the strata give the plain mean.
-        let (k2, d2, a2): (Vec<_>, Vec<_>, Vec<_>) = (-15..15)
-            .flat_map(|i| (-10..10).map(move |j| (i64::from(i), i64::from(j))))
-            .map(|(i, j)| ((i, j), truth((i as f64 + 0.5) * 0.05), 0.0025))
-            .fold((vec![], vec![], vec![]), |mut v, (k, d, a)| {
-                v.0.push(k);
-                v.1.push(d);
-                v.2.push(a);
-                v
-            });
-        let even = density(&k2, &d2, &a2, 0.05, &poly, &[], rows).unwrap();
+        let even = density(&all_k, &all_d, &all_a, 0.05, &poly, &[], rows).unwrap();
         assert!((even - mean).abs() < 1e-9);
         // No usable spacing: no strata.
         let bad = Rows {
